@@ -1,0 +1,201 @@
+//! `meta/grif/manifest.json`: grifdata's provenance layer (sources, stable episode ids, scenes,
+//! instructions). LeRobot readers ignore `meta/grif/`.
+
+use std::path::Path;
+
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+
+use crate::error::{FormatError, IoContext, Result};
+use crate::layout;
+
+/// Version of the manifest layout; bumped on incompatible changes.
+pub const MANIFEST_FORMAT_VERSION: u32 = 1;
+
+/// How the trajectory was produced.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize, JsonSchema,
+)]
+#[serde(rename_all = "snake_case")]
+pub enum SourceKind {
+    /// A human operator drove the robot.
+    Teleop,
+    /// A scripted policy drove the robot.
+    Scripted,
+    /// Generated directly by a simulator, not read from a robot log.
+    Synthetic,
+}
+
+impl SourceKind {
+    /// The lowercase name used in files and reports.
+    #[must_use]
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Teleop => "teleop",
+            Self::Scripted => "scripted",
+            Self::Synthetic => "synthetic",
+        }
+    }
+}
+
+/// The file format a source was read from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum SourceFormat {
+    /// A ROS 2 MCAP log.
+    Mcap,
+    /// A BridgeData V2 raw trajectory folder.
+    BridgeRaw,
+    /// Made in memory by a program (tests, generators); `path` names the generator.
+    Generated,
+}
+
+/// One input file or folder, identified by its content hash.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+pub struct SourceRecord {
+    /// Path as given on the command line (or the generator's name).
+    pub path: String,
+    /// `sha256:<hex>` of the file's bytes (for a folder: of its files' hashes in name order).
+    pub content_hash: String,
+    /// Size of the source in bytes.
+    pub size_bytes: u64,
+    /// Format the source was read as.
+    pub format: SourceFormat,
+}
+
+/// Which part of its source an episode came from.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum SourceRange {
+    /// The whole source.
+    Whole,
+    /// A log-time interval of an MCAP file, nanoseconds, end inclusive.
+    Time {
+        /// First log time of the episode.
+        start_nanos: u64,
+        /// Last log time of the episode.
+        end_nanos: u64,
+    },
+    /// A byte interval of the source, end exclusive.
+    Bytes {
+        /// First byte.
+        start: u64,
+        /// One past the last byte.
+        end: u64,
+    },
+    /// A trajectory folder inside a source tree, relative to the source root.
+    Folder {
+        /// Relative folder path.
+        path: String,
+    },
+}
+
+/// Provenance of one episode.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+pub struct EpisodeRecord {
+    /// Row of the LeRobot episode table.
+    pub episode_index: u64,
+    /// Stable id: derived from the source's content hash and the range, so it survives
+    /// re-ingesting, appending and reordering.
+    pub episode_id: String,
+    /// Index into `sources`.
+    pub source: u64,
+    /// Part of the source this episode covers.
+    pub range: SourceRange,
+    /// Teleop, scripted or synthetic.
+    pub source_kind: SourceKind,
+    /// Scene (environment) id, when known.
+    pub scene_id: Option<String>,
+    /// Natural-language instruction; null for unlabeled episodes (task `""` in LeRobot terms).
+    pub instruction: Option<String>,
+    /// Number of frames.
+    pub length: u64,
+}
+
+impl EpisodeRecord {
+    /// The stable episode id for `range` of the source with `content_hash`:
+    /// the first 16 hex digits of SHA-256 over both.
+    #[must_use]
+    pub fn derive_id(content_hash: &str, range: &SourceRange) -> String {
+        let mut hasher = Sha256::new();
+        hasher.update(content_hash.as_bytes());
+        hasher.update([0]);
+        // Reason: a derived Serialize on this enum cannot fail.
+        #[allow(clippy::expect_used)]
+        hasher.update(serde_json::to_vec(range).expect("range serializes"));
+        let digest = hasher.finalize();
+        digest[..8].iter().map(|b| format!("{b:02x}")).collect()
+    }
+
+    /// True when the episode has an instruction.
+    #[must_use]
+    pub fn is_labeled(&self) -> bool {
+        self.instruction.is_some()
+    }
+}
+
+/// The whole manifest.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct Manifest {
+    /// Layout version of this file ([`MANIFEST_FORMAT_VERSION`]).
+    pub format_version: u32,
+    /// Version of grifdata that wrote the dataset.
+    pub grifdata_version: String,
+    /// Every source read, in the order first seen.
+    pub sources: Vec<SourceRecord>,
+    /// One record per episode, in `episode_index` order.
+    pub episodes: Vec<EpisodeRecord>,
+}
+
+impl Manifest {
+    /// Reads the manifest of the dataset at `root`, or `None` when it has none (a dataset
+    /// written by another LeRobot tool).
+    pub fn read(root: &Path) -> Result<Option<Self>> {
+        let path = root.join(layout::MANIFEST_PATH);
+        if !path.exists() {
+            return Ok(None);
+        }
+        let file = std::fs::File::open(&path).io_context("open", &path)?;
+        serde_json::from_reader(std::io::BufReader::new(file))
+            .map(Some)
+            .map_err(|source| FormatError::Json { path, source })
+    }
+}
+
+/// `sha256:<hex>` of a byte slice.
+#[must_use]
+pub fn content_hash(bytes: &[u8]) -> String {
+    let digest = Sha256::digest(bytes);
+    let hex: String = digest.iter().map(|b| format!("{b:02x}")).collect();
+    format!("sha256:{hex}")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn episode_ids_are_stable_and_distinct() {
+        let hash = content_hash(b"log bytes");
+        let a = EpisodeRecord::derive_id(&hash, &SourceRange::Whole);
+        assert_eq!(a, EpisodeRecord::derive_id(&hash, &SourceRange::Whole));
+        assert_eq!(a.len(), 16);
+        let b = EpisodeRecord::derive_id(
+            &hash,
+            &SourceRange::Time {
+                start_nanos: 0,
+                end_nanos: 5,
+            },
+        );
+        assert_ne!(a, b);
+    }
+
+    #[test]
+    fn content_hash_is_sha256() {
+        assert_eq!(
+            content_hash(b""),
+            "sha256:e3b0c44298fc1c149afbf4c8996fb92427ae41e4649b934ca495991b7852b855"
+        );
+    }
+}

@@ -1,0 +1,126 @@
+//! The facts `grifdata info` shows, gathered from metadata only (no frame is read).
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use serde::Serialize;
+
+use crate::error::Result;
+use crate::layout::{self, columns};
+use crate::reader::Dataset;
+
+/// One camera stream.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct CameraSummary {
+    /// Camera name.
+    pub name: String,
+    /// Frame width in pixels.
+    pub width_px: u64,
+    /// Frame height in pixels.
+    pub height_px: u64,
+}
+
+/// A human- and machine-readable overview of a dataset.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct DatasetSummary {
+    /// Dataset root.
+    pub path: PathBuf,
+    /// LeRobot codebase version.
+    pub codebase_version: String,
+    /// Robot name, if recorded.
+    pub robot_type: Option<String>,
+    /// Control rate.
+    pub fps: u32,
+    /// Number of episodes.
+    pub episodes: u64,
+    /// Number of frames.
+    pub frames: u64,
+    /// Frames divided by fps.
+    pub duration_secs: f64,
+    /// Episodes with an instruction.
+    pub labeled_episodes: u64,
+    /// Episodes without one.
+    pub unlabeled_episodes: u64,
+    /// Distinct instructions (the unlabeled task not counted).
+    pub distinct_instructions: u64,
+    /// Camera streams in column order.
+    pub cameras: Vec<CameraSummary>,
+    /// State vector length.
+    pub state_dim: u64,
+    /// Action vector length.
+    pub action_dim: u64,
+    /// Episodes per scene id, sorted by id (`unknown` when no scene was recorded).
+    pub scenes: BTreeMap<String, u64>,
+    /// Episodes per source kind, sorted by kind.
+    pub source_kinds: BTreeMap<String, u64>,
+    /// Distinct source files.
+    pub sources: u64,
+    /// Whether grifdata's manifest is present.
+    pub has_manifest: bool,
+    /// Bytes of all files.
+    pub size_on_disk_bytes: u64,
+}
+
+impl DatasetSummary {
+    /// Summarizes an opened dataset.
+    pub fn of(dataset: &Dataset) -> Result<Self> {
+        let info = &dataset.info;
+        let dim = |name: &str| info.features.get(name).map_or(0, |f| f.components() as u64);
+        let cameras = info
+            .cameras()
+            .into_iter()
+            .map(|(name, feature)| CameraSummary {
+                name: name.to_owned(),
+                width_px: feature.shape.get(1).copied().unwrap_or(0),
+                height_px: feature.shape.first().copied().unwrap_or(0),
+            })
+            .collect();
+        let mut scenes = BTreeMap::new();
+        let mut source_kinds = BTreeMap::new();
+        let (labeled, sources) = if let Some(manifest) = &dataset.manifest {
+            for episode in &manifest.episodes {
+                let scene = episode.scene_id.clone().unwrap_or_else(|| "unknown".into());
+                *scenes.entry(scene).or_insert(0) += 1;
+                *source_kinds
+                    .entry(episode.source_kind.as_str().to_owned())
+                    .or_insert(0) += 1;
+            }
+            (
+                manifest.episodes.iter().filter(|e| e.is_labeled()).count() as u64,
+                manifest.sources.len() as u64,
+            )
+        } else {
+            let labeled = dataset
+                .episodes
+                .iter()
+                .filter(|e| e.tasks.iter().any(|t| t != layout::UNLABELED_TASK))
+                .count();
+            (labeled as u64, 0)
+        };
+        let episodes = dataset.episodes.len() as u64;
+        Ok(Self {
+            path: dataset.root.clone(),
+            codebase_version: info.codebase_version.clone(),
+            robot_type: info.robot_type.clone(),
+            fps: info.fps,
+            episodes,
+            frames: info.total_frames,
+            duration_secs: info.total_frames as f64 / f64::from(info.fps.max(1)),
+            labeled_episodes: labeled,
+            unlabeled_episodes: episodes - labeled.min(episodes),
+            distinct_instructions: dataset
+                .tasks
+                .iter()
+                .filter(|t| t.as_str() != layout::UNLABELED_TASK)
+                .count() as u64,
+            cameras,
+            state_dim: dim(columns::STATE),
+            action_dim: dim(columns::ACTION),
+            scenes,
+            source_kinds,
+            sources,
+            has_manifest: dataset.manifest.is_some(),
+            size_on_disk_bytes: dataset.size_on_disk_bytes()?,
+        })
+    }
+}

@@ -1,0 +1,19 @@
+//! `grifdata`: robot trajectories to a curated, LeRobot-compatible dataset, and GRIF training
+//! on it. This binary is glue: argument parsing, progress, output and exit codes; the work is
+//! done by the `grifdata-*` library crates (see ARCHITECTURE.md).
+//!
+//! Exit codes: 0 ok, 1 error, 2 usage, 3 finished but skipped or dropped records.
+
+mod cli;
+mod commands;
+mod exit;
+mod output;
+mod progress;
+
+use clap::Parser;
+
+fn main() -> std::process::ExitCode {
+    let cli = cli::Cli::parse();
+    let outcome = commands::run(cli);
+    exit::report(outcome)
+}
