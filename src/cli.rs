@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use clap::{Args, Parser, Subcommand};
 
-/// grifdata turns robot trajectories (ROS 2 MCAP logs, BridgeData raw folders, a built-in
+/// grifdata turns robot trajectories (ROS 2 MCAP logs, `BridgeData` raw folders, a built-in
 /// synthetic world) into one LeRobot v3.0-compatible dataset and trains GRIF's task
 /// alignment on it.
 ///
@@ -12,8 +12,8 @@ use clap::{Args, Parser, Subcommand};
 #[derive(Debug, Parser)]
 #[command(name = "grifdata", version, propagate_version = true)]
 pub struct Cli {
-    /// Hide progress bars.
-    #[arg(long, short, global = true, env = "GRIFDATA_QUIET")]
+    /// Hide progress bars (also `GRIFDATA_QUIET=1`).
+    #[arg(long, short, global = true, env = "GRIFDATA_QUIET", value_parser = clap::builder::FalseyValueParser::new())]
     pub quiet: bool,
     #[command(subcommand)]
     pub command: Command,

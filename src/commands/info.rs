@@ -1,6 +1,5 @@
 //! `grifdata info DATASET`.
 
-use anyhow::Context;
 use grifdata_format::{Dataset, DatasetSummary};
 
 use super::{human_bytes, thousands};
@@ -9,8 +8,8 @@ use crate::exit::Outcome;
 use crate::output;
 
 pub fn run(args: &InfoArgs) -> anyhow::Result<Outcome> {
-    let dataset = Dataset::open(&args.dataset)
-        .with_context(|| format!("cannot open dataset {}", args.dataset.display()))?;
+    // Library errors already name the file and the fix.
+    let dataset = Dataset::open(&args.dataset)?;
     let summary = DatasetSummary::of(&dataset)?;
     if args.json {
         output::json(&summary)?;
@@ -87,8 +86,9 @@ fn text_lines(s: &DatasetSummary) -> Vec<String> {
         ));
     }
     lines.push(format!(
-        "size          {} on disk",
-        human_bytes(s.size_on_disk_bytes)
+        "size          {} on disk, {} data files",
+        human_bytes(s.size_on_disk_bytes),
+        s.data_files
     ));
     lines
 }

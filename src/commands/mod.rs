@@ -21,7 +21,7 @@ pub fn thousands(n: u64) -> String {
     let digits = n.to_string();
     let mut out = String::with_capacity(digits.len() + digits.len() / 3);
     for (i, ch) in digits.chars().enumerate() {
-        if i > 0 && (digits.len() - i) % 3 == 0 {
+        if i > 0 && (digits.len() - i).is_multiple_of(3) {
             out.push(',');
         }
         out.push(ch);
@@ -52,7 +52,7 @@ mod tests {
     #[test]
     fn formats_numbers_for_people() {
         assert_eq!(thousands(0), "0");
-        assert_eq!(thousands(1234567), "1,234,567");
+        assert_eq!(thousands(1_234_567), "1,234,567");
         assert_eq!(thousands(100), "100");
         assert_eq!(human_bytes(999), "999 B");
         assert_eq!(human_bytes(12_345_678), "12.3 MB");

@@ -1,6 +1,5 @@
 //! `grifdata validate DATASET`.
 
-use anyhow::Context;
 use grifdata_format::Info;
 
 use super::thousands;
@@ -12,8 +11,7 @@ pub fn run(args: &ValidateArgs, quiet: bool) -> anyhow::Result<Outcome> {
     let total_frames = Info::read(&args.dataset).map_or(0, |i| i.total_frames);
     let bar = progress::bar(total_frames, "frames", quiet || args.json);
     bar.set_message("validating");
-    let report = grifdata_format::validate_with_progress(&args.dataset, &|rows| bar.inc(rows))
-        .with_context(|| format!("cannot validate {}", args.dataset.display()))?;
+    let report = grifdata_format::validate_with_progress(&args.dataset, &|rows| bar.inc(rows))?;
     bar.finish_and_clear();
     if args.json {
         let problems: Vec<String> = report.problems.iter().map(ToString::to_string).collect();
@@ -37,7 +35,8 @@ pub fn run(args: &ValidateArgs, quiet: bool) -> anyhow::Result<Outcome> {
         let verdict = if report.is_valid() {
             "valid".to_owned()
         } else {
-            format!("{} problems", report.problems.len())
+            let n = report.problems.len();
+            format!("{n} problem{}", if n == 1 { "" } else { "s" })
         };
         output::note(&format!(
             "{}: {verdict} ({} episodes, {} frames, {} images checked)",

@@ -6,15 +6,14 @@ use std::path::PathBuf;
 #[derive(Debug, thiserror::Error)]
 pub enum FormatError {
     /// An operating-system call on a file or directory failed.
-    #[error("cannot {action}: {source} ({path})")]
+    #[error("cannot {action}: {cause} ({path})")]
     Io {
         /// What grifdata was doing, e.g. "create directory".
         action: &'static str,
         /// The file or directory involved.
         path: PathBuf,
-        /// The underlying error.
-        #[source]
-        source: std::io::Error,
+        /// The underlying error (part of the message, so not chained again).
+        cause: std::io::Error,
     },
     /// The path does not exist at all.
     #[error("no dataset here: the directory does not exist; check the path ({path})")]
@@ -55,33 +54,28 @@ pub enum FormatError {
         path: PathBuf,
     },
     /// A Parquet file could not be read or written.
-    #[error(
-        "Parquet: {source}; the file is truncated or not Parquet: rewrite the dataset ({path})"
-    )]
+    #[error("{cause}; the file is truncated or not Parquet: rewrite the dataset ({path})")]
     Parquet {
         /// The Parquet file.
         path: PathBuf,
-        /// The underlying error.
-        #[source]
-        source: parquet::errors::ParquetError,
+        /// The underlying error (part of the message, so not chained again).
+        cause: parquet::errors::ParquetError,
     },
     /// Arrow rejected the data handed to it (a schema or length mismatch).
-    #[error("Arrow: {source} ({path})")]
+    #[error("{cause} ({path})")]
     Arrow {
         /// The file being written or read.
         path: PathBuf,
-        /// The underlying error.
-        #[source]
-        source: arrow_schema::ArrowError,
+        /// The underlying error (part of the message, so not chained again).
+        cause: arrow_schema::ArrowError,
     },
     /// A JSON file could not be parsed.
-    #[error("invalid JSON: {source}; restore the file or rewrite the dataset ({path})")]
+    #[error("invalid JSON: {cause}; restore the file or rewrite the dataset ({path})")]
     Json {
         /// The JSON file.
         path: PathBuf,
-        /// The underlying error.
-        #[source]
-        source: serde_json::Error,
+        /// The underlying error (part of the message, so not chained again).
+        cause: serde_json::Error,
     },
     /// A file parsed but its content breaks the format.
     #[error("{message} ({path})")]
@@ -120,7 +114,7 @@ impl<T> IoContext<T> for std::io::Result<T> {
         self.map_err(|source| FormatError::Io {
             action,
             path: path.into(),
-            source,
+            cause: source,
         })
     }
 }

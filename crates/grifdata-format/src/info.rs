@@ -104,7 +104,7 @@ impl Info {
     pub fn read(root: &Path) -> Result<Self> {
         let path = root.join(layout::INFO_PATH);
         let bytes = std::fs::read(&path).io_context("read", &path)?;
-        serde_json::from_slice(&bytes).map_err(|source| FormatError::Json { path, source })
+        serde_json::from_slice(&bytes).map_err(|cause| FormatError::Json { path, cause })
     }
 
     /// Serializes like Python's `json.dump(indent=4)`, which is what lerobot writes.

@@ -15,8 +15,12 @@ pub const DATA_PATH_TEMPLATE: &str = "data/chunk-{chunk_index:03d}/file-{file_in
 /// The task string of unlabeled episodes. LeRobot has no other marker for "no
 /// instruction" and accepts the empty string as an ordinary task (it rejects null).
 pub const UNLABELED_TASK: &str = "";
-/// Episode metadata rows per row group (LeRobot buffers 10).
-pub const EPISODES_PER_ROW_GROUP: usize = 10;
+/// Episode metadata rows per row group. LeRobot buffers 10, but each row group of this
+/// ~90-column table keeps ~90 column-chunk records in the writer until the file closes, so
+/// small groups make writer memory grow with the episode count; readers accept any size.
+pub const EPISODES_PER_ROW_GROUP: usize = 1000;
+/// Episode metadata rows per episode-table file, which bounds the footer the writer holds.
+pub const EPISODES_PER_FILE: u64 = 10_000;
 /// Name of the file that marks a dataset directory as still being written.
 pub const INCOMPLETE_MARKER: &str = ".grif-incomplete";
 

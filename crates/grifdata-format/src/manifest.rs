@@ -45,7 +45,7 @@ impl SourceKind {
 pub enum SourceFormat {
     /// A ROS 2 MCAP log.
     Mcap,
-    /// A BridgeData V2 raw trajectory folder.
+    /// A `BridgeData` V2 raw trajectory folder.
     BridgeRaw,
     /// Made in memory by a program (tests, generators); `path` names the generator.
     Generated,
@@ -116,6 +116,9 @@ pub struct EpisodeRecord {
 impl EpisodeRecord {
     /// The stable episode id for `range` of the source with `content_hash`:
     /// the first 16 hex digits of SHA-256 over both.
+    ///
+    /// # Panics
+    /// Never: serializing a [`SourceRange`] cannot fail.
     #[must_use]
     pub fn derive_id(content_hash: &str, range: &SourceRange) -> String {
         let mut hasher = Sha256::new();
@@ -125,7 +128,7 @@ impl EpisodeRecord {
         #[allow(clippy::expect_used)]
         hasher.update(serde_json::to_vec(range).expect("range serializes"));
         let digest = hasher.finalize();
-        digest[..8].iter().map(|b| format!("{b:02x}")).collect()
+        hex(&digest[..8])
     }
 
     /// True when the episode has an instruction.
@@ -159,7 +162,7 @@ impl Manifest {
         let file = std::fs::File::open(&path).io_context("open", &path)?;
         serde_json::from_reader(std::io::BufReader::new(file))
             .map(Some)
-            .map_err(|source| FormatError::Json { path, source })
+            .map_err(|cause| FormatError::Json { path, cause })
     }
 }
 
@@ -167,8 +170,18 @@ impl Manifest {
 #[must_use]
 pub fn content_hash(bytes: &[u8]) -> String {
     let digest = Sha256::digest(bytes);
-    let hex: String = digest.iter().map(|b| format!("{b:02x}")).collect();
-    format!("sha256:{hex}")
+    format!("sha256:{}", hex(&digest))
+}
+
+/// Lowercase hex of bytes.
+fn hex(bytes: &[u8]) -> String {
+    use std::fmt::Write;
+    bytes
+        .iter()
+        .fold(String::with_capacity(bytes.len() * 2), |mut out, b| {
+            let _ = write!(out, "{b:02x}");
+            out
+        })
 }
 
 #[cfg(test)]

@@ -62,9 +62,9 @@ pub fn check_complete(root: &Path) -> Result<()> {
 /// Opens a Parquet file for batch reading.
 pub fn parquet_reader(path: &Path) -> Result<ParquetRecordBatchReaderBuilder<File>> {
     let file = File::open(path).io_context("open", path)?;
-    ParquetRecordBatchReaderBuilder::try_new(file).map_err(|source| FormatError::Parquet {
+    ParquetRecordBatchReaderBuilder::try_new(file).map_err(|cause| FormatError::Parquet {
         path: path.to_path_buf(),
-        source,
+        cause,
     })
 }
 
@@ -72,15 +72,15 @@ pub fn parquet_reader(path: &Path) -> Result<ParquetRecordBatchReaderBuilder<Fil
 pub fn read_parquet(path: &Path) -> Result<Vec<RecordBatch>> {
     let reader = parquet_reader(path)?
         .build()
-        .map_err(|source| FormatError::Parquet {
+        .map_err(|cause| FormatError::Parquet {
             path: path.to_path_buf(),
-            source,
+            cause,
         })?;
     reader
         .collect::<std::result::Result<Vec<_>, _>>()
-        .map_err(|source| FormatError::Arrow {
+        .map_err(|cause| FormatError::Arrow {
             path: path.to_path_buf(),
-            source,
+            cause,
         })
 }
 
@@ -319,10 +319,21 @@ impl Dataset {
         parquet_reader(data_file)?
             .with_batch_size(batch_rows)
             .build()
-            .map_err(|source| FormatError::Parquet {
+            .map_err(|cause| FormatError::Parquet {
                 path: data_file.to_path_buf(),
-                source,
+                cause,
             })
+    }
+
+    /// Row count of every data file, read from the Parquet footers only.
+    pub fn data_file_rows(&self) -> Result<Vec<(PathBuf, u64)>> {
+        self.data_files()?
+            .into_iter()
+            .map(|path| {
+                let rows = parquet_reader(&path)?.metadata().file_metadata().num_rows();
+                Ok((path, rows.max(0) as u64))
+            })
+            .collect()
     }
 
     /// Total bytes of all files under the root.

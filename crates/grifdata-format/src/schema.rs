@@ -186,8 +186,8 @@ pub(crate) fn stat_column(summaries: &[&StatsSummary], stat: &str, is_image: boo
 }
 
 /// Schema of `meta/tasks.parquet`, with the `pandas` metadata that makes pandas (and so
-/// lerobot) read the task text back as the DataFrame index. Layout as pandas 2.3 writes a
-/// DataFrame whose index is named `task` (what lerobot 0.6 writes).
+/// lerobot) read the task text back as the `DataFrame` index. Layout as pandas 2.3 writes a
+/// `DataFrame` whose index is named `task` (what lerobot 0.6 writes).
 #[must_use]
 pub fn tasks_schema() -> Schema {
     let pandas = json!({

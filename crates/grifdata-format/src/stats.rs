@@ -151,7 +151,7 @@ pub fn quantile_sorted(sorted: &[f64], q: f64) -> f64 {
     sorted[lower] + fraction * (sorted[upper] - sorted[lower])
 }
 
-/// SplitMix64: a tiny deterministic generator, so that stats are byte-identical across runs.
+/// `SplitMix64`: a tiny deterministic generator, so that stats are byte-identical across runs.
 #[derive(Debug, Clone)]
 struct SplitMix64(u64);
 
@@ -174,8 +174,9 @@ pub struct VectorStats {
     max: Vec<f64>,
     mean: Vec<f64>,
     sum_squared_deviations: Vec<f64>,
-    /// Component-major: `reservoir[c]` holds sampled values of component `c`.
-    reservoir: Vec<Vec<f64>>,
+    /// Component-major: `reservoir[c]` holds sampled values of component `c`. Stored as f32
+    /// (the dataset's own precision) to halve the bounded memory.
+    reservoir: Vec<Vec<f32>>,
     seen_for_reservoir: u64,
     rng: SplitMix64,
 }
@@ -222,13 +223,13 @@ impl VectorStats {
         self.seen_for_reservoir += 1;
         if self.reservoir[0].len() < RESERVOIR_CAPACITY {
             for (c, &v) in values.iter().enumerate() {
-                self.reservoir[c].push(v);
+                self.reservoir[c].push(v as f32);
             }
         } else {
             let slot = (self.rng.next() % self.seen_for_reservoir) as usize;
             if slot < RESERVOIR_CAPACITY {
                 for (c, &v) in values.iter().enumerate() {
-                    self.reservoir[c][slot] = v;
+                    self.reservoir[c][slot] = v as f32;
                 }
             }
         }
@@ -257,7 +258,7 @@ impl VectorStats {
         let mut row = vec![0.0; self.components];
         for r in 0..rows {
             for (c, slot) in row.iter_mut().enumerate() {
-                *slot = other.reservoir[c][r];
+                *slot = f64::from(other.reservoir[c][r]);
             }
             self.sample(&row);
         }
@@ -285,7 +286,7 @@ impl VectorStats {
             .collect();
         let mut quantiles: [Vec<f64>; 5] = Default::default();
         for c in 0..components {
-            let mut sorted = self.reservoir[c].clone();
+            let mut sorted: Vec<f64> = self.reservoir[c].iter().map(|v| f64::from(*v)).collect();
             sorted.sort_by(f64::total_cmp);
             for (i, (_, q)) in QUANTILES.iter().enumerate() {
                 quantiles[i].push(quantile_sorted(&sorted, *q));
@@ -299,6 +300,45 @@ impl VectorStats {
             count: self.count,
             quantiles,
             is_image: false,
+        }
+    }
+}
+
+/// The accumulator a feature needs: a histogram for images, [`VectorStats`] otherwise.
+#[derive(Debug, Clone)]
+pub enum FeatureStats {
+    /// An 8-bit RGB image feature.
+    Image(Box<ChannelHistogram>),
+    /// A numeric vector or scalar feature.
+    Vector(VectorStats),
+}
+
+impl FeatureStats {
+    /// Empty statistics for `feature`.
+    #[must_use]
+    pub fn for_feature(feature: &crate::info::Feature) -> Self {
+        if feature.is_visual() {
+            Self::Image(Box::default())
+        } else {
+            Self::Vector(VectorStats::new(feature.components()))
+        }
+    }
+
+    /// Folds another accumulator of the same kind into this one.
+    pub fn merge(&mut self, other: &Self) {
+        match (self, other) {
+            (Self::Image(a), Self::Image(b)) => a.merge(b),
+            (Self::Vector(a), Self::Vector(b)) => a.merge(b),
+            _ => debug_assert!(false, "accumulator kinds differ"),
+        }
+    }
+
+    /// The LeRobot statistics of everything folded in.
+    #[must_use]
+    pub fn summary(&self) -> StatsSummary {
+        match self {
+            Self::Image(h) => h.summary(),
+            Self::Vector(v) => v.summary(),
         }
     }
 }
@@ -471,7 +511,7 @@ mod tests {
         for c in 0..2 {
             assert!((a.mean[c] - b.mean[c]).abs() < 1e-9);
             assert!((a.std[c] - b.std[c]).abs() < 1e-9);
-            assert_eq!(a.quantiles[2][c], b.quantiles[2][c]);
+            assert!((a.quantiles[2][c] - b.quantiles[2][c]).abs() < 1e-12);
         }
     }
 

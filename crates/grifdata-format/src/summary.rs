@@ -5,7 +5,7 @@ use std::path::PathBuf;
 
 use serde::Serialize;
 
-use crate::error::Result;
+use crate::error::{FormatError, Result};
 use crate::layout::{self, columns};
 use crate::reader::Dataset;
 
@@ -55,6 +55,8 @@ pub struct DatasetSummary {
     pub source_kinds: BTreeMap<String, u64>,
     /// Distinct source files.
     pub sources: u64,
+    /// Number of data files.
+    pub data_files: u64,
     /// Whether grifdata's manifest is present.
     pub has_manifest: bool,
     /// Bytes of all files.
@@ -98,7 +100,19 @@ impl DatasetSummary {
             (labeled as u64, 0)
         };
         let episodes = dataset.episodes.len() as u64;
+        let data_files = dataset.data_file_rows()?;
+        let rows: u64 = data_files.iter().map(|(_, rows)| rows).sum();
+        if rows != info.total_frames {
+            return Err(FormatError::Invalid {
+                message: format!(
+                    "total_frames is {} but the data files hold {rows} rows; run `grifdata validate` for details",
+                    info.total_frames
+                ),
+                path: dataset.root.join(layout::INFO_PATH),
+            });
+        }
         Ok(Self {
+            data_files: data_files.len() as u64,
             path: dataset.root.clone(),
             codebase_version: info.codebase_version.clone(),
             robot_type: info.robot_type.clone(),

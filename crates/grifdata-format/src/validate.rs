@@ -17,7 +17,9 @@ use crate::layout::{self, columns};
 use crate::manifest::Manifest;
 use crate::reader::{self, EpisodeRow};
 use crate::schema;
-use crate::stats::{ChannelHistogram, QUANTILES, RESERVOIR_CAPACITY, StatsSummary, VectorStats};
+use crate::stats::{
+    ChannelHistogram, FeatureStats, QUANTILES, RESERVOIR_CAPACITY, StatsSummary, VectorStats,
+};
 
 /// Problems of one kind shown per file before the rest are counted.
 const SHOWN_PER_KIND: usize = 20;
@@ -465,13 +467,6 @@ fn check_manifest(c: &mut Collector, manifest: &Manifest, episodes: &[EpisodeRow
     }
 }
 
-/// Statistics recomputed from the data, one accumulator per feature.
-enum Recomputed {
-    Image(ChannelHistogram),
-    Vector(VectorStats),
-    Skipped,
-}
-
 fn check_data(
     c: &mut Collector,
     root: &Path,
@@ -479,7 +474,7 @@ fn check_data(
     tasks: Option<&[String]>,
     episodes: &[EpisodeRow],
     on_rows: &dyn Fn(u64),
-) -> Option<IndexMap<String, Recomputed>> {
+) -> Option<IndexMap<String, Option<FeatureStats>>> {
     let files = match reader::list_chunked_files(&root.join("data")) {
         Ok(files) => files,
         Err(e) => {
@@ -495,18 +490,16 @@ fn check_data(
         );
         return None;
     }
-    let mut recomputed: IndexMap<String, Recomputed> = info
+    // Features grifdata cannot read (video, strings) get no statistics check.
+    let mut recomputed: IndexMap<String, Option<FeatureStats>> = info
         .features
         .iter()
         .map(|(name, f)| {
-            let acc = if f.dtype == "image" {
-                Recomputed::Image(ChannelHistogram::default())
-            } else if schema::arrow_type(f).is_some() && f.dtype != "string" {
-                Recomputed::Vector(VectorStats::new(f.components()))
-            } else {
-                Recomputed::Skipped
-            };
-            (name.clone(), acc)
+            let checkable = schema::arrow_type(f).is_some() && f.dtype != "string";
+            (
+                name.clone(),
+                checkable.then(|| FeatureStats::for_feature(f)),
+            )
         })
         .collect();
     let mut state = ScanState {
@@ -559,7 +552,7 @@ fn check_data(
         }
     }
     c.report.frames = state.next_index;
-    if state.next_index != info.total_frames {
+    if state.readable && state.next_index != info.total_frames {
         c.problem(
             layout::INFO_PATH,
             "totals",
@@ -639,7 +632,11 @@ fn check_file_schema(
     }
 }
 
-#[allow(clippy::too_many_arguments)]
+#[allow(
+    clippy::too_many_arguments,
+    clippy::too_many_lines,
+    reason = "one pass over a batch checks every per-row rule; splitting it would re-walk the rows"
+)]
 fn check_batch(
     c: &mut Collector,
     file: &str,
@@ -649,7 +646,7 @@ fn check_batch(
     tasks: Option<&[String]>,
     episodes: &[EpisodeRow],
     state: &mut ScanState,
-    recomputed: &mut IndexMap<String, Recomputed>,
+    recomputed: &mut IndexMap<String, Option<FeatureStats>>,
 ) {
     let int = |name: &str| {
         batch
@@ -709,17 +706,17 @@ fn check_batch(
                 ),
             );
         }
-        if let Some(position) = position {
-            if (episode.data_chunk_index, episode.data_file_index) != position {
-                c.problem(
-                    file,
-                    "file index",
-                    format!(
-                        "episode {} is in this file but the episode table says chunk {} file {}",
-                        episode.episode_index, episode.data_chunk_index, episode.data_file_index
-                    ),
-                );
-            }
+        if let Some(position) = position
+            && (episode.data_chunk_index, episode.data_file_index) != position
+        {
+            c.problem(
+                file,
+                "file index",
+                format!(
+                    "episode {} is in this file but the episode table says chunk {} file {}",
+                    episode.episode_index, episode.data_chunk_index, episode.data_file_index
+                ),
+            );
         }
         if let Some(timestamps) = timestamps {
             let expected = frame_index.value(row) as f64 / f64::from(info.fps.max(1));
@@ -771,7 +768,7 @@ fn check_batch(
             continue;
         };
         match recomputed.get_mut(name) {
-            Some(Recomputed::Image(histogram)) => {
+            Some(Some(FeatureStats::Image(histogram))) => {
                 check_images(
                     c,
                     file,
@@ -781,7 +778,9 @@ fn check_batch(
                     histogram,
                 );
             }
-            Some(Recomputed::Vector(stats)) => accumulate_numeric(column.as_ref(), stats),
+            Some(Some(FeatureStats::Vector(vector_stats))) => {
+                accumulate_numeric(column.as_ref(), vector_stats);
+            }
             _ => {}
         }
     }
@@ -885,7 +884,7 @@ fn check_stats(
     c: &mut Collector,
     root: &Path,
     features: &IndexMap<String, Feature>,
-    computed: &IndexMap<String, Recomputed>,
+    computed: &IndexMap<String, Option<FeatureStats>>,
     exact: bool,
 ) {
     let file = layout::STATS_PATH;
@@ -905,10 +904,11 @@ fn check_stats(
         }
     };
     for (name, feature) in features {
-        let truth = match computed.get(name) {
-            Some(Recomputed::Image(h)) => h.summary(),
-            Some(Recomputed::Vector(v)) => v.summary(),
-            _ => continue,
+        let Some(Some(truth)) = computed
+            .get(name)
+            .map(|s| s.as_ref().map(FeatureStats::summary))
+        else {
+            continue;
         };
         let Some(summary) = stored.get(name).and_then(StatsSummary::from_json) else {
             c.problem(
@@ -924,6 +924,10 @@ fn check_stats(
     }
 }
 
+#[allow(
+    clippy::too_many_lines,
+    reason = "a flat list of per-stat rules reads best in one place"
+)]
 fn compare_stats(
     c: &mut Collector,
     file: &str,
@@ -1004,17 +1008,17 @@ fn compare_stats(
             );
         }
         if exact {
-            if let Some(&std) = stored.std.get(i) {
-                if !close(std, truth.std[i], 1e-6) {
-                    c.problem(
-                        file,
-                        "stats",
-                        format!(
-                            "{name}.std[{i}] is {std} but the data gives {}",
-                            truth.std[i]
-                        ),
-                    );
-                }
+            if let Some(&std) = stored.std.get(i)
+                && !close(std, truth.std[i], 1e-6)
+            {
+                c.problem(
+                    file,
+                    "stats",
+                    format!(
+                        "{name}.std[{i}] is {std} but the data gives {}",
+                        truth.std[i]
+                    ),
+                );
             }
             // Quantiles are exact up to the reservoir's capacity, a sample estimate beyond.
             let tolerance = if truth.count as usize <= RESERVOIR_CAPACITY {
@@ -1024,14 +1028,13 @@ fn compare_stats(
             };
             for (q, (key, _)) in QUANTILES.iter().enumerate() {
                 if let (Some(a), Some(b)) = (stored.quantiles[q].get(i), truth.quantiles[q].get(i))
+                    && !close(*a, *b, tolerance)
                 {
-                    if !close(*a, *b, tolerance) {
-                        c.problem(
-                            file,
-                            "stats",
-                            format!("{name}.{key}[{i}] is {a} but the data gives {b}"),
-                        );
-                    }
+                    c.problem(
+                        file,
+                        "stats",
+                        format!("{name}.{key}[{i}] is {a} but the data gives {b}"),
+                    );
                 }
             }
         } else {

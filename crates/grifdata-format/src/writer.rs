@@ -23,7 +23,7 @@ use arrow_schema::{DataType, Field, Schema};
 use indexmap::IndexMap;
 use parquet::arrow::ArrowWriter;
 use parquet::basic::Compression;
-use parquet::file::properties::WriterProperties;
+use parquet::file::properties::{EnabledStatistics, WriterProperties};
 use parquet::schema::types::ColumnPath;
 
 use crate::error::{FormatError, IoContext, Result};
@@ -34,7 +34,7 @@ use crate::manifest::{
     EpisodeRecord, MANIFEST_FORMAT_VERSION, SourceKind, SourceRange, SourceRecord,
 };
 use crate::schema::{self, LIST_ELEMENT};
-use crate::stats::{ChannelHistogram, STAT_NAMES, StatsSummary, VectorStats};
+use crate::stats::{FeatureStats, STAT_NAMES, StatsSummary};
 
 /// One camera stream of the dataset.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -200,36 +200,6 @@ pub struct WriteSummary {
     pub data_files: u64,
 }
 
-enum Accumulator {
-    Image(ChannelHistogram),
-    Vector(VectorStats),
-}
-
-impl Accumulator {
-    fn for_feature(feature: &Feature) -> Self {
-        if feature.is_visual() {
-            Self::Image(ChannelHistogram::default())
-        } else {
-            Self::Vector(VectorStats::new(feature.components()))
-        }
-    }
-
-    fn merge(&mut self, other: &Self) {
-        match (self, other) {
-            (Self::Image(a), Self::Image(b)) => a.merge(b),
-            (Self::Vector(a), Self::Vector(b)) => a.merge(b),
-            _ => debug_assert!(false, "accumulator kinds differ"),
-        }
-    }
-
-    fn summary(&self) -> StatsSummary {
-        match self {
-            Self::Image(h) => h.summary(),
-            Self::Vector(v) => v.summary(),
-        }
-    }
-}
-
 struct OpenParquet {
     writer: ArrowWriter<BufWriter<File>>,
     path: PathBuf,
@@ -252,9 +222,9 @@ impl OpenParquet {
         }
         let file = File::create(&path).io_context("create", &path)?;
         let writer = ArrowWriter::try_new(BufWriter::new(file), schema, Some(properties)).map_err(
-            |source| FormatError::Parquet {
+            |cause| FormatError::Parquet {
                 path: path.clone(),
-                source,
+                cause,
             },
         )?;
         Ok(Self {
@@ -266,9 +236,9 @@ impl OpenParquet {
     }
 
     fn write_row_group(&mut self, batch: &RecordBatch) -> Result<()> {
-        let parquet = |source| FormatError::Parquet {
+        let parquet = |cause| FormatError::Parquet {
             path: self.path.clone(),
-            source,
+            cause,
         };
         self.writer.write(batch).map_err(parquet)?;
         self.writer.flush().map_err(parquet)
@@ -278,13 +248,13 @@ impl OpenParquet {
         let buffered = self
             .writer
             .into_inner()
-            .map_err(|source| FormatError::Parquet {
+            .map_err(|cause| FormatError::Parquet {
                 path: self.path.clone(),
-                source,
+                cause,
             })?;
         let file = buffered
             .into_inner()
-            .map_err(|e| e.into_error())
+            .map_err(std::io::IntoInnerError::into_error)
             .io_context("flush", &self.path)?;
         file.sync_all().io_context("sync", &self.path)
     }
@@ -318,7 +288,7 @@ pub struct DatasetWriter {
     next_episodes_position: (u64, u64),
     pending_rows: Vec<EpisodeRow>,
     tasks: IndexMap<String, u64>,
-    totals: Vec<Accumulator>,
+    totals: Vec<FeatureStats>,
     total_frames: u64,
     total_episodes: u64,
     sources_part: BufWriter<File>,
@@ -376,7 +346,7 @@ impl DatasetWriter {
             ))
         };
         let features = config.features();
-        let totals = features.values().map(Accumulator::for_feature).collect();
+        let totals = features.values().map(FeatureStats::for_feature).collect();
         Ok(Self {
             data_schema: Arc::new(schema::data_schema(&features)),
             episodes_schema: Arc::new(schema::episodes_schema(&features)),
@@ -433,7 +403,7 @@ impl DatasetWriter {
         if episode.states.is_empty() {
             return Err("the episode has no frames; drop it instead of writing it".into());
         }
-        if episode.states.len() % state_dim != 0 {
+        if !episode.states.len().is_multiple_of(state_dim) {
             return Err(format!(
                 "{} state values are not a whole number of {state_dim}-D states",
                 episode.states.len()
@@ -543,7 +513,7 @@ impl DatasetWriter {
             data_chunk_index,
             data_file_index,
             from_index,
-            stats: episode_stats.iter().map(Accumulator::summary).collect(),
+            stats: episode_stats.iter().map(FeatureStats::summary).collect(),
         });
         if self.pending_rows.len() >= layout::EPISODES_PER_ROW_GROUP {
             self.flush_episode_rows()?;
@@ -571,14 +541,15 @@ impl DatasetWriter {
     fn data_properties(&self) -> WriterProperties {
         let mut builder = WriterProperties::builder().set_compression(Compression::SNAPPY);
         for camera in &self.config.cameras {
-            // Encoded frames never repeat; a dictionary attempt only costs time and memory.
-            builder = builder.set_column_dictionary_enabled(
-                ColumnPath::new(vec![
-                    format!("{}{}", columns::IMAGE_PREFIX, camera.name),
-                    "bytes".to_owned(),
-                ]),
-                false,
-            );
+            let bytes = ColumnPath::new(vec![
+                format!("{}{}", columns::IMAGE_PREFIX, camera.name),
+                "bytes".to_owned(),
+            ]);
+            // Encoded frames never repeat, and min/max of JPEG bytes help no query: a
+            // dictionary attempt and statistics would only cost time and memory.
+            builder = builder
+                .set_column_dictionary_enabled(bytes.clone(), false)
+                .set_column_statistics_enabled(bytes, EnabledStatistics::None);
         }
         builder.build()
     }
@@ -602,13 +573,13 @@ impl DatasetWriter {
         episode_index: u64,
         from_index: u64,
         task_index: u64,
-    ) -> Result<(RecordBatch, Vec<Accumulator>)> {
+    ) -> Result<(RecordBatch, Vec<FeatureStats>)> {
         let n = length as usize;
         let fps = self.config.fps;
-        let mut stats: Vec<Accumulator> = self
+        let mut stats: Vec<FeatureStats> = self
             .features
             .values()
-            .map(Accumulator::for_feature)
+            .map(FeatureStats::for_feature)
             .collect();
         let mut columns: Vec<ArrayRef> = Vec::with_capacity(self.features.len());
         let mut stat_slot = 0;
@@ -620,7 +591,7 @@ impl DatasetWriter {
                 vec![Arc::new(bytes), Arc::new(paths)],
                 None,
             )));
-            if let Accumulator::Image(histogram) = &mut stats[stat_slot] {
+            if let FeatureStats::Image(histogram) = &mut stats[stat_slot] {
                 for frame in frames {
                     histogram.merge(&frame.histogram);
                 }
@@ -635,7 +606,7 @@ impl DatasetWriter {
                 Arc::new(Float32Array::from(values.clone())),
                 None,
             )));
-            if let Accumulator::Vector(v) = &mut stats[stat_slot] {
+            if let FeatureStats::Vector(v) = &mut stats[stat_slot] {
                 let mut row = vec![0.0; dim];
                 for frame in values.chunks_exact(dim) {
                     for (slot, value) in row.iter_mut().zip(frame) {
@@ -678,17 +649,17 @@ impl DatasetWriter {
         ];
         for (column, values) in scalar_columns {
             columns.push(column);
-            if let Accumulator::Vector(v) = &mut stats[stat_slot] {
+            if let FeatureStats::Vector(v) = &mut stats[stat_slot] {
                 for value in values {
                     v.push(&[value]);
                 }
             }
             stat_slot += 1;
         }
-        let batch = RecordBatch::try_new(self.data_schema.clone(), columns).map_err(|source| {
+        let batch = RecordBatch::try_new(self.data_schema.clone(), columns).map_err(|cause| {
             FormatError::Arrow {
                 path: self.staging.clone(),
-                source,
+                cause,
             }
         })?;
         Ok((batch, stats))
@@ -722,20 +693,27 @@ impl DatasetWriter {
             &self.episodes_schema,
             (episodes.chunk_index, episodes.file_index),
         )
-        .map_err(|source| FormatError::Arrow {
+        .map_err(|cause| FormatError::Arrow {
             path: episodes.path.clone(),
-            source,
+            cause,
         })?;
         episodes.write_row_group(&batch)?;
-        if episodes.writer.bytes_written() as u64 >= self.config.data_file_size_mb * 1_000_000 {
-            if let Some(done) = self.episodes.take() {
-                self.next_episodes_position = layout::next_file_position(
-                    done.chunk_index,
-                    done.file_index,
-                    self.config.chunks_size,
-                );
-                done.close()?;
-            }
+        let rows_in_file = episodes
+            .writer
+            .flushed_row_groups()
+            .iter()
+            .map(parquet::file::metadata::RowGroupMetaData::num_rows)
+            .sum::<i64>();
+        if (rows_in_file as u64 >= layout::EPISODES_PER_FILE
+            || episodes.writer.bytes_written() as u64 >= self.config.data_file_size_mb * 1_000_000)
+            && let Some(done) = self.episodes.take()
+        {
+            self.next_episodes_position = layout::next_file_position(
+                done.chunk_index,
+                done.file_index,
+                self.config.chunks_size,
+            );
+            done.close()?;
         }
         Ok(())
     }
@@ -794,9 +772,9 @@ impl DatasetWriter {
                 Arc::new(StringArray::from_iter_values(self.tasks.keys())),
             ],
         )
-        .map_err(|source| FormatError::Arrow {
+        .map_err(|cause| FormatError::Arrow {
             path: path.clone(),
-            source,
+            cause,
         })?;
         let properties = WriterProperties::builder()
             .set_compression(Compression::SNAPPY)
@@ -899,9 +877,9 @@ fn write_json_line<T: serde::Serialize>(
     value: &T,
     path: &Path,
 ) -> Result<()> {
-    serde_json::to_writer(&mut *out, value).map_err(|source| FormatError::Json {
+    serde_json::to_writer(&mut *out, value).map_err(|cause| FormatError::Json {
         path: path.to_path_buf(),
-        source,
+        cause,
     })?;
     out.write_all(b"\n").io_context("write", path)
 }
