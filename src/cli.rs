@@ -32,6 +32,20 @@ pub enum Command {
     /// timestamps, that every image decodes at its declared size, that stats.json agrees
     /// with the data, the tasks table and grifdata's manifest. Exits 1 if anything is wrong.
     Validate(ValidateArgs),
+    /// Write 5 paraphrases per unique instruction (offline lexicon or an LLM API).
+    ///
+    /// One request set per unique instruction, not per episode. Replies are parsed from
+    /// whatever list format the model uses, validated (not empty, not the original, no
+    /// duplicates, sane length, no control characters) and topped up in further rounds when
+    /// short. Every finished instruction is cached at once (keyed by provider, host, model,
+    /// prompt hash, instruction, n, temperature), so a rerun or a resumed run sends nothing
+    /// for it. Writes meta/grif/paraphrases.parquet. Exits 3 when an instruction ends short
+    /// or a cap stopped the run; what was done is kept.
+    ///
+    /// The API key comes from OPENAI_API_KEY or GRIFDATA_LLM_API_KEY, never from a flag.
+    /// Servers: OpenAI (default --base-url), vLLM (http://HOST:8000/v1), llama.cpp server
+    /// (http://HOST:8080/v1), Ollama (http://HOST:11434/v1).
+    Augment(AugmentArgs),
     /// Run the pipeline end to end on embedded sample data and show the result.
     ///
     /// Today this covers the dataset layer: it writes a sample dataset with real JPEG
@@ -71,4 +85,72 @@ pub struct DemoArgs {
     /// A smaller run (seconds), as CI runs it.
     #[arg(long)]
     pub quick: bool,
+}
+
+/// Where paraphrases come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ProviderKind {
+    /// Built-in lexicon paraphraser: deterministic, no network.
+    Offline,
+    /// Any OpenAI-compatible chat completions server.
+    Openai,
+}
+
+/// `grifdata augment`.
+#[derive(Debug, Args)]
+pub struct AugmentArgs {
+    /// Dataset root.
+    pub dataset: PathBuf,
+    /// Paraphrase source.
+    #[arg(long, value_enum, default_value = "offline")]
+    pub provider: ProviderKind,
+    /// Base URL of the OpenAI-compatible API, up to /v1.
+    #[arg(
+        long,
+        env = "GRIFDATA_LLM_BASE_URL",
+        default_value = "https://api.openai.com/v1"
+    )]
+    pub base_url: String,
+    /// Model name.
+    #[arg(long, env = "GRIFDATA_LLM_MODEL", default_value = "gpt-4o-mini")]
+    pub model: String,
+    /// Paraphrases per instruction.
+    #[arg(long, default_value_t = 5)]
+    pub n: usize,
+    /// Requests in flight at once.
+    #[arg(long, default_value_t = 8)]
+    pub concurrency: usize,
+    /// Limit on requests per second (none by default).
+    #[arg(long)]
+    pub rps: Option<f64>,
+    /// Stop starting requests after this many; what is done is saved.
+    #[arg(long)]
+    pub max_requests: Option<u64>,
+    /// Stop starting requests once the server reports this many tokens used.
+    #[arg(long)]
+    pub max_tokens: Option<u64>,
+    /// Sampling temperature.
+    #[arg(long, default_value_t = 0.7)]
+    pub temperature: f32,
+    /// Per-request timeout in seconds.
+    #[arg(long, default_value_t = 30.0)]
+    pub timeout_secs: f64,
+    /// Rounds per instruction: the first asks for n, later ones for the missing count.
+    #[arg(long, default_value_t = 3)]
+    pub rounds: u32,
+    /// Prompt template file with {n} and {instruction} (default: prompts/paraphrase.txt, the paper's).
+    #[arg(long)]
+    pub prompt: Option<PathBuf>,
+    /// Cache directory (default: DATASET/meta/grif/cache/paraphrases).
+    #[arg(long, env = "GRIFDATA_CACHE_DIR")]
+    pub cache_dir: Option<PathBuf>,
+    /// Ask again for instructions cached with fewer than n paraphrases.
+    #[arg(long)]
+    pub retry_incomplete: bool,
+    /// Print unique instructions, cached vs to do and a token estimate; send nothing.
+    #[arg(long)]
+    pub dry_run: bool,
+    /// Log retries and rejected items to stderr (the API key is never printed).
+    #[arg(long, short)]
+    pub verbose: bool,
 }

@@ -85,6 +85,15 @@ fn text_lines(s: &DatasetSummary) -> Vec<String> {
             counted(&s.source_kinds)
         ));
     }
+    if s.paraphrases > 0 {
+        lines.push(format!(
+            "paraphrases   {} for {} of {} instructions ({})",
+            thousands(s.paraphrases),
+            thousands(s.paraphrased_instructions),
+            thousands(s.distinct_instructions),
+            s.paraphrase_sources.join(", ")
+        ));
+    }
     lines.push(format!(
         "size          {} on disk, {} data files",
         human_bytes(s.size_on_disk_bytes),

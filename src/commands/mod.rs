@@ -1,5 +1,6 @@
 //! One module per verb; `run` dispatches.
 
+mod augment;
 mod demo;
 mod info;
 mod validate;
@@ -12,6 +13,7 @@ pub fn run(cli: Cli) -> anyhow::Result<Outcome> {
     match cli.command {
         Command::Info(args) => info::run(&args),
         Command::Validate(args) => validate::run(&args, cli.quiet),
+        Command::Augment(args) => augment::run(&args, cli.quiet),
         Command::Demo(args) => demo::run(&args, cli.quiet),
     }
 }

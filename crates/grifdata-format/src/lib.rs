@@ -39,6 +39,7 @@ pub mod image;
 pub mod info;
 pub mod layout;
 pub mod manifest;
+pub mod paraphrases;
 pub mod reader;
 pub mod sample;
 pub mod schema;

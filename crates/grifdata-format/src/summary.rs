@@ -55,6 +55,12 @@ pub struct DatasetSummary {
     pub source_kinds: BTreeMap<String, u64>,
     /// Distinct source files.
     pub sources: u64,
+    /// Instructions that have paraphrases (`grifdata augment`).
+    pub paraphrased_instructions: u64,
+    /// Paraphrases in all.
+    pub paraphrases: u64,
+    /// Providers and models that wrote them, `provider/model`, sorted.
+    pub paraphrase_sources: Vec<String>,
     /// Number of data files.
     pub data_files: u64,
     /// Whether grifdata's manifest is present.
@@ -111,7 +117,17 @@ impl DatasetSummary {
                 path: dataset.root.join(layout::INFO_PATH),
             });
         }
+        let paraphrases = crate::paraphrases::read_paraphrases(&dataset.root)?.unwrap_or_default();
+        let paraphrased: std::collections::BTreeSet<&str> =
+            paraphrases.iter().map(|p| p.instruction.as_str()).collect();
+        let paraphrase_sources: std::collections::BTreeSet<String> = paraphrases
+            .iter()
+            .map(|p| format!("{}/{}", p.provider, p.model))
+            .collect();
         Ok(Self {
+            paraphrased_instructions: paraphrased.len() as u64,
+            paraphrases: paraphrases.len() as u64,
+            paraphrase_sources: paraphrase_sources.into_iter().collect(),
             data_files: data_files.len() as u64,
             path: dataset.root.clone(),
             codebase_version: info.codebase_version.clone(),

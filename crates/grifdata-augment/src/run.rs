@@ -1,0 +1,564 @@
+//! The augment run: one request set per unique instruction, cached results first, the rest
+//! fetched with bounded concurrency, retries, rate and budget caps, then the table written.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use grifdata_format::paraphrases::{ParaphraseRow, write_paraphrases};
+use grifdata_format::{Dataset, layout};
+
+use crate::cache::{Cache, CacheKey, CachedParaphrases};
+use crate::error::{AugmentError, Result};
+use crate::offline::{self, OFFLINE_MODEL};
+use crate::openai::{CallError, Client, OpenAiSettings, Usage};
+use crate::parse::{Validator, parse_items};
+use crate::prompt::PromptTemplate;
+
+/// Where paraphrases come from.
+#[derive(Debug, Clone)]
+pub enum Provider {
+    /// The embedded lexicon paraphraser (no network).
+    Offline,
+    /// An OpenAI-compatible server.
+    OpenAi(OpenAiSettings),
+}
+
+impl Provider {
+    /// `offline` or `openai`.
+    #[must_use]
+    pub fn name(&self) -> &'static str {
+        match self {
+            Self::Offline => "offline",
+            Self::OpenAi(_) => "openai",
+        }
+    }
+
+    fn model(&self) -> &str {
+        match self {
+            Self::Offline => OFFLINE_MODEL,
+            Self::OpenAi(s) => &s.model,
+        }
+    }
+}
+
+/// Everything a run needs besides the dataset.
+#[derive(Debug, Clone)]
+pub struct AugmentOptions {
+    /// The provider.
+    pub provider: Provider,
+    /// Paraphrases per instruction.
+    pub n: usize,
+    /// Requests in flight at once.
+    pub concurrency: usize,
+    /// Optional request rate limit.
+    pub requests_per_second: Option<f64>,
+    /// Stop starting requests after this many.
+    pub max_requests: Option<u64>,
+    /// Stop starting requests once this many tokens were used.
+    pub max_tokens: Option<u64>,
+    /// Rounds per instruction: the first asks for `n`, later ones for the missing count.
+    pub max_rounds: u32,
+    /// The prompt template.
+    pub prompt: PromptTemplate,
+    /// The cache directory.
+    pub cache_dir: PathBuf,
+    /// Ask again for instructions cached with fewer than `n` paraphrases.
+    pub retry_incomplete: bool,
+}
+
+impl AugmentOptions {
+    /// Defaults: 5 paraphrases, concurrency 8, 3 rounds, the paper's prompt, the dataset's cache.
+    #[must_use]
+    pub fn new(provider: Provider, dataset: &Path) -> Self {
+        Self {
+            provider,
+            n: 5,
+            concurrency: 8,
+            requests_per_second: None,
+            max_requests: None,
+            max_tokens: None,
+            max_rounds: 3,
+            prompt: PromptTemplate::paper_default(),
+            cache_dir: default_cache_dir(dataset),
+            retry_incomplete: false,
+        }
+    }
+
+    fn key<'a>(&'a self, host: &'a str, instruction: &'a str) -> CacheKey<'a> {
+        let temperature = match &self.provider {
+            Provider::Offline => String::new(),
+            Provider::OpenAi(s) => format!("{}", s.temperature),
+        };
+        CacheKey {
+            provider: self.provider.name(),
+            host,
+            model: self.provider.model(),
+            prompt_hash: self.prompt.hash(),
+            instruction,
+            n: self.n,
+            temperature,
+        }
+    }
+
+    fn host(&self) -> String {
+        match &self.provider {
+            Provider::Offline => String::new(),
+            Provider::OpenAi(s) => s.host(),
+        }
+    }
+}
+
+/// `DATASET/meta/grif/cache/paraphrases`: the cache travels with the dataset.
+#[must_use]
+pub fn default_cache_dir(dataset: &Path) -> PathBuf {
+    dataset.join("meta/grif/cache/paraphrases")
+}
+
+/// A distinct instruction of the dataset.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Instruction {
+    /// The text.
+    pub text: String,
+    /// Its row in `meta/tasks.parquet`.
+    pub task_index: u64,
+}
+
+/// The labeled tasks of a dataset, in task order (the unlabeled task left out).
+#[must_use]
+pub fn unique_instructions(dataset: &Dataset) -> Vec<Instruction> {
+    dataset
+        .tasks
+        .iter()
+        .enumerate()
+        .filter(|(_, t)| t.as_str() != layout::UNLABELED_TASK)
+        .map(|(i, t)| Instruction {
+            text: t.clone(),
+            task_index: i as u64,
+        })
+        .collect()
+}
+
+/// What a run would do.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct DryRun {
+    /// Distinct instructions.
+    pub unique: usize,
+    /// Already answered in the cache.
+    pub cached: usize,
+    /// Still to ask for.
+    pub to_do: usize,
+    /// Rough token estimate for the to-do part (4 characters a token).
+    pub estimated_tokens: u64,
+}
+
+/// Counts cached and to-do instructions without sending anything.
+#[must_use]
+pub fn dry_run(instructions: &[Instruction], options: &AugmentOptions) -> DryRun {
+    let cache = Cache::new(&options.cache_dir);
+    let host = options.host();
+    let mut cached = 0;
+    let mut estimated_tokens = 0;
+    for instruction in instructions {
+        if usable(cache.get(&options.key(&host, &instruction.text)), options) {
+            cached += 1;
+        } else if matches!(options.provider, Provider::OpenAi(_)) {
+            let prompt = options.prompt.render(&instruction.text, options.n).len() as u64;
+            let reply = (options.n as u64) * (instruction.text.len() as u64 + 8);
+            estimated_tokens += (prompt + reply).div_ceil(4);
+        }
+    }
+    DryRun {
+        unique: instructions.len(),
+        cached,
+        to_do: instructions.len() - cached,
+        estimated_tokens,
+    }
+}
+
+fn usable(entry: Option<CachedParaphrases>, options: &AugmentOptions) -> bool {
+    entry.is_some_and(|e| e.complete || !options.retry_incomplete)
+}
+
+/// The result for one instruction.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct InstructionResult {
+    /// The instruction.
+    pub instruction: Instruction,
+    /// Kept paraphrases.
+    pub paraphrases: Vec<String>,
+    /// Requests spent (0 when cached).
+    pub attempts: u64,
+    /// True when it came from the cache.
+    pub from_cache: bool,
+}
+
+/// What a run did.
+#[derive(Debug, Clone, Default)]
+pub struct AugmentReport {
+    /// Distinct instructions of the dataset.
+    pub unique_instructions: usize,
+    /// Finished instructions, in task order.
+    pub results: Vec<InstructionResult>,
+    /// Instructions not finished (cap reached, server gave up, fatal error), with the reason.
+    pub not_done: Vec<(String, String)>,
+    /// HTTP requests sent.
+    pub requests: u64,
+    /// Tokens the server reported.
+    pub usage: Usage,
+    /// Why the run stopped early, if it did.
+    pub stopped: Option<String>,
+    /// A fatal error (bad key...) ended the run.
+    pub fatal: bool,
+    /// The table written.
+    pub output: Option<PathBuf>,
+    /// Paraphrases requested per instruction.
+    pub n: usize,
+}
+
+impl AugmentReport {
+    /// Finished instructions with fewer than `n` paraphrases.
+    #[must_use]
+    pub fn short(&self) -> Vec<&InstructionResult> {
+        self.results
+            .iter()
+            .filter(|r| r.paraphrases.len() < self.n)
+            .collect()
+    }
+
+    /// Cached results used.
+    #[must_use]
+    pub fn from_cache(&self) -> usize {
+        self.results.iter().filter(|r| r.from_cache).count()
+    }
+}
+
+/// Progress and diagnostics of a run, for the CLI.
+pub trait Events: Send + Sync {
+    /// One instruction finished (cached or fetched).
+    fn finished(&self) {}
+    /// A diagnostic line for `--verbose` (never contains the key).
+    fn log(&self, _line: &str) {}
+}
+
+/// No events.
+pub struct Silent;
+impl Events for Silent {}
+
+/// Runs augment on the dataset at `root` and writes `meta/grif/paraphrases.parquet`.
+pub fn augment(
+    root: &Path,
+    options: &AugmentOptions,
+    events: &dyn Events,
+) -> Result<AugmentReport> {
+    if options.n == 0 || options.concurrency == 0 || options.max_rounds == 0 {
+        return Err(AugmentError::Config(
+            "--n, --concurrency and the round count must be at least 1".into(),
+        ));
+    }
+    let dataset = Dataset::open(root)?;
+    let instructions = unique_instructions(&dataset);
+    let cache = Cache::new(&options.cache_dir);
+    let host = options.host();
+    let mut report = AugmentReport {
+        unique_instructions: instructions.len(),
+        n: options.n,
+        ..AugmentReport::default()
+    };
+    let mut to_fetch = Vec::new();
+    for instruction in instructions {
+        match cache.get(&options.key(&host, &instruction.text)) {
+            Some(entry) if entry.complete || !options.retry_incomplete => {
+                report.results.push(InstructionResult {
+                    instruction,
+                    paraphrases: entry.paraphrases,
+                    attempts: entry.attempts,
+                    from_cache: true,
+                });
+                events.finished();
+            }
+            _ => to_fetch.push(instruction),
+        }
+    }
+    match &options.provider {
+        Provider::Offline => {
+            for instruction in to_fetch {
+                let paraphrases = offline::paraphrase(&instruction.text, options.n);
+                report.results.push(InstructionResult {
+                    instruction,
+                    paraphrases,
+                    attempts: 1,
+                    from_cache: false,
+                });
+                events.finished();
+            }
+        }
+        Provider::OpenAi(settings) => {
+            let client = Client::new(settings.clone())?;
+            fetch_remote(
+                client,
+                to_fetch,
+                options,
+                &cache,
+                &host,
+                events,
+                &mut report,
+            )?;
+        }
+    }
+    report.results.sort_by_key(|r| r.instruction.task_index);
+    let rows: Vec<ParaphraseRow> = report
+        .results
+        .iter()
+        .flat_map(|r| {
+            r.paraphrases
+                .iter()
+                .enumerate()
+                .map(|(i, text)| ParaphraseRow {
+                    instruction: r.instruction.text.clone(),
+                    task_index: r.instruction.task_index,
+                    paraphrase_index: i as u64,
+                    text: text.clone(),
+                    provider: options.provider.name().to_owned(),
+                    model: options.provider.model().to_owned(),
+                    prompt_hash: options.prompt.hash().to_owned(),
+                    attempts: r.attempts,
+                })
+        })
+        .collect();
+    report.output = Some(write_paraphrases(root, &rows)?);
+    Ok(report)
+}
+
+struct Shared {
+    requests: AtomicU64,
+    prompt_tokens: AtomicU64,
+    completion_tokens: AtomicU64,
+    stopped: Mutex<Option<(String, bool)>>,
+    stop_flag: AtomicBool,
+    next_slot: tokio::sync::Mutex<Instant>,
+}
+
+impl Shared {
+    fn stop(&self, reason: String, fatal: bool) {
+        if let Ok(mut stopped) = self.stopped.lock() {
+            stopped.get_or_insert((reason, fatal));
+        }
+        self.stop_flag.store(true, Ordering::SeqCst);
+    }
+
+    fn tokens(&self) -> u64 {
+        self.prompt_tokens.load(Ordering::SeqCst) + self.completion_tokens.load(Ordering::SeqCst)
+    }
+}
+
+enum Fetched {
+    Done(InstructionResult, bool),
+    NotDone(Instruction, String),
+}
+
+#[allow(
+    clippy::too_many_lines,
+    reason = "the retry loop reads best as one piece"
+)]
+fn fetch_remote(
+    client: Client,
+    to_fetch: Vec<Instruction>,
+    options: &AugmentOptions,
+    cache: &Cache,
+    host: &str,
+    events: &dyn Events,
+    report: &mut AugmentReport,
+) -> Result<()> {
+    if to_fetch.is_empty() {
+        return Ok(());
+    }
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .map_err(|e| AugmentError::Config(format!("cannot start the async runtime: {e}")))?;
+    let shared = Arc::new(Shared {
+        requests: AtomicU64::new(0),
+        prompt_tokens: AtomicU64::new(0),
+        completion_tokens: AtomicU64::new(0),
+        stopped: Mutex::new(None),
+        stop_flag: AtomicBool::new(false),
+        next_slot: tokio::sync::Mutex::new(Instant::now()),
+    });
+    let client = Arc::new(client);
+    let semaphore = Arc::new(tokio::sync::Semaphore::new(options.concurrency));
+    let interval = options
+        .requests_per_second
+        .filter(|r| *r > 0.0)
+        .map(|r| Duration::from_secs_f64(1.0 / r));
+    let outcomes: Vec<Fetched> = runtime.block_on(async {
+        let mut set = tokio::task::JoinSet::new();
+        for (position, instruction) in to_fetch.into_iter().enumerate() {
+            let (client, shared, semaphore) = (client.clone(), shared.clone(), semaphore.clone());
+            let prompt = options.prompt.clone();
+            let (n, max_rounds, max_requests, max_tokens) = (
+                options.n,
+                options.max_rounds,
+                options.max_requests,
+                options.max_tokens,
+            );
+            set.spawn(async move {
+                let Ok(_permit) = semaphore.acquire_owned().await else {
+                    return (
+                        Fetched::NotDone(instruction, "cancelled".into()),
+                        Vec::new(),
+                    );
+                };
+                let mut log = Vec::new();
+                let validator = Validator::new(&instruction.text);
+                let mut kept: Vec<String> = Vec::new();
+                let mut attempts = 0_u64;
+                for _round in 0..max_rounds {
+                    let missing = n - kept.len();
+                    if missing == 0 {
+                        break;
+                    }
+                    let text = prompt.render(&instruction.text, missing);
+                    let mut failures = 0_u32;
+                    let reply = loop {
+                        if shared.stop_flag.load(Ordering::SeqCst) {
+                            return (Fetched::NotDone(instruction, "run stopped".into()), log);
+                        }
+                        if max_tokens.is_some_and(|cap| shared.tokens() >= cap) {
+                            shared.stop(
+                                format!("--max-tokens {} reached", max_tokens.unwrap_or(0)),
+                                false,
+                            );
+                            continue;
+                        }
+                        let sent = shared.requests.fetch_add(1, Ordering::SeqCst);
+                        if max_requests.is_some_and(|cap| sent >= cap) {
+                            shared.requests.fetch_sub(1, Ordering::SeqCst);
+                            shared.stop(
+                                format!("--max-requests {} reached", max_requests.unwrap_or(0)),
+                                false,
+                            );
+                            continue;
+                        }
+                        if let Some(interval) = interval {
+                            let slot = {
+                                let mut next = shared.next_slot.lock().await;
+                                let slot = (*next).max(Instant::now());
+                                *next = slot + interval;
+                                slot
+                            };
+                            tokio::time::sleep_until(slot.into()).await;
+                        }
+                        attempts += 1;
+                        match client.chat_once(&text).await {
+                            Ok((reply, usage)) => {
+                                shared
+                                    .prompt_tokens
+                                    .fetch_add(usage.prompt_tokens, Ordering::SeqCst);
+                                shared
+                                    .completion_tokens
+                                    .fetch_add(usage.completion_tokens, Ordering::SeqCst);
+                                break Some(reply);
+                            }
+                            Err(CallError::Retryable {
+                                reason,
+                                retry_after,
+                            }) => {
+                                failures += 1;
+                                let seed = (position as u64).wrapping_mul(0x9E37_79B9)
+                                    ^ u64::from(failures);
+                                let wait = client.backoff(failures, retry_after, seed);
+                                log.push(format!(
+                                    "{:?}: try {failures} failed ({reason}); retrying in {:.2} s",
+                                    crate::parse::sanitize_for_report(&instruction.text),
+                                    wait.as_secs_f64()
+                                ));
+                                if failures >= client.settings().max_attempts {
+                                    break None;
+                                }
+                                tokio::time::sleep(wait).await;
+                            }
+                            Err(CallError::Fatal(message)) => {
+                                shared.stop(message.clone(), true);
+                                return (Fetched::NotDone(instruction, message), log);
+                            }
+                        }
+                    };
+                    let Some(reply) = reply else {
+                        let reason = format!("gave up after {failures} failed tries");
+                        return (Fetched::NotDone(instruction, reason), log);
+                    };
+                    for (item, why) in validator.extend(&mut kept, parse_items(&reply), n) {
+                        log.push(format!(
+                            "{:?}: rejected {item:?} ({})",
+                            instruction.text,
+                            why.as_str()
+                        ));
+                    }
+                }
+                let complete = kept.len() >= n;
+                (
+                    Fetched::Done(
+                        InstructionResult {
+                            instruction,
+                            paraphrases: kept,
+                            attempts,
+                            from_cache: false,
+                        },
+                        complete,
+                    ),
+                    log,
+                )
+            });
+        }
+        let mut outcomes = Vec::new();
+        while let Some(joined) = set.join_next().await {
+            if let Ok((outcome, log)) = joined {
+                for line in log {
+                    events.log(&line);
+                }
+                if let Fetched::Done(result, complete) = &outcome {
+                    // Written as it arrives: a killed run resumes from here.
+                    let key = options.key(host, &result.instruction.text);
+                    let entry = CachedParaphrases {
+                        instruction: result.instruction.text.clone(),
+                        paraphrases: result.paraphrases.clone(),
+                        complete: *complete,
+                        attempts: result.attempts,
+                        provider: options.provider.name().to_owned(),
+                        model: options.provider.model().to_owned(),
+                        prompt_hash: options.prompt.hash().to_owned(),
+                    };
+                    if let Err(e) = cache.put(&key, &entry) {
+                        events.log(&format!("warning: {e}"));
+                    }
+                    events.finished();
+                }
+                outcomes.push(outcome);
+            }
+        }
+        outcomes
+    });
+    for outcome in outcomes {
+        match outcome {
+            Fetched::Done(result, _) => report.results.push(result),
+            Fetched::NotDone(instruction, reason) => {
+                report.not_done.push((instruction.text, reason))
+            }
+        }
+    }
+    report.not_done.sort();
+    report.requests = shared.requests.load(Ordering::SeqCst);
+    report.usage = Usage {
+        prompt_tokens: shared.prompt_tokens.load(Ordering::SeqCst),
+        completion_tokens: shared.completion_tokens.load(Ordering::SeqCst),
+    };
+    if let Ok(stopped) = shared.stopped.lock() {
+        if let Some((reason, fatal)) = stopped.clone() {
+            report.stopped = Some(reason);
+            report.fatal = fatal;
+        }
+    }
+    Ok(())
+}
