@@ -42,9 +42,9 @@ pub enum Command {
     /// for it. Writes meta/grif/paraphrases.parquet. Exits 3 when an instruction ends short
     /// or a cap stopped the run; what was done is kept.
     ///
-    /// The API key comes from OPENAI_API_KEY or GRIFDATA_LLM_API_KEY, never from a flag.
-    /// Servers: OpenAI (default --base-url), vLLM (http://HOST:8000/v1), llama.cpp server
-    /// (http://HOST:8080/v1), Ollama (http://HOST:11434/v1).
+    /// The API key comes from `OPENAI_API_KEY` or `GRIFDATA_LLM_API_KEY`, never from a flag.
+    /// Servers: OpenAI (default --base-url), vLLM (<http://HOST:8000/v1>), llama.cpp server
+    /// (<http://HOST:8080/v1>), Ollama (<http://HOST:11434/v1>).
     Augment(AugmentArgs),
     /// Run the pipeline end to end on embedded sample data and show the result.
     ///

@@ -72,19 +72,19 @@ pub fn run(args: &AugmentArgs, quiet: bool) -> anyhow::Result<Outcome> {
     let options = options(args)?;
     let dataset = Dataset::open(&args.dataset)?;
     let instructions = unique_instructions(&dataset);
-    if args.verbose {
-        if let Provider::OpenAi(settings) = &options.provider {
-            output::note(&format!(
-                "provider openai: {} model {} (API key {})",
-                settings.base_url,
-                settings.model,
-                if settings.api_key.is_some() {
-                    "set"
-                } else {
-                    "not set"
-                }
-            ));
-        }
+    if args.verbose
+        && let Provider::OpenAi(settings) = &options.provider
+    {
+        output::note(&format!(
+            "provider openai: {} model {} (API key {})",
+            settings.base_url,
+            settings.model,
+            if settings.api_key.is_some() {
+                "set"
+            } else {
+                "not set"
+            }
+        ));
     }
     if args.dry_run {
         let plan = dry_run(&instructions, &options);

@@ -139,7 +139,9 @@ fn handle(mut stream: TcpStream, latency: Duration, requests: &AtomicU64, state:
             content_length = v.trim().parse().unwrap_or(0);
         }
         if lower.starts_with("authorization:") {
-            authorization = line["authorization:".len()..].trim().to_owned();
+            line["authorization:".len()..]
+                .trim()
+                .clone_into(&mut authorization);
         }
     }
     let mut body = vec![0; content_length];
@@ -179,7 +181,7 @@ fn handle(mut stream: TcpStream, latency: Duration, requests: &AtomicU64, state:
             &completion_json(&numbered(&items), &prompt),
         ),
         FakeReply::Content(content) => {
-            respond(&mut stream, 200, "", &completion_json(&content, &prompt))
+            respond(&mut stream, 200, "", &completion_json(&content, &prompt));
         }
         FakeReply::Status(code, retry_after) => {
             let header = retry_after

@@ -264,6 +264,12 @@ impl Client {
                 reason: "reply without choices[0].message.content".to_owned(),
                 retry_after: None,
             })?;
+        // The key never leaves through a reply either (a proxy or model echoing it).
+        let content = self
+            .settings
+            .api_key
+            .as_ref()
+            .map_or(content.clone(), |k| k.redact(&content));
         let usage = reply.usage.map_or_else(Usage::default, |u| Usage {
             prompt_tokens: u.prompt_tokens.unwrap_or(0),
             completion_tokens: u.completion_tokens.unwrap_or(0),
@@ -321,7 +327,7 @@ mod tests {
             Duration::from_secs(2)
         );
         assert_eq!(
-            client.backoff(30, Some(Duration::from_secs(3000)), 0),
+            client.backoff(30, Some(Duration::from_mins(50)), 0),
             Duration::from_secs(30)
         );
         assert_eq!(client.settings().host(), "127.0.0.1:9");

@@ -432,8 +432,8 @@ fn fetch_remote(
                             );
                             continue;
                         }
-                        let sent = shared.requests.fetch_add(1, Ordering::SeqCst);
-                        if max_requests.is_some_and(|cap| sent >= cap) {
+                        let requests_before = shared.requests.fetch_add(1, Ordering::SeqCst);
+                        if max_requests.is_some_and(|cap| requests_before >= cap) {
                             shared.requests.fetch_sub(1, Ordering::SeqCst);
                             shared.stop(
                                 format!("--max-requests {} reached", max_requests.unwrap_or(0)),
@@ -544,7 +544,7 @@ fn fetch_remote(
         match outcome {
             Fetched::Done(result, _) => report.results.push(result),
             Fetched::NotDone(instruction, reason) => {
-                report.not_done.push((instruction.text, reason))
+                report.not_done.push((instruction.text, reason));
             }
         }
     }
@@ -554,11 +554,11 @@ fn fetch_remote(
         prompt_tokens: shared.prompt_tokens.load(Ordering::SeqCst),
         completion_tokens: shared.completion_tokens.load(Ordering::SeqCst),
     };
-    if let Ok(stopped) = shared.stopped.lock() {
-        if let Some((reason, fatal)) = stopped.clone() {
-            report.stopped = Some(reason);
-            report.fatal = fatal;
-        }
+    if let Ok(stopped) = shared.stopped.lock()
+        && let Some((reason, fatal)) = stopped.clone()
+    {
+        report.stopped = Some(reason);
+        report.fatal = fatal;
     }
     Ok(())
 }

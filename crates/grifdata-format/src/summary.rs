@@ -118,14 +118,14 @@ impl DatasetSummary {
             });
         }
         let paraphrases = crate::paraphrases::read_paraphrases(&dataset.root)?.unwrap_or_default();
-        let paraphrased: std::collections::BTreeSet<&str> =
+        let instructions_with_paraphrases: std::collections::BTreeSet<&str> =
             paraphrases.iter().map(|p| p.instruction.as_str()).collect();
         let paraphrase_sources: std::collections::BTreeSet<String> = paraphrases
             .iter()
             .map(|p| format!("{}/{}", p.provider, p.model))
             .collect();
         Ok(Self {
-            paraphrased_instructions: paraphrased.len() as u64,
+            paraphrased_instructions: instructions_with_paraphrases.len() as u64,
             paraphrases: paraphrases.len() as u64,
             paraphrase_sources: paraphrase_sources.into_iter().collect(),
             data_files: data_files.len() as u64,
