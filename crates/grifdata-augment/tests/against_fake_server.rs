@@ -1,5 +1,9 @@
 //! augment against a real HTTP server on 127.0.0.1 with scripted faults.
-#![allow(clippy::unwrap_used, reason = "tests fail loudly on unexpected errors")]
+#![allow(
+    clippy::unwrap_used,
+    clippy::too_many_lines,
+    reason = "tests fail loudly on unexpected errors and read best as one scenario"
+)]
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -36,19 +40,17 @@ fn dataset(dir: &Path, instructions: &[&str]) -> PathBuf {
         })
         .unwrap();
     // Each instruction twice (requests are per unique instruction), plus an unlabeled episode.
-    let mut e = 0;
-    for instruction in instructions
+    let episodes = instructions
         .iter()
         .chain(instructions)
         .map(|s| Some(*s))
-        .chain([None])
-    {
+        .chain([None]);
+    for (e, instruction) in (0_u64..).zip(episodes) {
         writer
             .write_episode(
                 &sample::episode(e, 2, &[(8, 8)], ImageCodec::Png, source, instruction).unwrap(),
             )
             .unwrap();
-        e += 1;
     }
     writer.finish().unwrap();
     path
