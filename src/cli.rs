@@ -132,6 +132,9 @@ pub struct AugmentArgs {
     /// Sampling temperature.
     #[arg(long, default_value_t = 0.7)]
     pub temperature: f32,
+    /// Completion token limit per request (the API's `max_tokens`).
+    #[arg(long, default_value_t = 256)]
+    pub max_completion_tokens: u32,
     /// Per-request timeout in seconds.
     #[arg(long, default_value_t = 30.0)]
     pub timeout_secs: f64,

@@ -177,3 +177,53 @@ fn a_capped_run_exits_3_and_resumes() {
     let (stdout, _) = support::texts(&output);
     assert!(stdout.contains("1 from cache, 1 fetched"), "{stdout}");
 }
+
+#[test]
+fn a_killed_run_resumes_without_repeating_finished_work() {
+    let dir = tempfile::tempdir().unwrap();
+    let ds = dir.path().join("ds");
+    support::write_sample_dataset(&ds, 6, 3);
+    // Two unique instructions; 400 ms per reply, one at a time: kill while the second runs.
+    let server = FakeServer::start(std::time::Duration::from_millis(400));
+    let base_url = server.base_url();
+    let args = [
+        "augment",
+        ds.to_str().unwrap(),
+        "--provider",
+        "openai",
+        "--base-url",
+        base_url.as_str(),
+        "--concurrency",
+        "1",
+    ];
+    let mut child = Command::new(env!("CARGO_BIN_EXE_grifdata"))
+        .args(args)
+        .env("GRIFDATA_QUIET", "1")
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(20);
+    while server.requests() < 2 && std::time::Instant::now() < deadline {
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+    assert_eq!(
+        server.requests(),
+        2,
+        "the first instruction finished, the second is in flight"
+    );
+    // Well inside the second reply's 400 ms: the first result has been cached by now.
+    std::thread::sleep(std::time::Duration::from_millis(150));
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let output = grifdata_env(&args, &[]);
+    let (stdout, stderr) = support::texts(&output);
+    assert!(output.status.success(), "{stdout}{stderr}");
+    assert!(stdout.contains("1 from cache, 1 fetched"), "{stdout}");
+    assert_eq!(
+        server.requests(),
+        3,
+        "only the interrupted instruction is asked again"
+    );
+    assert!(stdout.contains("wrote 10 paraphrases"), "{stdout}");
+}

@@ -10,7 +10,11 @@ use serde_json::Value;
 
 /// Layer of every workspace crate; a crate may depend only on crates of a lower layer.
 /// Keep in sync with the crate table of ARCHITECTURE.md.
-const LAYERS: &[(&str, u32)] = &[("grifdata-format", 0), ("grifdata", 100)];
+const LAYERS: &[(&str, u32)] = &[
+    ("grifdata-format", 0),
+    ("grifdata-augment", 2),
+    ("grifdata", 100),
+];
 
 /// Crates the format layer must never reach, even transitively.
 const FORBIDDEN_IN_FORMAT: &[&str] = &[

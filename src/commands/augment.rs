@@ -44,6 +44,7 @@ fn options(args: &AugmentArgs) -> anyhow::Result<AugmentOptions> {
                 .find_map(|name| std::env::var(name).ok().and_then(|v| ApiKey::new(&v)));
             let mut settings = OpenAiSettings::new(&args.base_url, &args.model, key);
             settings.temperature = args.temperature;
+            settings.max_completion_tokens = args.max_completion_tokens;
             if !(args.timeout_secs > 0.0 && args.timeout_secs.is_finite()) {
                 bail!("--timeout-secs must be a positive number of seconds");
             }
