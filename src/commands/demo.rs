@@ -1,5 +1,6 @@
 //! `grifdata demo`: the pipeline end to end on embedded data. For now the stages that exist:
-//! write a dataset of sample episodes, validate it, summarize it.
+//! write a dataset of sample episodes, validate it, paraphrase its instructions offline,
+//! summarize it.
 
 use std::time::Instant;
 
@@ -81,8 +82,22 @@ pub fn run(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
         "validate: valid ({} frames, {} images decoded)",
         report.frames, report.images
     ));
+    let options =
+        grifdata_augment::AugmentOptions::new(grifdata_augment::Provider::Offline, &dataset_path);
+    let augmented = grifdata_augment::augment(&dataset_path, &options, &grifdata_augment::Silent)?;
+    output::note(&format!(
+        "augment (offline): {} paraphrases for {} instructions",
+        augmented
+            .results
+            .iter()
+            .map(|r| r.paraphrases.len())
+            .sum::<usize>(),
+        augmented.results.len()
+    ));
     let summary = DatasetSummary::of(&Dataset::open(&dataset_path)?)?;
-    output::json(&summary)?;
+    for line in super::info::text_lines(&summary) {
+        output::data_line(&line);
+    }
     output::note(&format!(
         "demo finished in {:.1} s; inspect it with `grifdata info {}`",
         started.elapsed().as_secs_f64(),

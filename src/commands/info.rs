@@ -21,7 +21,7 @@ pub fn run(args: &InfoArgs) -> anyhow::Result<Outcome> {
     Ok(Outcome::Clean)
 }
 
-fn text_lines(s: &DatasetSummary) -> Vec<String> {
+pub fn text_lines(s: &DatasetSummary) -> Vec<String> {
     let minutes = (s.duration_secs / 60.0).floor();
     let seconds = s.duration_secs - minutes * 60.0;
     let cameras = if s.cameras.is_empty() {
