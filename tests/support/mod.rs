@@ -5,10 +5,7 @@ use std::fs::File;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use grifdata_format::{
-    CameraSpec, DatasetConfig, DatasetWriter, ExistingOutput, ImageCodec, SourceFormat,
-    SourceRecord, content_hash, sample,
-};
+use grifdata_format::{ImageCodec, sample};
 
 /// Runs the grifdata binary with `args`.
 pub fn grifdata(args: &[&str]) -> Output {
@@ -27,43 +24,19 @@ pub fn texts(output: &Output) -> (String, String) {
     )
 }
 
-/// Writes a dataset of `episodes` sample episodes of `frames` frames with one 64x48 JPEG
-/// camera; every third episode is unlabeled.
+/// Writes a dataset of `episodes` sample episodes of `frames` frames (plus `e % 3`) with one
+/// 64x48 JPEG camera; every third episode is unlabeled.
 pub fn write_sample_dataset(path: &Path, episodes: u64, frames: u64) {
-    let camera = CameraSpec {
-        name: "cam0".into(),
-        width_px: 64,
-        height_px: 48,
-    };
-    let mut writer = DatasetWriter::create(
-        path,
-        DatasetConfig::new(5, vec![camera]),
-        ExistingOutput::Refuse,
-    )
-    .unwrap();
-    let source = writer
-        .add_source(&SourceRecord {
-            path: "sample".into(),
-            content_hash: content_hash(b"grifdata sample"),
-            size_bytes: 0,
-            format: SourceFormat::Generated,
-        })
-        .unwrap();
     let instructions = ["pick up the red block", "open the drawer"];
-    for e in 0..episodes {
-        let instruction = (e % 3 != 2).then(|| instructions[e as usize % 2]);
-        let episode = sample::episode(
-            e,
-            frames + e % 3,
-            &[(64, 48)],
-            ImageCodec::Jpeg { quality: 85 },
-            source,
-            instruction,
-        )
-        .unwrap();
-        writer.write_episode(&episode).unwrap();
-    }
-    writer.finish().unwrap();
+    let plan: Vec<(u64, Option<&str>)> = (0..episodes)
+        .map(|e| {
+            (
+                frames + e % 3,
+                (e % 3 != 2).then(|| instructions[e as usize % 2]),
+            )
+        })
+        .collect();
+    sample::write_dataset(path, (64, 48), &plan, ImageCodec::Jpeg { quality: 85 }).unwrap();
 }
 
 /// Copies a directory tree.

@@ -12,10 +12,7 @@ use std::time::{Duration, Instant};
 
 use grifdata_augment::fake_server::FakeServer;
 use grifdata_augment::{AugmentOptions, OpenAiSettings, Provider, Silent, augment};
-use grifdata_format::{
-    CameraSpec, DatasetConfig, DatasetWriter, ExistingOutput, ImageCodec, SourceFormat,
-    SourceRecord, content_hash, sample,
-};
+use grifdata_format::{ImageCodec, sample};
 
 const INSTRUCTIONS: u64 = 500;
 const CONCURRENCY: usize = 16;
@@ -24,35 +21,12 @@ const LATENCY: Duration = Duration::from_millis(100);
 fn main() {
     let dir = tempfile::tempdir().unwrap();
     let dataset = dir.path().join("ds");
-    let camera = CameraSpec {
-        name: "cam0".into(),
-        width_px: 8,
-        height_px: 8,
-    };
-    let mut writer = DatasetWriter::create(
-        &dataset,
-        DatasetConfig::new(5, vec![camera]),
-        ExistingOutput::Refuse,
-    )
-    .unwrap();
-    let source = writer
-        .add_source(&SourceRecord {
-            path: "bench".into(),
-            content_hash: content_hash(b"bench"),
-            size_bytes: 0,
-            format: SourceFormat::Generated,
-        })
-        .unwrap();
-    for e in 0..INSTRUCTIONS {
-        let instruction = format!("put the block number {e} in the bowl");
-        writer
-            .write_episode(
-                &sample::episode(e, 1, &[(8, 8)], ImageCodec::Png, source, Some(&instruction))
-                    .unwrap(),
-            )
-            .unwrap();
-    }
-    writer.finish().unwrap();
+    let instructions: Vec<String> = (0..INSTRUCTIONS)
+        .map(|e| format!("put the block number {e} in the bowl"))
+        .collect();
+    let episodes: Vec<(u64, Option<&str>)> =
+        instructions.iter().map(|i| (1, Some(i.as_str()))).collect();
+    sample::write_dataset(&dataset, (8, 8), &episodes, ImageCodec::Png).unwrap();
 
     let server = FakeServer::start(LATENCY);
     let mut options = AugmentOptions::new(

@@ -13,46 +13,18 @@ use grifdata_augment::{
     AugmentOptions, OpenAiSettings, Provider, Silent, augment, dry_run, unique_instructions,
 };
 use grifdata_format::paraphrases::read_paraphrases;
-use grifdata_format::{
-    CameraSpec, Dataset, DatasetConfig, DatasetWriter, ExistingOutput, ImageCodec, SourceFormat,
-    SourceRecord, content_hash, sample,
-};
+use grifdata_format::{Dataset, ImageCodec, sample};
 
 fn dataset(dir: &Path, instructions: &[&str]) -> PathBuf {
     let path = dir.join("ds");
-    let camera = CameraSpec {
-        name: "cam0".into(),
-        width_px: 8,
-        height_px: 8,
-    };
-    let mut writer = DatasetWriter::create(
-        &path,
-        DatasetConfig::new(5, vec![camera]),
-        ExistingOutput::Refuse,
-    )
-    .unwrap();
-    let source = writer
-        .add_source(&SourceRecord {
-            path: "t".into(),
-            content_hash: content_hash(b"t"),
-            size_bytes: 0,
-            format: SourceFormat::Generated,
-        })
-        .unwrap();
     // Each instruction twice (requests are per unique instruction), plus an unlabeled episode.
-    let episodes = instructions
+    let episodes: Vec<(u64, Option<&str>)> = instructions
         .iter()
         .chain(instructions)
-        .map(|s| Some(*s))
-        .chain([None]);
-    for (e, instruction) in (0_u64..).zip(episodes) {
-        writer
-            .write_episode(
-                &sample::episode(e, 2, &[(8, 8)], ImageCodec::Png, source, instruction).unwrap(),
-            )
-            .unwrap();
-    }
-    writer.finish().unwrap();
+        .map(|s| (2, Some(*s)))
+        .chain([(2, None)])
+        .collect();
+    sample::write_dataset(&path, (8, 8), &episodes, ImageCodec::Png).unwrap();
     path
 }
 

@@ -3,10 +3,54 @@
 //! The pattern follows the lerobot reference dataset's generator: a colour gradient with a
 //! white square that moves from frame to frame, and state `e + 0.1 f + 0.01 j`.
 
+use std::path::Path;
+
 use crate::error::Result;
 use crate::image::{EncodedImage, ImageCodec};
-use crate::manifest::{EpisodeRecord, SourceKind, SourceRange};
-use crate::writer::{EpisodeData, EpisodeMeta};
+use crate::manifest::{
+    EpisodeRecord, SourceFormat, SourceKind, SourceRange, SourceRecord, content_hash,
+};
+use crate::writer::{
+    CameraSpec, DatasetConfig, DatasetWriter, EpisodeData, EpisodeMeta, ExistingOutput,
+    WriteSummary,
+};
+
+/// Writes a dataset at `path` with one `cam0` camera of `(width, height)` pixels at 5 fps and
+/// one sample episode per `(frames, instruction)` entry.
+pub fn write_dataset(
+    path: &Path,
+    (width_px, height_px): (u32, u32),
+    episodes: &[(u64, Option<&str>)],
+    codec: ImageCodec,
+) -> Result<WriteSummary> {
+    let camera = CameraSpec {
+        name: "cam0".into(),
+        width_px,
+        height_px,
+    };
+    let mut writer = DatasetWriter::create(
+        path,
+        DatasetConfig::new(5, vec![camera]),
+        ExistingOutput::Refuse,
+    )?;
+    let source = writer.add_source(&SourceRecord {
+        path: "grifdata-format::sample".into(),
+        content_hash: content_hash(b"grifdata sample"),
+        size_bytes: 0,
+        format: SourceFormat::Generated,
+    })?;
+    for (index, (frames, instruction)) in (0_u64..).zip(episodes) {
+        writer.write_episode(&episode(
+            index,
+            *frames,
+            &[(width_px, height_px)],
+            codec,
+            source,
+            *instruction,
+        )?)?;
+    }
+    writer.finish()
+}
 
 /// RGB8 pixels of frame `frame` of episode `episode`.
 #[must_use]
