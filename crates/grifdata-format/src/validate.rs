@@ -164,20 +164,19 @@ pub fn validate_with_progress(root: &Path, on_rows: &dyn Fn(u64)) -> Result<Vali
     c.report.episodes = episodes.len() as u64;
     check_episode_table(&mut c, &info, tasks.as_deref(), &episodes);
     let manifest = match Manifest::read(root) {
-        Ok(m) => m,
+        Ok(None) => {
+            c.warning(
+                layout::MANIFEST_PATH,
+                "missing: the dataset was written by another tool, so provenance (sources, episode ids, scenes) is unknown",
+            );
+            None
+        }
+        Ok(manifest) => manifest,
         Err(e) => {
             c.problem(layout::MANIFEST_PATH, "manifest", e.to_string());
             None
         }
     };
-    if manifest.is_none() && root.join(layout::MANIFEST_PATH).exists() {
-        // Already reported as unreadable.
-    } else if manifest.is_none() {
-        c.warning(
-            layout::MANIFEST_PATH,
-            "missing: the dataset was written by another tool, so provenance (sources, episode ids, scenes) is unknown",
-        );
-    }
     if let Some(manifest) = &manifest {
         check_manifest(&mut c, manifest, &episodes);
     }
