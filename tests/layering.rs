@@ -13,6 +13,7 @@ use serde_json::Value;
 const LAYERS: &[(&str, u32)] = &[
     ("grifdata-format", 0),
     ("grifdata-augment", 2),
+    ("grifdata-ingest", 2),
     ("grifdata", 100),
 ];
 
