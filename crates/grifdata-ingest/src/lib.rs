@@ -1,4 +1,5 @@
-//! Source readers for `grifdata ingest`. So far: [`pickle`], a reader for the Python pickles
+//! Source readers for `grifdata ingest`. So far: [`cdr`], ROS 2 CDR decoding of the message
+//! types ingest maps, and [`pickle`], a reader for the Python pickles
 //! of BridgeData raw trajectories that rebuilds numpy arrays and refuses every other global,
 //! so that a pickle can never run code.
 //!
@@ -9,4 +10,5 @@
 //! assert_eq!(state.shape.len(), 2);
 //! ```
 
+pub mod cdr;
 pub mod pickle;

@@ -1,0 +1,355 @@
+//! ROS 2 CDR decoding (XCDR1, little and big endian) of the message types a robot log
+//! carries for ingest. Schema names are accepted as `pkg/msg/Type` and `pkg/Type`.
+
+/// What can go wrong decoding a message.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum CdrError {
+    /// The payload ends inside a field.
+    #[error("CDR payload ends at byte {offset} inside {field}; the message is truncated")]
+    Truncated {
+        /// Where it ended.
+        offset: usize,
+        /// The field being read.
+        field: &'static str,
+    },
+    /// An encapsulation other than plain CDR.
+    #[error(
+        "unsupported CDR encapsulation {kind:#06x}; plain CDR (0x0000 big endian, 0x0001 little endian) is read"
+    )]
+    Encapsulation {
+        /// The 2-byte representation identifier.
+        kind: u16,
+    },
+    /// A string that is not UTF-8.
+    #[error("string field {field} is not UTF-8")]
+    Utf8 {
+        /// The field.
+        field: &'static str,
+    },
+}
+
+type Result<T> = std::result::Result<T, CdrError>;
+
+/// A decoded message.
+#[derive(Debug, Clone, PartialEq)]
+pub enum RosMessage {
+    /// `sensor_msgs/Image`.
+    Image {
+        /// Header stamp in nanoseconds.
+        stamp_nanos: i64,
+        /// Rows.
+        height: u32,
+        /// Columns.
+        width: u32,
+        /// Pixel encoding, e.g. `rgb8`.
+        encoding: String,
+        /// Byte order of multi-byte pixels.
+        is_bigendian: bool,
+        /// Bytes per row.
+        step: u32,
+        /// Pixels.
+        data: Vec<u8>,
+    },
+    /// `sensor_msgs/CompressedImage`.
+    CompressedImage {
+        /// Header stamp in nanoseconds.
+        stamp_nanos: i64,
+        /// e.g. `jpeg`, `png`, `rgb8; jpeg compressed bgr8`.
+        format: String,
+        /// The encoded image.
+        data: Vec<u8>,
+    },
+    /// `sensor_msgs/JointState`.
+    JointState {
+        /// Header stamp in nanoseconds.
+        stamp_nanos: i64,
+        /// Joint names.
+        names: Vec<String>,
+        /// Positions.
+        position: Vec<f64>,
+        /// Velocities.
+        velocity: Vec<f64>,
+        /// Efforts.
+        effort: Vec<f64>,
+    },
+    /// `geometry_msgs/PoseStamped`.
+    Pose {
+        /// Header stamp in nanoseconds.
+        stamp_nanos: i64,
+        /// x, y, z.
+        position: [f64; 3],
+        /// Quaternion x, y, z, w.
+        orientation: [f64; 4],
+    },
+    /// `geometry_msgs/TwistStamped`.
+    Twist {
+        /// Header stamp in nanoseconds.
+        stamp_nanos: i64,
+        /// Linear velocity.
+        linear: [f64; 3],
+        /// Angular velocity.
+        angular: [f64; 3],
+    },
+    /// `std_msgs/Float32`.
+    Float32(f32),
+    /// `std_msgs/Float64MultiArray` (layout dropped).
+    Float64Array(Vec<f64>),
+    /// `std_msgs/String`.
+    Text(String),
+}
+
+/// `pkg/msg/Type` or `pkg/Type` as `pkg/Type`.
+#[must_use]
+pub fn canonical_type(schema_name: &str) -> String {
+    let parts: Vec<&str> = schema_name.split('/').collect();
+    match parts.as_slice() {
+        [package, "msg", name] => format!("{package}/{name}"),
+        _ => schema_name.to_owned(),
+    }
+}
+
+struct Reader<'a> {
+    body: &'a [u8],
+    position: usize,
+    little_endian: bool,
+}
+
+impl<'a> Reader<'a> {
+    fn new(payload: &'a [u8]) -> Result<Self> {
+        if payload.len() < 4 {
+            return Err(CdrError::Truncated {
+                offset: payload.len(),
+                field: "encapsulation header",
+            });
+        }
+        let kind = u16::from_be_bytes([payload[0], payload[1]]);
+        let little_endian = match kind {
+            0x0000 => false,
+            0x0001 => true,
+            _ => return Err(CdrError::Encapsulation { kind }),
+        };
+        Ok(Self {
+            body: &payload[4..],
+            position: 0,
+            little_endian,
+        })
+    }
+
+    fn bytes(&mut self, n: usize, field: &'static str) -> Result<&'a [u8]> {
+        let end = self
+            .position
+            .checked_add(n)
+            .filter(|e| *e <= self.body.len())
+            .ok_or(CdrError::Truncated {
+                offset: self.body.len() + 4,
+                field,
+            })?;
+        let slice = &self.body[self.position..end];
+        self.position = end;
+        Ok(slice)
+    }
+
+    fn fixed<const N: usize>(&mut self, field: &'static str) -> Result<[u8; N]> {
+        // Primitives align to their size, counted from the end of the header.
+        self.position = self.position.next_multiple_of(N);
+        let mut out = [0; N];
+        out.copy_from_slice(self.bytes(N, field)?);
+        if !self.little_endian {
+            out.reverse();
+        }
+        Ok(out)
+    }
+
+    fn u8(&mut self, field: &'static str) -> Result<u8> {
+        Ok(self.bytes(1, field)?[0])
+    }
+
+    fn u32(&mut self, field: &'static str) -> Result<u32> {
+        self.fixed::<4>(field).map(u32::from_le_bytes)
+    }
+
+    fn i32(&mut self, field: &'static str) -> Result<i32> {
+        self.fixed::<4>(field).map(i32::from_le_bytes)
+    }
+
+    fn f32(&mut self, field: &'static str) -> Result<f32> {
+        self.fixed::<4>(field).map(f32::from_le_bytes)
+    }
+
+    fn f64(&mut self, field: &'static str) -> Result<f64> {
+        self.fixed::<8>(field).map(f64::from_le_bytes)
+    }
+
+    fn string(&mut self, field: &'static str) -> Result<String> {
+        let length = self.u32(field)? as usize;
+        let raw = self.bytes(length, field)?;
+        let text = raw.strip_suffix(&[0]).unwrap_or(raw);
+        String::from_utf8(text.to_vec()).map_err(|_| CdrError::Utf8 { field })
+    }
+
+    fn byte_sequence(&mut self, field: &'static str) -> Result<Vec<u8>> {
+        let length = self.u32(field)? as usize;
+        Ok(self.bytes(length, field)?.to_vec())
+    }
+
+    fn f64_sequence(&mut self, field: &'static str) -> Result<Vec<f64>> {
+        let length = self.u32(field)? as usize;
+        if length > self.body.len() / 8 + 1 {
+            return Err(CdrError::Truncated {
+                offset: self.body.len() + 4,
+                field,
+            });
+        }
+        (0..length).map(|_| self.f64(field)).collect()
+    }
+
+    fn header(&mut self) -> Result<i64> {
+        let seconds = self.i32("header.stamp.sec")?;
+        let nanos = self.u32("header.stamp.nanosec")?;
+        self.string("header.frame_id")?;
+        Ok(i64::from(seconds) * 1_000_000_000 + i64::from(nanos))
+    }
+
+    fn vector3(&mut self, field: &'static str) -> Result<[f64; 3]> {
+        Ok([self.f64(field)?, self.f64(field)?, self.f64(field)?])
+    }
+}
+
+/// Decodes a CDR payload of `schema_name`; `Ok(None)` for types ingest does not use.
+pub fn decode(schema_name: &str, payload: &[u8]) -> Result<Option<RosMessage>> {
+    let kind = canonical_type(schema_name);
+    let known = matches!(
+        kind.as_str(),
+        "sensor_msgs/Image"
+            | "sensor_msgs/CompressedImage"
+            | "sensor_msgs/JointState"
+            | "geometry_msgs/PoseStamped"
+            | "geometry_msgs/TwistStamped"
+            | "std_msgs/Float32"
+            | "std_msgs/Float64MultiArray"
+            | "std_msgs/String"
+    );
+    if !known {
+        return Ok(None);
+    }
+    let mut r = Reader::new(payload)?;
+    let message = match kind.as_str() {
+        "sensor_msgs/Image" => RosMessage::Image {
+            stamp_nanos: r.header()?,
+            height: r.u32("height")?,
+            width: r.u32("width")?,
+            encoding: r.string("encoding")?,
+            is_bigendian: r.u8("is_bigendian")? != 0,
+            step: r.u32("step")?,
+            data: r.byte_sequence("data")?,
+        },
+        "sensor_msgs/CompressedImage" => RosMessage::CompressedImage {
+            stamp_nanos: r.header()?,
+            format: r.string("format")?,
+            data: r.byte_sequence("data")?,
+        },
+        "sensor_msgs/JointState" => {
+            let stamp_nanos = r.header()?;
+            let count = r.u32("name")? as usize;
+            if count > r.body.len() {
+                return Err(CdrError::Truncated {
+                    offset: payload.len(),
+                    field: "name",
+                });
+            }
+            let names = (0..count)
+                .map(|_| r.string("name"))
+                .collect::<Result<Vec<_>>>()?;
+            RosMessage::JointState {
+                stamp_nanos,
+                names,
+                position: r.f64_sequence("position")?,
+                velocity: r.f64_sequence("velocity")?,
+                effort: r.f64_sequence("effort")?,
+            }
+        }
+        "geometry_msgs/PoseStamped" => RosMessage::Pose {
+            stamp_nanos: r.header()?,
+            position: r.vector3("pose.position")?,
+            orientation: [
+                r.f64("pose.orientation")?,
+                r.f64("pose.orientation")?,
+                r.f64("pose.orientation")?,
+                r.f64("pose.orientation")?,
+            ],
+        },
+        "geometry_msgs/TwistStamped" => RosMessage::Twist {
+            stamp_nanos: r.header()?,
+            linear: r.vector3("twist.linear")?,
+            angular: r.vector3("twist.angular")?,
+        },
+        "std_msgs/Float32" => RosMessage::Float32(r.f32("data")?),
+        "std_msgs/Float64MultiArray" => {
+            let dimensions = r.u32("layout.dim")? as usize;
+            for _ in 0..dimensions.min(r.body.len()) {
+                r.string("layout.dim.label")?;
+                r.u32("layout.dim.size")?;
+                r.u32("layout.dim.stride")?;
+            }
+            r.u32("layout.data_offset")?;
+            RosMessage::Float64Array(r.f64_sequence("data")?)
+        }
+        _ => RosMessage::Text(r.string("data")?),
+    };
+    Ok(Some(message))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn string_message(little_endian: bool, text: &str) -> Vec<u8> {
+        let mut out = vec![0, u8::from(little_endian), 0, 0];
+        let length = (text.len() + 1) as u32;
+        out.extend(if little_endian {
+            length.to_le_bytes()
+        } else {
+            length.to_be_bytes()
+        });
+        out.extend(text.as_bytes());
+        out.push(0);
+        out
+    }
+
+    #[test]
+    fn both_byte_orders_and_both_type_spellings() {
+        for little in [true, false] {
+            let payload = string_message(little, "open the drawer");
+            for name in ["std_msgs/msg/String", "std_msgs/String"] {
+                assert_eq!(
+                    decode(name, &payload).unwrap(),
+                    Some(RosMessage::Text("open the drawer".into()))
+                );
+            }
+        }
+        let mut be_float = vec![0, 0, 0, 0];
+        be_float.extend(1.5_f32.to_be_bytes());
+        assert_eq!(
+            decode("std_msgs/msg/Float32", &be_float).unwrap(),
+            Some(RosMessage::Float32(1.5))
+        );
+        assert_eq!(decode("rcl_interfaces/msg/Log", &be_float).unwrap(), None);
+    }
+
+    #[test]
+    fn truncation_and_bad_encapsulation_are_errors() {
+        let payload = string_message(true, "open the drawer");
+        assert!(matches!(
+            decode("std_msgs/String", &payload[..10]),
+            Err(CdrError::Truncated { .. })
+        ));
+        assert!(matches!(
+            decode("std_msgs/String", &[0, 3, 0, 0, 1]),
+            Err(CdrError::Encapsulation { kind: 3 })
+        ));
+        // A sequence length far beyond the payload does not allocate or panic.
+        let mut huge = vec![0, 1, 0, 0];
+        huge.extend(u32::MAX.to_le_bytes());
+        assert!(decode("std_msgs/Float64MultiArray", &huge).is_err());
+    }
+}
