@@ -12,7 +12,8 @@ use grifdata_augment::fake_server::{FakeReply, FakeServer};
 
 const SECRET: &str = "sk-test-DO-NOT-LEAK-0123456789";
 
-fn grifdata_env(args: &[&str], env: &[(&str, &str)]) -> std::process::Output {
+/// The binary with `args`, quiet, with no API key but those in `env`.
+fn grifdata_command(args: &[&str], env: &[(&str, &str)]) -> Command {
     let mut command = Command::new(env!("CARGO_BIN_EXE_grifdata"));
     command
         .args(args)
@@ -22,7 +23,11 @@ fn grifdata_env(args: &[&str], env: &[(&str, &str)]) -> std::process::Output {
     for (k, v) in env {
         command.env(k, v);
     }
-    command.output().unwrap()
+    command
+}
+
+fn grifdata_env(args: &[&str], env: &[(&str, &str)]) -> std::process::Output {
+    grifdata_command(args, env).output().unwrap()
 }
 
 fn files_containing(dir: &Path, needle: &[u8]) -> Vec<String> {
@@ -196,9 +201,7 @@ fn a_killed_run_resumes_without_repeating_finished_work() {
         "--concurrency",
         "1",
     ];
-    let mut child = Command::new(env!("CARGO_BIN_EXE_grifdata"))
-        .args(args)
-        .env("GRIFDATA_QUIET", "1")
+    let mut child = grifdata_command(&args, &[])
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::null())
         .spawn()

@@ -161,7 +161,10 @@ pub fn dry_run(instructions: &[Instruction], options: &AugmentOptions) -> DryRun
     let mut cached = 0;
     let mut estimated_tokens = 0;
     for instruction in instructions {
-        if usable(cache.get(&options.key(&host, &instruction.text)), options) {
+        if cache
+            .get(&options.key(&host, &instruction.text))
+            .is_some_and(|e| usable(&e, options))
+        {
             cached += 1;
         } else if matches!(options.provider, Provider::OpenAi(_)) {
             let prompt = options.prompt.render(&instruction.text, options.n).len() as u64;
@@ -177,8 +180,9 @@ pub fn dry_run(instructions: &[Instruction], options: &AugmentOptions) -> DryRun
     }
 }
 
-fn usable(entry: Option<CachedParaphrases>, options: &AugmentOptions) -> bool {
-    entry.is_some_and(|e| e.complete || !options.retry_incomplete)
+/// A cached entry is reused unless it is short and `--retry-incomplete` asks again.
+fn usable(entry: &CachedParaphrases, options: &AugmentOptions) -> bool {
+    entry.complete || !options.retry_incomplete
 }
 
 /// The result for one instruction.
@@ -268,8 +272,11 @@ pub fn augment(
     };
     let mut to_fetch = Vec::new();
     for instruction in instructions {
-        match cache.get(&options.key(&host, &instruction.text)) {
-            Some(entry) if entry.complete || !options.retry_incomplete => {
+        match cache
+            .get(&options.key(&host, &instruction.text))
+            .filter(|e| usable(e, options))
+        {
+            Some(entry) => {
                 report.results.push(InstructionResult {
                     instruction,
                     paraphrases: entry.paraphrases,
@@ -278,7 +285,7 @@ pub fn augment(
                 });
                 events.finished();
             }
-            _ => to_fetch.push(instruction),
+            None => to_fetch.push(instruction),
         }
     }
     match &options.provider {
