@@ -56,17 +56,22 @@ impl EncodedImage {
         }
         let mut bytes = Vec::with_capacity(expected / 4);
         let result = match codec {
-            ImageCodec::Jpeg { quality } => image::codecs::jpeg::JpegEncoder::new_with_quality(
-                &mut bytes,
-                quality.clamp(1, 100),
-            )
-            .write_image(rgb, width_px, height_px, ExtendedColorType::Rgb8),
-            ImageCodec::Png => image::codecs::png::PngEncoder::new(&mut bytes).write_image(
-                rgb,
-                width_px,
-                height_px,
-                ExtendedColorType::Rgb8,
-            ),
+            // jpeg-encoder has SIMD paths and is about twice as fast as the `image` encoder.
+            ImageCodec::Jpeg { quality } => {
+                let (Ok(w), Ok(h)) = (u16::try_from(width_px), u16::try_from(height_px)) else {
+                    return Err(FormatError::Image {
+                        message: format!(
+                            "a {width_px}x{height_px} frame is too large for JPEG (65535 at most)"
+                        ),
+                    });
+                };
+                jpeg_encoder::Encoder::new(&mut bytes, quality.clamp(1, 100))
+                    .encode(rgb, w, h, jpeg_encoder::ColorType::Rgb)
+                    .map_err(|e| e.to_string())
+            }
+            ImageCodec::Png => image::codecs::png::PngEncoder::new(&mut bytes)
+                .write_image(rgb, width_px, height_px, ExtendedColorType::Rgb8)
+                .map_err(|e| e.to_string()),
         };
         result.map_err(|e| FormatError::Image {
             message: format!("encoding a {width_px}x{height_px} frame failed: {e}"),

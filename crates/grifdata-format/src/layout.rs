@@ -32,6 +32,9 @@ pub const STATS_PATH: &str = "meta/stats.json";
 pub const TASKS_PATH: &str = "meta/tasks.parquet";
 /// Relative path of grifdata's manifest.
 pub const MANIFEST_PATH: &str = "meta/grif/manifest.json";
+/// Relative path of the per-camera pixel histograms behind the image statistics, kept so that
+/// an append can extend `stats.json` exactly without decoding every stored image again.
+pub const IMAGE_HISTOGRAMS_PATH: &str = "meta/grif/image_histograms.json";
 
 /// Column names every frame has.
 pub mod columns {

@@ -786,7 +786,7 @@ fn check_batch(
     state.next_index += batch.num_rows() as u64;
 }
 
-fn accumulate_numeric(column: &dyn Array, stats: &mut VectorStats) {
+pub(crate) fn accumulate_numeric(column: &dyn Array, stats: &mut VectorStats) {
     let values: Vec<f64> = if let Some(list) = column.as_fixed_size_list_opt() {
         let child = list.values();
         if let Some(f) = child.as_primitive_opt::<Float32Type>() {

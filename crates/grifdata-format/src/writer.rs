@@ -9,6 +9,11 @@
 //! (`.<name>.grif-tmp`) that holds an [`INCOMPLETE_MARKER`](crate::layout::INCOMPLETE_MARKER)
 //! until [`DatasetWriter::finish`] renames it into place. A lock file next to it keeps a
 //! second writer out.
+//!
+//! Appending ([`DatasetWriter::append`]) stages a new version of an existing dataset: its
+//! Parquet files are hard-linked into the staging directory (never modified, so sharing them is
+//! safe), new episodes go to new files after them, and the small metadata files are rewritten.
+//! The old version stays readable until the rename, so an interrupted append loses nothing.
 
 use std::fs::File;
 use std::io::{BufRead, BufReader, BufWriter, Write};
@@ -119,6 +124,43 @@ impl DatasetConfig {
             features.insert(name.to_owned(), Feature::scalar("int64"));
         }
         features
+    }
+
+    /// The config that reproduces an existing dataset's layout (for appending).
+    pub fn from_info(info: &Info) -> std::result::Result<Self, String> {
+        let mut cameras = Vec::new();
+        for (name, feature) in info.cameras() {
+            if feature.dtype != "image" {
+                return Err(format!("camera {name} is stored as {}, grifdata appends only to image columns", feature.dtype));
+            }
+            let (Some(&h), Some(&w)) = (feature.shape.first(), feature.shape.get(1)) else {
+                return Err(format!("camera {name} has shape {:?}", feature.shape));
+            };
+            cameras.push(CameraSpec {
+                name: name.to_owned(),
+                width_px: w as u32,
+                height_px: h as u32,
+            });
+        }
+        let names = |column: &str| -> std::result::Result<Vec<String>, String> {
+            info.features
+                .get(column)
+                .and_then(|f| f.names.clone())
+                .ok_or_else(|| format!("feature {column} is missing or has no component names"))
+        };
+        let config = Self {
+            fps: info.fps,
+            robot_type: info.robot_type.clone(),
+            cameras,
+            state_names: names(columns::STATE)?,
+            action_names: names(columns::ACTION)?,
+            data_file_size_mb: info.data_files_size_in_mb,
+            chunks_size: info.chunks_size,
+        };
+        if config.features() != info.features {
+            return Err("its features differ from the ones grifdata writes (another tool wrote it)".into());
+        }
+        Ok(config)
     }
 
     fn check(&self) -> std::result::Result<(), String> {
@@ -372,6 +414,109 @@ impl DatasetWriter {
             source_count: 0,
             finished: false,
         })
+    }
+
+    /// Opens the complete dataset at `target` for appending: new episodes follow the existing
+    /// ones, task indices and sources are kept, and statistics cover old and new frames. The
+    /// dataset at `target` is replaced only when [`finish`](Self::finish) succeeds.
+    pub fn append(target: &Path) -> Result<Self> {
+        let dataset = crate::reader::Dataset::open(target)?;
+        let Some(manifest) = dataset.manifest.clone() else {
+            return Err(FormatError::Invalid {
+                message: "has no meta/grif/manifest.json (it was not written by grifdata), so \
+                          new episodes cannot be checked against the old ones; write to a new \
+                          --out instead"
+                    .into(),
+                path: target.to_path_buf(),
+            });
+        };
+        let config = DatasetConfig::from_info(&dataset.info).map_err(|message| {
+            FormatError::Invalid {
+                message: format!("cannot be appended to: {message}"),
+                path: target.to_path_buf(),
+            }
+        })?;
+        let mut writer = Self::create(target, config, ExistingOutput::Replace)?;
+        writer.adopt(&dataset, &manifest)?;
+        Ok(writer)
+    }
+
+    /// Takes over the files, totals, tasks and provenance of `dataset`.
+    fn adopt(&mut self, dataset: &crate::reader::Dataset, manifest: &crate::manifest::Manifest) -> Result<()> {
+        let root = &dataset.root;
+        let rewritten = [
+            layout::INFO_PATH,
+            layout::STATS_PATH,
+            layout::TASKS_PATH,
+            layout::MANIFEST_PATH,
+            layout::IMAGE_HISTOGRAMS_PATH,
+        ];
+        link_tree(root, &self.staging, Path::new(""), &rewritten)?;
+        let last_position = |dir: &Path| -> Result<Option<(u64, u64)>> {
+            Ok(crate::reader::list_chunked_files(dir)?
+                .iter()
+                .filter_map(|p| parse_chunk_position(p))
+                .max())
+        };
+        if let Some((chunk, file)) = last_position(&root.join("data"))? {
+            self.next_data_position = layout::next_file_position(chunk, file, self.config.chunks_size);
+        }
+        if let Some((chunk, file)) = last_position(&root.join("meta/episodes"))? {
+            self.next_episodes_position =
+                layout::next_file_position(chunk, file, self.config.chunks_size);
+        }
+        self.data_files = dataset.data_files()?.len() as u64;
+        for (index, task) in dataset.tasks.iter().enumerate() {
+            self.tasks.insert(task.clone(), index as u64);
+        }
+        for source in &manifest.sources {
+            self.add_source(source)?;
+        }
+        for record in &manifest.episodes {
+            write_json_line(&mut self.episodes_part, record, &self.staging.join(EPISODES_PART))?;
+        }
+        self.total_episodes = dataset.episodes.len() as u64;
+        self.total_frames = dataset.episodes.iter().map(|e| e.length).sum();
+        self.adopt_stats(dataset)
+    }
+
+    /// Rebuilds the running statistics of the existing frames: numeric features by reading their
+    /// columns again (cheap), images from the stored histograms (or, without them, by decoding).
+    fn adopt_stats(&mut self, dataset: &crate::reader::Dataset) -> Result<()> {
+        let histograms = read_image_histograms(&dataset.root)?;
+        let names: Vec<String> = self.features.keys().cloned().collect();
+        let mut decode_images = false;
+        for (name, total) in names.iter().zip(self.totals.iter_mut()) {
+            if let FeatureStats::Image(histogram) = total {
+                match histograms.get(name) {
+                    Some(stored) => **histogram = stored.clone(),
+                    None => decode_images = true,
+                }
+            }
+        }
+        for path in dataset.data_files()? {
+            for batch in dataset.frames(&path, 1024)? {
+                let batch = batch.map_err(|cause| FormatError::Arrow {
+                    path: path.clone(),
+                    cause,
+                })?;
+                for (name, total) in names.iter().zip(self.totals.iter_mut()) {
+                    let Some(column) = batch.column_by_name(name) else {
+                        continue;
+                    };
+                    match total {
+                        FeatureStats::Vector(stats) => {
+                            crate::validate::accumulate_numeric(column.as_ref(), stats);
+                        }
+                        FeatureStats::Image(histogram) if decode_images && !histograms.contains_key(name) => {
+                            accumulate_images(column.as_ref(), histogram, &path)?;
+                        }
+                        FeatureStats::Image(_) => {}
+                    }
+                }
+            }
+        }
+        Ok(())
     }
 
     /// The features this writer produces.
@@ -727,6 +872,7 @@ impl DatasetWriter {
         }
         self.write_tasks()?;
         self.write_stats()?;
+        self.write_image_histograms()?;
         self.write_info()?;
         self.write_manifest()?;
         let marker = self.staging.join(layout::INCOMPLETE_MARKER);
@@ -789,6 +935,24 @@ impl DatasetWriter {
         )?;
         file.write_row_group(&batch)?;
         file.close()
+    }
+
+    fn write_image_histograms(&self) -> Result<()> {
+        let mut object = serde_json::Map::new();
+        for (name, total) in self.features.keys().zip(&self.totals) {
+            if let FeatureStats::Image(histogram) = total {
+                object.insert(
+                    name.clone(),
+                    serde_json::json!({
+                        "images": histogram.images,
+                        "bins": histogram.bins.iter().map(|c| c.to_vec()).collect::<Vec<_>>(),
+                    }),
+                );
+            }
+        }
+        let path = self.staging.join(layout::IMAGE_HISTOGRAMS_PATH);
+        std::fs::write(&path, serde_json::to_vec(&serde_json::Value::Object(object)).unwrap_or_default())
+            .io_context("write", &path)
     }
 
     fn write_stats(&self) -> Result<()> {
@@ -920,4 +1084,102 @@ fn episode_rows_batch(
     columns.push(int_column(&|_| meta_chunk));
     columns.push(int_column(&|_| meta_file));
     RecordBatch::try_new(schema.clone(), columns)
+}
+
+/// Hard-links every file under `from/relative` into `to/relative` (copying where links are not
+/// supported), except the `skip` paths, which the writer rewrites.
+fn link_tree(from: &Path, to: &Path, relative: &Path, skip: &[&str]) -> Result<()> {
+    let dir = from.join(relative);
+    let mut entries: Vec<_> = std::fs::read_dir(&dir)
+        .io_context("list", &dir)?
+        .filter_map(std::result::Result::ok)
+        .collect();
+    entries.sort_by_key(std::fs::DirEntry::file_name);
+    for entry in entries {
+        let name = entry.file_name();
+        let rel = relative.join(&name);
+        let rel_text = rel.to_string_lossy().replace('\\', "/");
+        if skip.contains(&rel_text.as_str()) || name == layout::INCOMPLETE_MARKER {
+            continue;
+        }
+        let source = from.join(&rel);
+        let target = to.join(&rel);
+        if entry.file_type().io_context("inspect", &source)?.is_dir() {
+            std::fs::create_dir_all(&target).io_context("create directory", &target)?;
+            link_tree(from, to, &rel, skip)?;
+        } else if std::fs::hard_link(&source, &target).is_err() {
+            std::fs::copy(&source, &target).io_context("copy", &source)?;
+        }
+    }
+    Ok(())
+}
+
+/// `(chunk, file)` of `.../chunk-XXX/file-YYY.parquet`.
+fn parse_chunk_position(path: &Path) -> Option<(u64, u64)> {
+    let file = path.file_stem()?.to_str()?.strip_prefix("file-")?.parse().ok()?;
+    let chunk = path
+        .parent()?
+        .file_name()?
+        .to_str()?
+        .strip_prefix("chunk-")?
+        .parse()
+        .ok()?;
+    Some((chunk, file))
+}
+
+fn read_image_histograms(root: &Path) -> Result<IndexMap<String, crate::stats::ChannelHistogram>> {
+    let path = root.join(layout::IMAGE_HISTOGRAMS_PATH);
+    let mut out = IndexMap::new();
+    let Ok(bytes) = std::fs::read(&path) else {
+        return Ok(out);
+    };
+    let value: serde_json::Value =
+        serde_json::from_slice(&bytes).map_err(|cause| FormatError::Json {
+            path: path.clone(),
+            cause,
+        })?;
+    let Some(object) = value.as_object() else {
+        return Ok(out);
+    };
+    for (name, entry) in object {
+        let mut histogram = crate::stats::ChannelHistogram {
+            images: entry.get("images").and_then(serde_json::Value::as_u64).unwrap_or(0),
+            ..Default::default()
+        };
+        let Some(channels) = entry.get("bins").and_then(serde_json::Value::as_array) else {
+            continue;
+        };
+        if channels.len() != 3 {
+            continue;
+        }
+        for (channel, bins) in channels.iter().enumerate() {
+            for (value, n) in bins.as_array().into_iter().flatten().take(256).enumerate() {
+                histogram.bins[channel][value] = n.as_u64().unwrap_or(0);
+            }
+        }
+        out.insert(name.clone(), histogram);
+    }
+    Ok(out)
+}
+
+fn accumulate_images(
+    column: &dyn arrow_array::Array,
+    histogram: &mut crate::stats::ChannelHistogram,
+    path: &Path,
+) -> Result<()> {
+    use arrow_array::cast::AsArray;
+    let Some(images) = column.as_struct_opt() else {
+        return Ok(());
+    };
+    let Some(bytes) = images.column_by_name("bytes").and_then(|c| c.as_binary_opt::<i32>()) else {
+        return Ok(());
+    };
+    for frame in bytes.iter().flatten() {
+        let decoded = crate::image::decode_rgb(frame).map_err(|e| FormatError::Invalid {
+            message: format!("holds an undecodable image: {e}"),
+            path: path.to_path_buf(),
+        })?;
+        histogram.merge(&crate::stats::ChannelHistogram::of_rgb(decoded.as_raw()));
+    }
+    Ok(())
 }

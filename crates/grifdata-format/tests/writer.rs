@@ -266,3 +266,58 @@ fn inconsistent_episodes_are_refused_with_the_reason() {
             .contains("never added")
     );
 }
+
+#[test]
+fn append_extends_a_dataset_and_keeps_it_valid() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("ds");
+    write(&path, config(), 3, 4, ImageCodec::Jpeg { quality: 85 });
+    let before = Dataset::open(&path).unwrap();
+    let first_data_file = before.data_files().unwrap()[0].clone();
+    let first_bytes = std::fs::read(&first_data_file).unwrap();
+
+    let mut writer = DatasetWriter::append(&path).unwrap();
+    assert_eq!(writer.episodes_written(), 3);
+    let other = SourceRecord {
+        path: "more".into(),
+        content_hash: content_hash(b"more"),
+        ..source()
+    };
+    let src = writer.add_source(&other).unwrap();
+    assert_eq!(src, 1, "the existing source keeps index 0");
+    let cameras = [(32, 24)];
+    for e in 10..12 {
+        let codec = ImageCodec::Jpeg { quality: 85 };
+        let instruction = (e == 10).then_some("open the drawer");
+        writer
+            .write_episode(&sample::episode(e, 5, &cameras, codec, src, instruction).unwrap())
+            .unwrap();
+    }
+    // Until finish, the old version is what readers see.
+    assert_eq!(Dataset::open(&path).unwrap().info.total_episodes, 3);
+    let summary = writer.finish().unwrap();
+    assert_eq!((summary.episodes, summary.frames), (5, 22));
+
+    let after = Dataset::open(&path).unwrap();
+    assert_eq!(after.info.total_episodes, 5);
+    assert_eq!(after.tasks[..2], before.tasks[..]);
+    assert!(after.tasks.contains(&"open the drawer".to_owned()));
+    assert_eq!(after.data_files().unwrap().len(), 2, "new episodes go to a new file");
+    assert_eq!(std::fs::read(&first_data_file).unwrap(), first_bytes);
+    let manifest = after.manifest.unwrap();
+    assert_eq!(manifest.sources.len(), 2);
+    assert_eq!(manifest.episodes.len(), 5);
+    assert_eq!(manifest.episodes[4].source, 1);
+    let report = validate(&path).unwrap();
+    assert!(report.is_valid(), "{report:?}");
+}
+
+#[test]
+fn append_refuses_a_dataset_from_another_tool() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("ds");
+    write(&path, config(), 1, 3, ImageCodec::Png);
+    std::fs::remove_file(path.join("meta/grif/manifest.json")).unwrap();
+    let error = DatasetWriter::append(&path).err().unwrap().to_string();
+    assert!(error.contains("manifest"), "{error}");
+}
