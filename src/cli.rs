@@ -22,6 +22,24 @@ pub struct Cli {
 /// The verbs.
 #[derive(Debug, Subcommand)]
 pub enum Command {
+    /// Turn ROS 2 MCAP logs and BridgeData raw folders into a dataset (or append to one).
+    ///
+    /// SOURCE may be .mcap files, directories of them, or BridgeData raw roots, mixed. Each
+    /// MCAP file is one episode unless the recipe names a boundary topic or metadata
+    /// records. Without --config, the topic mapping is inferred from the message types
+    /// (images are cameras, the end-effector pose plus a gripper scalar is the state, a twist
+    /// command plus the gripper command is the action, else actions are state deltas) and
+    /// printed; --print-config writes it out as a recipe to edit (examples in datasets/).
+    ///
+    /// Alignment: ticks every 1/fps s from the first camera frame; each stream contributes
+    /// its latest sample at or before the tick (zero-order hold); a camera or state sample
+    /// older than max_staleness_s (0.5 s) fails the episode as a dropout.
+    ///
+    /// Rerunning does no work for sources already in the dataset (same content hash); new
+    /// sources are appended. The run is one transaction: if it is killed, the dataset is as
+    /// before and a rerun gives the same result as an uninterrupted run. Skipped episodes
+    /// or messages are listed and the run exits 3 (--strict: exit 1, nothing written).
+    Ingest(IngestArgs),
     /// Summarize a dataset: episodes, frames, cameras, labels, scenes, sources, size.
     ///
     /// Reads metadata only. `--json` prints the same facts as JSON on stdout.
@@ -52,6 +70,57 @@ pub enum Command {
     /// frames, validates it, writes offline paraphrases and summarizes it. Later stages
     /// join as they land.
     Demo(DemoArgs),
+}
+
+/// `grifdata ingest`.
+#[derive(Debug, Args)]
+pub struct IngestArgs {
+    /// MCAP files, directories of them, BridgeData raw roots.
+    #[arg(required = true)]
+    pub sources: Vec<PathBuf>,
+    /// Dataset to create, or to append to when it exists.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// TOML recipe mapping topics to cameras, state, action, instruction, episodes, scene.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Print the recipe in use (the given one, or the one inferred from the first MCAP file)
+    /// as TOML on stdout and exit.
+    #[arg(long)]
+    pub print_config: bool,
+    /// Control rate in Hz.
+    #[arg(long, default_value_t = 5)]
+    pub fps: u32,
+    /// Stored frame size: N for NxN or WxH.
+    #[arg(long, default_value = "128", value_name = "N|WxH")]
+    pub image_size: String,
+    /// Crop the centered region of the output aspect instead of squashing (Bridge squashes).
+    #[arg(long)]
+    pub center_crop: bool,
+    /// Stored image encoding.
+    #[arg(long, value_enum, default_value_t = CodecArg::Jpeg)]
+    pub codec: CodecArg,
+    /// JPEG quality (1-100).
+    #[arg(long, default_value_t = 90)]
+    pub jpeg_quality: u8,
+    /// Frame worker threads (default: all cores).
+    #[arg(long)]
+    pub jobs: Option<usize>,
+    /// Replace an existing dataset at --out instead of appending to it.
+    #[arg(long)]
+    pub overwrite: bool,
+    /// Exit 1 and write nothing when any episode or message would be skipped.
+    #[arg(long)]
+    pub strict: bool,
+}
+
+/// Stored image encodings.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum CodecArg {
+    /// Baseline JPEG (small, fast; what most pipelines train on).
+    Jpeg,
+    /// Lossless PNG (what lerobot writes).
+    Png,
 }
 
 /// `grifdata info`.

@@ -3,6 +3,7 @@
 mod augment;
 mod demo;
 mod info;
+mod ingest;
 mod validate;
 
 use crate::cli::{Cli, Command};
@@ -11,6 +12,7 @@ use crate::exit::Outcome;
 /// Runs the parsed command line.
 pub fn run(cli: Cli) -> anyhow::Result<Outcome> {
     match cli.command {
+        Command::Ingest(args) => ingest::run(&args, cli.quiet),
         Command::Info(args) => info::run(&args),
         Command::Validate(args) => validate::run(&args, cli.quiet),
         Command::Augment(args) => augment::run(&args, cli.quiet),

@@ -25,6 +25,7 @@
 //!         episode_id: grifdata_format::EpisodeRecord::derive_id(&hash, &SourceRange::Whole),
 //!         source, range: SourceRange::Whole, source_kind: SourceKind::Teleop,
 //!         scene_id: Some("kitchen_01".into()), instruction: Some("open the drawer".into()),
+//!         instruction_variants: Vec::new(),
 //!     },
 //!     states: vec![0.0; 7], actions: vec![0.0; 7], images: vec![vec![frame]],
 //! })?;

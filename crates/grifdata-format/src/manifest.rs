@@ -109,6 +109,10 @@ pub struct EpisodeRecord {
     pub scene_id: Option<String>,
     /// Natural-language instruction; null for unlabeled episodes (task `""` in LeRobot terms).
     pub instruction: Option<String>,
+    /// Further phrasings of the instruction by the annotator (Bridge `lang.txt` lines after the
+    /// first); the first phrasing is `instruction`, the LeRobot task.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub instruction_variants: Vec<String>,
     /// Number of frames.
     pub length: u64,
 }

@@ -116,6 +116,7 @@ pub fn episode(
             },
             scene_id: Some(format!("sample_scene_{:02}", episode % 4)),
             instruction: instruction.map(str::to_owned),
+            instruction_variants: Vec::new(),
         },
         states,
         actions,

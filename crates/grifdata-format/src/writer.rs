@@ -203,6 +203,8 @@ pub struct EpisodeMeta {
     pub scene_id: Option<String>,
     /// Instruction, or `None` for an unlabeled episode.
     pub instruction: Option<String>,
+    /// Further phrasings of the instruction written by the annotator (Bridge `lang.txt`).
+    pub instruction_variants: Vec<String>,
 }
 
 /// One episode's frames, column by column.
@@ -525,6 +527,12 @@ impl DatasetWriter {
         &self.features
     }
 
+    /// The layout this writer produces.
+    #[must_use]
+    pub fn config(&self) -> &DatasetConfig {
+        &self.config
+    }
+
     /// Episodes written so far.
     #[must_use]
     pub fn episodes_written(&self) -> u64 {
@@ -671,6 +679,7 @@ impl DatasetWriter {
             source_kind: episode.meta.source_kind,
             scene_id: episode.meta.scene_id.clone(),
             instruction: episode.meta.instruction.clone(),
+            instruction_variants: episode.meta.instruction_variants.clone(),
             length,
         };
         write_json_line(

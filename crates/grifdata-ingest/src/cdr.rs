@@ -92,7 +92,7 @@ pub enum RosMessage {
     },
     /// `std_msgs/Float32`.
     Float32(f32),
-    /// `std_msgs/Float64MultiArray` (layout dropped).
+    /// `std_msgs/Float64MultiArray` (layout dropped), or `std_msgs/Float64` as one value.
     Float64Array(Vec<f64>),
     /// `std_msgs/String`.
     Text(String),
@@ -226,6 +226,7 @@ pub fn decode(schema_name: &str, payload: &[u8]) -> Result<Option<RosMessage>> {
             | "geometry_msgs/PoseStamped"
             | "geometry_msgs/TwistStamped"
             | "std_msgs/Float32"
+            | "std_msgs/Float64"
             | "std_msgs/Float64MultiArray"
             | "std_msgs/String"
     );
@@ -284,6 +285,7 @@ pub fn decode(schema_name: &str, payload: &[u8]) -> Result<Option<RosMessage>> {
             angular: r.vector3("twist.angular")?,
         },
         "std_msgs/Float32" => RosMessage::Float32(r.f32("data")?),
+        "std_msgs/Float64" => RosMessage::Float64Array(vec![r.f64("data")?]),
         "std_msgs/Float64MultiArray" => {
             let dimensions = r.u32("layout.dim")? as usize;
             for _ in 0..dimensions.min(r.body.len()) {

@@ -1,7 +1,8 @@
-//! Source readers for `grifdata ingest`. So far: [`cdr`], ROS 2 CDR decoding of the message
-//! types ingest maps, and [`pickle`], a reader for the Python pickles
-//! of BridgeData raw trajectories that rebuilds numpy arrays and refuses every other global,
-//! so that a pickle can never run code.
+//! Source readers and the ingest pipeline of `grifdata ingest`: ROS 2 MCAP logs ([`mcap_source`],
+//! with [`cdr`] decoding) and BridgeData raw folders ([`bridge`], with the safe numpy-aware
+//! [`pickle`] reader), aligned to the control rate ([`align`]) by a [`recipe`], decoded and
+//! resized on a thread pool ([`frame`]) and streamed into a dataset in a deterministic order
+//! ([`run`]).
 //!
 //! ```no_run
 //! let bytes = std::fs::read("traj0/obs_dict.pkl").unwrap();
@@ -10,5 +11,17 @@
 //! assert_eq!(state.shape.len(), 2);
 //! ```
 
+pub mod align;
+pub mod bridge;
 pub mod cdr;
+pub mod error;
+pub mod frame;
+pub mod mcap_source;
 pub mod pickle;
+pub mod recipe;
+pub mod run;
+
+pub use error::{IngestError, Problem};
+pub use frame::{Fit, ImageOptions};
+pub use recipe::Recipe;
+pub use run::{Events, IngestOptions, IngestReport, Silent, ingest};

@@ -1,0 +1,73 @@
+//! Errors that stop an ingest run, and the per-record problems that only skip an episode.
+
+use std::fmt;
+use std::path::PathBuf;
+
+/// An error that ends the run (nothing is written).
+#[derive(Debug, thiserror::Error)]
+pub enum IngestError {
+    /// A filesystem operation failed.
+    #[error("cannot {action} {}: {cause}", path.display())]
+    Io {
+        /// What was attempted.
+        action: &'static str,
+        /// The path.
+        path: PathBuf,
+        /// The OS error.
+        #[source]
+        cause: std::io::Error,
+    },
+    /// A recipe that cannot be used.
+    #[error("recipe {}: {message}", path.display())]
+    Recipe {
+        /// The recipe file.
+        path: PathBuf,
+        /// What is wrong and how to fix it.
+        message: String,
+    },
+    /// A source path that is neither an MCAP file, a directory of them, nor a Bridge tree.
+    #[error("{}: {message}", path.display())]
+    Source {
+        /// The path given.
+        path: PathBuf,
+        /// What is wrong and how to fix it.
+        message: String,
+    },
+    /// The output dataset could not be written.
+    #[error(transparent)]
+    Format(#[from] grifdata_format::FormatError),
+    /// Options that contradict each other or the existing dataset.
+    #[error("{0}")]
+    Usage(String),
+}
+
+/// A problem with one record: the episode (or message) it concerns is skipped, the run goes on.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Problem {
+    /// The source file or folder.
+    pub file: PathBuf,
+    /// The record: an episode, a message (topic and time), a pickle.
+    pub record: String,
+    /// What is wrong.
+    pub message: String,
+    /// What the user can do about it.
+    pub fix: String,
+    /// True when the whole episode was dropped, false when only a message was.
+    pub episode_skipped: bool,
+}
+
+impl fmt::Display for Problem {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "{}: {}: {}",
+            self.file.display(),
+            self.record,
+            self.message
+        )?;
+        if !self.fix.is_empty() {
+            write!(f, "; {}", self.fix)?;
+        }
+        Ok(())
+    }
+}

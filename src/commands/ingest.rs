@@ -1,0 +1,225 @@
+//! `grifdata ingest SOURCE... --out DATASET`.
+
+use std::sync::Mutex;
+
+use anyhow::{Context, bail};
+use grifdata_format::ImageCodec;
+use grifdata_ingest::run::{Unit, discover};
+use grifdata_ingest::{Events, Fit, ImageOptions, IngestOptions, Problem, Recipe, ingest};
+use indicatif::{ProgressBar, ProgressStyle};
+
+use super::{human_bytes, thousands};
+use crate::cli::{CodecArg, IngestArgs};
+use crate::exit::Outcome;
+use crate::{output, progress};
+
+/// Problems printed one by one before they are only counted.
+const PROBLEMS_SHOWN: usize = 30;
+
+struct CliEvents {
+    bar: ProgressBar,
+    episodes: Mutex<(u64, u64)>,
+    shown: Mutex<usize>,
+}
+
+impl Events for CliEvents {
+    fn planned(&self, sources: usize, bytes: u64) {
+        self.bar.set_length(bytes);
+        self.bar.set_message(format!("{sources} sources"));
+    }
+
+    fn read(&self, bytes: u64) {
+        self.bar.set_position(bytes);
+    }
+
+    fn episode_written(&self, frames: u64) {
+        let mut e = self.episodes.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+        e.0 += 1;
+        e.1 += frames;
+        self.bar
+            .set_message(format!("{} episodes, {} frames", e.0, thousands(e.1)));
+    }
+
+    fn problem(&self, problem: &Problem) {
+        let mut shown = self.shown.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+        *shown += 1;
+        if *shown <= PROBLEMS_SHOWN {
+            let kind = if problem.episode_skipped {
+                "skipped"
+            } else {
+                "dropped message"
+            };
+            self.bar
+                .suspend(|| output::note(&format!("{kind}: {problem}")));
+        }
+    }
+
+    fn note(&self, line: &str) {
+        self.bar.suspend(|| output::note(line));
+    }
+}
+
+fn parse_size(text: &str) -> anyhow::Result<(u32, u32)> {
+    let parse = |s: &str| -> anyhow::Result<u32> {
+        let v: u32 = s
+            .trim()
+            .parse()
+            .with_context(|| format!("--image-size {text:?}: expected N or WxH"))?;
+        if !(8..=4096).contains(&v) {
+            bail!("--image-size {text:?}: sides must be between 8 and 4096 pixels");
+        }
+        Ok(v)
+    };
+    match text.split_once(['x', 'X']) {
+        Some((w, h)) => Ok((parse(w)?, parse(h)?)),
+        None => {
+            let n = parse(text)?;
+            Ok((n, n))
+        }
+    }
+}
+
+fn print_config(args: &IngestArgs, recipe: Option<&Recipe>) -> anyhow::Result<Outcome> {
+    if let Some(recipe) = recipe.filter(|r| r.maps_mcap_topics()) {
+        output::data_line(&recipe.to_toml());
+        return Ok(Outcome::Clean);
+    }
+    let units = discover(&args.sources)?;
+    let Some(Unit::Mcap(first)) = units.iter().find(|u| matches!(u, Unit::Mcap(_))) else {
+        bail!("--print-config needs an MCAP source to infer topics from (Bridge folders need no mapping)");
+    };
+    let (topics, _) = grifdata_ingest::mcap_source::scan(first)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", first.display()))?;
+    let base = recipe.map(|r| r.mcap.clone()).unwrap_or_default();
+    let inferred = grifdata_ingest::recipe::infer(&topics, &base)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", first.display()))?;
+    output::data_line(&format!(
+        "# inferred from {} ({} topics); edit and pass with --config",
+        first.display(),
+        topics.len()
+    ));
+    output::data_line(
+        &Recipe {
+            mcap: inferred,
+            ..recipe.cloned().unwrap_or_default()
+        }
+        .to_toml(),
+    );
+    Ok(Outcome::Clean)
+}
+
+pub fn run(args: &IngestArgs, quiet: bool) -> anyhow::Result<Outcome> {
+    let recipe = args.config.as_deref().map(Recipe::read).transpose()?;
+    if args.print_config {
+        return print_config(args, recipe.as_ref());
+    }
+    let Some(out) = &args.out else {
+        bail!("--out DATASET is required (the dataset to create or append to)");
+    };
+    let (width, height) = parse_size(&args.image_size)?;
+    if !(1..=100).contains(&args.jpeg_quality) {
+        bail!("--jpeg-quality must be between 1 and 100");
+    }
+    let options = IngestOptions {
+        sources: args.sources.clone(),
+        out: out.clone(),
+        recipe,
+        fps: args.fps,
+        image: ImageOptions {
+            width,
+            height,
+            fit: if args.center_crop {
+                Fit::CenterCrop
+            } else {
+                Fit::Squash
+            },
+            codec: match args.codec {
+                CodecArg::Jpeg => ImageCodec::Jpeg {
+                    quality: args.jpeg_quality,
+                },
+                CodecArg::Png => ImageCodec::Png,
+            },
+        },
+        jobs: args
+            .jobs
+            .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, usize::from)),
+        overwrite: args.overwrite,
+        strict: args.strict,
+    };
+    let bar = progress::bar(0, "", quiet);
+    if let Ok(style) = ProgressStyle::with_template(
+        "{spinner} ingest [{bar:30}] {binary_bytes}/{binary_total_bytes} ({binary_bytes_per_sec}, eta {eta}) {msg}",
+    ) {
+        bar.set_style(style.progress_chars("=> "));
+    }
+    let events = CliEvents {
+        bar,
+        episodes: Mutex::new((0, 0)),
+        shown: Mutex::new(0),
+    };
+    let started = std::time::Instant::now();
+    let report = ingest(&options, &events)?;
+    events.bar.finish_and_clear();
+    let elapsed = started.elapsed().as_secs_f64();
+    let problems = report.problems.len();
+    if problems > PROBLEMS_SHOWN {
+        output::note(&format!(
+            "... and {} more problems",
+            problems - PROBLEMS_SHOWN
+        ));
+    }
+    let skipped = report.skipped_episodes + report.skipped_messages;
+    if report.aborted_strict {
+        output::error_line(&format!(
+            "--strict: {} episodes and {} messages would be skipped; nothing was written ({} unchanged)",
+            report.skipped_episodes,
+            report.skipped_messages,
+            out.display()
+        ));
+        return Ok(Outcome::Failed);
+    }
+    let fps = if elapsed > 0.0 {
+        report.new_frames as f64 / elapsed
+    } else {
+        0.0
+    };
+    output::note(&format!(
+        "ingested {} episodes ({} labeled, {} unlabeled), {} frames from {} sources in {elapsed:.1} s ({fps:.0} frames/s){}",
+        report.new_episodes,
+        report.labeled,
+        report.new_episodes - report.labeled,
+        thousands(report.new_frames),
+        report.sources_read,
+        if report.sources_already_ingested > 0 {
+            format!("; {} sources were already in the dataset", report.sources_already_ingested)
+        } else {
+            String::new()
+        }
+    ));
+    match &report.written {
+        Some(summary) => output::note(&format!(
+            "{}: {} episodes, {} frames, {} tasks, {} data files ({})",
+            summary.path.display(),
+            thousands(summary.episodes),
+            thousands(summary.frames),
+            summary.tasks,
+            summary.data_files,
+            human_bytes(grifdata_format::reader::directory_size(&summary.path).unwrap_or(0)),
+        )),
+        None if report.new_episodes == 0 && report.sources_already_ingested > 0 && skipped == 0 => {
+            output::note(&format!("{}: nothing new to add", out.display()));
+        }
+        None => output::note(&format!(
+            "nothing was written to {}: no episode could be ingested",
+            out.display()
+        )),
+    }
+    if skipped > 0 {
+        output::note(&format!(
+            "skipped {} episodes and {} messages (listed above); exit code 3",
+            report.skipped_episodes, report.skipped_messages
+        ));
+        return Ok(Outcome::Partial { skipped });
+    }
+    Ok(Outcome::Clean)
+}
