@@ -33,7 +33,10 @@ impl Events for CliEvents {
     }
 
     fn episode_written(&self, frames: u64) {
-        let mut e = self.episodes.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+        let mut e = self
+            .episodes
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
         e.0 += 1;
         e.1 += frames;
         self.bar
@@ -41,7 +44,10 @@ impl Events for CliEvents {
     }
 
     fn problem(&self, problem: &Problem) {
-        let mut shown = self.shown.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+        let mut shown = self
+            .shown
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
         *shown += 1;
         if *shown <= PROBLEMS_SHOWN {
             let kind = if problem.episode_skipped {
@@ -86,7 +92,9 @@ fn print_config(args: &IngestArgs, recipe: Option<&Recipe>) -> anyhow::Result<Ou
     }
     let units = discover(&args.sources)?;
     let Some(Unit::Mcap(first)) = units.iter().find(|u| matches!(u, Unit::Mcap(_))) else {
-        bail!("--print-config needs an MCAP source to infer topics from (Bridge folders need no mapping)");
+        bail!(
+            "--print-config needs an MCAP source to infer topics from (Bridge folders need no mapping)"
+        );
     };
     let (topics, _) = grifdata_ingest::mcap_source::scan(first)
         .map_err(|e| anyhow::anyhow!("{}: {e}", first.display()))?;
@@ -191,7 +199,10 @@ pub fn run(args: &IngestArgs, quiet: bool) -> anyhow::Result<Outcome> {
         thousands(report.new_frames),
         report.sources_read,
         if report.sources_already_ingested > 0 {
-            format!("; {} sources were already in the dataset", report.sources_already_ingested)
+            format!(
+                "; {} sources were already in the dataset",
+                report.sources_already_ingested
+            )
         } else {
             String::new()
         }

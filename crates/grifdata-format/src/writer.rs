@@ -131,7 +131,10 @@ impl DatasetConfig {
         let mut cameras = Vec::new();
         for (name, feature) in info.cameras() {
             if feature.dtype != "image" {
-                return Err(format!("camera {name} is stored as {}, grifdata appends only to image columns", feature.dtype));
+                return Err(format!(
+                    "camera {name} is stored as {}, grifdata appends only to image columns",
+                    feature.dtype
+                ));
             }
             let (Some(&h), Some(&w)) = (feature.shape.first(), feature.shape.get(1)) else {
                 return Err(format!("camera {name} has shape {:?}", feature.shape));
@@ -158,7 +161,9 @@ impl DatasetConfig {
             chunks_size: info.chunks_size,
         };
         if config.features() != info.features {
-            return Err("its features differ from the ones grifdata writes (another tool wrote it)".into());
+            return Err(
+                "its features differ from the ones grifdata writes (another tool wrote it)".into(),
+            );
         }
         Ok(config)
     }
@@ -432,19 +437,22 @@ impl DatasetWriter {
                 path: target.to_path_buf(),
             });
         };
-        let config = DatasetConfig::from_info(&dataset.info).map_err(|message| {
-            FormatError::Invalid {
+        let config =
+            DatasetConfig::from_info(&dataset.info).map_err(|message| FormatError::Invalid {
                 message: format!("cannot be appended to: {message}"),
                 path: target.to_path_buf(),
-            }
-        })?;
+            })?;
         let mut writer = Self::create(target, config, ExistingOutput::Replace)?;
         writer.adopt(&dataset, &manifest)?;
         Ok(writer)
     }
 
     /// Takes over the files, totals, tasks and provenance of `dataset`.
-    fn adopt(&mut self, dataset: &crate::reader::Dataset, manifest: &crate::manifest::Manifest) -> Result<()> {
+    fn adopt(
+        &mut self,
+        dataset: &crate::reader::Dataset,
+        manifest: &crate::manifest::Manifest,
+    ) -> Result<()> {
         let root = &dataset.root;
         let rewritten = [
             layout::INFO_PATH,
@@ -461,7 +469,8 @@ impl DatasetWriter {
                 .max())
         };
         if let Some((chunk, file)) = last_position(&root.join("data"))? {
-            self.next_data_position = layout::next_file_position(chunk, file, self.config.chunks_size);
+            self.next_data_position =
+                layout::next_file_position(chunk, file, self.config.chunks_size);
         }
         if let Some((chunk, file)) = last_position(&root.join("meta/episodes"))? {
             self.next_episodes_position =
@@ -475,7 +484,11 @@ impl DatasetWriter {
             self.add_source(source)?;
         }
         for record in &manifest.episodes {
-            write_json_line(&mut self.episodes_part, record, &self.staging.join(EPISODES_PART))?;
+            write_json_line(
+                &mut self.episodes_part,
+                record,
+                &self.staging.join(EPISODES_PART),
+            )?;
         }
         self.total_episodes = dataset.episodes.len() as u64;
         self.total_frames = dataset.episodes.iter().map(|e| e.length).sum();
@@ -510,7 +523,9 @@ impl DatasetWriter {
                         FeatureStats::Vector(stats) => {
                             crate::validate::accumulate_numeric(column.as_ref(), stats);
                         }
-                        FeatureStats::Image(histogram) if decode_images && !histograms.contains_key(name) => {
+                        FeatureStats::Image(histogram)
+                            if decode_images && !histograms.contains_key(name) =>
+                        {
                             accumulate_images(column.as_ref(), histogram, &path)?;
                         }
                         FeatureStats::Image(_) => {}
@@ -960,8 +975,11 @@ impl DatasetWriter {
             }
         }
         let path = self.staging.join(layout::IMAGE_HISTOGRAMS_PATH);
-        std::fs::write(&path, serde_json::to_vec(&serde_json::Value::Object(object)).unwrap_or_default())
-            .io_context("write", &path)
+        std::fs::write(
+            &path,
+            serde_json::to_vec(&serde_json::Value::Object(object)).unwrap_or_default(),
+        )
+        .io_context("write", &path)
     }
 
     fn write_stats(&self) -> Result<()> {
@@ -1125,7 +1143,12 @@ fn link_tree(from: &Path, to: &Path, relative: &Path, skip: &[&str]) -> Result<(
 
 /// `(chunk, file)` of `.../chunk-XXX/file-YYY.parquet`.
 fn parse_chunk_position(path: &Path) -> Option<(u64, u64)> {
-    let file = path.file_stem()?.to_str()?.strip_prefix("file-")?.parse().ok()?;
+    let file = path
+        .file_stem()?
+        .to_str()?
+        .strip_prefix("file-")?
+        .parse()
+        .ok()?;
     let chunk = path
         .parent()?
         .file_name()?
@@ -1152,7 +1175,10 @@ fn read_image_histograms(root: &Path) -> Result<IndexMap<String, crate::stats::C
     };
     for (name, entry) in object {
         let mut histogram = crate::stats::ChannelHistogram {
-            images: entry.get("images").and_then(serde_json::Value::as_u64).unwrap_or(0),
+            images: entry
+                .get("images")
+                .and_then(serde_json::Value::as_u64)
+                .unwrap_or(0),
             ..Default::default()
         };
         let Some(channels) = entry.get("bins").and_then(serde_json::Value::as_array) else {
@@ -1180,7 +1206,10 @@ fn accumulate_images(
     let Some(images) = column.as_struct_opt() else {
         return Ok(());
     };
-    let Some(bytes) = images.column_by_name("bytes").and_then(|c| c.as_binary_opt::<i32>()) else {
+    let Some(bytes) = images
+        .column_by_name("bytes")
+        .and_then(|c| c.as_binary_opt::<i32>())
+    else {
         return Ok(());
     };
     for frame in bytes.iter().flatten() {

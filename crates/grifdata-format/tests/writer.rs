@@ -302,7 +302,11 @@ fn append_extends_a_dataset_and_keeps_it_valid() {
     assert_eq!(after.info.total_episodes, 5);
     assert_eq!(after.tasks[..2], before.tasks[..]);
     assert!(after.tasks.contains(&"open the drawer".to_owned()));
-    assert_eq!(after.data_files().unwrap().len(), 2, "new episodes go to a new file");
+    assert_eq!(
+        after.data_files().unwrap().len(),
+        2,
+        "new episodes go to a new file"
+    );
     assert_eq!(std::fs::read(&first_data_file).unwrap(), first_bytes);
     let manifest = after.manifest.unwrap();
     assert_eq!(manifest.sources.len(), 2);

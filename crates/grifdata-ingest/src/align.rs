@@ -240,12 +240,17 @@ pub fn align(
             ));
         }
         if stream.samples.is_empty() {
-            return Err(format!("mapped topic {} has no messages in this episode", stream.topic));
+            return Err(format!(
+                "mapped topic {} has no messages in this episode",
+                stream.topic
+            ));
         }
     }
     let ready = |n: usize| -> bool {
         let t = grid.tick(n);
-        cameras.iter().all(|(_, shown)| shown.get(n).and_then(Shown::stamp).is_some())
+        cameras
+            .iter()
+            .all(|(_, shown)| shown.get(n).and_then(Shown::stamp).is_some())
             && state.iter().all(|s| latest_at(&s.samples, t).is_some())
     };
     let Some(first) = (0..ticks).find(|&n| ready(n)) else {
@@ -390,7 +395,12 @@ mod tests {
         assert_eq!(shown.len(), 40);
         assert_eq!(emitted.len(), 40);
         // Tick n shows frame 3n exactly (stamps coincide with ticks).
-        assert!(emitted.iter().enumerate().all(|(n, (tick, s))| *tick == n && *s == stamps[3 * n]));
+        assert!(
+            emitted
+                .iter()
+                .enumerate()
+                .all(|(n, (tick, s))| *tick == n && *s == stamps[3 * n])
+        );
     }
 
     #[test]
@@ -415,7 +425,9 @@ mod tests {
         };
         let mut selector = CameraSelector::default();
         selector.push(&grid, 100 * MS, (), &mut |_, ()| {}).unwrap();
-        let error = selector.push(&grid, 50 * MS, (), &mut |_, ()| {}).unwrap_err();
+        let error = selector
+            .push(&grid, 50 * MS, (), &mut |_, ()| {})
+            .unwrap_err();
         assert!(error.contains("not monotonic"), "{error}");
     }
 
@@ -435,19 +447,54 @@ mod tests {
             start: 0,
             period: 200 * MS,
         };
-        let shown: Vec<Shown> = (0..5).map(|n| Shown::New { stamp: n * 200 * MS, frame: n as usize }).collect();
+        let shown: Vec<Shown> = (0..5)
+            .map(|n| Shown::New {
+                stamp: n * 200 * MS,
+                frame: n as usize,
+            })
+            .collect();
         let cams = [("/cam", shown.as_slice())];
         let state = [stream("/state", 20, 0, 50)];
-        let aligned = align(&grid, 5, &cams, &state, &[], &ActionRule::FromState { absolute: vec![], angles: vec![] }, 500 * MS).unwrap();
+        let aligned = align(
+            &grid,
+            5,
+            &cams,
+            &state,
+            &[],
+            &ActionRule::FromState {
+                absolute: vec![],
+                angles: vec![],
+            },
+            500 * MS,
+        )
+        .unwrap();
         assert_eq!(aligned.states, vec![0.0, 10.0, 20.0, 30.0, 40.0]);
         assert_eq!(aligned.actions, vec![10.0, 10.0, 10.0, 10.0, 0.0]);
         // A state stream that stops at 0.3 s is stale by 0.5 s at tick 0.8 s.
         let short = [stream("/state", 20, 0, 16)];
-        let error = align(&grid, 5, &cams, &short, &[], &ActionRule::Commands, 400 * MS).unwrap_err();
+        let error = align(
+            &grid,
+            5,
+            &cams,
+            &short,
+            &[],
+            &ActionRule::Commands,
+            400 * MS,
+        )
+        .unwrap_err();
         assert!(error.contains("state topic /state dropout"), "{error}");
         // A late state stream drops the leading ticks.
         let late = [stream("/state", 20, 250, 50)];
-        let aligned = align(&grid, 5, &cams, &late, &[stream("/cmd", 200, 0, 5)], &ActionRule::Commands, 500 * MS).unwrap();
+        let aligned = align(
+            &grid,
+            5,
+            &cams,
+            &late,
+            &[stream("/cmd", 200, 0, 5)],
+            &ActionRule::Commands,
+            500 * MS,
+        )
+        .unwrap();
         assert_eq!((aligned.first_tick, aligned.frames), (2, 3));
     }
 

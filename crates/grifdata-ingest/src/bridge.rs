@@ -21,7 +21,8 @@ use crate::run::{EpisodePlan, SourceContext, natural_cmp};
 /// True for a trajectory folder.
 #[must_use]
 pub fn is_trajectory(dir: &Path) -> bool {
-    dir.join("obs_dict.pkl").is_file() || (dir.join("images0").is_dir() && dir.join("policy_out.pkl").is_file())
+    dir.join("obs_dict.pkl").is_file()
+        || (dir.join("images0").is_dir() && dir.join("policy_out.pkl").is_file())
 }
 
 /// The instruction lines of a `lang.txt`: non-empty, `confidence:` lines dropped. The first is
@@ -36,7 +37,14 @@ pub fn instruction_lines(text: &str) -> Vec<String> {
 }
 
 /// Path elements around `raw/`: (collection, env, task, date).
-fn layout_names(trajectory: &Path) -> (Option<String>, Option<String>, Option<String>, Option<String>) {
+fn layout_names(
+    trajectory: &Path,
+) -> (
+    Option<String>,
+    Option<String>,
+    Option<String>,
+    Option<String>,
+) {
     let parts: Vec<String> = trajectory
         .components()
         .map(|c| c.as_os_str().to_string_lossy().into_owned())
@@ -65,9 +73,9 @@ fn image_files(dir: &Path) -> Result<Vec<PathBuf>, String> {
         .filter_map(Result::ok)
         .map(|e| e.path())
         .filter(|p| {
-            p.file_name()
-                .and_then(|n| n.to_str())
-                .is_some_and(|n| n.starts_with("im_") && (n.ends_with(".jpg") || n.ends_with(".png")))
+            p.file_name().and_then(|n| n.to_str()).is_some_and(|n| {
+                n.starts_with("im_") && (n.ends_with(".jpg") || n.ends_with(".png"))
+            })
         })
         .collect();
     files.sort_by(|a, b| natural_cmp(&a.to_string_lossy(), &b.to_string_lossy()));
@@ -81,20 +89,36 @@ struct Trajectory {
     cameras: Vec<Vec<PathBuf>>,
 }
 
-fn read_trajectory(dir: &Path, camera_dirs: &[String]) -> Result<Trajectory, (String, String, &'static str)> {
+fn read_trajectory(
+    dir: &Path,
+    camera_dirs: &[String],
+) -> Result<Trajectory, (String, String, &'static str)> {
     let obs_path = dir.join("obs_dict.pkl");
     let obs = load_pickle(&obs_path).map_err(|e| {
-        ("obs_dict.pkl".to_owned(), e, "re-copy the trajectory from the original collection; it is skipped")
+        (
+            "obs_dict.pkl".to_owned(),
+            e,
+            "re-copy the trajectory from the original collection; it is skipped",
+        )
     })?;
     let full_state = obs
         .get("full_state")
         .or_else(|| obs.get("state"))
         .and_then(Value::as_array)
-        .ok_or_else(|| ("obs_dict.pkl".to_owned(), "has no full_state array".to_owned(), "a BridgeData obs_dict.pkl holds full_state (T x 7)"))?;
+        .ok_or_else(|| {
+            (
+                "obs_dict.pkl".to_owned(),
+                "has no full_state array".to_owned(),
+                "a BridgeData obs_dict.pkl holds full_state (T x 7)",
+            )
+        })?;
     if full_state.shape.len() != 2 || full_state.shape[1] != 7 {
         return Err((
             "obs_dict.pkl".to_owned(),
-            format!("full_state has shape {:?}, expected [T, 7]", full_state.shape),
+            format!(
+                "full_state has shape {:?}, expected [T, 7]",
+                full_state.shape
+            ),
             "",
         ));
     }
@@ -104,10 +128,18 @@ fn read_trajectory(dir: &Path, camera_dirs: &[String]) -> Result<Trajectory, (St
         .map(|c| [c[0], c[1], c[2], c[3], c[4], c[5], c[6]])
         .collect();
     let policy = load_pickle(&dir.join("policy_out.pkl")).map_err(|e| {
-        ("policy_out.pkl".to_owned(), e, "re-copy the trajectory; it is skipped")
+        (
+            "policy_out.pkl".to_owned(),
+            e,
+            "re-copy the trajectory; it is skipped",
+        )
     })?;
     let Value::List(steps) = &policy else {
-        return Err(("policy_out.pkl".to_owned(), "is not a list of per-step dicts".to_owned(), ""));
+        return Err((
+            "policy_out.pkl".to_owned(),
+            "is not a list of per-step dicts".to_owned(),
+            "",
+        ));
     };
     let mut actions = Vec::with_capacity(steps.len());
     let mut policy_type = None;
@@ -115,7 +147,13 @@ fn read_trajectory(dir: &Path, camera_dirs: &[String]) -> Result<Trajectory, (St
         let action = step
             .get("actions")
             .and_then(Value::to_f64_vec)
-            .ok_or_else(|| ("policy_out.pkl".to_owned(), format!("step {t} has no actions array"), ""))?;
+            .ok_or_else(|| {
+                (
+                    "policy_out.pkl".to_owned(),
+                    format!("step {t} has no actions array"),
+                    "",
+                )
+            })?;
         if action.len() != 7 {
             return Err((
                 "policy_out.pkl".to_owned(),
@@ -123,9 +161,14 @@ fn read_trajectory(dir: &Path, camera_dirs: &[String]) -> Result<Trajectory, (St
                 "",
             ));
         }
-        actions.push([action[0], action[1], action[2], action[3], action[4], action[5], action[6]]);
+        actions.push([
+            action[0], action[1], action[2], action[3], action[4], action[5], action[6],
+        ]);
         if policy_type.is_none() {
-            policy_type = step.get("policy_type").and_then(Value::as_str).map(str::to_owned);
+            policy_type = step
+                .get("policy_type")
+                .and_then(Value::as_str)
+                .map(str::to_owned);
         }
     }
     let mut cameras = Vec::new();
@@ -151,7 +194,10 @@ fn camera_dirs(dir: &Path, configured: &[String]) -> Vec<String> {
         .filter_map(Result::ok)
         .filter(|e| e.path().is_dir())
         .filter_map(|e| e.file_name().to_str().map(str::to_owned))
-        .filter(|n| n.strip_prefix("images").is_some_and(|k| !k.is_empty() && k.chars().all(|c| c.is_ascii_digit())))
+        .filter(|n| {
+            n.strip_prefix("images")
+                .is_some_and(|k| !k.is_empty() && k.chars().all(|c| c.is_ascii_digit()))
+        })
         .collect();
     found.sort_by(|a, b| natural_cmp(a, b));
     // Only images0 is present in every Bridge trajectory; more cameras need a recipe.
@@ -167,26 +213,55 @@ pub fn read(trajectory: &Path, root: &Path, ctx: &mut SourceContext<'_>) {
         .to_string_lossy()
         .replace('\\', "/");
     let range = SourceRange::Folder {
-        path: if relative.is_empty() { ".".into() } else { relative },
+        path: if relative.is_empty() {
+            ".".into()
+        } else {
+            relative
+        },
     };
     let label = crate::run::episode_label(&range);
     let handle = ctx.begin();
     if ctx.fps != 5 {
-        let p = ctx.problem_at(&label, format!("BridgeData is recorded at 5 Hz, the run is at {} fps", ctx.fps), "ingest BridgeData with --fps 5", true);
+        let p = ctx.problem_at(
+            &label,
+            format!(
+                "BridgeData is recorded at 5 Hz, the run is at {} fps",
+                ctx.fps
+            ),
+            "ingest BridgeData with --fps 5",
+            true,
+        );
         ctx.end(handle, Err(p));
         return;
     }
-    let configured = ctx.recipe.map(|r| r.bridge.cameras.clone()).unwrap_or_default();
+    let configured = ctx
+        .recipe
+        .map(|r| r.bridge.cameras.clone())
+        .unwrap_or_default();
     let dirs = camera_dirs(trajectory, &configured);
     if dirs.is_empty() {
-        let p = ctx.problem_at(&label, "has no images0/ folder".into(), "a BridgeData trajectory keeps its camera frames in images0/im_{t}.jpg", true);
+        let p = ctx.problem_at(
+            &label,
+            "has no images0/ folder".into(),
+            "a BridgeData trajectory keeps its camera frames in images0/im_{t}.jpg",
+            true,
+        );
         ctx.end(handle, Err(p));
         return;
     }
     let traj = match read_trajectory(trajectory, &dirs) {
         Ok(t) => t,
         Err((file, message, fix)) => {
-            let p = ctx.problem_at(&format!("{label}, {file}"), message, if fix.is_empty() { "the trajectory is skipped" } else { fix }, true);
+            let p = ctx.problem_at(
+                &format!("{label}, {file}"),
+                message,
+                if fix.is_empty() {
+                    "the trajectory is skipped"
+                } else {
+                    fix
+                },
+                true,
+            );
             ctx.end(handle, Err(p));
             return;
         }
@@ -194,7 +269,12 @@ pub fn read(trajectory: &Path, root: &Path, ctx: &mut SourceContext<'_>) {
     if let Ok(agent) = load_pickle(&trajectory.join("agent_data.pkl"))
         && matches!(agent.get("traj_ok"), Some(Value::Bool(false)))
     {
-        let p = ctx.problem_at(&label, "agent_data.pkl marks it traj_ok = False (the collector flagged it as failed)".into(), "the trajectory is skipped", true);
+        let p = ctx.problem_at(
+            &label,
+            "agent_data.pkl marks it traj_ok = False (the collector flagged it as failed)".into(),
+            "the trajectory is skipped",
+            true,
+        );
         ctx.end(handle, Err(p));
         return;
     }
@@ -207,7 +287,10 @@ pub fn read(trajectory: &Path, root: &Path, ctx: &mut SourceContext<'_>) {
         if files.len() != t {
             let p = ctx.problem_at(
                 &label,
-                format!("{dir}/ holds {} images but obs_dict.pkl has {t} states", files.len()),
+                format!(
+                    "{dir}/ holds {} images but obs_dict.pkl has {t} states",
+                    files.len()
+                ),
                 "the trajectory is incomplete; it is skipped",
                 true,
             );
@@ -216,7 +299,15 @@ pub fn read(trajectory: &Path, root: &Path, ctx: &mut SourceContext<'_>) {
         }
     }
     if actions.len() + 1 != t {
-        let p = ctx.problem_at(&label, format!("policy_out.pkl has {} actions for {t} states (expected T-1)", actions.len()), "the trajectory is incomplete; it is skipped", true);
+        let p = ctx.problem_at(
+            &label,
+            format!(
+                "policy_out.pkl has {} actions for {t} states (expected T-1)",
+                actions.len()
+            ),
+            "the trajectory is incomplete; it is skipped",
+            true,
+        );
         ctx.end(handle, Err(p));
         return;
     }
@@ -229,7 +320,12 @@ pub fn read(trajectory: &Path, root: &Path, ctx: &mut SourceContext<'_>) {
     }
     let t = states.len();
     if t < 2 {
-        let p = ctx.problem_at(&label, format!("has {t} frame(s)"), "an episode needs at least 2 frames; it is skipped", true);
+        let p = ctx.problem_at(
+            &label,
+            format!("has {t} frame(s)"),
+            "an episode needs at least 2 frames; it is skipped",
+            true,
+        );
         ctx.end(handle, Err(p));
         return;
     }
@@ -238,11 +334,20 @@ pub fn read(trajectory: &Path, root: &Path, ctx: &mut SourceContext<'_>) {
         for (tick, file) in files.iter().enumerate() {
             match std::fs::read(file) {
                 Ok(bytes) => {
-                    let name = file.strip_prefix(trajectory).unwrap_or(file).display().to_string();
+                    let name = file
+                        .strip_prefix(trajectory)
+                        .unwrap_or(file)
+                        .display()
+                        .to_string();
                     ctx.frame(&mut handle, camera, tick, FrameInput::Encoded(bytes), name);
                 }
                 Err(e) => {
-                    let p = ctx.problem_at(&label, format!("cannot read {}: {e}", file.display()), "the trajectory is skipped", true);
+                    let p = ctx.problem_at(
+                        &label,
+                        format!("cannot read {}: {e}", file.display()),
+                        "the trajectory is skipped",
+                        true,
+                    );
                     ctx.end(handle, Err(p));
                     return;
                 }
@@ -258,10 +363,16 @@ pub fn read(trajectory: &Path, root: &Path, ctx: &mut SourceContext<'_>) {
         .policy_type
         .as_deref()
         .is_some_and(|p| p.to_lowercase().contains("scripted"))
-        || collection.as_deref().is_some_and(|c| c.to_lowercase().contains("scripted"));
+        || collection
+            .as_deref()
+            .is_some_and(|c| c.to_lowercase().contains("scripted"));
     let plan = EpisodePlan {
         range,
-        source_kind: if scripted { SourceKind::Scripted } else { SourceKind::Teleop },
+        source_kind: if scripted {
+            SourceKind::Scripted
+        } else {
+            SourceKind::Teleop
+        },
         scene_id: env,
         instruction,
         instruction_variants: lines,
@@ -272,7 +383,14 @@ pub fn read(trajectory: &Path, root: &Path, ctx: &mut SourceContext<'_>) {
         frames: t,
         shown: cameras
             .iter()
-            .map(|files| (0..files.len()).map(|i| Shown::New { stamp: i as i64, frame: i }).collect())
+            .map(|files| {
+                (0..files.len())
+                    .map(|i| Shown::New {
+                        stamp: i as i64,
+                        frame: i,
+                    })
+                    .collect()
+            })
             .collect(),
         states: states.iter().flatten().map(|v| *v as f32).collect(),
         actions: actions.iter().flatten().map(|v| *v as f32).collect(),
@@ -286,13 +404,20 @@ mod tests {
 
     #[test]
     fn lang_txt_rules() {
-        let lines = instruction_lines("put the cup in the sink\nconfidence: 1\n\nplace the cup into the sink\n");
-        assert_eq!(lines, ["put the cup in the sink", "place the cup into the sink"]);
+        let lines = instruction_lines(
+            "put the cup in the sink\nconfidence: 1\n\nplace the cup into the sink\n",
+        );
+        assert_eq!(
+            lines,
+            ["put the cup in the sink", "place the cup into the sink"]
+        );
     }
 
     #[test]
     fn layout_names_come_from_around_raw() {
-        let p = Path::new("/d/bridge_data_v2/toykitchen1/put_cup/01/2021-06-01_10-00-00/raw/traj_group0/traj3");
+        let p = Path::new(
+            "/d/bridge_data_v2/toykitchen1/put_cup/01/2021-06-01_10-00-00/raw/traj_group0/traj3",
+        );
         let (collection, env, task, date) = layout_names(p);
         assert_eq!(collection.as_deref(), Some("bridge_data_v2"));
         assert_eq!(env.as_deref(), Some("toykitchen1"));

@@ -301,9 +301,17 @@ mod tests {
             is_bigendian: false,
             data: vec![0; 8],
         };
-        assert!(decode(&yuv).unwrap_err().contains("unknown image encoding \"yuv422\""));
+        assert!(
+            decode(&yuv)
+                .unwrap_err()
+                .contains("unknown image encoding \"yuv422\"")
+        );
         let garbage = FrameInput::Encoded(vec![7; 4096]);
-        assert!(decode(&garbage).unwrap_err().contains("neither JPEG nor PNG"));
+        assert!(
+            decode(&garbage)
+                .unwrap_err()
+                .contains("neither JPEG nor PNG")
+        );
         let cut = FrameInput::Encoded(vec![0xFF, 0xD8, 0xFF, 0xE0, 0, 16]);
         assert!(decode(&cut).unwrap_err().contains("corrupt JPEG"));
     }

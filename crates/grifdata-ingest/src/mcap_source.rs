@@ -36,9 +36,13 @@ fn for_each_record(
     on_record: &mut dyn FnMut(Record<'_>) -> bool,
 ) -> Result<PassEnd, String> {
     let mut file = std::fs::File::open(path).map_err(|e| format!("cannot open: {e}"))?;
+    // Chunk CRCs are checked before a chunk's messages are used, so a corrupt chunk
+    // contributes nothing; a file cut short keeps every whole chunk before the cut.
     let options = LinearReaderOptions::default()
         .with_skip_end_magic(true)
-        .with_emit_chunks(emit_chunks);
+        .with_emit_chunks(emit_chunks)
+        .with_prevalidate_chunk_crcs(!emit_chunks)
+        .with_record_length_limit(1 << 30);
     let mut reader = LinearReader::new_with_options(options);
     let mut offset = 0_u64;
     while let Some(event) = reader.next_event() {
@@ -55,22 +59,27 @@ fn for_each_record(
                 offset += n as u64;
                 on_bytes(n as u64);
             }
-            Ok(LinearReadEvent::Record { opcode, data }) => match mcap::parse_record(opcode, data) {
-                Ok(record) => {
-                    if !on_record(record) {
+            Ok(LinearReadEvent::Record { opcode, data }) => {
+                match mcap::parse_record(opcode, data) {
+                    Ok(record) => {
+                        if !on_record(record) {
+                            return Ok(PassEnd {
+                                offset,
+                                error: None,
+                            });
+                        }
+                    }
+                    Err(e) => {
                         return Ok(PassEnd {
                             offset,
-                            error: None,
+                            error: Some((
+                                format!("record with opcode {opcode:#04x} cannot be parsed: {e}"),
+                                false,
+                            )),
                         });
                     }
                 }
-                Err(e) => {
-                    return Ok(PassEnd {
-                        offset,
-                        error: Some((format!("record with opcode {opcode:#04x} cannot be parsed: {e}"), false)),
-                    });
-                }
-            },
+            }
             Err(e) => {
                 let eof = matches!(e, mcap::McapError::UnexpectedEof);
                 return Ok(PassEnd {
@@ -348,9 +357,7 @@ impl<'p> FileReader<'p> {
                         false,
                     ));
                 } else if let Some(mut episode) = self.current.take() {
-                    episode.failure = Some(format!(
-                        "corrupt data near byte {offset}: {message}"
-                    ));
+                    episode.failure = Some(format!("corrupt data near byte {offset}: {message}"));
                     self.finish_episode(episode, ctx, None);
                 } else {
                     ctx.problem(ctx.problem_at(
@@ -516,7 +523,15 @@ impl<'p> FileReader<'p> {
                 };
                 let roles = channel.roles.clone();
                 let topic = channel.topic.clone();
-                self.on_message(&roles, &topic, header.log_time, header.sequence, decoded, ctx, intervals);
+                self.on_message(
+                    &roles,
+                    &topic,
+                    header.log_time,
+                    header.sequence,
+                    decoded,
+                    ctx,
+                    intervals,
+                );
             }
             _ => {}
         }
@@ -536,7 +551,12 @@ impl<'p> FileReader<'p> {
         // Episode boundaries first.
         if roles.contains(&Role::Boundary) {
             if let RosMessage::Text(text) = &message {
-                let start = self.recipe.episodes.start.as_deref().unwrap_or("episode_start");
+                let start = self
+                    .recipe
+                    .episodes
+                    .start
+                    .as_deref()
+                    .unwrap_or("episode_start");
                 let end = self.recipe.episodes.end.as_deref().unwrap_or("episode_end");
                 if text.trim() == start {
                     if let Some(episode) = self.current.take() {
@@ -555,7 +575,9 @@ impl<'p> FileReader<'p> {
             }
         }
         if !intervals.is_empty() {
-            let inside = intervals.iter().position(|(s, e, _)| (*s..=*e).contains(&log_time));
+            let inside = intervals
+                .iter()
+                .position(|(s, e, _)| (*s..=*e).contains(&log_time));
             let current_start = self.current.as_ref().map(|e| e.start_log);
             match inside {
                 Some(i) if current_start != Some(intervals[i].0) => {
@@ -603,7 +625,9 @@ impl<'p> FileReader<'p> {
                             data,
                             ..
                         } => {
-                            if let Some(problem) = raw_image_problem(*width, *height, encoding, *step, data.len()) {
+                            if let Some(problem) =
+                                raw_image_problem(*width, *height, encoding, *step, data.len())
+                            {
                                 ctx.problem(ctx.problem_at(
                                     &format!("topic {topic} message {sequence} (stamp {stamp} ns)"),
                                     problem,
@@ -621,10 +645,13 @@ impl<'p> FileReader<'p> {
                                 data: data.clone(),
                             }
                         }
-                        RosMessage::CompressedImage { data, .. } => FrameInput::Encoded(data.clone()),
+                        RosMessage::CompressedImage { data, .. } => {
+                            FrameInput::Encoded(data.clone())
+                        }
                         _ => continue,
                     };
-                    let index = episode.selectors[camera].frames() + usize::from(episode.before_grid[camera].is_some());
+                    let index = episode.selectors[camera].frames()
+                        + usize::from(episode.before_grid[camera].is_some());
                     let label = format!(
                         "topic {topic} frame {index} of the episode (sequence {sequence}, stamp {stamp} ns)"
                     );
@@ -651,8 +678,15 @@ impl<'p> FileReader<'p> {
         }
     }
 
-    fn finish_episode(&mut self, mut episode: Episode, ctx: &mut SourceContext<'_>, end: Option<u64>) {
-        let range = if self.recipe.episodes.boundary_topic.is_some() || self.recipe.episodes.metadata_name.is_some() {
+    fn finish_episode(
+        &mut self,
+        mut episode: Episode,
+        ctx: &mut SourceContext<'_>,
+        end: Option<u64>,
+    ) {
+        let range = if self.recipe.episodes.boundary_topic.is_some()
+            || self.recipe.episodes.metadata_name.is_some()
+        {
             SourceRange::Time {
                 start_nanos: episode.start_log,
                 end_nanos: end.unwrap_or(episode.end_log),
@@ -665,7 +699,11 @@ impl<'p> FileReader<'p> {
             ctx.problem_at(&label, message, fix, true)
         };
         if let Some(failure) = episode.failure.take() {
-            let p = fail(ctx, failure, "fix the recipe or the log; the episode is skipped");
+            let p = fail(
+                ctx,
+                failure,
+                "fix the recipe or the log; the episode is skipped",
+            );
             ctx.end(episode.handle, Err(p));
             return;
         }
@@ -673,7 +711,9 @@ impl<'p> FileReader<'p> {
             let camera = self.recipe.cameras.first().map_or("", |c| c.topic.as_str());
             let p = fail(
                 ctx,
-                format!("no message on the camera topic {camera} in this episode (an empty episode or a missing topic)"),
+                format!(
+                    "no message on the camera topic {camera} in this episode (an empty episode or a missing topic)"
+                ),
                 "check [[mcap.cameras]] topic names against `mcap info`; the episode is skipped",
             );
             ctx.end(episode.handle, Err(p));
@@ -725,7 +765,11 @@ impl<'p> FileReader<'p> {
         let aligned = match aligned {
             Ok(a) => a,
             Err(e) => {
-                let p = fail(ctx, e, "raise mcap.max_staleness_s or fix the mapping; the episode is skipped");
+                let p = fail(
+                    ctx,
+                    e,
+                    "raise mcap.max_staleness_s or fix the mapping; the episode is skipped",
+                );
                 ctx.end(handle, Err(p));
                 return;
             }
@@ -776,16 +820,34 @@ impl<'p> FileReader<'p> {
             .filter(|v| !v.trim().is_empty())
     }
 
-    fn instruction(&self, from_topic: Option<String>, ctx: &SourceContext<'_>) -> (Option<String>, Vec<String>) {
+    fn instruction(
+        &self,
+        from_topic: Option<String>,
+        ctx: &SourceContext<'_>,
+    ) -> (Option<String>, Vec<String>) {
         if from_topic.is_some() {
             return (from_topic, Vec::new());
         }
-        let key = self.recipe.instruction.metadata_key.as_deref().unwrap_or("instruction");
+        let key = self
+            .recipe
+            .instruction
+            .metadata_key
+            .as_deref()
+            .unwrap_or("instruction");
         if let Some(value) = self.metadata_value(key) {
             return (Some(value), Vec::new());
         }
-        let pattern = self.recipe.instruction.sidecar.as_deref().unwrap_or("{stem}.lang.txt");
-        let stem = self.path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+        let pattern = self
+            .recipe
+            .instruction
+            .sidecar
+            .as_deref()
+            .unwrap_or("{stem}.lang.txt");
+        let stem = self
+            .path
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_default();
         let sidecar = self.path.with_file_name(pattern.replace("{stem}", &stem));
         if let Ok(text) = std::fs::read_to_string(&sidecar) {
             let mut lines = crate::bridge::instruction_lines(&text);
@@ -877,7 +939,13 @@ fn push_frame(
 }
 
 /// Why a raw image message cannot hold the frame it declares, if it cannot.
-fn raw_image_problem(width: u32, height: u32, encoding: &str, step: u32, len: usize) -> Option<String> {
+fn raw_image_problem(
+    width: u32,
+    height: u32,
+    encoding: &str,
+    step: u32,
+    len: usize,
+) -> Option<String> {
     let bytes_per_pixel: u64 = match encoding {
         "rgb8" | "bgr8" | "8UC3" => 3,
         "rgba8" | "bgra8" | "8UC4" => 4,
@@ -911,9 +979,17 @@ fn message_stamp(message: &RosMessage) -> Option<i64> {
 /// Values and default names of a numeric message.
 fn values_of(message: &RosMessage, spec: &StreamTopic) -> Option<(Vec<f64>, Vec<String>)> {
     let axes = || -> Vec<String> {
-        ["x", "y", "z", "roll", "pitch", "yaw"].iter().map(|s| (*s).to_owned()).collect()
+        ["x", "y", "z", "roll", "pitch", "yaw"]
+            .iter()
+            .map(|s| (*s).to_owned())
+            .collect()
     };
-    let last = spec.topic.rsplit('/').find(|s| !s.is_empty()).unwrap_or("value").to_owned();
+    let last = spec
+        .topic
+        .rsplit('/')
+        .find(|s| !s.is_empty())
+        .unwrap_or("value")
+        .to_owned();
     let (values, names) = match message {
         RosMessage::Pose {
             position,
@@ -921,10 +997,24 @@ fn values_of(message: &RosMessage, spec: &StreamTopic) -> Option<(Vec<f64>, Vec<
             ..
         } => {
             let rpy = quaternion_to_rpy(*orientation);
-            (vec![position[0], position[1], position[2], rpy[0], rpy[1], rpy[2]], axes())
+            (
+                vec![
+                    position[0],
+                    position[1],
+                    position[2],
+                    rpy[0],
+                    rpy[1],
+                    rpy[2],
+                ],
+                axes(),
+            )
         }
-        RosMessage::Twist { linear, angular, .. } => (
-            vec![linear[0], linear[1], linear[2], angular[0], angular[1], angular[2]],
+        RosMessage::Twist {
+            linear, angular, ..
+        } => (
+            vec![
+                linear[0], linear[1], linear[2], angular[0], angular[1], angular[2],
+            ],
             axes(),
         ),
         RosMessage::JointState {
@@ -962,7 +1052,14 @@ fn values_of(message: &RosMessage, spec: &StreamTopic) -> Option<(Vec<f64>, Vec<
     Some((values, spec.names.clone().unwrap_or(names)))
 }
 
-fn push_numeric(episode: &mut Episode, state: bool, i: usize, spec: &StreamTopic, message: &RosMessage, stamp: i64) {
+fn push_numeric(
+    episode: &mut Episode,
+    state: bool,
+    i: usize,
+    spec: &StreamTopic,
+    message: &RosMessage,
+    stamp: i64,
+) {
     let Some((values, names)) = values_of(message, spec) else {
         return;
     };
@@ -1020,7 +1117,9 @@ mod tests {
     #[test]
     fn quaternions_become_rpy() {
         let [r, p, y] = quaternion_to_rpy([1.0, 0.0, 0.0, 0.0]);
-        assert!((r.abs() - std::f64::consts::PI).abs() < 1e-12 && p.abs() < 1e-12 && y.abs() < 1e-12);
+        assert!(
+            (r.abs() - std::f64::consts::PI).abs() < 1e-12 && p.abs() < 1e-12 && y.abs() < 1e-12
+        );
         let half = std::f64::consts::FRAC_PI_4;
         let [_, _, y] = quaternion_to_rpy([0.0, 0.0, half.sin(), half.cos()]);
         assert!((y - std::f64::consts::FRAC_PI_2).abs() < 1e-12);

@@ -250,7 +250,10 @@ impl Recipe {
             return Err("mcap.max_staleness_s must be positive".into());
         }
         if !m.cameras.is_empty() && m.state.is_empty() {
-            return Err("[[mcap.cameras]] is set but [[mcap.state]] is empty: map at least one state topic".into());
+            return Err(
+                "[[mcap.cameras]] is set but [[mcap.state]] is empty: map at least one state topic"
+                    .into(),
+            );
         }
         if !m.cameras.is_empty() && m.action.is_empty() && !m.action_from_state {
             return Err("map [[mcap.action]] topics or set mcap.action_from_state = true".into());
@@ -324,7 +327,12 @@ pub fn infer(topics: &[TopicInfo], base: &McapRecipe) -> Result<McapRecipe, Stri
     let pick = |candidates: Vec<&TopicInfo>, good: &[&str]| -> Option<String> {
         candidates
             .into_iter()
-            .max_by_key(|t| (score(&t.topic.to_lowercase(), good), std::cmp::Reverse(t.topic.clone())))
+            .max_by_key(|t| {
+                (
+                    score(&t.topic.to_lowercase(), good),
+                    std::cmp::Reverse(t.topic.clone()),
+                )
+            })
             .map(|t| t.topic.clone())
     };
     let scalars: Vec<&TopicInfo> = topics
@@ -341,7 +349,11 @@ pub fn infer(topics: &[TopicInfo], base: &McapRecipe) -> Result<McapRecipe, Stri
         &["state", "width", "pos"],
     );
     let gripper_command = pick(
-        scalars.iter().copied().filter(|t| is_command(&t.topic)).collect(),
+        scalars
+            .iter()
+            .copied()
+            .filter(|t| is_command(&t.topic))
+            .collect(),
         &["cmd", "command"],
     );
     let gripper = |topic: String| StreamTopic {
@@ -349,21 +361,29 @@ pub fn infer(topics: &[TopicInfo], base: &McapRecipe) -> Result<McapRecipe, Stri
         ..StreamTopic::topic(&topic)
     };
     let mut state = Vec::new();
-    if let Some(pose) = pick(of_kind("geometry_msgs/PoseStamped"), &["eef", "ee_", "tcp", "tool", "pose"]) {
+    if let Some(pose) = pick(
+        of_kind("geometry_msgs/PoseStamped"),
+        &["eef", "ee_", "tcp", "tool", "pose"],
+    ) {
         state.push(StreamTopic::topic(&pose));
     } else if let Some(joints) = pick(of_kind("sensor_msgs/JointState"), &["joint_states"]) {
         state.push(StreamTopic::topic(&joints));
     } else {
-        return Err("no state topic (geometry_msgs/PoseStamped or sensor_msgs/JointState); \
+        return Err(
+            "no state topic (geometry_msgs/PoseStamped or sensor_msgs/JointState); \
                     map one in a recipe (--config)"
-            .into());
+                .into(),
+        );
     }
     // Without a gripper state topic, the last gripper command stands in for it.
     if let Some(g) = gripper_state.clone().or_else(|| gripper_command.clone()) {
         state.push(gripper(g));
     }
     let mut action = Vec::new();
-    let twist = pick(of_kind("geometry_msgs/TwistStamped"), &["cmd", "command", "twist"]);
+    let twist = pick(
+        of_kind("geometry_msgs/TwistStamped"),
+        &["cmd", "command", "twist"],
+    );
     if let Some(twist) = &twist {
         action.push(StreamTopic::topic(twist));
         if let Some(g) = gripper_command.clone().or(gripper_state) {
@@ -424,7 +444,11 @@ fn shorten(items: &[String], keep: usize) -> String {
     if items.len() <= keep {
         items.join(", ")
     } else {
-        format!("{}, ... {} more", items[..keep].join(", "), items.len() - keep)
+        format!(
+            "{}, ... {} more",
+            items[..keep].join(", "),
+            items.len() - keep
+        )
     }
 }
 
@@ -480,7 +504,10 @@ mod tests {
     fn inference_maps_the_usual_teleop_topics() {
         let topics = [
             topic("/camera/color/image_raw", "sensor_msgs/msg/Image"),
-            topic("/camera/color/image_raw/compressed", "sensor_msgs/msg/CompressedImage"),
+            topic(
+                "/camera/color/image_raw/compressed",
+                "sensor_msgs/msg/CompressedImage",
+            ),
             topic("/joint_states", "sensor_msgs/msg/JointState"),
             topic("/eef_pose", "geometry_msgs/msg/PoseStamped"),
             topic("/cmd_twist", "geometry_msgs/msg/TwistStamped"),
@@ -490,13 +517,22 @@ mod tests {
         ];
         let recipe = infer(&topics, &McapRecipe::default()).unwrap();
         assert_eq!(recipe.cameras.len(), 1);
-        assert_eq!(recipe.cameras[0].topic, "/camera/color/image_raw/compressed");
+        assert_eq!(
+            recipe.cameras[0].topic,
+            "/camera/color/image_raw/compressed"
+        );
         assert_eq!(recipe.state[0].topic, "/eef_pose");
         assert_eq!(recipe.state[1].topic, "/gripper_cmd");
         assert_eq!(recipe.action[0].topic, "/cmd_twist");
         assert!(!recipe.action_from_state);
-        assert_eq!(recipe.instruction.topic.as_deref(), Some("/task/instruction"));
-        assert_eq!(recipe.episodes.boundary_topic.as_deref(), Some("/episode_boundary"));
+        assert_eq!(
+            recipe.instruction.topic.as_deref(),
+            Some("/task/instruction")
+        );
+        assert_eq!(
+            recipe.episodes.boundary_topic.as_deref(),
+            Some("/episode_boundary")
+        );
         let text = Recipe {
             mcap: recipe.clone(),
             ..Recipe::default()
@@ -508,7 +544,10 @@ mod tests {
 
     #[test]
     fn inference_without_a_camera_says_what_it_saw() {
-        let topics = [topic("/topic", "std_msgs/msg/String"), topic("/rosout", "rcl_interfaces/msg/Log")];
+        let topics = [
+            topic("/topic", "std_msgs/msg/String"),
+            topic("/rosout", "rcl_interfaces/msg/Log"),
+        ];
         let error = infer(&topics, &McapRecipe::default()).unwrap_err();
         assert!(error.contains("no camera topic"), "{error}");
         assert!(error.contains("/rosout (rcl_interfaces/Log)"), "{error}");
@@ -517,8 +556,14 @@ mod tests {
     #[test]
     fn path_patterns_capture_one_element() {
         let path = Path::new("/data/kitchen3/day1/ep_001.mcap");
-        assert_eq!(match_path_pattern("{scene}/*/*.mcap", path, "scene").as_deref(), Some("kitchen3"));
-        assert_eq!(match_path_pattern("{scene}/*.mcap", path, "scene").as_deref(), Some("day1"));
+        assert_eq!(
+            match_path_pattern("{scene}/*/*.mcap", path, "scene").as_deref(),
+            Some("kitchen3")
+        );
+        assert_eq!(
+            match_path_pattern("{scene}/*.mcap", path, "scene").as_deref(),
+            Some("day1")
+        );
         assert_eq!(match_path_pattern("{scene}/*/*.bag", path, "scene"), None);
     }
 
@@ -526,10 +571,8 @@ mod tests {
     fn recipes_are_checked() {
         let bad: Result<Recipe, _> = toml::from_str("[mcap]\nunknown = 1\n");
         assert!(bad.is_err());
-        let recipe: Recipe = toml::from_str(
-            "[mcap]\n[[mcap.cameras]]\nname = \"a\"\ntopic = \"/a\"\n",
-        )
-        .unwrap();
+        let recipe: Recipe =
+            toml::from_str("[mcap]\n[[mcap.cameras]]\nname = \"a\"\ntopic = \"/a\"\n").unwrap();
         assert!(recipe.check().unwrap_err().contains("state"));
     }
 }

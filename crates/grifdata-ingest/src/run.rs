@@ -129,7 +129,9 @@ pub fn discover(sources: &[PathBuf]) -> Result<Vec<Unit>, IngestError> {
         if !source.exists() {
             return Err(IngestError::Source {
                 path: source.clone(),
-                message: "does not exist; pass MCAP files, directories of them, or BridgeData raw roots".into(),
+                message:
+                    "does not exist; pass MCAP files, directories of them, or BridgeData raw roots"
+                        .into(),
             });
         }
         if source.is_file() {
@@ -155,7 +157,8 @@ pub fn discover(sources: &[PathBuf]) -> Result<Vec<Unit>, IngestError> {
 }
 
 fn has_extension(path: &Path, ext: &str) -> bool {
-    path.extension().is_some_and(|e| e.eq_ignore_ascii_case(ext))
+    path.extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case(ext))
 }
 
 fn walk(dir: &Path, root: &Path, units: &mut Vec<Unit>) -> Result<(), IngestError> {
@@ -174,7 +177,10 @@ fn walk(dir: &Path, root: &Path, units: &mut Vec<Unit>) -> Result<(), IngestErro
         })?
         .filter_map(Result::ok)
         .map(|e| e.path())
-        .filter(|p| !p.file_name().is_some_and(|n| n.to_string_lossy().starts_with('.')))
+        .filter(|p| {
+            !p.file_name()
+                .is_some_and(|n| n.to_string_lossy().starts_with('.'))
+        })
         .collect();
     entries.sort_by(|a, b| natural_cmp(&a.to_string_lossy(), &b.to_string_lossy()));
     for entry in entries {
@@ -202,7 +208,11 @@ pub fn natural_cmp(a: &str, b: &str) -> std::cmp::Ordering {
                 let (dx, dy) = (&x[..nx], &y[..ny]);
                 let tx = trim_zeros(dx);
                 let ty = trim_zeros(dy);
-                let order = tx.len().cmp(&ty.len()).then_with(|| tx.cmp(ty)).then(nx.cmp(&ny));
+                let order = tx
+                    .len()
+                    .cmp(&ty.len())
+                    .then_with(|| tx.cmp(ty))
+                    .then(nx.cmp(&ny));
                 if order != std::cmp::Ordering::Equal {
                     return order;
                 }
@@ -364,7 +374,13 @@ impl SourceContext<'_> {
 
     /// A problem about `record` of the current source.
     #[must_use]
-    pub fn problem_at(&self, record: &str, message: String, fix: &str, episode_skipped: bool) -> Problem {
+    pub fn problem_at(
+        &self,
+        record: &str,
+        message: String,
+        fix: &str,
+        episode_skipped: bool,
+    ) -> Problem {
         Problem {
             file: self.display.clone(),
             record: record.to_owned(),
@@ -413,7 +429,10 @@ impl Permits {
     }
 
     fn acquire(&self) {
-        let mut free = self.free.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+        let mut free = self
+            .free
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
         while *free == 0 {
             free = self
                 .changed
@@ -424,7 +443,10 @@ impl Permits {
     }
 
     fn release(&self) {
-        let mut free = self.free.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+        let mut free = self
+            .free
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
         *free += 1;
         self.changed.notify_one();
     }
@@ -554,7 +576,9 @@ pub fn ingest(options: &IngestOptions, events: &dyn Events) -> Result<IngestRepo
         let (pool, permits, bytes_read, cancelled, units, known) =
             (&pool, &permits, &bytes_read, &cancelled, &units, &known);
         scope.spawn(move || {
-            read_all(units, known, options, pool, permits, bytes_read, cancelled, &reader_tx);
+            read_all(
+                units, known, options, pool, permits, bytes_read, cancelled, &reader_tx,
+            );
             let _ = reader_tx.send(Msg::Done);
         });
         drop(tx);
@@ -606,7 +630,10 @@ fn dir_or_file_size(path: &Path) -> u64 {
         .unwrap_or(0)
 }
 
-#[allow(clippy::too_many_arguments, reason = "the reader thread's whole shared state")]
+#[allow(
+    clippy::too_many_arguments,
+    reason = "the reader thread's whole shared state"
+)]
 fn read_all(
     units: &[Unit],
     known: &HashSet<String>,
@@ -673,7 +700,12 @@ fn read_all(
 #[derive(Default)]
 struct Pending {
     frames: HashMap<(usize, usize), (Result<EncodedImage, String>, String)>,
-    end: Option<(usize, SourceRecord, PathBuf, Box<Result<EpisodePlan, Problem>>)>,
+    end: Option<(
+        usize,
+        SourceRecord,
+        PathBuf,
+        Box<Result<EpisodePlan, Problem>>,
+    )>,
 }
 
 fn assemble(
@@ -835,7 +867,10 @@ fn write_one(
                 None => {
                     let p = problem(
                         episode_label.clone(),
-                        format!("camera {} has no frame at tick {tick}", plan.cameras[camera]),
+                        format!(
+                            "camera {} has no frame at tick {tick}",
+                            plan.cameras[camera]
+                        ),
                         "",
                         true,
                     );
@@ -965,6 +1000,9 @@ mod tests {
     fn natural_order_compares_numbers() {
         let mut names = vec!["im_10.jpg", "im_2.jpg", "im_1.jpg", "traj10", "traj9"];
         names.sort_by(|a, b| natural_cmp(a, b));
-        assert_eq!(names, ["im_1.jpg", "im_2.jpg", "im_10.jpg", "traj9", "traj10"]);
+        assert_eq!(
+            names,
+            ["im_1.jpg", "im_2.jpg", "im_10.jpg", "traj9", "traj10"]
+        );
     }
 }
