@@ -33,7 +33,7 @@ pub enum Command {
     ///
     /// Alignment: ticks every 1/fps s from the first camera frame; each stream contributes
     /// its latest sample at or before the tick (zero-order hold); a camera or state sample
-    /// older than max_staleness_s (0.5 s) fails the episode as a dropout.
+    /// older than `max_staleness_s` (0.5 s) fails the episode as a dropout.
     ///
     /// Rerunning does no work for sources already in the dataset (same content hash); new
     /// sources are appended. The run is one transaction: if it is killed, the dataset is as
@@ -74,6 +74,10 @@ pub enum Command {
 
 /// `grifdata ingest`.
 #[derive(Debug, Args)]
+#[allow(
+    clippy::struct_excessive_bools,
+    reason = "independent command-line switches"
+)]
 pub struct IngestArgs {
     /// MCAP files, directories of them, BridgeData raw roots.
     #[arg(required = true)]
@@ -91,7 +95,7 @@ pub struct IngestArgs {
     /// Control rate in Hz.
     #[arg(long, default_value_t = 5)]
     pub fps: u32,
-    /// Stored frame size: N for NxN or WxH.
+    /// Stored frame size: N for `NxN` or `WxH`.
     #[arg(long, default_value = "128", value_name = "N|WxH")]
     pub image_size: String,
     /// Crop the centered region of the output aspect instead of squashing (Bridge squashes).

@@ -76,12 +76,11 @@ fn parse_size(text: &str) -> anyhow::Result<(u32, u32)> {
         }
         Ok(v)
     };
-    match text.split_once(['x', 'X']) {
-        Some((w, h)) => Ok((parse(w)?, parse(h)?)),
-        None => {
-            let n = parse(text)?;
-            Ok((n, n))
-        }
+    if let Some((w, h)) = text.split_once(['x', 'X']) {
+        Ok((parse(w)?, parse(h)?))
+    } else {
+        let n = parse(text)?;
+        Ok((n, n))
     }
 }
 
@@ -116,6 +115,10 @@ fn print_config(args: &IngestArgs, recipe: Option<&Recipe>) -> anyhow::Result<Ou
     Ok(Outcome::Clean)
 }
 
+#[allow(
+    clippy::too_many_lines,
+    reason = "options, run, then the summary lines, in order"
+)]
 pub fn run(args: &IngestArgs, quiet: bool) -> anyhow::Result<Outcome> {
     let recipe = args.config.as_deref().map(Recipe::read).transpose()?;
     if args.print_config {

@@ -220,6 +220,10 @@ pub enum ActionRule {
     },
 }
 
+#[allow(
+    clippy::too_many_lines,
+    reason = "the alignment rule reads best in one piece"
+)]
 /// Aligns states and actions to the ticks at which every camera shows a frame.
 pub fn align(
     grid: &TickGrid,

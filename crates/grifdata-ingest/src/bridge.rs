@@ -73,9 +73,15 @@ fn image_files(dir: &Path) -> Result<Vec<PathBuf>, String> {
         .filter_map(Result::ok)
         .map(|e| e.path())
         .filter(|p| {
-            p.file_name().and_then(|n| n.to_str()).is_some_and(|n| {
-                n.starts_with("im_") && (n.ends_with(".jpg") || n.ends_with(".png"))
-            })
+            let image = p.extension().is_some_and(|e| {
+                e.eq_ignore_ascii_case("jpg")
+                    || e.eq_ignore_ascii_case("jpeg")
+                    || e.eq_ignore_ascii_case("png")
+            });
+            image
+                && p.file_name()
+                    .and_then(|n| n.to_str())
+                    .is_some_and(|n| n.starts_with("im_"))
         })
         .collect();
     files.sort_by(|a, b| natural_cmp(&a.to_string_lossy(), &b.to_string_lossy()));
@@ -206,6 +212,10 @@ fn camera_dirs(dir: &Path, configured: &[String]) -> Vec<String> {
 }
 
 /// Reads one trajectory folder as one episode.
+#[allow(
+    clippy::too_many_lines,
+    reason = "the checks of one trajectory, in order"
+)]
 pub fn read(trajectory: &Path, root: &Path, ctx: &mut SourceContext<'_>) {
     let relative = trajectory
         .strip_prefix(root)

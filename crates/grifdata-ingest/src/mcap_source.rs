@@ -110,10 +110,8 @@ pub fn scan(path: &Path) -> Result<(Vec<TopicInfo>, Vec<MetadataRecord>), String
                 Record::Channel(c) => {
                     channels.insert(c.id, (c.topic, c.schema_id));
                 }
-                Record::Metadata(m) => {
-                    if emit_chunks {
-                        metadata.push((m.name, m.metadata));
-                    }
+                Record::Metadata(m) if emit_chunks => {
+                    metadata.push((m.name, m.metadata));
                 }
                 _ => {}
             }
@@ -538,6 +536,14 @@ impl<'p> FileReader<'p> {
     }
 
     #[allow(clippy::too_many_arguments, reason = "one message with its context")]
+    #[allow(
+        clippy::too_many_lines,
+        reason = "one dispatch over the roles of a message"
+    )]
+    #[allow(
+        clippy::needless_pass_by_value,
+        reason = "the decoded message ends here"
+    )]
     fn on_message(
         &mut self,
         roles: &[Role],
@@ -678,6 +684,10 @@ impl<'p> FileReader<'p> {
         }
     }
 
+    #[allow(
+        clippy::too_many_lines,
+        reason = "the steps of closing an episode, in order"
+    )]
     fn finish_episode(
         &mut self,
         mut episode: Episode,
@@ -1101,6 +1111,10 @@ fn names_of(specs: &[StreamTopic], slots: &[StreamSlot]) -> Vec<String> {
 
 /// Roll, pitch, yaw (x-y-z extrinsic, ROS convention) of a quaternion (x, y, z, w).
 #[must_use]
+#[allow(
+    clippy::many_single_char_names,
+    reason = "the textbook formula's names"
+)]
 pub fn quaternion_to_rpy(q: [f64; 4]) -> [f64; 3] {
     let [x, y, z, w] = q;
     let roll = (2.0 * (w * x + y * z)).atan2(1.0 - 2.0 * (x * x + y * y));

@@ -293,6 +293,10 @@ impl TopicInfo {
 /// plus a gripper scalar is the state, a twist command plus the gripper scalar is the action
 /// (else actions are derived from the state), and String topics named like an instruction or
 /// an episode boundary are used as such.
+#[allow(
+    clippy::too_many_lines,
+    reason = "one inference rule per role, in order"
+)]
 pub fn infer(topics: &[TopicInfo], base: &McapRecipe) -> Result<McapRecipe, String> {
     let of_kind = |kind: &str| -> Vec<&TopicInfo> {
         let mut found: Vec<&TopicInfo> = topics.iter().filter(|t| t.kind() == kind).collect();

@@ -195,6 +195,7 @@ fn walk(dir: &Path, root: &Path, units: &mut Vec<Unit>) -> Result<(), IngestErro
 
 /// Compares strings with digit runs as numbers (`traj2` < `traj10`, `im_2` < `im_10`).
 #[must_use]
+#[allow(clippy::many_single_char_names, reason = "two cursors and their heads")]
 pub fn natural_cmp(a: &str, b: &str) -> std::cmp::Ordering {
     let (mut x, mut y) = (a.as_bytes(), b.as_bytes());
     loop {
@@ -335,6 +336,10 @@ impl SourceContext<'_> {
     }
 
     /// Ends an episode with its plan or the reason it is dropped.
+    #[allow(
+        clippy::needless_pass_by_value,
+        reason = "the handle is used up: an episode ends once"
+    )]
     pub fn end(&self, episode: EpisodeHandle, outcome: Result<EpisodePlan, Problem>) {
         let _ = self.tx.send(Msg::End {
             seq: episode.seq,
@@ -498,7 +503,11 @@ pub fn unit_hash(unit: &Unit, bytes_read: &AtomicU64) -> Result<(String, u64), I
     };
     let _ = bytes_read;
     let digest = hasher.finalize();
-    let hex: String = digest.iter().map(|b| format!("{b:02x}")).collect();
+    let hex = digest.iter().fold(String::new(), |mut out, b| {
+        use std::fmt::Write;
+        let _ = write!(out, "{b:02x}");
+        out
+    });
     Ok((format!("sha256:{hex}"), size))
 }
 
@@ -608,10 +617,10 @@ pub fn ingest(options: &IngestOptions, events: &dyn Events) -> Result<IngestRepo
         report.aborted_strict = true;
         return Ok(report);
     }
-    if let Some(writer) = writer {
-        if report.new_episodes > 0 || options.overwrite {
-            report.written = Some(writer.finish()?);
-        }
+    if let Some(writer) = writer
+        && (report.new_episodes > 0 || options.overwrite)
+    {
+        report.written = Some(writer.finish()?);
     }
     Ok(report)
 }
@@ -620,14 +629,12 @@ fn dir_or_file_size(path: &Path) -> u64 {
     if path.is_file() {
         return path.metadata().map_or(0, |m| m.len());
     }
-    std::fs::read_dir(path)
-        .map(|entries| {
-            entries
-                .filter_map(Result::ok)
-                .map(|e| dir_or_file_size(&e.path()))
-                .sum()
-        })
-        .unwrap_or(0)
+    std::fs::read_dir(path).map_or(0, |entries| {
+        entries
+            .filter_map(Result::ok)
+            .map(|e| dir_or_file_size(&e.path()))
+            .sum()
+    })
 }
 
 #[allow(
@@ -697,15 +704,20 @@ fn read_all(
     }
 }
 
+/// A decoded frame and its label, by (camera, tick).
+type FrameResults = HashMap<(usize, usize), (Result<EncodedImage, String>, String)>;
+/// The end of an episode: frames spawned, source, display path, outcome.
+type EpisodeEnd = (
+    usize,
+    SourceRecord,
+    PathBuf,
+    Box<Result<EpisodePlan, Problem>>,
+);
+
 #[derive(Default)]
 struct Pending {
-    frames: HashMap<(usize, usize), (Result<EncodedImage, String>, String)>,
-    end: Option<(
-        usize,
-        SourceRecord,
-        PathBuf,
-        Box<Result<EpisodePlan, Problem>>,
-    )>,
+    frames: FrameResults,
+    end: Option<EpisodeEnd>,
 }
 
 fn assemble(
@@ -799,6 +811,10 @@ fn record_problem(report: &mut IngestReport, events: &dyn Events, problem: Probl
     report.problems.push(problem);
 }
 
+#[allow(
+    clippy::too_many_lines,
+    reason = "resolve frames, check the layout, write: one episode's path"
+)]
 fn write_one(
     entry: Pending,
     options: &IngestOptions,
@@ -946,13 +962,12 @@ fn write_one(
     for p in message_problems {
         record_problem(report, events, p);
     }
-    let index = match source_index.get(&source.content_hash) {
-        Some(i) => *i,
-        None => {
-            let i = w.add_source(&source)?;
-            source_index.insert(source.content_hash.clone(), i);
-            i
-        }
+    let index = if let Some(i) = source_index.get(&source.content_hash) {
+        *i
+    } else {
+        let i = w.add_source(&source)?;
+        source_index.insert(source.content_hash.clone(), i);
+        i
     };
     let episode_id = EpisodeRecord::derive_id(&source.content_hash, &plan.range);
     let labeled = plan.instruction.is_some();
