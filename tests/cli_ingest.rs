@@ -405,3 +405,26 @@ fn bad_arguments_name_the_fix() {
     assert_eq!(code, Some(3));
     assert!(text.contains("--fps 5"), "{text}");
 }
+
+#[test]
+fn every_example_recipe_parses_and_the_teleop_one_matches_inference() {
+    let datasets = Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets");
+    let mut count = 0;
+    for entry in std::fs::read_dir(&datasets).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().is_some_and(|e| e == "toml") {
+            grifdata_ingest::Recipe::read(&path).unwrap_or_else(|e| panic!("{e}"));
+            count += 1;
+        }
+    }
+    assert!(count >= 3);
+    let dir = tempfile::tempdir().unwrap();
+    let recipe = datasets.join("ros2-teleop-eef.toml");
+    let out = dir.path().join("ds");
+    let source = testdata("mcap/teleop_compressed.mcap");
+    let (code, text) = ingest(&[&source], &out, &["--config", recipe.to_str().unwrap()]);
+    assert_eq!(code, Some(0), "{text}");
+    let inferred = dir.path().join("inferred");
+    assert_eq!(ingest(&[&source], &inferred, &[]).0, Some(0));
+    assert_eq!(files(&out), files(&inferred));
+}

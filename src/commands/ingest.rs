@@ -95,8 +95,9 @@ fn print_config(args: &IngestArgs, recipe: Option<&Recipe>) -> anyhow::Result<Ou
             "--print-config needs an MCAP source to infer topics from (Bridge folders need no mapping)"
         );
     };
-    let (topics, _) = grifdata_ingest::mcap_source::scan(first)
-        .map_err(|e| anyhow::anyhow!("{}: {e}", first.display()))?;
+    let topics = grifdata_ingest::mcap_source::scan(first)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", first.display()))?
+        .topics;
     let base = recipe.map(|r| r.mcap.clone()).unwrap_or_default();
     let inferred = grifdata_ingest::recipe::infer(&topics, &base)
         .map_err(|e| anyhow::anyhow!("{}: {e}", first.display()))?;

@@ -173,8 +173,13 @@ impl Manifest {
 /// `sha256:<hex>` of a byte slice.
 #[must_use]
 pub fn content_hash(bytes: &[u8]) -> String {
-    let digest = Sha256::digest(bytes);
-    format!("sha256:{}", hex(&digest))
+    hash_string(&Sha256::digest(bytes))
+}
+
+/// `sha256:<hex>` of a finished SHA-256 digest (for hashes computed while streaming).
+#[must_use]
+pub fn hash_string(digest: &[u8]) -> String {
+    format!("sha256:{}", hex(digest))
 }
 
 /// Lowercase hex of bytes.

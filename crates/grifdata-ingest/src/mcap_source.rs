@@ -32,10 +32,30 @@ struct PassEnd {
 fn for_each_record(
     path: &Path,
     emit_chunks: bool,
-    on_bytes: &mut dyn FnMut(u64),
+    on_bytes: &mut dyn FnMut(&[u8]),
     on_record: &mut dyn FnMut(Record<'_>) -> bool,
 ) -> Result<PassEnd, String> {
     let mut file = std::fs::File::open(path).map_err(|e| format!("cannot open: {e}"))?;
+    let end = records_of(&mut file, emit_chunks, on_bytes, on_record)?;
+    // Whatever stopped the records, the caller sees every byte (the content hash needs them).
+    let mut rest = vec![0; 1 << 20];
+    loop {
+        match file.read(&mut rest) {
+            Ok(0) => break,
+            Ok(n) => on_bytes(&rest[..n]),
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(format!("read failed: {e}")),
+        }
+    }
+    Ok(end)
+}
+
+fn records_of(
+    file: &mut std::fs::File,
+    emit_chunks: bool,
+    on_bytes: &mut dyn FnMut(&[u8]),
+    on_record: &mut dyn FnMut(Record<'_>) -> bool,
+) -> Result<PassEnd, String> {
     // Chunk CRCs are checked before a chunk's messages are used, so a corrupt chunk
     // contributes nothing; a file cut short keeps every whole chunk before the cut.
     let options = LinearReaderOptions::default()
@@ -48,16 +68,17 @@ fn for_each_record(
     while let Some(event) = reader.next_event() {
         match event {
             Ok(LinearReadEvent::ReadRequest(need)) => {
+                let buffer = reader.insert(need.max(1 << 20));
                 let n = loop {
-                    match file.read(reader.insert(need.max(1 << 20))) {
+                    match file.read(buffer) {
                         Ok(n) => break n,
                         Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
                         Err(e) => return Err(format!("read failed at byte {offset}: {e}")),
                     }
                 };
+                on_bytes(&buffer[..n]);
                 reader.notify_read(n);
                 offset += n as u64;
-                on_bytes(n as u64);
             }
             Ok(LinearReadEvent::Record { opcode, data }) => {
                 match mcap::parse_record(opcode, data) {
@@ -95,12 +116,28 @@ fn for_each_record(
     })
 }
 
-/// Topics and metadata of a file. Uses the summary section when present (no chunk is
-/// decompressed); otherwise reads the whole file.
-pub fn scan(path: &Path) -> Result<(Vec<TopicInfo>, Vec<MetadataRecord>), String> {
+/// What a first pass over a file learns.
+#[derive(Debug, Clone)]
+pub struct Scan {
+    /// Channels and their schema names.
+    pub topics: Vec<TopicInfo>,
+    /// Metadata records.
+    pub metadata: Vec<MetadataRecord>,
+    /// `sha256:` of the file's bytes.
+    pub content_hash: String,
+    /// File size.
+    pub size: u64,
+}
+
+/// Topics, metadata and content hash of a file in one read. Channels come from the summary
+/// section when present (no chunk is decompressed); otherwise a second pass decompresses.
+pub fn scan(path: &Path) -> Result<Scan, String> {
+    use sha2::{Digest, Sha256};
     let mut schemas: HashMap<u16, String> = HashMap::new();
     let mut channels: BTreeMap<u16, (String, u16)> = BTreeMap::new();
     let mut metadata = Vec::new();
+    let mut hasher = Sha256::new();
+    let mut size = 0_u64;
     for emit_chunks in [true, false] {
         let mut on_record = |record: Record<'_>| {
             match record {
@@ -117,11 +154,18 @@ pub fn scan(path: &Path) -> Result<(Vec<TopicInfo>, Vec<MetadataRecord>), String
             }
             true
         };
-        for_each_record(path, emit_chunks, &mut |_| {}, &mut on_record)?;
+        let mut on_bytes = |bytes: &[u8]| {
+            if emit_chunks {
+                hasher.update(bytes);
+                size += bytes.len() as u64;
+            }
+        };
+        for_each_record(path, emit_chunks, &mut on_bytes, &mut on_record)?;
         if !channels.is_empty() {
             break;
         }
     }
+    let content_hash = grifdata_format::manifest::hash_string(&hasher.finalize());
     let topics = channels
         .values()
         .map(|(topic, schema)| TopicInfo {
@@ -129,7 +173,12 @@ pub fn scan(path: &Path) -> Result<(Vec<TopicInfo>, Vec<MetadataRecord>), String
             schema_name: schemas.get(schema).cloned().unwrap_or_default(),
         })
         .collect();
-    Ok((topics, metadata))
+    Ok(Scan {
+        topics,
+        metadata,
+        content_hash,
+        size,
+    })
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -170,15 +219,11 @@ struct Episode {
     messages: u64,
 }
 
-/// Reads one MCAP file into episodes.
-pub fn read(path: &Path, ctx: &mut SourceContext<'_>) {
-    let (topics, metadata) = match scan(path) {
-        Ok(found) => found,
-        Err(e) => {
-            ctx.problem(ctx.problem_at("file", e, "check the file is an MCAP log", false));
-            return;
-        }
-    };
+/// Reads one MCAP file into episodes, after its [`scan`].
+pub fn read(path: &Path, scanned: Scan, ctx: &mut SourceContext<'_>) {
+    let Scan {
+        topics, metadata, ..
+    } = scanned;
     let base = ctx.recipe.map(|r| r.mcap.clone()).unwrap_or_default();
     let recipe = if ctx.recipe.is_some_and(recipe::Recipe::maps_mcap_topics) {
         base
@@ -313,8 +358,8 @@ impl<'p> FileReader<'p> {
             self.start_episode(ctx, 0);
         }
         let mut bytes = 0_u64;
-        let mut on_bytes = |n: u64| {
-            bytes += n;
+        let mut on_bytes = |b: &[u8]| {
+            bytes += b.len() as u64;
         };
         let mut stop = false;
         let path = self.path;
@@ -550,7 +595,7 @@ impl<'p> FileReader<'p> {
         topic: &str,
         log_time: u64,
         sequence: u32,
-        message: RosMessage,
+        mut message: RosMessage,
         ctx: &mut SourceContext<'_>,
         intervals: &[(u64, u64, BTreeMap<String, String>)],
     ) {
@@ -621,7 +666,16 @@ impl<'p> FileReader<'p> {
         for role in roles {
             match *role {
                 Role::Camera(camera) => {
-                    let input = match &message {
+                    // A camera topic has one role: its pixels move into the frame, no copy.
+                    let single = roles.len() == 1;
+                    let take = |data: &mut Vec<u8>| {
+                        if single {
+                            std::mem::take(data)
+                        } else {
+                            data.clone()
+                        }
+                    };
+                    let input = match &mut message {
                         RosMessage::Image {
                             height,
                             width,
@@ -648,12 +702,10 @@ impl<'p> FileReader<'p> {
                                 encoding: encoding.clone(),
                                 step: *step,
                                 is_bigendian: *is_bigendian,
-                                data: data.clone(),
+                                data: take(data),
                             }
                         }
-                        RosMessage::CompressedImage { data, .. } => {
-                            FrameInput::Encoded(data.clone())
-                        }
+                        RosMessage::CompressedImage { data, .. } => FrameInput::Encoded(take(data)),
                         _ => continue,
                     };
                     let index = episode.selectors[camera].frames()

@@ -459,7 +459,7 @@ impl Permits {
 
 /// `sha256:` hash and size of a unit: an MCAP file's bytes; for a Bridge trajectory, the
 /// hashes of its files (relative name and bytes) in name order.
-pub fn unit_hash(unit: &Unit, bytes_read: &AtomicU64) -> Result<(String, u64), IngestError> {
+pub fn unit_hash(unit: &Unit) -> Result<(String, u64), IngestError> {
     use sha2::{Digest, Sha256};
     let io = |action: &'static str, path: &Path| {
         let path = path.to_path_buf();
@@ -501,14 +501,8 @@ pub fn unit_hash(unit: &Unit, bytes_read: &AtomicU64) -> Result<(String, u64), I
             total
         }
     };
-    let _ = bytes_read;
     let digest = hasher.finalize();
-    let hex = digest.iter().fold(String::new(), |mut out, b| {
-        use std::fmt::Write;
-        let _ = write!(out, "{b:02x}");
-        out
-    });
-    Ok((format!("sha256:{hex}"), size))
+    Ok((grifdata_format::manifest::hash_string(&digest), size))
 }
 
 fn collect_files(base: &Path, dir: &Path, out: &mut Vec<String>) -> Result<(), IngestError> {
@@ -657,7 +651,29 @@ fn read_all(
         if cancelled.load(Ordering::Relaxed) {
             return;
         }
-        let (hash, size) = match unit_hash(unit, bytes_read) {
+        // MCAP files are hashed in the same read that finds their topics.
+        let mut scanned = None;
+        let hashed = match unit {
+            Unit::Mcap(path) => match crate::mcap_source::scan(path) {
+                Ok(scan) => {
+                    let h = (scan.content_hash.clone(), scan.size);
+                    scanned = Some(scan);
+                    Ok(h)
+                }
+                Err(message) => {
+                    let _ = tx.send(Msg::Problem(Problem {
+                        file: path.clone(),
+                        record: "file".into(),
+                        message,
+                        fix: "check that it is a readable MCAP log; it is skipped".into(),
+                        episode_skipped: true,
+                    }));
+                    continue;
+                }
+            },
+            Unit::Bridge { .. } => unit_hash(unit),
+        };
+        let (hash, size) = match hashed {
             Ok(h) => h,
             Err(e) => {
                 let _ = tx.send(Msg::Failed(e));
@@ -695,7 +711,11 @@ fn read_all(
             display,
         };
         match unit {
-            Unit::Mcap(path) => crate::mcap_source::read(path, &mut ctx),
+            Unit::Mcap(path) => {
+                if let Some(scan) = scanned {
+                    crate::mcap_source::read(path, scan, &mut ctx);
+                }
+            }
             Unit::Bridge { trajectory, root } => crate::bridge::read(trajectory, root, &mut ctx),
         }
         // Keep the progress exact whatever the reader counted.
