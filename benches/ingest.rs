@@ -19,8 +19,9 @@
 #![allow(
     clippy::print_stdout,
     clippy::unwrap_used,
+    clippy::too_many_lines,
     missing_docs,
-    reason = "benchmark binary"
+    reason = "benchmark binary: one straight script"
 )]
 
 use std::collections::BTreeMap;
@@ -82,22 +83,24 @@ fn camera_frame(k: usize) -> Vec<u8> {
 /// ROS 2 message definitions, concatenated the way rosbag2 stores them, so that readers that
 /// decode from the schema text (mcap-ros2-support) can.
 fn schema_text(root: &str, deps: &[&str]) -> Vec<u8> {
-    let defs = |name: &str| -> &str {
+    let definition = |name: &str| -> &str {
         match name {
             "std_msgs/Header" => "builtin_interfaces/Time stamp\nstring frame_id\n",
             "builtin_interfaces/Time" => "int32 sec\nuint32 nanosec\n",
             "geometry_msgs/Pose" => "Point position\nQuaternion orientation\n",
-            "geometry_msgs/Point" => "float64 x\nfloat64 y\nfloat64 z\n",
+            "geometry_msgs/Point" | "geometry_msgs/Vector3" => "float64 x\nfloat64 y\nfloat64 z\n",
             "geometry_msgs/Quaternion" => "float64 x 0\nfloat64 y 0\nfloat64 z 0\nfloat64 w 1\n",
             "geometry_msgs/Twist" => "Vector3 linear\nVector3 angular\n",
-            "geometry_msgs/Vector3" => "float64 x\nfloat64 y\nfloat64 z\n",
             _ => unreachable!("no definition for {name}"),
         }
     };
     let mut text = root.to_owned();
     for dep in deps {
         text.push_str(&"=".repeat(80));
-        text.push_str(&format!("\nMSG: {dep}\n{}", defs(dep)));
+        text.push_str("\nMSG: ");
+        text.push_str(dep);
+        text.push('\n');
+        text.push_str(definition(dep));
     }
     text.into_bytes()
 }
