@@ -40,6 +40,14 @@ pub enum Command {
     /// before and a rerun gives the same result as an uninterrupted run. Skipped episodes
     /// or messages are listed and the run exits 3 (--strict: exit 1, nothing written).
     Ingest(IngestArgs),
+    /// Write source files from the built-in synthetic tabletop world (no download needed).
+    ///
+    /// 24 scenes (kitchen, sink, tabletop), 60+ object kinds, 14 skills, a software
+    /// renderer. Teleop-like and play episodes become ROS 2 MCAP logs (CompressedImage camera,
+    /// JointState, PoseStamped, TwistStamped, gripper command, instruction topic when
+    /// labeled); scripted ones a BridgeData raw tree with numpy pickles. Ingest the folder
+    /// with `grifdata ingest DIR --out DATASET`. Deterministic from --seed.
+    Synth(SynthArgs),
     /// Summarize a dataset: episodes, frames, cameras, labels, scenes, sources, size.
     ///
     /// Reads metadata only. `--json` prints the same facts as JSON on stdout.
@@ -230,4 +238,40 @@ pub struct AugmentArgs {
     /// Log retries and rejected items to stderr (the API key is never printed).
     #[arg(long, short)]
     pub verbose: bool,
+}
+
+/// `grifdata synth`.
+#[derive(Debug, Args)]
+#[allow(
+    clippy::struct_excessive_bools,
+    reason = "independent command-line switches"
+)]
+pub struct SynthArgs {
+    /// Folder to write the source files into (MCAP logs and a BridgeData raw tree).
+    #[arg(long, required_unless_present_any = ["list_skills", "list_scenes"])]
+    pub out: Option<PathBuf>,
+    /// Episodes in all (even ones are teleop MCAP logs, odd ones scripted Bridge folders).
+    #[arg(long, default_value_t = 200)]
+    pub episodes: usize,
+    /// Seed: the same seed writes the same bytes.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Share of labeled episodes (default: the paper's 7k of 54k).
+    #[arg(long, default_value_t = 7.0 / 54.0)]
+    pub labeled_fraction: f64,
+    /// Camera image size, `WxH`.
+    #[arg(long, default_value = "640x480", value_name = "WxH")]
+    pub image_size: String,
+    /// Camera rate of the MCAP logs, a multiple of the 5 Hz control rate.
+    #[arg(long, default_value_t = 10)]
+    pub camera_hz: u32,
+    /// Replace a non-empty --out.
+    #[arg(long)]
+    pub force: bool,
+    /// Print the skills with an example instruction each, and exit.
+    #[arg(long)]
+    pub list_skills: bool,
+    /// Print the scenes with their fixtures, and exit.
+    #[arg(long)]
+    pub list_scenes: bool,
 }

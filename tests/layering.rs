@@ -12,6 +12,7 @@ use serde_json::Value;
 /// Keep in sync with the crate table of ARCHITECTURE.md.
 const LAYERS: &[(&str, u32)] = &[
     ("grifdata-format", 0),
+    ("grifdata-sim", 1),
     ("grifdata-augment", 2),
     ("grifdata-ingest", 2),
     ("grifdata", 100),

@@ -4,6 +4,7 @@ mod augment;
 mod demo;
 mod info;
 mod ingest;
+mod synth;
 mod validate;
 
 use crate::cli::{Cli, Command};
@@ -13,6 +14,7 @@ use crate::exit::Outcome;
 pub fn run(cli: Cli) -> anyhow::Result<Outcome> {
     match cli.command {
         Command::Ingest(args) => ingest::run(&args, cli.quiet),
+        Command::Synth(args) => synth::run(&args, cli.quiet),
         Command::Info(args) => info::run(&args),
         Command::Validate(args) => validate::run(&args, cli.quiet),
         Command::Augment(args) => augment::run(&args, cli.quiet),
