@@ -43,8 +43,8 @@ pub enum Command {
     /// Write source files from the built-in synthetic tabletop world (no download needed).
     ///
     /// 24 scenes (kitchen, sink, tabletop), 60+ object kinds, 14 skills, a software
-    /// renderer. Teleop-like and play episodes become ROS 2 MCAP logs (CompressedImage camera,
-    /// JointState, PoseStamped, TwistStamped, gripper command, instruction topic when
+    /// renderer. Teleop-like and play episodes become ROS 2 MCAP logs (`CompressedImage`
+    /// camera, `JointState`, `PoseStamped`, `TwistStamped`, gripper command, instruction when
     /// labeled); scripted ones a BridgeData raw tree with numpy pickles. Ingest the folder
     /// with `grifdata ingest DIR --out DATASET`. Deterministic from --seed.
     Synth(SynthArgs),

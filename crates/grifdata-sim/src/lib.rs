@@ -6,6 +6,14 @@
 //! whole source set; [`Env`] is the steppable environment (reset, step, observe) for closed-
 //! loop evaluation. Everything is deterministic from a seed.
 
+#![allow(
+    clippy::too_many_lines,
+    clippy::too_many_arguments,
+    clippy::many_single_char_names,
+    clippy::needless_range_loop,
+    reason = "geometry and generation code: short names (x, y, z, r, g, b), index loops over coordinates, long straight-line builders"
+)]
+
 pub mod render;
 pub mod skills;
 pub mod world;

@@ -420,7 +420,7 @@ pub fn render(
                 }
                 if f.kind == FixtureKind::Rack {
                     for k in 0..5 {
-                        let x = f.centre[0] - f.half[0] + (k as f64 + 0.5) * f.half[0] * 0.4;
+                        let x = f.centre[0] - f.half[0] + (f64::from(k) + 0.5) * f.half[0] * 0.4;
                         solid_box(
                             &mut canvas,
                             &cam,
@@ -603,7 +603,7 @@ pub fn render(
                     );
                 } else {
                     for k in 0..3 {
-                        let x = c[0] - w + (k as f64 + 1.0) * w / 2.0;
+                        let x = c[0] - w + (f64::from(k) + 1.0) * w / 2.0;
                         canvas.polygon(
                             &rect(&cam, [x, c[1]], [0.002, size * 0.75], 0.0, o.top()),
                             shade(rgb, 0.85 * light),

@@ -130,7 +130,7 @@ pub struct McapEpisode<'a> {
     pub joints: &'a [(i64, [f64; 7])],
     /// Instruction, only for labeled episodes.
     pub instruction: Option<&'a str>,
-    /// Metadata record `episode` (scene, source_kind, ...).
+    /// Metadata record `episode` (`scene`, `source_kind`, ...).
     pub metadata: BTreeMap<String, String>,
     /// Control period, ns.
     pub period: i64,
