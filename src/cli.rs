@@ -74,9 +74,9 @@ pub enum Command {
     Augment(AugmentArgs),
     /// Run the pipeline end to end on embedded sample data and show the result.
     ///
-    /// Today this covers the stages that exist: it writes a sample dataset with real JPEG
-    /// frames, validates it, writes offline paraphrases and summarizes it. Later stages
-    /// join as they land.
+    /// Today this covers the stages that exist: synth (teleop MCAP logs and scripted
+    /// BridgeData folders from the built-in world) into DIR/sources, ingest into
+    /// DIR/dataset, validate, offline paraphrases, summary. Later stages join as they land.
     Demo(DemoArgs),
 }
 

@@ -12,15 +12,16 @@ fn the_quick_demo_runs_every_landed_stage() {
     let (stdout, stderr) = support::texts(&output);
     assert!(output.status.success(), "{stdout}{stderr}");
     assert!(
-        stderr.contains("validate: valid (320 frames, 320 images decoded)"),
+        stderr.contains("validate: valid (812 frames, 812 images decoded)"),
         "{stderr}"
     );
     assert!(
-        stdout.contains("episodes      16 (3 labeled, 13 unlabeled)"),
+        stdout.contains("episodes      24 (3 labeled, 21 unlabeled)"),
         "{stdout}"
     );
     assert!(
-        stdout.contains("paraphrases   15 for 3 of 3 instructions (offline/lexicon-v1)"),
+        stdout.contains("paraphrases   15 for 3 of 3 instructions (offline/lexicon-v1)")
+            && stdout.contains("scripted (12), teleop (12)"),
         "{stdout}"
     );
     // A second run refuses to overwrite without --force.

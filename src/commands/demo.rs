@@ -1,86 +1,89 @@
-//! `grifdata demo`: the pipeline end to end on embedded data. For now the stages that exist:
-//! write a dataset of sample episodes, validate it, paraphrase its instructions offline,
-//! summarize it.
+//! `grifdata demo`: the pipeline end to end on the embedded default, as far as it has landed:
+//! synth (teleop MCAP logs and scripted BridgeData folders from the built-in world), ingest,
+//! validate, paraphrase offline, summarize.
 
 use std::time::Instant;
 
-use anyhow::{Context, bail};
-use grifdata_format::{
-    CameraSpec, Dataset, DatasetConfig, DatasetSummary, DatasetWriter, ExistingOutput, ImageCodec,
-    SourceFormat, SourceRecord, content_hash, sample,
-};
+use anyhow::bail;
+use grifdata_format::{Dataset, DatasetSummary};
+use grifdata_ingest::{ImageOptions, IngestOptions};
 
+use super::thousands;
 use crate::cli::DemoArgs;
 use crate::exit::Outcome;
 use crate::{output, progress};
 
-const INSTRUCTIONS: [&str; 4] = [
-    "put the red cup in the sink",
-    "open the drawer",
-    "move the spoon to the left of the pot",
-    "fold the towel",
-];
-
 pub fn run(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
     let started = Instant::now();
-    let (episodes, frames) = if args.quick { (16, 20) } else { (200, 40) };
+    let (episodes, (width, height)) = if args.quick {
+        (24, (320, 240))
+    } else {
+        (200, (640, 480))
+    };
+    let sources = args.out.join("sources");
     let dataset_path = args.out.join("dataset");
-    if dataset_path.exists() && !args.force {
+    if (dataset_path.exists() || sources.exists()) && !args.force {
         bail!(
-            "{} exists already; pass --force to replace it or choose another --out",
-            dataset_path.display()
+            "{} holds a previous demo; pass --force to replace it or choose another --out",
+            args.out.display()
         );
     }
-    let camera = CameraSpec {
-        name: "cam0".into(),
-        width_px: 128,
-        height_px: 128,
-    };
-    let mut config = DatasetConfig::new(5, vec![camera]);
-    config.robot_type = Some("grifdata_sample".into());
-    let mut writer = DatasetWriter::create(&dataset_path, config, ExistingOutput::Replace)
-        .context("cannot start the demo dataset")?;
-    let source = writer.add_source(&SourceRecord {
-        path: "grifdata-format::sample".into(),
-        content_hash: content_hash(b"grifdata sample"),
-        size_bytes: 0,
-        format: SourceFormat::Generated,
-    })?;
-    let bar = progress::bar(episodes, "episodes", quiet);
-    bar.set_message("writing");
-    for e in 0..episodes {
-        // Every 7th episode labeled, close to the paper's 13%.
-        let instruction = (e % 7 == 0).then(|| INSTRUCTIONS[(e / 7) as usize % INSTRUCTIONS.len()]);
-        let episode = sample::episode(
-            e,
-            frames,
-            &[(128, 128)],
-            ImageCodec::Jpeg { quality: 90 },
-            source,
-            instruction,
-        )?;
-        writer.write_episode(&episode)?;
-        bar.inc(1);
+    for old in [&sources, &dataset_path] {
+        if old.exists() {
+            std::fs::remove_dir_all(old)?;
+        }
     }
+    std::fs::create_dir_all(&sources)?;
+
+    let mut synth = grifdata_sim::SynthOptions::new(&sources, episodes);
+    synth.width = width;
+    synth.height = height;
+    let bar = progress::bar(episodes as u64, "episodes", quiet);
+    bar.set_message("synth");
+    let facts = grifdata_sim::synth(&synth, &|_| bar.inc(1)).map_err(|e| anyhow::anyhow!(e))?;
     bar.finish_and_clear();
-    let written = writer.finish()?;
+    let frames: usize = facts.iter().map(|f| f.camera_frames).sum();
     output::note(&format!(
-        "wrote {} episodes, {} frames to {} in {:.1} s",
-        written.episodes,
-        written.frames,
-        written.path.display(),
-        started.elapsed().as_secs_f64()
+        "synth: {} episodes ({} MCAP logs, {} BridgeData trajectories), {} camera frames {width}x{height} in {}",
+        facts.len(),
+        facts.iter().filter(|f| f.format == "mcap").count(),
+        facts.iter().filter(|f| f.format == "bridge_raw").count(),
+        thousands(frames as u64),
+        sources.display()
     ));
-    let report = grifdata_format::validate(&dataset_path)?;
+
+    let ingest_started = Instant::now();
+    let options = IngestOptions {
+        sources: vec![sources.clone()],
+        out: dataset_path.clone(),
+        recipe: None,
+        fps: 5,
+        image: ImageOptions::default(),
+        jobs: std::thread::available_parallelism().map_or(1, usize::from),
+        overwrite: false,
+        strict: false,
+    };
+    let report = grifdata_ingest::ingest(&options, &grifdata_ingest::Silent)?;
     for problem in &report.problems {
+        output::note(&format!("ingest problem: {problem}"));
+    }
+    output::note(&format!(
+        "ingest: {} episodes ({} labeled), {} frames at 5 Hz, 128x128, in {:.1} s",
+        report.new_episodes,
+        report.labeled,
+        thousands(report.new_frames),
+        ingest_started.elapsed().as_secs_f64()
+    ));
+    let validation = grifdata_format::validate(&dataset_path)?;
+    for problem in &validation.problems {
         output::data_line(&format!("problem: {problem}"));
     }
-    if !report.is_valid() {
+    if !validation.is_valid() {
         return Ok(Outcome::Failed);
     }
     output::note(&format!(
         "validate: valid ({} frames, {} images decoded)",
-        report.frames, report.images
+        validation.frames, validation.images
     ));
     let options =
         grifdata_augment::AugmentOptions::new(grifdata_augment::Provider::Offline, &dataset_path);
@@ -103,5 +106,10 @@ pub fn run(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
         started.elapsed().as_secs_f64(),
         dataset_path.display()
     ));
+    if report.skipped_episodes + report.skipped_messages > 0 {
+        return Ok(Outcome::Partial {
+            skipped: report.skipped_episodes + report.skipped_messages,
+        });
+    }
     Ok(Outcome::Clean)
 }
