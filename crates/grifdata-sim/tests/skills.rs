@@ -87,3 +87,35 @@ fn the_same_seed_gives_the_same_world_and_image() {
     let c = World::random(5, &mut Rng::new(10));
     assert_ne!(a, c);
 }
+
+/// GRIF's point: the change from start to goal, not the goal alone, tells the task. So goal
+/// states must often hold other objects in fixtures too (an object in the sink at the end
+/// does not say which one was put there), and different tasks in a scene must end alike.
+#[test]
+fn goal_images_alone_are_ambiguous() {
+    let mut placements = 0;
+    let mut ambiguous = 0;
+    let mut rng = Rng::new(5);
+    for i in 0..120 {
+        let roll = grifdata_sim::rollout(i % SCENES, Policy::Scripted, &mut rng);
+        let Some(task) = roll.task else { continue };
+        let Some(object) = task.object else { continue };
+        if !matches!(task.skill, Skill::PutIn | Skill::PutOn) {
+            continue;
+        }
+        placements += 1;
+        let goal = roll.worlds.last().unwrap();
+        let others_placed = goal
+            .objects
+            .iter()
+            .enumerate()
+            .any(|(j, o)| j != object && o.inside.is_some());
+        ambiguous += usize::from(others_placed);
+    }
+    eprintln!("{ambiguous} of {placements} placement goals show another placed object");
+    assert!(placements >= 10, "{placements} placements");
+    assert!(
+        ambiguous * 10 >= placements * 4,
+        "only {ambiguous} of {placements} placement goals show another placed object"
+    );
+}
