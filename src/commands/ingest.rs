@@ -99,7 +99,7 @@ fn print_config(args: &IngestArgs, recipe: Option<&Recipe>) -> anyhow::Result<Ou
         .map_err(|e| anyhow::anyhow!("{}: {e}", first.display()))?
         .topics;
     let base = recipe.map(|r| r.mcap.clone()).unwrap_or_default();
-    let inferred = grifdata_ingest::recipe::infer(&topics, &base)
+    let inferred = grifdata_ingest::recipe::infer(&topics, &base, args.fps)
         .map_err(|e| anyhow::anyhow!("{}: {e}", first.display()))?;
     output::data_line(&format!(
         "# inferred from {} ({} topics); edit and pass with --config",

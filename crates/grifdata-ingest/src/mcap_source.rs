@@ -228,7 +228,7 @@ pub fn read(path: &Path, scanned: Scan, ctx: &mut SourceContext<'_>) {
     let recipe = if ctx.recipe.is_some_and(recipe::Recipe::maps_mcap_topics) {
         base
     } else {
-        match recipe::infer(&topics, &base) {
+        match recipe::infer(&topics, &base, ctx.fps) {
             Ok(r) => {
                 ctx.note(format!(
                     "{}: inferred mapping: {}",

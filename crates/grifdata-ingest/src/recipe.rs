@@ -291,13 +291,14 @@ impl TopicInfo {
 /// Infers a mapping from the topics of one log: every image topic is a camera (a raw topic
 /// whose `/compressed` twin exists is left out), the end-effector pose (else the joint state)
 /// plus a gripper scalar is the state, a twist command plus the gripper scalar is the action
-/// (else actions are derived from the state), and String topics named like an instruction or
+/// (else actions are derived from the state; a twist is scaled by `1/fps` into a per-tick
+/// displacement, BridgeData's unit), and String topics named like an instruction or
 /// an episode boundary are used as such.
 #[allow(
     clippy::too_many_lines,
     reason = "one inference rule per role, in order"
 )]
-pub fn infer(topics: &[TopicInfo], base: &McapRecipe) -> Result<McapRecipe, String> {
+pub fn infer(topics: &[TopicInfo], base: &McapRecipe, fps: u32) -> Result<McapRecipe, String> {
     let of_kind = |kind: &str| -> Vec<&TopicInfo> {
         let mut found: Vec<&TopicInfo> = topics.iter().filter(|t| t.kind() == kind).collect();
         found.sort_by(|a, b| a.topic.cmp(&b.topic));
@@ -389,7 +390,12 @@ pub fn infer(topics: &[TopicInfo], base: &McapRecipe) -> Result<McapRecipe, Stri
         &["cmd", "command", "twist"],
     );
     if let Some(twist) = &twist {
-        action.push(StreamTopic::topic(twist));
+        // A twist is a velocity; scaled by the control period it becomes the per-tick
+        // displacement BridgeData's actions use, so MCAP and Bridge episodes agree.
+        action.push(StreamTopic {
+            scale: Some(1.0 / f64::from(fps.max(1))),
+            ..StreamTopic::topic(twist)
+        });
         if let Some(g) = gripper_command.clone().or(gripper_state) {
             action.push(gripper(g));
         }
@@ -519,7 +525,7 @@ mod tests {
             topic("/task/instruction", "std_msgs/msg/String"),
             topic("/episode_boundary", "std_msgs/String"),
         ];
-        let recipe = infer(&topics, &McapRecipe::default()).unwrap();
+        let recipe = infer(&topics, &McapRecipe::default(), 5).unwrap();
         assert_eq!(recipe.cameras.len(), 1);
         assert_eq!(
             recipe.cameras[0].topic,
@@ -552,7 +558,7 @@ mod tests {
             topic("/topic", "std_msgs/msg/String"),
             topic("/rosout", "rcl_interfaces/msg/Log"),
         ];
-        let error = infer(&topics, &McapRecipe::default()).unwrap_err();
+        let error = infer(&topics, &McapRecipe::default(), 5).unwrap_err();
         assert!(error.contains("no camera topic"), "{error}");
         assert!(error.contains("/rosout (rcl_interfaces/Log)"), "{error}");
     }
