@@ -48,6 +48,16 @@ pub enum Command {
     /// labeled); scripted ones a BridgeData raw tree with numpy pickles. Ingest the folder
     /// with `grifdata ingest DIR --out DATASET`. Deterministic from --seed.
     Synth(SynthArgs),
+    /// Choose the held-out evaluation set and nested annotation budgets.
+    ///
+    /// Writes meta/grif/splits.parquet (per episode: labeled, train / heldout, one column per
+    /// budget) and a summary in the manifest. Only labeled episodes are held out, the same
+    /// set for every budget; budgets count labeled training episodes and are nested (the
+    /// 100 set is inside the 300 set ...). A labeled episode outside a budget is treated as
+    /// unlabeled for it. Assignment hashes the stable episode id with --seed, so it is
+    /// reproducible and appended episodes leave existing ones where they are. Prints how
+    /// many held-out instructions also occur in training.
+    Split(SplitArgs),
     /// Summarize a dataset: episodes, frames, cameras, labels, scenes, sources, size.
     ///
     /// Reads metadata only. `--json` prints the same facts as JSON on stdout.
@@ -274,4 +284,43 @@ pub struct SynthArgs {
     /// Print the scenes with their fixtures, and exit.
     #[arg(long)]
     pub list_scenes: bool,
+}
+
+/// `grifdata split`.
+#[derive(Debug, Args)]
+pub struct SplitArgs {
+    /// Dataset root.
+    pub dataset: PathBuf,
+    /// Hold out about this many labeled episodes (default: a fifth of the labels, at least
+    /// 256 once there are 1,280).
+    #[arg(long, conflicts_with = "holdout_fraction")]
+    pub holdout: Option<u64>,
+    /// Hold out this share of labeled units instead; with the same seed, appended episodes
+    /// never move existing ones.
+    #[arg(long)]
+    pub holdout_fraction: Option<f64>,
+    /// Annotation budgets, strictly descending (default: 700,500,300,100, or scaled to the
+    /// labeled training pool when it is smaller).
+    #[arg(long, value_delimiter = ',')]
+    pub budgets: Option<Vec<u64>>,
+    /// Seed of the assignment hash.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Hold out single episodes (stratified by scene), whole scenes, or whole instructions.
+    #[arg(long, value_enum, default_value_t = HoldoutByArg::Episode)]
+    pub holdout_by: HoldoutByArg,
+    /// Replace an existing split.
+    #[arg(long)]
+    pub force: bool,
+}
+
+/// Units of holding out.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum HoldoutByArg {
+    /// Single episodes, every scene with labels represented.
+    Episode,
+    /// Whole scenes (generalization to new scenes).
+    Scene,
+    /// Whole instruction strings (generalization to new instructions).
+    Instruction,
 }

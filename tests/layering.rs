@@ -15,6 +15,7 @@ const LAYERS: &[(&str, u32)] = &[
     ("grifdata-sim", 1),
     ("grifdata-augment", 2),
     ("grifdata-ingest", 2),
+    ("grifdata-split", 2),
     ("grifdata", 100),
 ];
 

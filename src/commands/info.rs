@@ -94,6 +94,22 @@ pub fn text_lines(s: &DatasetSummary) -> Vec<String> {
             s.paraphrase_sources.join(", ")
         ));
     }
+    if let Some(split) = &s.split {
+        lines.push(format!(
+            "split         seed {}, by {}: {} held out, {} labeled for training, {} unlabeled; budgets {}{}",
+            split.seed,
+            split.holdout_by,
+            thousands(split.heldout),
+            thousands(split.train_labeled),
+            thousands(split.unlabeled),
+            split.budgets.iter().map(ToString::to_string).collect::<Vec<_>>().join(" > "),
+            if split.current { "" } else { " (stale: episodes were added; rerun `grifdata split --force`)" }
+        ));
+        lines.push(format!(
+            "held out      {}",
+            counted(&split.heldout_per_scene)
+        ));
+    }
     lines.push(format!(
         "size          {} on disk, {} data files",
         human_bytes(s.size_on_disk_bytes),

@@ -4,6 +4,7 @@ mod augment;
 mod demo;
 mod info;
 mod ingest;
+mod split;
 mod synth;
 mod validate;
 
@@ -15,6 +16,7 @@ pub fn run(cli: Cli) -> anyhow::Result<Outcome> {
     match cli.command {
         Command::Ingest(args) => ingest::run(&args, cli.quiet),
         Command::Synth(args) => synth::run(&args, cli.quiet),
+        Command::Split(args) => split::run(&args),
         Command::Info(args) => info::run(&args),
         Command::Validate(args) => validate::run(&args, cli.quiet),
         Command::Augment(args) => augment::run(&args, cli.quiet),

@@ -44,6 +44,7 @@ pub mod paraphrases;
 pub mod reader;
 pub mod sample;
 pub mod schema;
+pub mod splits;
 pub mod stats;
 pub mod summary;
 pub mod validate;
@@ -53,7 +54,8 @@ pub use error::{FormatError, Result};
 pub use image::{EncodedImage, ImageCodec, decode_rgb};
 pub use info::{Feature, Info};
 pub use manifest::{
-    EpisodeRecord, Manifest, SourceFormat, SourceKind, SourceRange, SourceRecord, content_hash,
+    EpisodeRecord, Manifest, SourceFormat, SourceKind, SourceRange, SourceRecord, SplitSummary,
+    content_hash,
 };
 pub use reader::{Dataset, EpisodeRow};
 pub use summary::DatasetSummary;

@@ -153,6 +153,46 @@ pub struct Manifest {
     pub sources: Vec<SourceRecord>,
     /// One record per episode, in `episode_index` order.
     pub episodes: Vec<EpisodeRecord>,
+    /// Summary of `meta/grif/splits.parquet`, written by `grifdata split`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub split: Option<SplitSummary>,
+}
+
+/// What `grifdata split` recorded in the manifest.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct SplitSummary {
+    /// Seed of the assignment hash.
+    pub seed: u64,
+    /// `episode`, `scene` or `instruction`.
+    pub holdout_by: String,
+    /// Share of labeled units held out.
+    pub holdout_fraction: f64,
+    /// Labeled episodes.
+    pub labeled: u64,
+    /// Held-out episodes.
+    pub heldout: u64,
+    /// Labeled training episodes.
+    pub train_labeled: u64,
+    /// Budgets, descending.
+    pub budgets: Vec<u64>,
+    /// Distinct held-out instructions.
+    pub heldout_instructions: u64,
+    /// Of which also training instructions (exact string).
+    pub overlapping_instructions: u64,
+}
+
+impl Manifest {
+    /// Rewrites `meta/grif/manifest.json` of `root` atomically.
+    pub fn write(&self, root: &Path) -> Result<()> {
+        let path = root.join(layout::MANIFEST_PATH);
+        let temporary = root.join("meta/grif/.manifest.json.tmp");
+        let bytes = serde_json::to_vec_pretty(self).map_err(|cause| FormatError::Json {
+            path: path.clone(),
+            cause,
+        })?;
+        std::fs::write(&temporary, bytes).io_context("write", &temporary)?;
+        std::fs::rename(&temporary, &path).io_context("rename into place", &temporary)
+    }
 }
 
 impl Manifest {

@@ -20,6 +20,27 @@ pub struct CameraSummary {
     pub height_px: u64,
 }
 
+/// The split as `info` shows it.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SplitInfo {
+    /// Seed.
+    pub seed: u64,
+    /// Unit of holding out.
+    pub holdout_by: String,
+    /// Held-out episodes.
+    pub heldout: u64,
+    /// Labeled training episodes.
+    pub train_labeled: u64,
+    /// Unlabeled episodes.
+    pub unlabeled: u64,
+    /// Budgets and their sizes.
+    pub budgets: Vec<u64>,
+    /// Held-out episodes per scene.
+    pub heldout_per_scene: BTreeMap<String, u64>,
+    /// False when episodes were added after the split.
+    pub current: bool,
+}
+
 /// A human- and machine-readable overview of a dataset.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct DatasetSummary {
@@ -61,6 +82,8 @@ pub struct DatasetSummary {
     pub paraphrases: u64,
     /// Providers and models that wrote them, `provider/model`, sorted.
     pub paraphrase_sources: Vec<String>,
+    /// The split (`grifdata split`), if any.
+    pub split: Option<SplitInfo>,
     /// Number of data files.
     pub data_files: u64,
     /// Whether grifdata's manifest is present.
@@ -71,6 +94,7 @@ pub struct DatasetSummary {
 
 impl DatasetSummary {
     /// Summarizes an opened dataset.
+    #[allow(clippy::too_many_lines, reason = "one field after another")]
     pub fn of(dataset: &Dataset) -> Result<Self> {
         let info = &dataset.info;
         let dim = |name: &str| info.features.get(name).map_or(0, |f| f.components() as u64);
@@ -124,7 +148,48 @@ impl DatasetSummary {
             .iter()
             .map(|p| format!("{}/{}", p.provider, p.model))
             .collect();
+        let split = match (
+            crate::splits::read_splits(&dataset.root)?,
+            &dataset.manifest,
+        ) {
+            (Some(table), Some(manifest)) => {
+                let scene_of: std::collections::HashMap<&str, String> = manifest
+                    .episodes
+                    .iter()
+                    .map(|e| {
+                        (
+                            e.episode_id.as_str(),
+                            e.scene_id.clone().unwrap_or_else(|| "unknown".into()),
+                        )
+                    })
+                    .collect();
+                let mut heldout_per_scene = BTreeMap::new();
+                for r in table.rows.iter().filter(|r| r.heldout) {
+                    let scene = scene_of
+                        .get(r.episode_id.as_str())
+                        .cloned()
+                        .unwrap_or_else(|| "unknown".into());
+                    *heldout_per_scene.entry(scene).or_insert(0) += 1;
+                }
+                Some(SplitInfo {
+                    seed: table.params.seed,
+                    holdout_by: table.params.holdout_by.clone(),
+                    heldout: table.rows.iter().filter(|r| r.heldout).count() as u64,
+                    train_labeled: table
+                        .rows
+                        .iter()
+                        .filter(|r| r.labeled && !r.heldout)
+                        .count() as u64,
+                    unlabeled: table.rows.iter().filter(|r| !r.labeled).count() as u64,
+                    budgets: table.params.budgets.clone(),
+                    heldout_per_scene,
+                    current: table.rows.len() == manifest.episodes.len(),
+                })
+            }
+            _ => None,
+        };
         Ok(Self {
+            split,
             paraphrased_instructions: instructions_with_paraphrases.len() as u64,
             paraphrases: paraphrases.len() as u64,
             paraphrase_sources: paraphrase_sources.into_iter().collect(),

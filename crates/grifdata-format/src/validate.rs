@@ -179,6 +179,15 @@ pub fn validate_with_progress(root: &Path, on_rows: &dyn Fn(u64)) -> Result<Vali
     };
     if let Some(manifest) = &manifest {
         check_manifest(&mut c, manifest, &episodes);
+        match crate::splits::read_splits(root) {
+            Ok(Some(table)) => {
+                for problem in crate::splits::check_splits(&table, manifest) {
+                    c.problem(crate::splits::SPLITS_PATH, "split", problem);
+                }
+            }
+            Ok(None) => {}
+            Err(e) => c.problem(crate::splits::SPLITS_PATH, "split", e.to_string()),
+        }
     }
     let computed = check_data(&mut c, root, &info, tasks.as_deref(), &episodes, on_rows);
     if let Some(computed) = computed {

@@ -460,6 +460,9 @@ impl DatasetWriter {
             layout::TASKS_PATH,
             layout::MANIFEST_PATH,
             layout::IMAGE_HISTOGRAMS_PATH,
+            // New episodes invalidate the split; `grifdata split` makes it again, and
+            // existing episodes keep their assignment (it hashes their stable ids).
+            crate::splits::SPLITS_PATH,
         ];
         link_tree(root, &self.staging, Path::new(""), &rewritten)?;
         let last_position = |dir: &Path| -> Result<Option<(u64, u64)>> {
