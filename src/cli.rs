@@ -22,6 +22,14 @@ pub struct Cli {
 /// The verbs.
 #[derive(Debug, Subcommand)]
 pub enum Command {
+    /// Write source files from the built-in synthetic tabletop world (no download needed).
+    ///
+    /// 24 scenes (kitchen, sink, tabletop), 60+ object kinds, 14 skills, a software
+    /// renderer. Teleop-like and play episodes become ROS 2 MCAP logs (`CompressedImage`
+    /// camera, `JointState`, `PoseStamped`, `TwistStamped`, gripper command, instruction when
+    /// labeled); scripted ones a BridgeData raw tree with numpy pickles. Ingest the folder
+    /// with `grifdata ingest DIR --out DATASET`. Deterministic from --seed.
+    Synth(SynthArgs),
     /// Turn ROS 2 MCAP logs and BridgeData raw folders into a dataset (or append to one).
     ///
     /// SOURCE may be .mcap files, directories of them, or BridgeData raw roots, mixed. Each
@@ -40,14 +48,6 @@ pub enum Command {
     /// before and a rerun gives the same result as an uninterrupted run. Skipped episodes
     /// or messages are listed and the run exits 3 (--strict: exit 1, nothing written).
     Ingest(IngestArgs),
-    /// Write source files from the built-in synthetic tabletop world (no download needed).
-    ///
-    /// 24 scenes (kitchen, sink, tabletop), 60+ object kinds, 14 skills, a software
-    /// renderer. Teleop-like and play episodes become ROS 2 MCAP logs (`CompressedImage`
-    /// camera, `JointState`, `PoseStamped`, `TwistStamped`, gripper command, instruction when
-    /// labeled); scripted ones a BridgeData raw tree with numpy pickles. Ingest the folder
-    /// with `grifdata ingest DIR --out DATASET`. Deterministic from --seed.
-    Synth(SynthArgs),
     /// Choose the held-out evaluation set and nested annotation budgets.
     ///
     /// Writes meta/grif/splits.parquet (per episode: labeled, train / heldout, one column per
@@ -58,16 +58,6 @@ pub enum Command {
     /// reproducible and appended episodes leave existing ones where they are. Prints how
     /// many held-out instructions also occur in training.
     Split(SplitArgs),
-    /// Summarize a dataset: episodes, frames, cameras, labels, scenes, sources, size.
-    ///
-    /// Reads metadata only. `--json` prints the same facts as JSON on stdout.
-    Info(InfoArgs),
-    /// Check a dataset against every rule of the format and print each problem found.
-    ///
-    /// Checks the layout, that Parquet schemas match info.json, the totals, index continuity,
-    /// timestamps, that every image decodes at its declared size, that stats.json agrees
-    /// with the data, the tasks table and grifdata's manifest. Exits 1 if anything is wrong.
-    Validate(ValidateArgs),
     /// Write 5 paraphrases per unique instruction (offline lexicon or an LLM API).
     ///
     /// One request set per unique instruction, not per episode. Replies are parsed from
@@ -82,7 +72,17 @@ pub enum Command {
     /// Servers: OpenAI (default --base-url), vLLM (<http://HOST:8000/v1>), llama.cpp server
     /// (<http://HOST:8080/v1>), Ollama (<http://HOST:11434/v1>).
     Augment(AugmentArgs),
-    /// Run the pipeline end to end on embedded sample data and show the result.
+    /// Summarize a dataset: episodes, frames, cameras, labels, scenes, sources, size.
+    ///
+    /// Reads metadata only. `--json` prints the same facts as JSON on stdout.
+    Info(InfoArgs),
+    /// Check a dataset against every rule of the format and print each problem found.
+    ///
+    /// Checks the layout, that Parquet schemas match info.json, the totals, index continuity,
+    /// timestamps, that every image decodes at its declared size, that stats.json agrees
+    /// with the data, the tasks table and grifdata's manifest. Exits 1 if anything is wrong.
+    Validate(ValidateArgs),
+    /// Run the pipeline end to end on the built-in synthetic world and show the result.
     ///
     /// Today this covers the stages that exist: synth (teleop MCAP logs and scripted
     /// BridgeData folders from the built-in world) into DIR/sources, ingest into
