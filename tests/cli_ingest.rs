@@ -5,6 +5,8 @@
 
 mod support;
 
+use support::files;
+
 use std::collections::HashSet;
 use std::path::{Path, PathBuf};
 
@@ -240,24 +242,6 @@ fn reruns_do_no_work_and_new_sources_append() {
         .find(|(p, _)| p.ends_with("data/chunk-000/file-000.parquet"))
         .unwrap();
     assert_eq!(std::fs::read(first).unwrap(), old.1);
-}
-
-fn files(root: &Path) -> Vec<(PathBuf, Vec<u8>)> {
-    let mut out = Vec::new();
-    let mut stack = vec![root.to_path_buf()];
-    while let Some(dir) = stack.pop() {
-        for entry in std::fs::read_dir(&dir).unwrap() {
-            let path = entry.unwrap().path();
-            if path.is_dir() {
-                stack.push(path);
-            } else {
-                let bytes = std::fs::read(&path).unwrap();
-                out.push((path.strip_prefix(root).unwrap().to_path_buf(), bytes));
-            }
-        }
-    }
-    out.sort();
-    out
 }
 
 #[test]

@@ -5,7 +5,9 @@
 
 mod support;
 
-use std::path::{Path, PathBuf};
+use support::files;
+
+use std::path::Path;
 
 fn synth(out: &Path, extra: &[&str]) -> (Option<i32>, String) {
     let mut args = vec!["synth", "--out", out.to_str().unwrap()];
@@ -13,24 +15,6 @@ fn synth(out: &Path, extra: &[&str]) -> (Option<i32>, String) {
     let output = support::grifdata(&args);
     let (stdout, stderr) = support::texts(&output);
     (output.status.code(), format!("{stdout}{stderr}"))
-}
-
-fn files(root: &Path) -> Vec<(PathBuf, Vec<u8>)> {
-    let mut out = Vec::new();
-    let mut stack = vec![root.to_path_buf()];
-    while let Some(dir) = stack.pop() {
-        for entry in std::fs::read_dir(&dir).unwrap() {
-            let path = entry.unwrap().path();
-            if path.is_dir() {
-                stack.push(path);
-            } else {
-                let bytes = std::fs::read(&path).unwrap();
-                out.push((path.strip_prefix(root).unwrap().to_path_buf(), bytes));
-            }
-        }
-    }
-    out.sort();
-    out
 }
 
 const SMALL: [&str; 6] = [

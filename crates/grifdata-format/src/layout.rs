@@ -84,6 +84,25 @@ pub fn temporary_sibling(dataset: &Path, suffix: &str) -> PathBuf {
     dataset.with_file_name(format!(".{name}.grif-{suffix}"))
 }
 
+/// `(chunk, file)` of `.../chunk-XXX/file-YYY.parquet`, `None` for other paths.
+#[must_use]
+pub fn chunk_position(path: &Path) -> Option<(u64, u64)> {
+    let file = path
+        .file_stem()?
+        .to_str()?
+        .strip_prefix("file-")?
+        .parse()
+        .ok()?;
+    let chunk = path
+        .parent()?
+        .file_name()?
+        .to_str()?
+        .strip_prefix("chunk-")?
+        .parse()
+        .ok()?;
+    Some((chunk, file))
+}
+
 /// Next (chunk, file) position after `(chunk, file)` given `chunks_size` files per chunk.
 #[must_use]
 pub fn next_file_position(chunk_index: u64, file_index: u64, chunks_size: u64) -> (u64, u64) {

@@ -86,19 +86,30 @@ pub fn write_paraphrases(root: &Path, rows: &[ParaphraseRow]) -> Result<PathBuf>
         path: path.clone(),
         cause,
     })?;
-    let file = std::fs::File::create(&temporary).io_context("create", &temporary)?;
+    write_batch_atomically(&path, &temporary, schema, &batch)?;
+    Ok(path)
+}
+
+/// Writes `batch` as a one-row-group Parquet file at `temporary`, then renames it to `path`, so
+/// a reader sees the old table or the new one, never half of one.
+pub(crate) fn write_batch_atomically(
+    path: &Path,
+    temporary: &Path,
+    schema: Arc<Schema>,
+    batch: &RecordBatch,
+) -> Result<()> {
+    let file = std::fs::File::create(temporary).io_context("create", temporary)?;
     let properties = WriterProperties::builder()
         .set_compression(Compression::SNAPPY)
         .build();
     let parquet = |cause| FormatError::Parquet {
-        path: temporary.clone(),
+        path: temporary.to_path_buf(),
         cause,
     };
     let mut writer = ArrowWriter::try_new(file, schema, Some(properties)).map_err(parquet)?;
-    writer.write(&batch).map_err(parquet)?;
+    writer.write(batch).map_err(parquet)?;
     writer.close().map_err(parquet)?;
-    std::fs::rename(&temporary, &path).io_context("rename into place", &temporary)?;
-    Ok(path)
+    std::fs::rename(temporary, path).io_context("rename into place", temporary)
 }
 
 /// Reads the table, or `None` when the dataset has no paraphrases yet.

@@ -9,12 +9,9 @@ use std::sync::Arc;
 use arrow_array::cast::AsArray;
 use arrow_array::{ArrayRef, BooleanArray, Int64Array, RecordBatch, StringArray};
 use arrow_schema::{DataType, Field, Schema};
-use parquet::arrow::ArrowWriter;
-use parquet::basic::Compression;
-use parquet::file::properties::WriterProperties;
 use serde::{Deserialize, Serialize};
 
-use crate::error::{FormatError, IoContext, Result};
+use crate::error::{FormatError, Result};
 use crate::manifest::Manifest;
 use crate::reader;
 
@@ -113,18 +110,7 @@ pub fn write_splits(root: &Path, table: &SplitTable) -> Result<PathBuf> {
             path: path.clone(),
             cause,
         })?;
-    let file = std::fs::File::create(&temporary).io_context("create", &temporary)?;
-    let properties = WriterProperties::builder()
-        .set_compression(Compression::SNAPPY)
-        .build();
-    let parquet = |cause| FormatError::Parquet {
-        path: temporary.clone(),
-        cause,
-    };
-    let mut writer = ArrowWriter::try_new(file, schema, Some(properties)).map_err(parquet)?;
-    writer.write(&batch).map_err(parquet)?;
-    writer.close().map_err(parquet)?;
-    std::fs::rename(&temporary, &path).io_context("rename into place", &temporary)?;
+    crate::paraphrases::write_batch_atomically(&path, &temporary, schema, &batch)?;
     Ok(path)
 }
 

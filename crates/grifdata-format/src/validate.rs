@@ -517,7 +517,7 @@ fn check_data(
     };
     for path in &files {
         let file = c.relative(path);
-        let position = parse_position(path);
+        let position = layout::chunk_position(path);
         let builder = match reader::parquet_reader(path) {
             Ok(b) => b,
             Err(e) => {
@@ -577,23 +577,6 @@ struct ScanState {
     next_index: u64,
     episode_cursor: usize,
     readable: bool,
-}
-
-fn parse_position(path: &Path) -> Option<(u64, u64)> {
-    let file = path
-        .file_stem()?
-        .to_str()?
-        .strip_prefix("file-")?
-        .parse()
-        .ok()?;
-    let chunk = path
-        .parent()?
-        .file_name()?
-        .to_str()?
-        .strip_prefix("chunk-")?
-        .parse()
-        .ok()?;
-    Some((chunk, file))
 }
 
 fn check_file_schema(

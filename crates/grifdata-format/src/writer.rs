@@ -468,7 +468,7 @@ impl DatasetWriter {
         let last_position = |dir: &Path| -> Result<Option<(u64, u64)>> {
             Ok(crate::reader::list_chunked_files(dir)?
                 .iter()
-                .filter_map(|p| parse_chunk_position(p))
+                .filter_map(|p| layout::chunk_position(p))
                 .max())
         };
         if let Some((chunk, file)) = last_position(&root.join("data"))? {
@@ -1142,24 +1142,6 @@ fn link_tree(from: &Path, to: &Path, relative: &Path, skip: &[&str]) -> Result<(
         }
     }
     Ok(())
-}
-
-/// `(chunk, file)` of `.../chunk-XXX/file-YYY.parquet`.
-fn parse_chunk_position(path: &Path) -> Option<(u64, u64)> {
-    let file = path
-        .file_stem()?
-        .to_str()?
-        .strip_prefix("file-")?
-        .parse()
-        .ok()?;
-    let chunk = path
-        .parent()?
-        .file_name()?
-        .to_str()?
-        .strip_prefix("chunk-")?
-        .parse()
-        .ok()?;
-    Some((chunk, file))
 }
 
 fn read_image_histograms(root: &Path) -> Result<IndexMap<String, crate::stats::ChannelHistogram>> {
