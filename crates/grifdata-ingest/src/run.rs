@@ -945,29 +945,14 @@ fn write_one(
     };
     let config = w.config();
     let cameras: Vec<&str> = config.cameras.iter().map(|c| c.name.as_str()).collect();
-    let mismatch = if cameras != plan.cameras.iter().map(String::as_str).collect::<Vec<_>>() {
+    let mismatch = if cameras == plan.cameras.iter().map(String::as_str).collect::<Vec<_>>() {
+        dimension_mismatch("state", &plan.state_names, &config.state_names)
+            .or_else(|| dimension_mismatch("action", &plan.action_names, &config.action_names))
+    } else {
         Some(format!(
             "cameras {:?} but the dataset has {:?}",
             plan.cameras, cameras
         ))
-    } else if config.state_names.len() != plan.state_names.len() {
-        Some(format!(
-            "a {}-D state {:?} but the dataset's state is {}-D {:?}",
-            plan.state_names.len(),
-            plan.state_names,
-            config.state_names.len(),
-            config.state_names
-        ))
-    } else if config.action_names.len() != plan.action_names.len() {
-        Some(format!(
-            "a {}-D action {:?} but the dataset's action is {}-D {:?}",
-            plan.action_names.len(),
-            plan.action_names,
-            config.action_names.len(),
-            config.action_names
-        ))
-    } else {
-        None
     };
     if let Some(mismatch) = mismatch {
         let p = problem(
@@ -1011,6 +996,17 @@ fn write_one(
     report.new_frames += plan.frames as u64;
     events.episode_written(plan.frames as u64);
     Ok(())
+}
+
+/// "a 6-D state [...] but the dataset's state is 7-D [...]" when the sizes differ.
+fn dimension_mismatch(what: &str, episode: &[String], dataset: &[String]) -> Option<String> {
+    (episode.len() != dataset.len()).then(|| {
+        format!(
+            "a {}-D {what} {episode:?} but the dataset's {what} is {}-D {dataset:?}",
+            episode.len(),
+            dataset.len()
+        )
+    })
 }
 
 /// A short name of an episode's range for messages.
