@@ -58,6 +58,21 @@ pub enum Command {
     /// reproducible and appended episodes leave existing ones where they are. Prints how
     /// many held-out instructions also occur in training.
     Split(SplitArgs),
+    /// Precompute GRIF's seeded contrastive batches and hindsight goals for one budget.
+    ///
+    /// Writes meta/grif/plans/budget-{B}-seed-{S}/: pairs.parquet (first frame, final frame,
+    /// task of every labeled training episode of the budget), batches.parquet (per epoch,
+    /// every pair exactly once; each batch is half fully shuffled and half scene-grouped,
+    /// --scenes-per-group scenes interleaved, so same-scene hard negatives share batches;
+    /// `positive_class` marks pairs sharing an instruction), goals.parquet (a goal frame for
+    /// every training frame; the paper's rule: labeled episodes keep their final frame,
+    /// unlabeled ones use it half the time and a uniformly drawn later frame otherwise),
+    /// episodes.parquet and plan.json (parameters, counts, batch statistics, fingerprint).
+    ///
+    /// Same dataset, split, parameters and seed give byte-identical files. A plan stays
+    /// valid when episodes are appended, and is refused as stale when its episodes or
+    /// their split assignment change. `grifdata train` makes the plan itself when missing.
+    Plan(PlanArgs),
     /// Write 5 paraphrases per unique instruction (offline lexicon or an LLM API).
     ///
     /// One request set per unique instruction, not per episode. Replies are parsed from
@@ -312,6 +327,53 @@ pub struct SplitArgs {
     /// Replace an existing split.
     #[arg(long)]
     pub force: bool,
+}
+
+/// `grifdata plan`.
+#[derive(Debug, Args)]
+pub struct PlanArgs {
+    /// Dataset root (split already).
+    pub dataset: PathBuf,
+    /// Annotation budget: one of the split's budgets (`grifdata info` lists them).
+    #[arg(long)]
+    pub budget: u64,
+    /// Seed of every draw (batches and goals).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Epochs of batches to plan.
+    #[arg(long, default_value_t = 1)]
+    pub epochs: u32,
+    /// Pairs per batch (the paper: 256).
+    #[arg(long, default_value_t = 256)]
+    pub batch_size: usize,
+    /// Share of each batch drawn from the scene-grouped order (the paper: two loaders of 128).
+    #[arg(long, default_value_t = 0.5)]
+    pub grouped_fraction: f64,
+    /// Scenes interleaved in the grouped part of a batch.
+    #[arg(long, default_value_t = 4)]
+    pub scenes_per_group: usize,
+    /// Goal relabeling rule for the policy stage.
+    #[arg(long, value_enum, default_value_t = GoalStrategyArg::Grif)]
+    pub goal_strategy: GoalStrategyArg,
+    /// Goal samples per training frame.
+    #[arg(long, default_value_t = 1)]
+    pub goal_samples: u32,
+    /// Print plan.json to stdout when done.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Goal relabeling rules.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum GoalStrategyArg {
+    /// Labeled: final frame; unlabeled: final half the time, else uniform over later frames.
+    Grif,
+    /// Uniform over later frames.
+    Uniform,
+    /// Geometric offset, mean 5 frames, capped at the final frame.
+    Geometric,
+    /// Later frames likelier (weight proportional to the distance).
+    LastUpweighted,
 }
 
 /// Units of holding out.

@@ -16,6 +16,7 @@ const LAYERS: &[(&str, u32)] = &[
     ("grifdata-augment", 2),
     ("grifdata-ingest", 2),
     ("grifdata-split", 2),
+    ("grifdata-plan", 3),
     ("grifdata", 100),
 ];
 

@@ -4,6 +4,7 @@ mod augment;
 mod demo;
 mod info;
 mod ingest;
+mod plan;
 mod split;
 mod synth;
 mod validate;
@@ -17,6 +18,7 @@ pub fn run(cli: Cli) -> anyhow::Result<Outcome> {
         Command::Ingest(args) => ingest::run(&args, cli.quiet),
         Command::Synth(args) => synth::run(&args, cli.quiet),
         Command::Split(args) => split::run(&args),
+        Command::Plan(args) => plan::run(&args, cli.quiet),
         Command::Info(args) => info::run(&args),
         Command::Validate(args) => validate::run(&args, cli.quiet),
         Command::Augment(args) => augment::run(&args, cli.quiet),
