@@ -17,6 +17,7 @@ const LAYERS: &[(&str, u32)] = &[
     ("grifdata-ingest", 2),
     ("grifdata-split", 2),
     ("grifdata-plan", 3),
+    ("grifdata-train", 4),
     ("grifdata", 100),
 ];
 

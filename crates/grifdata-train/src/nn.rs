@@ -1,0 +1,273 @@
+//! The layers of grif-small with explicit forward and backward passes on `f32` slices.
+//! Every backward here is checked against finite differences in `tests/gradients.rs`.
+
+use crate::gemm::gemm;
+
+/// Output side of a 3x3 convolution with stride 2 and padding 1.
+#[must_use]
+pub fn conv_out(size: usize) -> usize {
+    size.div_ceil(2)
+}
+
+/// `col[(c*9 + ky*3 + kx), (oy*wo + ox)] = x[c, 2oy+ky-1, 2ox+kx-1]` (zero outside).
+pub fn im2col(x: &[f32], c: usize, h: usize, w: usize, col: &mut [f32]) {
+    let (ho, wo) = (conv_out(h), conv_out(w));
+    let hw = ho * wo;
+    for ci in 0..c {
+        let plane = &x[ci * h * w..(ci + 1) * h * w];
+        for ky in 0..3 {
+            for kx in 0..3 {
+                let row = &mut col[(ci * 9 + ky * 3 + kx) * hw..(ci * 9 + ky * 3 + kx + 1) * hw];
+                for oy in 0..ho {
+                    let iy = (2 * oy + ky) as isize - 1;
+                    let out = &mut row[oy * wo..(oy + 1) * wo];
+                    if iy < 0 || iy >= h as isize {
+                        out.fill(0.0);
+                        continue;
+                    }
+                    let src = &plane[iy as usize * w..(iy as usize + 1) * w];
+                    for (ox, o) in out.iter_mut().enumerate() {
+                        let ix = (2 * ox + kx) as isize - 1;
+                        *o = if ix < 0 || ix >= w as isize { 0.0 } else { src[ix as usize] };
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Adjoint of [`im2col`]: accumulates `col` back into `dx` (which is overwritten).
+pub fn col2im(col: &[f32], c: usize, h: usize, w: usize, dx: &mut [f32]) {
+    let (ho, wo) = (conv_out(h), conv_out(w));
+    let hw = ho * wo;
+    dx[..c * h * w].fill(0.0);
+    for ci in 0..c {
+        let plane = &mut dx[ci * h * w..(ci + 1) * h * w];
+        for ky in 0..3 {
+            for kx in 0..3 {
+                let row = &col[(ci * 9 + ky * 3 + kx) * hw..(ci * 9 + ky * 3 + kx + 1) * hw];
+                for oy in 0..ho {
+                    let iy = (2 * oy + ky) as isize - 1;
+                    if iy < 0 || iy >= h as isize {
+                        continue;
+                    }
+                    let dst = &mut plane[iy as usize * w..(iy as usize + 1) * w];
+                    for ox in 0..wo {
+                        let ix = (2 * ox + kx) as isize - 1;
+                        if ix >= 0 && ix < w as isize {
+                            dst[ix as usize] += row[oy * wo + ox];
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// 3x3 stride-2 convolution of one sample: `y[cout, hw] = W[cout, cin*9] · col + b`.
+#[allow(clippy::too_many_arguments, reason = "shapes")]
+pub fn conv_forward(col: &[f32], weight: &[f32], bias: &[f32], cin: usize, cout: usize, hw: usize, y: &mut [f32]) {
+    for (co, row) in y[..cout * hw].chunks_mut(hw).enumerate() {
+        row.fill(bias[co]);
+    }
+    gemm(cout, cin * 9, hw, weight, false, col, false, y, 1.0);
+}
+
+/// Normalization statistics of one sample's group norm.
+#[derive(Debug, Clone, Default)]
+pub struct GroupNormCache {
+    /// Normalized input `(x - mean) * rstd`, `c x hw`.
+    pub xhat: Vec<f32>,
+    /// `1 / sqrt(var + eps)` per group.
+    pub rstd: Vec<f32>,
+}
+
+/// Epsilon of the normalizations (PyTorch's default).
+pub const NORM_EPS: f32 = 1e-5;
+
+/// Group norm of one sample `x[c, hw]` into `y`, returning what the backward pass needs.
+pub fn group_norm_forward(x: &[f32], gamma: &[f32], beta: &[f32], c: usize, hw: usize, groups: usize, y: &mut [f32]) -> GroupNormCache {
+    let cpg = c / groups;
+    let n = (cpg * hw) as f32;
+    let mut cache = GroupNormCache { xhat: vec![0.0; c * hw], rstd: vec![0.0; groups] };
+    for g in 0..groups {
+        let span = g * cpg * hw..(g + 1) * cpg * hw;
+        let xs = &x[span.clone()];
+        let mean = xs.iter().map(|v| f64::from(*v)).sum::<f64>() as f32 / n;
+        let var = xs.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / n;
+        let rstd = 1.0 / (var + NORM_EPS).sqrt();
+        cache.rstd[g] = rstd;
+        for ci in g * cpg..(g + 1) * cpg {
+            for i in ci * hw..(ci + 1) * hw {
+                let xh = (x[i] - mean) * rstd;
+                cache.xhat[i] = xh;
+                y[i] = xh * gamma[ci] + beta[ci];
+            }
+        }
+    }
+    cache
+}
+
+/// Backward of [`group_norm_forward`]: `dx` from `dy`, adding to `dgamma` and `dbeta`.
+#[allow(clippy::too_many_arguments, reason = "shapes and outputs")]
+pub fn group_norm_backward(dy: &[f32], cache: &GroupNormCache, gamma: &[f32], c: usize, hw: usize, groups: usize, dx: &mut [f32], dgamma: &mut [f32], dbeta: &mut [f32]) {
+    let cpg = c / groups;
+    let n = (cpg * hw) as f32;
+    for g in 0..groups {
+        let (mut sum, mut dot) = (0.0f32, 0.0f32);
+        for ci in g * cpg..(g + 1) * cpg {
+            let (mut sg, mut sb) = (0.0f32, 0.0f32);
+            for i in ci * hw..(ci + 1) * hw {
+                let d = dy[i] * gamma[ci];
+                sum += d;
+                dot += d * cache.xhat[i];
+                sg += dy[i] * cache.xhat[i];
+                sb += dy[i];
+            }
+            dgamma[ci] += sg;
+            dbeta[ci] += sb;
+        }
+        let rstd = cache.rstd[g];
+        for ci in g * cpg..(g + 1) * cpg {
+            for i in ci * hw..(ci + 1) * hw {
+                let d = dy[i] * gamma[ci];
+                dx[i] = rstd * (d - sum / n - cache.xhat[i] * dot / n);
+            }
+        }
+    }
+}
+
+/// Layer norm over rows of `d` values; returns `(xhat, rstd)` for the backward pass.
+pub fn layer_norm_forward(x: &[f32], gamma: &[f32], beta: &[f32], d: usize, y: &mut [f32]) -> (Vec<f32>, Vec<f32>) {
+    let rows = x.len() / d;
+    let mut xhat = vec![0.0; x.len()];
+    let mut rstds = vec![0.0; rows];
+    for r in 0..rows {
+        let xs = &x[r * d..(r + 1) * d];
+        let mean = xs.iter().sum::<f32>() / d as f32;
+        let var = xs.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / d as f32;
+        let rstd = 1.0 / (var + NORM_EPS).sqrt();
+        rstds[r] = rstd;
+        for i in 0..d {
+            let xh = (xs[i] - mean) * rstd;
+            xhat[r * d + i] = xh;
+            y[r * d + i] = xh * gamma[i] + beta[i];
+        }
+    }
+    (xhat, rstds)
+}
+
+/// Backward of [`layer_norm_forward`]; `dx` is added to (residual streams accumulate).
+pub fn layer_norm_backward(dy: &[f32], xhat: &[f32], rstd: &[f32], gamma: &[f32], d: usize, dx: &mut [f32], dgamma: &mut [f32], dbeta: &mut [f32]) {
+    for (r, rs) in rstd.iter().enumerate() {
+        let (mut sum, mut dot) = (0.0f32, 0.0f32);
+        for i in 0..d {
+            let j = r * d + i;
+            let g = dy[j] * gamma[i];
+            sum += g;
+            dot += g * xhat[j];
+            dgamma[i] += dy[j] * xhat[j];
+            dbeta[i] += dy[j];
+        }
+        for i in 0..d {
+            let j = r * d + i;
+            let g = dy[j] * gamma[i];
+            dx[j] += rs * (g - sum / d as f32 - xhat[j] * dot / d as f32);
+        }
+    }
+}
+
+const GELU_C: f32 = 0.797_884_6; // sqrt(2 / pi)
+
+/// GELU, tanh approximation.
+#[must_use]
+pub fn gelu(u: f32) -> f32 {
+    0.5 * u * (1.0 + (GELU_C * (u + 0.044_715 * u * u * u)).tanh())
+}
+
+/// Derivative of [`gelu`].
+#[must_use]
+pub fn gelu_grad(u: f32) -> f32 {
+    let t = (GELU_C * (u + 0.044_715 * u * u * u)).tanh();
+    0.5 * (1.0 + t) + 0.5 * u * (1.0 - t * t) * GELU_C * (1.0 + 3.0 * 0.044_715 * u * u)
+}
+
+/// Multi-head self-attention of one sample. `qkv` is `l x 3d` (queries, keys, values), keys at
+/// and after `valid` are masked out; writes `out` (`l x d`) and the attention weights `probs`
+/// (`heads x l x l`).
+pub fn attention_forward(qkv: &[f32], l: usize, d: usize, heads: usize, valid: usize, out: &mut [f32], probs: &mut [f32]) {
+    let dh = d / heads;
+    let scale = 1.0 / (dh as f32).sqrt();
+    for h in 0..heads {
+        for i in 0..l {
+            let q = &qkv[i * 3 * d + h * dh..i * 3 * d + (h + 1) * dh];
+            let p = &mut probs[(h * l + i) * l..(h * l + i + 1) * l];
+            let mut max = f32::NEG_INFINITY;
+            for j in 0..l {
+                if j < valid {
+                    let k = &qkv[j * 3 * d + d + h * dh..j * 3 * d + d + (h + 1) * dh];
+                    let s = q.iter().zip(k).map(|(a, b)| a * b).sum::<f32>() * scale;
+                    p[j] = s;
+                    max = max.max(s);
+                } else {
+                    p[j] = f32::NEG_INFINITY;
+                }
+            }
+            let mut total = 0.0;
+            for v in p.iter_mut() {
+                *v = if v.is_finite() { (*v - max).exp() } else { 0.0 };
+                total += *v;
+            }
+            for v in p.iter_mut() {
+                *v /= total;
+            }
+            let o = &mut out[i * d + h * dh..i * d + (h + 1) * dh];
+            o.fill(0.0);
+            for (j, pj) in p.iter().enumerate().take(valid) {
+                let v = &qkv[j * 3 * d + 2 * d + h * dh..j * 3 * d + 2 * d + (h + 1) * dh];
+                for (a, b) in o.iter_mut().zip(v) {
+                    *a += pj * b;
+                }
+            }
+        }
+    }
+}
+
+/// Backward of [`attention_forward`]: `dqkv` (`l x 3d`, overwritten) from `dout`.
+#[allow(clippy::too_many_arguments, reason = "shapes")]
+pub fn attention_backward(qkv: &[f32], probs: &[f32], dout: &[f32], l: usize, d: usize, heads: usize, valid: usize, dqkv: &mut [f32]) {
+    let dh = d / heads;
+    let scale = 1.0 / (dh as f32).sqrt();
+    dqkv[..l * 3 * d].fill(0.0);
+    let mut dp = vec![0.0f32; l];
+    for h in 0..heads {
+        for i in 0..l {
+            let p = &probs[(h * l + i) * l..(h * l + i + 1) * l];
+            let d_out_h = &dout[i * d + h * dh..i * d + (h + 1) * dh];
+            // dP_j = dO · V_j ; dV_j += P_j dO
+            let mut dot = 0.0;
+            for j in 0..valid {
+                let v0 = j * 3 * d + 2 * d + h * dh;
+                let v = &qkv[v0..v0 + dh];
+                dp[j] = d_out_h.iter().zip(v).map(|(a, b)| a * b).sum();
+                dot += dp[j] * p[j];
+                for (t, g) in dqkv[v0..v0 + dh].iter_mut().zip(d_out_h) {
+                    *t += p[j] * g;
+                }
+            }
+            // dS_j = P_j (dP_j - sum_k P_k dP_k); dQ += dS_j K_j scale; dK_j += dS_j Q scale
+            let q0 = i * 3 * d + h * dh;
+            for j in 0..valid {
+                let ds = p[j] * (dp[j] - dot) * scale;
+                if ds == 0.0 {
+                    continue;
+                }
+                let k0 = j * 3 * d + d + h * dh;
+                for t in 0..dh {
+                    dqkv[q0 + t] += ds * qkv[k0 + t];
+                    dqkv[k0 + t] += ds * qkv[q0 + t];
+                }
+            }
+        }
+    }
+}

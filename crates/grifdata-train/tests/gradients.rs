@@ -1,0 +1,120 @@
+//! The explicit backward passes against finite differences, on a tiny grif-shaped model,
+//! and the loss against a value computed by hand.
+
+use grifdata_train::loss::info_nce;
+use grifdata_train::model::{Model, ModelConfig};
+
+fn tiny(in_channels: usize) -> Model {
+    Model::new(
+        ModelConfig {
+            in_channels,
+            image_size: 8,
+            channels: vec![4, 8],
+            groups: 2,
+            vocab: 11,
+            max_len: 5,
+            d_model: 8,
+            heads: 2,
+            ff: 12,
+            layers: 2,
+            embed: 6,
+        },
+        7,
+    )
+}
+
+struct Batch {
+    images: Vec<f32>,
+    tokens: Vec<u32>,
+    lens: Vec<usize>,
+    classes: Vec<u32>,
+}
+
+fn batch(model: &Model) -> Batch {
+    let c = &model.config;
+    let n = 5;
+    let per = c.in_channels * c.image_size * c.image_size;
+    let images = (0..n * per).map(|i| ((i * 7919 % 1000) as f32 / 500.0) - 1.0).collect();
+    let tokens = (0..n * c.max_len).map(|i| ((i * 31 + 3) % c.vocab) as u32).collect();
+    Batch { images, tokens, lens: vec![5, 3, 4, 1, 2], classes: vec![0, 1, 0, 2, 3] }
+}
+
+fn loss_and_grads(model: &Model, b: &Batch) -> (f32, Vec<Vec<f32>>) {
+    let n = b.lens.len();
+    let (img, ic) = model.image_forward(&b.images, n, true);
+    let (txt, tc) = model.text_forward(&b.tokens, &b.lens, n);
+    let theta = model.params[model.logit_scale].data[0];
+    let out = info_nce(&txt, &img, n, model.config.embed, &b.classes, theta);
+    let mut grads = model.zero_grads();
+    model.image_backward(&ic, &out.d_image, &mut grads);
+    model.text_backward(&tc, &out.d_text, &mut grads);
+    grads[model.logit_scale][0] += out.d_theta;
+    (out.loss, grads)
+}
+
+fn loss_only(model: &Model, b: &Batch) -> f64 {
+    let n = b.lens.len();
+    let (img, _) = model.image_forward(&b.images, n, false);
+    let (txt, _) = model.text_forward(&b.tokens, &b.lens, n);
+    let theta = model.params[model.logit_scale].data[0];
+    f64::from(info_nce(&txt, &img, n, model.config.embed, &b.classes, theta).loss)
+}
+
+fn check(in_channels: usize) {
+    let mut model = tiny(in_channels);
+    let b = batch(&model);
+    let (_, grads) = loss_and_grads(&model, &b);
+    let mut worst = 0.0f64;
+    for t in 0..model.params.len() {
+        let len = model.params[t].data.len();
+        let name = model.params[t].name.clone();
+        // Every tensor gets a gradient (the token table only on the rows in use).
+        assert!(grads[t].iter().any(|g| *g != 0.0), "{name} received no gradient");
+        let picks: Vec<usize> = (0..6).map(|k| (k * 7 + t) * 2_654_435_761 % len).collect();
+        for i in picks {
+            if name == "text.token.weight" && grads[t][i] == 0.0 {
+                continue;
+            }
+            // Small enough for the curvature of the tiny model, large enough for f32 loss noise.
+            let eps = 1e-3f32;
+            let orig = model.params[t].data[i];
+            model.params[t].data[i] = orig + eps;
+            let up = loss_only(&model, &b);
+            model.params[t].data[i] = orig - eps;
+            let down = loss_only(&model, &b);
+            model.params[t].data[i] = orig;
+            let numeric = (up - down) / (2.0 * f64::from(eps));
+            let analytic = f64::from(grads[t][i]);
+            let err = (numeric - analytic).abs() / (numeric.abs().max(analytic.abs()) + 0.02);
+            worst = worst.max(err);
+            assert!(err < 0.05, "{name}[{i}]: analytic {analytic}, numeric {numeric}");
+        }
+    }
+    assert!(worst < 0.05);
+}
+
+#[test]
+fn gradients_match_finite_differences() {
+    check(6);
+}
+
+#[test]
+fn gradients_match_for_the_goal_only_model() {
+    check(3);
+}
+
+#[test]
+fn loss_matches_a_hand_computed_value_with_duplicate_instructions() {
+    // Unit embeddings, scale 1: similarities [[1, 0, .6], [0, 1, .8], [1, 0, .6]]; texts 0
+    // and 2 share an instruction, so each has two positives (transitions 0 and 2).
+    let text = [1.0, 0.0, 0.0, 1.0, 1.0, 0.0];
+    let image = [1.0, 0.0, 0.0, 1.0, 0.6, 0.8];
+    let out = info_nce(&text, &image, 3, 2, &[0, 1, 0], 0.0);
+    assert!((f64::from(out.loss) - 0.864_957_089_610_022_5).abs() < 1e-5, "{}", out.loss);
+    // The temperature receives a gradient.
+    assert!(out.d_theta.abs() > 1e-4, "{}", out.d_theta);
+    // Scaling the raw embeddings changes nothing (they are normalized).
+    let scaled: Vec<f32> = image.iter().map(|v| v * 3.0).collect();
+    let again = info_nce(&text, &scaled, 3, 2, &[0, 1, 0], 0.0);
+    assert!((again.loss - out.loss).abs() < 1e-6);
+}
