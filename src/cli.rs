@@ -73,6 +73,23 @@ pub enum Command {
     /// valid when episodes are appended, and is refused as stale when its episodes or
     /// their split assignment change. `grifdata train` makes the plan itself when missing.
     Plan(PlanArgs),
+    /// Train GRIF's task alignment (grif-small, CPU) on a budget's labeled episodes and report
+    /// held-out retrieval accuracy.
+    ///
+    /// Uses the budget's plan (made when missing), trains a WordPiece tokenizer on the
+    /// training instructions and their paraphrases, decodes the planned frames once on all
+    /// cores, and builds augmented batches (random resized crop 0.8-1 and colour jitter, the
+    /// same for start and goal; a random paraphrase per labeled sample) on a prefetch thread.
+    /// Loss: symmetric multi-positive InfoNCE (pairs sharing an instruction are positives)
+    /// with a learnable temperature (init 0.07, clipped to [0.01, 100]); AdamW with warmup and
+    /// cosine decay; gradient clipping at norm 1. Writes to RUN_DIR: config.json,
+    /// tokenizer.json, checkpoint.safetensors (with optimizer state; --resume continues),
+    /// log.jsonl (one line per step), evals.jsonl, metrics.json (top-1 / top-5 retrieval both
+    /// directions in batches of 256 and 64, chance, per scene) and run.json (timings).
+    /// Same seed and thread count give the same metrics.json.
+    Train(TrainArgs),
+    /// Re-evaluate a training run's checkpoint on a dataset's held-out set.
+    Eval(EvalArgs),
     /// Write 5 paraphrases per unique instruction (offline lexicon or an LLM API).
     ///
     /// One request set per unique instruction, not per episode. Replies are parsed from
@@ -359,6 +376,76 @@ pub struct PlanArgs {
     #[arg(long, default_value_t = 1)]
     pub goal_samples: u32,
     /// Print plan.json to stdout when done.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `grifdata train`.
+#[derive(Debug, Args)]
+pub struct TrainArgs {
+    /// Dataset root (split already).
+    pub dataset: PathBuf,
+    /// Annotation budget (one of the split's).
+    #[arg(long)]
+    pub budget: u64,
+    /// Seed of the plan, initialization, augmentation and paraphrase draws.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Optimizer steps.
+    #[arg(long, default_value_t = 600)]
+    pub steps: u64,
+    /// Run directory (default: runs/budget-{B}-seed-{S}[-no-start][-no-paraphrases]).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Image tower input: start and goal stacked (GRIF), or the goal only (No Start ablation).
+    #[arg(long, value_enum, default_value_t = TaskInputArg::S0g)]
+    pub task_input: TaskInputArg,
+    /// Train on the original instructions only.
+    #[arg(long)]
+    pub no_paraphrases: bool,
+    /// Train without image augmentation.
+    #[arg(long)]
+    pub no_augment: bool,
+    /// Pairs per batch (smaller budgets get at most their pair count).
+    #[arg(long, default_value_t = 256)]
+    pub batch_size: usize,
+    /// Peak learning rate.
+    #[arg(long, default_value_t = 1e-3)]
+    pub lr: f32,
+    /// Warmup steps (default: a tenth of --steps, at most 2,000).
+    #[arg(long)]
+    pub warmup: Option<u64>,
+    /// Evaluate on the held-out set every N steps (0: only at the end).
+    #[arg(long, default_value_t = 0)]
+    pub eval_every: u64,
+    /// Checkpoint every N steps (and at the end).
+    #[arg(long, default_value_t = 200)]
+    pub checkpoint_every: u64,
+    /// Continue the run in --out from its checkpoint.
+    #[arg(long)]
+    pub resume: bool,
+    /// Compute threads (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+}
+
+/// Image tower inputs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum TaskInputArg {
+    /// Start and goal images stacked, 6 channels.
+    S0g,
+    /// Goal image only, 3 channels (No Start).
+    G,
+}
+
+/// `grifdata eval`.
+#[derive(Debug, Args)]
+pub struct EvalArgs {
+    /// A run directory written by `grifdata train`.
+    pub run_dir: PathBuf,
+    /// Dataset root whose held-out set to score.
+    pub dataset: PathBuf,
+    /// Print the metrics as JSON.
     #[arg(long)]
     pub json: bool,
 }

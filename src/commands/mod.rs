@@ -7,6 +7,7 @@ mod ingest;
 mod plan;
 mod split;
 mod synth;
+mod train;
 mod validate;
 
 use crate::cli::{Cli, Command};
@@ -19,6 +20,8 @@ pub fn run(cli: Cli) -> anyhow::Result<Outcome> {
         Command::Synth(args) => synth::run(&args, cli.quiet),
         Command::Split(args) => split::run(&args),
         Command::Plan(args) => plan::run(&args, cli.quiet),
+        Command::Train(args) => train::run(&args, cli.quiet),
+        Command::Eval(args) => train::eval(&args),
         Command::Info(args) => info::run(&args),
         Command::Validate(args) => validate::run(&args, cli.quiet),
         Command::Augment(args) => augment::run(&args, cli.quiet),

@@ -11,3 +11,13 @@ pub mod loss;
 pub mod model;
 pub mod nn;
 pub mod optim;
+pub mod step;
+pub mod checkpoint;
+pub mod data;
+pub mod error;
+pub mod eval;
+pub mod run;
+pub mod tokenize;
+
+pub use error::{Result, TrainError};
+pub use run::{Metrics, TaskInput, TrainOptions, TrainProgress, evaluate_run, train};

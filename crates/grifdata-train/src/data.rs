@@ -1,0 +1,199 @@
+//! Training inputs: the frames a plan needs, decoded once on worker threads into an in-memory
+//! cache, and batches assembled from it with augmentation on a prefetch thread, so the
+//! optimizer never waits for JPEG decoding.
+
+use std::collections::{HashMap, HashSet};
+
+use arrow_array::cast::AsArray;
+use arrow_array::types::Int64Type;
+use arrow_array::{Array, RecordBatch};
+use grifdata_format::Dataset;
+use grifdata_plan::rng::Rng;
+use rayon::prelude::*;
+
+use crate::error::{Result, TrainError};
+
+/// Decoded RGB frames keyed by (episode row, frame index).
+#[derive(Debug, Default)]
+pub struct FrameCache {
+    /// Width of every frame.
+    pub width: usize,
+    /// Height of every frame.
+    pub height: usize,
+    index: HashMap<(u64, u32), usize>,
+    pixels: Vec<u8>,
+}
+
+impl FrameCache {
+    /// RGB8 pixels of a frame.
+    #[must_use]
+    pub fn get(&self, episode_index: u64, frame: u32) -> Option<&[u8]> {
+        let n = self.width * self.height * 3;
+        self.index.get(&(episode_index, frame)).map(|i| &self.pixels[i * n..(i + 1) * n])
+    }
+
+    /// Frames held.
+    #[must_use]
+    pub fn len(&self) -> usize {
+        self.index.len()
+    }
+
+    /// No frames.
+    #[must_use]
+    pub fn is_empty(&self) -> bool {
+        self.index.is_empty()
+    }
+}
+
+/// The first camera of the dataset (`observation.images.<name>`).
+pub fn first_camera(dataset: &Dataset) -> Result<String> {
+    dataset
+        .info
+        .features
+        .keys()
+        .find(|k| k.starts_with("observation.images."))
+        .cloned()
+        .ok_or_else(|| TrainError::Data(format!("{} has no camera feature (observation.images.*)", dataset.root.display())))
+}
+
+fn int_column<'a>(batch: &'a RecordBatch, name: &str) -> Option<&'a arrow_array::Int64Array> {
+    batch.column_by_name(name).and_then(|c| c.as_primitive_opt::<Int64Type>())
+}
+
+/// Reads and decodes the `wanted` frames of `camera`, in parallel.
+pub fn load_frames(dataset: &Dataset, camera: &str, wanted: &HashSet<(u64, u32)>, progress: &(dyn Fn(u64, u64) + Sync)) -> Result<FrameCache> {
+    let mut encoded: Vec<((u64, u32), Vec<u8>)> = Vec::with_capacity(wanted.len());
+    for file in dataset.data_files()? {
+        for batch in dataset.frames(&file, 4096)? {
+            let batch = batch.map_err(|e| TrainError::Data(format!("{}: {e}", file.display())))?;
+            let (Some(ep), Some(fr)) = (int_column(&batch, "episode_index"), int_column(&batch, "frame_index")) else {
+                return Err(TrainError::Data(format!("{}: no episode_index / frame_index columns", file.display())));
+            };
+            let images = batch
+                .column_by_name(camera)
+                .and_then(|c| c.as_struct_opt())
+                .and_then(|s| s.column_by_name("bytes"))
+                .and_then(|b| b.as_binary_opt::<i32>())
+                .ok_or_else(|| TrainError::Data(format!("{}: column {camera} is not an image struct", file.display())))?;
+            for r in 0..batch.num_rows() {
+                let key = (ep.value(r) as u64, fr.value(r) as u32);
+                if wanted.contains(&key) && !images.is_null(r) {
+                    encoded.push((key, images.value(r).to_vec()));
+                }
+            }
+        }
+    }
+    let missing = wanted.len() - encoded.len();
+    if missing > 0 {
+        return Err(TrainError::Data(format!(
+            "{missing} of {} planned frames are not in {}; the plan is stale, rerun `grifdata plan`",
+            wanted.len(),
+            dataset.root.display()
+        )));
+    }
+    encoded.sort_by_key(|(k, _)| *k);
+    let total = encoded.len() as u64;
+    let done = std::sync::atomic::AtomicU64::new(0);
+    let decoded: Vec<Result<(u32, u32, Vec<u8>)>> = encoded
+        .par_iter()
+        .map(|((e, f), bytes)| {
+            let img = grifdata_format::decode_rgb(bytes)
+                .map_err(|err| TrainError::Data(format!("episode {e} frame {f}: {err}")))?;
+            let n = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+            if n % 256 == 0 || n == total {
+                progress(n, total);
+            }
+            Ok((img.width(), img.height(), img.into_raw()))
+        })
+        .collect();
+    let mut cache = FrameCache::default();
+    for (i, (((key, _), d), _)) in encoded.iter().zip(decoded).zip(0..).enumerate() {
+        let (w, h, px) = d?;
+        if i == 0 {
+            cache.width = w as usize;
+            cache.height = h as usize;
+        } else if (w as usize, h as usize) != (cache.width, cache.height) {
+            return Err(TrainError::Data(format!("episode {} frame {}: {w}x{h} but other frames are {}x{}", key.0, key.1, cache.width, cache.height)));
+        }
+        cache.index.insert(*key, i);
+        cache.pixels.extend_from_slice(&px);
+    }
+    Ok(cache)
+}
+
+/// Augmentation of one (start, goal) pair: the same crop and colour change for both.
+#[derive(Debug, Clone, Copy)]
+pub struct Augment {
+    /// Crop side as a share of the image side (sqrt of the area share 0.8-1).
+    pub side: f32,
+    /// Crop origin as a share of the free room, x.
+    pub x: f32,
+    /// Same, y.
+    pub y: f32,
+    /// Brightness factor.
+    pub brightness: f32,
+    /// Contrast factor.
+    pub contrast: f32,
+    /// Saturation factor.
+    pub saturation: f32,
+}
+
+impl Augment {
+    /// No change (evaluation).
+    pub const NONE: Augment = Augment { side: 1.0, x: 0.0, y: 0.0, brightness: 1.0, contrast: 1.0, saturation: 1.0 };
+
+    /// Random resized crop (area 0.8-1, square) and jitter of brightness, contrast and
+    /// saturation by up to 20%.
+    pub fn random(rng: &mut Rng) -> Self {
+        let area = 0.8 + 0.2 * rng.unit() as f32;
+        let mut j = || 0.8 + 0.4 * rng.unit() as f32;
+        Augment { side: area.sqrt(), x: 0.0, y: 0.0, brightness: j(), contrast: j(), saturation: j() }.with_origin(rng)
+    }
+
+    fn with_origin(mut self, rng: &mut Rng) -> Self {
+        self.x = rng.unit() as f32;
+        self.y = rng.unit() as f32;
+        self
+    }
+}
+
+/// Writes `rgb` (`w x h`) cropped, resized to `size x size` (bilinear) and jittered into
+/// `out` as 3 planes normalized to about [-1, 1].
+pub fn render_input(rgb: &[u8], w: usize, h: usize, size: usize, aug: &Augment, out: &mut [f32]) {
+    let cw = aug.side * w as f32;
+    let ch = aug.side * h as f32;
+    let x0 = aug.x * (w as f32 - cw);
+    let y0 = aug.y * (h as f32 - ch);
+    let mut plane = vec![0.0f32; 3 * size * size];
+    let mut mean = 0.0f32;
+    for oy in 0..size {
+        let sy = (y0 + (oy as f32 + 0.5) * ch / size as f32 - 0.5).clamp(0.0, (h - 1) as f32);
+        let (iy, fy) = (sy.floor() as usize, sy.fract());
+        let iy1 = (iy + 1).min(h - 1);
+        for ox in 0..size {
+            let sx = (x0 + (ox as f32 + 0.5) * cw / size as f32 - 0.5).clamp(0.0, (w - 1) as f32);
+            let (ix, fx) = (sx.floor() as usize, sx.fract());
+            let ix1 = (ix + 1).min(w - 1);
+            let mut px = [0.0f32; 3];
+            for (c, p) in px.iter_mut().enumerate() {
+                let a = f32::from(rgb[(iy * w + ix) * 3 + c]);
+                let b = f32::from(rgb[(iy * w + ix1) * 3 + c]);
+                let cc = f32::from(rgb[(iy1 * w + ix) * 3 + c]);
+                let d = f32::from(rgb[(iy1 * w + ix1) * 3 + c]);
+                *p = (a * (1.0 - fx) + b * fx) * (1.0 - fy) + (cc * (1.0 - fx) + d * fx) * fy;
+                *p *= aug.brightness;
+            }
+            let gray = 0.299 * px[0] + 0.587 * px[1] + 0.114 * px[2];
+            for (c, p) in px.iter().enumerate() {
+                let v = gray + (p - gray) * aug.saturation;
+                plane[c * size * size + oy * size + ox] = v;
+                mean += v;
+            }
+        }
+    }
+    mean /= (3 * size * size) as f32;
+    for (o, v) in out.iter_mut().zip(&plane) {
+        let v = (mean + (v - mean) * aug.contrast).clamp(0.0, 255.0);
+        *o = v / 127.5 - 1.0;
+    }
+}

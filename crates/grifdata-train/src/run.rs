@@ -1,0 +1,515 @@
+//! `grifdata train` and `grifdata eval`: plan, tokenizer, frame cache, prefetching batch
+//! builder, the step loop with logging, checkpoints and periodic evaluation, and the
+//! held-out retrieval evaluation.
+
+use std::collections::{HashMap, HashSet};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use grifdata_format::splits::read_splits;
+use grifdata_format::{Dataset, Manifest};
+use grifdata_plan::rng::Rng;
+use grifdata_plan::{Plan, PlanError, PlanOptions, make_plan};
+use serde::{Deserialize, Serialize};
+
+use crate::checkpoint;
+use crate::data::{Augment, FrameCache, first_camera, load_frames, render_input};
+use crate::error::{Result, TrainError, io};
+use crate::eval::{Retrieval, retrieval};
+use crate::loss::normalize_rows;
+use crate::model::{Model, ModelConfig};
+use crate::optim::{AdamW, OptimConfig};
+use crate::step::{StepBatch, train_step};
+use crate::tokenize::TextTokenizer;
+
+/// What the image tower sees.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TaskInput {
+    /// Start and goal images stacked (GRIF).
+    S0g,
+    /// The goal image only (the paper's No Start ablation).
+    G,
+}
+
+/// Options of a training run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainOptions {
+    /// Annotation budget.
+    pub budget: u64,
+    /// Seed of the plan, the initialization, augmentation and paraphrase draws.
+    pub seed: u64,
+    /// Optimizer steps.
+    pub steps: u64,
+    /// Pairs per batch.
+    pub batch_size: usize,
+    /// Peak learning rate.
+    pub lr: f32,
+    /// Warmup steps (default a tenth of the steps, at most 2,000).
+    pub warmup: Option<u64>,
+    /// AdamW weight decay.
+    pub weight_decay: f32,
+    /// Image tower input.
+    pub task_input: TaskInput,
+    /// Sample paraphrases during training.
+    pub paraphrases: bool,
+    /// Augment images (random resized crop, colour jitter).
+    pub augment: bool,
+    /// Evaluate on the held-out set every this many steps (0: only at the end).
+    pub eval_every: u64,
+    /// Checkpoint every this many steps (and at the end).
+    pub checkpoint_every: u64,
+    /// Tokenizer vocabulary size.
+    pub vocab: usize,
+}
+
+impl TrainOptions {
+    /// Defaults for `budget`.
+    #[must_use]
+    pub fn new(budget: u64) -> Self {
+        TrainOptions {
+            budget,
+            seed: 0,
+            steps: 600,
+            batch_size: 256,
+            lr: 1e-3,
+            warmup: None,
+            weight_decay: 0.01,
+            task_input: TaskInput::S0g,
+            paraphrases: true,
+            augment: true,
+            eval_every: 0,
+            checkpoint_every: 200,
+            vocab: 2000,
+        }
+    }
+}
+
+/// `metrics.json`: deterministic for a given seed and thread count.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Metrics {
+    /// Budget.
+    pub budget: u64,
+    /// Seed.
+    pub seed: u64,
+    /// Image input.
+    pub task_input: TaskInput,
+    /// Paraphrases sampled.
+    pub paraphrases: bool,
+    /// Steps trained.
+    pub steps: u64,
+    /// Training pairs.
+    pub train_pairs: u64,
+    /// Held-out episodes evaluated.
+    pub heldout_episodes: u64,
+    /// Distinct held-out instructions.
+    pub heldout_instructions: u64,
+    /// Loss of the last step.
+    pub final_loss: f32,
+    /// Temperature at the end.
+    pub temperature: f32,
+    /// Retrieval in batches of 256 (paper protocol).
+    pub retrieval_256: Retrieval,
+    /// Retrieval in batches of 64 (official code).
+    pub retrieval_64: Retrieval,
+}
+
+/// Events for progress bars.
+pub trait TrainProgress: Sync {
+    /// A preparation phase started.
+    fn phase(&self, message: &str);
+    /// Frames decoded.
+    fn frames(&self, done: u64, total: u64);
+    /// A step finished.
+    fn step(&self, step: u64, total: u64, loss: f32, temperature: f32, samples_per_s: f64);
+    /// A periodic evaluation finished.
+    fn eval(&self, step: u64, top5: f64);
+}
+
+impl TrainProgress for () {
+    fn phase(&self, _: &str) {}
+    fn frames(&self, _: u64, _: u64) {}
+    fn step(&self, _: u64, _: u64, _: f32, _: f32, _: f64) {}
+    fn eval(&self, _: u64, _: f64) {}
+}
+
+/// The held-out evaluation set: one (first frame, final frame, instruction) per episode.
+#[derive(Debug, Clone)]
+pub struct HeldOut {
+    /// (episode row, final frame index).
+    pub episodes: Vec<(u64, u32)>,
+    /// Instruction per episode.
+    pub instructions: Vec<String>,
+    /// Scene per episode.
+    pub scenes: Vec<String>,
+}
+
+/// Reads the held-out set of the dataset's split.
+pub fn heldout_set(root: &Path) -> Result<HeldOut> {
+    let manifest = Manifest::read(root)?.ok_or_else(|| TrainError::Data(format!("{} has no grifdata manifest", root.display())))?;
+    let split = read_splits(root)?.ok_or_else(|| TrainError::Data(format!("{} has no split; run `grifdata split` first", root.display())))?;
+    let mut h = HeldOut { episodes: Vec::new(), instructions: Vec::new(), scenes: Vec::new() };
+    for row in split.rows.iter().filter(|r| r.heldout) {
+        let e = manifest
+            .episodes
+            .get(row.episode_index as usize)
+            .filter(|e| e.episode_id == row.episode_id)
+            .ok_or_else(|| TrainError::Data("the split does not match the dataset; rerun `grifdata split --force`".into()))?;
+        let Some(instruction) = &e.instruction else { continue };
+        if e.length < 2 {
+            continue;
+        }
+        h.episodes.push((e.episode_index, (e.length - 1) as u32));
+        h.instructions.push(instruction.clone());
+        h.scenes.push(e.scene_id.clone().unwrap_or_default());
+    }
+    if h.episodes.len() < 2 {
+        return Err(TrainError::Data(format!("the held-out set has {} usable episodes; retrieval needs at least 2 (grifdata split --holdout N)", h.episodes.len())));
+    }
+    Ok(h)
+}
+
+fn write_image_input(frames: &FrameCache, episode: u64, start: u32, goal: u32, input: TaskInput, size: usize, aug: &Augment, out: &mut [f32]) -> Result<()> {
+    let plane = 3 * size * size;
+    let get = |f: u32| frames.get(episode, f).ok_or_else(|| TrainError::Data(format!("frame {f} of episode {episode} was not loaded")));
+    match input {
+        TaskInput::S0g => {
+            render_input(get(start)?, frames.width, frames.height, size, aug, &mut out[..plane]);
+            render_input(get(goal)?, frames.width, frames.height, size, aug, &mut out[plane..2 * plane]);
+        }
+        TaskInput::G => render_input(get(goal)?, frames.width, frames.height, size, aug, &mut out[..plane]),
+    }
+    Ok(())
+}
+
+/// Embeds the held-out set and scores retrieval in batches of 256 and 64.
+pub fn evaluate(model: &Model, tokenizer: &TextTokenizer, frames: &FrameCache, heldout: &HeldOut, input: TaskInput) -> Result<(Retrieval, Retrieval)> {
+    let c = &model.config;
+    let per = c.in_channels * c.image_size * c.image_size;
+    let n = heldout.episodes.len();
+    let mut image = Vec::with_capacity(n * c.embed);
+    let mut text = Vec::with_capacity(n * c.embed);
+    for chunk in (0..n).collect::<Vec<_>>().chunks(256) {
+        let mut images = vec![0.0; chunk.len() * per];
+        let mut tokens = Vec::new();
+        let mut lens = Vec::new();
+        for (k, &i) in chunk.iter().enumerate() {
+            let (e, last) = heldout.episodes[i];
+            write_image_input(frames, e, 0, last, input, c.image_size, &Augment::NONE, &mut images[k * per..(k + 1) * per])?;
+            let (ids, len) = tokenizer.encode(&heldout.instructions[i])?;
+            tokens.extend(ids);
+            lens.push(len);
+        }
+        image.extend(model.image_forward(&images, chunk.len(), false).0);
+        text.extend(model.text_forward(&tokens, &lens, chunk.len()).0);
+    }
+    normalize_rows(&mut image, c.embed);
+    normalize_rows(&mut text, c.embed);
+    let mut ids: HashMap<&str, u32> = HashMap::new();
+    let classes: Vec<u32> = heldout
+        .instructions
+        .iter()
+        .map(|s| {
+            let next = ids.len() as u32;
+            *ids.entry(s.as_str()).or_insert(next)
+        })
+        .collect();
+    Ok((
+        retrieval(&text, &image, c.embed, &classes, &heldout.scenes, 256),
+        retrieval(&text, &image, c.embed, &classes, &heldout.scenes, 64),
+    ))
+}
+
+/// Makes or reuses the plan for the run.
+fn ensure_plan(root: &Path, o: &TrainOptions, progress: &dyn TrainProgress) -> Result<Plan> {
+    match Plan::open(root, o.budget, o.seed) {
+        Ok(p) if p.info.params.batch_size == o.batch_size.min(p.pairs.len()) && p.info.counts.batches >= o.steps => return Ok(p),
+        Ok(_) | Err(PlanError::Missing(_) | PlanError::Stale { .. }) => {}
+        Err(e) => return Err(e.into()),
+    }
+    progress.phase("planning batches");
+    let mut options = PlanOptions::new(o.budget);
+    options.seed = o.seed;
+    options.batch_size = o.batch_size;
+    options.epochs = 1;
+    let info = make_plan(root, &options, &())?;
+    let per_epoch = info.counts.batches_per_epoch.max(1);
+    options.epochs = o.steps.div_ceil(per_epoch).max(1) as u32;
+    if options.epochs > 1 {
+        make_plan(root, &options, &())?;
+    }
+    Ok(Plan::open(root, o.budget, o.seed)?)
+}
+
+/// Where a run's files are.
+#[derive(Debug, Clone)]
+pub struct RunPaths {
+    /// The directory.
+    pub dir: PathBuf,
+}
+
+impl RunPaths {
+    fn file(&self, name: &str) -> PathBuf {
+        self.dir.join(name)
+    }
+}
+
+/// `run.json`: what the run cost (not deterministic, so kept out of `metrics.json`).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct RunInfo {
+    /// Options.
+    pub options: TrainOptions,
+    /// Threads used.
+    pub threads: usize,
+    /// Parameters.
+    pub parameters: usize,
+    /// Vocabulary size.
+    pub vocab: usize,
+    /// Seconds preparing (plan, tokenizer, frame decoding).
+    pub prepare_s: f64,
+    /// Seconds in the step loop.
+    pub train_s: f64,
+    /// Mean milliseconds per step.
+    pub step_ms: f64,
+    /// Mean milliseconds per step spent waiting for the batch builder.
+    pub data_wait_ms: f64,
+}
+
+/// Trains and evaluates; writes `RUN_DIR/{config.json, tokenizer.json, checkpoint.safetensors,
+/// log.jsonl, evals.jsonl, metrics.json, run.json}`.
+#[allow(clippy::too_many_lines, reason = "the run in order: prepare, loop, finish")]
+pub fn train(root: &Path, out: &Path, o: &TrainOptions, resume: bool, progress: &dyn TrainProgress) -> Result<Metrics> {
+    let started = Instant::now();
+    let paths = RunPaths { dir: out.to_path_buf() };
+    std::fs::create_dir_all(out).map_err(io("create", out))?;
+    let ckpt = paths.file("checkpoint.safetensors");
+    if ckpt.exists() && !resume {
+        return Err(TrainError::Data(format!("{} already holds a run; pass --resume to continue it or choose another --out", out.display())));
+    }
+    let dataset = Dataset::open(root)?;
+    let plan = ensure_plan(root, o, progress)?;
+    let heldout = heldout_set(root)?;
+    let tasks = &dataset.tasks;
+    let mut variants: HashMap<u64, Vec<String>> = HashMap::new();
+    if o.paraphrases {
+        for row in grifdata_format::paraphrases::read_paraphrases(root)?.unwrap_or_default() {
+            variants.entry(row.task_index).or_default().push(row.text);
+        }
+    }
+    let train_tasks: HashSet<u64> = plan.pairs.iter().map(|p| p.task_index).collect();
+    progress.phase("training the tokenizer");
+    let tok_path = paths.file("tokenizer.json");
+    let tokenizer = if resume && tok_path.exists() {
+        TextTokenizer::load(&tok_path, 16)?
+    } else {
+        let mut corpus: Vec<String> = Vec::new();
+        let mut sorted: Vec<u64> = train_tasks.iter().copied().collect();
+        sorted.sort_unstable();
+        for t in &sorted {
+            corpus.push(tasks[*t as usize].clone());
+            corpus.extend(variants.get(t).cloned().unwrap_or_default());
+        }
+        let t = TextTokenizer::train(&corpus, o.vocab, 16)?;
+        t.save(&tok_path)?;
+        t
+    };
+    progress.phase("decoding frames");
+    let mut wanted: HashSet<(u64, u32)> = HashSet::new();
+    for p in &plan.pairs {
+        wanted.insert((p.episode_index, p.start_frame));
+        wanted.insert((p.episode_index, p.goal_frame));
+    }
+    for (e, last) in &heldout.episodes {
+        wanted.insert((*e, 0));
+        wanted.insert((*e, *last));
+    }
+    let camera = first_camera(&dataset)?;
+    let frames = load_frames(&dataset, &camera, &wanted, &|d, t| progress.frames(d, t))?;
+    let in_channels = if o.task_input == TaskInput::S0g { 6 } else { 3 };
+    let config = ModelConfig::grif_small(tokenizer.vocab_size(), in_channels);
+    let sizes = |m: &Model| m.params.iter().map(|t| t.data.len()).collect::<Vec<_>>();
+    let optim_config = OptimConfig {
+        lr: o.lr,
+        warmup: o.warmup.unwrap_or((o.steps / 10).min(2000)).max(1),
+        steps: o.steps,
+        weight_decay: o.weight_decay,
+        clip_norm: 1.0,
+    };
+    let (mut model, mut optim, start) = if resume && ckpt.exists() {
+        let l = checkpoint::load(&ckpt)?;
+        let optim = l.optim.unwrap_or_else(|| AdamW::new(optim_config.clone(), &sizes(&l.model)));
+        (l.model, optim, l.step)
+    } else {
+        let m = Model::new(config, o.seed);
+        let optim = AdamW::new(optim_config, &sizes(&m));
+        (m, optim, 0)
+    };
+    let cfg_text = serde_json::to_string_pretty(o).unwrap_or_default();
+    std::fs::write(paths.file("config.json"), cfg_text).map_err(io("write", &paths.file("config.json")))?;
+    // Logs keep only the steps before the resume point.
+    let keep_before = |name: &str| -> Result<std::fs::File> {
+        let path = paths.file(name);
+        let kept: Vec<String> = std::fs::read_to_string(&path)
+            .unwrap_or_default()
+            .lines()
+            .filter(|l| serde_json::from_str::<serde_json::Value>(l).ok().and_then(|v| v["step"].as_u64()).is_some_and(|s| s < start))
+            .map(str::to_owned)
+            .collect();
+        let mut f = std::fs::File::create(&path).map_err(io("create", &path))?;
+        for l in kept {
+            writeln!(f, "{l}").map_err(io("write", &path))?;
+        }
+        Ok(f)
+    };
+    let mut log = keep_before("log.jsonl")?;
+    let mut evals = keep_before("evals.jsonl")?;
+    let prepare_s = started.elapsed().as_secs_f64();
+
+    // Batch builder on its own thread, one step ahead.
+    let (tx, rx) = crossbeam_channel::bounded::<Result<(u64, StepBatch)>>(2);
+    let loop_started = Instant::now();
+    let (mut wait_ms, mut step_ms_total, mut last_loss) = (0.0, 0.0, f32::NAN);
+    let image_size = model.config.image_size;
+    std::thread::scope(|scope| -> Result<()> {
+        let plan = &plan;
+        let frames = &frames;
+        let tokenizer = &tokenizer;
+        let variants = &variants;
+        scope.spawn(move || {
+            let batches = match plan.batches() {
+                Ok(b) => b,
+                Err(e) => {
+                    let _ = tx.send(Err(e.into()));
+                    return;
+                }
+            };
+            for (step, batch) in (0..o.steps).zip(batches) {
+                if step < start {
+                    continue;
+                }
+                let built = batch.map_err(TrainError::from).and_then(|b| {
+                    let mut rng = Rng::new(o.seed, 0x5354_4550_0000_0000 ^ step);
+                    let per = in_channels * image_size * image_size;
+                    let mut sb = StepBatch { images: vec![0.0; b.pair_ids.len() * per], ..StepBatch::default() };
+                    for (k, id) in b.pair_ids.iter().enumerate() {
+                        let p = plan.pairs[*id as usize];
+                        let aug = if o.augment { Augment::random(&mut rng) } else { Augment::NONE };
+                        write_image_input(frames, p.episode_index, p.start_frame, p.goal_frame, o.task_input, image_size, &aug, &mut sb.images[k * per..(k + 1) * per])?;
+                        let original = &tasks[p.task_index as usize];
+                        let text = match variants.get(&p.task_index) {
+                            Some(v) if !v.is_empty() => {
+                                let pick = rng.below(v.len() as u64 + 1) as usize;
+                                if pick == 0 { original } else { &v[pick - 1] }
+                            }
+                            _ => original,
+                        };
+                        let (ids, len) = tokenizer.encode(text)?;
+                        sb.tokens.extend(ids);
+                        sb.lens.push(len);
+                    }
+                    sb.classes = b.positive_class.clone();
+                    Ok((step, sb))
+                });
+                if tx.send(built).is_err() {
+                    return;
+                }
+            }
+        });
+        for _ in start..o.steps {
+            let t = Instant::now();
+            let Ok(msg) = rx.recv() else {
+                return Err(TrainError::Data("the plan ran out of batches; rerun `grifdata plan` with more epochs".into()));
+            };
+            let (step, batch) = msg?;
+            let waited = t.elapsed().as_secs_f64() * 1e3;
+            wait_ms += waited;
+            let t = Instant::now();
+            let s = train_step(&mut model, &mut optim, &batch);
+            let ms = t.elapsed().as_secs_f64() * 1e3;
+            step_ms_total += ms;
+            last_loss = s.loss;
+            let temperature = (-model.params[model.logit_scale].data[0]).exp();
+            let sps = batch.len() as f64 / ((ms + waited) / 1e3);
+            let line = serde_json::json!({
+                "step": step, "loss": s.loss, "temperature": temperature, "lr": crate::optim::learning_rate(&optim.config, step),
+                "grad_norm": s.grad_norm, "batch": batch.len(), "step_ms": ms, "data_wait_ms": waited,
+            });
+            writeln!(log, "{line}").map_err(io("write", &paths.file("log.jsonl")))?;
+            progress.step(step + 1, o.steps, s.loss, temperature, sps);
+            let done = step + 1;
+            if o.eval_every > 0 && done % o.eval_every == 0 && done < o.steps {
+                let (r256, _) = evaluate(&model, tokenizer, frames, &heldout, o.task_input)?;
+                let line = serde_json::json!({"step": step, "text_to_transition_top5": r256.text_to_transition_top5, "text_to_transition_top1": r256.text_to_transition_top1});
+                writeln!(evals, "{line}").map_err(io("write", &paths.file("evals.jsonl")))?;
+                progress.eval(done, r256.text_to_transition_top5);
+            }
+            if done % o.checkpoint_every.max(1) == 0 || done == o.steps {
+                checkpoint::save(&ckpt, &model, Some(&optim), done)?;
+            }
+        }
+        drop(rx);
+        Ok(())
+    })?;
+    let train_s = loop_started.elapsed().as_secs_f64();
+    progress.phase("evaluating");
+    let (r256, r64) = evaluate(&model, &tokenizer, &frames, &heldout, o.task_input)?;
+    let metrics = Metrics {
+        budget: o.budget,
+        seed: o.seed,
+        task_input: o.task_input,
+        paraphrases: o.paraphrases,
+        steps: o.steps,
+        train_pairs: plan.pairs.len() as u64,
+        heldout_episodes: heldout.episodes.len() as u64,
+        heldout_instructions: heldout.instructions.iter().collect::<HashSet<_>>().len() as u64,
+        final_loss: last_loss,
+        temperature: (-model.params[model.logit_scale].data[0]).exp(),
+        retrieval_256: r256,
+        retrieval_64: r64,
+    };
+    write_json(&paths.file("metrics.json"), &metrics)?;
+    let trained = (o.steps - start).max(1) as f64;
+    write_json(
+        &paths.file("run.json"),
+        &RunInfo {
+            options: o.clone(),
+            threads: rayon::current_num_threads(),
+            parameters: model.parameter_count(),
+            vocab: tokenizer.vocab_size(),
+            prepare_s,
+            train_s,
+            step_ms: step_ms_total / trained,
+            data_wait_ms: wait_ms / trained,
+        },
+    )?;
+    Ok(metrics)
+}
+
+/// Writes pretty JSON atomically.
+pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
+    let mut text = serde_json::to_string_pretty(value).unwrap_or_default();
+    text.push('\n');
+    let tmp = path.with_extension("json.tmp");
+    std::fs::write(&tmp, text).map_err(io("write", &tmp))?;
+    std::fs::rename(&tmp, path).map_err(io("rename", &tmp))
+}
+
+/// Re-evaluates the checkpoint in `run_dir` on the held-out set of the dataset at `root`.
+pub fn evaluate_run(run_dir: &Path, root: &Path) -> Result<(Retrieval, Retrieval, TrainOptions)> {
+    let cfg_path = run_dir.join("config.json");
+    let text = std::fs::read_to_string(&cfg_path).map_err(io("read", &cfg_path))?;
+    let o: TrainOptions = serde_json::from_str(&text).map_err(|e| TrainError::Data(format!("{}: {e}", cfg_path.display())))?;
+    let loaded = checkpoint::load(&run_dir.join("checkpoint.safetensors"))?;
+    let tokenizer = TextTokenizer::load(&run_dir.join("tokenizer.json"), loaded.model.config.max_len)?;
+    let dataset = Dataset::open(root)?;
+    let heldout = heldout_set(root)?;
+    let mut wanted = HashSet::new();
+    for (e, last) in &heldout.episodes {
+        wanted.insert((*e, 0));
+        wanted.insert((*e, *last));
+    }
+    let frames = load_frames(&dataset, &first_camera(&dataset)?, &wanted, &|_, _| {})?;
+    let (a, b) = evaluate(&loaded.model, &tokenizer, &frames, &heldout, o.task_input)?;
+    Ok((a, b, o))
+}

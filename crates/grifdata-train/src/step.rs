@@ -1,0 +1,83 @@
+//! One training step of the model on a prepared batch: forward, loss, backward, AdamW.
+
+use crate::loss::info_nce;
+use crate::model::Model;
+use crate::optim::{AdamW, clamp_theta};
+
+/// A batch ready for the model.
+#[derive(Debug, Clone, Default)]
+pub struct StepBatch {
+    /// `n x in_channels x size x size`, normalized.
+    pub images: Vec<f32>,
+    /// `n x max_len` token ids.
+    pub tokens: Vec<u32>,
+    /// Real tokens per row.
+    pub lens: Vec<usize>,
+    /// Positive classes.
+    pub classes: Vec<u32>,
+}
+
+impl StepBatch {
+    /// Rows.
+    #[must_use]
+    pub fn len(&self) -> usize {
+        self.lens.len()
+    }
+
+    /// No rows.
+    #[must_use]
+    pub fn is_empty(&self) -> bool {
+        self.lens.is_empty()
+    }
+}
+
+/// What one step measured.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct StepStats {
+    /// Loss before the update.
+    pub loss: f32,
+    /// Gradient norm before clipping.
+    pub grad_norm: f32,
+    /// Milliseconds in forward + loss.
+    pub forward_ms: f64,
+    /// Milliseconds in backward.
+    pub backward_ms: f64,
+    /// Milliseconds in the optimizer.
+    pub optimizer_ms: f64,
+}
+
+/// Applies one step to `model` and `optim`.
+pub fn train_step(model: &mut Model, optim: &mut AdamW, batch: &StepBatch) -> StepStats {
+    let n = batch.len();
+    let t0 = std::time::Instant::now();
+    let (img, ic) = model.image_forward(&batch.images, n, true);
+    let (txt, tc) = model.text_forward(&batch.tokens, &batch.lens, n);
+    let theta = model.params[model.logit_scale].data[0];
+    let out = info_nce(&txt, &img, n, model.config.embed, &batch.classes, theta);
+    let t1 = std::time::Instant::now();
+    let mut grads = model.zero_grads();
+    let m: &Model = model;
+    let (mut gi, mut gt) = (m.zero_grads(), m.zero_grads());
+    rayon::join(|| m.image_backward(&ic, &out.d_image, &mut gi), || m.text_backward(&tc, &out.d_text, &mut gt));
+    for ((g, a), b) in grads.iter_mut().zip(gi).zip(gt) {
+        for ((x, y), z) in g.iter_mut().zip(a).zip(b) {
+            *x = y + z;
+        }
+    }
+    grads[m.logit_scale][0] += out.d_theta;
+    drop((ic, tc));
+    let t2 = std::time::Instant::now();
+    let decay: Vec<bool> = model.params.iter().map(|t| t.shape.len() > 1).collect();
+    let mut params: Vec<&mut Vec<f32>> = model.params.iter_mut().map(|t| &mut t.data).collect();
+    let grad_norm = optim.step(&mut params, &mut grads, &decay);
+    let ls = model.logit_scale;
+    model.params[ls].data[0] = clamp_theta(model.params[ls].data[0]);
+    let t3 = std::time::Instant::now();
+    StepStats {
+        loss: out.loss,
+        grad_norm,
+        forward_ms: (t1 - t0).as_secs_f64() * 1e3,
+        backward_ms: (t2 - t1).as_secs_f64() * 1e3,
+        optimizer_ms: (t3 - t2).as_secs_f64() * 1e3,
+    }
+}

@@ -1,0 +1,124 @@
+//! `grifdata train` and `grifdata eval`.
+
+use std::path::PathBuf;
+
+use grifdata_train::eval::Retrieval;
+use grifdata_train::{TaskInput, TrainOptions, TrainProgress};
+use indicatif::ProgressBar;
+
+use crate::cli::{EvalArgs, TaskInputArg, TrainArgs};
+use crate::exit::Outcome;
+use crate::{output, progress};
+
+struct Bars {
+    bar: ProgressBar,
+}
+
+impl TrainProgress for Bars {
+    fn phase(&self, message: &str) {
+        self.bar.set_message(message.to_owned());
+    }
+    fn frames(&self, done: u64, total: u64) {
+        self.bar.set_message(format!("decoding frames {done}/{total}"));
+    }
+    fn step(&self, step: u64, total: u64, loss: f32, temperature: f32, samples_per_s: f64) {
+        self.bar.set_length(total);
+        self.bar.set_position(step);
+        self.bar.set_message(format!("loss {loss:.3} temp {temperature:.3} {samples_per_s:.0} samples/s"));
+    }
+    fn eval(&self, step: u64, top5: f64) {
+        self.bar.println(format!("step {step}: held-out top-5 text->transition {:.1}%", 100.0 * top5));
+    }
+}
+
+/// The options of a `grifdata train` command line.
+pub fn options(args: &TrainArgs) -> TrainOptions {
+    let mut o = TrainOptions::new(args.budget);
+    o.seed = args.seed;
+    o.steps = args.steps;
+    o.batch_size = args.batch_size;
+    o.lr = args.lr;
+    o.warmup = args.warmup;
+    o.task_input = match args.task_input {
+        TaskInputArg::S0g => TaskInput::S0g,
+        TaskInputArg::G => TaskInput::G,
+    };
+    o.paraphrases = !args.no_paraphrases;
+    o.augment = !args.no_augment;
+    o.eval_every = args.eval_every;
+    o.checkpoint_every = args.checkpoint_every;
+    o
+}
+
+/// Default run directory for options.
+pub fn default_out(o: &TrainOptions) -> PathBuf {
+    let mut name = format!("budget-{}-seed-{}", o.budget, o.seed);
+    if o.task_input == TaskInput::G {
+        name.push_str("-no-start");
+    }
+    if !o.paraphrases {
+        name.push_str("-no-paraphrases");
+    }
+    PathBuf::from("runs").join(name)
+}
+
+/// Prints a retrieval table.
+pub fn print_retrieval(label: &str, r: &Retrieval) {
+    output::data_line(&format!(
+        "{label:<12} batch {:>3} ({} batches, {} rows): text->transition top-1 {:5.1}%  top-5 {:5.1}%  transition->text top-1 {:5.1}%  top-5 {:5.1}%  (chance top-1 {:.1}%, top-5 {:.1}%)",
+        r.batch_size,
+        r.batches,
+        r.rows,
+        100.0 * r.text_to_transition_top1,
+        100.0 * r.text_to_transition_top5,
+        100.0 * r.transition_to_text_top1,
+        100.0 * r.transition_to_text_top5,
+        100.0 * r.chance_top1,
+        100.0 * r.chance_top5
+    ));
+}
+
+/// Sets the compute threads once per process.
+pub fn set_threads(threads: Option<usize>) {
+    if let Some(n) = threads {
+        // Fails only when the pool already exists, which keeps its size.
+        let _ = rayon::ThreadPoolBuilder::new().num_threads(n).build_global();
+    }
+}
+
+pub fn run(args: &TrainArgs, quiet: bool) -> anyhow::Result<Outcome> {
+    set_threads(args.threads);
+    let o = options(args);
+    let out = args.out.clone().unwrap_or_else(|| default_out(&o));
+    let bars = Bars { bar: progress::bar(o.steps, "steps", quiet) };
+    let started = std::time::Instant::now();
+    let m = grifdata_train::train(&args.dataset, &out, &o, args.resume, &bars)?;
+    bars.bar.finish_and_clear();
+    output::note(&format!(
+        "trained {} steps on {} pairs (budget {}, {}) in {:.0} s; final loss {:.3}, temperature {:.3}; held-out: {} episodes, {} instructions",
+        m.steps,
+        m.train_pairs,
+        m.budget,
+        if o.task_input == TaskInput::G { "goal only (No Start)" } else { "start + goal" },
+        started.elapsed().as_secs_f64(),
+        m.final_loss,
+        m.temperature,
+        m.heldout_episodes,
+        m.heldout_instructions
+    ));
+    print_retrieval("held-out", &m.retrieval_256);
+    print_retrieval("held-out", &m.retrieval_64);
+    output::note(&format!("metrics: {}", out.join("metrics.json").display()));
+    Ok(Outcome::Clean)
+}
+
+pub fn eval(args: &EvalArgs) -> anyhow::Result<Outcome> {
+    let (r256, r64, _) = grifdata_train::evaluate_run(&args.run_dir, &args.dataset)?;
+    if args.json {
+        output::json(&serde_json::json!({"retrieval_256": r256, "retrieval_64": r64}))?;
+    } else {
+        print_retrieval("held-out", &r256);
+        print_retrieval("held-out", &r64);
+    }
+    Ok(Outcome::Clean)
+}
