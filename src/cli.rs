@@ -76,13 +76,13 @@ pub enum Command {
     /// Train GRIF's task alignment (grif-small, CPU) on a budget's labeled episodes and report
     /// held-out retrieval accuracy.
     ///
-    /// Uses the budget's plan (made when missing), trains a WordPiece tokenizer on the
+    /// Uses the budget's plan (made when missing), trains a `WordPiece` tokenizer on the
     /// training instructions and their paraphrases, decodes the planned frames once on all
     /// cores, and builds augmented batches (random resized crop 0.8-1 and colour jitter, the
     /// same for start and goal; a random paraphrase per labeled sample) on a prefetch thread.
-    /// Loss: symmetric multi-positive InfoNCE (pairs sharing an instruction are positives)
-    /// with a learnable temperature (init 0.07, clipped to [0.01, 100]); AdamW with warmup and
-    /// cosine decay; gradient clipping at norm 1. Writes to RUN_DIR: config.json,
+    /// Loss: symmetric multi-positive `InfoNCE` (pairs sharing an instruction are positives)
+    /// with a learnable temperature (init 0.07, clipped to [0.01, 100]); `AdamW` with warmup and
+    /// cosine decay; gradient clipping at norm 1. Writes to `RUN_DIR`: config.json,
     /// tokenizer.json, checkpoint.safetensors (with optimizer state; --resume continues),
     /// log.jsonl (one line per step), evals.jsonl, metrics.json (top-1 / top-5 retrieval both
     /// directions in batches of 256 and 64, chance, per scene) and run.json (timings).
@@ -90,6 +90,16 @@ pub enum Command {
     Train(TrainArgs),
     /// Re-evaluate a training run's checkpoint on a dataset's held-out set.
     Eval(EvalArgs),
+    /// The annotation-budget ablation: train and evaluate every budget x seed x variant.
+    ///
+    /// Each cell is a `grifdata train` run in SWEEP_DIR/cells/{variant}/budget-{B}-seed-{S}/,
+    /// one after another (each uses every core), all scored on the same held-out set. Finished
+    /// cells are skipped on rerun and an interrupted one restarts cleanly. Writes results.csv
+    /// and results.json (one row per cell, every retrieval metric, chance, wall time),
+    /// report.md (mean ± std per budget, the paper's figures for reference, the command) and
+    /// sweep.png (retrieval vs annotations, error bars over seeds, one line per variant), and
+    /// prints the table.
+    Sweep(SweepArgs),
     /// Write 5 paraphrases per unique instruction (offline lexicon or an LLM API).
     ///
     /// One request set per unique instruction, not per episode. Replies are parsed from
@@ -436,6 +446,46 @@ pub enum TaskInputArg {
     S0g,
     /// Goal image only, 3 channels (No Start).
     G,
+}
+
+/// `grifdata sweep`.
+#[derive(Debug, Args)]
+pub struct SweepArgs {
+    /// Dataset root (split already).
+    pub dataset: PathBuf,
+    /// Budgets (default: the split's).
+    #[arg(long, value_delimiter = ',')]
+    pub budgets: Option<Vec<u64>>,
+    /// Seeds per budget (0, 1, ...).
+    #[arg(long, default_value_t = 3)]
+    pub seeds: u64,
+    /// Training steps per cell.
+    #[arg(long, default_value_t = 300)]
+    pub steps: u64,
+    /// Ablations besides GRIF: no-start, no-paraphrases (empty: GRIF only).
+    #[arg(long, value_delimiter = ',', default_value = "no-start")]
+    pub ablations: Vec<AblationArg>,
+    /// Output folder (default: sweeps/<dataset folder name>).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Pairs per batch.
+    #[arg(long, default_value_t = 256)]
+    pub batch_size: usize,
+    /// Peak learning rate.
+    #[arg(long, default_value_t = 1e-3)]
+    pub lr: f32,
+    /// Compute threads (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+}
+
+/// Ablations of the sweep.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum AblationArg {
+    /// Goal image only.
+    NoStart,
+    /// Original instructions only.
+    NoParaphrases,
 }
 
 /// `grifdata eval`.

@@ -18,6 +18,7 @@ const LAYERS: &[(&str, u32)] = &[
     ("grifdata-split", 2),
     ("grifdata-plan", 3),
     ("grifdata-train", 4),
+    ("grifdata-sweep", 5),
     ("grifdata", 100),
 ];
 

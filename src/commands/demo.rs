@@ -1,6 +1,7 @@
-//! `grifdata demo`: the pipeline end to end on the embedded default, as far as it has landed:
-//! synth (teleop MCAP logs and scripted BridgeData folders from the built-in world), ingest,
-//! validate, paraphrase offline, summarize.
+//! `grifdata demo`: the whole pipeline on the embedded default: synth (teleop MCAP logs and
+//! scripted BridgeData folders from the built-in world) -> ingest -> validate -> split ->
+//! augment (offline) -> plan + train + evaluate for every budget (the sweep, GRIF and No
+//! Start) -> table, report and plot.
 
 use std::time::Instant;
 
@@ -13,13 +14,20 @@ use crate::cli::DemoArgs;
 use crate::exit::Outcome;
 use crate::{output, progress};
 
+#[allow(
+    clippy::too_many_lines,
+    reason = "the pipeline's stages in order, each printing its line"
+)]
 pub fn run(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
     let started = Instant::now();
-    let (episodes, (width, height)) = if args.quick {
-        (24, (320, 240))
+    // Sized for the 2-core reference machine: the full demo under 10 minutes after the
+    // build, --quick in about a minute (CI runs it).
+    let (episodes, (width, height), holdout, budgets, steps, batch) = if args.quick {
+        (300, (96, 72), 48, vec![150, 75], 15, 64)
     } else {
-        (200, (640, 480))
+        (3000, (160, 120), 256, vec![1600, 800, 400, 200], 200, 256)
     };
+    let sweep_dir = args.out.join("sweep");
     let sources = args.out.join("sources");
     let dataset_path = args.out.join("dataset");
     if (dataset_path.exists() || sources.exists()) && !args.force {
@@ -28,7 +36,7 @@ pub fn run(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
             args.out.display()
         );
     }
-    for old in [&sources, &dataset_path] {
+    for old in [&sources, &dataset_path, &sweep_dir] {
         if old.exists() {
             std::fs::remove_dir_all(old)?;
         }
@@ -38,6 +46,8 @@ pub fn run(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
     let mut synth = grifdata_sim::SynthOptions::new(&sources, episodes);
     synth.width = width;
     synth.height = height;
+    synth.labeled_fraction = 0.75;
+    synth.camera_hz = 5;
     let bar = progress::bar(episodes as u64, "episodes", quiet);
     bar.set_message("synth");
     let facts = grifdata_sim::synth(&synth, &|_| bar.inc(1)).map_err(|e| anyhow::anyhow!(e))?;
@@ -58,7 +68,11 @@ pub fn run(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
         out: dataset_path.clone(),
         recipe: None,
         fps: 5,
-        image: ImageOptions::default(),
+        image: ImageOptions {
+            width: 64,
+            height: 64,
+            ..ImageOptions::default()
+        },
         jobs: std::thread::available_parallelism().map_or(1, usize::from),
         overwrite: false,
         strict: false,
@@ -68,7 +82,7 @@ pub fn run(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
         output::note(&format!("ingest problem: {problem}"));
     }
     output::note(&format!(
-        "ingest: {} episodes ({} labeled), {} frames at 5 Hz, 128x128, in {:.1} s",
+        "ingest: {} episodes ({} labeled), {} frames at 5 Hz, 64x64 (the model's input), in {:.1} s",
         report.new_episodes,
         report.labeled,
         thousands(report.new_frames),
@@ -97,14 +111,52 @@ pub fn run(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
             .sum::<usize>(),
         augmented.results.len()
     ));
+    super::split::run(&crate::cli::SplitArgs {
+        dataset: dataset_path.clone(),
+        holdout: Some(holdout),
+        holdout_fraction: None,
+        budgets: Some(budgets.clone()),
+        seed: 0,
+        holdout_by: crate::cli::HoldoutByArg::Episode,
+        force: true,
+    })?;
     let summary = DatasetSummary::of(&Dataset::open(&dataset_path)?)?;
     for line in super::info::text_lines(&summary) {
         output::data_line(&line);
     }
+    let prepared = started.elapsed().as_secs_f64();
+    let mut train = grifdata_train::TrainOptions::new(budgets[0]);
+    train.steps = steps;
+    train.batch_size = batch;
+    let command = format!(
+        "grifdata sweep {} --budgets {} --seeds 1 --steps {steps} --batch-size {batch} --ablations no-start --out {}",
+        dataset_path.display(),
+        budgets
+            .iter()
+            .map(u64::to_string)
+            .collect::<Vec<_>>()
+            .join(","),
+        sweep_dir.display()
+    );
+    let options = grifdata_sweep::SweepOptions {
+        budgets,
+        seeds: 1,
+        variants: vec![
+            grifdata_sweep::Variant::Grif,
+            grifdata_sweep::Variant::NoStart,
+        ],
+        train,
+        out: sweep_dir.clone(),
+        command,
+    };
+    super::sweep::run_sweep(&dataset_path, &options, quiet)?;
     output::note(&format!(
-        "demo finished in {:.1} s; inspect it with `grifdata info {}`",
+        "demo finished in {:.1} s (data {:.1} s, sweep {:.1} s); the report is {}, the plot {}",
         started.elapsed().as_secs_f64(),
-        dataset_path.display()
+        prepared,
+        started.elapsed().as_secs_f64() - prepared,
+        sweep_dir.join("report.md").display(),
+        sweep_dir.join("sweep.png").display()
     ));
     if report.skipped_episodes + report.skipped_messages > 0 {
         return Ok(Outcome::Partial {

@@ -6,6 +6,7 @@ mod info;
 mod ingest;
 mod plan;
 mod split;
+mod sweep;
 mod synth;
 mod train;
 mod validate;
@@ -22,6 +23,7 @@ pub fn run(cli: Cli) -> anyhow::Result<Outcome> {
         Command::Plan(args) => plan::run(&args, cli.quiet),
         Command::Train(args) => train::run(&args, cli.quiet),
         Command::Eval(args) => train::eval(&args),
+        Command::Sweep(args) => sweep::run(&args, cli.quiet),
         Command::Info(args) => info::run(&args),
         Command::Validate(args) => validate::run(&args, cli.quiet),
         Command::Augment(args) => augment::run(&args, cli.quiet),

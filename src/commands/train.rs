@@ -19,15 +19,21 @@ impl TrainProgress for Bars {
         self.bar.set_message(message.to_owned());
     }
     fn frames(&self, done: u64, total: u64) {
-        self.bar.set_message(format!("decoding frames {done}/{total}"));
+        self.bar
+            .set_message(format!("decoding frames {done}/{total}"));
     }
     fn step(&self, step: u64, total: u64, loss: f32, temperature: f32, samples_per_s: f64) {
         self.bar.set_length(total);
         self.bar.set_position(step);
-        self.bar.set_message(format!("loss {loss:.3} temp {temperature:.3} {samples_per_s:.0} samples/s"));
+        self.bar.set_message(format!(
+            "loss {loss:.3} temp {temperature:.3} {samples_per_s:.0} samples/s"
+        ));
     }
     fn eval(&self, step: u64, top5: f64) {
-        self.bar.println(format!("step {step}: held-out top-5 text->transition {:.1}%", 100.0 * top5));
+        self.bar.println(format!(
+            "step {step}: held-out top-5 text->transition {:.1}%",
+            100.0 * top5
+        ));
     }
 }
 
@@ -82,7 +88,9 @@ pub fn print_retrieval(label: &str, r: &Retrieval) {
 pub fn set_threads(threads: Option<usize>) {
     if let Some(n) = threads {
         // Fails only when the pool already exists, which keeps its size.
-        let _ = rayon::ThreadPoolBuilder::new().num_threads(n).build_global();
+        let _ = rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build_global();
     }
 }
 
@@ -90,7 +98,9 @@ pub fn run(args: &TrainArgs, quiet: bool) -> anyhow::Result<Outcome> {
     set_threads(args.threads);
     let o = options(args);
     let out = args.out.clone().unwrap_or_else(|| default_out(&o));
-    let bars = Bars { bar: progress::bar(o.steps, "steps", quiet) };
+    let bars = Bars {
+        bar: progress::bar(o.steps, "steps", quiet),
+    };
     let started = std::time::Instant::now();
     let m = grifdata_train::train(&args.dataset, &out, &o, args.resume, &bars)?;
     bars.bar.finish_and_clear();
@@ -99,7 +109,11 @@ pub fn run(args: &TrainArgs, quiet: bool) -> anyhow::Result<Outcome> {
         m.steps,
         m.train_pairs,
         m.budget,
-        if o.task_input == TaskInput::G { "goal only (No Start)" } else { "start + goal" },
+        if o.task_input == TaskInput::G {
+            "goal only (No Start)"
+        } else {
+            "start + goal"
+        },
         started.elapsed().as_secs_f64(),
         m.final_loss,
         m.temperature,

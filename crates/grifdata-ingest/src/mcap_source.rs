@@ -230,11 +230,11 @@ pub fn read(path: &Path, scanned: Scan, ctx: &mut SourceContext<'_>) {
     } else {
         match recipe::infer(&topics, &base, ctx.fps) {
             Ok(r) => {
-                ctx.note(format!(
-                    "{}: inferred mapping: {}",
-                    path.display(),
-                    describe(&r)
-                ));
+                let description = describe(&r);
+                ctx.note_once(
+                    description.clone(),
+                    format!("{}: inferred mapping: {description}", path.display()),
+                );
                 r
             }
             Err(e) => {

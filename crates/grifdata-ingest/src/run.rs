@@ -360,6 +360,12 @@ impl SourceContext<'_> {
         let _ = self.tx.send(Msg::Note(line));
     }
 
+    /// An informational line printed only for the first source that sends `key` (a mapping
+    /// inferred the same way for a thousand files is printed once).
+    pub fn note_once(&self, key: String, line: String) {
+        let _ = self.tx.send(Msg::NoteOnce(key, line));
+    }
+
     /// Adds to the bytes-read counter.
     pub fn add_bytes(&self, bytes: u64) {
         self.bytes_read.fetch_add(bytes, Ordering::Relaxed);
@@ -413,6 +419,7 @@ enum Msg {
     },
     Problem(Problem),
     Note(String),
+    NoteOnce(String, String),
     AlreadyIngested(PathBuf),
     SourceRead,
     Failed(IngestError),
@@ -752,6 +759,7 @@ fn assemble(
     let mut pending: HashMap<usize, Pending> = HashMap::new();
     let mut next_write = 0;
     let mut source_index: HashMap<String, u64> = HashMap::new();
+    let mut noted: std::collections::HashSet<String> = std::collections::HashSet::new();
     let mut done = false;
     while !done || pending.contains_key(&next_write) {
         let msg = match rx.recv_timeout(Duration::from_millis(100)) {
@@ -788,6 +796,11 @@ fn assemble(
             }
             Msg::Problem(problem) => record_problem(report, events, problem),
             Msg::Note(line) => events.note(&line),
+            Msg::NoteOnce(key, line) => {
+                if noted.insert(key) {
+                    events.note(&line);
+                }
+            }
             Msg::AlreadyIngested(path) => {
                 report.sources_already_ingested += 1;
                 events.note(&format!(

@@ -19,21 +19,41 @@ fn median(mut v: Vec<f64>) -> f64 {
 
 fn main() {
     let batch = 256;
-    let threads = std::env::var("GRIFDATA_BENCH_THREADS").ok().and_then(|t| t.parse().ok()).unwrap_or(2);
-    rayon::ThreadPoolBuilder::new().num_threads(threads).build_global().unwrap();
+    let threads = std::env::var("GRIFDATA_BENCH_THREADS")
+        .ok()
+        .and_then(|t| t.parse().ok())
+        .unwrap_or(2);
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build_global()
+        .unwrap();
     let config = ModelConfig::grif_small(2000, 6);
     let mut model = Model::new(config.clone(), 0);
     let sizes: Vec<usize> = model.params.iter().map(|t| t.data.len()).collect();
-    let mut optim = AdamW::new(OptimConfig { lr: 1e-3, warmup: 10, steps: 1000, weight_decay: 0.01, clip_norm: 1.0 }, &sizes);
+    let mut optim = AdamW::new(
+        OptimConfig {
+            lr: 1e-3,
+            warmup: 10,
+            steps: 1000,
+            weight_decay: 0.01,
+            clip_norm: 1.0,
+        },
+        &sizes,
+    );
     let mut rng = Rng::new(0, 0);
     let per = 6 * 64 * 64;
     let b = StepBatch {
-        images: (0..batch * per).map(|_| rng.unit() as f32 * 2.0 - 1.0).collect(),
+        images: (0..batch * per)
+            .map(|_| rng.unit() as f32 * 2.0 - 1.0)
+            .collect(),
         tokens: (0..batch * 16).map(|_| rng.below(2000) as u32).collect(),
         lens: (0..batch).map(|_| 8 + rng.below(9) as usize).collect(),
         classes: (0..batch as u32).map(|i| i / 2).collect(),
     };
-    println!("grif-small: {} parameters, batch {batch}, {threads} threads", model.parameter_count());
+    println!(
+        "grif-small: {} parameters, batch {batch}, {threads} threads",
+        model.parameter_count()
+    );
     if std::env::var_os("GRIFDATA_BENCH_PROFILE").is_some() {
         profile(&model, &b);
     }
@@ -58,21 +78,38 @@ fn main() {
         1e3 / ours
     );
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
-    let python = std::env::var("GRIFDATA_TORCH_PYTHON")
-        .map_or_else(|_| root.join("target/tmp/torch-venv/bin/python"), std::path::PathBuf::from);
+    let python = std::env::var("GRIFDATA_TORCH_PYTHON").map_or_else(
+        |_| root.join("target/tmp/torch-venv/bin/python"),
+        std::path::PathBuf::from,
+    );
     if !python.exists() {
-        println!("PyTorch twin skipped: no {} (run bench/setup_torch.sh)", python.display());
+        println!(
+            "PyTorch twin skipped: no {} (run bench/setup_torch.sh)",
+            python.display()
+        );
         return;
     }
     let out = std::process::Command::new(&python)
         .arg(root.join("bench/grif_small_torch.py"))
-        .args(["--threads", &threads.to_string(), "--batch", &batch.to_string()])
+        .args([
+            "--threads",
+            &threads.to_string(),
+            "--batch",
+            &batch.to_string(),
+        ])
         .output()
         .unwrap();
     let text = String::from_utf8_lossy(&out.stdout);
     print!("{text}{}", String::from_utf8_lossy(&out.stderr));
-    if let Some(ms) = text.lines().find_map(|l| l.strip_prefix("STEP_MS ")).and_then(|v| v.trim().parse::<f64>().ok()) {
-        println!("ratio grifdata / PyTorch step time: {:.2} (<= 1.0 means grifdata is at least as fast)", ours / ms);
+    if let Some(ms) = text
+        .lines()
+        .find_map(|l| l.strip_prefix("STEP_MS "))
+        .and_then(|v| v.trim().parse::<f64>().ok())
+    {
+        println!(
+            "ratio grifdata / PyTorch step time: {:.2} (<= 1.0 means grifdata is at least as fast)",
+            ours / ms
+        );
     }
 }
 
@@ -105,5 +142,7 @@ pub fn profile(model: &Model, b: &StepBatch) {
         let mut g = model.zero_grads();
         model.text_backward(&tc, &txt, &mut g);
     });
-    println!("profile: image forward {fi:.1} ms, text forward {ft:.1} ms, image backward {bi:.1} ms, text backward {bt:.1} ms");
+    println!(
+        "profile: image forward {fi:.1} ms, text forward {ft:.1} ms, image backward {bi:.1} ms, text backward {bt:.1} ms"
+    );
 }

@@ -17,23 +17,48 @@ fn bytes(v: &[f32]) -> Vec<u8> {
 
 /// Writes `model` (and `optim` when given) at `step` to `path`.
 pub fn save(path: &Path, model: &Model, optim: Option<&AdamW>, step: u64) -> Result<()> {
-    let mut owned: Vec<(String, Vec<usize>, Vec<u8>)> = model.params.iter().map(|t| (t.name.clone(), t.shape.clone(), bytes(&t.data))).collect();
+    let mut owned: Vec<(String, Vec<usize>, Vec<u8>)> = model
+        .params
+        .iter()
+        .map(|t| (t.name.clone(), t.shape.clone(), bytes(&t.data)))
+        .collect();
     if let Some(o) = optim {
         for (i, t) in model.params.iter().enumerate() {
-            owned.push((format!("adam.m.{}", t.name), t.shape.clone(), bytes(&o.m[i])));
-            owned.push((format!("adam.v.{}", t.name), t.shape.clone(), bytes(&o.v[i])));
+            owned.push((
+                format!("adam.m.{}", t.name),
+                t.shape.clone(),
+                bytes(&o.m[i]),
+            ));
+            owned.push((
+                format!("adam.v.{}", t.name),
+                t.shape.clone(),
+                bytes(&o.v[i]),
+            ));
         }
     }
-    let bad = |message: String| TrainError::Checkpoint { path: path.to_path_buf(), message };
+    let bad = |message: String| TrainError::Checkpoint {
+        path: path.to_path_buf(),
+        message,
+    };
     let views: Vec<(String, TensorView<'_>)> = owned
         .iter()
-        .map(|(n, s, b)| TensorView::new(Dtype::F32, s.clone(), b).map(|v| (n.clone(), v)).map_err(|e| bad(e.to_string())))
+        .map(|(n, s, b)| {
+            TensorView::new(Dtype::F32, s.clone(), b)
+                .map(|v| (n.clone(), v))
+                .map_err(|e| bad(e.to_string()))
+        })
         .collect::<Result<_>>()?;
     let mut meta = HashMap::new();
     meta.insert("step".to_owned(), step.to_string());
-    meta.insert("model_config".to_owned(), serde_json::to_string(&model.config).unwrap_or_default());
+    meta.insert(
+        "model_config".to_owned(),
+        serde_json::to_string(&model.config).unwrap_or_default(),
+    );
     if let Some(o) = optim {
-        meta.insert("optim_config".to_owned(), serde_json::to_string(&o.config).unwrap_or_default());
+        meta.insert(
+            "optim_config".to_owned(),
+            serde_json::to_string(&o.config).unwrap_or_default(),
+        );
         meta.insert("optim_t".to_owned(), o.t.to_string());
     }
     let data = safetensors::tensor::serialize(views, Some(meta)).map_err(|e| bad(e.to_string()))?;
@@ -54,7 +79,10 @@ pub struct Loaded {
 
 /// Reads a checkpoint written by [`save`].
 pub fn load(path: &Path) -> Result<Loaded> {
-    let bad = |message: String| TrainError::Checkpoint { path: path.to_path_buf(), message };
+    let bad = |message: String| TrainError::Checkpoint {
+        path: path.to_path_buf(),
+        message,
+    };
     let data = std::fs::read(path).map_err(io("read", path))?;
     let (_, meta) = SafeTensors::read_metadata(&data).map_err(|e| bad(e.to_string()))?;
     let meta = meta.metadata().clone().unwrap_or_default();
@@ -65,17 +93,29 @@ pub fn load(path: &Path) -> Result<Loaded> {
     let step = meta.get("step").and_then(|s| s.parse().ok()).unwrap_or(0);
     let tensors = SafeTensors::deserialize(&data).map_err(|e| bad(e.to_string()))?;
     let read = |name: &str, shape: &[usize]| -> Result<Vec<f32>> {
-        let t = tensors.tensor(name).map_err(|_| bad(format!("tensor {name} is missing")))?;
+        let t = tensors
+            .tensor(name)
+            .map_err(|_| bad(format!("tensor {name} is missing")))?;
         if t.dtype() != Dtype::F32 || t.shape() != shape {
-            return Err(bad(format!("tensor {name} is {:?} {:?}, expected F32 {shape:?}", t.dtype(), t.shape())));
+            return Err(bad(format!(
+                "tensor {name} is {:?} {:?}, expected F32 {shape:?}",
+                t.dtype(),
+                t.shape()
+            )));
         }
-        Ok(t.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect())
+        Ok(t.data()
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect())
     };
     let mut model = Model::new(config, 0);
     for t in &mut model.params {
         t.data = read(&t.name, &t.shape)?;
     }
-    let optim = match meta.get("optim_config").and_then(|c| serde_json::from_str::<OptimConfig>(c).ok()) {
+    let optim = match meta
+        .get("optim_config")
+        .and_then(|c| serde_json::from_str::<OptimConfig>(c).ok())
+    {
         Some(oc) => {
             let sizes: Vec<usize> = model.params.iter().map(|t| t.data.len()).collect();
             let mut o = AdamW::new(oc, &sizes);
@@ -83,7 +123,10 @@ pub fn load(path: &Path) -> Result<Loaded> {
                 o.m[i] = read(&format!("adam.m.{}", t.name), &t.shape)?;
                 o.v[i] = read(&format!("adam.v.{}", t.name), &t.shape)?;
             }
-            o.t = meta.get("optim_t").and_then(|s| s.parse().ok()).unwrap_or(step);
+            o.t = meta
+                .get("optim_t")
+                .and_then(|s| s.parse().ok())
+                .unwrap_or(step);
             Some(o)
         }
         None => None,

@@ -29,7 +29,9 @@ impl FrameCache {
     #[must_use]
     pub fn get(&self, episode_index: u64, frame: u32) -> Option<&[u8]> {
         let n = self.width * self.height * 3;
-        self.index.get(&(episode_index, frame)).map(|i| &self.pixels[i * n..(i + 1) * n])
+        self.index
+            .get(&(episode_index, frame))
+            .map(|i| &self.pixels[i * n..(i + 1) * n])
     }
 
     /// Frames held.
@@ -53,28 +55,51 @@ pub fn first_camera(dataset: &Dataset) -> Result<String> {
         .keys()
         .find(|k| k.starts_with("observation.images."))
         .cloned()
-        .ok_or_else(|| TrainError::Data(format!("{} has no camera feature (observation.images.*)", dataset.root.display())))
+        .ok_or_else(|| {
+            TrainError::Data(format!(
+                "{} has no camera feature (observation.images.*)",
+                dataset.root.display()
+            ))
+        })
 }
 
 fn int_column<'a>(batch: &'a RecordBatch, name: &str) -> Option<&'a arrow_array::Int64Array> {
-    batch.column_by_name(name).and_then(|c| c.as_primitive_opt::<Int64Type>())
+    batch
+        .column_by_name(name)
+        .and_then(|c| c.as_primitive_opt::<Int64Type>())
 }
 
 /// Reads and decodes the `wanted` frames of `camera`, in parallel.
-pub fn load_frames(dataset: &Dataset, camera: &str, wanted: &HashSet<(u64, u32)>, progress: &(dyn Fn(u64, u64) + Sync)) -> Result<FrameCache> {
+pub fn load_frames(
+    dataset: &Dataset,
+    camera: &str,
+    wanted: &HashSet<(u64, u32)>,
+    progress: &(dyn Fn(u64, u64) + Sync),
+) -> Result<FrameCache> {
     let mut encoded: Vec<((u64, u32), Vec<u8>)> = Vec::with_capacity(wanted.len());
     for file in dataset.data_files()? {
         for batch in dataset.frames(&file, 4096)? {
             let batch = batch.map_err(|e| TrainError::Data(format!("{}: {e}", file.display())))?;
-            let (Some(ep), Some(fr)) = (int_column(&batch, "episode_index"), int_column(&batch, "frame_index")) else {
-                return Err(TrainError::Data(format!("{}: no episode_index / frame_index columns", file.display())));
+            let (Some(ep), Some(fr)) = (
+                int_column(&batch, "episode_index"),
+                int_column(&batch, "frame_index"),
+            ) else {
+                return Err(TrainError::Data(format!(
+                    "{}: no episode_index / frame_index columns",
+                    file.display()
+                )));
             };
             let images = batch
                 .column_by_name(camera)
                 .and_then(|c| c.as_struct_opt())
                 .and_then(|s| s.column_by_name("bytes"))
                 .and_then(|b| b.as_binary_opt::<i32>())
-                .ok_or_else(|| TrainError::Data(format!("{}: column {camera} is not an image struct", file.display())))?;
+                .ok_or_else(|| {
+                    TrainError::Data(format!(
+                        "{}: column {camera} is not an image struct",
+                        file.display()
+                    ))
+                })?;
             for r in 0..batch.num_rows() {
                 let key = (ep.value(r) as u64, fr.value(r) as u32);
                 if wanted.contains(&key) && !images.is_null(r) {
@@ -100,7 +125,7 @@ pub fn load_frames(dataset: &Dataset, camera: &str, wanted: &HashSet<(u64, u32)>
             let img = grifdata_format::decode_rgb(bytes)
                 .map_err(|err| TrainError::Data(format!("episode {e} frame {f}: {err}")))?;
             let n = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
-            if n % 256 == 0 || n == total {
+            if n.is_multiple_of(256) || n == total {
                 progress(n, total);
             }
             Ok((img.width(), img.height(), img.into_raw()))
@@ -113,7 +138,10 @@ pub fn load_frames(dataset: &Dataset, camera: &str, wanted: &HashSet<(u64, u32)>
             cache.width = w as usize;
             cache.height = h as usize;
         } else if (w as usize, h as usize) != (cache.width, cache.height) {
-            return Err(TrainError::Data(format!("episode {} frame {}: {w}x{h} but other frames are {}x{}", key.0, key.1, cache.width, cache.height)));
+            return Err(TrainError::Data(format!(
+                "episode {} frame {}: {w}x{h} but other frames are {}x{}",
+                key.0, key.1, cache.width, cache.height
+            )));
         }
         cache.index.insert(*key, i);
         cache.pixels.extend_from_slice(&px);
@@ -140,14 +168,29 @@ pub struct Augment {
 
 impl Augment {
     /// No change (evaluation).
-    pub const NONE: Augment = Augment { side: 1.0, x: 0.0, y: 0.0, brightness: 1.0, contrast: 1.0, saturation: 1.0 };
+    pub const NONE: Augment = Augment {
+        side: 1.0,
+        x: 0.0,
+        y: 0.0,
+        brightness: 1.0,
+        contrast: 1.0,
+        saturation: 1.0,
+    };
 
     /// Random resized crop (area 0.8-1, square) and jitter of brightness, contrast and
     /// saturation by up to 20%.
     pub fn random(rng: &mut Rng) -> Self {
         let area = 0.8 + 0.2 * rng.unit() as f32;
         let mut j = || 0.8 + 0.4 * rng.unit() as f32;
-        Augment { side: area.sqrt(), x: 0.0, y: 0.0, brightness: j(), contrast: j(), saturation: j() }.with_origin(rng)
+        Augment {
+            side: area.sqrt(),
+            x: 0.0,
+            y: 0.0,
+            brightness: j(),
+            contrast: j(),
+            saturation: j(),
+        }
+        .with_origin(rng)
     }
 
     fn with_origin(mut self, rng: &mut Rng) -> Self {

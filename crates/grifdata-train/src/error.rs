@@ -39,7 +39,14 @@ pub enum TrainError {
 pub type Result<T, E = TrainError> = std::result::Result<T, E>;
 
 /// Maps an io error with context.
-pub(crate) fn io(action: &'static str, path: &std::path::Path) -> impl FnOnce(std::io::Error) -> TrainError + use<> {
+pub(crate) fn io(
+    action: &'static str,
+    path: &std::path::Path,
+) -> impl FnOnce(std::io::Error) -> TrainError + use<> {
     let path = path.to_path_buf();
-    move |cause| TrainError::Io { action, path, cause }
+    move |cause| TrainError::Io {
+        action,
+        path,
+        cause,
+    }
 }

@@ -54,17 +54,32 @@ pub fn chance(n: usize, p: usize, k: usize) -> f64 {
 fn hit(scores: &[f32], positive: &dyn Fn(usize) -> bool, k: usize) -> bool {
     // The best positive is in the top k when fewer than k negatives score at least as high
     // (ties count against the model, so a constant model scores at chance level or below).
-    let best = (0..scores.len()).filter(|j| positive(*j)).map(|j| scores[j]).fold(f32::NEG_INFINITY, f32::max);
-    let above = (0..scores.len()).filter(|j| !positive(*j) && scores[*j] >= best).count();
+    let best = (0..scores.len())
+        .filter(|j| positive(*j))
+        .map(|j| scores[j])
+        .fold(f32::NEG_INFINITY, f32::max);
+    let above = (0..scores.len())
+        .filter(|j| !positive(*j) && scores[*j] >= best)
+        .count();
     above < k
 }
 
 /// Retrieval accuracies of `text` against `image` embeddings (already L2-normalized,
 /// `n x d`), positives by `classes`, in batches of `batch_size`.
 #[must_use]
-pub fn retrieval(text: &[f32], image: &[f32], d: usize, classes: &[u32], scenes: &[String], batch_size: usize) -> Retrieval {
+pub fn retrieval(
+    text: &[f32],
+    image: &[f32],
+    d: usize,
+    classes: &[u32],
+    scenes: &[String],
+    batch_size: usize,
+) -> Retrieval {
     let n = classes.len();
-    let mut r = Retrieval { batch_size, ..Retrieval::default() };
+    let mut r = Retrieval {
+        batch_size,
+        ..Retrieval::default()
+    };
     let (mut t1, mut t5, mut v1, mut v5, mut c1, mut c5) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
     let mut per_scene: BTreeMap<String, (f64, f64)> = BTreeMap::new();
     let mut start = 0;
@@ -76,7 +91,17 @@ pub fn retrieval(text: &[f32], image: &[f32], d: usize, classes: &[u32], scenes:
         }
         r.batches += 1;
         let mut sim = vec![0.0f32; m * m];
-        crate::gemm::gemm(m, d, m, &text[start * d..end * d], false, &image[start * d..end * d], true, &mut sim, 0.0);
+        crate::gemm::gemm(
+            m,
+            d,
+            m,
+            &text[start * d..end * d],
+            false,
+            &image[start * d..end * d],
+            true,
+            &mut sim,
+            0.0,
+        );
         for i in 0..m {
             let ci = classes[start + i];
             let positive = |j: usize| classes[start + j] == ci;
@@ -104,6 +129,9 @@ pub fn retrieval(text: &[f32], image: &[f32], d: usize, classes: &[u32], scenes:
     r.transition_to_text_top5 = v5 / rows;
     r.chance_top1 = c1 / rows;
     r.chance_top5 = c5 / rows;
-    r.per_scene_text_to_transition_top5 = per_scene.into_iter().map(|(k, (h, n))| (k, h / n)).collect();
+    r.per_scene_text_to_transition_top5 = per_scene
+        .into_iter()
+        .map(|(k, (h, n))| (k, h / n))
+        .collect();
     r
 }

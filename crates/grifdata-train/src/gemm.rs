@@ -1,6 +1,9 @@
 //! Matrix products on row-major `f32` slices, through `matrixmultiply` (packed SIMD kernels),
 //! plus row-parallel variants for the large products of the text tower.
-#![allow(unsafe_code, reason = "matrixmultiply's sgemm takes raw pointers; lengths are checked before each call")]
+#![allow(
+    unsafe_code,
+    reason = "matrixmultiply's sgemm takes raw pointers; lengths are checked before each call"
+)]
 
 use rayon::prelude::*;
 
@@ -9,9 +12,26 @@ use rayon::prelude::*;
 ///
 /// # Panics
 /// When a slice is shorter than its shape.
-#[allow(clippy::too_many_arguments, clippy::many_single_char_names, reason = "the BLAS signature")]
-pub fn gemm(m: usize, k: usize, n: usize, a: &[f32], ta: bool, b: &[f32], tb: bool, c: &mut [f32], beta: f32) {
-    assert!(a.len() >= m * k && b.len() >= k * n && c.len() >= m * n, "gemm shapes");
+#[allow(
+    clippy::too_many_arguments,
+    clippy::many_single_char_names,
+    reason = "the BLAS signature"
+)]
+pub fn gemm(
+    m: usize,
+    k: usize,
+    n: usize,
+    a: &[f32],
+    ta: bool,
+    b: &[f32],
+    tb: bool,
+    c: &mut [f32],
+    beta: f32,
+) {
+    assert!(
+        a.len() >= m * k && b.len() >= k * n && c.len() >= m * n,
+        "gemm shapes"
+    );
     if m == 0 || n == 0 {
         return;
     }
@@ -44,7 +64,15 @@ pub fn gemm(m: usize, k: usize, n: usize, a: &[f32], ta: bool, b: &[f32], tb: bo
 const ROW_BLOCK: usize = 256;
 
 /// `Y[rows x n] = X[rows x k] · W[k x n] + bias`, split over rows across threads.
-pub fn linear_forward(x: &[f32], w: &[f32], bias: &[f32], rows: usize, k: usize, n: usize, y: &mut [f32]) {
+pub fn linear_forward(
+    x: &[f32],
+    w: &[f32],
+    bias: &[f32],
+    rows: usize,
+    k: usize,
+    n: usize,
+    y: &mut [f32],
+) {
     y[..rows * n]
         .par_chunks_mut(ROW_BLOCK * n)
         .zip(x[..rows * k].par_chunks(ROW_BLOCK * k))
@@ -81,7 +109,17 @@ pub fn linear_backward(
             let mut gw = vec![0.0; k * n];
             let mut gb = vec![0.0; n];
             if r1 > r0 {
-                gemm(k, r1 - r0, n, &x[r0 * k..r1 * k], true, &dy[r0 * n..r1 * n], false, &mut gw, 0.0);
+                gemm(
+                    k,
+                    r1 - r0,
+                    n,
+                    &x[r0 * k..r1 * k],
+                    true,
+                    &dy[r0 * n..r1 * n],
+                    false,
+                    &mut gw,
+                    0.0,
+                );
                 for row in dy[r0 * n..r1 * n].chunks(n) {
                     for (g, v) in gb.iter_mut().zip(row) {
                         *g += v;

@@ -6,17 +6,31 @@
 //! GEMMs. ARCHITECTURE.md records why (off-the-shelf Rust frameworks measured 3-14x slower
 //! than PyTorch on this CPU) and what it costs.
 
+#![allow(
+    clippy::many_single_char_names,
+    clippy::similar_names,
+    clippy::too_many_arguments,
+    clippy::needless_range_loop,
+    clippy::type_complexity,
+    clippy::too_many_lines,
+    clippy::must_use_candidate,
+    clippy::implicit_hasher,
+    clippy::doc_markdown,
+    reason = "numeric kernels: the names (n, d, l, w, x, dx, dw) and index loops follow the math; layer and method names (AdamW, InfoNCE, ReLU) are prose; forward passes read best in one piece"
+)]
+
+pub mod checkpoint;
+pub mod data;
+pub mod error;
+pub mod eval;
+
 pub mod gemm;
 pub mod loss;
 pub mod model;
 pub mod nn;
 pub mod optim;
-pub mod step;
-pub mod checkpoint;
-pub mod data;
-pub mod error;
-pub mod eval;
 pub mod run;
+pub mod step;
 pub mod tokenize;
 
 pub use error::{Result, TrainError};

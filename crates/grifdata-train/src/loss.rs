@@ -47,7 +47,13 @@ fn row_softmax_ce(logits: &[f32], n: usize, classes: &[u32], transpose: bool) ->
     // Row i of the (possibly transposed) logits; grad in the same orientation as `logits`.
     let mut grad = vec![0.0; n * n];
     let mut loss = 0.0f64;
-    let at = |i: usize, j: usize| if transpose { logits[j * n + i] } else { logits[i * n + j] };
+    let at = |i: usize, j: usize| {
+        if transpose {
+            logits[j * n + i]
+        } else {
+            logits[i * n + j]
+        }
+    };
     for i in 0..n {
         let max = (0..n).map(|j| at(i, j)).fold(f32::NEG_INFINITY, f32::max);
         let total: f64 = (0..n).map(|j| f64::from((at(i, j) - max).exp())).sum();
@@ -55,7 +61,11 @@ fn row_softmax_ce(logits: &[f32], n: usize, classes: &[u32], transpose: bool) ->
         let positives = classes.iter().filter(|c| **c == classes[i]).count() as f32;
         for j in 0..n {
             let p = (at(i, j) - log_total).exp();
-            let y = if classes[j] == classes[i] { 1.0 / positives } else { 0.0 };
+            let y = if classes[j] == classes[i] {
+                1.0 / positives
+            } else {
+                0.0
+            };
             if y > 0.0 {
                 loss -= f64::from(y * (at(i, j) - log_total));
             }
@@ -72,7 +82,14 @@ fn row_softmax_ce(logits: &[f32], n: usize, classes: &[u32], transpose: bool) ->
 
 /// The loss on raw embeddings `text` and `image` (`n x d` each) with positive classes.
 #[must_use]
-pub fn info_nce(text: &[f32], image: &[f32], n: usize, d: usize, classes: &[u32], theta: f32) -> LossOutput {
+pub fn info_nce(
+    text: &[f32],
+    image: &[f32],
+    n: usize,
+    d: usize,
+    classes: &[u32],
+    theta: f32,
+) -> LossOutput {
     let mut t = text.to_vec();
     let mut v = image.to_vec();
     let tn = normalize_rows(&mut t, d);
@@ -92,5 +109,10 @@ pub fn info_nce(text: &[f32], image: &[f32], n: usize, d: usize, classes: &[u32]
     crate::gemm::gemm(n, n, d, &dsim, true, &t, false, &mut dv, 0.0);
     normalize_backward(&mut dt, &t, &tn, d);
     normalize_backward(&mut dv, &v, &vn, d);
-    LossOutput { loss: 0.5 * (l1 + l2), d_text: dt, d_image: dv, d_theta }
+    LossOutput {
+        loss: 0.5 * (l1 + l2),
+        d_text: dt,
+        d_image: dv,
+        d_theta,
+    }
 }

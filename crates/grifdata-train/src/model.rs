@@ -123,7 +123,11 @@ impl Model {
         let mut params: Vec<Tensor> = Vec::new();
         let mut add = |name: String, shape: Vec<usize>, f: &mut dyn FnMut() -> f32| {
             let n = shape.iter().product();
-            params.push(Tensor { name, shape, data: (0..n).map(|_| f()).collect() });
+            params.push(Tensor {
+                name,
+                shape,
+                data: (0..n).map(|_| f()).collect(),
+            });
             params.len() - 1
         };
         let mut conv = Vec::new();
@@ -131,7 +135,11 @@ impl Model {
         let mut cin = config.in_channels;
         for (i, &cout) in config.channels.iter().enumerate() {
             let std = (2.0 / (cin * 9) as f32).sqrt();
-            let w = add(format!("image.conv{i}.weight"), vec![cout, cin, 3, 3], &mut || init.normal(std));
+            let w = add(
+                format!("image.conv{i}.weight"),
+                vec![cout, cin, 3, 3],
+                &mut || init.normal(std),
+            );
             let b = add(format!("image.conv{i}.bias"), vec![cout], &mut || 0.0);
             conv.push((w, b));
             let g = add(format!("image.norm{i}.weight"), vec![cout], &mut || 1.0);
@@ -139,30 +147,68 @@ impl Model {
             norm.push((g, b));
             cin = cout;
         }
-        let linear = |add: &mut dyn FnMut(String, Vec<usize>, &mut dyn FnMut() -> f32) -> usize, init: &mut Init, name: &str, i: usize, o: usize| {
+        let linear = |add: &mut dyn FnMut(String, Vec<usize>, &mut dyn FnMut() -> f32) -> usize,
+                      init: &mut Init,
+                      name: &str,
+                      i: usize,
+                      o: usize| {
             let std = (1.0 / i as f32).sqrt();
-            let w = add(format!("{name}.weight"), vec![i, o], &mut || init.normal(std));
+            let w = add(format!("{name}.weight"), vec![i, o], &mut || {
+                init.normal(std)
+            });
             let b = add(format!("{name}.bias"), vec![o], &mut || 0.0);
             (w, b)
         };
         let image_proj = linear(&mut add, &mut init, "image.proj", cin, config.embed);
         let d = config.d_model;
-        let token = add("text.token.weight".into(), vec![config.vocab, d], &mut || init.normal(0.02));
-        let position = add("text.position.weight".into(), vec![config.max_len, d], &mut || init.normal(0.02));
+        let token = add(
+            "text.token.weight".into(),
+            vec![config.vocab, d],
+            &mut || init.normal(0.02),
+        );
+        let position = add(
+            "text.position.weight".into(),
+            vec![config.max_len, d],
+            &mut || init.normal(0.02),
+        );
         let mut layers = Vec::new();
         for l in 0..config.layers {
             let p = format!("text.layer{l}");
-            let ln1 = (add(format!("{p}.ln1.weight"), vec![d], &mut || 1.0), add(format!("{p}.ln1.bias"), vec![d], &mut || 0.0));
+            let ln1 = (
+                add(format!("{p}.ln1.weight"), vec![d], &mut || 1.0),
+                add(format!("{p}.ln1.bias"), vec![d], &mut || 0.0),
+            );
             let qkv = linear(&mut add, &mut init, &format!("{p}.attn.qkv"), d, 3 * d);
             let out = linear(&mut add, &mut init, &format!("{p}.attn.out"), d, d);
-            let ln2 = (add(format!("{p}.ln2.weight"), vec![d], &mut || 1.0), add(format!("{p}.ln2.bias"), vec![d], &mut || 0.0));
+            let ln2 = (
+                add(format!("{p}.ln2.weight"), vec![d], &mut || 1.0),
+                add(format!("{p}.ln2.bias"), vec![d], &mut || 0.0),
+            );
             let ff1 = linear(&mut add, &mut init, &format!("{p}.ff1"), d, config.ff);
             let ff2 = linear(&mut add, &mut init, &format!("{p}.ff2"), config.ff, d);
-            layers.push(LayerIds { ln1, qkv, out, ln2, ff1, ff2 });
+            layers.push(LayerIds {
+                ln1,
+                qkv,
+                out,
+                ln2,
+                ff1,
+                ff2,
+            });
         }
         let text_proj = linear(&mut add, &mut init, "text.proj", d, config.embed);
         let logit_scale = add("logit_scale".into(), vec![1], &mut || (1.0f32 / 0.07).ln());
-        Model { config, params, conv, norm, image_proj, token, position, layers, text_proj, logit_scale }
+        Model {
+            config,
+            params,
+            conv,
+            norm,
+            image_proj,
+            token,
+            position,
+            layers,
+            text_proj,
+            logit_scale,
+        }
     }
 
     /// Number of parameters.
@@ -174,7 +220,10 @@ impl Model {
     /// Zeroed gradients shaped like the parameters.
     #[must_use]
     pub fn zero_grads(&self) -> Vec<Vec<f32>> {
-        self.params.iter().map(|t| vec![0.0; t.data.len()]).collect()
+        self.params
+            .iter()
+            .map(|t| vec![0.0; t.data.len()])
+            .collect()
     }
 
     fn p(&self, i: usize) -> &[f32] {
@@ -213,9 +262,25 @@ impl Model {
             let mut col = vec![0.0; cin * 9 * hw];
             im2col(&input, cin, side, side, &mut col);
             let mut z = vec![0.0; cout * hw];
-            conv_forward(&col, self.p(self.conv[l].0), self.p(self.conv[l].1), cin, cout, hw, &mut z);
+            conv_forward(
+                &col,
+                self.p(self.conv[l].0),
+                self.p(self.conv[l].1),
+                cin,
+                cout,
+                hw,
+                &mut z,
+            );
             let mut y = vec![0.0; cout * hw];
-            let norm = group_norm_forward(&z, self.p(self.norm[l].0), self.p(self.norm[l].1), cout, hw, c.groups, &mut y);
+            let norm = group_norm_forward(
+                &z,
+                self.p(self.norm[l].0),
+                self.p(self.norm[l].1),
+                cout,
+                hw,
+                c.groups,
+                &mut y,
+            );
             for v in &mut y {
                 *v = v.max(0.0);
             }
@@ -230,14 +295,22 @@ impl Model {
         }
         let hw = (side * side) as f32;
         for (ci, p) in pooled.iter_mut().enumerate() {
-            *p = input[ci * side * side..(ci + 1) * side * side].iter().sum::<f32>() / hw;
+            *p = input[ci * side * side..(ci + 1) * side * side]
+                .iter()
+                .sum::<f32>()
+                / hw;
         }
         cache
     }
 
     /// Embeds `batch` images (`batch x in_channels x size x size`, values about in [-1, 1]).
     /// With `keep`, returns what [`Model::image_backward`] needs.
-    pub fn image_forward(&self, images: &[f32], batch: usize, keep: bool) -> (Vec<f32>, ImageCache) {
+    pub fn image_forward(
+        &self,
+        images: &[f32],
+        batch: usize,
+        keep: bool,
+    ) -> (Vec<f32>, ImageCache) {
         let c = &self.config;
         let per = c.in_channels * c.image_size * c.image_size;
         let feat = *c.channels.last().unwrap_or(&0);
@@ -248,8 +321,23 @@ impl Model {
             .map(|(s, pool)| self.image_sample_forward(&images[s * per..(s + 1) * per], keep, pool))
             .collect();
         let mut emb = vec![0.0; batch * c.embed];
-        linear_forward(&pooled, self.p(self.image_proj.0), self.p(self.image_proj.1), batch, feat, c.embed, &mut emb);
-        (emb, ImageCache { samples, pooled, batch })
+        linear_forward(
+            &pooled,
+            self.p(self.image_proj.0),
+            self.p(self.image_proj.1),
+            batch,
+            feat,
+            c.embed,
+            &mut emb,
+        );
+        (
+            emb,
+            ImageCache {
+                samples,
+                pooled,
+                batch,
+            },
+        )
     }
 
     /// Adds the image tower's gradients for `d_emb` to `grads`.
@@ -261,18 +349,44 @@ impl Model {
         {
             let (w, b) = self.image_proj;
             let (mut gw, mut gb) = (std::mem::take(&mut grads[w]), std::mem::take(&mut grads[b]));
-            linear_backward(&cache.pooled, self.p(w), d_emb, batch, feat, c.embed, &mut gw, &mut gb, Some(&mut d_pooled));
+            linear_backward(
+                &cache.pooled,
+                self.p(w),
+                d_emb,
+                batch,
+                feat,
+                c.embed,
+                &mut gw,
+                &mut gb,
+                Some(&mut d_pooled),
+            );
             grads[w] = gw;
             grads[b] = gb;
         }
-        let layer_ids: Vec<usize> = (0..c.channels.len()).flat_map(|l| [self.conv[l].0, self.conv[l].1, self.norm[l].0, self.norm[l].1]).collect();
+        let layer_ids: Vec<usize> = (0..c.channels.len())
+            .flat_map(|l| {
+                [
+                    self.conv[l].0,
+                    self.conv[l].1,
+                    self.norm[l].0,
+                    self.norm[l].1,
+                ]
+            })
+            .collect();
         let per_chunk = batch.div_ceil(CHUNKS).max(1);
         let partials: Vec<Vec<Vec<f32>>> = (0..batch.div_ceil(per_chunk))
             .into_par_iter()
             .map(|chunk| {
-                let mut local: Vec<Vec<f32>> = layer_ids.iter().map(|i| vec![0.0; self.params[*i].data.len()]).collect();
+                let mut local: Vec<Vec<f32>> = layer_ids
+                    .iter()
+                    .map(|i| vec![0.0; self.params[*i].data.len()])
+                    .collect();
                 for s in chunk * per_chunk..((chunk + 1) * per_chunk).min(batch) {
-                    self.image_sample_backward(&cache.samples[s], &d_pooled[s * feat..(s + 1) * feat], &mut local);
+                    self.image_sample_backward(
+                        &cache.samples[s],
+                        &d_pooled[s * feat..(s + 1) * feat],
+                        &mut local,
+                    );
                 }
                 local
             })
@@ -302,7 +416,11 @@ impl Model {
         }
         for l in (0..layers).rev() {
             let cout = c.channels[l];
-            let cin = if l == 0 { c.in_channels } else { c.channels[l - 1] };
+            let cin = if l == 0 {
+                c.in_channels
+            } else {
+                c.channels[l - 1]
+            };
             let hw = sides[l + 1] * sides[l + 1];
             for (d, a) in d_act.iter_mut().zip(&cache.acts[l]) {
                 if *a <= 0.0 {
@@ -312,15 +430,45 @@ impl Model {
             let mut dz = vec![0.0; cout * hw];
             let (gamma_slot, rest) = local[4 * l..].split_at_mut(2);
             let (dgamma, dbeta) = rest.split_at_mut(1);
-            group_norm_backward(&d_act, &cache.norms[l], self.p(self.norm[l].0), cout, hw, c.groups, &mut dz, &mut dgamma[0], &mut dbeta[0]);
+            group_norm_backward(
+                &d_act,
+                &cache.norms[l],
+                self.p(self.norm[l].0),
+                cout,
+                hw,
+                c.groups,
+                &mut dz,
+                &mut dgamma[0],
+                &mut dbeta[0],
+            );
             let (dw, db) = gamma_slot.split_at_mut(1);
             for (co, row) in dz.chunks(hw).enumerate() {
                 db[0][co] += row.iter().sum::<f32>();
             }
-            crate::gemm::gemm(cout, hw, cin * 9, &dz, false, &cache.cols[l], true, &mut dw[0], 1.0);
+            crate::gemm::gemm(
+                cout,
+                hw,
+                cin * 9,
+                &dz,
+                false,
+                &cache.cols[l],
+                true,
+                &mut dw[0],
+                1.0,
+            );
             if l > 0 {
                 let mut dcol = vec![0.0; cin * 9 * hw];
-                crate::gemm::gemm(cin * 9, cout, hw, self.p(self.conv[l].0), true, &dz, false, &mut dcol, 0.0);
+                crate::gemm::gemm(
+                    cin * 9,
+                    cout,
+                    hw,
+                    self.p(self.conv[l].0),
+                    true,
+                    &dz,
+                    false,
+                    &mut dcol,
+                    0.0,
+                );
                 let side = sides[l];
                 let mut dx = vec![0.0; cin * side * side];
                 col2im(&dcol, cin, side, side, &mut dx);
@@ -353,7 +501,12 @@ struct TextLayerCache {
 
 impl Model {
     /// Embeds `batch` token sequences (`batch x max_len` ids, `lens[i]` real tokens each).
-    pub fn text_forward(&self, tokens: &[u32], lens: &[usize], batch: usize) -> (Vec<f32>, TextCache) {
+    pub fn text_forward(
+        &self,
+        tokens: &[u32],
+        lens: &[usize],
+        batch: usize,
+    ) -> (Vec<f32>, TextCache) {
         let c = &self.config;
         let (l, d) = (c.max_len, c.d_model);
         let rows = batch * l;
@@ -366,36 +519,91 @@ impl Model {
                 x[r * d + i] = tok[t * d + i] + pos[p * d + i];
             }
         }
-        let mut cache = TextCache { batch, tokens: tokens.to_vec(), lens: lens.to_vec(), ..TextCache::default() };
+        let mut cache = TextCache {
+            batch,
+            tokens: tokens.to_vec(),
+            lens: lens.to_vec(),
+            ..TextCache::default()
+        };
         for ids in &self.layers {
             let mut h = vec![0.0; rows * d];
-            let (xhat1, rstd1) = layer_norm_forward(&x, self.p(ids.ln1.0), self.p(ids.ln1.1), d, &mut h);
+            let (xhat1, rstd1) =
+                layer_norm_forward(&x, self.p(ids.ln1.0), self.p(ids.ln1.1), d, &mut h);
             let mut qkv = vec![0.0; rows * 3 * d];
-            linear_forward(&h, self.p(ids.qkv.0), self.p(ids.qkv.1), rows, d, 3 * d, &mut qkv);
+            linear_forward(
+                &h,
+                self.p(ids.qkv.0),
+                self.p(ids.qkv.1),
+                rows,
+                d,
+                3 * d,
+                &mut qkv,
+            );
             let mut attn = vec![0.0; rows * d];
             let mut probs = vec![0.0; batch * c.heads * l * l];
             attn.par_chunks_mut(l * d)
                 .zip(probs.par_chunks_mut(c.heads * l * l))
                 .enumerate()
                 .for_each(|(s, (out, p))| {
-                    attention_forward(&qkv[s * l * 3 * d..(s + 1) * l * 3 * d], l, d, c.heads, lens[s].clamp(1, l), out, p);
+                    attention_forward(
+                        &qkv[s * l * 3 * d..(s + 1) * l * 3 * d],
+                        l,
+                        d,
+                        c.heads,
+                        lens[s].clamp(1, l),
+                        out,
+                        p,
+                    );
                 });
             let mut o = vec![0.0; rows * d];
-            linear_forward(&attn, self.p(ids.out.0), self.p(ids.out.1), rows, d, d, &mut o);
+            linear_forward(
+                &attn,
+                self.p(ids.out.0),
+                self.p(ids.out.1),
+                rows,
+                d,
+                d,
+                &mut o,
+            );
             for (a, b) in x.iter_mut().zip(&o) {
                 *a += b;
             }
             let mut h2 = vec![0.0; rows * d];
-            let (xhat2, rstd2) = layer_norm_forward(&x, self.p(ids.ln2.0), self.p(ids.ln2.1), d, &mut h2);
+            let (xhat2, rstd2) =
+                layer_norm_forward(&x, self.p(ids.ln2.0), self.p(ids.ln2.1), d, &mut h2);
             let mut u = vec![0.0; rows * c.ff];
-            linear_forward(&h2, self.p(ids.ff1.0), self.p(ids.ff1.1), rows, d, c.ff, &mut u);
+            linear_forward(
+                &h2,
+                self.p(ids.ff1.0),
+                self.p(ids.ff1.1),
+                rows,
+                d,
+                c.ff,
+                &mut u,
+            );
             let g: Vec<f32> = u.iter().map(|v| gelu(*v)).collect();
             let mut f = vec![0.0; rows * d];
-            linear_forward(&g, self.p(ids.ff2.0), self.p(ids.ff2.1), rows, c.ff, d, &mut f);
+            linear_forward(
+                &g,
+                self.p(ids.ff2.0),
+                self.p(ids.ff2.1),
+                rows,
+                c.ff,
+                d,
+                &mut f,
+            );
             for (a, b) in x.iter_mut().zip(&f) {
                 *a += b;
             }
-            cache.layers.push(TextLayerCache { ln1: (h, xhat1, rstd1), qkv, probs, attn, ln2: (h2, xhat2, rstd2), u, g });
+            cache.layers.push(TextLayerCache {
+                ln1: (h, xhat1, rstd1),
+                qkv,
+                probs,
+                attn,
+                ln2: (h2, xhat2, rstd2),
+                u,
+                g,
+            });
         }
         let mut pooled = vec![0.0; batch * d];
         for s in 0..batch {
@@ -407,21 +615,62 @@ impl Model {
             }
         }
         let mut emb = vec![0.0; batch * c.embed];
-        linear_forward(&pooled, self.p(self.text_proj.0), self.p(self.text_proj.1), batch, d, c.embed, &mut emb);
+        linear_forward(
+            &pooled,
+            self.p(self.text_proj.0),
+            self.p(self.text_proj.1),
+            batch,
+            d,
+            c.embed,
+            &mut emb,
+        );
         cache.pooled = pooled;
         (emb, cache)
     }
 
-    fn linear_grads(&self, grads: &mut [Vec<f32>], ids: (usize, usize), x: &[f32], dy: &[f32], rows: usize, k: usize, n: usize, dx: Option<&mut [f32]>) {
-        let (mut gw, mut gb) = (std::mem::take(&mut grads[ids.0]), std::mem::take(&mut grads[ids.1]));
+    fn linear_grads(
+        &self,
+        grads: &mut [Vec<f32>],
+        ids: (usize, usize),
+        x: &[f32],
+        dy: &[f32],
+        rows: usize,
+        k: usize,
+        n: usize,
+        dx: Option<&mut [f32]>,
+    ) {
+        let (mut gw, mut gb) = (
+            std::mem::take(&mut grads[ids.0]),
+            std::mem::take(&mut grads[ids.1]),
+        );
         linear_backward(x, self.p(ids.0), dy, rows, k, n, &mut gw, &mut gb, dx);
         grads[ids.0] = gw;
         grads[ids.1] = gb;
     }
 
-    fn norm_grads(&self, grads: &mut [Vec<f32>], ids: (usize, usize), dy: &[f32], cache: &(Vec<f32>, Vec<f32>, Vec<f32>), d: usize, dx: &mut [f32]) {
-        let (mut gg, mut gb) = (std::mem::take(&mut grads[ids.0]), std::mem::take(&mut grads[ids.1]));
-        layer_norm_backward(dy, &cache.1, &cache.2, self.p(ids.0), d, dx, &mut gg, &mut gb);
+    fn norm_grads(
+        &self,
+        grads: &mut [Vec<f32>],
+        ids: (usize, usize),
+        dy: &[f32],
+        cache: &(Vec<f32>, Vec<f32>, Vec<f32>),
+        d: usize,
+        dx: &mut [f32],
+    ) {
+        let (mut gg, mut gb) = (
+            std::mem::take(&mut grads[ids.0]),
+            std::mem::take(&mut grads[ids.1]),
+        );
+        layer_norm_backward(
+            dy,
+            &cache.1,
+            &cache.2,
+            self.p(ids.0),
+            d,
+            dx,
+            &mut gg,
+            &mut gb,
+        );
         grads[ids.0] = gg;
         grads[ids.1] = gb;
     }
@@ -432,7 +681,16 @@ impl Model {
         let (l, d, batch) = (c.max_len, c.d_model, cache.batch);
         let rows = batch * l;
         let mut d_pooled = vec![0.0; batch * d];
-        self.linear_grads(grads, self.text_proj, &cache.pooled, d_emb, batch, d, c.embed, Some(&mut d_pooled));
+        self.linear_grads(
+            grads,
+            self.text_proj,
+            &cache.pooled,
+            d_emb,
+            batch,
+            d,
+            c.embed,
+            Some(&mut d_pooled),
+        );
         let mut dx = vec![0.0; rows * d];
         for s in 0..batch {
             let n = cache.lens[s].clamp(1, l);
@@ -450,26 +708,46 @@ impl Model {
                 *g *= gelu_grad(*u);
             }
             let mut dh2 = vec![0.0; rows * d];
-            self.linear_grads(grads, ids.ff1, &lc.ln2.0, &dg, rows, d, c.ff, Some(&mut dh2));
+            self.linear_grads(
+                grads,
+                ids.ff1,
+                &lc.ln2.0,
+                &dg,
+                rows,
+                d,
+                c.ff,
+                Some(&mut dh2),
+            );
             self.norm_grads(grads, ids.ln2, &dh2, &lc.ln2, d, &mut dx);
             // x = x + out(attn(qkv(ln1(x))))
             let mut dattn = vec![0.0; rows * d];
             self.linear_grads(grads, ids.out, &lc.attn, &dx, rows, d, d, Some(&mut dattn));
             let mut dqkv = vec![0.0; rows * 3 * d];
-            dqkv.par_chunks_mut(l * 3 * d).enumerate().for_each(|(s, dq)| {
-                attention_backward(
-                    &lc.qkv[s * l * 3 * d..(s + 1) * l * 3 * d],
-                    &lc.probs[s * c.heads * l * l..(s + 1) * c.heads * l * l],
-                    &dattn[s * l * d..(s + 1) * l * d],
-                    l,
-                    d,
-                    c.heads,
-                    cache.lens[s].clamp(1, l),
-                    dq,
-                );
-            });
+            dqkv.par_chunks_mut(l * 3 * d)
+                .enumerate()
+                .for_each(|(s, dq)| {
+                    attention_backward(
+                        &lc.qkv[s * l * 3 * d..(s + 1) * l * 3 * d],
+                        &lc.probs[s * c.heads * l * l..(s + 1) * c.heads * l * l],
+                        &dattn[s * l * d..(s + 1) * l * d],
+                        l,
+                        d,
+                        c.heads,
+                        cache.lens[s].clamp(1, l),
+                        dq,
+                    );
+                });
             let mut dh = vec![0.0; rows * d];
-            self.linear_grads(grads, ids.qkv, &lc.ln1.0, &dqkv, rows, d, 3 * d, Some(&mut dh));
+            self.linear_grads(
+                grads,
+                ids.qkv,
+                &lc.ln1.0,
+                &dqkv,
+                rows,
+                d,
+                3 * d,
+                Some(&mut dh),
+            );
             self.norm_grads(grads, ids.ln1, &dh, &lc.ln1, d, &mut dx);
         }
         let (gt, gp) = (self.token, self.position);

@@ -28,7 +28,11 @@ pub fn im2col(x: &[f32], c: usize, h: usize, w: usize, col: &mut [f32]) {
                     let src = &plane[iy as usize * w..(iy as usize + 1) * w];
                     for (ox, o) in out.iter_mut().enumerate() {
                         let ix = (2 * ox + kx) as isize - 1;
-                        *o = if ix < 0 || ix >= w as isize { 0.0 } else { src[ix as usize] };
+                        *o = if ix < 0 || ix >= w as isize {
+                            0.0
+                        } else {
+                            src[ix as usize]
+                        };
                     }
                 }
             }
@@ -66,7 +70,15 @@ pub fn col2im(col: &[f32], c: usize, h: usize, w: usize, dx: &mut [f32]) {
 
 /// 3x3 stride-2 convolution of one sample: `y[cout, hw] = W[cout, cin*9] · col + b`.
 #[allow(clippy::too_many_arguments, reason = "shapes")]
-pub fn conv_forward(col: &[f32], weight: &[f32], bias: &[f32], cin: usize, cout: usize, hw: usize, y: &mut [f32]) {
+pub fn conv_forward(
+    col: &[f32],
+    weight: &[f32],
+    bias: &[f32],
+    cin: usize,
+    cout: usize,
+    hw: usize,
+    y: &mut [f32],
+) {
     for (co, row) in y[..cout * hw].chunks_mut(hw).enumerate() {
         row.fill(bias[co]);
     }
@@ -86,10 +98,21 @@ pub struct GroupNormCache {
 pub const NORM_EPS: f32 = 1e-5;
 
 /// Group norm of one sample `x[c, hw]` into `y`, returning what the backward pass needs.
-pub fn group_norm_forward(x: &[f32], gamma: &[f32], beta: &[f32], c: usize, hw: usize, groups: usize, y: &mut [f32]) -> GroupNormCache {
+pub fn group_norm_forward(
+    x: &[f32],
+    gamma: &[f32],
+    beta: &[f32],
+    c: usize,
+    hw: usize,
+    groups: usize,
+    y: &mut [f32],
+) -> GroupNormCache {
     let cpg = c / groups;
     let n = (cpg * hw) as f32;
-    let mut cache = GroupNormCache { xhat: vec![0.0; c * hw], rstd: vec![0.0; groups] };
+    let mut cache = GroupNormCache {
+        xhat: vec![0.0; c * hw],
+        rstd: vec![0.0; groups],
+    };
     for g in 0..groups {
         let span = g * cpg * hw..(g + 1) * cpg * hw;
         let xs = &x[span.clone()];
@@ -110,7 +133,17 @@ pub fn group_norm_forward(x: &[f32], gamma: &[f32], beta: &[f32], c: usize, hw: 
 
 /// Backward of [`group_norm_forward`]: `dx` from `dy`, adding to `dgamma` and `dbeta`.
 #[allow(clippy::too_many_arguments, reason = "shapes and outputs")]
-pub fn group_norm_backward(dy: &[f32], cache: &GroupNormCache, gamma: &[f32], c: usize, hw: usize, groups: usize, dx: &mut [f32], dgamma: &mut [f32], dbeta: &mut [f32]) {
+pub fn group_norm_backward(
+    dy: &[f32],
+    cache: &GroupNormCache,
+    gamma: &[f32],
+    c: usize,
+    hw: usize,
+    groups: usize,
+    dx: &mut [f32],
+    dgamma: &mut [f32],
+    dbeta: &mut [f32],
+) {
     let cpg = c / groups;
     let n = (cpg * hw) as f32;
     for g in 0..groups {
@@ -138,7 +171,13 @@ pub fn group_norm_backward(dy: &[f32], cache: &GroupNormCache, gamma: &[f32], c:
 }
 
 /// Layer norm over rows of `d` values; returns `(xhat, rstd)` for the backward pass.
-pub fn layer_norm_forward(x: &[f32], gamma: &[f32], beta: &[f32], d: usize, y: &mut [f32]) -> (Vec<f32>, Vec<f32>) {
+pub fn layer_norm_forward(
+    x: &[f32],
+    gamma: &[f32],
+    beta: &[f32],
+    d: usize,
+    y: &mut [f32],
+) -> (Vec<f32>, Vec<f32>) {
     let rows = x.len() / d;
     let mut xhat = vec![0.0; x.len()];
     let mut rstds = vec![0.0; rows];
@@ -158,7 +197,16 @@ pub fn layer_norm_forward(x: &[f32], gamma: &[f32], beta: &[f32], d: usize, y: &
 }
 
 /// Backward of [`layer_norm_forward`]; `dx` is added to (residual streams accumulate).
-pub fn layer_norm_backward(dy: &[f32], xhat: &[f32], rstd: &[f32], gamma: &[f32], d: usize, dx: &mut [f32], dgamma: &mut [f32], dbeta: &mut [f32]) {
+pub fn layer_norm_backward(
+    dy: &[f32],
+    xhat: &[f32],
+    rstd: &[f32],
+    gamma: &[f32],
+    d: usize,
+    dx: &mut [f32],
+    dgamma: &mut [f32],
+    dbeta: &mut [f32],
+) {
     for (r, rs) in rstd.iter().enumerate() {
         let (mut sum, mut dot) = (0.0f32, 0.0f32);
         for i in 0..d {
@@ -195,7 +243,15 @@ pub fn gelu_grad(u: f32) -> f32 {
 /// Multi-head self-attention of one sample. `qkv` is `l x 3d` (queries, keys, values), keys at
 /// and after `valid` are masked out; writes `out` (`l x d`) and the attention weights `probs`
 /// (`heads x l x l`).
-pub fn attention_forward(qkv: &[f32], l: usize, d: usize, heads: usize, valid: usize, out: &mut [f32], probs: &mut [f32]) {
+pub fn attention_forward(
+    qkv: &[f32],
+    l: usize,
+    d: usize,
+    heads: usize,
+    valid: usize,
+    out: &mut [f32],
+    probs: &mut [f32],
+) {
     let dh = d / heads;
     let scale = 1.0 / (dh as f32).sqrt();
     for h in 0..heads {
@@ -235,7 +291,16 @@ pub fn attention_forward(qkv: &[f32], l: usize, d: usize, heads: usize, valid: u
 
 /// Backward of [`attention_forward`]: `dqkv` (`l x 3d`, overwritten) from `dout`.
 #[allow(clippy::too_many_arguments, reason = "shapes")]
-pub fn attention_backward(qkv: &[f32], probs: &[f32], dout: &[f32], l: usize, d: usize, heads: usize, valid: usize, dqkv: &mut [f32]) {
+pub fn attention_backward(
+    qkv: &[f32],
+    probs: &[f32],
+    dout: &[f32],
+    l: usize,
+    d: usize,
+    heads: usize,
+    valid: usize,
+    dqkv: &mut [f32],
+) {
     let dh = d / heads;
     let scale = 1.0 / (dh as f32).sqrt();
     dqkv[..l * 3 * d].fill(0.0);

@@ -50,21 +50,48 @@ impl AdamW {
     /// Fresh moments for parameters shaped like `shapes`.
     #[must_use]
     pub fn new(config: OptimConfig, sizes: &[usize]) -> Self {
-        AdamW { config, m: sizes.iter().map(|n| vec![0.0; *n]).collect(), v: sizes.iter().map(|n| vec![0.0; *n]).collect(), t: 0 }
+        AdamW {
+            config,
+            m: sizes.iter().map(|n| vec![0.0; *n]).collect(),
+            v: sizes.iter().map(|n| vec![0.0; *n]).collect(),
+            t: 0,
+        }
     }
 
     /// Clips `grads` to the global norm and applies one step; returns the norm before clipping.
     /// `decay[i]` says whether tensor `i` gets weight decay.
-    pub fn step(&mut self, params: &mut [&mut Vec<f32>], grads: &mut [Vec<f32>], decay: &[bool]) -> f32 {
-        let norm = grads.iter().flatten().map(|g| f64::from(*g) * f64::from(*g)).sum::<f64>().sqrt() as f32;
-        let clip = if norm > self.config.clip_norm { self.config.clip_norm / norm } else { 1.0 };
+    pub fn step(
+        &mut self,
+        params: &mut [&mut Vec<f32>],
+        grads: &mut [Vec<f32>],
+        decay: &[bool],
+    ) -> f32 {
+        let norm = grads
+            .iter()
+            .flatten()
+            .map(|g| f64::from(*g) * f64::from(*g))
+            .sum::<f64>()
+            .sqrt() as f32;
+        let clip = if norm > self.config.clip_norm {
+            self.config.clip_norm / norm
+        } else {
+            1.0
+        };
         let lr = learning_rate(&self.config, self.t);
         self.t += 1;
         let bc1 = 1.0 - BETA1.powi(self.t as i32);
         let bc2 = 1.0 - BETA2.powi(self.t as i32);
         for (i, p) in params.iter_mut().enumerate() {
-            let wd = if decay[i] { self.config.weight_decay } else { 0.0 };
-            for ((w, g), (m, v)) in p.iter_mut().zip(&grads[i]).zip(self.m[i].iter_mut().zip(self.v[i].iter_mut())) {
+            let wd = if decay[i] {
+                self.config.weight_decay
+            } else {
+                0.0
+            };
+            for ((w, g), (m, v)) in p
+                .iter_mut()
+                .zip(&grads[i])
+                .zip(self.m[i].iter_mut().zip(self.v[i].iter_mut()))
+            {
                 let g = g * clip;
                 *m = BETA1 * *m + (1.0 - BETA1) * g;
                 *v = BETA2 * *v + (1.0 - BETA2) * g * g;

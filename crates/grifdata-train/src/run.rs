@@ -147,16 +147,32 @@ pub struct HeldOut {
 
 /// Reads the held-out set of the dataset's split.
 pub fn heldout_set(root: &Path) -> Result<HeldOut> {
-    let manifest = Manifest::read(root)?.ok_or_else(|| TrainError::Data(format!("{} has no grifdata manifest", root.display())))?;
-    let split = read_splits(root)?.ok_or_else(|| TrainError::Data(format!("{} has no split; run `grifdata split` first", root.display())))?;
-    let mut h = HeldOut { episodes: Vec::new(), instructions: Vec::new(), scenes: Vec::new() };
+    let manifest = Manifest::read(root)?
+        .ok_or_else(|| TrainError::Data(format!("{} has no grifdata manifest", root.display())))?;
+    let split = read_splits(root)?.ok_or_else(|| {
+        TrainError::Data(format!(
+            "{} has no split; run `grifdata split` first",
+            root.display()
+        ))
+    })?;
+    let mut h = HeldOut {
+        episodes: Vec::new(),
+        instructions: Vec::new(),
+        scenes: Vec::new(),
+    };
     for row in split.rows.iter().filter(|r| r.heldout) {
         let e = manifest
             .episodes
             .get(row.episode_index as usize)
             .filter(|e| e.episode_id == row.episode_id)
-            .ok_or_else(|| TrainError::Data("the split does not match the dataset; rerun `grifdata split --force`".into()))?;
-        let Some(instruction) = &e.instruction else { continue };
+            .ok_or_else(|| {
+                TrainError::Data(
+                    "the split does not match the dataset; rerun `grifdata split --force`".into(),
+                )
+            })?;
+        let Some(instruction) = &e.instruction else {
+            continue;
+        };
         if e.length < 2 {
             continue;
         }
@@ -165,26 +181,69 @@ pub fn heldout_set(root: &Path) -> Result<HeldOut> {
         h.scenes.push(e.scene_id.clone().unwrap_or_default());
     }
     if h.episodes.len() < 2 {
-        return Err(TrainError::Data(format!("the held-out set has {} usable episodes; retrieval needs at least 2 (grifdata split --holdout N)", h.episodes.len())));
+        return Err(TrainError::Data(format!(
+            "the held-out set has {} usable episodes; retrieval needs at least 2 (grifdata split --holdout N)",
+            h.episodes.len()
+        )));
     }
     Ok(h)
 }
 
-fn write_image_input(frames: &FrameCache, episode: u64, start: u32, goal: u32, input: TaskInput, size: usize, aug: &Augment, out: &mut [f32]) -> Result<()> {
+fn write_image_input(
+    frames: &FrameCache,
+    episode: u64,
+    start: u32,
+    goal: u32,
+    input: TaskInput,
+    size: usize,
+    aug: &Augment,
+    out: &mut [f32],
+) -> Result<()> {
     let plane = 3 * size * size;
-    let get = |f: u32| frames.get(episode, f).ok_or_else(|| TrainError::Data(format!("frame {f} of episode {episode} was not loaded")));
+    let get = |f: u32| {
+        frames.get(episode, f).ok_or_else(|| {
+            TrainError::Data(format!("frame {f} of episode {episode} was not loaded"))
+        })
+    };
     match input {
         TaskInput::S0g => {
-            render_input(get(start)?, frames.width, frames.height, size, aug, &mut out[..plane]);
-            render_input(get(goal)?, frames.width, frames.height, size, aug, &mut out[plane..2 * plane]);
+            render_input(
+                get(start)?,
+                frames.width,
+                frames.height,
+                size,
+                aug,
+                &mut out[..plane],
+            );
+            render_input(
+                get(goal)?,
+                frames.width,
+                frames.height,
+                size,
+                aug,
+                &mut out[plane..2 * plane],
+            );
         }
-        TaskInput::G => render_input(get(goal)?, frames.width, frames.height, size, aug, &mut out[..plane]),
+        TaskInput::G => render_input(
+            get(goal)?,
+            frames.width,
+            frames.height,
+            size,
+            aug,
+            &mut out[..plane],
+        ),
     }
     Ok(())
 }
 
 /// Embeds the held-out set and scores retrieval in batches of 256 and 64.
-pub fn evaluate(model: &Model, tokenizer: &TextTokenizer, frames: &FrameCache, heldout: &HeldOut, input: TaskInput) -> Result<(Retrieval, Retrieval)> {
+pub fn evaluate(
+    model: &Model,
+    tokenizer: &TextTokenizer,
+    frames: &FrameCache,
+    heldout: &HeldOut,
+    input: TaskInput,
+) -> Result<(Retrieval, Retrieval)> {
     let c = &model.config;
     let per = c.in_channels * c.image_size * c.image_size;
     let n = heldout.episodes.len();
@@ -196,7 +255,16 @@ pub fn evaluate(model: &Model, tokenizer: &TextTokenizer, frames: &FrameCache, h
         let mut lens = Vec::new();
         for (k, &i) in chunk.iter().enumerate() {
             let (e, last) = heldout.episodes[i];
-            write_image_input(frames, e, 0, last, input, c.image_size, &Augment::NONE, &mut images[k * per..(k + 1) * per])?;
+            write_image_input(
+                frames,
+                e,
+                0,
+                last,
+                input,
+                c.image_size,
+                &Augment::NONE,
+                &mut images[k * per..(k + 1) * per],
+            )?;
             let (ids, len) = tokenizer.encode(&heldout.instructions[i])?;
             tokens.extend(ids);
             lens.push(len);
@@ -224,7 +292,12 @@ pub fn evaluate(model: &Model, tokenizer: &TextTokenizer, frames: &FrameCache, h
 /// Makes or reuses the plan for the run.
 fn ensure_plan(root: &Path, o: &TrainOptions, progress: &dyn TrainProgress) -> Result<Plan> {
     match Plan::open(root, o.budget, o.seed) {
-        Ok(p) if p.info.params.batch_size == o.batch_size.min(p.pairs.len()) && p.info.counts.batches >= o.steps => return Ok(p),
+        Ok(p)
+            if p.info.params.batch_size == o.batch_size.min(p.pairs.len())
+                && p.info.counts.batches >= o.steps =>
+        {
+            return Ok(p);
+        }
         Ok(_) | Err(PlanError::Missing(_) | PlanError::Stale { .. }) => {}
         Err(e) => return Err(e.into()),
     }
@@ -278,14 +351,28 @@ pub struct RunInfo {
 
 /// Trains and evaluates; writes `RUN_DIR/{config.json, tokenizer.json, checkpoint.safetensors,
 /// log.jsonl, evals.jsonl, metrics.json, run.json}`.
-#[allow(clippy::too_many_lines, reason = "the run in order: prepare, loop, finish")]
-pub fn train(root: &Path, out: &Path, o: &TrainOptions, resume: bool, progress: &dyn TrainProgress) -> Result<Metrics> {
+#[allow(
+    clippy::too_many_lines,
+    reason = "the run in order: prepare, loop, finish"
+)]
+pub fn train(
+    root: &Path,
+    out: &Path,
+    o: &TrainOptions,
+    resume: bool,
+    progress: &dyn TrainProgress,
+) -> Result<Metrics> {
     let started = Instant::now();
-    let paths = RunPaths { dir: out.to_path_buf() };
+    let paths = RunPaths {
+        dir: out.to_path_buf(),
+    };
     std::fs::create_dir_all(out).map_err(io("create", out))?;
     let ckpt = paths.file("checkpoint.safetensors");
     if ckpt.exists() && !resume {
-        return Err(TrainError::Data(format!("{} already holds a run; pass --resume to continue it or choose another --out", out.display())));
+        return Err(TrainError::Data(format!(
+            "{} already holds a run; pass --resume to continue it or choose another --out",
+            out.display()
+        )));
     }
     let dataset = Dataset::open(root)?;
     let plan = ensure_plan(root, o, progress)?;
@@ -338,7 +425,9 @@ pub fn train(root: &Path, out: &Path, o: &TrainOptions, resume: bool, progress: 
     };
     let (mut model, mut optim, start) = if resume && ckpt.exists() {
         let l = checkpoint::load(&ckpt)?;
-        let optim = l.optim.unwrap_or_else(|| AdamW::new(optim_config.clone(), &sizes(&l.model)));
+        let optim = l
+            .optim
+            .unwrap_or_else(|| AdamW::new(optim_config.clone(), &sizes(&l.model)));
         (l.model, optim, l.step)
     } else {
         let m = Model::new(config, o.seed);
@@ -346,14 +435,20 @@ pub fn train(root: &Path, out: &Path, o: &TrainOptions, resume: bool, progress: 
         (m, optim, 0)
     };
     let cfg_text = serde_json::to_string_pretty(o).unwrap_or_default();
-    std::fs::write(paths.file("config.json"), cfg_text).map_err(io("write", &paths.file("config.json")))?;
+    std::fs::write(paths.file("config.json"), cfg_text)
+        .map_err(io("write", &paths.file("config.json")))?;
     // Logs keep only the steps before the resume point.
     let keep_before = |name: &str| -> Result<std::fs::File> {
         let path = paths.file(name);
         let kept: Vec<String> = std::fs::read_to_string(&path)
             .unwrap_or_default()
             .lines()
-            .filter(|l| serde_json::from_str::<serde_json::Value>(l).ok().and_then(|v| v["step"].as_u64()).is_some_and(|s| s < start))
+            .filter(|l| {
+                serde_json::from_str::<serde_json::Value>(l)
+                    .ok()
+                    .and_then(|v| v["step"].as_u64())
+                    .is_some_and(|s| s < start)
+            })
             .map(str::to_owned)
             .collect();
         let mut f = std::fs::File::create(&path).map_err(io("create", &path))?;
@@ -391,11 +486,27 @@ pub fn train(root: &Path, out: &Path, o: &TrainOptions, resume: bool, progress: 
                 let built = batch.map_err(TrainError::from).and_then(|b| {
                     let mut rng = Rng::new(o.seed, 0x5354_4550_0000_0000 ^ step);
                     let per = in_channels * image_size * image_size;
-                    let mut sb = StepBatch { images: vec![0.0; b.pair_ids.len() * per], ..StepBatch::default() };
+                    let mut sb = StepBatch {
+                        images: vec![0.0; b.pair_ids.len() * per],
+                        ..StepBatch::default()
+                    };
                     for (k, id) in b.pair_ids.iter().enumerate() {
                         let p = plan.pairs[*id as usize];
-                        let aug = if o.augment { Augment::random(&mut rng) } else { Augment::NONE };
-                        write_image_input(frames, p.episode_index, p.start_frame, p.goal_frame, o.task_input, image_size, &aug, &mut sb.images[k * per..(k + 1) * per])?;
+                        let aug = if o.augment {
+                            Augment::random(&mut rng)
+                        } else {
+                            Augment::NONE
+                        };
+                        write_image_input(
+                            frames,
+                            p.episode_index,
+                            p.start_frame,
+                            p.goal_frame,
+                            o.task_input,
+                            image_size,
+                            &aug,
+                            &mut sb.images[k * per..(k + 1) * per],
+                        )?;
                         let original = &tasks[p.task_index as usize];
                         let text = match variants.get(&p.task_index) {
                             Some(v) if !v.is_empty() => {
@@ -408,7 +519,7 @@ pub fn train(root: &Path, out: &Path, o: &TrainOptions, resume: bool, progress: 
                         sb.tokens.extend(ids);
                         sb.lens.push(len);
                     }
-                    sb.classes = b.positive_class.clone();
+                    sb.classes.clone_from(&b.positive_class);
                     Ok((step, sb))
                 });
                 if tx.send(built).is_err() {
@@ -419,7 +530,9 @@ pub fn train(root: &Path, out: &Path, o: &TrainOptions, resume: bool, progress: 
         for _ in start..o.steps {
             let t = Instant::now();
             let Ok(msg) = rx.recv() else {
-                return Err(TrainError::Data("the plan ran out of batches; rerun `grifdata plan` with more epochs".into()));
+                return Err(TrainError::Data(
+                    "the plan ran out of batches; rerun `grifdata plan` with more epochs".into(),
+                ));
             };
             let (step, batch) = msg?;
             let waited = t.elapsed().as_secs_f64() * 1e3;
@@ -499,9 +612,11 @@ pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
 pub fn evaluate_run(run_dir: &Path, root: &Path) -> Result<(Retrieval, Retrieval, TrainOptions)> {
     let cfg_path = run_dir.join("config.json");
     let text = std::fs::read_to_string(&cfg_path).map_err(io("read", &cfg_path))?;
-    let o: TrainOptions = serde_json::from_str(&text).map_err(|e| TrainError::Data(format!("{}: {e}", cfg_path.display())))?;
+    let o: TrainOptions = serde_json::from_str(&text)
+        .map_err(|e| TrainError::Data(format!("{}: {e}", cfg_path.display())))?;
     let loaded = checkpoint::load(&run_dir.join("checkpoint.safetensors"))?;
-    let tokenizer = TextTokenizer::load(&run_dir.join("tokenizer.json"), loaded.model.config.max_len)?;
+    let tokenizer =
+        TextTokenizer::load(&run_dir.join("tokenizer.json"), loaded.model.config.max_len)?;
     let dataset = Dataset::open(root)?;
     let heldout = heldout_set(root)?;
     let mut wanted = HashSet::new();

@@ -58,7 +58,10 @@ pub fn train_step(model: &mut Model, optim: &mut AdamW, batch: &StepBatch) -> St
     let mut grads = model.zero_grads();
     let m: &Model = model;
     let (mut gi, mut gt) = (m.zero_grads(), m.zero_grads());
-    rayon::join(|| m.image_backward(&ic, &out.d_image, &mut gi), || m.text_backward(&tc, &out.d_text, &mut gt));
+    rayon::join(
+        || m.image_backward(&ic, &out.d_image, &mut gi),
+        || m.text_backward(&tc, &out.d_text, &mut gt),
+    );
     for ((g, a), b) in grads.iter_mut().zip(gi).zip(gt) {
         for ((x, y), z) in g.iter_mut().zip(a).zip(b) {
             *x = y + z;

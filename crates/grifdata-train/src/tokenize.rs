@@ -26,13 +26,18 @@ impl TextTokenizer {
     /// Trains on `corpus` with at most `vocab` tokens.
     pub fn train(corpus: &[String], vocab: usize, max_len: usize) -> Result<Self> {
         let mut inner = Tokenizer::new(WordPiece::default());
-        inner.with_normalizer(Some(BertNormalizer::default())).map_err(err)?;
+        inner
+            .with_normalizer(Some(BertNormalizer::default()))
+            .map_err(err)?;
         inner.with_pre_tokenizer(Some(BertPreTokenizer));
         let mut trainer: tokenizers::models::TrainerWrapper = WordPieceTrainer::builder()
             .vocab_size(vocab)
             .min_frequency(1)
             .show_progress(false)
-            .special_tokens(vec![AddedToken::from("[PAD]", true), AddedToken::from("[UNK]", true)])
+            .special_tokens(vec![
+                AddedToken::from("[PAD]", true),
+                AddedToken::from("[UNK]", true),
+            ])
             .build()
             .into();
         inner.train(&mut trainer, corpus.iter()).map_err(err)?;
@@ -41,7 +46,10 @@ impl TextTokenizer {
 
     /// Loads `tokenizer.json`.
     pub fn load(path: &Path, max_len: usize) -> Result<Self> {
-        Ok(TextTokenizer { inner: Tokenizer::from_file(path).map_err(err)?, max_len })
+        Ok(TextTokenizer {
+            inner: Tokenizer::from_file(path).map_err(err)?,
+            max_len,
+        })
     }
 
     /// Saves `tokenizer.json`.

@@ -34,9 +34,18 @@ fn batch(model: &Model) -> Batch {
     let c = &model.config;
     let n = 5;
     let per = c.in_channels * c.image_size * c.image_size;
-    let images = (0..n * per).map(|i| ((i * 7919 % 1000) as f32 / 500.0) - 1.0).collect();
-    let tokens = (0..n * c.max_len).map(|i| ((i * 31 + 3) % c.vocab) as u32).collect();
-    Batch { images, tokens, lens: vec![5, 3, 4, 1, 2], classes: vec![0, 1, 0, 2, 3] }
+    let images = (0..n * per)
+        .map(|i| ((i * 7919 % 1000) as f32 / 500.0) - 1.0)
+        .collect();
+    let tokens = (0..n * c.max_len)
+        .map(|i| ((i * 31 + 3) % c.vocab) as u32)
+        .collect();
+    Batch {
+        images,
+        tokens,
+        lens: vec![5, 3, 4, 1, 2],
+        classes: vec![0, 1, 0, 2, 3],
+    }
 }
 
 fn loss_and_grads(model: &Model, b: &Batch) -> (f32, Vec<Vec<f32>>) {
@@ -69,7 +78,10 @@ fn check(in_channels: usize) {
         let len = model.params[t].data.len();
         let name = model.params[t].name.clone();
         // Every tensor gets a gradient (the token table only on the rows in use).
-        assert!(grads[t].iter().any(|g| *g != 0.0), "{name} received no gradient");
+        assert!(
+            grads[t].iter().any(|g| *g != 0.0),
+            "{name} received no gradient"
+        );
         let picks: Vec<usize> = (0..6).map(|k| (k * 7 + t) * 2_654_435_761 % len).collect();
         for i in picks {
             if name == "text.token.weight" && grads[t][i] == 0.0 {
@@ -87,7 +99,10 @@ fn check(in_channels: usize) {
             let analytic = f64::from(grads[t][i]);
             let err = (numeric - analytic).abs() / (numeric.abs().max(analytic.abs()) + 0.02);
             worst = worst.max(err);
-            assert!(err < 0.05, "{name}[{i}]: analytic {analytic}, numeric {numeric}");
+            assert!(
+                err < 0.05,
+                "{name}[{i}]: analytic {analytic}, numeric {numeric}"
+            );
         }
     }
     assert!(worst < 0.05);
@@ -110,7 +125,11 @@ fn loss_matches_a_hand_computed_value_with_duplicate_instructions() {
     let text = [1.0, 0.0, 0.0, 1.0, 1.0, 0.0];
     let image = [1.0, 0.0, 0.0, 1.0, 0.6, 0.8];
     let out = info_nce(&text, &image, 3, 2, &[0, 1, 0], 0.0);
-    assert!((f64::from(out.loss) - 0.864_957_089_610_022_5).abs() < 1e-5, "{}", out.loss);
+    assert!(
+        (f64::from(out.loss) - 0.864_957_089_610_022_5).abs() < 1e-5,
+        "{}",
+        out.loss
+    );
     // The temperature receives a gradient.
     assert!(out.d_theta.abs() > 1e-4, "{}", out.d_theta);
     // Scaling the raw embeddings changes nothing (they are normalized).

@@ -1,0 +1,258 @@
+//! `grifdata sweep`: retrieval accuracy against the number of annotations, as in the GRIF
+//! paper's appendix, for GRIF and its ablations, over budgets x seeds. Each cell is one
+//! `grifdata train` run in `SWEEP_DIR/cells/{variant}/budget-{B}-seed-{S}/`; a cell with a
+//! `cell.json` is finished and skipped on rerun, any other cell directory is cleared and
+//! trained again, so an interrupted sweep resumes cleanly. Outputs `results.csv`,
+//! `results.json`, `report.md` and `sweep.png` in the sweep folder.
+
+mod plot;
+mod report;
+
+use std::fmt::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use grifdata_train::{Metrics, TaskInput, TrainOptions, TrainProgress};
+use serde::{Deserialize, Serialize};
+
+pub use plot::plot;
+pub use report::{Summary, markdown_report, summarize, table_lines};
+
+/// What a sweep can go wrong on.
+#[derive(Debug, thiserror::Error)]
+pub enum SweepError {
+    /// Training failed.
+    #[error(transparent)]
+    Train(#[from] grifdata_train::TrainError),
+    /// A file operation failed.
+    #[error("cannot {action} {path}: {cause}")]
+    Io {
+        /// What.
+        action: &'static str,
+        /// Where.
+        path: PathBuf,
+        /// Why.
+        cause: std::io::Error,
+    },
+    /// The plot could not be drawn.
+    #[error("plot {path}: {message}")]
+    Plot {
+        /// The image.
+        path: PathBuf,
+        /// Why.
+        message: String,
+    },
+    /// Bad options.
+    #[error("{0}")]
+    Options(String),
+}
+
+/// Shorthand.
+pub type Result<T, E = SweepError> = std::result::Result<T, E>;
+
+fn io(action: &'static str, path: &Path) -> impl FnOnce(std::io::Error) -> SweepError + use<> {
+    let path = path.to_path_buf();
+    move |cause| SweepError::Io {
+        action,
+        path,
+        cause,
+    }
+}
+
+/// A model variant.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Variant {
+    /// GRIF: start and goal, paraphrases.
+    Grif,
+    /// Goal image only (the paper's No Start ablation).
+    NoStart,
+    /// Original instructions only.
+    NoParaphrases,
+}
+
+impl Variant {
+    /// Name in files and tables.
+    #[must_use]
+    pub fn name(self) -> &'static str {
+        match self {
+            Variant::Grif => "grif",
+            Variant::NoStart => "no-start",
+            Variant::NoParaphrases => "no-paraphrases",
+        }
+    }
+
+    /// Label in the plot and report.
+    #[must_use]
+    pub fn label(self) -> &'static str {
+        match self {
+            Variant::Grif => "GRIF",
+            Variant::NoStart => "No Start",
+            Variant::NoParaphrases => "No Paraphrases",
+        }
+    }
+}
+
+/// What to sweep.
+#[derive(Debug, Clone)]
+pub struct SweepOptions {
+    /// Budgets, in the order to run.
+    pub budgets: Vec<u64>,
+    /// Seeds 0..seeds.
+    pub seeds: u64,
+    /// Variants (GRIF first).
+    pub variants: Vec<Variant>,
+    /// Training template (budget, seed and variant are set per cell).
+    pub train: TrainOptions,
+    /// Output folder.
+    pub out: PathBuf,
+    /// The command line that made the sweep, for the report.
+    pub command: String,
+}
+
+/// One finished cell.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CellResult {
+    /// Budget.
+    pub budget: u64,
+    /// Seed.
+    pub seed: u64,
+    /// Variant.
+    pub variant: Variant,
+    /// Steps.
+    pub steps: u64,
+    /// Seconds of training and evaluation.
+    pub wall_s: f64,
+    /// Training pairs.
+    pub train_pairs: u64,
+    /// The run's metrics.
+    pub metrics: Metrics,
+}
+
+/// Progress across cells.
+pub trait SweepProgress: Sync {
+    /// Cell `index` of `total` starts (or is skipped as finished).
+    fn cell(&self, index: usize, total: usize, label: &str, skipped: bool);
+    /// Progress inside the running cell.
+    fn train(&self) -> &dyn TrainProgress;
+}
+
+/// The cell list in run order.
+#[must_use]
+pub fn cells(o: &SweepOptions) -> Vec<(u64, u64, Variant)> {
+    let mut out = Vec::new();
+    for &b in &o.budgets {
+        for s in 0..o.seeds {
+            for &v in &o.variants {
+                out.push((b, s, v));
+            }
+        }
+    }
+    out
+}
+
+fn cell_dir(out: &Path, budget: u64, seed: u64, v: Variant) -> PathBuf {
+    out.join("cells")
+        .join(v.name())
+        .join(format!("budget-{budget}-seed-{seed}"))
+}
+
+/// Runs (or resumes) the sweep on the dataset at `root` and writes its outputs.
+pub fn sweep(
+    root: &Path,
+    o: &SweepOptions,
+    progress: &dyn SweepProgress,
+) -> Result<Vec<CellResult>> {
+    if o.budgets.is_empty() || o.seeds == 0 || o.variants.is_empty() {
+        return Err(SweepError::Options(
+            "a sweep needs at least one budget, one seed and one variant".into(),
+        ));
+    }
+    std::fs::create_dir_all(&o.out).map_err(io("create", &o.out))?;
+    let list = cells(o);
+    let mut results = Vec::new();
+    for (i, &(budget, seed, variant)) in list.iter().enumerate() {
+        let dir = cell_dir(&o.out, budget, seed, variant);
+        let done = dir.join("cell.json");
+        let label = format!("{} budget {budget} seed {seed}", variant.label());
+        if let Ok(text) = std::fs::read_to_string(&done)
+            && let Ok(r) = serde_json::from_str::<CellResult>(&text)
+        {
+            progress.cell(i, list.len(), &label, true);
+            results.push(r);
+            continue;
+        }
+        progress.cell(i, list.len(), &label, false);
+        if dir.exists() {
+            std::fs::remove_dir_all(&dir).map_err(io("clear the interrupted cell", &dir))?;
+        }
+        let mut t = o.train.clone();
+        t.budget = budget;
+        t.seed = seed;
+        t.task_input = if variant == Variant::NoStart {
+            TaskInput::G
+        } else {
+            TaskInput::S0g
+        };
+        t.paraphrases = variant != Variant::NoParaphrases;
+        let started = Instant::now();
+        let metrics = grifdata_train::train(root, &dir, &t, false, progress.train())?;
+        let r = CellResult {
+            budget,
+            seed,
+            variant,
+            steps: t.steps,
+            wall_s: started.elapsed().as_secs_f64(),
+            train_pairs: metrics.train_pairs,
+            metrics,
+        };
+        grifdata_train::run::write_json(&done, &r)?;
+        results.push(r);
+    }
+    write_outputs(root, o, &results)?;
+    Ok(results)
+}
+
+/// Writes `results.csv`, `results.json`, `report.md` and `sweep.png`.
+pub fn write_outputs(root: &Path, o: &SweepOptions, results: &[CellResult]) -> Result<()> {
+    grifdata_train::run::write_json(&o.out.join("results.json"), &results)?;
+    let mut csv = String::from(
+        "budget,seed,variant,steps,wall_s,train_pairs,heldout_episodes,t2v_top1_256,t2v_top5_256,v2t_top1_256,v2t_top5_256,chance_top1_256,chance_top5_256,t2v_top1_64,t2v_top5_64,v2t_top1_64,v2t_top5_64,chance_top1_64,chance_top5_64,final_loss,temperature\n",
+    );
+    for r in results {
+        let (a, b) = (&r.metrics.retrieval_256, &r.metrics.retrieval_64);
+        let _ = writeln!(
+            csv,
+            "{},{},{},{},{:.1},{},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4}",
+            r.budget,
+            r.seed,
+            r.variant.name(),
+            r.steps,
+            r.wall_s,
+            r.train_pairs,
+            r.metrics.heldout_episodes,
+            a.text_to_transition_top1,
+            a.text_to_transition_top5,
+            a.transition_to_text_top1,
+            a.transition_to_text_top5,
+            a.chance_top1,
+            a.chance_top5,
+            b.text_to_transition_top1,
+            b.text_to_transition_top5,
+            b.transition_to_text_top1,
+            b.transition_to_text_top5,
+            b.chance_top1,
+            b.chance_top5,
+            r.metrics.final_loss,
+            r.metrics.temperature
+        );
+    }
+    let path = o.out.join("results.csv");
+    std::fs::write(&path, csv).map_err(io("write", &path))?;
+    let summary = summarize(results);
+    let dataset = grifdata_format::Dataset::open(root).map_err(grifdata_train::TrainError::from)?;
+    let report = markdown_report(&summary, results, &dataset, &o.command);
+    let path = o.out.join("report.md");
+    std::fs::write(&path, report).map_err(io("write", &path))?;
+    plot(&summary, &o.out.join("sweep.png"))
+}

@@ -1,0 +1,200 @@
+//! Aggregation over seeds and the Markdown report.
+
+use std::collections::BTreeMap;
+use std::fmt::Write;
+
+use grifdata_format::Dataset;
+
+use crate::{CellResult, Variant};
+
+/// The paper's annotation-budget ablation (appendix): top-5 text-to-image retrieval of GRIF
+/// (CLIP towers, BridgeData-scale data) at 7k / 5k / 3k / 1k annotations.
+pub const PAPER: [(u64, f64); 4] = [(7000, 0.86), (5000, 0.81), (3000, 0.73), (1000, 0.52)];
+
+/// Mean and standard deviation over seeds of one metric.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct MeanStd {
+    /// Mean.
+    pub mean: f64,
+    /// Sample standard deviation (0 for one seed).
+    pub std: f64,
+    /// Seeds.
+    pub n: usize,
+}
+
+fn mean_std(v: &[f64]) -> MeanStd {
+    let n = v.len();
+    let mean = v.iter().sum::<f64>() / n.max(1) as f64;
+    let std = if n > 1 {
+        (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt()
+    } else {
+        0.0
+    };
+    MeanStd { mean, std, n }
+}
+
+/// Per (variant, budget): the metrics over seeds.
+#[derive(Debug, Clone, Default)]
+pub struct Summary {
+    /// `(variant, budget)` -> metric name -> mean/std.
+    pub cells: BTreeMap<(Variant, u64), BTreeMap<&'static str, MeanStd>>,
+}
+
+/// Metric names, in table order.
+pub const METRICS: [&str; 8] = [
+    "t2v_top5_256",
+    "t2v_top1_256",
+    "v2t_top5_256",
+    "v2t_top1_256",
+    "t2v_top5_64",
+    "t2v_top1_64",
+    "chance_top5_256",
+    "chance_top5_64",
+];
+
+fn values(r: &CellResult) -> [f64; 8] {
+    let (a, b) = (&r.metrics.retrieval_256, &r.metrics.retrieval_64);
+    [
+        a.text_to_transition_top5,
+        a.text_to_transition_top1,
+        a.transition_to_text_top5,
+        a.transition_to_text_top1,
+        b.text_to_transition_top5,
+        b.text_to_transition_top1,
+        a.chance_top5,
+        b.chance_top5,
+    ]
+}
+
+/// Aggregates results over seeds.
+#[must_use]
+pub fn summarize(results: &[CellResult]) -> Summary {
+    let mut groups: BTreeMap<(Variant, u64), Vec<[f64; 8]>> = BTreeMap::new();
+    for r in results {
+        groups
+            .entry((r.variant, r.budget))
+            .or_default()
+            .push(values(r));
+    }
+    let mut s = Summary::default();
+    for (k, rows) in groups {
+        let mut m = BTreeMap::new();
+        for (i, name) in METRICS.iter().enumerate() {
+            let v: Vec<f64> = rows.iter().map(|r| r[i]).collect();
+            m.insert(*name, mean_std(&v));
+        }
+        s.cells.insert(k, m);
+    }
+    s
+}
+
+fn pct(m: &MeanStd) -> String {
+    if m.n > 1 {
+        format!("{:.1} ± {:.1}", 100.0 * m.mean, 100.0 * m.std)
+    } else {
+        format!("{:.1}", 100.0 * m.mean)
+    }
+}
+
+/// The table printed on stdout and in the report: one row per budget, top-5 text->transition
+/// (batch 256) per variant, then GRIF's other metrics and chance.
+#[must_use]
+pub fn table_lines(s: &Summary) -> Vec<String> {
+    let variants: Vec<Variant> = {
+        let mut v: Vec<Variant> = s.cells.keys().map(|k| k.0).collect();
+        v.dedup();
+        v
+    };
+    let mut budgets: Vec<u64> = s.cells.keys().map(|k| k.1).collect();
+    budgets.sort_unstable_by(|a, b| b.cmp(a));
+    budgets.dedup();
+    let mut header = String::from("| annotations |");
+    let mut rule = String::from("|---:|");
+    for v in &variants {
+        let _ = write!(header, " {} top-5 t→v @256 (%) |", v.label());
+        rule.push_str("---:|");
+    }
+    header.push_str(" GRIF top-1 t→v @256 | GRIF top-5 v→t @256 | GRIF top-5 t→v @64 | chance top-5 @256 | chance top-5 @64 |");
+    rule.push_str("---:|---:|---:|---:|---:|");
+    let mut lines = vec![header, rule];
+    for b in budgets {
+        let mut line = format!("| {b} |");
+        for v in &variants {
+            let cell = s.cells.get(&(*v, b)).and_then(|m| m.get("t2v_top5_256"));
+            let _ = write!(line, " {} |", cell.map_or("–".into(), pct));
+        }
+        let g = s
+            .cells
+            .get(&(Variant::Grif, b))
+            .or_else(|| s.cells.get(&(variants[0], b)));
+        for name in [
+            "t2v_top1_256",
+            "v2t_top5_256",
+            "t2v_top5_64",
+            "chance_top5_256",
+            "chance_top5_64",
+        ] {
+            let _ = write!(
+                line,
+                " {} |",
+                g.and_then(|m| m.get(name)).map_or("–".into(), pct)
+            );
+        }
+        lines.push(line);
+    }
+    lines
+}
+
+/// `report.md`.
+#[must_use]
+pub fn markdown_report(
+    s: &Summary,
+    results: &[CellResult],
+    dataset: &Dataset,
+    command: &str,
+) -> String {
+    let mut out = String::from("# Annotation-budget ablation\n\n");
+    let heldout = results.first().map_or(0, |r| r.metrics.heldout_episodes);
+    let instructions = results
+        .first()
+        .map_or(0, |r| r.metrics.heldout_instructions);
+    let labeled = dataset.manifest.as_ref().map_or(0, |m| {
+        m.episodes
+            .iter()
+            .filter(|e| e.instruction.is_some())
+            .count()
+    });
+    let _ = writeln!(
+        out,
+        "Dataset `{}`: {} episodes ({labeled} labeled), {} frames, {} tasks. Held-out set (fixed for every cell): {heldout} labeled episodes, {instructions} distinct instructions.\n",
+        dataset.root.display(),
+        dataset.info.total_episodes,
+        dataset.info.total_frames,
+        dataset.info.total_tasks
+    );
+    out.push_str("Top-5 text→transition retrieval in fixed batches of 256 (the paper's protocol; a held-out set smaller than 256 is one batch), mean ± std over seeds, in %. `t→v`: rank transitions for each instruction; `v→t`: the reverse; @64: batches of 64 (the official code's).\n\n");
+    for l in table_lines(s) {
+        out.push_str(&l);
+        out.push('\n');
+    }
+    out.push_str("\nThe paper's figures for reference (GRIF with CLIP towers on BridgeData-scale data, 54k trajectories; top-5 text→image): ");
+    out.push_str(
+        &PAPER
+            .iter()
+            .map(|(b, v)| format!("{b} annotations {:.0}%", 100.0 * v))
+            .collect::<Vec<_>>()
+            .join(", "),
+    );
+    out.push_str(". Absolute numbers are not comparable (different world, model and data size); the trend is.\n\n");
+    let wall: f64 = results.iter().map(|r| r.wall_s).sum();
+    let _ = writeln!(
+        out,
+        "{} cells, {:.0} s of training and evaluation in all.\n",
+        results.len(),
+        wall
+    );
+    out.push_str("![retrieval vs annotations](sweep.png)\n\nReproduce:\n\n```\n");
+    out.push_str(command);
+    out.push_str("\n```\n");
+    out
+}

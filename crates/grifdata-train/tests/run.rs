@@ -1,0 +1,180 @@
+//! Retrieval on constructed embeddings, and a short training run on a small dataset whose goal
+//! images identify the instruction: it must beat chance by far, repeat exactly with the same
+//! seed, and resume from its checkpoint.
+
+use std::path::Path;
+
+use grifdata_format::splits::write_splits;
+use grifdata_format::{
+    CameraSpec, DatasetConfig, DatasetWriter, EncodedImage, EpisodeData, EpisodeMeta,
+    EpisodeRecord, ExistingOutput, ImageCodec, Manifest, SourceFormat, SourceKind, SourceRange,
+    SourceRecord,
+};
+use grifdata_split::{HoldoutBy, HoldoutSize, SplitOptions, split};
+use grifdata_train::eval::{chance, retrieval};
+use grifdata_train::{TrainOptions, train};
+
+#[test]
+fn retrieval_on_constructed_embeddings() {
+    // One-hot embeddings: text i matches image i exactly.
+    let n = 6;
+    let mut eye = vec![0.0f32; n * n];
+    for i in 0..n {
+        eye[i * n + i] = 1.0;
+    }
+    let classes: Vec<u32> = (0..n as u32).collect();
+    let scenes = vec!["s".to_owned(); n];
+    let r = retrieval(&eye, &eye, n, &classes, &scenes, 256);
+    assert_eq!(
+        (r.text_to_transition_top1, r.transition_to_text_top1),
+        (1.0, 1.0)
+    );
+    // Images shifted by one: text i is closest to image i-1, so top-1 is 0 and top-5 counts
+    // how often the right one is among the 5 best of 6 (ties rank against the model).
+    let mut shifted = vec![0.0f32; n * n];
+    for i in 0..n {
+        shifted[i * n + (i + 1) % n] = 1.0;
+    }
+    let r = retrieval(&eye, &shifted, n, &classes, &scenes, 256);
+    assert_eq!(r.text_to_transition_top1, 0.0);
+    // The true image scores 0 like four other negatives, and one negative scores 1: five
+    // negatives score at least as high, so ties counted against the model give a miss.
+    assert_eq!(r.text_to_transition_top5, 0.0);
+    // Duplicate instructions: items 0 and 1 share a class, so text 0 also accepts image 1.
+    let classes = vec![0, 0, 1, 2, 3, 4];
+    let mut swap = eye.clone();
+    swap.swap(0, 1); // image 0 now looks like text 1 ...
+    swap.swap(n, n + 1); // ... and image 1 like text 0
+    let r = retrieval(&eye, &swap, n, &classes, &scenes, 256);
+    assert_eq!(
+        r.text_to_transition_top1, 1.0,
+        "a positive of the same instruction counts"
+    );
+    // Chance: one positive among 256, top 5: 5/256.
+    assert!((chance(256, 1, 5) - 5.0 / 256.0).abs() < 1e-12);
+    assert!((chance(10, 2, 1) - 0.2).abs() < 1e-12);
+    assert!((r.chance_top1 - (2.0 / 6.0 * 2.0 + 4.0 / 6.0) / 6.0).abs() < 1e-9);
+}
+
+const COLORS: [(&str, [u8; 3]); 8] = [
+    ("red", [230, 30, 30]),
+    ("green", [30, 200, 40]),
+    ("blue", [30, 40, 230]),
+    ("yellow", [230, 220, 30]),
+    ("purple", [150, 40, 200]),
+    ("orange", [250, 140, 20]),
+    ("white", [245, 245, 245]),
+    ("black", [10, 10, 10]),
+];
+
+/// 240 episodes of 3 frames: a gray start, then the block painted in the instruction's colour.
+fn colour_dataset(root: &Path) {
+    let camera = CameraSpec {
+        name: "cam0".into(),
+        width_px: 16,
+        height_px: 16,
+    };
+    let mut w = DatasetWriter::create(
+        root,
+        DatasetConfig::new(5, vec![camera]),
+        ExistingOutput::Refuse,
+    )
+    .unwrap();
+    let hash = grifdata_format::content_hash(b"colours");
+    let source = w
+        .add_source(&SourceRecord {
+            path: "colours".into(),
+            content_hash: hash.clone(),
+            size_bytes: 0,
+            format: SourceFormat::Generated,
+        })
+        .unwrap();
+    for e in 0..240u64 {
+        let (name, rgb) = COLORS[(e % 8) as usize];
+        let frame = |f: u64| {
+            let mut px = vec![128u8; 16 * 16 * 3];
+            if f > 0 {
+                for y in 4..12 {
+                    for x in 4..12 {
+                        let at = (y * 16 + x) * 3;
+                        px[at..at + 3].copy_from_slice(&rgb);
+                    }
+                }
+            }
+            EncodedImage::encode_rgb(&px, 16, 16, ImageCodec::Png).unwrap()
+        };
+        w.write_episode(&EpisodeData {
+            meta: EpisodeMeta {
+                episode_id: EpisodeRecord::derive_id(
+                    &hash,
+                    &SourceRange::Folder {
+                        path: format!("ep{e}"),
+                    },
+                ),
+                source,
+                range: SourceRange::Folder {
+                    path: format!("ep{e}"),
+                },
+                source_kind: SourceKind::Synthetic,
+                scene_id: Some(format!("scene_{}", e % 3)),
+                instruction: Some(format!("paint the block {name}")),
+                instruction_variants: Vec::new(),
+            },
+            states: vec![0.0; 7 * 3],
+            actions: vec![0.0; 7 * 3],
+            images: vec![(0..3).map(frame).collect()],
+        })
+        .unwrap();
+    }
+    w.finish().unwrap();
+    let manifest = Manifest::read(root).unwrap().unwrap();
+    let table = split(
+        &manifest,
+        &SplitOptions {
+            holdout: HoldoutSize::Count(40),
+            budgets: Some(vec![160]),
+            seed: 0,
+            by: HoldoutBy::Episode,
+        },
+    )
+    .unwrap()
+    .0;
+    write_splits(root, &table).unwrap();
+}
+
+#[test]
+fn a_short_run_beats_chance_repeats_exactly_and_resumes() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("ds");
+    colour_dataset(&root);
+    let mut o = TrainOptions::new(160);
+    o.steps = 60;
+    o.batch_size = 64;
+    o.lr = 3e-3;
+    o.checkpoint_every = 30;
+    let a = train(&root, &dir.path().join("a"), &o, false, &()).unwrap();
+    let r = &a.retrieval_256;
+    assert!(r.rows >= 30, "{r:?}");
+    // 8 instructions: top-1 chance is about 1/8; the colour of the goal gives the task away.
+    assert!(
+        r.text_to_transition_top1 > r.chance_top1 + 0.5,
+        "top-1 {} vs chance {}",
+        r.text_to_transition_top1,
+        r.chance_top1
+    );
+    assert!(a.final_loss.is_finite());
+
+    // Same seed, same threads: the same metrics.json, byte for byte.
+    train(&root, &dir.path().join("b"), &o, false, &()).unwrap();
+    let read = |run: &str| std::fs::read(dir.path().join(run).join("metrics.json")).unwrap();
+    assert_eq!(read("a"), read("b"));
+
+    // A run directory with a checkpoint refuses a fresh start; --resume of a finished run
+    // trains nothing more, keeps its log, and reproduces its metrics from the checkpoint.
+    let err = train(&root, &dir.path().join("a"), &o, false, &()).unwrap_err();
+    assert!(err.to_string().contains("pass --resume"), "{err}");
+    let again = train(&root, &dir.path().join("a"), &o, true, &()).unwrap();
+    assert_eq!(again.retrieval_256, a.retrieval_256);
+    let log = std::fs::read_to_string(dir.path().join("a/log.jsonl")).unwrap();
+    assert_eq!(log.lines().count(), 60);
+}
