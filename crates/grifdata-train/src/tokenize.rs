@@ -1,10 +1,14 @@
-//! The text tokenizer: WordPiece trained with the `tokenizers` crate on the dataset's
-//! instructions and paraphrases (BERT normalizer: lowercase, accents stripped; BERT
-//! pre-tokenizer: whitespace and punctuation). `[PAD]` is id 0, `[UNK]` id 1.
+//! The text tokenizer: a `tokenizers` WordPiece tokenizer (BERT normalizer: lowercase,
+//! accents stripped; BERT pre-tokenizer: whitespace and punctuation) whose vocabulary is built
+//! from the dataset's instructions and paraphrases: `[PAD]` (id 0), `[UNK]` (1), every
+//! character alone and as a `##` continuation (so an unseen word decomposes into characters
+//! instead of `[UNK]`), then whole words by frequency, ties by spelling. The crate's own
+//! trainer assigns ids to equally frequent tokens in hash order, which made two runs with the
+//! same seed differ; this construction is deterministic.
 
 use std::path::Path;
 
-use tokenizers::models::wordpiece::{WordPiece, WordPieceTrainer};
+use tokenizers::models::wordpiece::WordPiece;
 use tokenizers::normalizers::bert::BertNormalizer;
 use tokenizers::pre_tokenizers::bert::BertPreTokenizer;
 use tokenizers::{AddedToken, Tokenizer};
@@ -23,24 +27,52 @@ fn err(e: impl std::fmt::Display) -> TrainError {
 }
 
 impl TextTokenizer {
-    /// Trains on `corpus` with at most `vocab` tokens.
+    /// Builds the vocabulary from `corpus` with at most `vocab` tokens.
     pub fn train(corpus: &[String], vocab: usize, max_len: usize) -> Result<Self> {
-        let mut inner = Tokenizer::new(WordPiece::default());
+        let mut counts: std::collections::BTreeMap<String, u64> = std::collections::BTreeMap::new();
+        let mut chars: std::collections::BTreeSet<char> = std::collections::BTreeSet::new();
+        for text in corpus {
+            for word in words(text) {
+                chars.extend(word.chars());
+                *counts.entry(word).or_default() += 1;
+            }
+        }
+        let mut ids: Vec<String> = vec!["[PAD]".into(), "[UNK]".into()];
+        ids.extend(chars.iter().map(char::to_string));
+        ids.extend(chars.iter().map(|c| format!("##{c}")));
+        let mut by_count: Vec<(String, u64)> = counts
+            .into_iter()
+            .filter(|(w, _)| w.chars().count() > 1)
+            .collect();
+        by_count.sort_by(|a, b| b.1.cmp(&a.1).then_with(|| a.0.cmp(&b.0)));
+        for (w, _) in by_count {
+            if ids.len() >= vocab.max(ids.len()) {
+                break;
+            }
+            ids.push(w);
+        }
+        let map: ahash::AHashMap<String, u32> = ids
+            .iter()
+            .enumerate()
+            .map(|(i, t)| (t.clone(), i as u32))
+            .collect();
+        let model = WordPiece::builder()
+            .vocab(map)
+            .unk_token("[UNK]".into())
+            .continuing_subword_prefix("##".into())
+            .build()
+            .map_err(err)?;
+        let mut inner = Tokenizer::new(model);
         inner
             .with_normalizer(Some(BertNormalizer::default()))
             .map_err(err)?;
         inner.with_pre_tokenizer(Some(BertPreTokenizer));
-        let mut trainer: tokenizers::models::TrainerWrapper = WordPieceTrainer::builder()
-            .vocab_size(vocab)
-            .min_frequency(1)
-            .show_progress(false)
-            .special_tokens(vec![
+        inner
+            .add_special_tokens(vec![
                 AddedToken::from("[PAD]", true),
                 AddedToken::from("[UNK]", true),
             ])
-            .build()
-            .into();
-        inner.train(&mut trainer, corpus.iter()).map_err(err)?;
+            .map_err(err)?;
         Ok(TextTokenizer { inner, max_len })
     }
 
@@ -73,5 +105,65 @@ impl TextTokenizer {
         }
         ids.resize(self.max_len, 0);
         Ok((ids, len))
+    }
+}
+
+/// Lowercased words and punctuation marks, as the BERT normalizer and pre-tokenizer split them.
+fn words(text: &str) -> Vec<String> {
+    let mut out = Vec::new();
+    let mut word = String::new();
+    for c in text.chars().flat_map(char::to_lowercase) {
+        if c.is_whitespace() || c.is_ascii_punctuation() {
+            if !word.is_empty() {
+                out.push(std::mem::take(&mut word));
+            }
+            if c.is_ascii_punctuation() {
+                out.push(c.to_string());
+            }
+        } else {
+            word.push(c);
+        }
+    }
+    if !word.is_empty() {
+        out.push(word);
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn vocabulary_is_deterministic_and_unseen_words_fall_back_to_characters() {
+        let corpus: Vec<String> = [
+            "put the cup in the bowl",
+            "Open the drawer.",
+            "put the bowl in the sink",
+        ]
+        .iter()
+        .map(|s| (*s).to_owned())
+        .collect();
+        let a = TextTokenizer::train(&corpus, 2000, 16).unwrap();
+        let b = TextTokenizer::train(&corpus, 2000, 16).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        a.save(&dir.path().join("a.json")).unwrap();
+        b.save(&dir.path().join("b.json")).unwrap();
+        assert_eq!(
+            std::fs::read(dir.path().join("a.json")).unwrap(),
+            std::fs::read(dir.path().join("b.json")).unwrap()
+        );
+        let (ids, len) = a.encode("Put the CUP in the bowl").unwrap();
+        assert_eq!(len, 6);
+        assert!(ids[..len].iter().all(|i| *i > 1), "{ids:?}");
+        assert!(ids[len..].iter().all(|i| *i == 0));
+        // "cupboard" was never seen: characters, not [UNK].
+        let (ids, len) = a.encode("cupboard").unwrap();
+        assert!(len > 1 && ids[..len].iter().all(|i| *i != 1), "{ids:?}");
+        let loaded = TextTokenizer::load(&dir.path().join("a.json"), 16).unwrap();
+        assert_eq!(
+            loaded.encode("open the drawer").unwrap(),
+            a.encode("open the drawer").unwrap()
+        );
     }
 }
