@@ -12,6 +12,11 @@ mod progress;
 
 use clap::Parser;
 
+// The trainer allocates its per-step buffers afresh; mimalloc keeps freed blocks for reuse
+// where glibc unmaps large ones, which cost a page fault per page every step.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn main() -> std::process::ExitCode {
     let cli = cli::Cli::parse();
     let outcome = commands::run(cli);

@@ -7,6 +7,11 @@
 
 use std::time::Instant;
 
+// The same allocator as the grifdata binary: it keeps freed blocks instead of unmapping them,
+// so the per-step buffers do not page-fault every step.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 use grifdata_plan::rng::Rng;
 use grifdata_train::model::{Model, ModelConfig};
 use grifdata_train::optim::{AdamW, OptimConfig};

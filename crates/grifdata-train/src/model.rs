@@ -500,7 +500,8 @@ struct TextLayerCache {
 }
 
 impl Model {
-    /// Embeds `batch` token sequences (`batch x max_len` ids, `lens[i]` real tokens each).
+    /// Embeds `batch` token sequences (`batch x L` ids with `L <= max_len`, `lens[i]` real
+    /// tokens each).
     pub fn text_forward(
         &self,
         tokens: &[u32],
@@ -508,7 +509,13 @@ impl Model {
         batch: usize,
     ) -> (Vec<f32>, TextCache) {
         let c = &self.config;
-        let (l, d) = (c.max_len, c.d_model);
+        // Sequences may be shorter than max_len (a batch is padded to its longest row only).
+        let (l, d) = (tokens.len() / batch.max(1), c.d_model);
+        assert!(
+            l <= c.max_len,
+            "{l} tokens per row exceed max_len {}",
+            c.max_len
+        );
         let rows = batch * l;
         let mut x = vec![0.0; rows * d];
         let (tok, pos) = (self.p(self.token), self.p(self.position));
@@ -678,7 +685,11 @@ impl Model {
     /// Adds the text tower's gradients for `d_emb` to `grads`.
     pub fn text_backward(&self, cache: &TextCache, d_emb: &[f32], grads: &mut [Vec<f32>]) {
         let c = &self.config;
-        let (l, d, batch) = (c.max_len, c.d_model, cache.batch);
+        let (l, d, batch) = (
+            cache.tokens.len() / cache.batch.max(1),
+            c.d_model,
+            cache.batch,
+        );
         let rows = batch * l;
         let mut d_pooled = vec![0.0; batch * d];
         self.linear_grads(

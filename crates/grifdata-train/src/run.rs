@@ -236,6 +236,21 @@ fn write_image_input(
     Ok(())
 }
 
+/// Cuts `batch x max_len` token rows to the longest real length in the batch (padding
+/// columns only: results are unchanged, the text tower does less work).
+fn trim_tokens(tokens: &mut Vec<u32>, lens: &[usize], max_len: usize) {
+    let l = lens.iter().copied().max().unwrap_or(1).clamp(1, max_len);
+    if l == max_len {
+        return;
+    }
+    let rows = lens.len();
+    let mut out = Vec::with_capacity(rows * l);
+    for r in 0..rows {
+        out.extend_from_slice(&tokens[r * max_len..r * max_len + l]);
+    }
+    *tokens = out;
+}
+
 /// Embeds the held-out set and scores retrieval in batches of 256 and 64.
 pub fn evaluate(
     model: &Model,
@@ -269,6 +284,7 @@ pub fn evaluate(
             tokens.extend(ids);
             lens.push(len);
         }
+        trim_tokens(&mut tokens, &lens, c.max_len);
         image.extend(model.image_forward(&images, chunk.len(), false).0);
         text.extend(model.text_forward(&tokens, &lens, chunk.len()).0);
     }
@@ -520,6 +536,7 @@ pub fn train(
                         sb.lens.push(len);
                     }
                     sb.classes.clone_from(&b.positive_class);
+                    trim_tokens(&mut sb.tokens, &sb.lens, tokenizer.max_len);
                     Ok((step, sb))
                 });
                 if tx.send(built).is_err() {
