@@ -502,6 +502,9 @@ struct TextLayerCache {
 impl Model {
     /// Embeds `batch` token sequences (`batch x L` ids with `L <= max_len`, `lens[i]` real
     /// tokens each).
+    ///
+    /// # Panics
+    /// When `L` exceeds the model's `max_len` (there is no position embedding for it).
     pub fn text_forward(
         &self,
         tokens: &[u32],
