@@ -322,7 +322,14 @@ fn ensure_plan(root: &Path, o: &TrainOptions, progress: &dyn TrainProgress) -> R
     options.seed = o.seed;
     options.batch_size = o.batch_size;
     options.epochs = 1;
-    let info = make_plan(root, &options, &())?;
+    // A budget smaller than the batch trains on all its pairs in every batch.
+    let info = match make_plan(root, &options, &()) {
+        Err(PlanError::BatchTooLarge { pairs, .. }) if pairs >= 2 => {
+            options.batch_size = pairs;
+            make_plan(root, &options, &())?
+        }
+        other => other?,
+    };
     let per_epoch = info.counts.batches_per_epoch.max(1);
     options.epochs = o.steps.div_ceil(per_epoch).max(1) as u32;
     if options.epochs > 1 {

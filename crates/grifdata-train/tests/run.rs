@@ -150,6 +150,13 @@ fn a_short_run_beats_chance_repeats_exactly_and_resumes() {
     let mut o = TrainOptions::new(160);
     o.steps = 60;
     o.batch_size = 64;
+    // A budget below the batch size trains on all its pairs per batch.
+    let mut small = o.clone();
+    small.budget = 160;
+    small.batch_size = 256;
+    small.steps = 2;
+    let m = train(&root, &dir.path().join("small"), &small, false, &()).unwrap();
+    assert_eq!(m.train_pairs, 160);
     o.lr = 3e-3;
     o.checkpoint_every = 30;
     let a = train(&root, &dir.path().join("a"), &o, false, &()).unwrap();
