@@ -1,6 +1,18 @@
 //! Properties of plans: the GRIF goal rule, every pair once per epoch, grouped batches
 //! sharing scenes, determinism, staleness, and the reader.
 
+#![allow(
+    clippy::unwrap_used,
+    clippy::float_cmp,
+    clippy::cast_lossless,
+    clippy::many_single_char_names,
+    clippy::similar_names,
+    clippy::too_many_lines,
+    clippy::needless_range_loop,
+    missing_docs,
+    reason = "tests fail loudly on unexpected errors and compare exact values on purpose"
+)]
+
 use std::collections::HashMap;
 use std::path::Path;
 

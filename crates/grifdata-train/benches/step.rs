@@ -1,5 +1,5 @@
 //! `cargo bench -p grifdata-train --bench step`: one grif-small training step at batch 256
-//! (forward + backward + AdamW), timed on random inputs, with the PyTorch twin
+//! (forward + backward + `AdamW`), timed on random inputs, with the PyTorch twin
 //! (`bench/grif_small_torch.py`) in the same run when a Python with torch is available
 //! (`GRIFDATA_TORCH_PYTHON`, default `target/tmp/torch-venv/bin/python`; install with
 //! `bench/setup_torch.sh`). Prints the step-time ratio grifdata / PyTorch.

@@ -1,6 +1,18 @@
 //! The explicit backward passes against finite differences, on a tiny grif-shaped model,
 //! and the loss against a value computed by hand.
 
+#![allow(
+    clippy::unwrap_used,
+    clippy::float_cmp,
+    clippy::cast_lossless,
+    clippy::many_single_char_names,
+    clippy::similar_names,
+    clippy::too_many_lines,
+    clippy::needless_range_loop,
+    missing_docs,
+    reason = "tests fail loudly on unexpected errors and compare exact values on purpose"
+)]
+
 use grifdata_train::loss::info_nce;
 use grifdata_train::model::{Model, ModelConfig};
 

@@ -2,6 +2,18 @@
 //! images identify the instruction: it must beat chance by far, repeat exactly with the same
 //! seed, and resume from its checkpoint.
 
+#![allow(
+    clippy::unwrap_used,
+    clippy::float_cmp,
+    clippy::cast_lossless,
+    clippy::many_single_char_names,
+    clippy::similar_names,
+    clippy::too_many_lines,
+    clippy::needless_range_loop,
+    missing_docs,
+    reason = "tests fail loudly on unexpected errors and compare exact values on purpose"
+)]
+
 use std::path::Path;
 
 use grifdata_format::splits::write_splits;
