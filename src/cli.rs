@@ -58,6 +58,20 @@ pub enum Command {
     /// reproducible and appended episodes leave existing ones where they are. Prints how
     /// many held-out instructions also occur in training.
     Split(SplitArgs),
+    /// Write 5 paraphrases per unique instruction (offline lexicon or an LLM API).
+    ///
+    /// One request set per unique instruction, not per episode. Replies are parsed from
+    /// whatever list format the model uses, validated (not empty, not the original, no
+    /// duplicates, sane length, no control characters) and topped up in further rounds when
+    /// short. Every finished instruction is cached at once (keyed by provider, host, model,
+    /// prompt hash, instruction, n, temperature), so a rerun or a resumed run sends nothing
+    /// for it. Writes meta/grif/paraphrases.parquet. Exits 3 when an instruction ends short
+    /// or a cap stopped the run; what was done is kept.
+    ///
+    /// The API key comes from `OPENAI_API_KEY` or `GRIFDATA_LLM_API_KEY`, never from a flag.
+    /// Servers: OpenAI (default --base-url), vLLM (<http://HOST:8000/v1>), llama.cpp server
+    /// (<http://HOST:8080/v1>), Ollama (<http://HOST:11434/v1>).
+    Augment(AugmentArgs),
     /// Precompute GRIF's seeded contrastive batches and hindsight goals for one budget.
     ///
     /// Writes meta/grif/plans/budget-{B}-seed-{S}/: pairs.parquet (first frame, final frame,
@@ -100,20 +114,6 @@ pub enum Command {
     /// sweep.png (retrieval vs annotations, error bars over seeds, one line per variant), and
     /// prints the table.
     Sweep(SweepArgs),
-    /// Write 5 paraphrases per unique instruction (offline lexicon or an LLM API).
-    ///
-    /// One request set per unique instruction, not per episode. Replies are parsed from
-    /// whatever list format the model uses, validated (not empty, not the original, no
-    /// duplicates, sane length, no control characters) and topped up in further rounds when
-    /// short. Every finished instruction is cached at once (keyed by provider, host, model,
-    /// prompt hash, instruction, n, temperature), so a rerun or a resumed run sends nothing
-    /// for it. Writes meta/grif/paraphrases.parquet. Exits 3 when an instruction ends short
-    /// or a cap stopped the run; what was done is kept.
-    ///
-    /// The API key comes from `OPENAI_API_KEY` or `GRIFDATA_LLM_API_KEY`, never from a flag.
-    /// Servers: OpenAI (default --base-url), vLLM (<http://HOST:8000/v1>), llama.cpp server
-    /// (<http://HOST:8080/v1>), Ollama (<http://HOST:11434/v1>).
-    Augment(AugmentArgs),
     /// Summarize a dataset: episodes, frames, cameras, labels, scenes, sources, size.
     ///
     /// Reads metadata only. `--json` prints the same facts as JSON on stdout.
