@@ -117,8 +117,8 @@ impl GoalStrategy {
     }
 }
 
-/// What to plan.
-#[derive(Debug, Clone, PartialEq)]
+/// What to plan (recorded as `params` in `plan.json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PlanOptions {
     /// Annotation budget (one of the split's).
     pub budget: u64,
@@ -154,27 +154,6 @@ impl PlanOptions {
             goal_samples: 1,
         }
     }
-}
-
-/// The parameters as recorded in `plan.json`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct PlanParams {
-    /// Annotation budget.
-    pub budget: u64,
-    /// Seed.
-    pub seed: u64,
-    /// Epochs.
-    pub epochs: u32,
-    /// Pairs per batch.
-    pub batch_size: usize,
-    /// Share of each batch from the scene-grouped order.
-    pub grouped_fraction: f64,
-    /// Scenes interleaved in the grouped part.
-    pub scenes_per_group: usize,
-    /// Goal rule.
-    pub goal_strategy: GoalStrategy,
-    /// Goal samples per frame.
-    pub goal_samples: u32,
 }
 
 /// Counts of what the plan holds.
@@ -245,7 +224,7 @@ pub struct PlanInfo {
     /// [`PLAN_FORMAT_VERSION`].
     pub format_version: u32,
     /// Parameters.
-    pub params: PlanParams,
+    pub params: PlanOptions,
     /// The split the plan rests on.
     pub split: SplitParams,
     /// `sha256:` over the plan's episodes (id, row, length, labeled at this budget).

@@ -15,7 +15,7 @@ use crate::error::{Result, arrow, io, parquet};
 use crate::rng::{Rng, fnv1a};
 use crate::{
     BatchStatistics, GoalStatistics, HalfAccumulator, PLAN_FORMAT_VERSION, Pair, PlanCounts,
-    PlanEpisode, PlanInfo, PlanOptions, PlanParams, Progress, build_epoch, fingerprint, plan_dir,
+    PlanEpisode, PlanInfo, PlanOptions, Progress, build_epoch, fingerprint, plan_dir,
     positive_classes,
 };
 
@@ -283,16 +283,7 @@ pub(crate) fn write_plan(
     let ratio = |a: u64, b: u64| if b == 0 { 0.0 } else { a as f64 / b as f64 };
     let info = PlanInfo {
         format_version: PLAN_FORMAT_VERSION,
-        params: PlanParams {
-            budget: options.budget,
-            seed: options.seed,
-            epochs: options.epochs,
-            batch_size: options.batch_size,
-            grouped_fraction: options.grouped_fraction,
-            scenes_per_group: options.scenes_per_group,
-            goal_strategy: options.goal_strategy,
-            goal_samples: options.goal_samples,
-        },
+        params: options.clone(),
         split: split.clone(),
         fingerprint: fingerprint(episodes, split),
         counts: PlanCounts {
