@@ -145,6 +145,15 @@ pub struct HeldOut {
     pub scenes: Vec<String>,
 }
 
+impl HeldOut {
+    /// The (episode row, frame) keys evaluation needs: first and final frames.
+    pub fn frames(&self) -> impl Iterator<Item = (u64, u32)> + '_ {
+        self.episodes
+            .iter()
+            .flat_map(|(e, last)| [(*e, 0), (*e, *last)])
+    }
+}
+
 /// Reads the held-out set of the dataset's split.
 pub fn heldout_set(root: &Path) -> Result<HeldOut> {
     let manifest = Manifest::read(root)?
@@ -430,10 +439,7 @@ pub fn train(
         wanted.insert((p.episode_index, p.start_frame));
         wanted.insert((p.episode_index, p.goal_frame));
     }
-    for (e, last) in &heldout.episodes {
-        wanted.insert((*e, 0));
-        wanted.insert((*e, *last));
-    }
+    wanted.extend(heldout.frames());
     let camera = first_camera(&dataset)?;
     let frames = load_frames(&dataset, &camera, &wanted, &|d, t| progress.frames(d, t))?;
     let in_channels = if o.task_input == TaskInput::S0g { 6 } else { 3 };
@@ -643,11 +649,7 @@ pub fn evaluate_run(run_dir: &Path, root: &Path) -> Result<(Retrieval, Retrieval
         TextTokenizer::load(&run_dir.join("tokenizer.json"), loaded.model.config.max_len)?;
     let dataset = Dataset::open(root)?;
     let heldout = heldout_set(root)?;
-    let mut wanted = HashSet::new();
-    for (e, last) in &heldout.episodes {
-        wanted.insert((*e, 0));
-        wanted.insert((*e, *last));
-    }
+    let wanted: HashSet<(u64, u32)> = heldout.frames().collect();
     let frames = load_frames(&dataset, &first_camera(&dataset)?, &wanted, &|_, _| {})?;
     let (a, b) = evaluate(&loaded.model, &tokenizer, &frames, &heldout, o.task_input)?;
     Ok((a, b, o))

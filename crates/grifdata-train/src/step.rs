@@ -55,16 +55,16 @@ pub fn train_step(model: &mut Model, optim: &mut AdamW, batch: &StepBatch) -> St
     let theta = model.params[model.logit_scale].data[0];
     let out = info_nce(&txt, &img, n, model.config.embed, &batch.classes, theta);
     let t1 = std::time::Instant::now();
-    let mut grads = model.zero_grads();
     let m: &Model = model;
-    let (mut gi, mut gt) = (m.zero_grads(), m.zero_grads());
+    // The towers touch disjoint tensors, so the text gradients are added into the image ones.
+    let (mut grads, mut gt) = (m.zero_grads(), m.zero_grads());
     rayon::join(
-        || m.image_backward(&ic, &out.d_image, &mut gi),
+        || m.image_backward(&ic, &out.d_image, &mut grads),
         || m.text_backward(&tc, &out.d_text, &mut gt),
     );
-    for ((g, a), b) in grads.iter_mut().zip(gi).zip(gt) {
-        for ((x, y), z) in g.iter_mut().zip(a).zip(b) {
-            *x = y + z;
+    for (g, t) in grads.iter_mut().zip(gt) {
+        for (x, y) in g.iter_mut().zip(t) {
+            *x += y;
         }
     }
     grads[m.logit_scale][0] += out.d_theta;
