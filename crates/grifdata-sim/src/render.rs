@@ -82,12 +82,16 @@ struct Camera {
 }
 
 impl Camera {
+    /// Framed so that the workspace (x -0.36..0.36, y 0.18..0.78) fills the image: its
+    /// near edge at 93% of the height, its far edge near the top, about 90% of the width
+    /// at the near edge. Objects are then several pixels across even at 64x64.
     fn new(width: usize, height: usize, jitter: [f64; 3]) -> Self {
-        let k = width as f64 / 640.0;
+        let (w, h) = (width as f64, height as f64);
+        let k = w / 640.0;
         Self {
-            scale: width as f64 * 0.95 * jitter[2],
-            u0: width as f64 / 2.0 + jitter[0] * k,
-            v0: height as f64 * 1.02 + jitter[1] * k,
+            scale: w * 1.25 * jitter[2],
+            u0: w / 2.0 + jitter[0] * k,
+            v0: h * 0.93 + w * 0.085 + jitter[1] * k,
         }
     }
 
@@ -99,13 +103,13 @@ impl Camera {
         let d = Self::depth(p[1]);
         [
             self.u0 + self.scale * p[0] * d,
-            self.v0 - self.scale * ((p[1] - 0.12) * 0.72 + p[2] * 0.85) * d,
+            self.v0 - self.scale * ((p[1] - 0.12) * 1.15 + p[2] * 0.7) * d,
         ]
     }
 
     fn ground_radii(&self, y: f64, r: f64) -> [f64; 2] {
         let d = Self::depth(y);
-        [self.scale * r * d, self.scale * r * 0.72 * d]
+        [self.scale * r * d, self.scale * r * 1.15 * d]
     }
 }
 

@@ -2,6 +2,12 @@
 //! driven through the world's kinematics by a controller. Three policies share the plans:
 //! scripted (clean primitives), teleop-like (speed changes, pauses, overshoot and
 //! correction, the odd regrasp) and play (wandering and partial skills, unlabeled).
+//!
+//! The synthetic annotator words each skill one way ("put X in the sink", never also "place
+//! X into the sink"); objects are named by colour and kind, or by kind alone when that is
+//! unambiguous. Wording variety is the paraphraser's job (`grifdata augment`): synonyms
+//! baked into the base instructions would make the same change two different retrieval
+//! classes, which no image can tell apart.
 
 use std::f64::consts::PI;
 
@@ -86,7 +92,7 @@ impl Skill {
     pub fn example(self) -> &'static str {
         match self {
             Self::PutIn => "put the red cup in the sink",
-            Self::PutOn => "place the banana on the cutting board",
+            Self::PutOn => "put the banana on the cutting board",
             Self::TakeOut => "take the spoon out of the tray",
             Self::PushSide => "push the blue block to the left",
             Self::Sweep => "sweep the sponge to the front of the table",
@@ -122,10 +128,6 @@ pub struct Task {
     pub instruction: String,
     /// World state at the start, for the success test.
     start: World,
-}
-
-fn pick<'a>(rng: &mut Rng, options: &[&'a str]) -> &'a str {
-    options[rng.below(options.len())]
 }
 
 /// "the red cup", or "the cup" when no other cup is in the scene (sometimes).
@@ -203,14 +205,9 @@ pub fn propose(world: &World, scene: &Scene, skill: Skill, rng: &mut Rng) -> Opt
                 fx.centre[0] + rng.range(-0.4, 0.4) * fx.half[0],
                 fx.centre[1] + rng.range(-0.3, 0.3) * fx.half[1],
             ];
-            let verb = pick(rng, &["put", "place", "move", "set"]);
-            let prep = if want_container {
-                pick(rng, &["in", "into", "inside"])
-            } else {
-                pick(rng, &["on", "onto", "on top of"])
-            };
+            let prep = if want_container { "in" } else { "on" };
             task.instruction = format!(
-                "{verb} {} {prep} the {}",
+                "put {} {prep} the {}",
                 object_phrase(world, i, rng),
                 fx.kind.noun()
             );
@@ -229,13 +226,9 @@ pub fn propose(world: &World, scene: &Scene, skill: Skill, rng: &mut Rng) -> Opt
             task.fixture = Some(f);
             task.target = random_free_spot(scene, &world.objects, rng);
             let fx = scene.fixtures[f].kind;
-            let (verb, prep) = if fx.is_container() {
-                (pick(rng, &["take", "remove", "get"]), "out of")
-            } else {
-                (pick(rng, &["take", "remove"]), "off")
-            };
+            let prep = if fx.is_container() { "out of" } else { "off" };
             task.instruction = format!(
-                "{verb} {} {prep} the {}",
+                "take {} {prep} the {}",
                 object_phrase(world, i, rng),
                 fx.noun()
             );
@@ -268,16 +261,10 @@ pub fn propose(world: &World, scene: &Scene, skill: Skill, rng: &mut Rng) -> Opt
             let what = object_phrase(world, i, rng);
             task.instruction = if skill == Skill::PushSide {
                 let side = if task.side < 0 { "left" } else { "right" };
-                format!(
-                    "{} {what} to the {side}",
-                    pick(rng, &["push", "slide", "nudge"])
-                )
+                format!("push {what} to the {side}")
             } else {
                 let side = if task.side < 0 { "front" } else { "back" };
-                format!(
-                    "{} {what} to the {side} of the table",
-                    pick(rng, &["sweep", "brush"])
-                )
+                format!("sweep {what} to the {side} of the table")
             };
         }
         Skill::OpenDrawer | Skill::CloseDrawer => {
@@ -291,25 +278,9 @@ pub fn propose(world: &World, scene: &Scene, skill: Skill, rng: &mut Rng) -> Opt
             )?;
             task.fixture = Some(f);
             task.instruction = if open {
-                pick(
-                    rng,
-                    &[
-                        "open the drawer",
-                        "pull the drawer open",
-                        "pull out the drawer",
-                    ],
-                )
-                .to_owned()
+                "open the drawer".to_owned()
             } else {
-                pick(
-                    rng,
-                    &[
-                        "close the drawer",
-                        "push the drawer shut",
-                        "shut the drawer",
-                    ],
-                )
-                .to_owned()
+                "close the drawer".to_owned()
             };
         }
         Skill::Flip => {
@@ -333,7 +304,7 @@ pub fn propose(world: &World, scene: &Scene, skill: Skill, rng: &mut Rng) -> Opt
             task.instruction = if world.objects[i].flipped {
                 format!("turn {what} right side up")
             } else {
-                format!("{} {what} upside down", pick(rng, &["flip", "turn"]))
+                format!("flip {what} upside down")
             };
         }
         Skill::Fold | Skill::Unfold => {
@@ -354,9 +325,9 @@ pub fn propose(world: &World, scene: &Scene, skill: Skill, rng: &mut Rng) -> Opt
             task.object = Some(i);
             let what = object_phrase(world, i, rng);
             task.instruction = if fold {
-                format!("{} {what}", pick(rng, &["fold", "fold up", "fold in half"]))
+                format!("fold {what}")
             } else {
-                format!("{} {what}", pick(rng, &["unfold", "spread out", "flatten"]))
+                format!("unfold {what}")
             };
         }
         Skill::Stack | Skill::MoveNextTo => {
@@ -389,7 +360,7 @@ pub fn propose(world: &World, scene: &Scene, skill: Skill, rng: &mut Rng) -> Opt
             let (a, b) = (object_phrase(world, i, rng), object_phrase(world, j, rng));
             if skill == Skill::Stack {
                 task.target = world.objects[j].pos;
-                task.instruction = format!("{} {a} on {b}", pick(rng, &["stack", "put", "place"]));
+                task.instruction = format!("stack {a} on {b}");
             } else {
                 let side = if world.objects[j].pos[0] > 0.0 {
                     -1.0
@@ -401,8 +372,7 @@ pub fn propose(world: &World, scene: &Scene, skill: Skill, rng: &mut Rng) -> Opt
                     world.objects[j].pos[0] + side * gap,
                     world.objects[j].pos[1],
                 ];
-                task.instruction =
-                    format!("{} {a} next to {b}", pick(rng, &["move", "put", "place"]));
+                task.instruction = format!("move {a} next to {b}");
             }
         }
         Skill::KnockOver => {
@@ -423,11 +393,7 @@ pub fn propose(world: &World, scene: &Scene, skill: Skill, rng: &mut Rng) -> Opt
             )?;
             task.object = Some(i);
             task.side = if world.objects[i].pos[0] > 0.0 { -1 } else { 1 };
-            task.instruction = format!(
-                "{} {}",
-                pick(rng, &["knock over", "tip over", "topple"]),
-                object_phrase(world, i, rng)
-            );
+            task.instruction = format!("knock over {}", object_phrase(world, i, rng));
         }
         Skill::TurnKnob => {
             let f = choose(rng, fixtures_of(&|k| k == FixtureKind::Stove))?;
@@ -437,15 +403,9 @@ pub fn propose(world: &World, scene: &Scene, skill: Skill, rng: &mut Rng) -> Opt
             let on = world.knobs[f][k] < 0.5;
             let which = if k == 0 { "left" } else { "right" };
             task.instruction = if on {
-                format!(
-                    "{} the {which} burner",
-                    pick(rng, &["turn on", "switch on", "light"])
-                )
+                format!("turn on the {which} burner")
             } else {
-                format!(
-                    "{} the {which} burner",
-                    pick(rng, &["turn off", "switch off"])
-                )
+                format!("turn off the {which} burner")
             };
         }
     }

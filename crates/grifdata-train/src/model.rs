@@ -231,17 +231,20 @@ impl Model {
     }
 }
 
-/// What the image tower's backward pass needs of one sample.
+/// What the image tower's backward pass needs of one sample: each layer's output (after
+/// the ReLU) and group-norm statistics. The im2col matrices are rebuilt in the backward pass
+/// from the layer inputs instead of being kept: they are 4x the activations and, kept for a
+/// whole batch, would stream about 120 MB through memory every step.
 #[derive(Debug, Default)]
 pub struct ImageSample {
-    cols: Vec<Vec<f32>>,
     norms: Vec<GroupNormCache>,
     acts: Vec<Vec<f32>>,
 }
 
-/// Image tower forward cache.
+/// Image tower forward cache (borrows the input images, which the backward pass reads).
 #[derive(Debug, Default)]
-pub struct ImageCache {
+pub struct ImageCache<'a> {
+    images: &'a [f32],
     samples: Vec<ImageSample>,
     pooled: Vec<f32>,
     batch: usize,
@@ -251,19 +254,48 @@ pub struct ImageCache {
 const CHUNKS: usize = 16;
 
 impl Model {
+    /// Spatial side of each layer's input, then of the last output.
+    fn sides(&self) -> Vec<usize> {
+        let mut sides = vec![self.config.image_size];
+        for _ in 0..self.config.channels.len() {
+            let s = conv_out(*sides.last().unwrap_or(&1));
+            sides.push(s);
+        }
+        sides
+    }
+
+    /// Input channels of conv layer `l`.
+    fn conv_in(&self, l: usize) -> usize {
+        if l == 0 {
+            self.config.in_channels
+        } else {
+            self.config.channels[l - 1]
+        }
+    }
+
+    /// The largest im2col matrix of the tower, in values.
+    fn max_col(&self) -> usize {
+        let sides = self.sides();
+        (0..self.config.channels.len())
+            .map(|l| self.conv_in(l) * 9 * sides[l + 1] * sides[l + 1])
+            .max()
+            .unwrap_or(0)
+    }
+
     fn image_sample_forward(&self, x: &[f32], keep: bool, pooled: &mut [f32]) -> ImageSample {
         let c = &self.config;
+        let sides = self.sides();
         let mut cache = ImageSample::default();
-        let (mut cin, mut side) = (c.in_channels, c.image_size);
-        let mut input = x.to_vec();
+        let mut col = vec![0.0; self.max_col()];
         for (l, &cout) in c.channels.iter().enumerate() {
-            let so = conv_out(side);
-            let hw = so * so;
-            let mut col = vec![0.0; cin * 9 * hw];
-            im2col(&input, cin, side, side, &mut col);
+            let (cin, side) = (self.conv_in(l), sides[l]);
+            let hw = sides[l + 1] * sides[l + 1];
+            let input: &[f32] = if l == 0 { x } else { &cache.acts[l - 1] };
+            let col = &mut col[..cin * 9 * hw];
+            im2col(input, cin, side, side, col);
             let mut z = vec![0.0; cout * hw];
             conv_forward(
-                &col,
+                col,
                 self.p(self.conv[l].0),
                 self.p(self.conv[l].1),
                 cin,
@@ -285,32 +317,31 @@ impl Model {
                 *v = v.max(0.0);
             }
             if keep {
-                cache.cols.push(col);
                 cache.norms.push(norm);
-                cache.acts.push(y.clone());
+            } else if l > 0 {
+                cache.acts[l - 1] = Vec::new();
             }
-            input = y;
-            cin = cout;
-            side = so;
+            cache.acts.push(y);
         }
-        let hw = (side * side) as f32;
+        let last = cache.acts.last().map_or(&[][..], Vec::as_slice);
+        let hw = sides[c.channels.len()] * sides[c.channels.len()];
         for (ci, p) in pooled.iter_mut().enumerate() {
-            *p = input[ci * side * side..(ci + 1) * side * side]
-                .iter()
-                .sum::<f32>()
-                / hw;
+            *p = last[ci * hw..(ci + 1) * hw].iter().sum::<f32>() / hw as f32;
+        }
+        if !keep {
+            cache.acts.clear();
         }
         cache
     }
 
     /// Embeds `batch` images (`batch x in_channels x size x size`, values about in [-1, 1]).
     /// With `keep`, returns what [`Model::image_backward`] needs.
-    pub fn image_forward(
+    pub fn image_forward<'a>(
         &self,
-        images: &[f32],
+        images: &'a [f32],
         batch: usize,
         keep: bool,
-    ) -> (Vec<f32>, ImageCache) {
+    ) -> (Vec<f32>, ImageCache<'a>) {
         let c = &self.config;
         let per = c.in_channels * c.image_size * c.image_size;
         let feat = *c.channels.last().unwrap_or(&0);
@@ -333,6 +364,7 @@ impl Model {
         (
             emb,
             ImageCache {
+                images: if keep { images } else { &[] },
                 samples,
                 pooled,
                 batch,
@@ -381,9 +413,13 @@ impl Model {
                     .iter()
                     .map(|i| vec![0.0; self.params[*i].data.len()])
                     .collect();
+                let per = c.in_channels * c.image_size * c.image_size;
+                let mut col = vec![0.0; self.max_col()];
                 for s in chunk * per_chunk..((chunk + 1) * per_chunk).min(batch) {
                     self.image_sample_backward(
+                        &cache.images[s * per..(s + 1) * per],
                         &cache.samples[s],
+                        &mut col,
                         &d_pooled[s * feat..(s + 1) * feat],
                         &mut local,
                     );
@@ -400,14 +436,17 @@ impl Model {
         }
     }
 
-    fn image_sample_backward(&self, cache: &ImageSample, d_pool: &[f32], local: &mut [Vec<f32>]) {
+    fn image_sample_backward(
+        &self,
+        x: &[f32],
+        cache: &ImageSample,
+        col: &mut [f32],
+        d_pool: &[f32],
+        local: &mut [Vec<f32>],
+    ) {
         let c = &self.config;
         let layers = c.channels.len();
-        let mut sides = vec![c.image_size];
-        for _ in 0..layers {
-            let s = conv_out(*sides.last().unwrap_or(&1));
-            sides.push(s);
-        }
+        let sides = self.sides();
         let last_hw = sides[layers] * sides[layers];
         let cout = c.channels[layers - 1];
         let mut d_act = vec![0.0; cout * last_hw];
@@ -415,12 +454,7 @@ impl Model {
             d_act[ci * last_hw..(ci + 1) * last_hw].fill(d_pool[ci] / last_hw as f32);
         }
         for l in (0..layers).rev() {
-            let cout = c.channels[l];
-            let cin = if l == 0 {
-                c.in_channels
-            } else {
-                c.channels[l - 1]
-            };
+            let (cout, cin) = (c.channels[l], self.conv_in(l));
             let hw = sides[l + 1] * sides[l + 1];
             for (d, a) in d_act.iter_mut().zip(&cache.acts[l]) {
                 if *a <= 0.0 {
@@ -445,19 +479,12 @@ impl Model {
             for (co, row) in dz.chunks(hw).enumerate() {
                 db[0][co] += row.iter().sum::<f32>();
             }
-            crate::gemm::gemm(
-                cout,
-                hw,
-                cin * 9,
-                &dz,
-                false,
-                &cache.cols[l],
-                true,
-                &mut dw[0],
-                1.0,
-            );
+            let side = sides[l];
+            let input: &[f32] = if l == 0 { x } else { &cache.acts[l - 1] };
+            let col = &mut col[..cin * 9 * hw];
+            im2col(input, cin, side, side, col);
+            crate::gemm::gemm(cout, hw, cin * 9, &dz, false, col, true, &mut dw[0], 1.0);
             if l > 0 {
-                let mut dcol = vec![0.0; cin * 9 * hw];
                 crate::gemm::gemm(
                     cin * 9,
                     cout,
@@ -466,12 +493,11 @@ impl Model {
                     true,
                     &dz,
                     false,
-                    &mut dcol,
+                    col,
                     0.0,
                 );
-                let side = sides[l];
                 let mut dx = vec![0.0; cin * side * side];
-                col2im(&dcol, cin, side, side, &mut dx);
+                col2im(col, cin, side, side, &mut dx);
                 d_act = dx;
             }
         }
