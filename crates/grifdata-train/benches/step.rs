@@ -22,7 +22,15 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
+/// `mi_option_purge_delay` in mimalloc v3's `mi_option_t` (as in the grifdata binary).
+const MI_OPTION_PURGE_DELAY: libmimalloc_sys::mi_option_t = 15;
+
 fn main() {
+    // SAFETY: sets one integer option before any other thread exists (as the binary does).
+    #[allow(unsafe_code, reason = "mimalloc's option setter is a C function")]
+    unsafe {
+        libmimalloc_sys::mi_option_set(MI_OPTION_PURGE_DELAY, -1);
+    }
     let batch = 256;
     let threads = std::env::var("GRIFDATA_BENCH_THREADS")
         .ok()
@@ -65,23 +73,6 @@ fn main() {
     for _ in 0..3 {
         train_step(&mut model, &mut optim, &b);
     }
-    let (mut total, mut fwd, mut bwd, mut opt) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-    for _ in 0..10 {
-        let t = Instant::now();
-        let s = train_step(&mut model, &mut optim, &b);
-        total.push(t.elapsed().as_secs_f64() * 1e3);
-        fwd.push(s.forward_ms);
-        bwd.push(s.backward_ms);
-        opt.push(s.optimizer_ms);
-    }
-    let ours = median(total);
-    println!(
-        "grifdata  step {ours:.1} ms (forward {:.1}, backward {:.1}, optimizer {:.1}); {:.1} steps/s",
-        median(fwd),
-        median(bwd),
-        median(opt),
-        1e3 / ours
-    );
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
     let python = std::env::var("GRIFDATA_TORCH_PYTHON").map_or_else(
         |_| root.join("target/tmp/torch-venv/bin/python"),
@@ -92,28 +83,65 @@ fn main() {
             "PyTorch twin skipped: no {} (run bench/setup_torch.sh)",
             python.display()
         );
-        return;
     }
-    let out = std::process::Command::new(&python)
-        .arg(root.join("bench/grif_small_torch.py"))
-        .args([
-            "--threads",
-            &threads.to_string(),
-            "--batch",
-            &batch.to_string(),
-        ])
-        .output()
-        .unwrap();
-    let text = String::from_utf8_lossy(&out.stdout);
-    print!("{text}{}", String::from_utf8_lossy(&out.stderr));
-    if let Some(ms) = text
-        .lines()
-        .find_map(|l| l.strip_prefix("STEP_MS "))
-        .and_then(|v| v.trim().parse::<f64>().ok())
-    {
+    // Rounds alternate grifdata and PyTorch, so that a shared machine's drift hits both;
+    // the ratio reported is the median of the per-round ratios.
+    let rounds: usize = std::env::var("GRIFDATA_BENCH_ROUNDS")
+        .ok()
+        .and_then(|r| r.parse().ok())
+        .unwrap_or(3);
+    let mut ratios = Vec::new();
+    for round in 1..=rounds {
+        let (mut total, mut fwd, mut bwd, mut opt) =
+            (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        for _ in 0..10 {
+            let t = Instant::now();
+            let s = train_step(&mut model, &mut optim, &b);
+            total.push(t.elapsed().as_secs_f64() * 1e3);
+            fwd.push(s.forward_ms);
+            bwd.push(s.backward_ms);
+            opt.push(s.optimizer_ms);
+        }
+        let ours = median(total);
         println!(
-            "ratio grifdata / PyTorch step time: {:.2} (<= 1.0 means grifdata is at least as fast)",
-            ours / ms
+            "round {round}: grifdata  step {ours:.1} ms (forward {:.1}, backward {:.1}, optimizer {:.1}); {:.1} steps/s",
+            median(fwd),
+            median(bwd),
+            median(opt),
+            1e3 / ours
+        );
+        if !python.exists() {
+            continue;
+        }
+        let out = std::process::Command::new(&python)
+            .arg(root.join("bench/grif_small_torch.py"))
+            .args([
+                "--threads",
+                &threads.to_string(),
+                "--batch",
+                &batch.to_string(),
+            ])
+            .output()
+            .unwrap();
+        let text = String::from_utf8_lossy(&out.stdout);
+        for line in text.lines().filter(|l| !l.starts_with("STEP_MS")) {
+            println!("round {round}: {line}");
+        }
+        print!("{}", String::from_utf8_lossy(&out.stderr));
+        if let Some(ms) = text
+            .lines()
+            .find_map(|l| l.strip_prefix("STEP_MS "))
+            .and_then(|v| v.trim().parse::<f64>().ok())
+        {
+            println!("round {round}: ratio {:.2}", ours / ms);
+            ratios.push(ours / ms);
+        }
+    }
+    if !ratios.is_empty() {
+        println!(
+            "ratio grifdata / PyTorch step time: {:.2} (median of {} rounds; <= 1.0 means grifdata is at least as fast)",
+            median(ratios.clone()),
+            ratios.len()
         );
     }
 }

@@ -9,30 +9,106 @@ pub fn conv_out(size: usize) -> usize {
     size.div_ceil(2)
 }
 
+/// Output columns `ox` whose input column `2 ox + kx - 1` lies inside a row of `w`:
+/// `first..end`, for kernel column `kx`.
+fn valid_columns(kx: usize, w: usize, wo: usize) -> (usize, usize) {
+    let first = usize::from(kx == 0);
+    // 2 ox + kx - 1 <= w - 1  <=>  ox <= (w - kx) / 2
+    let end = if w >= kx {
+        ((w - kx) / 2 + 1).min(wo)
+    } else {
+        0
+    };
+    (first, end.max(first))
+}
+
+/// Kernel offset `k` of a stride-2, pad-1 tap: the input phase (even / odd index) it reads
+/// and the shift of the output index within that phase (`2o + k - 1 = 2(o + shift) + phase`).
+const TAPS: [(usize, isize); 3] = [(1, -1), (0, 0), (1, 0)];
+
 /// `col[(c*9 + ky*3 + kx), (oy*wo + ox)] = x[c, 2oy+ky-1, 2ox+kx-1]` (zero outside).
+///
+/// Even sizes (every layer of grif-small) go through the four stride-2 phases of the input,
+/// so that each output row is one contiguous copy; odd sizes take the general path.
 pub fn im2col(x: &[f32], c: usize, h: usize, w: usize, col: &mut [f32]) {
+    if h % 2 == 0 && w % 2 == 0 && h > 0 && w > 0 {
+        im2col_even(x, c, h, w, col);
+    } else {
+        im2col_any(x, c, h, w, col);
+    }
+}
+
+/// Splits `x[c, h, w]` (even sides) into `phases[c, py, px, h/2, w/2]`.
+fn split_phases(x: &[f32], c: usize, h: usize, w: usize, phases: &mut [f32]) {
+    let (ho, wo) = (h / 2, w / 2);
+    for ci in 0..c {
+        for iy in 0..h {
+            let row = &x[(ci * h + iy) * w..(ci * h + iy + 1) * w];
+            let base = ((ci * 2 + iy % 2) * 2) * ho * wo + (iy / 2) * wo;
+            let (even, odd) = phases[base..].split_at_mut(ho * wo);
+            for ((e, o), pair) in even[..wo]
+                .iter_mut()
+                .zip(&mut odd[..wo])
+                .zip(row.chunks_exact(2))
+            {
+                *e = pair[0];
+                *o = pair[1];
+            }
+        }
+    }
+}
+
+fn im2col_even(x: &[f32], c: usize, h: usize, w: usize, col: &mut [f32]) {
+    let (ho, wo) = (h / 2, w / 2);
+    let hw = ho * wo;
+    let mut phases = vec![0.0; c * 4 * hw];
+    split_phases(x, c, h, w, &mut phases);
+    for ci in 0..c {
+        for (ky, &(py, dy)) in TAPS.iter().enumerate() {
+            for (kx, &(px, dx)) in TAPS.iter().enumerate() {
+                let plane = &phases[((ci * 2 + py) * 2 + px) * hw..][..hw];
+                let row = &mut col[(ci * 9 + ky * 3 + kx) * hw..][..hw];
+                for (oy, out) in row.chunks_exact_mut(wo).enumerate() {
+                    let Some(iy) = oy.checked_add_signed(dy) else {
+                        out.fill(0.0);
+                        continue;
+                    };
+                    let src = &plane[iy * wo..(iy + 1) * wo];
+                    if dx == 0 {
+                        out.copy_from_slice(src);
+                    } else {
+                        out[0] = 0.0;
+                        out[1..].copy_from_slice(&src[..wo - 1]);
+                    }
+                }
+            }
+        }
+    }
+}
+
+fn im2col_any(x: &[f32], c: usize, h: usize, w: usize, col: &mut [f32]) {
     let (ho, wo) = (conv_out(h), conv_out(w));
     let hw = ho * wo;
     for ci in 0..c {
         let plane = &x[ci * h * w..(ci + 1) * h * w];
         for ky in 0..3 {
             for kx in 0..3 {
+                let (first, end) = valid_columns(kx, w, wo);
                 let row = &mut col[(ci * 9 + ky * 3 + kx) * hw..(ci * 9 + ky * 3 + kx + 1) * hw];
-                for oy in 0..ho {
-                    let iy = (2 * oy + ky) as isize - 1;
-                    let out = &mut row[oy * wo..(oy + 1) * wo];
-                    if iy < 0 || iy >= h as isize {
+                for (oy, out) in row.chunks_exact_mut(wo).enumerate() {
+                    let iy = 2 * oy + ky;
+                    if iy == 0 || iy > h {
                         out.fill(0.0);
                         continue;
                     }
-                    let src = &plane[iy as usize * w..(iy as usize + 1) * w];
-                    for (ox, o) in out.iter_mut().enumerate() {
-                        let ix = (2 * ox + kx) as isize - 1;
-                        *o = if ix < 0 || ix >= w as isize {
-                            0.0
-                        } else {
-                            src[ix as usize]
-                        };
+                    let src = &plane[(iy - 1) * w..iy * w];
+                    out[..first].fill(0.0);
+                    out[end..].fill(0.0);
+                    if end > first {
+                        let src = &src[2 * first + kx - 1..];
+                        for (o, v) in out[first..end].iter_mut().zip(src.iter().step_by(2)) {
+                            *o = *v;
+                        }
                     }
                 }
             }
@@ -42,6 +118,53 @@ pub fn im2col(x: &[f32], c: usize, h: usize, w: usize, col: &mut [f32]) {
 
 /// Adjoint of [`im2col`]: accumulates `col` back into `dx` (which is overwritten).
 pub fn col2im(col: &[f32], c: usize, h: usize, w: usize, dx: &mut [f32]) {
+    if h % 2 == 0 && w % 2 == 0 && h > 0 && w > 0 {
+        col2im_even(col, c, h, w, dx);
+    } else {
+        col2im_any(col, c, h, w, dx);
+    }
+}
+
+fn col2im_even(col: &[f32], c: usize, h: usize, w: usize, dx: &mut [f32]) {
+    let (ho, wo) = (h / 2, w / 2);
+    let hw = ho * wo;
+    let mut phases = vec![0.0; c * 4 * hw];
+    for ci in 0..c {
+        for (ky, &(py, dy)) in TAPS.iter().enumerate() {
+            for (kx, &(px, dx)) in TAPS.iter().enumerate() {
+                let plane = &mut phases[((ci * 2 + py) * 2 + px) * hw..][..hw];
+                let row = &col[(ci * 9 + ky * 3 + kx) * hw..][..hw];
+                for (oy, src) in row.chunks_exact(wo).enumerate() {
+                    let Some(iy) = oy.checked_add_signed(dy) else {
+                        continue;
+                    };
+                    let dst = &mut plane[iy * wo..(iy + 1) * wo];
+                    let (dst, src) = if dx == 0 {
+                        (dst, src)
+                    } else {
+                        (&mut dst[..wo - 1], &src[1..])
+                    };
+                    for (d, v) in dst.iter_mut().zip(src) {
+                        *d += *v;
+                    }
+                }
+            }
+        }
+    }
+    for ci in 0..c {
+        for iy in 0..h {
+            let row = &mut dx[(ci * h + iy) * w..(ci * h + iy + 1) * w];
+            let base = ((ci * 2 + iy % 2) * 2) * hw + (iy / 2) * wo;
+            let (even, odd) = (&phases[base..base + wo], &phases[base + hw..base + hw + wo]);
+            for ((pair, e), o) in row.chunks_exact_mut(2).zip(even).zip(odd) {
+                pair[0] = *e;
+                pair[1] = *o;
+            }
+        }
+    }
+}
+
+fn col2im_any(col: &[f32], c: usize, h: usize, w: usize, dx: &mut [f32]) {
     let (ho, wo) = (conv_out(h), conv_out(w));
     let hw = ho * wo;
     dx[..c * h * w].fill(0.0);
@@ -49,18 +172,20 @@ pub fn col2im(col: &[f32], c: usize, h: usize, w: usize, dx: &mut [f32]) {
         let plane = &mut dx[ci * h * w..(ci + 1) * h * w];
         for ky in 0..3 {
             for kx in 0..3 {
+                let (first, end) = valid_columns(kx, w, wo);
+                if end <= first {
+                    continue;
+                }
                 let row = &col[(ci * 9 + ky * 3 + kx) * hw..(ci * 9 + ky * 3 + kx + 1) * hw];
-                for oy in 0..ho {
-                    let iy = (2 * oy + ky) as isize - 1;
-                    if iy < 0 || iy >= h as isize {
+                for (oy, src) in row.chunks_exact(wo).enumerate() {
+                    let iy = 2 * oy + ky;
+                    if iy == 0 || iy > h {
                         continue;
                     }
-                    let dst = &mut plane[iy as usize * w..(iy as usize + 1) * w];
-                    for ox in 0..wo {
-                        let ix = (2 * ox + kx) as isize - 1;
-                        if ix >= 0 && ix < w as isize {
-                            dst[ix as usize] += row[oy * wo + ox];
-                        }
+                    let dst = &mut plane[(iy - 1) * w..iy * w];
+                    let dst = &mut dst[2 * first + kx - 1..];
+                    for (d, v) in dst.iter_mut().step_by(2).zip(&src[first..end]) {
+                        *d += *v;
                     }
                 }
             }
@@ -339,6 +464,62 @@ pub fn attention_backward(
                     dqkv[k0 + t] += ds * qkv[q0 + t];
                 }
             }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The definition, one value at a time.
+    fn naive_im2col(x: &[f32], c: usize, h: usize, w: usize) -> Vec<f32> {
+        let (ho, wo) = (conv_out(h), conv_out(w));
+        let mut col = vec![0.0; c * 9 * ho * wo];
+        for ci in 0..c {
+            for ky in 0..3 {
+                for kx in 0..3 {
+                    for oy in 0..ho {
+                        for ox in 0..wo {
+                            let (iy, ix) = ((2 * oy + ky) as isize - 1, (2 * ox + kx) as isize - 1);
+                            if iy >= 0 && ix >= 0 && (iy as usize) < h && (ix as usize) < w {
+                                col[(ci * 9 + ky * 3 + kx) * ho * wo + oy * wo + ox] =
+                                    x[ci * h * w + iy as usize * w + ix as usize];
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        col
+    }
+
+    #[test]
+    fn im2col_matches_the_definition_and_col2im_is_its_adjoint() {
+        for (c, h, w) in [
+            (2, 8, 8),
+            (3, 7, 5),
+            (1, 1, 1),
+            (2, 2, 3),
+            (1, 64, 64),
+            (3, 6, 4),
+            (2, 2, 2),
+        ] {
+            let x: Vec<f32> = (0..c * h * w).map(|i| (i as f32 * 0.37).sin()).collect();
+            let (ho, wo) = (conv_out(h), conv_out(w));
+            let mut col = vec![f32::NAN; c * 9 * ho * wo];
+            im2col(&x, c, h, w, &mut col);
+            assert_eq!(col, naive_im2col(&x, c, h, w), "{c}x{h}x{w}");
+            // <im2col(x), g> == <x, col2im(g)>
+            let g: Vec<f32> = (0..col.len()).map(|i| (i as f32 * 0.11).cos()).collect();
+            let mut dx = vec![f32::NAN; x.len()];
+            col2im(&g, c, h, w, &mut dx);
+            let lhs: f64 = col.iter().zip(&g).map(|(a, b)| f64::from(a * b)).sum();
+            let rhs: f64 = x.iter().zip(&dx).map(|(a, b)| f64::from(a * b)).sum();
+            assert!(
+                (lhs - rhs).abs() < 1e-3 * lhs.abs().max(1.0),
+                "{lhs} vs {rhs}"
+            );
         }
     }
 }
