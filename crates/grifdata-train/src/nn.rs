@@ -31,7 +31,7 @@ const TAPS: [(usize, isize); 3] = [(1, -1), (0, 0), (1, 0)];
 /// Even sizes (every layer of grif-small) go through the four stride-2 phases of the input,
 /// so that each output row is one contiguous copy; odd sizes take the general path.
 pub fn im2col(x: &[f32], c: usize, h: usize, w: usize, col: &mut [f32]) {
-    if h % 2 == 0 && w % 2 == 0 && h > 0 && w > 0 {
+    if h.is_multiple_of(2) && w.is_multiple_of(2) && h > 0 && w > 0 {
         im2col_even(x, c, h, w, col);
     } else {
         im2col_any(x, c, h, w, col);
@@ -118,7 +118,7 @@ fn im2col_any(x: &[f32], c: usize, h: usize, w: usize, col: &mut [f32]) {
 
 /// Adjoint of [`im2col`]: accumulates `col` back into `dx` (which is overwritten).
 pub fn col2im(col: &[f32], c: usize, h: usize, w: usize, dx: &mut [f32]) {
-    if h % 2 == 0 && w % 2 == 0 && h > 0 && w > 0 {
+    if h.is_multiple_of(2) && w.is_multiple_of(2) && h > 0 && w > 0 {
         col2im_even(col, c, h, w, dx);
     } else {
         col2im_any(col, c, h, w, dx);
