@@ -25,6 +25,10 @@ fn median(mut v: Vec<f64>) -> f64 {
 /// `mi_option_purge_delay` in mimalloc v3's `mi_option_t` (as in the grifdata binary).
 const MI_OPTION_PURGE_DELAY: libmimalloc_sys::mi_option_t = 15;
 
+#[allow(
+    clippy::too_many_lines,
+    reason = "set-up, then alternating rounds, in order"
+)]
 fn main() {
     // SAFETY: sets one integer option before any other thread exists (as the binary does).
     #[allow(unsafe_code, reason = "mimalloc's option setter is a C function")]
