@@ -11,8 +11,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::gemm::{linear_backward, linear_forward};
 use crate::nn::{
-    GroupNormCache, attention_backward, attention_forward, col2im, conv_forward, conv_out, gelu,
-    gelu_grad, group_norm_backward, group_norm_forward, im2col, layer_norm_backward,
+    GroupNormCache, attention_backward, attention_forward, col2im_ld, conv_forward, conv_out, gelu,
+    gelu_grad, group_norm_backward, group_norm_forward, im2col_ld, layer_norm_backward,
     layer_norm_forward,
 };
 
@@ -253,6 +253,20 @@ pub struct ImageCache<'a> {
 /// Fixed number of sample chunks, so gradient sums do not depend on the thread count.
 const CHUNKS: usize = 16;
 
+/// Output columns per conv product: layers with small feature maps put this many columns
+/// (up to 16 samples' worth) side by side in one product, so that the weights are packed once
+/// per group; layers with large maps (32x32, 16x16) stay one sample per product, which keeps
+/// the im2col matrix in the core's L2 cache.
+const GROUP_COLUMNS: usize = 256;
+
+/// Consecutive sample groups of a chunk of `n` samples for a layer of `hw` output pixels.
+fn group_ranges(n: usize, hw: usize) -> impl Iterator<Item = std::ops::Range<usize>> {
+    let per = (GROUP_COLUMNS / hw.max(1)).clamp(1, n.max(1));
+    (0..n)
+        .step_by(per)
+        .map(move |start| start..(start + per).min(n))
+}
+
 impl Model {
     /// Spatial side of each layer's input, then of the last output.
     fn sides(&self) -> Vec<usize> {
@@ -273,65 +287,100 @@ impl Model {
         }
     }
 
-    /// The largest im2col matrix of the tower, in values.
-    fn max_col(&self) -> usize {
+    /// The largest im2col matrix of one sample group ([`group_ranges`]), in values.
+    fn max_group_col(&self) -> usize {
         let sides = self.sides();
         (0..self.config.channels.len())
-            .map(|l| self.conv_in(l) * 9 * sides[l + 1] * sides[l + 1])
+            .map(|l| {
+                let hw = sides[l + 1] * sides[l + 1];
+                self.conv_in(l) * 9 * hw.max(GROUP_COLUMNS)
+            })
             .max()
             .unwrap_or(0)
     }
 
-    fn image_sample_forward(&self, x: &[f32], keep: bool, pooled: &mut [f32]) -> ImageSample {
+    /// Forward pass of samples `range` (one chunk): per layer, the chunk's im2col matrices
+    /// side by side and one matrix product for all of them, so that the weights are packed
+    /// once per chunk rather than once per sample; normalization per sample.
+    fn image_chunk_forward(
+        &self,
+        images: &[f32],
+        range: std::ops::Range<usize>,
+        keep: bool,
+        pooled: &mut [f32],
+    ) -> Vec<ImageSample> {
         let c = &self.config;
         let sides = self.sides();
-        let mut cache = ImageSample::default();
-        let mut col = vec![0.0; self.max_col()];
+        let per = c.in_channels * c.image_size * c.image_size;
+        let n = range.len();
+        let mut samples: Vec<ImageSample> = (0..n).map(|_| ImageSample::default()).collect();
+        let mut col = vec![0.0; self.max_group_col()];
+        let mut z = Vec::new();
         for (l, &cout) in c.channels.iter().enumerate() {
             let (cin, side) = (self.conv_in(l), sides[l]);
             let hw = sides[l + 1] * sides[l + 1];
-            let input: &[f32] = if l == 0 { x } else { &cache.acts[l - 1] };
-            let col = &mut col[..cin * 9 * hw];
-            im2col(input, cin, side, side, col);
-            let mut z = vec![0.0; cout * hw];
-            conv_forward(
-                col,
-                self.p(self.conv[l].0),
-                self.p(self.conv[l].1),
-                cin,
-                cout,
-                hw,
-                &mut z,
-            );
-            let mut y = vec![0.0; cout * hw];
-            let norm = group_norm_forward(
-                &z,
-                self.p(self.norm[l].0),
-                self.p(self.norm[l].1),
-                cout,
-                hw,
-                c.groups,
-                &mut y,
-            );
-            for v in &mut y {
-                *v = v.max(0.0);
+            for group in group_ranges(n, hw) {
+                let ld = group.len() * hw;
+                for (k, j) in group.clone().enumerate() {
+                    let sample = range.start + j;
+                    let input: &[f32] = if l == 0 {
+                        &images[sample * per..(sample + 1) * per]
+                    } else {
+                        &samples[j].acts[l - 1]
+                    };
+                    im2col_ld(input, cin, side, side, &mut col[k * hw..], ld);
+                }
+                z.resize(cout * ld, 0.0);
+                conv_forward(
+                    &col[..cin * 9 * ld],
+                    self.p(self.conv[l].0),
+                    self.p(self.conv[l].1),
+                    cin,
+                    cout,
+                    ld,
+                    &mut z,
+                );
+                for (k, j) in group.enumerate() {
+                    let cache = &mut samples[j];
+                    let mut zs = Vec::with_capacity(cout * hw);
+                    for co in 0..cout {
+                        zs.extend_from_slice(&z[co * ld + k * hw..][..hw]);
+                    }
+                    let mut y = vec![0.0; cout * hw];
+                    let norm = group_norm_forward(
+                        &zs,
+                        self.p(self.norm[l].0),
+                        self.p(self.norm[l].1),
+                        cout,
+                        hw,
+                        c.groups,
+                        &mut y,
+                    );
+                    for v in &mut y {
+                        *v = v.max(0.0);
+                    }
+                    if keep {
+                        cache.norms.push(norm);
+                    } else if l > 0 {
+                        cache.acts[l - 1] = Vec::new();
+                    }
+                    cache.acts.push(y);
+                }
             }
-            if keep {
-                cache.norms.push(norm);
-            } else if l > 0 {
-                cache.acts[l - 1] = Vec::new();
+        }
+        let layers = c.channels.len();
+        let hw = sides[layers] * sides[layers];
+        let feat = c.channels[layers - 1];
+        for (cache, pool) in samples.iter_mut().zip(pooled.chunks_mut(feat)) {
+            let last = &cache.acts[layers - 1];
+            for (ci, p) in pool.iter_mut().enumerate() {
+                *p = last[ci * hw..(ci + 1) * hw].iter().sum::<f32>() / hw as f32;
             }
-            cache.acts.push(y);
+            if !keep {
+                cache.acts.clear();
+            }
         }
-        let last = cache.acts.last().map_or(&[][..], Vec::as_slice);
-        let hw = sides[c.channels.len()] * sides[c.channels.len()];
-        for (ci, p) in pooled.iter_mut().enumerate() {
-            *p = last[ci * hw..(ci + 1) * hw].iter().sum::<f32>() / hw as f32;
-        }
-        if !keep {
-            cache.acts.clear();
-        }
-        cache
+        samples
     }
 
     /// Embeds `batch` images (`batch x in_channels x size x size`, values about in [-1, 1]).
@@ -343,13 +392,19 @@ impl Model {
         keep: bool,
     ) -> (Vec<f32>, ImageCache<'a>) {
         let c = &self.config;
-        let per = c.in_channels * c.image_size * c.image_size;
         let feat = *c.channels.last().unwrap_or(&0);
         let mut pooled = vec![0.0; batch * feat];
+        let per_chunk = batch.div_ceil(CHUNKS).max(1);
         let samples: Vec<ImageSample> = pooled
-            .par_chunks_mut(feat)
+            .par_chunks_mut(per_chunk * feat)
             .enumerate()
-            .map(|(s, pool)| self.image_sample_forward(&images[s * per..(s + 1) * per], keep, pool))
+            .map(|(chunk, pool)| {
+                let start = chunk * per_chunk;
+                self.image_chunk_forward(images, start..start + pool.len() / feat, keep, pool)
+            })
+            .collect::<Vec<_>>()
+            .into_iter()
+            .flatten()
             .collect();
         let mut emb = vec![0.0; batch * c.embed];
         linear_forward(
@@ -413,17 +468,8 @@ impl Model {
                     .iter()
                     .map(|i| vec![0.0; self.params[*i].data.len()])
                     .collect();
-                let per = c.in_channels * c.image_size * c.image_size;
-                let mut col = vec![0.0; self.max_col()];
-                for s in chunk * per_chunk..((chunk + 1) * per_chunk).min(batch) {
-                    self.image_sample_backward(
-                        &cache.images[s * per..(s + 1) * per],
-                        &cache.samples[s],
-                        &mut col,
-                        &d_pooled[s * feat..(s + 1) * feat],
-                        &mut local,
-                    );
-                }
+                let range = chunk * per_chunk..((chunk + 1) * per_chunk).min(batch);
+                self.image_chunk_backward(cache, range, &d_pooled, &mut local);
                 local
             })
             .collect();
@@ -436,69 +482,106 @@ impl Model {
         }
     }
 
-    fn image_sample_backward(
+    /// Backward pass of samples `range` (one chunk), adding to `local` (conv weight, conv
+    /// bias, norm weight, norm bias per layer): per layer, the chunk's output gradients side
+    /// by side, one product for the weight gradient and one for the input gradient.
+    fn image_chunk_backward(
         &self,
-        x: &[f32],
-        cache: &ImageSample,
-        col: &mut [f32],
-        d_pool: &[f32],
+        cache: &ImageCache,
+        range: std::ops::Range<usize>,
+        d_pooled: &[f32],
         local: &mut [Vec<f32>],
     ) {
         let c = &self.config;
         let layers = c.channels.len();
         let sides = self.sides();
+        let per = c.in_channels * c.image_size * c.image_size;
+        let n = range.len();
         let last_hw = sides[layers] * sides[layers];
-        let cout = c.channels[layers - 1];
-        let mut d_act = vec![0.0; cout * last_hw];
-        for ci in 0..cout {
-            d_act[ci * last_hw..(ci + 1) * last_hw].fill(d_pool[ci] / last_hw as f32);
-        }
+        let feat = c.channels[layers - 1];
+        let mut d_acts: Vec<Vec<f32>> = range
+            .clone()
+            .map(|s| {
+                let mut d = vec![0.0; feat * last_hw];
+                for ci in 0..feat {
+                    d[ci * last_hw..(ci + 1) * last_hw]
+                        .fill(d_pooled[s * feat + ci] / last_hw as f32);
+                }
+                d
+            })
+            .collect();
+        let mut col = vec![0.0; self.max_group_col()];
+        let mut dz = Vec::new();
         for l in (0..layers).rev() {
             let (cout, cin) = (c.channels[l], self.conv_in(l));
-            let hw = sides[l + 1] * sides[l + 1];
-            for (d, a) in d_act.iter_mut().zip(&cache.acts[l]) {
-                if *a <= 0.0 {
-                    *d = 0.0;
+            let (side, hw) = (sides[l], sides[l + 1] * sides[l + 1]);
+            let (conv_grads, norm_grads) = local[4 * l..4 * l + 4].split_at_mut(2);
+            let (dgamma, dbeta) = norm_grads.split_at_mut(1);
+            let mut dzs = vec![0.0; cout * hw];
+            for group in group_ranges(n, hw) {
+                let ld = group.len() * hw;
+                dz.resize(cout * ld, 0.0);
+                for (k, j) in group.clone().enumerate() {
+                    let sample = range.start + j;
+                    let sc = &cache.samples[sample];
+                    let d_act = &mut d_acts[j];
+                    for (d, a) in d_act.iter_mut().zip(&sc.acts[l]) {
+                        if *a <= 0.0 {
+                            *d = 0.0;
+                        }
+                    }
+                    group_norm_backward(
+                        d_act,
+                        &sc.norms[l],
+                        self.p(self.norm[l].0),
+                        cout,
+                        hw,
+                        c.groups,
+                        &mut dzs,
+                        &mut dgamma[0],
+                        &mut dbeta[0],
+                    );
+                    for (co, row) in dzs.chunks(hw).enumerate() {
+                        conv_grads[1][co] += row.iter().sum::<f32>();
+                        dz[co * ld + k * hw..][..hw].copy_from_slice(row);
+                    }
+                    let input: &[f32] = if l == 0 {
+                        &cache.images[sample * per..(sample + 1) * per]
+                    } else {
+                        &sc.acts[l - 1]
+                    };
+                    im2col_ld(input, cin, side, side, &mut col[k * hw..], ld);
                 }
-            }
-            let mut dz = vec![0.0; cout * hw];
-            let (gamma_slot, rest) = local[4 * l..].split_at_mut(2);
-            let (dgamma, dbeta) = rest.split_at_mut(1);
-            group_norm_backward(
-                &d_act,
-                &cache.norms[l],
-                self.p(self.norm[l].0),
-                cout,
-                hw,
-                c.groups,
-                &mut dz,
-                &mut dgamma[0],
-                &mut dbeta[0],
-            );
-            let (dw, db) = gamma_slot.split_at_mut(1);
-            for (co, row) in dz.chunks(hw).enumerate() {
-                db[0][co] += row.iter().sum::<f32>();
-            }
-            let side = sides[l];
-            let input: &[f32] = if l == 0 { x } else { &cache.acts[l - 1] };
-            let col = &mut col[..cin * 9 * hw];
-            im2col(input, cin, side, side, col);
-            crate::gemm::gemm(cout, hw, cin * 9, &dz, false, col, true, &mut dw[0], 1.0);
-            if l > 0 {
+                let col = &mut col[..cin * 9 * ld];
                 crate::gemm::gemm(
-                    cin * 9,
                     cout,
-                    hw,
-                    self.p(self.conv[l].0),
-                    true,
+                    ld,
+                    cin * 9,
                     &dz,
                     false,
                     col,
-                    0.0,
+                    true,
+                    &mut conv_grads[0],
+                    1.0,
                 );
-                let mut dx = vec![0.0; cin * side * side];
-                col2im(col, cin, side, side, &mut dx);
-                d_act = dx;
+                if l > 0 {
+                    crate::gemm::gemm(
+                        cin * 9,
+                        cout,
+                        ld,
+                        self.p(self.conv[l].0),
+                        true,
+                        &dz,
+                        false,
+                        col,
+                        0.0,
+                    );
+                    for (k, j) in group.enumerate() {
+                        let mut dx = vec![0.0; cin * side * side];
+                        col2im_ld(&col[k * hw..], cin, side, side, ld, &mut dx);
+                        d_acts[j] = dx;
+                    }
+                }
             }
         }
     }

@@ -27,14 +27,20 @@ fn valid_columns(kx: usize, w: usize, wo: usize) -> (usize, usize) {
 const TAPS: [(usize, isize); 3] = [(1, -1), (0, 0), (1, 0)];
 
 /// `col[(c*9 + ky*3 + kx), (oy*wo + ox)] = x[c, 2oy+ky-1, 2ox+kx-1]` (zero outside).
+pub fn im2col(x: &[f32], c: usize, h: usize, w: usize, col: &mut [f32]) {
+    im2col_ld(x, c, h, w, col, conv_out(h) * conv_out(w));
+}
+
+/// [`im2col`] with rows `ld` values apart, so that several samples' matrices can sit side
+/// by side in one `c*9 x (samples * hw)` matrix (row `r` of this sample at `col[r * ld..]`).
 ///
 /// Even sizes (every layer of grif-small) go through the four stride-2 phases of the input,
 /// so that each output row is one contiguous copy; odd sizes take the general path.
-pub fn im2col(x: &[f32], c: usize, h: usize, w: usize, col: &mut [f32]) {
+pub fn im2col_ld(x: &[f32], c: usize, h: usize, w: usize, col: &mut [f32], ld: usize) {
     if h.is_multiple_of(2) && w.is_multiple_of(2) && h > 0 && w > 0 {
-        im2col_even(x, c, h, w, col);
+        im2col_even(x, c, h, w, col, ld);
     } else {
-        im2col_any(x, c, h, w, col);
+        im2col_any(x, c, h, w, col, ld);
     }
 }
 
@@ -58,7 +64,7 @@ fn split_phases(x: &[f32], c: usize, h: usize, w: usize, phases: &mut [f32]) {
     }
 }
 
-fn im2col_even(x: &[f32], c: usize, h: usize, w: usize, col: &mut [f32]) {
+fn im2col_even(x: &[f32], c: usize, h: usize, w: usize, col: &mut [f32], ld: usize) {
     let (ho, wo) = (h / 2, w / 2);
     let hw = ho * wo;
     let mut phases = vec![0.0; c * 4 * hw];
@@ -67,7 +73,7 @@ fn im2col_even(x: &[f32], c: usize, h: usize, w: usize, col: &mut [f32]) {
         for (ky, &(py, dy)) in TAPS.iter().enumerate() {
             for (kx, &(px, dx)) in TAPS.iter().enumerate() {
                 let plane = &phases[((ci * 2 + py) * 2 + px) * hw..][..hw];
-                let row = &mut col[(ci * 9 + ky * 3 + kx) * hw..][..hw];
+                let row = &mut col[(ci * 9 + ky * 3 + kx) * ld..][..hw];
                 for (oy, out) in row.chunks_exact_mut(wo).enumerate() {
                     let Some(iy) = oy.checked_add_signed(dy) else {
                         out.fill(0.0);
@@ -86,7 +92,7 @@ fn im2col_even(x: &[f32], c: usize, h: usize, w: usize, col: &mut [f32]) {
     }
 }
 
-fn im2col_any(x: &[f32], c: usize, h: usize, w: usize, col: &mut [f32]) {
+fn im2col_any(x: &[f32], c: usize, h: usize, w: usize, col: &mut [f32], ld: usize) {
     let (ho, wo) = (conv_out(h), conv_out(w));
     let hw = ho * wo;
     for ci in 0..c {
@@ -94,7 +100,7 @@ fn im2col_any(x: &[f32], c: usize, h: usize, w: usize, col: &mut [f32]) {
         for ky in 0..3 {
             for kx in 0..3 {
                 let (first, end) = valid_columns(kx, w, wo);
-                let row = &mut col[(ci * 9 + ky * 3 + kx) * hw..(ci * 9 + ky * 3 + kx + 1) * hw];
+                let row = &mut col[(ci * 9 + ky * 3 + kx) * ld..][..hw];
                 for (oy, out) in row.chunks_exact_mut(wo).enumerate() {
                     let iy = 2 * oy + ky;
                     if iy == 0 || iy > h {
@@ -118,14 +124,19 @@ fn im2col_any(x: &[f32], c: usize, h: usize, w: usize, col: &mut [f32]) {
 
 /// Adjoint of [`im2col`]: accumulates `col` back into `dx` (which is overwritten).
 pub fn col2im(col: &[f32], c: usize, h: usize, w: usize, dx: &mut [f32]) {
+    col2im_ld(col, c, h, w, conv_out(h) * conv_out(w), dx);
+}
+
+/// Adjoint of [`im2col_ld`] (rows of `col` `ld` values apart).
+pub fn col2im_ld(col: &[f32], c: usize, h: usize, w: usize, ld: usize, dx: &mut [f32]) {
     if h.is_multiple_of(2) && w.is_multiple_of(2) && h > 0 && w > 0 {
-        col2im_even(col, c, h, w, dx);
+        col2im_even(col, c, h, w, ld, dx);
     } else {
-        col2im_any(col, c, h, w, dx);
+        col2im_any(col, c, h, w, ld, dx);
     }
 }
 
-fn col2im_even(col: &[f32], c: usize, h: usize, w: usize, dx: &mut [f32]) {
+fn col2im_even(col: &[f32], c: usize, h: usize, w: usize, ld: usize, dx: &mut [f32]) {
     let (ho, wo) = (h / 2, w / 2);
     let hw = ho * wo;
     let mut phases = vec![0.0; c * 4 * hw];
@@ -133,7 +144,7 @@ fn col2im_even(col: &[f32], c: usize, h: usize, w: usize, dx: &mut [f32]) {
         for (ky, &(py, dy)) in TAPS.iter().enumerate() {
             for (kx, &(px, dx)) in TAPS.iter().enumerate() {
                 let plane = &mut phases[((ci * 2 + py) * 2 + px) * hw..][..hw];
-                let row = &col[(ci * 9 + ky * 3 + kx) * hw..][..hw];
+                let row = &col[(ci * 9 + ky * 3 + kx) * ld..][..hw];
                 for (oy, src) in row.chunks_exact(wo).enumerate() {
                     let Some(iy) = oy.checked_add_signed(dy) else {
                         continue;
@@ -164,7 +175,7 @@ fn col2im_even(col: &[f32], c: usize, h: usize, w: usize, dx: &mut [f32]) {
     }
 }
 
-fn col2im_any(col: &[f32], c: usize, h: usize, w: usize, dx: &mut [f32]) {
+fn col2im_any(col: &[f32], c: usize, h: usize, w: usize, ld: usize, dx: &mut [f32]) {
     let (ho, wo) = (conv_out(h), conv_out(w));
     let hw = ho * wo;
     dx[..c * h * w].fill(0.0);
@@ -176,7 +187,7 @@ fn col2im_any(col: &[f32], c: usize, h: usize, w: usize, dx: &mut [f32]) {
                 if end <= first {
                     continue;
                 }
-                let row = &col[(ci * 9 + ky * 3 + kx) * hw..(ci * 9 + ky * 3 + kx + 1) * hw];
+                let row = &col[(ci * 9 + ky * 3 + kx) * ld..][..hw];
                 for (oy, src) in row.chunks_exact(wo).enumerate() {
                     let iy = 2 * oy + ky;
                     if iy == 0 || iy > h {
@@ -510,6 +521,19 @@ mod tests {
             let mut col = vec![f32::NAN; c * 9 * ho * wo];
             im2col(&x, c, h, w, &mut col);
             assert_eq!(col, naive_im2col(&x, c, h, w), "{c}x{h}x{w}");
+            // The same matrix as the second of two samples side by side.
+            let hw = ho * wo;
+            let mut wide = vec![0.0; c * 9 * 2 * hw];
+            im2col_ld(&x, c, h, w, &mut wide[hw..], 2 * hw);
+            for r in 0..c * 9 {
+                assert_eq!(wide[r * 2 * hw + hw..][..hw], col[r * hw..][..hw]);
+                assert!(wide[r * 2 * hw..][..hw].iter().all(|v| *v == 0.0));
+            }
+            let mut back = vec![f32::NAN; x.len()];
+            col2im_ld(&wide[hw..], c, h, w, 2 * hw, &mut back);
+            let mut direct = vec![f32::NAN; x.len()];
+            col2im(&col, c, h, w, &mut direct);
+            assert_eq!(back, direct);
             // <im2col(x), g> == <x, col2im(g)>
             let g: Vec<f32> = (0..col.len()).map(|i| (i as f32 * 0.11).cos()).collect();
             let mut dx = vec![f32::NAN; x.len()];

@@ -149,3 +149,44 @@ fn loss_matches_a_hand_computed_value_with_duplicate_instructions() {
     let again = info_nce(&text, &scaled, 3, 2, &[0, 1, 0], 0.0);
     assert!((again.loss - out.loss).abs() < 1e-6);
 }
+
+/// The image tower batches a chunk's samples into one matrix product per layer; a batch of
+/// 40 (chunks of 3, the last one shorter) must give each sample's embedding and the sum of
+/// the per-sample gradients, as if every sample went through alone.
+#[test]
+fn chunked_image_batches_equal_samples_one_at_a_time() {
+    let model = tiny(6);
+    let c = &model.config;
+    let n = 40;
+    let per = c.in_channels * c.image_size * c.image_size;
+    let images: Vec<f32> = (0..n * per)
+        .map(|i| ((i * 7919 % 1000) as f32 / 500.0) - 1.0)
+        .collect();
+    let d_emb: Vec<f32> = (0..n * c.embed)
+        .map(|i| ((i * 37 % 101) as f32 / 50.0) - 1.0)
+        .collect();
+    let (emb, cache) = model.image_forward(&images, n, true);
+    let mut grads = model.zero_grads();
+    model.image_backward(&cache, &d_emb, &mut grads);
+    let mut want = model.zero_grads();
+    for s in 0..n {
+        let one = &images[s * per..(s + 1) * per];
+        let (e, cache) = model.image_forward(one, 1, true);
+        for (a, b) in e.iter().zip(&emb[s * c.embed..(s + 1) * c.embed]) {
+            assert!((a - b).abs() < 1e-5, "sample {s}: {a} vs {b}");
+        }
+        model.image_backward(&cache, &d_emb[s * c.embed..(s + 1) * c.embed], &mut want);
+    }
+    let mut touched = 0;
+    for (t, (g, w)) in grads.iter().zip(&want).enumerate() {
+        for (a, b) in g.iter().zip(w) {
+            assert!(
+                (a - b).abs() <= 1e-4 * b.abs().max(1.0),
+                "{}: {a} vs {b}",
+                model.params[t].name
+            );
+        }
+        touched += usize::from(w.iter().any(|v| *v != 0.0));
+    }
+    assert!(touched >= 10, "only {touched} tensors got a gradient");
+}
