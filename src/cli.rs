@@ -126,9 +126,12 @@ pub enum Command {
     Validate(ValidateArgs),
     /// Run the pipeline end to end on the built-in synthetic world and show the result.
     ///
-    /// Today this covers the stages that exist: synth (teleop MCAP logs and scripted
-    /// BridgeData folders from the built-in world) into DIR/sources, ingest into
-    /// DIR/dataset, validate, offline paraphrases, summary. Later stages join as they land.
+    /// synth (4,000 episodes: teleop MCAP logs and scripted BridgeData folders, 90% labeled)
+    /// into DIR/sources, ingest at 64x64 into DIR/dataset, validate, offline paraphrases,
+    /// split (256 held out; budgets 3200/1600/800/400), then the budget sweep of GRIF and
+    /// the No Start ablation (plan, train 300 steps, evaluate per cell) into DIR/sweep:
+    /// the table on stdout, report.md, sweep.png, results.csv. About 7 minutes on 2 cores;
+    /// --quick runs 300 episodes and 15 steps per cell in about a minute.
     Demo(DemoArgs),
 }
 

@@ -25,7 +25,7 @@ pub fn run(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
     let (episodes, (width, height), holdout, budgets, steps, batch) = if args.quick {
         (300, (96, 72), 48, vec![150, 75], 15, 64)
     } else {
-        (3000, (160, 120), 256, vec![1600, 800, 400, 200], 200, 256)
+        (4000, (160, 120), 256, vec![3200, 1600, 800, 400], 300, 256)
     };
     let sweep_dir = args.out.join("sweep");
     let sources = args.out.join("sources");
@@ -46,7 +46,9 @@ pub fn run(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
     let mut synth = grifdata_sim::SynthOptions::new(&sources, episodes);
     synth.width = width;
     synth.height = height;
-    synth.labeled_fraction = 0.75;
+    // Mostly labeled: the trainer aligns labeled pairs only, so the budgets, not the
+    // unlabeled share, decide what the sweep shows; 10% unlabeled still exercise their path.
+    synth.labeled_fraction = if args.quick { 0.75 } else { 0.9 };
     synth.camera_hz = 5;
     let bar = progress::bar(episodes as u64, "episodes", quiet);
     bar.set_message("synth");

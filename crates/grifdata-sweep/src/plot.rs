@@ -30,8 +30,9 @@ pub fn plot(s: &Summary, path: &Path) -> Result<()> {
         .map(|k| k.1)
         .chain(PAPER.iter().map(|p| p.0))
         .collect();
-    let lo = budgets.iter().copied().min().unwrap_or(1).max(1) as f64 * 0.7;
-    let hi = budgets.iter().copied().max().unwrap_or(10) as f64 * 1.4;
+    // Axis ends on 1-2-5 values, so that the labelled ticks fall inside the range.
+    let lo = nice_below(budgets.iter().copied().min().unwrap_or(1).max(1) as f64 * 0.9);
+    let hi = nice_above(budgets.iter().copied().max().unwrap_or(10) as f64 * 1.1);
     let mut chart = ChartBuilder::on(&root)
         .caption(
             "Held-out retrieval vs. number of annotations",
@@ -40,7 +41,10 @@ pub fn plot(s: &Summary, path: &Path) -> Result<()> {
         .margin(20)
         .x_label_area_size(50)
         .y_label_area_size(70)
-        .build_cartesian_2d((lo..hi).log_scale(), 0.0f64..100.0)
+        .build_cartesian_2d(
+            (lo..hi).log_scale().with_key_points(log_ticks(lo, hi)),
+            0.0f64..100.0,
+        )
         .map_err(|e| err(e.to_string()))?;
     chart
         .configure_mesh()
@@ -145,4 +149,63 @@ pub fn plot(s: &Summary, path: &Path) -> Result<()> {
         .map_err(|e| err(e.to_string()))?;
     root.present().map_err(|e| err(e.to_string()))?;
     Ok(())
+}
+
+/// The 1-2-5 values from `lo` to `hi`: the labelled ticks of the log axis.
+fn log_ticks(lo: f64, hi: f64) -> Vec<f64> {
+    let mut ticks = Vec::new();
+    let mut p = 10f64.powf(lo.log10().floor());
+    while p <= hi {
+        for m in [1.0, 2.0, 5.0] {
+            let v = m * p;
+            if v >= lo * 0.999 && v <= hi * 1.001 {
+                ticks.push(v);
+            }
+        }
+        p *= 10.0;
+    }
+    ticks
+}
+
+/// The largest 1, 2 or 5 times a power of ten at or below `x`.
+fn nice_below(x: f64) -> f64 {
+    let p = 10f64.powf(x.log10().floor());
+    [5.0, 2.0, 1.0]
+        .iter()
+        .map(|m| m * p)
+        .find(|v| *v <= x)
+        .unwrap_or(p)
+}
+
+/// The smallest 1, 2 or 5 times a power of ten at or above `x`.
+fn nice_above(x: f64) -> f64 {
+    let p = 10f64.powf(x.log10().floor());
+    [1.0, 2.0, 5.0, 10.0]
+        .iter()
+        .map(|m| m * p)
+        .find(|v| *v >= x)
+        .unwrap_or(10.0 * p)
+}
+
+#[cfg(test)]
+#[allow(
+    clippy::float_cmp,
+    reason = "1-2-5 values are exact in binary floating point"
+)]
+mod tests {
+    #[test]
+    fn axis_ends_are_one_two_five() {
+        assert_eq!(super::nice_below(360.0), 200.0);
+        assert_eq!(super::nice_below(90.0), 50.0);
+        assert_eq!(super::nice_above(7700.0), 10000.0);
+        assert_eq!(super::nice_above(1100.0), 2000.0);
+    }
+
+    #[test]
+    fn log_ticks_are_one_two_five_inside_the_range() {
+        assert_eq!(
+            super::log_ticks(200.0, 10000.0),
+            [200.0, 500.0, 1000.0, 2000.0, 5000.0, 10000.0]
+        );
+    }
 }

@@ -61,7 +61,7 @@ pub fn gemm(
 }
 
 /// Rows per parallel block of the row-split products.
-const ROW_BLOCK: usize = 256;
+const ROW_BLOCK: usize = 1024;
 
 /// `Y[rows x n] = X[rows x k] · W[k x n] + bias`, split over rows across threads.
 pub fn linear_forward(
