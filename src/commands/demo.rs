@@ -56,12 +56,13 @@ pub fn run(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
     bar.finish_and_clear();
     let frames: usize = facts.iter().map(|f| f.camera_frames).sum();
     output::note(&format!(
-        "synth: {} episodes ({} MCAP logs, {} BridgeData trajectories), {} camera frames {width}x{height} in {}",
+        "synth: {} episodes ({} MCAP logs, {} BridgeData trajectories), {} camera frames {width}x{height} in {}, {:.1} s",
         facts.len(),
         facts.iter().filter(|f| f.format == "mcap").count(),
         facts.iter().filter(|f| f.format == "bridge_raw").count(),
         thousands(frames as u64),
-        sources.display()
+        sources.display(),
+        started.elapsed().as_secs_f64()
     ));
 
     let ingest_started = Instant::now();
@@ -90,6 +91,7 @@ pub fn run(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
         thousands(report.new_frames),
         ingest_started.elapsed().as_secs_f64()
     ));
+    let validate_started = Instant::now();
     let validation = grifdata_format::validate(&dataset_path)?;
     for problem in &validation.problems {
         output::data_line(&format!("problem: {problem}"));
@@ -98,20 +100,24 @@ pub fn run(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
         return Ok(Outcome::Failed);
     }
     output::note(&format!(
-        "validate: valid ({} frames, {} images decoded)",
-        validation.frames, validation.images
+        "validate: valid ({} frames, {} images decoded), {:.1} s",
+        validation.frames,
+        validation.images,
+        validate_started.elapsed().as_secs_f64()
     ));
+    let augment_started = Instant::now();
     let options =
         grifdata_augment::AugmentOptions::new(grifdata_augment::Provider::Offline, &dataset_path);
     let augmented = grifdata_augment::augment(&dataset_path, &options, &grifdata_augment::Silent)?;
     output::note(&format!(
-        "augment (offline): {} paraphrases for {} instructions",
+        "augment (offline): {} paraphrases for {} instructions, {:.1} s",
         augmented
             .results
             .iter()
             .map(|r| r.paraphrases.len())
             .sum::<usize>(),
-        augmented.results.len()
+        augmented.results.len(),
+        augment_started.elapsed().as_secs_f64()
     ));
     super::split::run(&crate::cli::SplitArgs {
         dataset: dataset_path.clone(),

@@ -96,6 +96,24 @@ fn pct(m: &MeanStd) -> String {
     }
 }
 
+/// The paper's top-5 at `budget`: exact (`true`) at one of its four budgets, interpolated
+/// linearly in log(budget) between two of them (`false`), `None` outside 1,000-7,000.
+#[must_use]
+pub fn paper_at(budget: u64) -> Option<(f64, bool)> {
+    let mut points = PAPER;
+    points.sort_unstable_by_key(|p| p.0);
+    if let Some(p) = points.iter().find(|p| p.0 == budget) {
+        return Some((p.1, true));
+    }
+    points.windows(2).find_map(|w| {
+        let ((b0, v0), (b1, v1)) = (w[0], w[1]);
+        (b0 < budget && budget < b1).then(|| {
+            let t = (budget as f64 / b0 as f64).ln() / (b1 as f64 / b0 as f64).ln();
+            (v0 + t * (v1 - v0), false)
+        })
+    })
+}
+
 /// The table printed on stdout and in the report: one row per budget, top-5 text->transition
 /// (batch 256) per variant, then GRIF's other metrics and chance.
 #[must_use]
@@ -114,8 +132,8 @@ pub fn table_lines(s: &Summary) -> Vec<String> {
         let _ = write!(header, " {} top-5 t→v @256 (%) |", v.label());
         rule.push_str("---:|");
     }
-    header.push_str(" GRIF top-1 t→v @256 | GRIF top-5 v→t @256 | GRIF top-5 t→v @64 | chance top-5 @256 | chance top-5 @64 |");
-    rule.push_str("---:|---:|---:|---:|---:|");
+    header.push_str(" GRIF top-1 t→v @256 | GRIF top-5 v→t @256 | GRIF top-5 t→v @64 | chance top-5 @256 | chance top-5 @64 | paper GRIF top-5 (%) |");
+    rule.push_str("---:|---:|---:|---:|---:|---:|");
     let mut lines = vec![header, rule];
     for b in budgets {
         let mut line = format!("| {b} |");
@@ -140,6 +158,12 @@ pub fn table_lines(s: &Summary) -> Vec<String> {
                 g.and_then(|m| m.get(name)).map_or("–".into(), pct)
             );
         }
+        let paper = match paper_at(b) {
+            Some((v, true)) => format!("{:.0}", 100.0 * v),
+            Some((v, false)) => format!("~{:.0}", 100.0 * v),
+            None => "–".into(),
+        };
+        let _ = write!(line, " {paper} |");
         lines.push(line);
     }
     lines
@@ -177,7 +201,7 @@ pub fn markdown_report(
         out.push_str(&l);
         out.push('\n');
     }
-    out.push_str("\nThe paper's figures for reference (GRIF with CLIP towers on BridgeData-scale data, 54k trajectories; top-5 text→image): ");
+    out.push_str("\nThe last column and these are the paper's figures for reference (GRIF with CLIP towers on BridgeData-scale data, 54k trajectories; top-5 text→image; `~` interpolated in log budget between its points): ");
     out.push_str(
         &PAPER
             .iter()
@@ -197,4 +221,20 @@ pub fn markdown_report(
     out.push_str(command);
     out.push_str("\n```\n");
     out
+}
+
+#[cfg(test)]
+#[allow(
+    clippy::float_cmp,
+    reason = "the paper's own values come back unchanged"
+)]
+mod tests {
+    #[test]
+    fn paper_figures_are_exact_at_its_budgets_and_interpolated_between() {
+        assert_eq!(super::paper_at(3000), Some((0.73, true)));
+        let (v, exact) = super::paper_at(1600).unwrap();
+        assert!(!exact && (v - 0.61).abs() < 0.005, "{v}");
+        assert_eq!(super::paper_at(800), None);
+        assert_eq!(super::paper_at(8000), None);
+    }
 }
