@@ -486,6 +486,15 @@ pub fn train(
         }
         Ok(f)
     };
+    // The loss of the last step before the resume point: the final loss of a finished run
+    // that is resumed (and trains nothing more) stays what it was.
+    let resumed_loss = std::fs::read_to_string(paths.file("log.jsonl"))
+        .unwrap_or_default()
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .find(|v| start > 0 && v["step"].as_u64() == Some(start - 1))
+        .and_then(|v| v["loss"].as_f64())
+        .map_or(f32::NAN, |l| l as f32);
     let mut log = keep_before("log.jsonl")?;
     let mut evals = keep_before("evals.jsonl")?;
     let prepare_s = started.elapsed().as_secs_f64();
@@ -493,9 +502,13 @@ pub fn train(
     // Batch builder on its own thread, one step ahead.
     let (tx, rx) = crossbeam_channel::bounded::<Result<(u64, StepBatch)>>(2);
     let loop_started = Instant::now();
-    let (mut wait_ms, mut step_ms_total, mut last_loss) = (0.0, 0.0, f32::NAN);
+    let (mut wait_ms, mut step_ms_total, mut last_loss) = (0.0, 0.0, resumed_loss);
     let image_size = model.config.image_size;
     std::thread::scope(|scope| -> Result<()> {
+        // Owned here, so that an early return or a panic below drops the receiver before the
+        // scope joins the builder, whose next send then fails and ends it (instead of it
+        // blocking forever on a full channel).
+        let rx = rx;
         let plan = &plan;
         let frames = &frames;
         let tokenizer = &tokenizer;

@@ -194,6 +194,40 @@ fn a_short_run_beats_chance_repeats_exactly_and_resumes() {
     assert!(err.to_string().contains("pass --resume"), "{err}");
     let again = train(&root, &dir.path().join("a"), &o, true, &()).unwrap();
     assert_eq!(again.retrieval_256, a.retrieval_256);
+    assert_eq!(
+        read("a"),
+        read("b"),
+        "resuming a finished run changed its metrics.json"
+    );
     let log = std::fs::read_to_string(dir.path().join("a/log.jsonl")).unwrap();
     assert_eq!(log.lines().count(), 60);
+
+    // A run that dies after step 45 (its last checkpoint is step 30) resumes from the
+    // checkpoint and ends exactly where the uninterrupted run ended.
+    let crashed = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        train(&root, &dir.path().join("c"), &o, false, &CrashAfter(45))
+    }));
+    assert!(crashed.is_err(), "the simulated crash did not happen");
+    let log = std::fs::read_to_string(dir.path().join("c/log.jsonl")).unwrap();
+    assert!(
+        log.lines().count() >= 30,
+        "{} log lines",
+        log.lines().count()
+    );
+    train(&root, &dir.path().join("c"), &o, true, &()).unwrap();
+    assert_eq!(read("c"), read("a"));
+    let log = std::fs::read_to_string(dir.path().join("c/log.jsonl")).unwrap();
+    assert_eq!(log.lines().count(), 60);
+}
+
+/// Progress that panics once step `.0` has finished, like a killed process.
+struct CrashAfter(u64);
+
+impl grifdata_train::run::TrainProgress for CrashAfter {
+    fn phase(&self, _: &str) {}
+    fn frames(&self, _: u64, _: u64) {}
+    fn step(&self, step: u64, _: u64, _: f32, _: f32, _: f64) {
+        assert!(step < self.0, "simulated crash after step {step}");
+    }
+    fn eval(&self, _: u64, _: f64) {}
 }
