@@ -85,6 +85,23 @@ pub fn linear_forward(
         });
 }
 
+/// [`linear_forward`] into a new vector, which starts as the bias rows (one write pass
+/// instead of zeroing and then copying the bias).
+#[must_use]
+pub fn linear(x: &[f32], w: &[f32], bias: &[f32], rows: usize, k: usize, n: usize) -> Vec<f32> {
+    let mut y = Vec::with_capacity(rows * n);
+    for _ in 0..rows {
+        y.extend_from_slice(&bias[..n]);
+    }
+    y.par_chunks_mut(ROW_BLOCK * n)
+        .zip(x[..rows * k].par_chunks(ROW_BLOCK * k))
+        .for_each(|(y, x)| {
+            let r = y.len() / n;
+            gemm(r, k, n, x, false, w, false, y, 1.0);
+        });
+    y
+}
+
 /// Backward of [`linear_forward`]: adds `X^T dY` to `dw` and the column sums of `dY` to `db`,
 /// and writes `dX = dY W^T` when asked. The weight gradient is summed over fixed row blocks
 /// in a fixed order, so the result does not depend on thread timing.

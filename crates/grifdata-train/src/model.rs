@@ -9,7 +9,7 @@
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::gemm::{linear_backward, linear_forward};
+use crate::gemm::{linear, linear_backward};
 use crate::nn::{
     GroupNormCache, attention_backward, attention_forward, col2im_ld, conv_forward, conv_out, gelu,
     gelu_grad, group_norm_backward, group_norm_forward, im2col_ld, layer_norm_backward,
@@ -406,15 +406,13 @@ impl Model {
             .into_iter()
             .flatten()
             .collect();
-        let mut emb = vec![0.0; batch * c.embed];
-        linear_forward(
+        let emb = linear(
             &pooled,
             self.p(self.image_proj.0),
             self.p(self.image_proj.1),
             batch,
             feat,
             c.embed,
-            &mut emb,
         );
         (
             emb,
@@ -648,16 +646,7 @@ impl Model {
             let mut h = vec![0.0; rows * d];
             let (xhat1, rstd1) =
                 layer_norm_forward(&x, self.p(ids.ln1.0), self.p(ids.ln1.1), d, &mut h);
-            let mut qkv = vec![0.0; rows * 3 * d];
-            linear_forward(
-                &h,
-                self.p(ids.qkv.0),
-                self.p(ids.qkv.1),
-                rows,
-                d,
-                3 * d,
-                &mut qkv,
-            );
+            let qkv = linear(&h, self.p(ids.qkv.0), self.p(ids.qkv.1), rows, d, 3 * d);
             let mut attn = vec![0.0; rows * d];
             let mut probs = vec![0.0; batch * c.heads * l * l];
             attn.par_chunks_mut(l * d)
@@ -674,43 +663,16 @@ impl Model {
                         p,
                     );
                 });
-            let mut o = vec![0.0; rows * d];
-            linear_forward(
-                &attn,
-                self.p(ids.out.0),
-                self.p(ids.out.1),
-                rows,
-                d,
-                d,
-                &mut o,
-            );
+            let o = linear(&attn, self.p(ids.out.0), self.p(ids.out.1), rows, d, d);
             for (a, b) in x.iter_mut().zip(&o) {
                 *a += b;
             }
             let mut h2 = vec![0.0; rows * d];
             let (xhat2, rstd2) =
                 layer_norm_forward(&x, self.p(ids.ln2.0), self.p(ids.ln2.1), d, &mut h2);
-            let mut u = vec![0.0; rows * c.ff];
-            linear_forward(
-                &h2,
-                self.p(ids.ff1.0),
-                self.p(ids.ff1.1),
-                rows,
-                d,
-                c.ff,
-                &mut u,
-            );
+            let u = linear(&h2, self.p(ids.ff1.0), self.p(ids.ff1.1), rows, d, c.ff);
             let g: Vec<f32> = u.iter().map(|v| gelu(*v)).collect();
-            let mut f = vec![0.0; rows * d];
-            linear_forward(
-                &g,
-                self.p(ids.ff2.0),
-                self.p(ids.ff2.1),
-                rows,
-                c.ff,
-                d,
-                &mut f,
-            );
+            let f = linear(&g, self.p(ids.ff2.0), self.p(ids.ff2.1), rows, c.ff, d);
             for (a, b) in x.iter_mut().zip(&f) {
                 *a += b;
             }
@@ -733,15 +695,13 @@ impl Model {
                 }
             }
         }
-        let mut emb = vec![0.0; batch * c.embed];
-        linear_forward(
+        let emb = linear(
             &pooled,
             self.p(self.text_proj.0),
             self.p(self.text_proj.1),
             batch,
             d,
             c.embed,
-            &mut emb,
         );
         cache.pooled = pooled;
         (emb, cache)

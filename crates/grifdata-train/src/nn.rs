@@ -363,10 +363,28 @@ pub fn layer_norm_backward(
 
 const GELU_C: f32 = 0.797_884_6; // sqrt(2 / pi)
 
-/// `tanh` through one `exp` (libm's `tanhf` costs about 3x more; the profile showed it).
+/// `e^x` without a libm call, so that loops over it vectorize: Cody-Waite reduction by
+/// ln 2 and a degree-6 Taylor polynomial on |r| <= ln2 / 2 (relative error about 2e-7).
+#[inline]
+fn fast_exp(x: f32) -> f32 {
+    const LN2_HI: f32 = 0.693_359_4;
+    const LN2_LO: f32 = -2.121_944_4e-4;
+    let x = x.clamp(-87.3, 88.3);
+    let k = (x * std::f32::consts::LOG2_E + 0.5).floor();
+    let r = x - k * LN2_HI - k * LN2_LO;
+    let p = 1.0
+        + r * (1.0
+            + r * (0.5
+                + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
+    // 2^k through the exponent bits; k is in [-126, 127] after the clamp.
+    f32::from_bits(((k as i32 + 127) as u32) << 23) * p
+}
+
+/// `tanh` through one exponential (libm's `tanhf` costs about 3x more; the profile showed
+/// it).
 #[inline]
 fn fast_tanh(x: f32) -> f32 {
-    1.0 - 2.0 / ((2.0 * x).exp() + 1.0)
+    1.0 - 2.0 / (fast_exp(2.0 * x) + 1.0)
 }
 
 /// GELU, tanh approximation.
@@ -482,6 +500,19 @@ pub fn attention_backward(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn fast_exp_and_tanh_match_libm() {
+        for i in -2000..=2000 {
+            let x = i as f32 * 0.043;
+            let (a, b) = (fast_exp(x), x.exp());
+            assert!((a - b).abs() <= 5e-7 * b, "exp({x}): {a} vs {b}");
+            let (a, b) = (fast_tanh(x), x.tanh());
+            assert!((a - b).abs() <= 1e-6, "tanh({x}): {a} vs {b}");
+        }
+        assert!((fast_tanh(50.0) - 1.0).abs() < f32::EPSILON);
+        assert!((fast_tanh(-50.0) + 1.0).abs() < f32::EPSILON);
+    }
 
     /// The definition, one value at a time.
     fn naive_im2col(x: &[f32], c: usize, h: usize, w: usize) -> Vec<f32> {
