@@ -17,18 +17,8 @@ use clap::Parser;
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
-/// `mi_option_purge_delay` in mimalloc v3's `mi_option_t`.
-const MI_OPTION_PURGE_DELAY: libmimalloc_sys::mi_option_t = 15;
-
 fn main() -> std::process::ExitCode {
-    // Never hand freed memory back to the OS: the trainer frees and reallocates the same
-    // ~100 MB every step, and each purge made every page fault and be zeroed again (a
-    // quarter of a step's time in the profile).
-    // SAFETY: sets one integer option; called before any other thread exists.
-    #[allow(unsafe_code, reason = "mimalloc's option setter is a C function")]
-    unsafe {
-        libmimalloc_sys::mi_option_set(MI_OPTION_PURGE_DELAY, -1);
-    }
+    grifdata_train::keep_freed_memory();
     let cli = cli::Cli::parse();
     let outcome = commands::run(cli);
     exit::report(outcome)

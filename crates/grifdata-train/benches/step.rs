@@ -22,19 +22,12 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
-/// `mi_option_purge_delay` in mimalloc v3's `mi_option_t` (as in the grifdata binary).
-const MI_OPTION_PURGE_DELAY: libmimalloc_sys::mi_option_t = 15;
-
 #[allow(
     clippy::too_many_lines,
     reason = "set-up, then alternating rounds, in order"
 )]
 fn main() {
-    // SAFETY: sets one integer option before any other thread exists (as the binary does).
-    #[allow(unsafe_code, reason = "mimalloc's option setter is a C function")]
-    unsafe {
-        libmimalloc_sys::mi_option_set(MI_OPTION_PURGE_DELAY, -1);
-    }
+    grifdata_train::keep_freed_memory();
     let batch = 256;
     let threads = std::env::var("GRIFDATA_BENCH_THREADS")
         .ok()

@@ -63,30 +63,8 @@ pub fn gemm(
 /// Rows per parallel block of the row-split products.
 const ROW_BLOCK: usize = 1024;
 
-/// `Y[rows x n] = X[rows x k] · W[k x n] + bias`, split over rows across threads.
-pub fn linear_forward(
-    x: &[f32],
-    w: &[f32],
-    bias: &[f32],
-    rows: usize,
-    k: usize,
-    n: usize,
-    y: &mut [f32],
-) {
-    y[..rows * n]
-        .par_chunks_mut(ROW_BLOCK * n)
-        .zip(x[..rows * k].par_chunks(ROW_BLOCK * k))
-        .for_each(|(y, x)| {
-            let r = y.len() / n;
-            for row in y.chunks_mut(n) {
-                row.copy_from_slice(bias);
-            }
-            gemm(r, k, n, x, false, w, false, y, 1.0);
-        });
-}
-
-/// [`linear_forward`] into a new vector, which starts as the bias rows (one write pass
-/// instead of zeroing and then copying the bias).
+/// `Y[rows x n] = X[rows x k] · W[k x n] + bias` into a new vector, split over rows across
+/// threads. `Y` starts as the bias rows (one write pass instead of zeroing, then copying).
 #[must_use]
 pub fn linear(x: &[f32], w: &[f32], bias: &[f32], rows: usize, k: usize, n: usize) -> Vec<f32> {
     let mut y = Vec::with_capacity(rows * n);
@@ -102,7 +80,7 @@ pub fn linear(x: &[f32], w: &[f32], bias: &[f32], rows: usize, k: usize, n: usiz
     y
 }
 
-/// Backward of [`linear_forward`]: adds `X^T dY` to `dw` and the column sums of `dY` to `db`,
+/// Backward of [`linear`]: adds `X^T dY` to `dw` and the column sums of `dY` to `db`,
 /// and writes `dX = dY W^T` when asked. The weight gradient is summed over fixed row blocks
 /// in a fixed order, so the result does not depend on thread timing.
 #[allow(clippy::too_many_arguments, reason = "shapes and the three outputs")]
