@@ -315,7 +315,7 @@ impl Model {
         let n = range.len();
         let mut samples: Vec<ImageSample> = (0..n).map(|_| ImageSample::default()).collect();
         let mut col = vec![0.0; self.max_group_col()];
-        let mut z = Vec::new();
+        let (mut z, mut gathered) = (Vec::new(), Vec::new());
         for (l, &cout) in c.channels.iter().enumerate() {
             let (cin, side) = (self.conv_in(l), sides[l]);
             let hw = sides[l + 1] * sides[l + 1];
@@ -342,13 +342,19 @@ impl Model {
                 );
                 for (k, j) in group.enumerate() {
                     let cache = &mut samples[j];
-                    let mut zs = Vec::with_capacity(cout * hw);
-                    for co in 0..cout {
-                        zs.extend_from_slice(&z[co * ld + k * hw..][..hw]);
-                    }
+                    // This sample's pre-norm output, gathered unless it is alone in the product.
+                    let zs: &[f32] = if ld == hw {
+                        &z[..cout * hw]
+                    } else {
+                        gathered.clear();
+                        for co in 0..cout {
+                            gathered.extend_from_slice(&z[co * ld + k * hw..][..hw]);
+                        }
+                        &gathered
+                    };
                     let mut y = vec![0.0; cout * hw];
                     let norm = group_norm_forward(
-                        &zs,
+                        zs,
                         self.p(self.norm[l].0),
                         self.p(self.norm[l].1),
                         cout,
@@ -528,6 +534,13 @@ impl Model {
                             *d = 0.0;
                         }
                     }
+                    // Straight into the product's matrix when the sample is alone in it.
+                    let alone = ld == hw;
+                    let target: &mut [f32] = if alone {
+                        &mut dz[..cout * hw]
+                    } else {
+                        &mut dzs
+                    };
                     group_norm_backward(
                         d_act,
                         &sc.norms[l],
@@ -535,13 +548,17 @@ impl Model {
                         cout,
                         hw,
                         c.groups,
-                        &mut dzs,
+                        target,
                         &mut dgamma[0],
                         &mut dbeta[0],
                     );
-                    for (co, row) in dzs.chunks(hw).enumerate() {
+                    for (co, row) in target.chunks(hw).enumerate() {
                         conv_grads[1][co] += row.iter().sum::<f32>();
-                        dz[co * ld + k * hw..][..hw].copy_from_slice(row);
+                    }
+                    if !alone {
+                        for (co, row) in dzs.chunks(hw).enumerate() {
+                            dz[co * ld + k * hw..][..hw].copy_from_slice(row);
+                        }
                     }
                     let input: &[f32] = if l == 0 {
                         &cache.images[sample * per..(sample + 1) * per]
