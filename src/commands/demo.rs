@@ -137,7 +137,9 @@ pub fn run(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
     train.steps = steps;
     train.batch_size = batch;
     let command = format!(
-        "grifdata sweep {} --budgets {} --seeds 1 --steps {steps} --batch-size {batch} --ablations no-start --out {}",
+        "grifdata demo{} --out {}\n# the sweep step alone, on the dataset the demo wrote:\ngrifdata sweep {} --budgets {} --seeds 1 --steps {steps} --batch-size {batch} --ablations no-start --out {}",
+        if args.quick { " --quick" } else { "" },
+        args.out.display(),
         dataset_path.display(),
         budgets
             .iter()
