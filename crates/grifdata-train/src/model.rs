@@ -287,13 +287,15 @@ impl Model {
         }
     }
 
-    /// The largest im2col matrix of one sample group ([`group_ranges`]), in values.
-    fn max_group_col(&self) -> usize {
+    /// The largest im2col matrix of one sample group ([`group_ranges`]) of a chunk of `n`
+    /// samples, in values.
+    fn max_group_col(&self, n: usize) -> usize {
         let sides = self.sides();
         (0..self.config.channels.len())
             .map(|l| {
                 let hw = sides[l + 1] * sides[l + 1];
-                self.conv_in(l) * 9 * hw.max(GROUP_COLUMNS)
+                let per = group_ranges(n, hw).map(|g| g.len()).max().unwrap_or(0);
+                self.conv_in(l) * 9 * hw * per
             })
             .max()
             .unwrap_or(0)
@@ -314,7 +316,7 @@ impl Model {
         let per = c.in_channels * c.image_size * c.image_size;
         let n = range.len();
         let mut samples: Vec<ImageSample> = (0..n).map(|_| ImageSample::default()).collect();
-        let mut col = vec![0.0; self.max_group_col()];
+        let mut col = vec![0.0; self.max_group_col(n)];
         let (mut z, mut gathered) = (Vec::new(), Vec::new());
         for (l, &cout) in c.channels.iter().enumerate() {
             let (cin, side) = (self.conv_in(l), sides[l]);
@@ -514,7 +516,7 @@ impl Model {
                 d
             })
             .collect();
-        let mut col = vec![0.0; self.max_group_col()];
+        let mut col = vec![0.0; self.max_group_col(n)];
         let mut dz = Vec::new();
         for l in (0..layers).rev() {
             let (cout, cin) = (c.channels[l], self.conv_in(l));
