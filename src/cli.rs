@@ -419,6 +419,13 @@ pub struct TrainArgs {
     /// Train without image augmentation.
     #[arg(long)]
     pub no_augment: bool,
+    /// Fine-tune CLIP towers instead of grif-small: a Hugging Face CLIP model directory
+    /// (config.json, model.safetensors, tokenizer.json; e.g. openai/clip-vit-base-patch32
+    /// as transformers saves it). The 6-channel input gets the patch embedding [W/2; W/2],
+    /// so h(s, s) starts as CLIP's embedding of s. ViT-B/32 at 224x224 is about 4 GFLOP per
+    /// image: on a 2-core CPU use a small --batch-size.
+    #[arg(long, value_name = "PATH")]
+    pub clip: Option<PathBuf>,
     /// Pairs per batch (smaller budgets get at most their pair count).
     #[arg(long, default_value_t = 256)]
     pub batch_size: usize,

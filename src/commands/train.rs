@@ -51,6 +51,7 @@ pub fn options(args: &TrainArgs) -> TrainOptions {
     };
     o.paraphrases = !args.no_paraphrases;
     o.augment = !args.no_augment;
+    o.clip.clone_from(&args.clip);
     o.eval_every = args.eval_every;
     o.checkpoint_every = args.checkpoint_every;
     o
@@ -64,6 +65,9 @@ pub fn default_out(o: &TrainOptions) -> PathBuf {
     }
     if !o.paraphrases {
         name.push_str("-no-paraphrases");
+    }
+    if o.clip.is_some() {
+        name.push_str("-clip");
     }
     PathBuf::from("runs").join(name)
 }

@@ -201,8 +201,17 @@ impl Augment {
 }
 
 /// Writes `rgb` (`w x h`) cropped, resized to `size x size` (bilinear) and jittered into
-/// `out` as 3 planes normalized to about [-1, 1].
-pub fn render_input(rgb: &[u8], w: usize, h: usize, size: usize, aug: &Augment, out: &mut [f32]) {
+/// `out` as 3 planes normalized to about [-1, 1], or with `norm = Some((mean, std))` per
+/// channel as `(v / 255 - mean) / std` (CLIP's preprocessing).
+pub fn render_input(
+    rgb: &[u8],
+    w: usize,
+    h: usize,
+    size: usize,
+    aug: &Augment,
+    norm: Option<([f32; 3], [f32; 3])>,
+    out: &mut [f32],
+) {
     let cw = aug.side * w as f32;
     let ch = aug.side * h as f32;
     let x0 = aug.x * (w as f32 - cw);
@@ -235,8 +244,14 @@ pub fn render_input(rgb: &[u8], w: usize, h: usize, size: usize, aug: &Augment, 
         }
     }
     mean /= (3 * size * size) as f32;
-    for (o, v) in out.iter_mut().zip(&plane) {
+    for (i, (o, v)) in out.iter_mut().zip(&plane).enumerate() {
         let v = (mean + (v - mean) * aug.contrast).clamp(0.0, 255.0);
-        *o = v / 127.5 - 1.0;
+        *o = match norm {
+            None => v / 127.5 - 1.0,
+            Some((m, s)) => {
+                let c = i / (size * size);
+                (v / 255.0 - m[c]) / s[c]
+            }
+        };
     }
 }

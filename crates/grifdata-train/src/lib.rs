@@ -20,6 +20,7 @@
 )]
 
 pub mod checkpoint;
+pub mod clip;
 pub mod data;
 pub mod error;
 pub mod eval;

@@ -11,19 +11,19 @@ use serde::{Deserialize, Serialize};
 
 use crate::gemm::{linear, linear_backward};
 use crate::nn::{
-    GroupNormCache, attention_backward, attention_forward, col2im_ld, conv_forward, conv_out, gelu,
-    gelu_grad, group_norm_backward, group_norm_forward, im2col_ld, layer_norm_backward,
+    Activation, GroupNormCache, attention_backward, attention_forward, col2im_ld, conv_forward,
+    conv_out, group_norm_backward, group_norm_forward, im2col_ld, layer_norm_backward,
     layer_norm_forward,
 };
 
 /// Shape of the model.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ModelConfig {
     /// Image input channels: 6 (start and goal stacked) or 3 (goal only, the No Start ablation).
     pub in_channels: usize,
     /// Image side in pixels.
     pub image_size: usize,
-    /// Conv channels.
+    /// Conv channels (grif-small; empty for CLIP).
     pub channels: Vec<usize>,
     /// Groups of the group norms.
     pub groups: usize,
@@ -31,16 +31,47 @@ pub struct ModelConfig {
     pub vocab: usize,
     /// Tokens per instruction (longer ones are cut).
     pub max_len: usize,
-    /// Transformer width.
+    /// Text transformer width.
     pub d_model: usize,
-    /// Attention heads.
+    /// Text attention heads.
     pub heads: usize,
-    /// Feed-forward width.
+    /// Text feed-forward width.
     pub ff: usize,
-    /// Transformer layers.
+    /// Text transformer layers.
     pub layers: usize,
     /// Embedding size of both towers.
     pub embed: usize,
+    /// CLIP towers (`--clip`): a ViT image tower and CLIP's text tower instead of grif-small's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub clip: Option<ClipShape>,
+}
+
+/// What a CLIP model adds to [`ModelConfig`]: the vision transformer's shape and the text
+/// tower's differences (causal attention, end-of-text pooling, final layer norm, projections
+/// without bias).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ClipShape {
+    /// Vision transformer width.
+    pub vision_width: usize,
+    /// Vision transformer layers.
+    pub vision_layers: usize,
+    /// Vision attention heads.
+    pub vision_heads: usize,
+    /// Vision feed-forward width.
+    pub vision_ff: usize,
+    /// Patch side in pixels.
+    pub patch: usize,
+    /// Feed-forward nonlinearity of the vision tower.
+    pub vision_act: Activation,
+    /// Feed-forward nonlinearity of the text tower.
+    pub text_act: Activation,
+    /// The end-of-text token id whose position is pooled; Hugging Face's legacy value 2 means
+    /// "the position of the largest id" (what old CLIP configs say).
+    pub eos_token_id: u32,
+    /// Per-channel pixel mean (of values in [0, 1]).
+    pub pixel_mean: [f32; 3],
+    /// Per-channel pixel standard deviation.
+    pub pixel_std: [f32; 3],
 }
 
 impl ModelConfig {
@@ -59,7 +90,15 @@ impl ModelConfig {
             ff: 256,
             layers: 2,
             embed: 128,
+            clip: None,
         }
+    }
+
+    /// Per-channel `(mean, std)` of pixel values in [0, 1] that the image tower expects, or
+    /// `None` for grif-small's fixed map of [0, 255] to [-1, 1].
+    #[must_use]
+    pub fn pixel_norm(&self) -> Option<([f32; 3], [f32; 3])> {
+        self.clip.as_ref().map(|c| (c.pixel_mean, c.pixel_std))
     }
 }
 
@@ -76,13 +115,32 @@ pub struct Tensor {
 
 /// Indices of the tensors of one transformer layer.
 #[derive(Debug, Clone, Copy)]
-struct LayerIds {
-    ln1: (usize, usize),
-    qkv: (usize, usize),
-    out: (usize, usize),
-    ln2: (usize, usize),
-    ff1: (usize, usize),
-    ff2: (usize, usize),
+pub(crate) struct LayerIds {
+    pub(crate) ln1: (usize, usize),
+    pub(crate) qkv: (usize, usize),
+    pub(crate) out: (usize, usize),
+    pub(crate) ln2: (usize, usize),
+    pub(crate) ff1: (usize, usize),
+    pub(crate) ff2: (usize, usize),
+}
+
+/// The bias index of a linear map that has none (CLIP's projections).
+pub(crate) const NO_BIAS: usize = usize::MAX;
+
+/// Indices of a CLIP vision transformer's tensors.
+#[derive(Debug, Clone)]
+pub(crate) struct VitIds {
+    /// Patch embedding, `in_channels * patch * patch x width` (no bias).
+    pub(crate) patch: usize,
+    /// Class token, `width`.
+    pub(crate) class: usize,
+    /// Position embedding, `(patches + 1) x width`.
+    pub(crate) position: usize,
+    pub(crate) pre_ln: (usize, usize),
+    pub(crate) layers: Vec<LayerIds>,
+    pub(crate) post_ln: (usize, usize),
+    /// Projection, `width x embed` (no bias).
+    pub(crate) proj: usize,
 }
 
 /// The model: its config, its tensors, and where each one sits.
@@ -95,10 +153,16 @@ pub struct Model {
     conv: Vec<(usize, usize)>,
     norm: Vec<(usize, usize)>,
     image_proj: (usize, usize),
-    token: usize,
-    position: usize,
-    layers: Vec<LayerIds>,
-    text_proj: (usize, usize),
+    pub(crate) token: usize,
+    pub(crate) position: usize,
+    pub(crate) layers: Vec<LayerIds>,
+    /// CLIP's final text layer norm (applied to the pooled position).
+    pub(crate) final_ln: Option<(usize, usize)>,
+    pub(crate) text_proj: (usize, usize),
+    /// CLIP's vision transformer.
+    pub(crate) vit: Option<VitIds>,
+    /// Zeros standing in for the biases of linear maps without one.
+    zeros: Vec<f32>,
     /// Index of the log logit scale.
     pub logit_scale: usize,
 }
@@ -114,99 +178,145 @@ impl Init {
     }
 }
 
+/// Parameters in the order they are added, each initialized as it is added.
+struct Builder {
+    params: Vec<Tensor>,
+    init: Init,
+}
+
+impl Builder {
+    fn add(
+        &mut self,
+        name: String,
+        shape: Vec<usize>,
+        f: &mut dyn FnMut(&mut Init) -> f32,
+    ) -> usize {
+        let n = shape.iter().product();
+        let init = &mut self.init;
+        self.params.push(Tensor {
+            name,
+            shape,
+            data: (0..n).map(|_| f(init)).collect(),
+        });
+        self.params.len() - 1
+    }
+
+    fn normal(&mut self, name: String, shape: Vec<usize>, std: f32) -> usize {
+        self.add(name, shape, &mut |i| i.normal(std))
+    }
+
+    fn constant(&mut self, name: String, shape: Vec<usize>, v: f32) -> usize {
+        self.add(name, shape, &mut |_| v)
+    }
+
+    /// A linear map `i -> o` stored `i x o`, Xavier-like, bias zero.
+    fn linear(&mut self, name: &str, i: usize, o: usize) -> (usize, usize) {
+        let w = self.normal(
+            format!("{name}.weight"),
+            vec![i, o],
+            (1.0 / i as f32).sqrt(),
+        );
+        (w, self.constant(format!("{name}.bias"), vec![o], 0.0))
+    }
+
+    fn layer_norm(&mut self, name: &str, d: usize) -> (usize, usize) {
+        (
+            self.constant(format!("{name}.weight"), vec![d], 1.0),
+            self.constant(format!("{name}.bias"), vec![d], 0.0),
+        )
+    }
+
+    /// One pre-norm transformer layer.
+    fn transformer_layer(&mut self, p: &str, d: usize, ff: usize) -> LayerIds {
+        LayerIds {
+            ln1: self.layer_norm(&format!("{p}.ln1"), d),
+            qkv: self.linear(&format!("{p}.attn.qkv"), d, 3 * d),
+            out: self.linear(&format!("{p}.attn.out"), d, d),
+            ln2: self.layer_norm(&format!("{p}.ln2"), d),
+            ff1: self.linear(&format!("{p}.ff1"), d, ff),
+            ff2: self.linear(&format!("{p}.ff2"), ff, d),
+        }
+    }
+}
+
 impl Model {
     /// A freshly initialized model (He init for convs, Xavier-like for linears, N(0, 0.02)
-    /// embeddings, logit scale ln(1 / 0.07)).
+    /// embeddings, logit scale ln(1 / 0.07)). A config with [`ClipShape`] gives CLIP's layout
+    /// with random weights ([`Model::from_clip`] loads real ones).
     #[must_use]
     pub fn new(config: ModelConfig, seed: u64) -> Self {
-        let mut init = Init(grifdata_plan::rng::Rng::new(seed, 0x696e_6974));
-        let mut params: Vec<Tensor> = Vec::new();
-        let mut add = |name: String, shape: Vec<usize>, f: &mut dyn FnMut() -> f32| {
-            let n = shape.iter().product();
-            params.push(Tensor {
-                name,
-                shape,
-                data: (0..n).map(|_| f()).collect(),
-            });
-            params.len() - 1
+        let mut b = Builder {
+            params: Vec::new(),
+            init: Init(grifdata_plan::rng::Rng::new(seed, 0x696e_6974)),
         };
-        let mut conv = Vec::new();
-        let mut norm = Vec::new();
-        let mut cin = config.in_channels;
-        for (i, &cout) in config.channels.iter().enumerate() {
-            let std = (2.0 / (cin * 9) as f32).sqrt();
-            let w = add(
-                format!("image.conv{i}.weight"),
-                vec![cout, cin, 3, 3],
-                &mut || init.normal(std),
-            );
-            let b = add(format!("image.conv{i}.bias"), vec![cout], &mut || 0.0);
-            conv.push((w, b));
-            let g = add(format!("image.norm{i}.weight"), vec![cout], &mut || 1.0);
-            let b = add(format!("image.norm{i}.bias"), vec![cout], &mut || 0.0);
-            norm.push((g, b));
-            cin = cout;
-        }
-        let linear = |add: &mut dyn FnMut(String, Vec<usize>, &mut dyn FnMut() -> f32) -> usize,
-                      init: &mut Init,
-                      name: &str,
-                      i: usize,
-                      o: usize| {
-            let std = (1.0 / i as f32).sqrt();
-            let w = add(format!("{name}.weight"), vec![i, o], &mut || {
-                init.normal(std)
-            });
-            let b = add(format!("{name}.bias"), vec![o], &mut || 0.0);
-            (w, b)
-        };
-        let image_proj = linear(&mut add, &mut init, "image.proj", cin, config.embed);
+        let (mut conv, mut norm, mut vit) = (Vec::new(), Vec::new(), None);
+        let image_proj;
         let d = config.d_model;
-        let token = add(
-            "text.token.weight".into(),
-            vec![config.vocab, d],
-            &mut || init.normal(0.02),
-        );
-        let position = add(
-            "text.position.weight".into(),
-            vec![config.max_len, d],
-            &mut || init.normal(0.02),
-        );
-        let mut layers = Vec::new();
-        for l in 0..config.layers {
-            let p = format!("text.layer{l}");
-            let ln1 = (
-                add(format!("{p}.ln1.weight"), vec![d], &mut || 1.0),
-                add(format!("{p}.ln1.bias"), vec![d], &mut || 0.0),
-            );
-            let qkv = linear(&mut add, &mut init, &format!("{p}.attn.qkv"), d, 3 * d);
-            let out = linear(&mut add, &mut init, &format!("{p}.attn.out"), d, d);
-            let ln2 = (
-                add(format!("{p}.ln2.weight"), vec![d], &mut || 1.0),
-                add(format!("{p}.ln2.bias"), vec![d], &mut || 0.0),
-            );
-            let ff1 = linear(&mut add, &mut init, &format!("{p}.ff1"), d, config.ff);
-            let ff2 = linear(&mut add, &mut init, &format!("{p}.ff2"), config.ff, d);
-            layers.push(LayerIds {
-                ln1,
-                qkv,
-                out,
-                ln2,
-                ff1,
-                ff2,
+        if let Some(clip) = &config.clip {
+            let w = clip.vision_width;
+            let patches = (config.image_size / clip.patch).pow(2);
+            let p = "vision";
+            vit = Some(VitIds {
+                patch: b.normal(
+                    format!("{p}.patch.weight"),
+                    vec![config.in_channels * clip.patch * clip.patch, w],
+                    0.02,
+                ),
+                class: b.normal(format!("{p}.class"), vec![w], 0.02),
+                position: b.normal(format!("{p}.position.weight"), vec![patches + 1, w], 0.02),
+                pre_ln: b.layer_norm(&format!("{p}.pre_ln"), w),
+                layers: (0..clip.vision_layers)
+                    .map(|l| b.transformer_layer(&format!("{p}.layer{l}"), w, clip.vision_ff))
+                    .collect(),
+                post_ln: b.layer_norm(&format!("{p}.post_ln"), w),
+                proj: b.normal(format!("{p}.proj.weight"), vec![w, config.embed], 0.02),
             });
+            image_proj = (NO_BIAS, NO_BIAS);
+        } else {
+            let mut cin = config.in_channels;
+            for (i, &cout) in config.channels.iter().enumerate() {
+                let std = (2.0 / (cin * 9) as f32).sqrt();
+                let w = b.normal(format!("image.conv{i}.weight"), vec![cout, cin, 3, 3], std);
+                conv.push((
+                    w,
+                    b.constant(format!("image.conv{i}.bias"), vec![cout], 0.0),
+                ));
+                norm.push(b.layer_norm(&format!("image.norm{i}"), cout));
+                cin = cout;
+            }
+            image_proj = b.linear("image.proj", cin, config.embed);
         }
-        let text_proj = linear(&mut add, &mut init, "text.proj", d, config.embed);
-        let logit_scale = add("logit_scale".into(), vec![1], &mut || (1.0f32 / 0.07).ln());
+        let token = b.normal("text.token.weight".into(), vec![config.vocab, d], 0.02);
+        let position = b.normal("text.position.weight".into(), vec![config.max_len, d], 0.02);
+        let layers = (0..config.layers)
+            .map(|l| b.transformer_layer(&format!("text.layer{l}"), d, config.ff))
+            .collect();
+        let (final_ln, text_proj) = if config.clip.is_some() {
+            let ln = b.layer_norm("text.final_ln", d);
+            let w = b.normal("text.proj.weight".into(), vec![d, config.embed], 0.02);
+            (Some(ln), (w, NO_BIAS))
+        } else {
+            (None, b.linear("text.proj", d, config.embed))
+        };
+        let logit_scale = b.constant("logit_scale".into(), vec![1], (1.0f32 / 0.07).ln());
         Model {
+            zeros: vec![
+                0.0;
+                config
+                    .embed
+                    .max(config.clip.as_ref().map_or(0, |c| c.vision_width))
+            ],
             config,
-            params,
+            params: b.params,
             conv,
             norm,
             image_proj,
             token,
             position,
             layers,
+            final_ln,
             text_proj,
+            vit,
             logit_scale,
         }
     }
@@ -226,8 +336,17 @@ impl Model {
             .collect()
     }
 
-    fn p(&self, i: usize) -> &[f32] {
+    pub(crate) fn p(&self, i: usize) -> &[f32] {
         &self.params[i].data
+    }
+
+    /// The bias at `i`, or zeros of length `n` when there is none.
+    pub(crate) fn bias(&self, i: usize, n: usize) -> &[f32] {
+        if i == NO_BIAS {
+            &self.zeros[..n]
+        } else {
+            self.p(i)
+        }
     }
 }
 
@@ -244,6 +363,8 @@ pub struct ImageSample {
 /// Image tower forward cache (borrows the input images, which the backward pass reads).
 #[derive(Debug, Default)]
 pub struct ImageCache<'a> {
+    /// CLIP's vision transformer cache (the conv fields are then empty).
+    vit: Option<crate::clip::VitCache>,
     images: &'a [f32],
     samples: Vec<ImageSample>,
     pooled: Vec<f32>,
@@ -399,6 +520,14 @@ impl Model {
         batch: usize,
         keep: bool,
     ) -> (Vec<f32>, ImageCache<'a>) {
+        if self.vit.is_some() {
+            let (emb, cache) = self.vit_forward(images, batch, keep);
+            let cache = ImageCache {
+                vit: Some(cache),
+                ..ImageCache::default()
+            };
+            return (emb, cache);
+        }
         let c = &self.config;
         let feat = *c.channels.last().unwrap_or(&0);
         let mut pooled = vec![0.0; batch * feat];
@@ -425,6 +554,7 @@ impl Model {
         (
             emb,
             ImageCache {
+                vit: None,
                 images: if keep { images } else { &[] },
                 samples,
                 pooled,
@@ -435,6 +565,10 @@ impl Model {
 
     /// Adds the image tower's gradients for `d_emb` to `grads`.
     pub fn image_backward(&self, cache: &ImageCache, d_emb: &[f32], grads: &mut [Vec<f32>]) {
+        if let Some(v) = &cache.vit {
+            self.vit_backward(v, d_emb, grads);
+            return;
+        }
         let c = &self.config;
         let feat = *c.channels.last().unwrap_or(&0);
         let batch = cache.batch;
@@ -610,12 +744,16 @@ pub struct TextCache {
     batch: usize,
     tokens: Vec<u32>,
     lens: Vec<usize>,
-    layers: Vec<TextLayerCache>,
+    layers: Vec<LayerCache>,
+    /// CLIP: the pooled (end-of-text) position of each row and its final layer norm.
+    eos: Vec<usize>,
+    final_ln: (Vec<f32>, Vec<f32>, Vec<f32>),
     pooled: Vec<f32>,
 }
 
+/// What one transformer layer's backward pass needs.
 #[derive(Debug, Default)]
-struct TextLayerCache {
+pub(crate) struct LayerCache {
     ln1: (Vec<f32>, Vec<f32>, Vec<f32>),
     qkv: Vec<f32>,
     probs: Vec<f32>,
@@ -625,9 +763,183 @@ struct TextLayerCache {
     g: Vec<f32>,
 }
 
+/// The shape of a transformer stack over `batch` sequences of `l` tokens of width `d`.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct StackShape<'a> {
+    pub(crate) batch: usize,
+    pub(crate) l: usize,
+    pub(crate) d: usize,
+    pub(crate) heads: usize,
+    pub(crate) ff: usize,
+    pub(crate) act: Activation,
+    pub(crate) causal: bool,
+    /// Real tokens per sequence (keys after them are masked).
+    pub(crate) valid: &'a [usize],
+}
+
 impl Model {
+    /// Pre-norm transformer layers over `x` (`batch * l x d`, updated in place): attention
+    /// then feed-forward, each added to the residual stream. With `keep`, returns each layer's
+    /// cache for [`Model::stack_backward`].
+    pub(crate) fn stack_forward(
+        &self,
+        layers: &[LayerIds],
+        s: &StackShape,
+        x: &mut [f32],
+        keep: bool,
+    ) -> Vec<LayerCache> {
+        let (l, d, rows) = (s.l, s.d, s.batch * s.l);
+        let mut caches = Vec::new();
+        for ids in layers {
+            let mut h = vec![0.0; rows * d];
+            let (xhat1, rstd1) =
+                layer_norm_forward(x, self.p(ids.ln1.0), self.p(ids.ln1.1), d, &mut h);
+            let qkv = linear(&h, self.p(ids.qkv.0), self.p(ids.qkv.1), rows, d, 3 * d);
+            let mut attn = vec![0.0; rows * d];
+            let mut probs = vec![0.0; s.batch * s.heads * l * l];
+            attn.par_chunks_mut(l * d)
+                .zip(probs.par_chunks_mut(s.heads * l * l))
+                .enumerate()
+                .for_each(|(i, (out, p))| {
+                    attention_forward(
+                        &qkv[i * l * 3 * d..(i + 1) * l * 3 * d],
+                        l,
+                        d,
+                        s.heads,
+                        s.valid[i].clamp(1, l),
+                        s.causal,
+                        out,
+                        p,
+                    );
+                });
+            let o = linear(&attn, self.p(ids.out.0), self.p(ids.out.1), rows, d, d);
+            for (a, b) in x.iter_mut().zip(&o) {
+                *a += b;
+            }
+            let mut h2 = vec![0.0; rows * d];
+            let (xhat2, rstd2) =
+                layer_norm_forward(x, self.p(ids.ln2.0), self.p(ids.ln2.1), d, &mut h2);
+            let u = linear(&h2, self.p(ids.ff1.0), self.p(ids.ff1.1), rows, d, s.ff);
+            let g: Vec<f32> = u.iter().map(|v| s.act.apply(*v)).collect();
+            let f = linear(&g, self.p(ids.ff2.0), self.p(ids.ff2.1), rows, s.ff, d);
+            for (a, b) in x.iter_mut().zip(&f) {
+                *a += b;
+            }
+            if keep {
+                caches.push(LayerCache {
+                    ln1: (h, xhat1, rstd1),
+                    qkv,
+                    probs,
+                    attn,
+                    ln2: (h2, xhat2, rstd2),
+                    u,
+                    g,
+                });
+            }
+        }
+        caches
+    }
+
+    /// Backward of [`Model::stack_forward`]: `dx` holds the gradient of the stack's output and
+    /// becomes that of its input; parameter gradients are added to `grads`.
+    pub(crate) fn stack_backward(
+        &self,
+        layers: &[LayerIds],
+        caches: &[LayerCache],
+        s: &StackShape,
+        dx: &mut [f32],
+        grads: &mut [Vec<f32>],
+    ) {
+        let (l, d, rows) = (s.l, s.d, s.batch * s.l);
+        for (ids, lc) in layers.iter().zip(caches).rev() {
+            // x = x + ff2(act(ff1(ln2(x))))
+            let mut dg = vec![0.0; rows * s.ff];
+            self.linear_grads(grads, ids.ff2, &lc.g, dx, rows, s.ff, d, Some(&mut dg));
+            for (g, u) in dg.iter_mut().zip(&lc.u) {
+                *g *= s.act.grad(*u);
+            }
+            let mut dh2 = vec![0.0; rows * d];
+            self.linear_grads(
+                grads,
+                ids.ff1,
+                &lc.ln2.0,
+                &dg,
+                rows,
+                d,
+                s.ff,
+                Some(&mut dh2),
+            );
+            self.norm_grads(grads, ids.ln2, &dh2, &lc.ln2, d, dx);
+            // x = x + out(attn(qkv(ln1(x))))
+            let mut dattn = vec![0.0; rows * d];
+            self.linear_grads(grads, ids.out, &lc.attn, dx, rows, d, d, Some(&mut dattn));
+            let mut dqkv = vec![0.0; rows * 3 * d];
+            dqkv.par_chunks_mut(l * 3 * d)
+                .enumerate()
+                .for_each(|(i, dq)| {
+                    attention_backward(
+                        &lc.qkv[i * l * 3 * d..(i + 1) * l * 3 * d],
+                        &lc.probs[i * s.heads * l * l..(i + 1) * s.heads * l * l],
+                        &dattn[i * l * d..(i + 1) * l * d],
+                        l,
+                        d,
+                        s.heads,
+                        s.valid[i].clamp(1, l),
+                        dq,
+                    );
+                });
+            let mut dh = vec![0.0; rows * d];
+            self.linear_grads(
+                grads,
+                ids.qkv,
+                &lc.ln1.0,
+                &dqkv,
+                rows,
+                d,
+                3 * d,
+                Some(&mut dh),
+            );
+            self.norm_grads(grads, ids.ln1, &dh, &lc.ln1, d, dx);
+        }
+    }
+
+    fn text_shape<'a>(&self, batch: usize, l: usize, lens: &'a [usize]) -> StackShape<'a> {
+        let c = &self.config;
+        StackShape {
+            batch,
+            l,
+            d: c.d_model,
+            heads: c.heads,
+            ff: c.ff,
+            act: c.clip.as_ref().map_or(Activation::GeluTanh, |k| k.text_act),
+            causal: c.clip.is_some(),
+            valid: lens,
+        }
+    }
+
+    /// CLIP's pooled position of each row: the first end-of-text token, or with the legacy
+    /// id 2 the largest id (Hugging Face's rule); the last real token when there is none.
+    fn eos_positions(&self, tokens: &[u32], lens: &[usize], l: usize) -> Vec<usize> {
+        let eos = self.config.clip.as_ref().map_or(0, |c| c.eos_token_id);
+        lens.iter()
+            .enumerate()
+            .map(|(s, &n)| {
+                let row = &tokens[s * l..s * l + n.clamp(1, l)];
+                let found = if eos == 2 {
+                    row.iter()
+                        .enumerate()
+                        .max_by(|a, b| a.1.cmp(b.1).then(b.0.cmp(&a.0)))
+                        .map(|(i, _)| i)
+                } else {
+                    row.iter().position(|t| *t == eos)
+                };
+                found.unwrap_or(row.len() - 1)
+            })
+            .collect()
+    }
+
     /// Embeds `batch` token sequences (`batch x L` ids with `L <= max_len`, `lens[i]` real
-    /// tokens each).
+    /// tokens each), keeping what [`Model::text_backward`] needs.
     ///
     /// # Panics
     /// When `L` exceeds the model's `max_len` (there is no position embedding for it).
@@ -636,6 +948,20 @@ impl Model {
         tokens: &[u32],
         lens: &[usize],
         batch: usize,
+    ) -> (Vec<f32>, TextCache) {
+        self.text_forward_keep(tokens, lens, batch, true)
+    }
+
+    /// [`Model::text_forward`], keeping the backward pass's cache only with `keep`.
+    ///
+    /// # Panics
+    /// When `L` exceeds the model's `max_len`.
+    pub fn text_forward_keep(
+        &self,
+        tokens: &[u32],
+        lens: &[usize],
+        batch: usize,
+        keep: bool,
     ) -> (Vec<f32>, TextCache) {
         let c = &self.config;
         // Sequences may be shorter than max_len (a batch is padded to its longest row only).
@@ -655,78 +981,50 @@ impl Model {
                 x[r * d + i] = tok[t * d + i] + pos[p * d + i];
             }
         }
-        let mut cache = TextCache {
-            batch,
-            tokens: tokens.to_vec(),
-            lens: lens.to_vec(),
-            ..TextCache::default()
-        };
-        for ids in &self.layers {
-            let mut h = vec![0.0; rows * d];
-            let (xhat1, rstd1) =
-                layer_norm_forward(&x, self.p(ids.ln1.0), self.p(ids.ln1.1), d, &mut h);
-            let qkv = linear(&h, self.p(ids.qkv.0), self.p(ids.qkv.1), rows, d, 3 * d);
-            let mut attn = vec![0.0; rows * d];
-            let mut probs = vec![0.0; batch * c.heads * l * l];
-            attn.par_chunks_mut(l * d)
-                .zip(probs.par_chunks_mut(c.heads * l * l))
-                .enumerate()
-                .for_each(|(s, (out, p))| {
-                    attention_forward(
-                        &qkv[s * l * 3 * d..(s + 1) * l * 3 * d],
-                        l,
-                        d,
-                        c.heads,
-                        lens[s].clamp(1, l),
-                        out,
-                        p,
-                    );
-                });
-            let o = linear(&attn, self.p(ids.out.0), self.p(ids.out.1), rows, d, d);
-            for (a, b) in x.iter_mut().zip(&o) {
-                *a += b;
-            }
-            let mut h2 = vec![0.0; rows * d];
-            let (xhat2, rstd2) =
-                layer_norm_forward(&x, self.p(ids.ln2.0), self.p(ids.ln2.1), d, &mut h2);
-            let u = linear(&h2, self.p(ids.ff1.0), self.p(ids.ff1.1), rows, d, c.ff);
-            let g: Vec<f32> = u.iter().map(|v| gelu(*v)).collect();
-            let f = linear(&g, self.p(ids.ff2.0), self.p(ids.ff2.1), rows, c.ff, d);
-            for (a, b) in x.iter_mut().zip(&f) {
-                *a += b;
-            }
-            cache.layers.push(TextLayerCache {
-                ln1: (h, xhat1, rstd1),
-                qkv,
-                probs,
-                attn,
-                ln2: (h2, xhat2, rstd2),
-                u,
-                g,
-            });
-        }
+        let shape = self.text_shape(batch, l, lens);
+        let layers = self.stack_forward(&self.layers, &shape, &mut x, keep);
         let mut pooled = vec![0.0; batch * d];
-        for s in 0..batch {
-            let n = lens[s].clamp(1, l);
-            for t in 0..n {
-                for i in 0..d {
-                    pooled[s * d + i] += x[(s * l + t) * d + i] / n as f32;
+        let (mut eos, mut final_ln) = (Vec::new(), Default::default());
+        if let Some(ln) = self.final_ln {
+            eos = self.eos_positions(tokens, lens, l);
+            let mut picked = vec![0.0; batch * d];
+            for (s, &t) in eos.iter().enumerate() {
+                picked[s * d..(s + 1) * d].copy_from_slice(&x[(s * l + t) * d..][..d]);
+            }
+            let (xhat, rstd) =
+                layer_norm_forward(&picked, self.p(ln.0), self.p(ln.1), d, &mut pooled);
+            final_ln = (Vec::new(), xhat, rstd);
+        } else {
+            for s in 0..batch {
+                let n = lens[s].clamp(1, l);
+                for t in 0..n {
+                    for i in 0..d {
+                        pooled[s * d + i] += x[(s * l + t) * d + i] / n as f32;
+                    }
                 }
             }
         }
         let emb = linear(
             &pooled,
             self.p(self.text_proj.0),
-            self.p(self.text_proj.1),
+            self.bias(self.text_proj.1, c.embed),
             batch,
             d,
             c.embed,
         );
-        cache.pooled = pooled;
+        let cache = TextCache {
+            batch,
+            tokens: if keep { tokens.to_vec() } else { Vec::new() },
+            lens: lens.to_vec(),
+            layers,
+            eos,
+            final_ln,
+            pooled,
+        };
         (emb, cache)
     }
 
-    fn linear_grads(
+    pub(crate) fn linear_grads(
         &self,
         grads: &mut [Vec<f32>],
         ids: (usize, usize),
@@ -737,16 +1035,20 @@ impl Model {
         n: usize,
         dx: Option<&mut [f32]>,
     ) {
-        let (mut gw, mut gb) = (
-            std::mem::take(&mut grads[ids.0]),
-            std::mem::take(&mut grads[ids.1]),
-        );
+        let mut gw = std::mem::take(&mut grads[ids.0]);
+        let mut gb = if ids.1 == NO_BIAS {
+            vec![0.0; n]
+        } else {
+            std::mem::take(&mut grads[ids.1])
+        };
         linear_backward(x, self.p(ids.0), dy, rows, k, n, &mut gw, &mut gb, dx);
         grads[ids.0] = gw;
-        grads[ids.1] = gb;
+        if ids.1 != NO_BIAS {
+            grads[ids.1] = gb;
+        }
     }
 
-    fn norm_grads(
+    pub(crate) fn norm_grads(
         &self,
         grads: &mut [Vec<f32>],
         ids: (usize, usize),
@@ -774,8 +1076,15 @@ impl Model {
     }
 
     /// Adds the text tower's gradients for `d_emb` to `grads`.
+    ///
+    /// # Panics
+    /// When `cache` came from a forward pass without `keep`.
     pub fn text_backward(&self, cache: &TextCache, d_emb: &[f32], grads: &mut [Vec<f32>]) {
         let c = &self.config;
+        assert!(
+            cache.layers.len() == self.layers.len(),
+            "text_backward needs a forward pass with keep"
+        );
         let (l, d, batch) = (
             cache.tokens.len() / cache.batch.max(1),
             c.d_model,
@@ -794,64 +1103,24 @@ impl Model {
             Some(&mut d_pooled),
         );
         let mut dx = vec![0.0; rows * d];
-        for s in 0..batch {
-            let n = cache.lens[s].clamp(1, l);
-            for t in 0..n {
-                for i in 0..d {
-                    dx[(s * l + t) * d + i] = d_pooled[s * d + i] / n as f32;
+        if let Some(ln) = self.final_ln {
+            let mut d_picked = vec![0.0; batch * d];
+            self.norm_grads(grads, ln, &d_pooled, &cache.final_ln, d, &mut d_picked);
+            for (s, &t) in cache.eos.iter().enumerate() {
+                dx[(s * l + t) * d..][..d].copy_from_slice(&d_picked[s * d..(s + 1) * d]);
+            }
+        } else {
+            for s in 0..batch {
+                let n = cache.lens[s].clamp(1, l);
+                for t in 0..n {
+                    for i in 0..d {
+                        dx[(s * l + t) * d + i] = d_pooled[s * d + i] / n as f32;
+                    }
                 }
             }
         }
-        for (ids, lc) in self.layers.iter().zip(&cache.layers).rev() {
-            // x = x + ff2(gelu(ff1(ln2(x))))
-            let mut dg = vec![0.0; rows * c.ff];
-            self.linear_grads(grads, ids.ff2, &lc.g, &dx, rows, c.ff, d, Some(&mut dg));
-            for (g, u) in dg.iter_mut().zip(&lc.u) {
-                *g *= gelu_grad(*u);
-            }
-            let mut dh2 = vec![0.0; rows * d];
-            self.linear_grads(
-                grads,
-                ids.ff1,
-                &lc.ln2.0,
-                &dg,
-                rows,
-                d,
-                c.ff,
-                Some(&mut dh2),
-            );
-            self.norm_grads(grads, ids.ln2, &dh2, &lc.ln2, d, &mut dx);
-            // x = x + out(attn(qkv(ln1(x))))
-            let mut dattn = vec![0.0; rows * d];
-            self.linear_grads(grads, ids.out, &lc.attn, &dx, rows, d, d, Some(&mut dattn));
-            let mut dqkv = vec![0.0; rows * 3 * d];
-            dqkv.par_chunks_mut(l * 3 * d)
-                .enumerate()
-                .for_each(|(s, dq)| {
-                    attention_backward(
-                        &lc.qkv[s * l * 3 * d..(s + 1) * l * 3 * d],
-                        &lc.probs[s * c.heads * l * l..(s + 1) * c.heads * l * l],
-                        &dattn[s * l * d..(s + 1) * l * d],
-                        l,
-                        d,
-                        c.heads,
-                        cache.lens[s].clamp(1, l),
-                        dq,
-                    );
-                });
-            let mut dh = vec![0.0; rows * d];
-            self.linear_grads(
-                grads,
-                ids.qkv,
-                &lc.ln1.0,
-                &dqkv,
-                rows,
-                d,
-                3 * d,
-                Some(&mut dh),
-            );
-            self.norm_grads(grads, ids.ln1, &dh, &lc.ln1, d, &mut dx);
-        }
+        let shape = self.text_shape(batch, l, &cache.lens);
+        self.stack_backward(&self.layers, &cache.layers, &shape, &mut dx, grads);
         let (gt, gp) = (self.token, self.position);
         for r in 0..rows {
             let t = cache.tokens[r] as usize;

@@ -400,15 +400,84 @@ pub fn gelu_grad(u: f32) -> f32 {
     0.5 * (1.0 + t) + 0.5 * u * (1.0 - t * t) * GELU_C * (1.0 + 3.0 * 0.044_715 * u * u)
 }
 
+/// The feed-forward nonlinearity of a transformer stack.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Activation {
+    /// GELU, tanh approximation (grif-small; Hugging Face `gelu_new`, `gelu_pytorch_tanh`).
+    #[default]
+    GeluTanh,
+    /// `u * sigmoid(1.702 u)` (OpenAI CLIP's `quick_gelu`).
+    QuickGelu,
+    /// Exact GELU, `u * Phi(u)` (Hugging Face `gelu`).
+    Gelu,
+}
+
+impl Activation {
+    /// The activation from a Hugging Face `hidden_act` name.
+    #[must_use]
+    pub fn from_hf(name: &str) -> Option<Self> {
+        match name {
+            "quick_gelu" => Some(Activation::QuickGelu),
+            "gelu" => Some(Activation::Gelu),
+            "gelu_new" | "gelu_pytorch_tanh" | "gelu_fast" => Some(Activation::GeluTanh),
+            _ => None,
+        }
+    }
+
+    /// The value at `u`.
+    #[inline]
+    #[must_use]
+    pub fn apply(self, u: f32) -> f32 {
+        match self {
+            Activation::GeluTanh => gelu(u),
+            Activation::QuickGelu => u / (1.0 + fast_exp(-1.702 * u)),
+            Activation::Gelu => 0.5 * u * (1.0 + erf(u * std::f32::consts::FRAC_1_SQRT_2)),
+        }
+    }
+
+    /// The derivative at `u`.
+    #[inline]
+    #[must_use]
+    pub fn grad(self, u: f32) -> f32 {
+        match self {
+            Activation::GeluTanh => gelu_grad(u),
+            Activation::QuickGelu => {
+                let s = 1.0 / (1.0 + fast_exp(-1.702 * u));
+                s + 1.702 * u * s * (1.0 - s)
+            }
+            Activation::Gelu => {
+                let cdf = 0.5 * (1.0 + erf(u * std::f32::consts::FRAC_1_SQRT_2));
+                let pdf = 0.398_942_3 * fast_exp(-0.5 * u * u);
+                cdf + u * pdf
+            }
+        }
+    }
+}
+
+/// The error function, Abramowitz and Stegun 7.1.26 (absolute error below 1.5e-7).
+#[must_use]
+pub fn erf(x: f32) -> f32 {
+    let t = 1.0 / (1.0 + 0.327_591_1 * x.abs());
+    let y = 1.0
+        - t * (0.254_829_6
+            + t * (-0.284_496_74 + t * (1.421_413_8 + t * (-1.453_152 + t * 1.061_405_4))))
+            * fast_exp(-x * x);
+    y.copysign(x)
+}
+
 /// Multi-head self-attention of one sample. `qkv` is `l x 3d` (queries, keys, values), keys at
-/// and after `valid` are masked out; writes `out` (`l x d`) and the attention weights `probs`
-/// (`heads x l x l`).
+/// and after `valid` are masked out, and with `causal` also the keys after each query (CLIP's
+/// text tower); writes `out` (`l x d`) and the attention weights `probs` (`heads x l x l`).
+/// [`attention_backward`] needs no mask: masked weights are zero.
+#[allow(clippy::too_many_arguments, reason = "shapes")]
 pub fn attention_forward(
     qkv: &[f32],
     l: usize,
     d: usize,
     heads: usize,
     valid: usize,
+    causal: bool,
     out: &mut [f32],
     probs: &mut [f32],
 ) {
@@ -419,6 +488,7 @@ pub fn attention_forward(
             let q = &qkv[i * 3 * d + h * dh..i * 3 * d + (h + 1) * dh];
             let p = &mut probs[(h * l + i) * l..(h * l + i + 1) * l];
             let mut max = f32::NEG_INFINITY;
+            let valid = if causal { valid.min(i + 1) } else { valid };
             for j in 0..l {
                 if j < valid {
                     let k = &qkv[j * 3 * d + d + h * dh..j * 3 * d + d + (h + 1) * dh];
@@ -511,6 +581,38 @@ mod tests {
             assert!((a - b).abs() <= 1e-6, "tanh({x}): {a} vs {b}");
         }
         assert!((fast_tanh(50.0) - 1.0).abs() < f32::EPSILON);
+        // erf against values from a table (Abramowitz and Stegun, Table 7.1).
+        for (x, v) in [
+            (0.0, 0.0),
+            (0.5, 0.520_499_9),
+            (1.0, 0.842_700_8),
+            (2.0, 0.995_322_3),
+        ] {
+            assert!((erf(x) - v).abs() < 3e-7, "erf({x}) = {}", erf(x));
+            assert!((erf(-x) + v).abs() < 3e-7);
+        }
+    }
+
+    #[test]
+    fn activation_gradients_match_finite_differences() {
+        for act in [
+            Activation::GeluTanh,
+            Activation::QuickGelu,
+            Activation::Gelu,
+        ] {
+            for i in -40..=40 {
+                let u = f64::from(i) * 0.1 + 0.013;
+                let h = 1e-3;
+                let fd = (f64::from(act.apply((u + h) as f32))
+                    - f64::from(act.apply((u - h) as f32)))
+                    / (2.0 * h);
+                let g = f64::from(act.grad(u as f32));
+                assert!((fd - g).abs() < 2e-3, "{act:?} at {u}: {g} vs {fd}");
+            }
+        }
+        // quick_gelu(1) = 1 / (1 + e^-1.702)
+        let q = Activation::QuickGelu.apply(1.0);
+        assert!((q - 0.845_795_8).abs() < 1e-6, "{q}");
         assert!((fast_tanh(-50.0) + 1.0).abs() < f32::EPSILON);
     }
 

@@ -62,6 +62,9 @@ pub struct TrainOptions {
     pub checkpoint_every: u64,
     /// Tokenizer vocabulary size.
     pub vocab: usize,
+    /// CLIP towers from this Hugging Face checkpoint directory instead of grif-small.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub clip: Option<PathBuf>,
 }
 
 impl TrainOptions {
@@ -82,6 +85,7 @@ impl TrainOptions {
             eval_every: 0,
             checkpoint_every: 200,
             vocab: 2000,
+            clip: None,
         }
     }
 }
@@ -204,10 +208,11 @@ fn write_image_input(
     start: u32,
     goal: u32,
     input: TaskInput,
-    size: usize,
+    config: &ModelConfig,
     aug: &Augment,
     out: &mut [f32],
 ) -> Result<()> {
+    let (size, norm) = (config.image_size, config.pixel_norm());
     let plane = 3 * size * size;
     let get = |f: u32| {
         frames.get(episode, f).ok_or_else(|| {
@@ -222,6 +227,7 @@ fn write_image_input(
                 frames.height,
                 size,
                 aug,
+                norm,
                 &mut out[..plane],
             );
             render_input(
@@ -230,6 +236,7 @@ fn write_image_input(
                 frames.height,
                 size,
                 aug,
+                norm,
                 &mut out[plane..2 * plane],
             );
         }
@@ -239,6 +246,7 @@ fn write_image_input(
             frames.height,
             size,
             aug,
+            norm,
             &mut out[..plane],
         ),
     }
@@ -285,7 +293,7 @@ pub fn evaluate(
                 0,
                 last,
                 input,
-                c.image_size,
+                c,
                 &Augment::NONE,
                 &mut images[k * per..(k + 1) * per],
             )?;
@@ -295,7 +303,11 @@ pub fn evaluate(
         }
         trim_tokens(&mut tokens, &lens, c.max_len);
         image.extend(model.image_forward(&images, chunk.len(), false).0);
-        text.extend(model.text_forward(&tokens, &lens, chunk.len()).0);
+        text.extend(
+            model
+                .text_forward_keep(&tokens, &lens, chunk.len(), false)
+                .0,
+        );
     }
     normalize_rows(&mut image, c.embed);
     normalize_rows(&mut text, c.embed);
@@ -419,8 +431,19 @@ pub fn train(
     let train_tasks: HashSet<u64> = plan.pairs.iter().map(|p| p.task_index).collect();
     progress.phase("training the tokenizer");
     let tok_path = paths.file("tokenizer.json");
+    let in_channels = if o.task_input == TaskInput::S0g { 6 } else { 3 };
+    let clip_config = o
+        .clip
+        .as_deref()
+        .map(|dir| crate::clip::clip_config(dir, in_channels))
+        .transpose()?;
+    let max_len = clip_config.as_ref().map_or(16, |c| c.max_len);
     let tokenizer = if resume && tok_path.exists() {
-        TextTokenizer::load(&tok_path, 16)?
+        TextTokenizer::load(&tok_path, max_len)?
+    } else if let Some(dir) = &o.clip {
+        let t = TextTokenizer::load(&crate::clip::clip_tokenizer(dir)?, max_len)?;
+        t.save(&tok_path)?;
+        t
     } else {
         let mut corpus: Vec<String> = Vec::new();
         let mut sorted: Vec<u64> = train_tasks.iter().copied().collect();
@@ -442,7 +465,6 @@ pub fn train(
     wanted.extend(heldout.frames());
     let camera = first_camera(&dataset)?;
     let frames = load_frames(&dataset, &camera, &wanted, &|d, t| progress.frames(d, t))?;
-    let in_channels = if o.task_input == TaskInput::S0g { 6 } else { 3 };
     let config = ModelConfig::grif_small(tokenizer.vocab_size(), in_channels);
     let sizes = |m: &Model| m.params.iter().map(|t| t.data.len()).collect::<Vec<_>>();
     let optim_config = OptimConfig {
@@ -459,7 +481,10 @@ pub fn train(
             .unwrap_or_else(|| AdamW::new(optim_config.clone(), &sizes(&l.model)));
         (l.model, optim, l.step)
     } else {
-        let m = Model::new(config, o.seed);
+        let m = match &o.clip {
+            Some(dir) => Model::from_clip(dir, in_channels)?,
+            None => Model::new(config, o.seed),
+        };
         let optim = AdamW::new(optim_config, &sizes(&m));
         (m, optim, 0)
     };
@@ -503,7 +528,7 @@ pub fn train(
     let (tx, rx) = crossbeam_channel::bounded::<Result<(u64, StepBatch)>>(2);
     let loop_started = Instant::now();
     let (mut wait_ms, mut step_ms_total, mut last_loss) = (0.0, 0.0, resumed_loss);
-    let image_size = model.config.image_size;
+    let model_config = model.config.clone();
     std::thread::scope(|scope| -> Result<()> {
         // Owned here, so that an early return or a panic below drops the receiver before the
         // scope joins the builder, whose next send then fails and ends it (instead of it
@@ -513,6 +538,7 @@ pub fn train(
         let frames = &frames;
         let tokenizer = &tokenizer;
         let variants = &variants;
+        let model_config = &model_config;
         scope.spawn(move || {
             let batches = match plan.batches() {
                 Ok(b) => b,
@@ -527,7 +553,7 @@ pub fn train(
                 }
                 let built = batch.map_err(TrainError::from).and_then(|b| {
                     let mut rng = Rng::new(o.seed, 0x5354_4550_0000_0000 ^ step);
-                    let per = in_channels * image_size * image_size;
+                    let per = in_channels * model_config.image_size * model_config.image_size;
                     let mut sb = StepBatch {
                         images: vec![0.0; b.pair_ids.len() * per],
                         ..StepBatch::default()
@@ -545,7 +571,7 @@ pub fn train(
                             p.start_frame,
                             p.goal_frame,
                             o.task_input,
-                            image_size,
+                            model_config,
                             &aug,
                             &mut sb.images[k * per..(k + 1) * per],
                         )?;

@@ -20,6 +20,8 @@ pub struct TextTokenizer {
     inner: Tokenizer,
     /// Tokens per sequence.
     pub max_len: usize,
+    /// An end-of-text id that a cut sequence must still end with (CLIP pools there).
+    eos: Option<u32>,
 }
 
 fn err(e: impl std::fmt::Display) -> TrainError {
@@ -73,14 +75,24 @@ impl TextTokenizer {
                 AddedToken::from("[UNK]", true),
             ])
             .map_err(err)?;
-        Ok(TextTokenizer { inner, max_len })
+        Ok(TextTokenizer {
+            inner,
+            max_len,
+            eos: None,
+        })
     }
 
-    /// Loads `tokenizer.json`.
+    /// Loads `tokenizer.json` (grifdata's, or any Hugging Face fast tokenizer: its
+    /// post-processor adds the special tokens, as CLIP's start- and end-of-text). A
+    /// `<|endoftext|>` token, when the vocabulary has one, stays last in a cut sequence.
     pub fn load(path: &Path, max_len: usize) -> Result<Self> {
+        let inner = Tokenizer::from_file(path)
+            .map_err(|e| TrainError::Tokenizer(format!("{}: {e}", path.display())))?;
+        let eos = inner.token_to_id("<|endoftext|>");
         Ok(TextTokenizer {
-            inner: Tokenizer::from_file(path).map_err(err)?,
+            inner,
             max_len,
+            eos,
         })
     }
 
@@ -97,8 +109,14 @@ impl TextTokenizer {
 
     /// Token ids padded with 0 to `max_len` (cut when longer), and the real length.
     pub fn encode(&self, text: &str) -> Result<(Vec<u32>, usize)> {
-        let enc = self.inner.encode(text, false).map_err(err)?;
-        let mut ids: Vec<u32> = enc.get_ids().iter().copied().take(self.max_len).collect();
+        let enc = self.inner.encode(text, true).map_err(err)?;
+        let all = enc.get_ids();
+        let mut ids: Vec<u32> = all.iter().copied().take(self.max_len).collect();
+        if let (Some(eos), true) = (self.eos, all.len() > self.max_len)
+            && all.last() == Some(&eos)
+        {
+            ids[self.max_len - 1] = eos;
+        }
         let len = ids.len().max(1);
         if ids.is_empty() {
             ids.push(1);

@@ -14,7 +14,8 @@
 )]
 
 use grifdata_train::loss::info_nce;
-use grifdata_train::model::{Model, ModelConfig};
+use grifdata_train::model::{ClipShape, Model, ModelConfig};
+use grifdata_train::nn::Activation;
 
 fn tiny(in_channels: usize) -> Model {
     Model::new(
@@ -30,6 +31,7 @@ fn tiny(in_channels: usize) -> Model {
             ff: 12,
             layers: 2,
             embed: 6,
+            clip: None,
         },
         7,
     )
@@ -81,8 +83,57 @@ fn loss_only(model: &Model, b: &Batch) -> f64 {
     f64::from(info_nce(&txt, &img, n, model.config.embed, &b.classes, theta).loss)
 }
 
+/// A tiny CLIP-shaped model (a vision transformer with 2x2 patches of 4 pixels, causal text tower pooled at the
+/// end-of-text id 10) with weights large enough that every path moves the loss.
+fn tiny_clip(in_channels: usize) -> Model {
+    let mut model = Model::new(
+        ModelConfig {
+            in_channels,
+            image_size: 8,
+            channels: Vec::new(),
+            groups: 1,
+            vocab: 11,
+            max_len: 5,
+            d_model: 8,
+            heads: 2,
+            ff: 12,
+            layers: 2,
+            embed: 6,
+            clip: Some(ClipShape {
+                vision_width: 8,
+                vision_layers: 2,
+                vision_heads: 2,
+                vision_ff: 12,
+                patch: 4,
+                vision_act: Activation::QuickGelu,
+                text_act: Activation::Gelu,
+                eos_token_id: 10,
+                pixel_mean: [0.5; 3],
+                pixel_std: [0.25; 3],
+            }),
+        },
+        3,
+    );
+    let mut k = 1_u64;
+    for t in &mut model.params {
+        if t.name == "logit_scale" || t.name.contains("ln") {
+            continue;
+        }
+        for v in &mut t.data {
+            k = k
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            *v = ((k >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * 0.8;
+        }
+    }
+    model
+}
+
 fn check(in_channels: usize) {
-    let mut model = tiny(in_channels);
+    check_model(tiny(in_channels));
+}
+
+fn check_model(mut model: Model) {
     let b = batch(&model);
     let (_, grads) = loss_and_grads(&model, &b);
     let mut worst = 0.0f64;
@@ -128,6 +179,19 @@ fn gradients_match_finite_differences() {
 #[test]
 fn gradients_match_for_the_goal_only_model() {
     check(3);
+}
+
+#[test]
+fn clip_towers_gradients_match_finite_differences() {
+    let model = tiny_clip(6);
+    // Rows with and without the end-of-text id: pooled at its first position, else the last.
+    let b = batch(&model);
+    let has_eos = (0..b.lens.len())
+        .filter(|&s| b.tokens[s * 5..s * 5 + b.lens[s]].contains(&10))
+        .count();
+    assert!(has_eos > 0 && has_eos < b.lens.len(), "{has_eos}");
+    check_model(model);
+    check_model(tiny_clip(3));
 }
 
 #[test]

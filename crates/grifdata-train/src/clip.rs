@@ -1,0 +1,733 @@
+//! `--clip PATH`: CLIP towers from a Hugging Face checkpoint directory (`config.json`,
+//! `model.safetensors` or a sharded `model.safetensors.index.json`, `tokenizer.json`, and
+//! optionally `preprocessor_config.json`), and the vision transformer's forward and backward
+//! passes. The text tower is [`Model::text_forward`] with CLIP's options (causal attention,
+//! end-of-text pooling, final layer norm).
+//!
+//! Loading maps Hugging Face's `CLIPModel` tensor names onto grifdata's layout: linear weights
+//! are transposed (`out x in` to `in x out`), the query, key and value projections are fused
+//! into one `qkv` map, and for the 6-channel task input (start and goal stacked) the patch
+//! embedding is widened by the surgery of GRIF's code, `[W/2; W/2]`, so that at
+//! initialization `h(s, s)` is exactly CLIP's image embedding of `s`. The logit scale starts
+//! at ln(1 / 0.07) like grif-small's, not at CLIP's trained value.
+
+use std::collections::{BTreeSet, HashMap};
+use std::path::{Path, PathBuf};
+
+use rayon::prelude::*;
+use safetensors::tensor::{Dtype, SafeTensors};
+use serde::Deserialize;
+
+use crate::error::{Result, TrainError, io};
+use crate::gemm::linear;
+use crate::model::{ClipShape, LayerCache, LayerIds, Model, ModelConfig, NO_BIAS, StackShape};
+use crate::nn::{Activation, NORM_EPS, layer_norm_forward};
+
+/// OpenAI CLIP's pixel statistics (what `CLIPImageProcessor` uses by default).
+const CLIP_MEAN: [f32; 3] = [0.481_454_66, 0.457_827_5, 0.408_210_73];
+const CLIP_STD: [f32; 3] = [0.268_629_54, 0.261_302_6, 0.275_777_1];
+
+#[derive(Debug, Deserialize)]
+#[serde(default)]
+struct HfText {
+    hidden_size: usize,
+    intermediate_size: usize,
+    num_attention_heads: usize,
+    num_hidden_layers: usize,
+    max_position_embeddings: usize,
+    vocab_size: usize,
+    eos_token_id: u32,
+    hidden_act: String,
+    layer_norm_eps: f64,
+}
+
+impl Default for HfText {
+    fn default() -> Self {
+        // transformers' CLIPTextConfig defaults.
+        HfText {
+            hidden_size: 512,
+            intermediate_size: 2048,
+            num_attention_heads: 8,
+            num_hidden_layers: 12,
+            max_position_embeddings: 77,
+            vocab_size: 49408,
+            eos_token_id: 49407,
+            hidden_act: "quick_gelu".into(),
+            layer_norm_eps: 1e-5,
+        }
+    }
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(default)]
+struct HfVision {
+    hidden_size: usize,
+    intermediate_size: usize,
+    num_attention_heads: usize,
+    num_hidden_layers: usize,
+    num_channels: usize,
+    image_size: usize,
+    patch_size: usize,
+    hidden_act: String,
+    layer_norm_eps: f64,
+}
+
+impl Default for HfVision {
+    fn default() -> Self {
+        // transformers' CLIPVisionConfig defaults (ViT-B/32).
+        HfVision {
+            hidden_size: 768,
+            intermediate_size: 3072,
+            num_attention_heads: 12,
+            num_hidden_layers: 12,
+            num_channels: 3,
+            image_size: 224,
+            patch_size: 32,
+            hidden_act: "quick_gelu".into(),
+            layer_norm_eps: 1e-5,
+        }
+    }
+}
+
+fn default_projection() -> usize {
+    512
+}
+
+#[derive(Debug, Deserialize)]
+struct HfConfig {
+    #[serde(default)]
+    text_config: HfText,
+    #[serde(default)]
+    vision_config: HfVision,
+    #[serde(default = "default_projection")]
+    projection_dim: usize,
+}
+
+#[derive(Debug, Default, Deserialize)]
+struct HfPreprocessor {
+    image_mean: Option<[f32; 3]>,
+    image_std: Option<[f32; 3]>,
+}
+
+fn bad(dir: &Path, message: impl std::fmt::Display) -> TrainError {
+    TrainError::Checkpoint {
+        path: dir.to_path_buf(),
+        message: message.to_string(),
+    }
+}
+
+/// The model config of the CLIP checkpoint in `dir` for `in_channels` (3 or 6) input channels.
+pub fn clip_config(dir: &Path, in_channels: usize) -> Result<ModelConfig> {
+    let path = dir.join("config.json");
+    let text = std::fs::read_to_string(&path).map_err(io("read", &path))?;
+    let hf: HfConfig = serde_json::from_str(&text).map_err(|e| bad(&path, e))?;
+    let (t, v) = (&hf.text_config, &hf.vision_config);
+    let act = |name: &str| {
+        Activation::from_hf(name).ok_or_else(|| {
+            bad(
+                &path,
+                format!("hidden_act {name:?} is not supported (quick_gelu, gelu, gelu_new, gelu_pytorch_tanh)"),
+            )
+        })
+    };
+    for eps in [t.layer_norm_eps, v.layer_norm_eps] {
+        if (eps - f64::from(NORM_EPS)).abs() > 1e-12 {
+            return Err(bad(
+                &path,
+                format!(
+                    "layer_norm_eps {eps} is not supported; grifdata's layer norm uses {NORM_EPS}"
+                ),
+            ));
+        }
+    }
+    if v.num_channels != 3 || v.patch_size == 0 || !v.image_size.is_multiple_of(v.patch_size) {
+        return Err(bad(
+            &path,
+            format!(
+                "vision_config needs 3 channels and an image_size ({}) that patch_size ({}) divides",
+                v.image_size, v.patch_size
+            ),
+        ));
+    }
+    if !t.hidden_size.is_multiple_of(t.num_attention_heads.max(1))
+        || !v.hidden_size.is_multiple_of(v.num_attention_heads.max(1))
+    {
+        return Err(bad(
+            &path,
+            "hidden_size must be a multiple of num_attention_heads",
+        ));
+    }
+    let pre_path = dir.join("preprocessor_config.json");
+    let pre: HfPreprocessor = match std::fs::read_to_string(&pre_path) {
+        Ok(text) => serde_json::from_str(&text).map_err(|e| bad(&pre_path, e))?,
+        Err(_) => HfPreprocessor::default(),
+    };
+    Ok(ModelConfig {
+        in_channels,
+        image_size: v.image_size,
+        channels: Vec::new(),
+        groups: 1,
+        vocab: t.vocab_size,
+        max_len: t.max_position_embeddings,
+        d_model: t.hidden_size,
+        heads: t.num_attention_heads,
+        ff: t.intermediate_size,
+        layers: t.num_hidden_layers,
+        embed: hf.projection_dim,
+        clip: Some(ClipShape {
+            vision_width: v.hidden_size,
+            vision_layers: v.num_hidden_layers,
+            vision_heads: v.num_attention_heads,
+            vision_ff: v.intermediate_size,
+            patch: v.patch_size,
+            vision_act: act(&v.hidden_act)?,
+            text_act: act(&t.hidden_act)?,
+            eos_token_id: t.eos_token_id,
+            pixel_mean: pre.image_mean.unwrap_or(CLIP_MEAN),
+            pixel_std: pre.image_std.unwrap_or(CLIP_STD),
+        }),
+    })
+}
+
+/// The tokenizer file of a CLIP checkpoint directory.
+pub fn clip_tokenizer(dir: &Path) -> Result<PathBuf> {
+    let path = dir.join("tokenizer.json");
+    if path.exists() {
+        Ok(path)
+    } else {
+        Err(bad(
+            dir,
+            "no tokenizer.json; save the fast tokenizer next to the weights \
+             (transformers: CLIPTokenizerFast.from_pretrained(NAME).save_pretrained(PATH))",
+        ))
+    }
+}
+
+/// The safetensors files of a checkpoint directory.
+fn weight_files(dir: &Path) -> Result<Vec<PathBuf>> {
+    let single = dir.join("model.safetensors");
+    if single.exists() {
+        return Ok(vec![single]);
+    }
+    let index = dir.join("model.safetensors.index.json");
+    let text = std::fs::read_to_string(&index).map_err(|_| {
+        bad(
+            dir,
+            "neither model.safetensors nor model.safetensors.index.json is there; \
+             --clip takes a Hugging Face CLIPModel directory (save_pretrained with safe_serialization)",
+        )
+    })?;
+    let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| bad(&index, e))?;
+    let files: BTreeSet<String> = v["weight_map"]
+        .as_object()
+        .ok_or_else(|| bad(&index, "no weight_map"))?
+        .values()
+        .filter_map(|f| f.as_str().map(str::to_owned))
+        .collect();
+    Ok(files.into_iter().map(|f| dir.join(f)).collect())
+}
+
+fn half_to_f32(h: u16) -> f32 {
+    let sign = u32::from(h >> 15) << 31;
+    let exp = u32::from((h >> 10) & 0x1f);
+    let frac = u32::from(h & 0x3ff);
+    let bits = match (exp, frac) {
+        (0, 0) => sign,
+        (0, _) => {
+            // Subnormal: normalize.
+            let shift = frac.leading_zeros() - 21;
+            sign | ((113 - shift) << 23) | ((frac << (shift + 1)) & 0x3ff) << 13
+        }
+        (31, 0) => sign | 0x7f80_0000,
+        (31, _) => sign | 0x7fc0_0000,
+        _ => sign | ((exp + 112) << 23) | (frac << 13),
+    };
+    f32::from_bits(bits)
+}
+
+/// Every tensor of the checkpoint as f32, by name.
+fn read_tensors(dir: &Path) -> Result<HashMap<String, (Vec<usize>, Vec<f32>)>> {
+    let mut out = HashMap::new();
+    for file in weight_files(dir)? {
+        let data = std::fs::read(&file).map_err(io("read", &file))?;
+        let st = SafeTensors::deserialize(&data).map_err(|e| bad(&file, e))?;
+        for (name, t) in st.tensors() {
+            let b = t.data();
+            let values: Vec<f32> = match t.dtype() {
+                Dtype::F32 => b
+                    .chunks_exact(4)
+                    .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                    .collect(),
+                Dtype::F16 => b
+                    .chunks_exact(2)
+                    .map(|c| half_to_f32(u16::from_le_bytes([c[0], c[1]])))
+                    .collect(),
+                Dtype::BF16 => b
+                    .chunks_exact(2)
+                    .map(|c| f32::from_bits(u32::from(u16::from_le_bytes([c[0], c[1]])) << 16))
+                    .collect(),
+                // Integer buffers (position_ids) are not weights.
+                _ => continue,
+            };
+            out.insert(name, (t.shape().to_vec(), values));
+        }
+    }
+    Ok(out)
+}
+
+/// `rows x cols` row-major to `cols x rows`.
+fn transpose(x: &[f32], rows: usize, cols: usize) -> Vec<f32> {
+    let mut t = vec![0.0; x.len()];
+    for r in 0..rows {
+        for c in 0..cols {
+            t[c * rows + r] = x[r * cols + c];
+        }
+    }
+    t
+}
+
+impl Model {
+    /// Loads the CLIP checkpoint directory `dir` (Hugging Face `CLIPModel` names) for
+    /// `in_channels` 3 (goal only) or 6 (start and goal, with the `[W/2; W/2]` surgery).
+    pub fn from_clip(dir: &Path, in_channels: usize) -> Result<Model> {
+        if in_channels != 3 && in_channels != 6 {
+            return Err(bad(
+                dir,
+                format!("{in_channels} input channels; CLIP takes 3 or 6"),
+            ));
+        }
+        let config = clip_config(dir, in_channels)?;
+        let mut tensors = read_tensors(dir)?;
+        let mut model = Model::new(config, 0);
+        let mut take = |name: &str, shape: &[usize]| -> Result<Vec<f32>> {
+            let (s, v) = tensors.remove(name).ok_or_else(|| {
+                bad(
+                    dir,
+                    format!(
+                        "tensor {name} is missing; is this a Hugging Face CLIPModel checkpoint?"
+                    ),
+                )
+            })?;
+            if s != shape {
+                return Err(bad(
+                    dir,
+                    format!("tensor {name} is {s:?}, the config implies {shape:?}"),
+                ));
+            }
+            Ok(v)
+        };
+        // Our index -> values, filled below, then checked against the layout's shapes.
+        let mut fill: Vec<(usize, Vec<f32>)> = Vec::new();
+        let c = model.config.clone();
+        let k = c
+            .clip
+            .clone()
+            .unwrap_or_else(|| unreachable!("clip_config sets clip"));
+        let vit = model
+            .vit
+            .clone()
+            .unwrap_or_else(|| unreachable!("a CLIP config has a ViT"));
+        let linear_t = |take: &mut dyn FnMut(&str, &[usize]) -> Result<Vec<f32>>,
+                        name: &str,
+                        i: usize,
+                        o: usize|
+         -> Result<Vec<f32>> { Ok(transpose(&take(name, &[o, i])?, o, i)) };
+        let layer = |take: &mut dyn FnMut(&str, &[usize]) -> Result<Vec<f32>>,
+                     fill: &mut Vec<(usize, Vec<f32>)>,
+                     p: &str,
+                     ids: &LayerIds,
+                     d: usize,
+                     ff: usize|
+         -> Result<()> {
+            let (q, kk, v) = (
+                take(&format!("{p}.self_attn.q_proj.weight"), &[d, d])?,
+                take(&format!("{p}.self_attn.k_proj.weight"), &[d, d])?,
+                take(&format!("{p}.self_attn.v_proj.weight"), &[d, d])?,
+            );
+            let mut qkv = vec![0.0; d * 3 * d];
+            for (part, w) in [q, kk, v].iter().enumerate() {
+                for o in 0..d {
+                    for i in 0..d {
+                        qkv[i * 3 * d + part * d + o] = w[o * d + i];
+                    }
+                }
+            }
+            fill.push((ids.qkv.0, qkv));
+            let mut bias = take(&format!("{p}.self_attn.q_proj.bias"), &[d])?;
+            bias.extend(take(&format!("{p}.self_attn.k_proj.bias"), &[d])?);
+            bias.extend(take(&format!("{p}.self_attn.v_proj.bias"), &[d])?);
+            fill.push((ids.qkv.1, bias));
+            fill.push((
+                ids.out.0,
+                linear_t(take, &format!("{p}.self_attn.out_proj.weight"), d, d)?,
+            ));
+            fill.push((
+                ids.out.1,
+                take(&format!("{p}.self_attn.out_proj.bias"), &[d])?,
+            ));
+            fill.push((ids.ln1.0, take(&format!("{p}.layer_norm1.weight"), &[d])?));
+            fill.push((ids.ln1.1, take(&format!("{p}.layer_norm1.bias"), &[d])?));
+            fill.push((ids.ln2.0, take(&format!("{p}.layer_norm2.weight"), &[d])?));
+            fill.push((ids.ln2.1, take(&format!("{p}.layer_norm2.bias"), &[d])?));
+            fill.push((
+                ids.ff1.0,
+                linear_t(take, &format!("{p}.mlp.fc1.weight"), d, ff)?,
+            ));
+            fill.push((ids.ff1.1, take(&format!("{p}.mlp.fc1.bias"), &[ff])?));
+            fill.push((
+                ids.ff2.0,
+                linear_t(take, &format!("{p}.mlp.fc2.weight"), ff, d)?,
+            ));
+            fill.push((ids.ff2.1, take(&format!("{p}.mlp.fc2.bias"), &[d])?));
+            Ok(())
+        };
+        // Vision tower.
+        let (w, p) = (k.vision_width, k.patch);
+        let hf_patch = take(
+            "vision_model.embeddings.patch_embedding.weight",
+            &[w, 3, p, p],
+        )?;
+        let share = if in_channels == 6 { 0.5 } else { 1.0 };
+        let mut patch = vec![0.0; in_channels * p * p * w];
+        for ch in 0..in_channels {
+            for t in 0..p * p {
+                for o in 0..w {
+                    patch[(ch * p * p + t) * w + o] =
+                        hf_patch[(o * 3 + ch % 3) * p * p + t] * share;
+                }
+            }
+        }
+        fill.push((vit.patch, patch));
+        fill.push((
+            vit.class,
+            take("vision_model.embeddings.class_embedding", &[w])?,
+        ));
+        let positions = (c.image_size / p).pow(2) + 1;
+        fill.push((
+            vit.position,
+            take(
+                "vision_model.embeddings.position_embedding.weight",
+                &[positions, w],
+            )?,
+        ));
+        fill.push((
+            vit.pre_ln.0,
+            take("vision_model.pre_layrnorm.weight", &[w])?,
+        ));
+        fill.push((vit.pre_ln.1, take("vision_model.pre_layrnorm.bias", &[w])?));
+        for (l, ids) in vit.layers.iter().enumerate() {
+            layer(
+                &mut take,
+                &mut fill,
+                &format!("vision_model.encoder.layers.{l}"),
+                ids,
+                w,
+                k.vision_ff,
+            )?;
+        }
+        fill.push((
+            vit.post_ln.0,
+            take("vision_model.post_layernorm.weight", &[w])?,
+        ));
+        fill.push((
+            vit.post_ln.1,
+            take("vision_model.post_layernorm.bias", &[w])?,
+        ));
+        fill.push((
+            vit.proj,
+            linear_t(&mut take, "visual_projection.weight", w, c.embed)?,
+        ));
+        // Text tower.
+        let d = c.d_model;
+        fill.push((
+            model.token,
+            take(
+                "text_model.embeddings.token_embedding.weight",
+                &[c.vocab, d],
+            )?,
+        ));
+        fill.push((
+            model.position,
+            take(
+                "text_model.embeddings.position_embedding.weight",
+                &[c.max_len, d],
+            )?,
+        ));
+        for (l, ids) in model.layers.iter().enumerate() {
+            layer(
+                &mut take,
+                &mut fill,
+                &format!("text_model.encoder.layers.{l}"),
+                ids,
+                d,
+                c.ff,
+            )?;
+        }
+        let ln = model
+            .final_ln
+            .unwrap_or_else(|| unreachable!("a CLIP text tower has a final norm"));
+        fill.push((ln.0, take("text_model.final_layer_norm.weight", &[d])?));
+        fill.push((ln.1, take("text_model.final_layer_norm.bias", &[d])?));
+        fill.push((
+            model.text_proj.0,
+            linear_t(&mut take, "text_projection.weight", d, c.embed)?,
+        ));
+        let mut filled = vec![false; model.params.len()];
+        for (i, values) in fill {
+            debug_assert_eq!(
+                values.len(),
+                model.params[i].data.len(),
+                "{}",
+                model.params[i].name
+            );
+            model.params[i].data = values;
+            filled[i] = true;
+        }
+        filled[model.logit_scale] = true;
+        if let Some(i) = filled.iter().position(|f| !f) {
+            return Err(bad(
+                dir,
+                format!("nothing in the checkpoint fills {}", model.params[i].name),
+            ));
+        }
+        Ok(model)
+    }
+}
+
+/// The vision transformer's forward cache.
+#[derive(Debug, Default)]
+pub struct VitCache {
+    batch: usize,
+    /// `batch * patches x in_channels * patch * patch`.
+    patches: Vec<f32>,
+    pre_ln: (Vec<f32>, Vec<f32>, Vec<f32>),
+    layers: Vec<LayerCache>,
+    post_ln: (Vec<f32>, Vec<f32>, Vec<f32>),
+    pooled: Vec<f32>,
+    valid: Vec<usize>,
+}
+
+impl Model {
+    fn vit_shape<'a>(&self, batch: usize, valid: &'a [usize]) -> StackShape<'a> {
+        let k = self
+            .config
+            .clip
+            .as_ref()
+            .unwrap_or_else(|| unreachable!("ViT without CLIP"));
+        StackShape {
+            batch,
+            l: (self.config.image_size / k.patch).pow(2) + 1,
+            d: k.vision_width,
+            heads: k.vision_heads,
+            ff: k.vision_ff,
+            act: k.vision_act,
+            causal: false,
+            valid,
+        }
+    }
+
+    /// CLIP's image tower on `batch` images (`batch x in_channels x size x size`,
+    /// normalized with the checkpoint's pixel statistics).
+    pub(crate) fn vit_forward(
+        &self,
+        images: &[f32],
+        batch: usize,
+        keep: bool,
+    ) -> (Vec<f32>, VitCache) {
+        let ids = self
+            .vit
+            .as_ref()
+            .unwrap_or_else(|| unreachable!("vit_forward without a ViT"));
+        let c = &self.config;
+        let k = c
+            .clip
+            .as_ref()
+            .unwrap_or_else(|| unreachable!("ViT without CLIP"));
+        let (size, p, w) = (c.image_size, k.patch, k.vision_width);
+        let g = size / p;
+        let np = g * g;
+        let cpp = c.in_channels * p * p;
+        let per = c.in_channels * size * size;
+        let mut patches = vec![0.0; batch * np * cpp];
+        patches
+            .par_chunks_mut(np * cpp)
+            .enumerate()
+            .for_each(|(s, out)| {
+                let img = &images[s * per..(s + 1) * per];
+                for py in 0..g {
+                    for px in 0..g {
+                        let row = &mut out[(py * g + px) * cpp..][..cpp];
+                        for ch in 0..c.in_channels {
+                            for ky in 0..p {
+                                let src =
+                                    &img[ch * size * size + (py * p + ky) * size + px * p..][..p];
+                                row[(ch * p + ky) * p..][..p].copy_from_slice(src);
+                            }
+                        }
+                    }
+                }
+            });
+        let embedded = linear(
+            &patches,
+            self.p(ids.patch),
+            self.bias(NO_BIAS, w),
+            batch * np,
+            cpp,
+            w,
+        );
+        let l = np + 1;
+        let (class, pos) = (self.p(ids.class), self.p(ids.position));
+        let mut x = vec![0.0; batch * l * w];
+        for s in 0..batch {
+            for t in 0..l {
+                let src = if t == 0 {
+                    class
+                } else {
+                    &embedded[(s * np + t - 1) * w..][..w]
+                };
+                let dst = &mut x[(s * l + t) * w..][..w];
+                for i in 0..w {
+                    dst[i] = src[i] + pos[t * w + i];
+                }
+            }
+        }
+        let mut stream = vec![0.0; x.len()];
+        let (xhat, rstd) = layer_norm_forward(
+            &x,
+            self.p(ids.pre_ln.0),
+            self.p(ids.pre_ln.1),
+            w,
+            &mut stream,
+        );
+        drop(x);
+        let valid = vec![l; batch];
+        let shape = self.vit_shape(batch, &valid);
+        let layers = self.stack_forward(&ids.layers, &shape, &mut stream, keep);
+        let mut picked = vec![0.0; batch * w];
+        for s in 0..batch {
+            picked[s * w..(s + 1) * w].copy_from_slice(&stream[s * l * w..][..w]);
+        }
+        let mut pooled = vec![0.0; batch * w];
+        let (pxhat, prstd) = layer_norm_forward(
+            &picked,
+            self.p(ids.post_ln.0),
+            self.p(ids.post_ln.1),
+            w,
+            &mut pooled,
+        );
+        let emb = linear(
+            &pooled,
+            self.p(ids.proj),
+            self.bias(NO_BIAS, c.embed),
+            batch,
+            w,
+            c.embed,
+        );
+        let cache = if keep {
+            VitCache {
+                batch,
+                patches,
+                pre_ln: (Vec::new(), xhat, rstd),
+                layers,
+                post_ln: (Vec::new(), pxhat, prstd),
+                pooled,
+                valid,
+            }
+        } else {
+            VitCache::default()
+        };
+        (emb, cache)
+    }
+
+    /// Adds the vision transformer's gradients for `d_emb` to `grads`.
+    pub(crate) fn vit_backward(&self, cache: &VitCache, d_emb: &[f32], grads: &mut [Vec<f32>]) {
+        let ids = self
+            .vit
+            .as_ref()
+            .unwrap_or_else(|| unreachable!("vit_backward without a ViT"));
+        let c = &self.config;
+        let k = c
+            .clip
+            .as_ref()
+            .unwrap_or_else(|| unreachable!("ViT without CLIP"));
+        let batch = cache.batch;
+        let (w, p) = (k.vision_width, k.patch);
+        let np = (c.image_size / p).pow(2);
+        let (l, cpp) = (np + 1, c.in_channels * p * p);
+        let mut d_pooled = vec![0.0; batch * w];
+        self.linear_grads(
+            grads,
+            (ids.proj, NO_BIAS),
+            &cache.pooled,
+            d_emb,
+            batch,
+            w,
+            c.embed,
+            Some(&mut d_pooled),
+        );
+        let mut d_picked = vec![0.0; batch * w];
+        self.norm_grads(
+            grads,
+            ids.post_ln,
+            &d_pooled,
+            &cache.post_ln,
+            w,
+            &mut d_picked,
+        );
+        let mut dx = vec![0.0; batch * l * w];
+        for s in 0..batch {
+            dx[s * l * w..][..w].copy_from_slice(&d_picked[s * w..(s + 1) * w]);
+        }
+        let shape = self.vit_shape(batch, &cache.valid);
+        self.stack_backward(&ids.layers, &cache.layers, &shape, &mut dx, grads);
+        let mut d_in = vec![0.0; batch * l * w];
+        self.norm_grads(grads, ids.pre_ln, &dx, &cache.pre_ln, w, &mut d_in);
+        let mut d_embedded = vec![0.0; batch * np * w];
+        for s in 0..batch {
+            for t in 0..l {
+                let g = &d_in[(s * l + t) * w..][..w];
+                for i in 0..w {
+                    grads[ids.position][t * w + i] += g[i];
+                }
+                if t == 0 {
+                    for i in 0..w {
+                        grads[ids.class][i] += g[i];
+                    }
+                } else {
+                    d_embedded[(s * np + t - 1) * w..][..w].copy_from_slice(g);
+                }
+            }
+        }
+        self.linear_grads(
+            grads,
+            (ids.patch, NO_BIAS),
+            &cache.patches,
+            &d_embedded,
+            batch * np,
+            cpp,
+            w,
+            None,
+        );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn half_precision_converts_exactly() {
+        for (h, f) in [
+            (0x3c00_u16, 1.0_f32),
+            (0xc000, -2.0),
+            (0x3555, 0.333_251_95),
+            (0x0001, 5.960_464_5e-8),
+            (0x0000, 0.0),
+            (0x7bff, 65504.0),
+        ] {
+            assert_eq!(half_to_f32(h).to_bits(), f.to_bits(), "{h:#x}");
+        }
+        assert!(half_to_f32(0x7c00).is_infinite());
+        assert!(half_to_f32(0x7e00).is_nan());
+    }
+}
