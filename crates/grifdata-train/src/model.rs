@@ -820,7 +820,7 @@ impl Model {
             let (xhat2, rstd2) =
                 layer_norm_forward(x, self.p(ids.ln2.0), self.p(ids.ln2.1), d, &mut h2);
             let u = linear(&h2, self.p(ids.ff1.0), self.p(ids.ff1.1), rows, d, s.ff);
-            let g: Vec<f32> = u.iter().map(|v| s.act.apply(*v)).collect();
+            let g = s.act.apply_all(&u);
             let f = linear(&g, self.p(ids.ff2.0), self.p(ids.ff2.1), rows, s.ff, d);
             for (a, b) in x.iter_mut().zip(&f) {
                 *a += b;
@@ -855,9 +855,7 @@ impl Model {
             // x = x + ff2(act(ff1(ln2(x))))
             let mut dg = vec![0.0; rows * s.ff];
             self.linear_grads(grads, ids.ff2, &lc.g, dx, rows, s.ff, d, Some(&mut dg));
-            for (g, u) in dg.iter_mut().zip(&lc.u) {
-                *g *= s.act.grad(*u);
-            }
+            s.act.scale_by_grad(&mut dg, &lc.u);
             let mut dh2 = vec![0.0; rows * d];
             self.linear_grads(
                 grads,

@@ -1,6 +1,8 @@
 //! The layers of grif-small with explicit forward and backward passes on `f32` slices.
 //! Every backward here is checked against finite differences in `tests/gradients.rs`.
 
+use rayon::prelude::*;
+
 use crate::gemm::gemm;
 
 /// Output side of a 3x3 convolution with stride 2 and padding 1.
@@ -400,6 +402,30 @@ pub fn gelu_grad(u: f32) -> f32 {
     0.5 * (1.0 + t) + 0.5 * u * (1.0 - t * t) * GELU_C * (1.0 + 3.0 * 0.044_715 * u * u)
 }
 
+/// `a · b` over eight running sums: a single running sum is one dependent add after another
+/// (floating-point addition is not reassociated), which kept the attention's dot products
+/// from vectorizing; eight lanes are one AVX register.
+#[inline]
+#[must_use]
+pub fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    let mut acc = [0.0f32; 8];
+    let (ac, bc) = (a.chunks_exact(8), b.chunks_exact(8));
+    let tail: f32 = ac
+        .remainder()
+        .iter()
+        .zip(bc.remainder())
+        .map(|(x, y)| x * y)
+        .sum();
+    for (x, y) in ac.zip(bc) {
+        for k in 0..8 {
+            acc[k] += x[k] * y[k];
+        }
+    }
+    ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7])) + tail
+}
+
 /// The feed-forward nonlinearity of a transformer stack.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -422,6 +448,46 @@ impl Activation {
             "gelu" => Some(Activation::Gelu),
             "gelu_new" | "gelu_pytorch_tanh" | "gelu_fast" => Some(Activation::GeluTanh),
             _ => None,
+        }
+    }
+
+    /// The activation of every value of `u`, in parallel blocks; the match is outside the
+    /// loops so that each one vectorizes (inside, it made GELU 7 ns a value).
+    #[must_use]
+    pub fn apply_all(self, u: &[f32]) -> Vec<f32> {
+        fn run(u: &[f32], f: impl Fn(f32) -> f32 + Sync) -> Vec<f32> {
+            let mut out = vec![0.0; u.len()];
+            out.par_chunks_mut(1 << 16)
+                .zip(u.par_chunks(1 << 16))
+                .for_each(|(o, u)| {
+                    for (o, u) in o.iter_mut().zip(u) {
+                        *o = f(*u);
+                    }
+                });
+            out
+        }
+        match self {
+            Activation::GeluTanh => run(u, gelu),
+            Activation::QuickGelu => run(u, |v| Activation::QuickGelu.apply(v)),
+            Activation::Gelu => run(u, |v| Activation::Gelu.apply(v)),
+        }
+    }
+
+    /// Multiplies every `g` by the derivative at its `u`, in parallel blocks.
+    pub fn scale_by_grad(self, g: &mut [f32], u: &[f32]) {
+        fn run(g: &mut [f32], u: &[f32], f: impl Fn(f32) -> f32 + Sync) {
+            g.par_chunks_mut(1 << 16)
+                .zip(u.par_chunks(1 << 16))
+                .for_each(|(g, u)| {
+                    for (g, u) in g.iter_mut().zip(u) {
+                        *g *= f(*u);
+                    }
+                });
+        }
+        match self {
+            Activation::GeluTanh => run(g, u, gelu_grad),
+            Activation::QuickGelu => run(g, u, |v| Activation::QuickGelu.grad(v)),
+            Activation::Gelu => run(g, u, |v| Activation::Gelu.grad(v)),
         }
     }
 
@@ -492,7 +558,7 @@ pub fn attention_forward(
             for j in 0..l {
                 if j < valid {
                     let k = &qkv[j * 3 * d + d + h * dh..j * 3 * d + d + (h + 1) * dh];
-                    let s = q.iter().zip(k).map(|(a, b)| a * b).sum::<f32>() * scale;
+                    let s = dot(q, k) * scale;
                     p[j] = s;
                     max = max.max(s);
                 } else {
@@ -501,7 +567,11 @@ pub fn attention_forward(
             }
             let mut total = 0.0;
             for v in p.iter_mut() {
-                *v = if v.is_finite() { (*v - max).exp() } else { 0.0 };
+                *v = if v.is_finite() {
+                    fast_exp(*v - max)
+                } else {
+                    0.0
+                };
                 total += *v;
             }
             for v in p.iter_mut() {
@@ -540,12 +610,12 @@ pub fn attention_backward(
             let p = &probs[(h * l + i) * l..(h * l + i + 1) * l];
             let d_out_h = &dout[i * d + h * dh..i * d + (h + 1) * dh];
             // dP_j = dO · V_j ; dV_j += P_j dO
-            let mut dot = 0.0;
+            let mut pdp = 0.0;
             for j in 0..valid {
                 let v0 = j * 3 * d + 2 * d + h * dh;
                 let v = &qkv[v0..v0 + dh];
-                dp[j] = d_out_h.iter().zip(v).map(|(a, b)| a * b).sum();
-                dot += dp[j] * p[j];
+                dp[j] = dot(d_out_h, v);
+                pdp += dp[j] * p[j];
                 for (t, g) in dqkv[v0..v0 + dh].iter_mut().zip(d_out_h) {
                     *t += p[j] * g;
                 }
@@ -553,7 +623,7 @@ pub fn attention_backward(
             // dS_j = P_j (dP_j - sum_k P_k dP_k); dQ += dS_j K_j scale; dK_j += dS_j Q scale
             let q0 = i * 3 * d + h * dh;
             for j in 0..valid {
-                let ds = p[j] * (dp[j] - dot) * scale;
+                let ds = p[j] * (dp[j] - pdp) * scale;
                 if ds == 0.0 {
                     continue;
                 }
@@ -590,6 +660,20 @@ mod tests {
         ] {
             assert!((erf(x) - v).abs() < 3e-7, "erf({x}) = {}", erf(x));
             assert!((erf(-x) + v).abs() < 3e-7);
+        }
+    }
+
+    #[test]
+    fn dot_matches_the_plain_sum() {
+        for n in [0, 1, 7, 8, 9, 31, 32, 33, 100] {
+            let a: Vec<f32> = (0..n).map(|i| (i as f32 * 0.7).sin()).collect();
+            let b: Vec<f32> = (0..n).map(|i| (i as f32 * 0.3).cos()).collect();
+            let want: f64 = a
+                .iter()
+                .zip(&b)
+                .map(|(x, y)| f64::from(*x) * f64::from(*y))
+                .sum();
+            assert!((f64::from(dot(&a, &b)) - want).abs() < 1e-5, "n = {n}");
         }
     }
 

@@ -50,8 +50,13 @@ pub struct StepStats {
 pub fn train_step(model: &mut Model, optim: &mut AdamW, batch: &StepBatch) -> StepStats {
     let n = batch.len();
     let t0 = std::time::Instant::now();
-    let (img, ic) = model.image_forward(&batch.images, n, true);
-    let (txt, tc) = model.text_forward(&batch.tokens, &batch.lens, n);
+    // The towers run side by side: the text tower's serial stretches (norms, attention of
+    // short sequences, embedding sums) then overlap the image tower's parallel products.
+    let m: &Model = model;
+    let ((img, ic), (txt, tc)) = rayon::join(
+        || m.image_forward(&batch.images, n, true),
+        || m.text_forward(&batch.tokens, &batch.lens, n),
+    );
     let theta = model.params[model.logit_scale].data[0];
     let out = info_nce(&txt, &img, n, model.config.embed, &batch.classes, theta);
     let t1 = std::time::Instant::now();
