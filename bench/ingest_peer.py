@@ -9,6 +9,11 @@ It computes no statistics and writes no metadata tables, so it does less than gr
 
 usage: python ingest_peer.py OUT_DIR PROCESSES FILE.mcap...
 prints: peer_frames=N peer_secs=S peer_frames_per_sec=F peer_peak_rss_MB=M
+
+With PEER_FRAMES_ONLY=1 it measures instead the peer's own frame ceiling: the kept frames are
+read first (untimed), then only PIL's draft decode + LANCZOS resize + JPEG encode runs, on
+PROCESSES worker processes (prints peer_frame_ceiling_per_sec=F). No Python ingest can beat
+that rate with PIL, and no decoder here is faster than PIL's libjpeg-turbo.
 """
 import io
 import math
@@ -66,6 +71,44 @@ def latest(samples, t):
         else:
             hi = mid
     return samples[max(lo - 1, 0)][1]
+
+
+def kept_frames(path):
+    """The raw JPEG bytes of the camera frames the 5 Hz zero-order hold keeps, in tick order."""
+    kept, grid, tick, held = [], None, 0, None
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for _schema, _channel, _message, ros in reader.iter_decoded_messages(topics=[CAMERA]):
+            s = stamp(ros)
+            if grid is None:
+                grid = s
+            while grid + tick * PERIOD < s:
+                if held is not None and (not kept or kept[-1] is not held[1]):
+                    kept.append(held[1])
+                tick += 1
+            held = (s, bytes(ros.data))
+    while grid + tick * PERIOD <= held[0]:
+        if not kept or kept[-1] is not held[1]:
+            kept.append(held[1])
+        tick += 1
+    return kept
+
+
+FRAMES = []
+
+
+def process_index(i):
+    return len(process(FRAMES[i]))
+
+
+def frame_ceiling(processes, files):
+    FRAMES.extend(b for f in files for b in kept_frames(f))
+    with Pool(processes) as pool:  # forked after FRAMES is filled: no copies per task
+        pool.map(process_index, range(min(len(FRAMES), 4 * processes)))  # warm up
+        start = time.time()
+        pool.map(process_index, range(len(FRAMES)), chunksize=16)
+        secs = time.time() - start
+    print(f"peer_frame_ceiling_frames={len(FRAMES)} peer_frame_ceiling_per_sec={len(FRAMES) / secs:.0f}")
 
 
 def ingest_file(args):
@@ -132,6 +175,9 @@ def ingest_file(args):
 
 def main():
     out_dir, processes, files = sys.argv[1], int(sys.argv[2]), sys.argv[3:]
+    if os.environ.get("PEER_FRAMES_ONLY") == "1":
+        frame_ceiling(processes, files)
+        return
     os.makedirs(out_dir, exist_ok=True)
     start = time.time()
     with Pool(processes) as pool:

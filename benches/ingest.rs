@@ -386,7 +386,7 @@ fn main() {
         show(&ours_runs)
     );
 
-    let run_peer = || {
+    let run_peer = |frames_only: bool| {
         python(root).and_then(|python| {
             let mut mcaps: Vec<PathBuf> = std::fs::read_dir(&set)
                 .unwrap()
@@ -394,6 +394,7 @@ fn main() {
                 .collect();
             mcaps.sort();
             let output = Command::new(python)
+                .env("PEER_FRAMES_ONLY", if frames_only { "1" } else { "0" })
                 .arg(root.join("bench/ingest_peer.py"))
                 .arg(dir.path().join("peer-out"))
                 .arg(jobs.to_string())
@@ -413,6 +414,13 @@ fn main() {
                     .find_map(|w| w.strip_prefix(name))
                     .and_then(|v| v.parse().ok())
             };
+            if frames_only {
+                return Some((
+                    field("peer_frame_ceiling_per_sec=")?,
+                    0.0,
+                    field("peer_frame_ceiling_frames=")?,
+                ));
+            }
             Some((
                 field("peer_frames_per_sec=")?,
                 field("peer_peak_rss_MB=")?,
@@ -420,7 +428,11 @@ fn main() {
             ))
         })
     };
-    let peer_runs: Vec<(f64, f64, f64)> = (0..repeat).filter_map(|_| run_peer()).collect();
+    let peer_runs: Vec<(f64, f64, f64)> = (0..repeat).filter_map(|_| run_peer(false)).collect();
+    let peer_ceiling = (0..repeat)
+        .filter_map(|_| run_peer(true))
+        .map(|r| r.0)
+        .fold(0.0, f64::max);
     let peer = peer_runs
         .iter()
         .copied()
@@ -436,6 +448,15 @@ fn main() {
                 show(&fps_runs)
             );
             println!("ratio grifdata/python = {:.2} (target >= 3)", ours / fps);
+            if peer_ceiling > 0.0 {
+                println!(
+                    "python frame ceiling (PIL draft decode + resize + encode of the kept frames only, \
+                     libjpeg-turbo SIMD): {peer_ceiling:.0} frames/s; 3x the peer is {:.0} frames/s, \
+                     {:.2}x what libjpeg-turbo itself reaches on these frames",
+                    3.0 * fps,
+                    3.0 * fps / peer_ceiling
+                );
+            }
         }
         None => println!(
             "python peer not run: set GRIFDATA_PYTHON or let the benchmark create its venv"

@@ -3,6 +3,9 @@
 //! (`bench/grif_small_torch.py`) in the same run when a Python with torch is available
 //! (`GRIFDATA_TORCH_PYTHON`, default `target/tmp/torch-venv/bin/python`; install with
 //! `bench/setup_torch.sh`). Prints the step-time ratio grifdata / PyTorch.
+//!
+//! `GRIFDATA_BENCH_CLIP_BATCH=N` times instead a `--clip` step with CLIP ViT-B/32's shape
+//! (random weights, 224x224, 6 channels, 16 tokens) at batch N.
 #![allow(clippy::print_stdout, clippy::unwrap_used, missing_docs)]
 
 use std::time::Instant;
@@ -13,7 +16,8 @@ use std::time::Instant;
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 use grifdata_plan::rng::Rng;
-use grifdata_train::model::{Model, ModelConfig};
+use grifdata_train::model::{ClipShape, Model, ModelConfig};
+use grifdata_train::nn::Activation;
 use grifdata_train::optim::{AdamW, OptimConfig};
 use grifdata_train::step::{StepBatch, train_step};
 
@@ -37,6 +41,13 @@ fn main() {
         .num_threads(threads)
         .build_global()
         .unwrap();
+    if let Some(n) = std::env::var("GRIFDATA_BENCH_CLIP_BATCH")
+        .ok()
+        .and_then(|v| v.parse().ok())
+    {
+        clip_step(n, threads);
+        return;
+    }
     let config = ModelConfig::grif_small(2000, 6);
     let mut model = Model::new(config.clone(), 0);
     let sizes: Vec<usize> = model.params.iter().map(|t| t.data.len()).collect();
@@ -175,4 +186,78 @@ pub fn profile(model: &Model, b: &StepBatch) {
     println!(
         "profile: image forward {fi:.1} ms, text forward {ft:.1} ms, image backward {bi:.1} ms, text backward {bt:.1} ms"
     );
+}
+
+/// One `--clip` step with ViT-B/32's shape (openai/clip-vit-base-patch32) at batch `n`.
+fn clip_step(n: usize, threads: usize) {
+    let config = ModelConfig {
+        in_channels: 6,
+        image_size: 224,
+        channels: Vec::new(),
+        groups: 1,
+        vocab: 49408,
+        max_len: 77,
+        d_model: 512,
+        heads: 8,
+        ff: 2048,
+        layers: 12,
+        embed: 512,
+        clip: Some(ClipShape {
+            vision_width: 768,
+            vision_layers: 12,
+            vision_heads: 12,
+            vision_ff: 3072,
+            patch: 32,
+            vision_act: Activation::QuickGelu,
+            text_act: Activation::QuickGelu,
+            eos_token_id: 49407,
+            pixel_mean: [0.5; 3],
+            pixel_std: [0.25; 3],
+        }),
+    };
+    let mut model = Model::new(config, 0);
+    let sizes: Vec<usize> = model.params.iter().map(|t| t.data.len()).collect();
+    let mut optim = AdamW::new(
+        OptimConfig {
+            lr: 1e-5,
+            warmup: 1,
+            steps: 100,
+            weight_decay: 0.01,
+            clip_norm: 1.0,
+        },
+        &sizes,
+    );
+    let mut rng = Rng::new(0, 1);
+    let b = StepBatch {
+        images: (0..n * 6 * 224 * 224)
+            .map(|_| rng.unit() as f32 * 2.0 - 1.0)
+            .collect(),
+        tokens: (0..n * 16)
+            .map(|i| {
+                if i % 16 == 15 {
+                    49407
+                } else {
+                    rng.below(49000) as u32
+                }
+            })
+            .collect(),
+        lens: vec![16; n],
+        classes: (0..n as u32).collect(),
+    };
+    println!(
+        "CLIP ViT-B/32 shape: {} parameters, batch {n}, {threads} threads",
+        model.parameter_count()
+    );
+    let mut times = Vec::new();
+    for _ in 0..3 {
+        let s = train_step(&mut model, &mut optim, &b);
+        times.push((s.forward_ms, s.backward_ms, s.optimizer_ms));
+    }
+    for (f, bw, o) in &times[1..] {
+        println!(
+            "clip step {:.0} ms (forward {f:.0}, backward {bw:.0}, optimizer {o:.0}): {:.1} pairs/s",
+            f + bw + o,
+            n as f64 / ((f + bw + o) / 1e3)
+        );
+    }
 }
