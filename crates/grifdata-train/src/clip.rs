@@ -504,25 +504,23 @@ pub struct VitCache {
     layers: Vec<LayerCache>,
     post_ln: (Vec<f32>, Vec<f32>, Vec<f32>),
     pooled: Vec<f32>,
-    valid: Vec<usize>,
+    offsets: Vec<usize>,
 }
 
 impl Model {
-    fn vit_shape<'a>(&self, batch: usize, valid: &'a [usize]) -> StackShape<'a> {
+    fn vit_shape<'a>(&self, offsets: &'a [usize]) -> StackShape<'a> {
         let k = self
             .config
             .clip
             .as_ref()
             .unwrap_or_else(|| unreachable!("ViT without CLIP"));
         StackShape {
-            batch,
-            l: (self.config.image_size / k.patch).pow(2) + 1,
+            offsets,
             d: k.vision_width,
             heads: k.vision_heads,
             ff: k.vision_ff,
             act: k.vision_act,
             causal: false,
-            valid,
         }
     }
 
@@ -600,8 +598,8 @@ impl Model {
             &mut stream,
         );
         drop(x);
-        let valid = vec![l; batch];
-        let shape = self.vit_shape(batch, &valid);
+        let offsets: Vec<usize> = (0..=batch).map(|s| s * l).collect();
+        let shape = self.vit_shape(&offsets);
         let layers = self.stack_forward(&ids.layers, &shape, &mut stream, keep);
         let mut picked = vec![0.0; batch * w];
         for s in 0..batch {
@@ -631,7 +629,7 @@ impl Model {
                 layers,
                 post_ln: (Vec::new(), pxhat, prstd),
                 pooled,
-                valid,
+                offsets,
             }
         } else {
             VitCache::default()
@@ -678,7 +676,7 @@ impl Model {
         for s in 0..batch {
             dx[s * l * w..][..w].copy_from_slice(&d_picked[s * w..(s + 1) * w]);
         }
-        let shape = self.vit_shape(batch, &cache.valid);
+        let shape = self.vit_shape(&cache.offsets);
         self.stack_backward(&ids.layers, &cache.layers, &shape, &mut dx, grads);
         let mut d_in = vec![0.0; batch * l * w];
         self.norm_grads(grads, ids.pre_ln, &dx, &cache.pre_ln, w, &mut d_in);

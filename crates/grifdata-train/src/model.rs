@@ -742,8 +742,9 @@ impl Model {
 #[derive(Debug, Default)]
 pub struct TextCache {
     batch: usize,
+    /// Row offsets of the packed sequences.
+    offsets: Vec<usize>,
     tokens: Vec<u32>,
-    lens: Vec<usize>,
     layers: Vec<LayerCache>,
     /// CLIP: the pooled (end-of-text) position of each row and its final layer norm.
     eos: Vec<usize>,
@@ -763,18 +764,53 @@ pub(crate) struct LayerCache {
     g: Vec<f32>,
 }
 
-/// The shape of a transformer stack over `batch` sequences of `l` tokens of width `d`.
+/// The shape of a transformer stack over packed sequences of width `d`: sequence `i` is rows
+/// `offsets[i]..offsets[i + 1]`. The text tower packs only the real tokens, so padding costs
+/// no row in any product (it is masked out of everything that is kept).
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct StackShape<'a> {
-    pub(crate) batch: usize,
-    pub(crate) l: usize,
+    pub(crate) offsets: &'a [usize],
     pub(crate) d: usize,
     pub(crate) heads: usize,
     pub(crate) ff: usize,
     pub(crate) act: Activation,
     pub(crate) causal: bool,
-    /// Real tokens per sequence (keys after them are masked).
-    pub(crate) valid: &'a [usize],
+}
+
+impl StackShape<'_> {
+    fn rows(&self) -> usize {
+        self.offsets.last().copied().unwrap_or(0)
+    }
+
+    /// Offsets of each sequence's attention weights (`heads x len x len`).
+    fn prob_offsets(&self) -> Vec<usize> {
+        let mut out = vec![0];
+        for w in self.offsets.windows(2) {
+            let n = w[1] - w[0];
+            out.push(out[out.len() - 1] + self.heads * n * n);
+        }
+        out
+    }
+}
+
+/// `data` cut at `offsets` scaled by `width` values per row: one mutable slice per sequence.
+fn split_rows<'a, T>(mut data: &'a mut [T], offsets: &[usize], width: usize) -> Vec<&'a mut [T]> {
+    let mut out = Vec::with_capacity(offsets.len().saturating_sub(1));
+    for w in offsets.windows(2) {
+        let (head, tail) = data.split_at_mut((w[1] - w[0]) * width);
+        out.push(head);
+        data = tail;
+    }
+    out
+}
+
+/// Row offsets of `batch` sequences of `lens[i]` (at least 1, at most `l`) tokens each.
+fn packed_offsets(lens: &[usize], l: usize) -> Vec<usize> {
+    let mut out = vec![0];
+    for n in lens {
+        out.push(out[out.len() - 1] + n.clamp(&1, &l.max(1)));
+    }
+    out
 }
 
 impl Model {
@@ -788,7 +824,8 @@ impl Model {
         x: &mut [f32],
         keep: bool,
     ) -> Vec<LayerCache> {
-        let (l, d, rows) = (s.l, s.d, s.batch * s.l);
+        let (d, rows) = (s.d, s.rows());
+        let poff = s.prob_offsets();
         let mut caches = Vec::new();
         for ids in layers {
             let mut h = vec![0.0; rows * d];
@@ -796,17 +833,19 @@ impl Model {
                 layer_norm_forward(x, self.p(ids.ln1.0), self.p(ids.ln1.1), d, &mut h);
             let qkv = linear(&h, self.p(ids.qkv.0), self.p(ids.qkv.1), rows, d, 3 * d);
             let mut attn = vec![0.0; rows * d];
-            let mut probs = vec![0.0; s.batch * s.heads * l * l];
-            attn.par_chunks_mut(l * d)
-                .zip(probs.par_chunks_mut(s.heads * l * l))
+            let mut probs = vec![0.0; poff[poff.len() - 1]];
+            split_rows(&mut attn, s.offsets, d)
+                .into_par_iter()
+                .zip(split_rows(&mut probs, &poff, 1))
                 .enumerate()
                 .for_each(|(i, (out, p))| {
+                    let (a, n) = (s.offsets[i], s.offsets[i + 1] - s.offsets[i]);
                     attention_forward(
-                        &qkv[i * l * 3 * d..(i + 1) * l * 3 * d],
-                        l,
+                        &qkv[a * 3 * d..(a + n) * 3 * d],
+                        n,
                         d,
                         s.heads,
-                        s.valid[i].clamp(1, l),
+                        n,
                         s.causal,
                         out,
                         p,
@@ -850,7 +889,8 @@ impl Model {
         dx: &mut [f32],
         grads: &mut [Vec<f32>],
     ) {
-        let (l, d, rows) = (s.l, s.d, s.batch * s.l);
+        let (d, rows) = (s.d, s.rows());
+        let poff = s.prob_offsets();
         for (ids, lc) in layers.iter().zip(caches).rev() {
             // x = x + ff2(act(ff1(ln2(x))))
             let mut dg = vec![0.0; rows * s.ff];
@@ -872,17 +912,19 @@ impl Model {
             let mut dattn = vec![0.0; rows * d];
             self.linear_grads(grads, ids.out, &lc.attn, dx, rows, d, d, Some(&mut dattn));
             let mut dqkv = vec![0.0; rows * 3 * d];
-            dqkv.par_chunks_mut(l * 3 * d)
+            split_rows(&mut dqkv, s.offsets, 3 * d)
+                .into_par_iter()
                 .enumerate()
                 .for_each(|(i, dq)| {
+                    let (a, n) = (s.offsets[i], s.offsets[i + 1] - s.offsets[i]);
                     attention_backward(
-                        &lc.qkv[i * l * 3 * d..(i + 1) * l * 3 * d],
-                        &lc.probs[i * s.heads * l * l..(i + 1) * s.heads * l * l],
-                        &dattn[i * l * d..(i + 1) * l * d],
-                        l,
+                        &lc.qkv[a * 3 * d..(a + n) * 3 * d],
+                        &lc.probs[poff[i]..poff[i + 1]],
+                        &dattn[a * d..(a + n) * d],
+                        n,
                         d,
                         s.heads,
-                        s.valid[i].clamp(1, l),
+                        n,
                         dq,
                     );
                 });
@@ -901,17 +943,15 @@ impl Model {
         }
     }
 
-    fn text_shape<'a>(&self, batch: usize, l: usize, lens: &'a [usize]) -> StackShape<'a> {
+    fn text_shape<'a>(&self, offsets: &'a [usize]) -> StackShape<'a> {
         let c = &self.config;
         StackShape {
-            batch,
-            l,
+            offsets,
             d: c.d_model,
             heads: c.heads,
             ff: c.ff,
             act: c.clip.as_ref().map_or(Activation::GeluTanh, |k| k.text_act),
             causal: c.clip.is_some(),
-            valid: lens,
         }
     }
 
@@ -969,17 +1009,20 @@ impl Model {
             "{l} tokens per row exceed max_len {}",
             c.max_len
         );
-        let rows = batch * l;
+        // Only the real tokens become rows (`packed_offsets`).
+        let offsets = packed_offsets(lens, l);
+        let rows = offsets[batch];
         let mut x = vec![0.0; rows * d];
         let (tok, pos) = (self.p(self.token), self.p(self.position));
-        for r in 0..rows {
-            let t = tokens[r] as usize;
-            let p = r % l;
-            for i in 0..d {
-                x[r * d + i] = tok[t * d + i] + pos[p * d + i];
+        for s in 0..batch {
+            for (p, r) in (offsets[s]..offsets[s + 1]).enumerate() {
+                let t = tokens[s * l + p] as usize;
+                for i in 0..d {
+                    x[r * d + i] = tok[t * d + i] + pos[p * d + i];
+                }
             }
         }
-        let shape = self.text_shape(batch, l, lens);
+        let shape = self.text_shape(&offsets);
         let layers = self.stack_forward(&self.layers, &shape, &mut x, keep);
         let mut pooled = vec![0.0; batch * d];
         let (mut eos, mut final_ln) = (Vec::new(), Default::default());
@@ -987,17 +1030,17 @@ impl Model {
             eos = self.eos_positions(tokens, lens, l);
             let mut picked = vec![0.0; batch * d];
             for (s, &t) in eos.iter().enumerate() {
-                picked[s * d..(s + 1) * d].copy_from_slice(&x[(s * l + t) * d..][..d]);
+                picked[s * d..(s + 1) * d].copy_from_slice(&x[(offsets[s] + t) * d..][..d]);
             }
             let (xhat, rstd) =
                 layer_norm_forward(&picked, self.p(ln.0), self.p(ln.1), d, &mut pooled);
             final_ln = (Vec::new(), xhat, rstd);
         } else {
             for s in 0..batch {
-                let n = lens[s].clamp(1, l);
-                for t in 0..n {
+                let n = offsets[s + 1] - offsets[s];
+                for r in offsets[s]..offsets[s + 1] {
                     for i in 0..d {
-                        pooled[s * d + i] += x[(s * l + t) * d + i] / n as f32;
+                        pooled[s * d + i] += x[r * d + i] / n as f32;
                     }
                 }
             }
@@ -1012,8 +1055,8 @@ impl Model {
         );
         let cache = TextCache {
             batch,
+            offsets,
             tokens: if keep { tokens.to_vec() } else { Vec::new() },
-            lens: lens.to_vec(),
             layers,
             eos,
             final_ln,
@@ -1088,7 +1131,8 @@ impl Model {
             c.d_model,
             cache.batch,
         );
-        let rows = batch * l;
+        let offsets = &cache.offsets;
+        let rows = offsets[batch];
         let mut d_pooled = vec![0.0; batch * d];
         self.linear_grads(
             grads,
@@ -1105,27 +1149,28 @@ impl Model {
             let mut d_picked = vec![0.0; batch * d];
             self.norm_grads(grads, ln, &d_pooled, &cache.final_ln, d, &mut d_picked);
             for (s, &t) in cache.eos.iter().enumerate() {
-                dx[(s * l + t) * d..][..d].copy_from_slice(&d_picked[s * d..(s + 1) * d]);
+                dx[(offsets[s] + t) * d..][..d].copy_from_slice(&d_picked[s * d..(s + 1) * d]);
             }
         } else {
             for s in 0..batch {
-                let n = cache.lens[s].clamp(1, l);
-                for t in 0..n {
+                let n = offsets[s + 1] - offsets[s];
+                for r in offsets[s]..offsets[s + 1] {
                     for i in 0..d {
-                        dx[(s * l + t) * d + i] = d_pooled[s * d + i] / n as f32;
+                        dx[r * d + i] = d_pooled[s * d + i] / n as f32;
                     }
                 }
             }
         }
-        let shape = self.text_shape(batch, l, &cache.lens);
+        let shape = self.text_shape(offsets);
         self.stack_backward(&self.layers, &cache.layers, &shape, &mut dx, grads);
         let (gt, gp) = (self.token, self.position);
-        for r in 0..rows {
-            let t = cache.tokens[r] as usize;
-            let p = r % l;
-            for i in 0..d {
-                grads[gt][t * d + i] += dx[r * d + i];
-                grads[gp][p * d + i] += dx[r * d + i];
+        for s in 0..batch {
+            for (p, r) in (offsets[s]..offsets[s + 1]).enumerate() {
+                let t = cache.tokens[s * l + p] as usize;
+                for i in 0..d {
+                    grads[gt][t * d + i] += dx[r * d + i];
+                    grads[gp][p * d + i] += dx[r * d + i];
+                }
             }
         }
     }

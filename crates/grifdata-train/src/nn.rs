@@ -605,6 +605,7 @@ pub fn attention_backward(
     let scale = 1.0 / (dh as f32).sqrt();
     dqkv[..l * 3 * d].fill(0.0);
     let mut dp = vec![0.0f32; l];
+    let mut dq = vec![0.0f32; dh];
     for h in 0..heads {
         for i in 0..l {
             let p = &probs[(h * l + i) * l..(h * l + i + 1) * l];
@@ -620,18 +621,27 @@ pub fn attention_backward(
                     *t += p[j] * g;
                 }
             }
-            // dS_j = P_j (dP_j - sum_k P_k dP_k); dQ += dS_j K_j scale; dK_j += dS_j Q scale
+            // dS_j = P_j (dP_j - sum_k P_k dP_k); dQ += dS_j K_j scale; dK_j += dS_j Q scale.
+            // dQ gathers in its own buffer: two updates of dqkv in one loop could alias, so
+            // the compiler kept them scalar.
             let q0 = i * 3 * d + h * dh;
+            let q = &qkv[q0..q0 + dh];
+            dq.fill(0.0);
             for j in 0..valid {
                 let ds = p[j] * (dp[j] - pdp) * scale;
                 if ds == 0.0 {
                     continue;
                 }
                 let k0 = j * 3 * d + d + h * dh;
-                for t in 0..dh {
-                    dqkv[q0 + t] += ds * qkv[k0 + t];
-                    dqkv[k0 + t] += ds * qkv[q0 + t];
+                for (a, k) in dq.iter_mut().zip(&qkv[k0..k0 + dh]) {
+                    *a += ds * k;
                 }
+                for (a, q) in dqkv[k0..k0 + dh].iter_mut().zip(q) {
+                    *a += ds * q;
+                }
+            }
+            for (a, g) in dqkv[q0..q0 + dh].iter_mut().zip(&dq) {
+                *a += g;
             }
         }
     }

@@ -5,19 +5,15 @@
 
 use std::time::Instant;
 
-use burn::backend::{Autodiff, Flex};
 use burn::module::{Module, Param};
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{
     Embedding, EmbeddingConfig, GroupNorm, GroupNormConfig, LayerNorm, LayerNormConfig, Linear,
     LinearConfig, PaddingConfig2d,
 };
-use burn::optim::{AdamWConfig, GradientsParams, Optimizer};
+use burn::optim::{AdamWConfig, GradientsParams};
 use burn::tensor::activation::{gelu, relu, softmax};
-use burn::tensor::backend::Backend;
-use burn::tensor::{Int, Tensor, TensorData};
-
-type B = Autodiff<Flex>;
+use burn::tensor::{Device, Int, Tensor, TensorData};
 
 const BATCH: usize = 256;
 const L: usize = 16;
@@ -26,29 +22,29 @@ const HEADS: usize = 4;
 const VOCAB: usize = 2000;
 
 #[derive(Module, Debug)]
-struct Layer<Bk: Backend> {
-    ln1: LayerNorm<Bk>,
-    qkv: Linear<Bk>,
-    out: Linear<Bk>,
-    ln2: LayerNorm<Bk>,
-    ff1: Linear<Bk>,
-    ff2: Linear<Bk>,
+struct Layer {
+    ln1: LayerNorm,
+    qkv: Linear,
+    out: Linear,
+    ln2: LayerNorm,
+    ff1: Linear,
+    ff2: Linear,
 }
 
 #[derive(Module, Debug)]
-struct GrifSmall<Bk: Backend> {
-    convs: Vec<Conv2d<Bk>>,
-    norms: Vec<GroupNorm<Bk>>,
-    image_proj: Linear<Bk>,
-    token: Embedding<Bk>,
-    position: Param<Tensor<Bk, 2>>,
-    layers: Vec<Layer<Bk>>,
-    text_proj: Linear<Bk>,
-    logit_scale: Param<Tensor<Bk, 1>>,
+struct GrifSmall {
+    convs: Vec<Conv2d>,
+    norms: Vec<GroupNorm>,
+    image_proj: Linear,
+    token: Embedding,
+    position: Param<Tensor<2>>,
+    layers: Vec<Layer>,
+    text_proj: Linear,
+    logit_scale: Param<Tensor<1>>,
 }
 
-impl<Bk: Backend> GrifSmall<Bk> {
-    fn new(device: &Bk::Device) -> Self {
+impl GrifSmall {
+    fn new(device: &Device) -> Self {
         let mut convs = Vec::new();
         let mut norms = Vec::new();
         let mut cin = 6;
@@ -56,7 +52,7 @@ impl<Bk: Backend> GrifSmall<Bk> {
             convs.push(
                 Conv2dConfig::new([cin, cout], [3, 3])
                     .with_stride([2, 2])
-                    .with_padding(PaddingConfig2d::Explicit(1, 1))
+                    .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
                     .init(device),
             );
             norms.push(GroupNormConfig::new(8, cout).init(device));
@@ -84,7 +80,7 @@ impl<Bk: Backend> GrifSmall<Bk> {
         }
     }
 
-    fn image(&self, x: Tensor<Bk, 4>) -> Tensor<Bk, 2> {
+    fn image(&self, x: Tensor<4>) -> Tensor<2> {
         let mut x = x;
         for (conv, norm) in self.convs.iter().zip(&self.norms) {
             x = relu(norm.forward(conv.forward(x)));
@@ -93,7 +89,7 @@ impl<Bk: Backend> GrifSmall<Bk> {
         self.image_proj.forward(x.reshape([b, c, 16]).mean_dim(2).reshape([b, c]))
     }
 
-    fn text(&self, tokens: Tensor<Bk, 2, Int>, key_mask: Tensor<Bk, 4>, pool: Tensor<Bk, 3>) -> Tensor<Bk, 2> {
+    fn text(&self, tokens: Tensor<2, Int>, key_mask: Tensor<4>, pool: Tensor<3>) -> Tensor<2> {
         let mut x = self.token.forward(tokens) + self.position.val().unsqueeze::<3>();
         let dh = D_MODEL / HEADS;
         for layer in &self.layers {
@@ -112,15 +108,15 @@ impl<Bk: Backend> GrifSmall<Bk> {
     }
 }
 
-fn normalize<Bk: Backend>(x: Tensor<Bk, 2>) -> Tensor<Bk, 2> {
+fn normalize(x: Tensor<2>) -> Tensor<2> {
     let n = x.clone().powf_scalar(2.0).sum_dim(1).sqrt();
     x / n
 }
 
-fn info_nce<Bk: Backend>(text: Tensor<Bk, 2>, image: Tensor<Bk, 2>, neg: Tensor<Bk, 2>, scale: Tensor<Bk, 1>) -> Tensor<Bk, 1> {
+fn info_nce(text: Tensor<2>, image: Tensor<2>, neg: Tensor<2>, scale: Tensor<1>) -> Tensor<1> {
     let logits = normalize(text).matmul(normalize(image).transpose()) * scale.exp().unsqueeze::<2>();
     let masked = logits.clone() + neg;
-    let lse = |x: Tensor<Bk, 2>, dim: usize| x.exp().sum_dim(dim).log();
+    let lse = |x: Tensor<2>, dim: usize| x.exp().sum_dim(dim).log();
     let t = (lse(logits.clone(), 1) - lse(masked.clone(), 1)).mean();
     let i = (lse(logits, 0) - lse(masked, 0)).mean();
     (t + i) / 2.0
@@ -143,15 +139,15 @@ impl Rng {
 
 fn main() {
     let threads: usize = std::env::args().nth(1).and_then(|a| a.parse().ok()).unwrap_or(2);
-    let device = Default::default();
-    let mut model = GrifSmall::<B>::new(&device);
+    let device = Device::flex().autodiff();
+    let mut model = GrifSmall::new(&device);
     let params = model.num_params();
     let mut optim = AdamWConfig::new().with_weight_decay(0.01).init();
     let mut rng = Rng(1);
     let images: Vec<f32> = (0..BATCH * 6 * 64 * 64).map(|_| rng.unit() * 2.0 - 1.0).collect();
-    let images = Tensor::<B, 4>::from_data(TensorData::new(images, [BATCH, 6, 64, 64]), &device);
+    let images = Tensor::<4>::from_data(TensorData::new(images, [BATCH, 6, 64, 64]), &device);
     let tokens: Vec<i64> = (0..BATCH * L).map(|_| (rng.next() % VOCAB as u64) as i64).collect();
-    let tokens = Tensor::<B, 2, Int>::from_data(TensorData::new(tokens, [BATCH, L]), &device);
+    let tokens = Tensor::<2, Int>::from_data(TensorData::new(tokens, [BATCH, L]), &device);
     let lens: Vec<usize> = (0..BATCH).map(|_| 8 + (rng.next() % 9) as usize).collect();
     let mut key_mask = vec![0.0f32; BATCH * L];
     let mut pool = vec![0.0f32; BATCH * L];
@@ -164,8 +160,8 @@ fn main() {
             }
         }
     }
-    let key_mask = Tensor::<B, 4>::from_data(TensorData::new(key_mask, [BATCH, 1, 1, L]), &device);
-    let pool = Tensor::<B, 3>::from_data(TensorData::new(pool, [BATCH, L, 1]), &device);
+    let key_mask = Tensor::<4>::from_data(TensorData::new(key_mask, [BATCH, 1, 1, L]), &device);
+    let pool = Tensor::<3>::from_data(TensorData::new(pool, [BATCH, L, 1]), &device);
     let mut neg = vec![-1e9f32; BATCH * BATCH];
     for i in 0..BATCH {
         for j in 0..BATCH {
@@ -174,7 +170,7 @@ fn main() {
             }
         }
     }
-    let neg = Tensor::<B, 2>::from_data(TensorData::new(neg, [BATCH, BATCH]), &device);
+    let neg = Tensor::<2>::from_data(TensorData::new(neg, [BATCH, BATCH]), &device);
     println!("burn 0.22 (Flex + autodiff) grif-small: {params} parameters, batch {BATCH}, {threads} threads");
     let (mut fw, mut bw, mut st) = (Vec::new(), Vec::new(), Vec::new());
     for step in 0..6 {
@@ -185,7 +181,7 @@ fn main() {
             neg.clone(),
             model.logit_scale.val(),
         );
-        let _ = loss.clone().into_scalar();
+        let _: f32 = loss.clone().into_scalar();
         let t1 = Instant::now();
         let grads = GradientsParams::from_grads(loss.backward(), &model);
         let t2 = Instant::now();
@@ -193,7 +189,7 @@ fn main() {
             println!("parameter tensors with a gradient: {}", grads.len());
         }
         model = optim.step(1e-3, model, grads);
-        let _ = model.logit_scale.val().into_scalar();
+        let _: f32 = model.logit_scale.val().into_scalar();
         let t3 = Instant::now();
         if step >= 2 {
             fw.push((t1 - t0).as_secs_f64() * 1e3);
