@@ -4,6 +4,10 @@
 //! (`GRIFDATA_TORCH_PYTHON`, default `target/tmp/torch-venv/bin/python`; install with
 //! `bench/setup_torch.sh`). Prints the step-time ratio grifdata / PyTorch.
 //!
+//! The text tower computes real tokens only (the twin, like most PyTorch code, computes the
+//! padding too); `GRIFDATA_BENCH_FULL_LENGTH=1` gives every instruction 16 tokens, so both do
+//! the same arithmetic.
+//!
 //! `GRIFDATA_BENCH_CLIP_BATCH=N` times instead a `--clip` step with CLIP ViT-B/32's shape
 //! (random weights, 224x224, 6 channels, 16 tokens) at batch N.
 #![allow(clippy::print_stdout, clippy::unwrap_used, missing_docs)]
@@ -68,7 +72,18 @@ fn main() {
             .map(|_| rng.unit() as f32 * 2.0 - 1.0)
             .collect(),
         tokens: (0..batch * 16).map(|_| rng.below(2000) as u32).collect(),
-        lens: (0..batch).map(|_| 8 + rng.below(9) as usize).collect(),
+        // Instructions of 8-16 tokens, as in the twin; GRIFDATA_BENCH_FULL_LENGTH=1 makes every
+        // row 16 tokens, so grifdata (which skips padding rows) does the twin's work exactly.
+        lens: (0..batch)
+            .map(|_| {
+                let n = 8 + rng.below(9) as usize;
+                if std::env::var_os("GRIFDATA_BENCH_FULL_LENGTH").is_some() {
+                    16
+                } else {
+                    n
+                }
+            })
+            .collect(),
         classes: (0..batch as u32).map(|i| i / 2).collect(),
     };
     println!(
