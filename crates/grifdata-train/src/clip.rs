@@ -119,7 +119,16 @@ fn bad(dir: &Path, message: impl std::fmt::Display) -> TrainError {
 /// The model config of the CLIP checkpoint in `dir` for `in_channels` (3 or 6) input channels.
 pub fn clip_config(dir: &Path, in_channels: usize) -> Result<ModelConfig> {
     let path = dir.join("config.json");
-    let text = std::fs::read_to_string(&path).map_err(io("read", &path))?;
+    let text = std::fs::read_to_string(&path).map_err(|e| {
+        bad(
+            dir,
+            format!(
+                "cannot read config.json ({e}); --clip takes a Hugging Face CLIP model directory \
+                 (config.json, model.safetensors, tokenizer.json), as transformers' \
+                 save_pretrained writes it"
+            ),
+        )
+    })?;
     let hf: HfConfig = serde_json::from_str(&text).map_err(|e| bad(&path, e))?;
     let (t, v) = (&hf.text_config, &hf.vision_config);
     let act = |name: &str| {
