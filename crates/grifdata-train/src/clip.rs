@@ -20,7 +20,9 @@ use serde::Deserialize;
 
 use crate::error::{Result, TrainError, io};
 use crate::gemm::linear;
-use crate::model::{ClipShape, LayerCache, LayerIds, Model, ModelConfig, NO_BIAS, StackShape};
+use crate::model::{
+    ClipShape, LayerCache, LayerIds, Model, ModelConfig, NO_BIAS, StackShape, VitIds,
+};
 use crate::nn::{Activation, NORM_EPS, layer_norm_forward};
 
 /// OpenAI CLIP's pixel statistics (what `CLIPImageProcessor` uses by default).
@@ -517,12 +519,16 @@ pub struct VitCache {
 }
 
 impl Model {
+    /// The vision transformer's tensors and shape (only called on CLIP models).
+    fn vit_parts(&self) -> (&VitIds, &ClipShape) {
+        match (&self.vit, &self.config.clip) {
+            (Some(ids), Some(k)) => (ids, k),
+            _ => unreachable!("a vision transformer pass on a model without CLIP towers"),
+        }
+    }
+
     fn vit_shape<'a>(&self, offsets: &'a [usize]) -> StackShape<'a> {
-        let k = self
-            .config
-            .clip
-            .as_ref()
-            .unwrap_or_else(|| unreachable!("ViT without CLIP"));
+        let (_, k) = self.vit_parts();
         StackShape {
             offsets,
             d: k.vision_width,
@@ -541,15 +547,8 @@ impl Model {
         batch: usize,
         keep: bool,
     ) -> (Vec<f32>, VitCache) {
-        let ids = self
-            .vit
-            .as_ref()
-            .unwrap_or_else(|| unreachable!("vit_forward without a ViT"));
+        let (ids, k) = self.vit_parts();
         let c = &self.config;
-        let k = c
-            .clip
-            .as_ref()
-            .unwrap_or_else(|| unreachable!("ViT without CLIP"));
         let (size, p, w) = (c.image_size, k.patch, k.vision_width);
         let g = size / p;
         let np = g * g;
@@ -648,15 +647,8 @@ impl Model {
 
     /// Adds the vision transformer's gradients for `d_emb` to `grads`.
     pub(crate) fn vit_backward(&self, cache: &VitCache, d_emb: &[f32], grads: &mut [Vec<f32>]) {
-        let ids = self
-            .vit
-            .as_ref()
-            .unwrap_or_else(|| unreachable!("vit_backward without a ViT"));
+        let (ids, k) = self.vit_parts();
         let c = &self.config;
-        let k = c
-            .clip
-            .as_ref()
-            .unwrap_or_else(|| unreachable!("ViT without CLIP"));
         let batch = cache.batch;
         let (w, p) = (k.vision_width, k.patch);
         let np = (c.image_size / p).pow(2);

@@ -301,24 +301,7 @@ fn embeddings_and_tokens_match_hugging_face_transformers() {
     let model = Model::from_clip(&dir, 3).unwrap();
     let n = 2;
     let (img, _) = model.image_forward(&pixels(n), n, false);
-    let want: Vec<f32> = golden["image_embeds"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .flat_map(|r| {
-            r.as_array()
-                .unwrap()
-                .iter()
-                .map(|v| v.as_f64().unwrap() as f32)
-        })
-        .collect();
-    assert_eq!(img.len(), want.len());
-    for (a, b) in img.iter().zip(&want) {
-        assert!(
-            (a - b).abs() < 1e-4 * b.abs().max(1.0),
-            "image: {a} vs transformers {b}"
-        );
-    }
+    assert_matches_golden(&img, &golden, "image_embeds");
     let tok = TextTokenizer::load(&dir.join("tokenizer.json"), POSITIONS).unwrap();
     let (mut tokens, mut lens) = (Vec::new(), Vec::new());
     for (s, row) in SENTENCES
@@ -337,7 +320,12 @@ fn embeddings_and_tokens_match_hugging_face_transformers() {
         lens.push(len);
     }
     let (txt, _) = model.text_forward_keep(&tokens, &lens, SENTENCES.len(), false);
-    let want: Vec<f32> = golden["text_embeds"]
+    assert_matches_golden(&txt, &golden, "text_embeds");
+}
+
+/// `got` equals the golden file's rows under `key` within 1e-4 (relative above 1).
+fn assert_matches_golden(got: &[f32], golden: &serde_json::Value, key: &str) {
+    let want: Vec<f32> = golden[key]
         .as_array()
         .unwrap()
         .iter()
@@ -348,11 +336,11 @@ fn embeddings_and_tokens_match_hugging_face_transformers() {
                 .map(|v| v.as_f64().unwrap() as f32)
         })
         .collect();
-    assert_eq!(txt.len(), want.len());
-    for (a, b) in txt.iter().zip(&want) {
+    assert_eq!(got.len(), want.len(), "{key}");
+    for (a, b) in got.iter().zip(&want) {
         assert!(
             (a - b).abs() < 1e-4 * b.abs().max(1.0),
-            "text: {a} vs transformers {b}"
+            "{key}: {a} vs transformers {b}"
         );
     }
 }
