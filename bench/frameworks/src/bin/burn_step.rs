@@ -86,7 +86,8 @@ impl GrifSmall {
             x = relu(norm.forward(conv.forward(x)));
         }
         let [b, c, _, _] = x.dims();
-        self.image_proj.forward(x.reshape([b, c, 16]).mean_dim(2).reshape([b, c]))
+        self.image_proj
+            .forward(x.reshape([b, c, 16]).mean_dim(2).reshape([b, c]))
     }
 
     fn text(&self, tokens: Tensor<2, Int>, key_mask: Tensor<4>, pool: Tensor<3>) -> Tensor<2> {
@@ -94,17 +95,25 @@ impl GrifSmall {
         let dh = D_MODEL / HEADS;
         for layer in &self.layers {
             let h = layer.ln1.forward(x.clone());
-            let qkv = layer.qkv.forward(h).reshape([BATCH, L, 3, HEADS, dh]).permute([2, 0, 3, 1, 4]);
+            let qkv = layer
+                .qkv
+                .forward(h)
+                .reshape([BATCH, L, 3, HEADS, dh])
+                .permute([2, 0, 3, 1, 4]);
             let q = qkv.clone().narrow(0, 0, 1).reshape([BATCH, HEADS, L, dh]);
             let k = qkv.clone().narrow(0, 1, 1).reshape([BATCH, HEADS, L, dh]);
             let v = qkv.narrow(0, 2, 1).reshape([BATCH, HEADS, L, dh]);
             let scores = q.matmul(k.swap_dims(2, 3)) / (dh as f32).sqrt() + key_mask.clone();
-            let a = softmax(scores, 3).matmul(v).swap_dims(1, 2).reshape([BATCH, L, D_MODEL]);
+            let a = softmax(scores, 3)
+                .matmul(v)
+                .swap_dims(1, 2)
+                .reshape([BATCH, L, D_MODEL]);
             x = x + layer.out.forward(a);
             let h = layer.ln2.forward(x.clone());
             x = x + layer.ff2.forward(gelu(layer.ff1.forward(h)));
         }
-        self.text_proj.forward((x * pool).sum_dim(1).reshape([BATCH, D_MODEL]))
+        self.text_proj
+            .forward((x * pool).sum_dim(1).reshape([BATCH, D_MODEL]))
     }
 }
 
@@ -114,7 +123,8 @@ fn normalize(x: Tensor<2>) -> Tensor<2> {
 }
 
 fn info_nce(text: Tensor<2>, image: Tensor<2>, neg: Tensor<2>, scale: Tensor<1>) -> Tensor<1> {
-    let logits = normalize(text).matmul(normalize(image).transpose()) * scale.exp().unsqueeze::<2>();
+    let logits =
+        normalize(text).matmul(normalize(image).transpose()) * scale.exp().unsqueeze::<2>();
     let masked = logits.clone() + neg;
     let lse = |x: Tensor<2>, dim: usize| x.exp().sum_dim(dim).log();
     let t = (lse(logits.clone(), 1) - lse(masked.clone(), 1)).mean();
@@ -138,15 +148,22 @@ impl Rng {
 }
 
 fn main() {
-    let threads: usize = std::env::args().nth(1).and_then(|a| a.parse().ok()).unwrap_or(2);
+    let threads: usize = std::env::args()
+        .nth(1)
+        .and_then(|a| a.parse().ok())
+        .unwrap_or(2);
     let device = Device::flex().autodiff();
     let mut model = GrifSmall::new(&device);
     let params = model.num_params();
     let mut optim = AdamWConfig::new().with_weight_decay(0.01).init();
     let mut rng = Rng(1);
-    let images: Vec<f32> = (0..BATCH * 6 * 64 * 64).map(|_| rng.unit() * 2.0 - 1.0).collect();
+    let images: Vec<f32> = (0..BATCH * 6 * 64 * 64)
+        .map(|_| rng.unit() * 2.0 - 1.0)
+        .collect();
     let images = Tensor::<4>::from_data(TensorData::new(images, [BATCH, 6, 64, 64]), &device);
-    let tokens: Vec<i64> = (0..BATCH * L).map(|_| (rng.next() % VOCAB as u64) as i64).collect();
+    let tokens: Vec<i64> = (0..BATCH * L)
+        .map(|_| (rng.next() % VOCAB as u64) as i64)
+        .collect();
     let tokens = Tensor::<2, Int>::from_data(TensorData::new(tokens, [BATCH, L]), &device);
     let lens: Vec<usize> = (0..BATCH).map(|_| 8 + (rng.next() % 9) as usize).collect();
     let mut key_mask = vec![0.0f32; BATCH * L];
@@ -171,7 +188,9 @@ fn main() {
         }
     }
     let neg = Tensor::<2>::from_data(TensorData::new(neg, [BATCH, BATCH]), &device);
-    println!("burn 0.22 (Flex + autodiff) grif-small: {params} parameters, batch {BATCH}, {threads} threads");
+    println!(
+        "burn 0.22 (Flex + autodiff) grif-small: {params} parameters, batch {BATCH}, {threads} threads"
+    );
     let (mut fw, mut bw, mut st) = (Vec::new(), Vec::new(), Vec::new());
     for step in 0..6 {
         let t0 = Instant::now();

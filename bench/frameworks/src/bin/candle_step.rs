@@ -116,10 +116,7 @@ impl GrifSmall {
     /// `tokens` `B x L`, `key_mask` `B x 1 x 1 x L` (0 or -1e9), `pool` `B x L x 1` (1 / len
     /// on real tokens).
     fn text(&self, tokens: &Tensor, key_mask: &Tensor, pool: &Tensor) -> Result<Tensor> {
-        let mut x = self
-            .token
-            .forward(tokens)?
-            .broadcast_add(&self.position)?;
+        let mut x = self.token.forward(tokens)?.broadcast_add(&self.position)?;
         let dh = D_MODEL / HEADS;
         for layer in &self.layers {
             let h = layer_norm(&x, &layer.ln1)?;
@@ -205,7 +202,9 @@ fn main() -> Result<()> {
         .map(|_| rng.unit() * 2.0 - 1.0)
         .collect();
     let images = Tensor::from_vec(images, (BATCH, 6, 64, 64), &dev)?;
-    let tokens: Vec<u32> = (0..BATCH * L).map(|_| (rng.next() % VOCAB as u64) as u32).collect();
+    let tokens: Vec<u32> = (0..BATCH * L)
+        .map(|_| (rng.next() % VOCAB as u64) as u32)
+        .collect();
     let tokens = Tensor::from_vec(tokens, (BATCH, L), &dev)?;
     let lens: Vec<usize> = (0..BATCH).map(|_| 8 + (rng.next() % 9) as usize).collect();
     let mut key_mask = vec![0.0f32; BATCH * L];
