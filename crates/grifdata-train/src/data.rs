@@ -244,14 +244,21 @@ pub fn render_input(
         }
     }
     mean /= (3 * size * size) as f32;
-    for (i, (o, v)) in out.iter_mut().zip(&plane).enumerate() {
-        let v = (mean + (v - mean) * aug.contrast).clamp(0.0, 255.0);
-        *o = match norm {
-            None => v / 127.5 - 1.0,
-            Some((m, s)) => {
-                let c = i / (size * size);
-                (v / 255.0 - m[c]) / s[c]
+    let contrast = |v: f32| (mean + (v - mean) * aug.contrast).clamp(0.0, 255.0);
+    // One loop per normalization, so the choice is not made per value.
+    match norm {
+        None => {
+            for (o, v) in out.iter_mut().zip(&plane) {
+                *o = contrast(*v) / 127.5 - 1.0;
             }
-        };
+        }
+        Some((m, s)) => {
+            let n = size * size;
+            for (c, (o, p)) in out.chunks_mut(n).zip(plane.chunks(n)).enumerate().take(3) {
+                for (o, v) in o.iter_mut().zip(p) {
+                    *o = (contrast(*v) / 255.0 - m[c]) / s[c];
+                }
+            }
+        }
     }
 }
