@@ -216,31 +216,46 @@ pub fn render_input(
     let ch = aug.side * h as f32;
     let x0 = aug.x * (w as f32 - cw);
     let y0 = aug.y * (h as f32 - ch);
-    let mut plane = vec![0.0f32; 3 * size * size];
+    let n = size * size;
+    let mut plane = vec![0.0f32; 3 * n];
+    // Source columns and weights, once per image instead of once per pixel (the same
+    // arithmetic, so the same values: this loop was 17% of a training run's CPU).
+    let cols: Vec<(usize, usize, f32)> = (0..size)
+        .map(|ox| {
+            let sx = (x0 + (ox as f32 + 0.5) * cw / size as f32 - 0.5).clamp(0.0, (w - 1) as f32);
+            let ix = sx.floor() as usize;
+            (ix * 3, (ix + 1).min(w - 1) * 3, sx.fract())
+        })
+        .collect();
+    let (r, gb) = plane.split_at_mut(n);
+    let (g, b) = gb.split_at_mut(n);
     let mut mean = 0.0f32;
     for oy in 0..size {
         let sy = (y0 + (oy as f32 + 0.5) * ch / size as f32 - 0.5).clamp(0.0, (h - 1) as f32);
         let (iy, fy) = (sy.floor() as usize, sy.fract());
         let iy1 = (iy + 1).min(h - 1);
-        for ox in 0..size {
-            let sx = (x0 + (ox as f32 + 0.5) * cw / size as f32 - 0.5).clamp(0.0, (w - 1) as f32);
-            let (ix, fx) = (sx.floor() as usize, sx.fract());
-            let ix1 = (ix + 1).min(w - 1);
+        let (top, bottom) = (
+            &rgb[iy * w * 3..(iy + 1) * w * 3],
+            &rgb[iy1 * w * 3..(iy1 + 1) * w * 3],
+        );
+        let row = oy * size..(oy + 1) * size;
+        let (r, g, b) = (&mut r[row.clone()], &mut g[row.clone()], &mut b[row]);
+        for (ox, &(x, x1, fx)) in cols.iter().enumerate() {
             let mut px = [0.0f32; 3];
             for (c, p) in px.iter_mut().enumerate() {
-                let a = f32::from(rgb[(iy * w + ix) * 3 + c]);
-                let b = f32::from(rgb[(iy * w + ix1) * 3 + c]);
-                let cc = f32::from(rgb[(iy1 * w + ix) * 3 + c]);
-                let d = f32::from(rgb[(iy1 * w + ix1) * 3 + c]);
-                *p = (a * (1.0 - fx) + b * fx) * (1.0 - fy) + (cc * (1.0 - fx) + d * fx) * fy;
+                let a = f32::from(top[x + c]);
+                let bb = f32::from(top[x1 + c]);
+                let cc = f32::from(bottom[x + c]);
+                let d = f32::from(bottom[x1 + c]);
+                *p = (a * (1.0 - fx) + bb * fx) * (1.0 - fy) + (cc * (1.0 - fx) + d * fx) * fy;
                 *p *= aug.brightness;
             }
             let gray = 0.299 * px[0] + 0.587 * px[1] + 0.114 * px[2];
-            for (c, p) in px.iter().enumerate() {
-                let v = gray + (p - gray) * aug.saturation;
-                plane[c * size * size + oy * size + ox] = v;
-                mean += v;
-            }
+            let v = px.map(|p| gray + (p - gray) * aug.saturation);
+            (r[ox], g[ox], b[ox]) = (v[0], v[1], v[2]);
+            mean += v[0];
+            mean += v[1];
+            mean += v[2];
         }
     }
     mean /= (3 * size * size) as f32;
