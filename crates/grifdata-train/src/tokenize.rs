@@ -86,7 +86,13 @@ impl TextTokenizer {
     /// post-processor adds the special tokens, as CLIP's start- and end-of-text). A
     /// `<|endoftext|>` token, when the vocabulary has one, stays last in a cut sequence.
     pub fn load(path: &Path, max_len: usize) -> Result<Self> {
-        let inner = Tokenizer::from_file(path)
+        let mut inner = Tokenizer::from_file(path)
+            .map_err(|e| TrainError::Tokenizer(format!("{}: {e}", path.display())))?;
+        // A saved tokenizer may pad every text to its model's length; `encode` pads and cuts
+        // itself (to `max_len`, and batches to their longest row).
+        inner.with_padding(None);
+        inner
+            .with_truncation(None)
             .map_err(|e| TrainError::Tokenizer(format!("{}: {e}", path.display())))?;
         let eos = inner.token_to_id("<|endoftext|>");
         Ok(TextTokenizer {
@@ -178,6 +184,15 @@ mod tests {
         // "cupboard" was never seen: characters, not [UNK].
         let (ids, len) = a.encode("cupboard").unwrap();
         assert!(len > 1 && ids[..len].iter().all(|i| *i != 1), "{ids:?}");
+        // A tokenizer file that pads to a fixed length still gives the real length.
+        let mut padded = TextTokenizer::train(&corpus, 2000, 16).unwrap();
+        padded.inner.with_padding(Some(tokenizers::PaddingParams {
+            strategy: tokenizers::PaddingStrategy::Fixed(12),
+            ..Default::default()
+        }));
+        padded.save(&dir.path().join("padded.json")).unwrap();
+        let loaded = TextTokenizer::load(&dir.path().join("padded.json"), 16).unwrap();
+        assert_eq!(loaded.encode("open the drawer").unwrap().1, 3);
         let loaded = TextTokenizer::load(&dir.path().join("a.json"), 16).unwrap();
         assert_eq!(
             loaded.encode("open the drawer").unwrap(),
