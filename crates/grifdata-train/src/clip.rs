@@ -120,6 +120,12 @@ fn bad(dir: &Path, message: impl std::fmt::Display) -> TrainError {
 
 /// The model config of the CLIP checkpoint in `dir` for `in_channels` (3 or 6) input channels.
 pub fn clip_config(dir: &Path, in_channels: usize) -> Result<ModelConfig> {
+    if in_channels != 3 && in_channels != 6 {
+        return Err(bad(
+            dir,
+            format!("{in_channels} input channels; CLIP takes 3 or 6"),
+        ));
+    }
     let path = dir.join("config.json");
     let text = std::fs::read_to_string(&path).map_err(|e| {
         bad(
@@ -301,13 +307,12 @@ impl Model {
     /// Loads the CLIP checkpoint directory `dir` (Hugging Face `CLIPModel` names) for
     /// `in_channels` 3 (goal only) or 6 (start and goal, with the `[W/2; W/2]` surgery).
     pub fn from_clip(dir: &Path, in_channels: usize) -> Result<Model> {
-        if in_channels != 3 && in_channels != 6 {
-            return Err(bad(
-                dir,
-                format!("{in_channels} input channels; CLIP takes 3 or 6"),
-            ));
-        }
-        let config = clip_config(dir, in_channels)?;
+        Model::from_clip_config(dir, clip_config(dir, in_channels)?)
+    }
+
+    /// [`Model::from_clip`] with the config [`clip_config`] already read from `dir`.
+    pub fn from_clip_config(dir: &Path, config: ModelConfig) -> Result<Model> {
+        let in_channels = config.in_channels;
         let mut tensors = read_tensors(dir)?;
         let mut model = Model::new(config, 0);
         let mut take = |name: &str, shape: &[usize]| -> Result<Vec<f32>> {

@@ -465,7 +465,8 @@ pub fn train(
     wanted.extend(heldout.frames());
     let camera = first_camera(&dataset)?;
     let frames = load_frames(&dataset, &camera, &wanted, &|d, t| progress.frames(d, t))?;
-    let config = ModelConfig::grif_small(tokenizer.vocab_size(), in_channels);
+    let config =
+        clip_config.unwrap_or_else(|| ModelConfig::grif_small(tokenizer.vocab_size(), in_channels));
     let sizes = |m: &Model| m.params.iter().map(|t| t.data.len()).collect::<Vec<_>>();
     let optim_config = OptimConfig {
         lr: o.lr,
@@ -482,7 +483,7 @@ pub fn train(
         (l.model, optim, l.step)
     } else {
         let m = match &o.clip {
-            Some(dir) => Model::from_clip(dir, in_channels)?,
+            Some(dir) => Model::from_clip_config(dir, config)?,
             None => Model::new(config, o.seed),
         };
         let optim = AdamW::new(optim_config, &sizes(&m));
