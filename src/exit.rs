@@ -40,7 +40,7 @@ pub fn report(outcome: anyhow::Result<Outcome>) -> ExitCode {
         Ok(Outcome::Partial { .. }) => ExitCode::from(code::PARTIAL),
         Ok(Outcome::Failed) => ExitCode::from(code::ERROR),
         Err(error) => {
-            crate::output::error_line(&format!("error: {error:#}"));
+            crate::output::error_line(&format!("error: {}", crate::flags::render(&error)));
             ExitCode::from(code::ERROR)
         }
     }

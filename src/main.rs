@@ -7,6 +7,7 @@
 mod cli;
 mod commands;
 mod exit;
+mod flags;
 mod output;
 mod progress;
 
@@ -17,8 +18,23 @@ use clap::Parser;
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
+/// `mi_option_purge_delay` in mimalloc v3's `mi_option_t`.
+const MI_OPTION_PURGE_DELAY: libmimalloc_sys::mi_option_t = 15;
+
+/// Tells mimalloc never to hand freed memory back to the OS: a training step frees and
+/// reallocates the same ~100 MB, and each purge made those pages fault and be zeroed again
+/// (a quarter of a step in the profile). A process-wide setting, so the binary makes it.
+fn keep_freed_memory() {
+    // SAFETY: sets one integer option of mimalloc's before any thread starts; no memory is
+    // touched.
+    #[allow(unsafe_code, reason = "mimalloc's option setter is a C function")]
+    unsafe {
+        libmimalloc_sys::mi_option_set(MI_OPTION_PURGE_DELAY, -1);
+    }
+}
+
 fn main() -> std::process::ExitCode {
-    grifdata_train::keep_freed_memory();
+    keep_freed_memory();
     let cli = cli::Cli::parse();
     let outcome = commands::run(cli);
     exit::report(outcome)

@@ -4,11 +4,10 @@ use std::time::Duration;
 
 use anyhow::bail;
 use grifdata_augment::{
-    ApiKey, AugmentOptions, Events, OpenAiSettings, PromptTemplate, Provider, augment, dry_run,
+    ApiKey, AugmentOptions, OpenAiSettings, PromptTemplate, Provider, augment, dry_run,
     unique_instructions,
 };
 use grifdata_format::Dataset;
-use indicatif::ProgressBar;
 
 use super::thousands;
 use crate::cli::{AugmentArgs, ProviderKind};
@@ -17,23 +16,6 @@ use crate::{output, progress};
 
 /// Environment variables read for the API key, in order.
 pub const API_KEY_VARIABLES: [&str; 2] = ["GRIFDATA_LLM_API_KEY", "OPENAI_API_KEY"];
-
-struct CliEvents {
-    bar: ProgressBar,
-    verbose: bool,
-}
-
-impl Events for CliEvents {
-    fn finished(&self) {
-        self.bar.inc(1);
-    }
-
-    fn log(&self, line: &str) {
-        if self.verbose {
-            self.bar.suspend(|| output::note(line));
-        }
-    }
-}
 
 fn options(args: &AugmentArgs) -> anyhow::Result<AugmentOptions> {
     let provider = match args.provider {
@@ -66,6 +48,7 @@ fn options(args: &AugmentArgs) -> anyhow::Result<AugmentOptions> {
         options.cache_dir.clone_from(dir);
     }
     options.retry_incomplete = args.retry_incomplete;
+    options.log_requests = args.verbose;
     Ok(options)
 }
 
@@ -99,14 +82,9 @@ pub fn run(args: &AugmentArgs, quiet: bool) -> anyhow::Result<Outcome> {
         ));
         return Ok(Outcome::Clean);
     }
-    let bar = progress::bar(instructions.len() as u64, "instructions", quiet);
-    bar.set_message("paraphrasing");
-    let events = CliEvents {
-        bar: bar.clone(),
-        verbose: args.verbose,
-    };
-    let report = augment(&args.dataset, &options, &events)?;
-    bar.finish_and_clear();
+    let bar = progress::Bar::new("instructions", quiet);
+    let report = augment(&args.dataset, &options, &bar)?;
+    bar.finish();
     let written: usize = report.results.iter().map(|r| r.paraphrases.len()).sum();
     output::data_line(&format!(
         "{} unique instructions: {} from cache, {} fetched, {} not done",
@@ -140,13 +118,17 @@ pub fn run(args: &AugmentArgs, quiet: bool) -> anyhow::Result<Outcome> {
     for (instruction, reason) in &report.not_done {
         output::data_line(&format!("not done: {instruction:?}: {reason}"));
     }
-    if let Some(reason) = &report.stopped {
-        if report.fatal {
+    match &report.stopped {
+        Some(grifdata_augment::Stop::Fatal(reason)) => {
             bail!("augment stopped: {reason}; finished instructions are saved and cached");
         }
-        output::note(&format!(
-            "stopped early: {reason}; rerun to continue from the cache"
-        ));
+        Some(grifdata_augment::Stop::Cap { option, limit }) => {
+            output::note(&format!(
+                "stopped early: {} {limit} reached; rerun to continue from the cache",
+                crate::flags::flag(option)
+            ));
+        }
+        None => {}
     }
     let incomplete = (report.short().len() + report.not_done.len()) as u64;
     Ok(if incomplete > 0 {

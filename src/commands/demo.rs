@@ -50,10 +50,9 @@ pub fn run(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
     // unlabeled share, decide what the sweep shows; 10% unlabeled still exercise their path.
     synth.labeled_fraction = if args.quick { 0.75 } else { 0.9 };
     synth.camera_hz = 5;
-    let bar = progress::bar(episodes as u64, "episodes", quiet);
-    bar.set_message("synth");
-    let facts = grifdata_sim::synth(&synth, &|_| bar.inc(1)).map_err(|e| anyhow::anyhow!(e))?;
-    bar.finish_and_clear();
+    let bar = progress::Bar::new("episodes", quiet);
+    let facts = grifdata_sim::synth(&synth, &bar)?;
+    bar.finish();
     let frames: usize = facts.iter().map(|f| f.camera_frames).sum();
     output::note(&format!(
         "synth: {} episodes ({} MCAP logs, {} BridgeData trajectories), {} camera frames {width}x{height} in {}, {:.1} s",
@@ -108,7 +107,7 @@ pub fn run(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
     let augment_started = Instant::now();
     let options =
         grifdata_augment::AugmentOptions::new(grifdata_augment::Provider::Offline, &dataset_path);
-    let augmented = grifdata_augment::augment(&dataset_path, &options, &grifdata_augment::Silent)?;
+    let augmented = grifdata_augment::augment(&dataset_path, &options, &grifdata_format::Silent)?;
     output::note(&format!(
         "augment (offline): {} paraphrases for {} instructions, {:.1} s",
         augmented
@@ -119,15 +118,17 @@ pub fn run(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
         augmented.results.len(),
         augment_started.elapsed().as_secs_f64()
     ));
-    super::split::run(&crate::cli::SplitArgs {
-        dataset: dataset_path.clone(),
-        holdout: Some(holdout),
-        holdout_fraction: None,
+    let split = grifdata_split::SplitOptions {
+        holdout: grifdata_split::HoldoutSize::Count(holdout),
         budgets: Some(budgets.clone()),
         seed: 0,
-        holdout_by: crate::cli::HoldoutByArg::Episode,
-        force: true,
-    })?;
+        by: grifdata_split::HoldoutBy::Episode,
+    };
+    super::split::split_and_print(
+        &dataset_path,
+        &split,
+        grifdata_format::ExistingOutput::Replace,
+    )?;
     let summary = DatasetSummary::of(&Dataset::open(&dataset_path)?)?;
     for line in super::info::text_lines(&summary) {
         output::data_line(&line);

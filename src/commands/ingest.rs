@@ -4,9 +4,9 @@ use std::sync::Mutex;
 
 use anyhow::{Context, bail};
 use grifdata_format::ImageCodec;
+use grifdata_format::Progress;
 use grifdata_ingest::run::{Unit, discover};
 use grifdata_ingest::{Events, Fit, ImageOptions, IngestOptions, Problem, Recipe, ingest};
-use indicatif::{ProgressBar, ProgressStyle};
 
 use super::{human_bytes, thousands};
 use crate::cli::{CodecArg, IngestArgs};
@@ -17,32 +17,26 @@ use crate::{output, progress};
 const PROBLEMS_SHOWN: usize = 30;
 
 struct CliEvents {
-    bar: ProgressBar,
-    episodes: Mutex<(u64, u64)>,
+    bar: progress::Bar,
     shown: Mutex<usize>,
 }
 
+impl Progress for CliEvents {
+    fn stage(&self, name: &str, total: u64) {
+        self.bar.stage(name, total);
+    }
+    fn set_done(&self, done: u64) {
+        self.bar.set_done(done);
+    }
+    fn status(&self, text: &str) {
+        self.bar.status(text);
+    }
+    fn line(&self, text: &str) {
+        self.bar.line(text);
+    }
+}
+
 impl Events for CliEvents {
-    fn planned(&self, sources: usize, bytes: u64) {
-        self.bar.set_length(bytes);
-        self.bar.set_message(format!("{sources} sources"));
-    }
-
-    fn read(&self, bytes: u64) {
-        self.bar.set_position(bytes);
-    }
-
-    fn episode_written(&self, frames: u64) {
-        let mut e = self
-            .episodes
-            .lock()
-            .unwrap_or_else(std::sync::PoisonError::into_inner);
-        e.0 += 1;
-        e.1 += frames;
-        self.bar
-            .set_message(format!("{} episodes, {} frames", e.0, thousands(e.1)));
-    }
-
     fn problem(&self, problem: &Problem) {
         let mut shown = self
             .shown
@@ -55,13 +49,8 @@ impl Events for CliEvents {
             } else {
                 "dropped message"
             };
-            self.bar
-                .suspend(|| output::note(&format!("{kind}: {problem}")));
+            self.bar.line(&format!("{kind}: {problem}"));
         }
-    }
-
-    fn note(&self, line: &str) {
-        self.bar.suspend(|| output::note(line));
     }
 }
 
@@ -158,20 +147,21 @@ pub fn run(args: &IngestArgs, quiet: bool) -> anyhow::Result<Outcome> {
         overwrite: args.overwrite,
         strict: args.strict,
     };
-    let bar = progress::bar(0, "", quiet);
-    if let Ok(style) = ProgressStyle::with_template(
-        "{spinner} ingest [{bar:30}] {binary_bytes}/{binary_total_bytes} ({binary_bytes_per_sec}, eta {eta}) {msg}",
-    ) {
-        bar.set_style(style.progress_chars("=> "));
-    }
     let events = CliEvents {
-        bar,
-        episodes: Mutex::new((0, 0)),
+        bar: progress::Bar::bytes(quiet),
         shown: Mutex::new(0),
     };
     let started = std::time::Instant::now();
-    let report = ingest(&options, &events)?;
-    events.bar.finish_and_clear();
+    let report = ingest(&options, &events).map_err(|e| match e {
+        grifdata_ingest::IngestError::NotADataset { .. } => {
+            crate::flags::with_fix(e, "choose another --out, or pass --overwrite to replace it")
+        }
+        grifdata_ingest::IngestError::FpsMismatch { dataset_fps, .. } => {
+            crate::flags::with_fix(e, &format!("pass --fps {dataset_fps} to append"))
+        }
+        other => other.into(),
+    })?;
+    events.bar.finish();
     let elapsed = started.elapsed().as_secs_f64();
     let problems = report.problems.len();
     if problems > PROBLEMS_SHOWN {

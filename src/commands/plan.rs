@@ -1,30 +1,11 @@
 //! `grifdata plan DATASET --budget B`.
 
-use std::cell::RefCell;
-
-use grifdata_plan::{GoalStrategy, PlanOptions, Progress, make_plan, plan_dir};
-use indicatif::ProgressBar;
+use grifdata_plan::{GoalStrategy, PlanOptions, make_plan, plan_dir};
 
 use super::thousands;
 use crate::cli::{GoalStrategyArg, PlanArgs};
 use crate::exit::Outcome;
 use crate::{output, progress};
-
-struct Bar {
-    bar: ProgressBar,
-    stage: RefCell<&'static str>,
-}
-
-impl Progress for Bar {
-    fn update(&self, stage: &'static str, done: u64, total: u64) {
-        if *self.stage.borrow() != stage {
-            *self.stage.borrow_mut() = stage;
-            self.bar.set_message(stage);
-            self.bar.set_length(total);
-        }
-        self.bar.set_position(done);
-    }
-}
 
 /// Options from the command line.
 pub fn options(args: &PlanArgs) -> PlanOptions {
@@ -47,12 +28,9 @@ pub fn options(args: &PlanArgs) -> PlanOptions {
 
 pub fn run(args: &PlanArgs, quiet: bool) -> anyhow::Result<Outcome> {
     grifdata_format::reader::check_complete(&args.dataset)?;
-    let bar = Bar {
-        bar: progress::bar(1, "", quiet),
-        stage: RefCell::new(""),
-    };
+    let bar = progress::Bar::new("", quiet);
     let info = make_plan(&args.dataset, &options(args), &bar)?;
-    bar.bar.finish_and_clear();
+    bar.finish();
     let c = &info.counts;
     let s = &info.batch_statistics;
     output::note(&format!(

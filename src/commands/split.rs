@@ -1,30 +1,16 @@
 //! `grifdata split DATASET`.
 
-use anyhow::bail;
-use grifdata_format::splits::{SPLITS_PATH, write_splits};
-use grifdata_format::{Dataset, SplitSummary};
-use grifdata_split::{HoldoutBy, HoldoutSize, SplitOptions, split};
+use grifdata_format::ExistingOutput;
+use grifdata_split::{HoldoutBy, HoldoutSize, SplitOptions};
 
 use super::thousands;
 use crate::cli::{HoldoutByArg, SplitArgs};
 use crate::exit::Outcome;
 use crate::output;
 
-pub fn run(args: &SplitArgs) -> anyhow::Result<Outcome> {
-    let dataset = Dataset::open(&args.dataset)?;
-    let Some(mut manifest) = dataset.manifest.clone() else {
-        bail!(
-            "{} has no grifdata manifest (no stable episode ids to split by); ingest it with grifdata",
-            args.dataset.display()
-        );
-    };
-    if args.dataset.join(SPLITS_PATH).exists() && !args.force {
-        bail!(
-            "{} already has a split ({SPLITS_PATH}); pass --force to replace it",
-            args.dataset.display()
-        );
-    }
-    let options = SplitOptions {
+/// The library options of a `grifdata split` command line.
+pub fn options(args: &SplitArgs) -> SplitOptions {
+    SplitOptions {
         holdout: match (args.holdout, args.holdout_fraction) {
             (Some(n), _) => HoldoutSize::Count(n),
             (None, Some(f)) => HoldoutSize::Fraction(f),
@@ -37,25 +23,37 @@ pub fn run(args: &SplitArgs) -> anyhow::Result<Outcome> {
             HoldoutByArg::Scene => HoldoutBy::Scene,
             HoldoutByArg::Instruction => HoldoutBy::Instruction,
         },
+    }
+}
+
+pub fn run(args: &SplitArgs) -> anyhow::Result<Outcome> {
+    let existing = if args.force {
+        ExistingOutput::Replace
+    } else {
+        ExistingOutput::Refuse
     };
-    let (table, report) = split(&manifest, &options)?;
-    write_splits(&args.dataset, &table)?;
-    manifest.split = Some(SplitSummary {
-        seed: table.params.seed,
-        holdout_by: table.params.holdout_by.clone(),
-        holdout_fraction: table.params.holdout_fraction,
-        labeled: report.labeled,
-        heldout: report.heldout,
-        train_labeled: report.pool,
-        budgets: table.params.budgets.clone(),
-        heldout_instructions: report.heldout_instructions,
-        overlapping_instructions: report.overlapping_instructions,
-    });
-    manifest.write(&args.dataset)?;
+    split_and_print(&args.dataset, &options(args), existing).map_err(|e| {
+        match e.downcast_ref::<grifdata_split::SplitError>() {
+            Some(grifdata_split::SplitError::AlreadySplit { .. }) => {
+                crate::flags::with_fix(e, "pass --force to replace it")
+            }
+            _ => e,
+        }
+    })?;
+    Ok(Outcome::Clean)
+}
+
+/// Splits the dataset and prints what the split holds; shared with `grifdata demo`.
+pub fn split_and_print(
+    dataset: &std::path::Path,
+    options: &SplitOptions,
+    existing: ExistingOutput,
+) -> anyhow::Result<()> {
+    let (table, report) = grifdata_split::apply(dataset, options, existing)?;
     output::note(&format!(
         "split {} (seed {}, by {}): {} labeled; {} held out, {} for training; {} unlabeled",
-        args.dataset.display(),
-        args.seed,
+        dataset.display(),
+        options.seed,
         table.params.holdout_by,
         thousands(report.labeled),
         thousands(report.heldout),
@@ -82,5 +80,5 @@ pub fn run(args: &SplitArgs) -> anyhow::Result<Outcome> {
         "instruction overlap: {} of {} held-out instructions also occur in training (exact string); retrieval on the rest measures generalization to new phrasings",
         report.overlapping_instructions, report.heldout_instructions
     ));
-    Ok(Outcome::Clean)
+    Ok(())
 }

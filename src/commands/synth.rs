@@ -81,17 +81,16 @@ pub fn run(args: &SynthArgs, quiet: bool) -> anyhow::Result<Outcome> {
     std::fs::create_dir_all(&staging)
         .with_context(|| format!("cannot create {}", staging.display()))?;
     options.out.clone_from(&staging);
-    let bar = progress::bar(args.episodes as u64, "episodes", quiet);
-    bar.set_message("synth");
+    let bar = progress::Bar::new("episodes", quiet);
     let started = std::time::Instant::now();
-    let facts = match synth(&options, &|_| bar.inc(1)) {
+    let facts = match synth(&options, &bar) {
         Ok(f) => f,
         Err(e) => {
             let _ = std::fs::remove_dir_all(&staging);
-            bail!("{e}");
+            return Err(e.into());
         }
     };
-    bar.finish_and_clear();
+    bar.finish();
     if out.exists() {
         std::fs::remove_dir_all(out)
             .with_context(|| format!("cannot replace {}", out.display()))?;

@@ -1,41 +1,11 @@
 //! `grifdata train` and `grifdata eval`.
 
-use std::path::PathBuf;
-
 use grifdata_train::eval::Retrieval;
-use grifdata_train::{TaskInput, TrainOptions, TrainProgress};
-use indicatif::ProgressBar;
+use grifdata_train::{TaskInput, TrainOptions};
 
 use crate::cli::{EvalArgs, TaskInputArg, TrainArgs};
 use crate::exit::Outcome;
 use crate::{output, progress};
-
-struct Bars {
-    bar: ProgressBar,
-}
-
-impl TrainProgress for Bars {
-    fn phase(&self, message: &str) {
-        self.bar.set_message(message.to_owned());
-    }
-    fn frames(&self, done: u64, total: u64) {
-        self.bar
-            .set_message(format!("decoding frames {done}/{total}"));
-    }
-    fn step(&self, step: u64, total: u64, loss: f32, temperature: f32, samples_per_s: f64) {
-        self.bar.set_length(total);
-        self.bar.set_position(step);
-        self.bar.set_message(format!(
-            "loss {loss:.3} temp {temperature:.3} {samples_per_s:.0} samples/s"
-        ));
-    }
-    fn eval(&self, step: u64, top5: f64) {
-        self.bar.println(format!(
-            "step {step}: held-out top-5 text->transition {:.1}%",
-            100.0 * top5
-        ));
-    }
-}
 
 /// The options of a `grifdata train` command line.
 pub fn options(args: &TrainArgs) -> TrainOptions {
@@ -55,21 +25,6 @@ pub fn options(args: &TrainArgs) -> TrainOptions {
     o.eval_every = args.eval_every;
     o.checkpoint_every = args.checkpoint_every;
     o
-}
-
-/// Default run directory for options.
-pub fn default_out(o: &TrainOptions) -> PathBuf {
-    let mut name = format!("budget-{}-seed-{}", o.budget, o.seed);
-    if o.task_input == TaskInput::G {
-        name.push_str("-no-start");
-    }
-    if !o.paraphrases {
-        name.push_str("-no-paraphrases");
-    }
-    if o.clip.is_some() {
-        name.push_str("-clip");
-    }
-    PathBuf::from("runs").join(name)
 }
 
 /// Prints a retrieval table.
@@ -101,13 +56,17 @@ pub fn set_threads(threads: Option<usize>) {
 pub fn run(args: &TrainArgs, quiet: bool) -> anyhow::Result<Outcome> {
     set_threads(args.threads);
     let o = options(args);
-    let out = args.out.clone().unwrap_or_else(|| default_out(&o));
-    let bars = Bars {
-        bar: progress::bar(o.steps, "steps", quiet),
-    };
+    let out = args.out.clone().unwrap_or_else(|| o.default_run_dir());
+    let bar = progress::Bar::new("", quiet);
     let started = std::time::Instant::now();
-    let m = grifdata_train::train(&args.dataset, &out, &o, args.resume, &bars)?;
-    bars.bar.finish_and_clear();
+    let m =
+        grifdata_train::train(&args.dataset, &out, &o, args.resume, &bar).map_err(|e| match e {
+            grifdata_train::TrainError::RunExists { .. } => {
+                crate::flags::with_fix(e, "pass --resume to continue it, or choose another --out")
+            }
+            other => other.into(),
+        })?;
+    bar.finish();
     output::note(&format!(
         "trained {} steps on {} pairs (budget {}, {}) in {:.0} s; final loss {:.3}, temperature {:.3}; held-out: {} episodes, {} instructions",
         m.steps,

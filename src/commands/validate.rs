@@ -1,18 +1,14 @@
 //! `grifdata validate DATASET`.
 
-use grifdata_format::Info;
-
 use super::thousands;
 use crate::cli::ValidateArgs;
 use crate::exit::Outcome;
 use crate::{output, progress};
 
 pub fn run(args: &ValidateArgs, quiet: bool) -> anyhow::Result<Outcome> {
-    let total_frames = Info::read(&args.dataset).map_or(0, |i| i.total_frames);
-    let bar = progress::bar(total_frames, "frames", quiet || args.json);
-    bar.set_message("validating");
-    let report = grifdata_format::validate_with_progress(&args.dataset, &|rows| bar.inc(rows))?;
-    bar.finish_and_clear();
+    let bar = progress::Bar::new("frames", quiet || args.json);
+    let report = grifdata_format::validate_with_progress(&args.dataset, &bar)?;
+    bar.finish();
     if args.json {
         let problems: Vec<String> = report.problems.iter().map(ToString::to_string).collect();
         let warnings: Vec<String> = report.warnings.iter().map(ToString::to_string).collect();

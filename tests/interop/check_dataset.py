@@ -1,6 +1,6 @@
 """Loads a grifdata dataset with the tools users use and prints what they saw as JSON.
 
-Run by tests/interop_python.rs: python check_dataset.py DATASET
+Run by tests/it/interop_python.rs: python check_dataset.py DATASET
 Any failure raises, so the process exits non-zero with a traceback.
 """
 import glob

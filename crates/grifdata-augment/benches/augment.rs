@@ -11,7 +11,8 @@
 use std::time::{Duration, Instant};
 
 use grifdata_augment::fake_server::FakeServer;
-use grifdata_augment::{AugmentOptions, OpenAiSettings, Provider, Silent, augment};
+use grifdata_augment::{AugmentOptions, OpenAiSettings, Provider, augment};
+use grifdata_format::Silent;
 use grifdata_format::{ImageCodec, sample};
 
 const INSTRUCTIONS: u64 = 500;

@@ -15,6 +15,9 @@ pub enum AugmentError {
     /// The server refused the credentials or the request as a whole.
     #[error("{0}")]
     Fatal(String),
+    /// An option whose value cannot work.
+    #[error("{0}")]
+    Option(#[from] grifdata_format::BadOption),
     /// A cache file could not be read or written.
     #[error("paraphrase cache: {0}")]
     Cache(String),

@@ -3,7 +3,8 @@
 //! request set and resumable. Writes `meta/grif/paraphrases.parquet`.
 //!
 //! ```no_run
-//! use grifdata_augment::{AugmentOptions, Provider, Silent, augment};
+//! use grifdata_augment::{AugmentOptions, Provider, augment};
+//! use grifdata_format::Silent;
 //! # fn main() -> Result<(), grifdata_augment::AugmentError> {
 //! let dataset = std::path::Path::new("datasets/demo");
 //! let report = augment(dataset, &AugmentOptions::new(Provider::Offline, dataset), &Silent)?;
@@ -11,19 +12,20 @@
 //! # Ok(()) }
 //! ```
 
-pub mod cache;
-pub mod error;
+mod cache;
+mod error;
+#[cfg(feature = "test-support")]
 pub mod fake_server;
-pub mod offline;
-pub mod openai;
-pub mod parse;
-pub mod prompt;
-pub mod run;
+mod offline;
+mod openai;
+mod parse;
+mod prompt;
+mod run;
 
 pub use error::{AugmentError, Result};
 pub use openai::{ApiKey, OpenAiSettings, Usage};
 pub use prompt::PromptTemplate;
 pub use run::{
-    AugmentOptions, AugmentReport, DryRun, Events, Instruction, Provider, Silent, augment, dry_run,
+    AugmentOptions, AugmentReport, DryRun, Instruction, Provider, Stop, augment, dry_run,
     unique_instructions,
 };

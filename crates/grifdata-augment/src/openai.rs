@@ -161,16 +161,19 @@ impl Client {
         });
         let url = format!("{}/chat/completions", settings.base_url);
         let parsed = reqwest::Url::parse(&url).map_err(|e| {
-            AugmentError::Config(format!(
-                "--base-url {:?} is not a URL ({e}); use e.g. http://127.0.0.1:8080/v1",
-                settings.base_url
+            AugmentError::from(grifdata_format::BadOption::new(
+                "base_url",
+                format!("{:?}", settings.base_url),
+                format!("not a URL ({e}); use e.g. http://127.0.0.1:8080/v1"),
             ))
         })?;
         if !matches!(parsed.scheme(), "http" | "https") {
-            return Err(AugmentError::Config(format!(
-                "--base-url must be http or https, not {}",
-                parsed.scheme()
-            )));
+            return Err(grifdata_format::BadOption::new(
+                "base_url",
+                format!("{:?}", settings.base_url),
+                format!("must be http or https, not {}", parsed.scheme()),
+            )
+            .into());
         }
         let http = reqwest::Client::builder()
             .timeout(settings.timeout)
@@ -246,7 +249,7 @@ impl Client {
         }
         if !status.is_success() {
             return Err(CallError::Fatal(format!(
-                "the server rejected the request (HTTP {}): {}; check --model and --base-url",
+                "the server rejected the request (HTTP {}): {}; check the model name and the base URL",
                 status.as_u16(),
                 self.redact(&text)
             )));

@@ -7,7 +7,8 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use grifdata_format::paraphrases::{ParaphraseRow, write_paraphrases};
-use grifdata_format::{Dataset, layout};
+use grifdata_format::progress::Counter;
+use grifdata_format::{Dataset, Progress, layout};
 
 use crate::cache::{Cache, CacheKey, CachedParaphrases};
 use crate::error::{AugmentError, Result};
@@ -66,6 +67,8 @@ pub struct AugmentOptions {
     pub cache_dir: PathBuf,
     /// Ask again for instructions cached with fewer than `n` paraphrases.
     pub retry_incomplete: bool,
+    /// Report every request and reply as a progress line (never the key).
+    pub log_requests: bool,
 }
 
 impl AugmentOptions {
@@ -83,6 +86,7 @@ impl AugmentOptions {
             prompt: PromptTemplate::paper_default(),
             cache_dir: default_cache_dir(dataset),
             retry_incomplete: false,
+            log_requests: false,
         }
     }
 
@@ -198,6 +202,29 @@ pub struct InstructionResult {
     pub from_cache: bool,
 }
 
+/// Why a run stopped before every instruction was done.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Stop {
+    /// A cap of the options was reached (`max_requests`, `max_tokens`); a rerun continues.
+    Cap {
+        /// The options field.
+        option: &'static str,
+        /// Its value.
+        limit: u64,
+    },
+    /// The server refused the credentials or the requests as a whole.
+    Fatal(String),
+}
+
+impl std::fmt::Display for Stop {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Cap { option, limit } => write!(f, "{option} = {limit} reached"),
+            Self::Fatal(message) => f.write_str(message),
+        }
+    }
+}
+
 /// What a run did.
 #[derive(Debug, Clone, Default)]
 pub struct AugmentReport {
@@ -212,9 +239,7 @@ pub struct AugmentReport {
     /// Tokens the server reported.
     pub usage: Usage,
     /// Why the run stopped early, if it did.
-    pub stopped: Option<String>,
-    /// A fatal error (bad key...) ended the run.
-    pub fatal: bool,
+    pub stopped: Option<Stop>,
     /// The table written.
     pub output: Option<PathBuf>,
     /// Paraphrases requested per instruction.
@@ -238,28 +263,22 @@ impl AugmentReport {
     }
 }
 
-/// Progress and diagnostics of a run, for the CLI.
-pub trait Events: Send + Sync {
-    /// One instruction finished (cached or fetched).
-    fn finished(&self) {}
-    /// A diagnostic line for `--verbose` (never contains the key).
-    fn log(&self, _line: &str) {}
-}
-
-/// No events.
-pub struct Silent;
-impl Events for Silent {}
-
 /// Runs augment on the dataset at `root` and writes `meta/grif/paraphrases.parquet`.
 pub fn augment(
     root: &Path,
     options: &AugmentOptions,
-    events: &dyn Events,
+    progress: &dyn Progress,
 ) -> Result<AugmentReport> {
-    if options.n == 0 || options.concurrency == 0 || options.max_rounds == 0 {
-        return Err(AugmentError::Config(
-            "--n, --concurrency and the round count must be at least 1".into(),
-        ));
+    for (option, value) in [
+        ("n", options.n as u64),
+        ("concurrency", options.concurrency as u64),
+        ("max_rounds", u64::from(options.max_rounds)),
+    ] {
+        if value == 0 {
+            return Err(
+                grifdata_format::BadOption::new(option, value, "must be at least 1").into(),
+            );
+        }
     }
     let dataset = Dataset::open(root)?;
     let instructions = unique_instructions(&dataset);
@@ -270,6 +289,7 @@ pub fn augment(
         n: options.n,
         ..AugmentReport::default()
     };
+    let finished = Counter::start(progress, "paraphrasing", instructions.len() as u64);
     let mut to_fetch = Vec::new();
     for instruction in instructions {
         match cache
@@ -283,7 +303,7 @@ pub fn augment(
                     attempts: entry.attempts,
                     from_cache: true,
                 });
-                events.finished();
+                finished.add(1);
             }
             None => to_fetch.push(instruction),
         }
@@ -298,7 +318,7 @@ pub fn augment(
                     attempts: 1,
                     from_cache: false,
                 });
-                events.finished();
+                finished.add(1);
             }
         }
         Provider::OpenAi(settings) => {
@@ -309,7 +329,7 @@ pub fn augment(
                 options,
                 &cache,
                 &host,
-                events,
+                (progress, &finished),
                 &mut report,
             )?;
         }
@@ -342,15 +362,15 @@ struct Shared {
     requests: AtomicU64,
     prompt_tokens: AtomicU64,
     completion_tokens: AtomicU64,
-    stopped: Mutex<Option<(String, bool)>>,
+    stopped: Mutex<Option<Stop>>,
     stop_flag: AtomicBool,
     next_slot: tokio::sync::Mutex<Instant>,
 }
 
 impl Shared {
-    fn stop(&self, reason: String, fatal: bool) {
+    fn stop(&self, reason: Stop) {
         if let Ok(mut stopped) = self.stopped.lock() {
-            stopped.get_or_insert((reason, fatal));
+            stopped.get_or_insert(reason);
         }
         self.stop_flag.store(true, Ordering::SeqCst);
     }
@@ -375,7 +395,7 @@ fn fetch_remote(
     options: &AugmentOptions,
     cache: &Cache,
     host: &str,
-    events: &dyn Events,
+    (progress, finished): (&dyn Progress, &Counter<'_>),
     report: &mut AugmentReport,
 ) -> Result<()> {
     if to_fetch.is_empty() {
@@ -433,19 +453,19 @@ fn fetch_remote(
                             return (Fetched::NotDone(instruction, "run stopped".into()), log);
                         }
                         if max_tokens.is_some_and(|cap| shared.tokens() >= cap) {
-                            shared.stop(
-                                format!("--max-tokens {} reached", max_tokens.unwrap_or(0)),
-                                false,
-                            );
+                            shared.stop(Stop::Cap {
+                                option: "max_tokens",
+                                limit: max_tokens.unwrap_or(0),
+                            });
                             continue;
                         }
                         let requests_before = shared.requests.fetch_add(1, Ordering::SeqCst);
                         if max_requests.is_some_and(|cap| requests_before >= cap) {
                             shared.requests.fetch_sub(1, Ordering::SeqCst);
-                            shared.stop(
-                                format!("--max-requests {} reached", max_requests.unwrap_or(0)),
-                                false,
-                            );
+                            shared.stop(Stop::Cap {
+                                option: "max_requests",
+                                limit: max_requests.unwrap_or(0),
+                            });
                             continue;
                         }
                         if let Some(interval) = interval {
@@ -487,7 +507,7 @@ fn fetch_remote(
                                 tokio::time::sleep(wait).await;
                             }
                             Err(CallError::Fatal(message)) => {
-                                shared.stop(message.clone(), true);
+                                shared.stop(Stop::Fatal(message.clone()));
                                 return (Fetched::NotDone(instruction, message), log);
                             }
                         }
@@ -522,8 +542,10 @@ fn fetch_remote(
         let mut outcomes = Vec::new();
         while let Some(joined) = set.join_next().await {
             if let Ok((outcome, log)) = joined {
-                for line in log {
-                    events.log(&line);
+                if options.log_requests {
+                    for line in log {
+                        progress.line(&line);
+                    }
                 }
                 if let Fetched::Done(result, complete) = &outcome {
                     // Written as it arrives: a killed run resumes from here.
@@ -538,9 +560,9 @@ fn fetch_remote(
                         prompt_hash: options.prompt.hash().to_owned(),
                     };
                     if let Err(e) = cache.put(&key, &entry) {
-                        events.log(&format!("warning: {e}"));
+                        progress.line(&format!("warning: {e}"));
                     }
-                    events.finished();
+                    finished.add(1);
                 }
                 outcomes.push(outcome);
             }
@@ -561,11 +583,8 @@ fn fetch_remote(
         prompt_tokens: shared.prompt_tokens.load(Ordering::SeqCst),
         completion_tokens: shared.completion_tokens.load(Ordering::SeqCst),
     };
-    if let Ok(stopped) = shared.stopped.lock()
-        && let Some((reason, fatal)) = stopped.clone()
-    {
-        report.stopped = Some(reason);
-        report.fatal = fatal;
+    if let Ok(stopped) = shared.stopped.lock() {
+        report.stopped.clone_from(&stopped);
     }
     Ok(())
 }

@@ -39,7 +39,7 @@ pub enum FormatError {
     },
     /// The output exists and replacing it was not asked for.
     #[error(
-        "output exists already; pass --force to replace it, or choose another output path ({path})"
+        "output exists already and replacing it was not asked for; choose another output path, or replace it ({path})"
     )]
     Exists {
         /// The existing output.

@@ -146,8 +146,7 @@ mod tests {
 
     #[test]
     fn parses_the_lerobot_reference_info() {
-        let root = Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("../../../shared/testdata/lerobot_v30_reference");
+        let root = grifdata_testdata::path("lerobot_v30_reference");
         let info = Info::read(&root).unwrap();
         assert_eq!(info.codebase_version, "v3.0");
         assert_eq!(info.total_frames, 31);

@@ -35,20 +35,24 @@
 //! # Ok(()) }
 //! ```
 
-pub mod error;
-pub mod image;
-pub mod info;
+mod error;
+mod image;
+mod info;
 pub mod layout;
 pub mod manifest;
+mod option;
 pub mod paraphrases;
+pub mod progress;
 pub mod reader;
+pub mod rng;
+#[cfg(feature = "test-support")]
 pub mod sample;
 pub mod schema;
 pub mod splits;
-pub mod stats;
-pub mod summary;
+mod stats;
+mod summary;
 pub mod validate;
-pub mod writer;
+mod writer;
 
 pub use error::{FormatError, Result};
 pub use image::{EncodedImage, ImageCodec, decode_rgb};
@@ -57,6 +61,8 @@ pub use manifest::{
     EpisodeRecord, Manifest, SourceFormat, SourceKind, SourceRange, SourceRecord, SplitSummary,
     content_hash,
 };
+pub use option::BadOption;
+pub use progress::{Progress, Silent};
 pub use reader::{Dataset, EpisodeRow};
 pub use summary::DatasetSummary;
 pub use validate::{Problem, ValidationReport, validate, validate_with_progress};

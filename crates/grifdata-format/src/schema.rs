@@ -4,7 +4,8 @@
 use std::collections::HashMap;
 use std::sync::Arc;
 
-use arrow_array::{ArrayRef, Float64Array, Int64Array, ListArray};
+use arrow_array::cast::AsArray;
+use arrow_array::{Array, ArrayRef, BinaryArray, Float64Array, Int64Array, ListArray};
 use arrow_buffer::OffsetBuffer;
 use arrow_schema::{DataType, Field, Fields, Schema};
 use indexmap::IndexMap;
@@ -35,6 +36,18 @@ pub fn image_struct_fields() -> Fields {
         Field::new("bytes", DataType::Binary, true),
         Field::new("path", DataType::Utf8, true),
     ])
+}
+
+/// The encoded frames of an image column (the `bytes` field of [`image_struct_fields`]), or
+/// `None` when the column is not an image struct with a binary `bytes` field. The one place
+/// that unpacks the image column: the writer's statistics, the validator and the trainer read
+/// frames through it.
+#[must_use]
+pub fn image_bytes(column: &dyn Array) -> Option<&BinaryArray> {
+    column
+        .as_struct_opt()?
+        .column_by_name("bytes")?
+        .as_binary_opt::<i32>()
 }
 
 /// The Arrow type a feature is stored as, or `None` for dtypes grifdata does not know.

@@ -132,7 +132,7 @@ pub fn read_splits(root: &Path) -> Result<Option<SplitTable>> {
         .and_then(|text| serde_json::from_str(text).ok())
         .ok_or_else(|| {
             invalid(format!(
-                "has no {PARAMS_KEY} metadata; rerun `grifdata split --force`"
+                "has no {PARAMS_KEY} metadata; split the dataset again"
             ))
         })?;
     let mut rows = Vec::new();
@@ -141,7 +141,7 @@ pub fn read_splits(root: &Path) -> Result<Option<SplitTable>> {
         let column = |name: &str| {
             batch.column_by_name(name).ok_or_else(|| {
                 invalid(format!(
-                    "column {name:?} is missing; rerun `grifdata split --force`"
+                    "column {name:?} is missing; split the dataset again"
                 ))
             })
         };
@@ -192,7 +192,7 @@ pub fn check_splits(table: &SplitTable, manifest: &Manifest) -> Vec<String> {
         .count();
     if missing > 0 || table.rows.len() != manifest.episodes.len() {
         problems.push(format!(
-            "covers {} episodes but the dataset has {} ({missing} without a row): the dataset changed since the split; rerun `grifdata split --force`",
+            "covers {} episodes but the dataset has {} ({missing} without a row): the dataset changed since the split; split it again",
             table.rows.len(),
             manifest.episodes.len()
         ));

@@ -151,20 +151,6 @@ pub fn quantile_sorted(sorted: &[f64], q: f64) -> f64 {
     sorted[lower] + fraction * (sorted[upper] - sorted[lower])
 }
 
-/// `SplitMix64`: a tiny deterministic generator, so that stats are byte-identical across runs.
-#[derive(Debug, Clone)]
-struct SplitMix64(u64);
-
-impl SplitMix64 {
-    fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-}
-
 /// Mergeable statistics of a numeric feature with a fixed number of components.
 #[derive(Debug, Clone)]
 pub struct VectorStats {
@@ -178,7 +164,7 @@ pub struct VectorStats {
     /// (the dataset's own precision) to halve the bounded memory.
     reservoir: Vec<Vec<f32>>,
     seen_for_reservoir: u64,
-    rng: SplitMix64,
+    rng: crate::rng::Rng,
 }
 
 impl VectorStats {
@@ -194,14 +180,8 @@ impl VectorStats {
             sum_squared_deviations: vec![0.0; components],
             reservoir: vec![Vec::new(); components],
             seen_for_reservoir: 0,
-            rng: SplitMix64(0x6772_6966_6461_7461),
+            rng: crate::rng::Rng::new(0x6772_6966_6461_7461, 0),
         }
-    }
-
-    /// Number of frames seen.
-    #[must_use]
-    pub fn count(&self) -> u64 {
-        self.count
     }
 
     /// Adds one frame's values (`values.len() == components`).
@@ -226,7 +206,7 @@ impl VectorStats {
                 self.reservoir[c].push(v as f32);
             }
         } else {
-            let slot = (self.rng.next() % self.seen_for_reservoir) as usize;
+            let slot = self.rng.below(self.seen_for_reservoir) as usize;
             if slot < RESERVOIR_CAPACITY {
                 for (c, &v) in values.iter().enumerate() {
                     self.reservoir[c][slot] = v as f32;

@@ -113,11 +113,14 @@ impl Collector {
 /// Validates the dataset at `root`. Errors only when there is no dataset to look at
 /// (missing, not a dataset, incomplete); everything else is a [`Problem`].
 pub fn validate(root: &Path) -> Result<ValidationReport> {
-    validate_with_progress(root, &|_| {})
+    validate_with_progress(root, &crate::Silent)
 }
 
-/// [`validate`], calling `on_rows(n)` after each batch of `n` frames is checked (for progress bars).
-pub fn validate_with_progress(root: &Path, on_rows: &dyn Fn(u64)) -> Result<ValidationReport> {
+/// [`validate`], reporting the frames checked as stage "validating frames".
+pub fn validate_with_progress(
+    root: &Path,
+    progress: &dyn crate::Progress,
+) -> Result<ValidationReport> {
     reader::check_complete(root)?;
     let mut c = Collector {
         root: root.to_path_buf(),
@@ -132,6 +135,8 @@ pub fn validate_with_progress(root: &Path, on_rows: &dyn Fn(u64)) -> Result<Vali
         }
     };
     check_info(&mut c, &info);
+    let counter = crate::progress::Counter::start(progress, "validating frames", info.total_frames);
+    let on_rows = |rows: u64| counter.add(rows);
     let tasks = match reader::read_tasks(root) {
         Ok(tasks) => Some(tasks),
         Err(e) => {
@@ -189,7 +194,7 @@ pub fn validate_with_progress(root: &Path, on_rows: &dyn Fn(u64)) -> Result<Vali
             Err(e) => c.problem(crate::splits::SPLITS_PATH, "split", e.to_string()),
         }
     }
-    let computed = check_data(&mut c, root, &info, tasks.as_deref(), &episodes, on_rows);
+    let computed = check_data(&mut c, root, &info, tasks.as_deref(), &episodes, &on_rows);
     if let Some(computed) = computed {
         let exact = manifest.is_some();
         check_stats(&mut c, root, &info.features, &computed, exact);
@@ -817,13 +822,10 @@ fn check_images(
     feature: &Feature,
     histogram: &mut ChannelHistogram,
 ) {
-    let Some(structs) = column.as_struct_opt() else {
+    if column.as_struct_opt().is_none() {
         return;
-    };
-    let Some(bytes) = structs
-        .column_by_name("bytes")
-        .and_then(|b| b.as_binary_opt::<i32>())
-    else {
+    }
+    let Some(bytes) = crate::schema::image_bytes(column) else {
         c.problem(file, "image", "image struct has no binary `bytes` field");
         return;
     };

@@ -431,8 +431,8 @@ impl DatasetWriter {
         let Some(manifest) = dataset.manifest.clone() else {
             return Err(FormatError::Invalid {
                 message: "has no meta/grif/manifest.json (it was not written by grifdata), so \
-                          new episodes cannot be checked against the old ones; write to a new \
-                          --out instead"
+                          new episodes cannot be checked against the old ones; write a new \
+                          dataset instead"
                     .into(),
                 path: target.to_path_buf(),
             });
@@ -1187,14 +1187,7 @@ fn accumulate_images(
     histogram: &mut crate::stats::ChannelHistogram,
     path: &Path,
 ) -> Result<()> {
-    use arrow_array::cast::AsArray;
-    let Some(images) = column.as_struct_opt() else {
-        return Ok(());
-    };
-    let Some(bytes) = images
-        .column_by_name("bytes")
-        .and_then(|c| c.as_binary_opt::<i32>())
-    else {
+    let Some(bytes) = crate::schema::image_bytes(column) else {
         return Ok(());
     };
     for frame in bytes.iter().flatten() {

@@ -238,7 +238,7 @@ pub fn read(trajectory: &Path, root: &Path, ctx: &mut SourceContext<'_>) {
                 "BridgeData is recorded at 5 Hz, the run is at {} fps",
                 ctx.fps
             ),
-            "ingest BridgeData with --fps 5",
+            "ingest BridgeData at 5 fps",
             true,
         );
         ctx.end(handle, Err(p));

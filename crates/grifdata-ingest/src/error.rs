@@ -39,6 +39,31 @@ pub enum IngestError {
     /// Options that contradict each other or the existing dataset.
     #[error("{0}")]
     Usage(String),
+    /// An option whose value cannot work.
+    #[error("{0}")]
+    Option(#[from] grifdata_format::BadOption),
+    /// The output path holds something that is not a grifdata dataset.
+    #[error(
+        "the output exists and is not a grifdata dataset, so it cannot be appended to; write elsewhere or replace it ({})",
+        path.display()
+    )]
+    NotADataset {
+        /// The output path.
+        path: PathBuf,
+    },
+    /// Appending at another rate than the dataset's.
+    #[error(
+        "the dataset was ingested at {dataset_fps} fps, this run is at {run_fps} fps; append at {dataset_fps} fps or write a new dataset ({})",
+        path.display()
+    )]
+    FpsMismatch {
+        /// The dataset.
+        path: PathBuf,
+        /// Its rate.
+        dataset_fps: u32,
+        /// The run's rate.
+        run_fps: u32,
+    },
 }
 
 /// A problem with one record: the episode (or message) it concerns is skipped, the run goes on.

@@ -11,10 +11,10 @@
 //! assert_eq!(state.shape.len(), 2);
 //! ```
 
-pub mod align;
-pub mod bridge;
+mod align;
+mod bridge;
 pub mod cdr;
-pub mod error;
+mod error;
 pub mod frame;
 pub mod mcap_source;
 pub mod pickle;
@@ -23,5 +23,6 @@ pub mod run;
 
 pub use error::{IngestError, Problem};
 pub use frame::{Fit, ImageOptions};
+pub use grifdata_format::Silent;
 pub use recipe::Recipe;
-pub use run::{Events, IngestOptions, IngestReport, Silent, ingest};
+pub use run::{Events, IngestOptions, IngestReport, ingest};

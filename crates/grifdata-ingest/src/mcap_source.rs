@@ -277,7 +277,7 @@ fn describe(r: &McapRecipe) -> String {
     if let Some(t) = &r.episodes.boundary_topic {
         parts.push(format!("episodes cut by {t}"));
     }
-    parts.join("; ") + " (write it out with --print-config, edit, pass --config)"
+    parts.join("; ") + " (print the inferred recipe, edit it and pass it to change this)"
 }
 
 struct FileReader<'p> {

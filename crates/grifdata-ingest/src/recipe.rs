@@ -321,7 +321,7 @@ pub fn infer(topics: &[TopicInfo], base: &McapRecipe, fps: u32) -> Result<McapRe
             .collect();
         return Err(format!(
             "no camera topic (sensor_msgs/Image or CompressedImage) among {} topics [{}]; \
-             map one in a recipe (--config), see datasets/",
+             map one in a recipe (examples in datasets/)",
             topics.len(),
             shorten(&listing, 6)
         ));
@@ -376,7 +376,7 @@ pub fn infer(topics: &[TopicInfo], base: &McapRecipe, fps: u32) -> Result<McapRe
     } else {
         return Err(
             "no state topic (geometry_msgs/PoseStamped or sensor_msgs/JointState); \
-                    map one in a recipe (--config)"
+                    map one in a recipe"
                 .into(),
         );
     }

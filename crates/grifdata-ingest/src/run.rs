@@ -24,7 +24,8 @@ use std::time::Duration;
 
 use grifdata_format::{
     CameraSpec, DatasetConfig, DatasetWriter, EncodedImage, EpisodeData, EpisodeMeta,
-    EpisodeRecord, ExistingOutput, Manifest, SourceKind, SourceRange, SourceRecord, WriteSummary,
+    EpisodeRecord, ExistingOutput, Manifest, Progress, SourceKind, SourceRange, SourceRecord,
+    WriteSummary,
 };
 
 use crate::align::Shown;
@@ -53,23 +54,16 @@ pub struct IngestOptions {
     pub strict: bool,
 }
 
-/// Progress callbacks (called from the caller's thread).
-pub trait Events {
-    /// Sources found and their total size.
-    fn planned(&self, _sources: usize, _bytes: u64) {}
-    /// Bytes of source read so far (absolute).
-    fn read(&self, _bytes: u64) {}
-    /// An episode went into the dataset.
-    fn episode_written(&self, _frames: u64) {}
+/// What an ingest reports while it runs (called from the caller's thread): progress in the
+/// shape every stage uses (stage "reading sources" counts source bytes read; the status
+/// counts episodes and frames written; lines are the mapping chosen and sources already
+/// ingested), plus each skipped record.
+pub trait Events: Progress {
     /// A record was skipped.
     fn problem(&self, _problem: &Problem) {}
-    /// An informational line (mapping chosen, source already ingested).
-    fn note(&self, _line: &str) {}
 }
 
-/// No events.
-pub struct Silent;
-impl Events for Silent {}
+impl Events for grifdata_format::Silent {}
 
 /// What a run did.
 #[derive(Debug, Clone, Default)]
@@ -532,20 +526,24 @@ fn collect_files(base: &Path, dir: &Path, out: &mut Vec<String>) -> Result<(), I
 /// Runs an ingest.
 pub fn ingest(options: &IngestOptions, events: &dyn Events) -> Result<IngestReport, IngestError> {
     if options.fps == 0 {
-        return Err(IngestError::Usage("--fps must be at least 1".into()));
+        return Err(grifdata_format::BadOption::new(
+            "fps",
+            0,
+            "the control rate must be at least 1",
+        )
+        .into());
     }
     let units = discover(&options.sources)?;
     let total_bytes: u64 = units.iter().map(|u| dir_or_file_size(u.path())).sum();
-    events.planned(units.len(), total_bytes);
+    events.stage(&format!("reading {} sources", units.len()), total_bytes);
 
     let existing = if options.out.exists() && !options.overwrite {
         match Manifest::read(&options.out) {
             Ok(Some(m)) => Some(m),
             Ok(None) | Err(_) => {
-                return Err(IngestError::Usage(format!(
-                    "{} exists and is not a grifdata dataset; choose another --out or pass --overwrite",
-                    options.out.display()
-                )));
+                return Err(IngestError::NotADataset {
+                    path: options.out.clone(),
+                });
             }
         }
     } else {
@@ -558,12 +556,11 @@ pub fn ingest(options: &IngestOptions, events: &dyn Events) -> Result<IngestRepo
     let mut writer = if existing.is_some() {
         let writer = DatasetWriter::append(&options.out)?;
         if writer.config().fps != options.fps {
-            return Err(IngestError::Usage(format!(
-                "{} was ingested at {} fps; pass --fps {} to append, or write a new --out",
-                options.out.display(),
-                writer.config().fps,
-                writer.config().fps
-            )));
+            return Err(IngestError::FpsMismatch {
+                path: options.out.clone(),
+                dataset_fps: writer.config().fps,
+                run_fps: options.fps,
+            });
         }
         Some(writer)
     } else {
@@ -765,7 +762,7 @@ fn assemble(
         let msg = match rx.recv_timeout(Duration::from_millis(100)) {
             Ok(msg) => msg,
             Err(mpsc::RecvTimeoutError::Timeout) => {
-                events.read(bytes_read.load(Ordering::Relaxed));
+                events.set_done(bytes_read.load(Ordering::Relaxed));
                 continue;
             }
             Err(mpsc::RecvTimeoutError::Disconnected) => break,
@@ -795,22 +792,22 @@ fn assemble(
                 pending.entry(seq).or_default().end = Some((spawned, source, display, outcome));
             }
             Msg::Problem(problem) => record_problem(report, events, problem),
-            Msg::Note(line) => events.note(&line),
+            Msg::Note(line) => events.line(&line),
             Msg::NoteOnce(key, line) => {
                 if noted.insert(key) {
-                    events.note(&line);
+                    events.line(&line);
                 }
             }
             Msg::AlreadyIngested(path) => {
                 report.sources_already_ingested += 1;
-                events.note(&format!(
+                events.line(&format!(
                     "{}: already in the dataset (same content hash), skipped",
                     path.display()
                 ));
             }
             Msg::SourceRead => {
                 report.sources_read += 1;
-                events.read(bytes_read.load(Ordering::Relaxed));
+                events.set_done(bytes_read.load(Ordering::Relaxed));
             }
             Msg::Failed(error) => return Err(error),
             Msg::Done => done = true,
@@ -971,7 +968,7 @@ fn write_one(
         let p = problem(
             episode_label,
             format!("has {mismatch}"),
-            "map the same cameras and state/action topics for every source (--config), or ingest it into another --out",
+            "map the same cameras and state/action topics for every source (a recipe), or ingest it into another dataset",
             true,
         );
         record_problem(report, events, p);
@@ -1007,7 +1004,10 @@ fn write_one(
     report.new_episodes += 1;
     report.labeled += u64::from(labeled);
     report.new_frames += plan.frames as u64;
-    events.episode_written(plan.frames as u64);
+    events.status(&format!(
+        "{} episodes, {} frames",
+        report.new_episodes, report.new_frames
+    ));
     Ok(())
 }
 

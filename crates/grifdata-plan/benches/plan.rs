@@ -7,8 +7,8 @@
 
 use std::time::Instant;
 
+use grifdata_format::rng::Rng;
 use grifdata_format::{EpisodeRecord, Manifest, SourceKind, SourceRange};
-use grifdata_plan::rng::Rng;
 use grifdata_plan::{PlanOptions, make_plan_from};
 use grifdata_split::{HoldoutBy, HoldoutSize, SplitOptions, split};
 

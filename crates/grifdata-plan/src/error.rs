@@ -23,7 +23,7 @@ pub enum PlanError {
     SplitStale(String),
     /// The budget is not one of the split's.
     #[error(
-        "budget {budget} is not in the split (its budgets are {budgets:?}); pick one of them or rerun `grifdata split --budgets ...`"
+        "budget {budget} is not in the split (its budgets are {budgets:?}); pick one of them, or split again with this budget among them"
     )]
     BudgetNotInSplit {
         /// Asked for.
@@ -33,7 +33,7 @@ pub enum PlanError {
     },
     /// The batch is larger than the pairs available.
     #[error(
-        "batch size {batch_size} is larger than the {pairs} contrastive pairs of budget {budget}; use --batch-size {pairs} or less, or a larger budget"
+        "batch size {batch_size} is larger than the {pairs} contrastive pairs of budget {budget}; use a batch size of {pairs} or less, or a larger budget"
     )]
     BatchTooLarge {
         /// Asked for.
@@ -43,9 +43,9 @@ pub enum PlanError {
         /// The budget.
         budget: u64,
     },
-    /// A parameter is out of range.
+    /// An option is out of range.
     #[error("{0}")]
-    BadParameter(String),
+    Option(#[from] grifdata_format::BadOption),
     /// A plan on disk does not match the dataset any more.
     #[error("the plan in {dir} is stale: {reason}; rerun `grifdata plan` to make it again")]
     Stale {
@@ -58,7 +58,7 @@ pub enum PlanError {
     #[error("no plan at {0}; make it with `grifdata plan`")]
     Missing(PathBuf),
     /// A plan file is damaged.
-    #[error("{message} ({path}); rerun `grifdata plan` to make it again")]
+    #[error("{message}; rerun `grifdata plan` to make it again ({path})")]
     Invalid {
         /// What is wrong.
         message: String,

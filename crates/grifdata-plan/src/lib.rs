@@ -21,20 +21,19 @@
 
 mod error;
 mod reader;
-pub mod rng;
 mod write;
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
-use grifdata_format::Manifest;
 use grifdata_format::splits::{SplitParams, SplitTable, check_splits, read_splits};
+use grifdata_format::{BadOption, Manifest, Progress};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
 pub use error::{PlanError, Result};
+use grifdata_format::rng::Rng;
 pub use reader::{Batch, Batches, GoalRow, Goals, Plan};
-use rng::Rng;
 
 /// Layout version of a plan directory.
 pub const PLAN_FORMAT_VERSION: u32 = 1;
@@ -527,39 +526,33 @@ impl HalfAccumulator {
     }
 }
 
-/// Progress of [`make_plan`], for a progress bar.
-pub trait Progress {
-    /// `done` of `total` units of `stage` finished.
-    fn update(&self, stage: &'static str, done: u64, total: u64);
-}
-
-impl Progress for () {
-    fn update(&self, _: &'static str, _: u64, _: u64) {}
-}
-
 /// Validates the options that do not need the data.
 pub fn check_options(options: &PlanOptions) -> Result<()> {
-    let bad = |m: String| Err(PlanError::BadParameter(m));
+    let bad = |option, value: &dyn std::fmt::Display, problem: &str| {
+        Err(PlanError::from(BadOption::new(option, value, problem)))
+    };
     if !(0.0..=1.0).contains(&options.grouped_fraction) {
-        return bad(format!(
-            "--grouped-fraction {} is outside [0, 1]: it is the share of each batch drawn from the scene-grouped order (0.5 = the paper's two loaders of 128)",
-            options.grouped_fraction
-        ));
+        return bad(
+            "grouped_fraction",
+            &options.grouped_fraction,
+            "outside [0, 1]: it is the share of each batch drawn from the scene-grouped order (0.5 = the paper's two loaders of 128)",
+        );
     }
     if options.batch_size < 2 {
-        return bad(format!(
-            "--batch-size {} leaves no in-batch negatives; use at least 2 (the paper uses 256)",
-            options.batch_size
-        ));
+        return bad(
+            "batch_size",
+            &options.batch_size,
+            "leaves no in-batch negatives; use at least 2 (the paper uses 256)",
+        );
     }
     if options.epochs == 0 {
-        return bad("--epochs 0 plans no batches; use 1 or more".into());
+        return bad("epochs", &0, "plans no batches; use 1 or more");
     }
     if options.scenes_per_group == 0 {
-        return bad("--scenes-per-group 0: use 1 or more".into());
+        return bad("scenes_per_group", &0, "use 1 or more");
     }
     if options.goal_samples == 0 {
-        return bad("--goal-samples 0: use 1 or more".into());
+        return bad("goal_samples", &0, "use 1 or more");
     }
     Ok(())
 }

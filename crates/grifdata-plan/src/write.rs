@@ -12,12 +12,12 @@ use parquet::basic::Compression;
 use parquet::file::properties::WriterProperties;
 
 use crate::error::{Result, arrow, io, parquet};
-use crate::rng::{Rng, fnv1a};
 use crate::{
     BatchStatistics, GoalStatistics, HalfAccumulator, PLAN_FORMAT_VERSION, Pair, PlanCounts,
-    PlanEpisode, PlanInfo, PlanOptions, Progress, build_epoch, fingerprint, plan_dir,
-    positive_classes,
+    PlanEpisode, PlanInfo, PlanOptions, build_epoch, fingerprint, plan_dir, positive_classes,
 };
+use grifdata_format::Progress;
+use grifdata_format::rng::{Rng, fnv1a};
 
 /// Rows per record batch of `goals.parquet` (bounds memory independently of the frame count).
 const GOAL_ROWS_PER_BATCH: usize = 65_536;
@@ -191,6 +191,7 @@ pub(crate) fn write_plan(
         HalfAccumulator::default(),
     );
     let mut batches_per_epoch = 0;
+    progress.stage("batches", u64::from(options.epochs));
     for epoch in 0..options.epochs {
         let batches = build_epoch(pairs, options, epoch);
         batches_per_epoch = batches.len() as u64;
@@ -227,7 +228,7 @@ pub(crate) fn write_plan(
         ];
         let batch = RecordBatch::try_new(schema.clone(), columns).map_err(arrow(&path))?;
         writer.write(&batch).map_err(parquet(&path))?;
-        progress.update("batches", u64::from(epoch) + 1, u64::from(options.epochs));
+        progress.set_done(u64::from(epoch) + 1);
     }
     writer.close().map_err(parquet(&path))?;
 
@@ -238,6 +239,7 @@ pub(crate) fn write_plan(
     let mut rows = GoalColumns::default();
     let (mut training_frames, mut goal_rows) = (0u64, 0u64);
     let (mut unlabeled_rows, mut unlabeled_final, mut unlabeled_offset) = (0u64, 0u64, 0u64);
+    progress.stage("goals", episodes.len() as u64);
     for (i, e) in episodes.iter().enumerate() {
         let mut rng = Rng::new(options.seed, fnv1a(&e.episode_id));
         let frames = e.length.saturating_sub(1);
@@ -263,7 +265,7 @@ pub(crate) fn write_plan(
             }
         }
         if i % 1024 == 0 || i + 1 == episodes.len() {
-            progress.update("goals", i as u64 + 1, episodes.len() as u64);
+            progress.set_done(i as u64 + 1);
         }
     }
     if rows.len() > 0 {

@@ -25,7 +25,7 @@ fn arg(name: &str, default: usize) -> usize {
 }
 
 fn frame(i: usize, w: usize, h: usize) -> usize {
-    let world = World::random(i % 24, &mut Rng::new(i as u64));
+    let world = World::random(i % 24, &mut Rng::new(i as u64, 0));
     let rgb = render(&world, &scene(i % 24), w, h, i as u64);
     let mut out = Vec::new();
     jpeg_encoder::Encoder::new(&mut out, 90)
@@ -56,7 +56,7 @@ fn main() {
         options.width = w;
         options.height = h;
         let started = Instant::now();
-        let facts = grifdata_sim::synth(&options, &|_| {}).unwrap();
+        let facts = grifdata_sim::synth(&options, &grifdata_format::Silent).unwrap();
         let frames: usize = facts.iter().map(|f| f.camera_frames).sum();
         let secs = started.elapsed().as_secs_f64();
         println!(

@@ -17,11 +17,13 @@
 pub mod render;
 pub mod skills;
 pub mod world;
-pub mod write;
+mod write;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+use grifdata_format::progress::Counter;
+use grifdata_format::{BadOption, Progress};
 use rayon::prelude::*;
 
 use skills::{Controller, Policy, SKILLS, Skill, Task};
@@ -154,7 +156,7 @@ pub fn rollout(scene_index: usize, policy: Policy, rng: &mut Rng) -> Rollout {
             next
         };
         if policy == Policy::Play {
-            let count = 3 + rng.below(4);
+            let count = 3 + rng.index(4);
             let plan = controller.wander(&world, count);
             controller.run(&mut world, &plan, MAX_TICKS - 2, &mut record);
             return Rollout {
@@ -163,7 +165,7 @@ pub fn rollout(scene_index: usize, policy: Policy, rng: &mut Rng) -> Rollout {
                 task: None,
             };
         }
-        let skill = SKILLS[rng.below(SKILLS.len())];
+        let skill = SKILLS[rng.index(SKILLS.len())];
         let Some(task) = skills::propose(&start, &scene, skill, rng) else {
             continue;
         };
@@ -195,9 +197,7 @@ pub fn is_labeled(i: usize, fraction: f64) -> bool {
 
 /// Generates episode `index` and writes its source files.
 pub fn write_episode(options: &SynthOptions, index: usize) -> Result<EpisodeFacts, String> {
-    let mut rng = Rng::new(
-        options.seed.wrapping_mul(0x2545_F491_4F6C_DD1D) ^ (index as u64).wrapping_mul(0x9E37_79B9),
-    );
+    let mut rng = Rng::new(options.seed, index as u64);
     let labeled = is_labeled(index, options.labeled_fraction);
     // Odd episodes are scripted BridgeData folders, even ones teleop MCAP logs; half of the
     // unlabeled teleop ones are play.
@@ -209,7 +209,7 @@ pub fn write_episode(options: &SynthOptions, index: usize) -> Result<EpisodeFact
     } else {
         Policy::Teleop
     };
-    let scene_index = rng.below(SCENES);
+    let scene_index = rng.index(SCENES);
     let scene = world::scene(scene_index);
     let roll = rollout(scene_index, policy, &mut rng);
     let instruction = if labeled {
@@ -376,38 +376,60 @@ pub fn write_episode(options: &SynthOptions, index: usize) -> Result<EpisodeFact
     })
 }
 
+/// Why [`synth`] wrote nothing, or stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum SynthError {
+    /// An option whose value cannot work.
+    #[error("{0}")]
+    Option(#[from] BadOption),
+    /// An episode could not be written.
+    #[error("{0}")]
+    Write(String),
+}
+
 /// Writes every episode (in parallel; each is its own file, so the bytes do not depend on the
 /// thread count), then `synth_manifest.json`.
 pub fn synth(
     options: &SynthOptions,
-    on_episode: &(dyn Fn(&EpisodeFacts) + Sync),
-) -> Result<Vec<EpisodeFacts>, String> {
+    progress: &dyn Progress,
+) -> Result<Vec<EpisodeFacts>, SynthError> {
     if options.episodes == 0 {
-        return Err("--episodes must be at least 1".into());
+        return Err(BadOption::new("episodes", 0, "must be at least 1").into());
     }
     if options.width < 32 || options.height < 24 || options.width > 4096 || options.height > 4096 {
-        return Err(format!(
-            "image size {}x{} is out of range (32x24 .. 4096x4096)",
-            options.width, options.height
-        ));
+        return Err(BadOption::new(
+            "image_size",
+            format!("{}x{}", options.width, options.height),
+            "out of range (32x24 .. 4096x4096)",
+        )
+        .into());
     }
     if options.camera_hz == 0 || !options.camera_hz.is_multiple_of(5) || options.camera_hz > 60 {
-        return Err(format!(
-            "--camera-hz {} must be a multiple of the 5 Hz control rate, at most 60",
-            options.camera_hz
-        ));
+        return Err(BadOption::new(
+            "camera_hz",
+            options.camera_hz,
+            "must be a multiple of the 5 Hz control rate, at most 60",
+        )
+        .into());
     }
     if !(0.0..=1.0).contains(&options.labeled_fraction) {
-        return Err("--labeled-fraction must be between 0 and 1".into());
+        return Err(BadOption::new(
+            "labeled_fraction",
+            options.labeled_fraction,
+            "must be between 0 and 1",
+        )
+        .into());
     }
+    let counter = Counter::start(progress, "synth", options.episodes as u64);
     let facts: Vec<EpisodeFacts> = (0..options.episodes)
         .into_par_iter()
         .map(|i| {
             let f = write_episode(options, i)?;
-            on_episode(&f);
+            counter.add(1);
             Ok(f)
         })
-        .collect::<Result<_, String>>()?;
+        .collect::<Result<_, String>>()
+        .map_err(SynthError::Write)?;
     let manifest = serde_json::json!({
         "generator": format!("grifdata-sim {}", env!("CARGO_PKG_VERSION")),
         "seed": options.seed,
@@ -419,7 +441,7 @@ pub fn synth(
         options.out.join("synth_manifest.json"),
         serde_json::to_vec_pretty(&manifest).unwrap_or_default(),
     )
-    .map_err(|e| format!("cannot write synth_manifest.json: {e}"))?;
+    .map_err(|e| SynthError::Write(format!("cannot write synth_manifest.json: {e}")))?;
     Ok(facts)
 }
 
@@ -446,11 +468,11 @@ impl Env {
         width: usize,
         height: usize,
     ) -> (Self, Option<String>) {
-        let mut rng = Rng::new(seed);
+        let mut rng = Rng::new(seed, 0);
         let scene = world::scene(scene_index % SCENES);
         for _ in 0..100 {
             let world = World::random(scene_index % SCENES, &mut rng);
-            let s = skill.unwrap_or(SKILLS[rng.below(SKILLS.len())]);
+            let s = skill.unwrap_or(SKILLS[rng.index(SKILLS.len())]);
             if let Some(task) = skills::propose(&world, &scene, s, &mut rng) {
                 let instruction = Some(task.instruction.clone());
                 return (

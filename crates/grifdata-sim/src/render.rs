@@ -663,7 +663,7 @@ pub fn render(
         );
     }
     // Sensor noise and quantization.
-    let mut rng = Rng::new(noise_seed);
+    let mut rng = Rng::new(noise_seed, 0);
     let mut out = Vec::with_capacity(width * height * 3);
     for v in &canvas.pixels {
         let noise = (rng.next_u64() % 7) as f64 - 3.0;

@@ -159,7 +159,7 @@ pub fn propose(world: &World, scene: &Scene, skill: Skill, rng: &mut Rng) -> Opt
     let n = world.objects.len();
     let objects: Vec<usize> = (0..n).collect();
     let choose = |rng: &mut Rng, candidates: Vec<usize>| -> Option<usize> {
-        (!candidates.is_empty()).then(|| candidates[rng.below(candidates.len())])
+        (!candidates.is_empty()).then(|| candidates[rng.index(candidates.len())])
     };
     let fixtures_of = |pred: &dyn Fn(FixtureKind) -> bool| -> Vec<usize> {
         (0..scene.fixtures.len())
@@ -397,7 +397,7 @@ pub fn propose(world: &World, scene: &Scene, skill: Skill, rng: &mut Rng) -> Opt
         }
         Skill::TurnKnob => {
             let f = choose(rng, fixtures_of(&|k| k == FixtureKind::Stove))?;
-            let k = rng.below(2);
+            let k = rng.index(2);
             task.fixture = Some(f);
             task.side = k as i8;
             let on = world.knobs[f][k] < 0.5;
@@ -723,7 +723,7 @@ impl Controller {
         let mut gripper = 1.0;
         for _ in 0..count {
             let target = if !world.objects.is_empty() && self.rng.chance(0.6) {
-                let o = &world.objects[self.rng.below(world.objects.len())];
+                let o = &world.objects[self.rng.index(world.objects.len())];
                 [
                     o.pos[0] + self.rng.range(-0.03, 0.03),
                     o.pos[1] + self.rng.range(-0.03, 0.03),

@@ -3,46 +3,7 @@
 //! (grasp, carry, place into containers, stack, push, knock over, drawers, knobs, flipping,
 //! towel folding). Everything is deterministic.
 
-/// A deterministic generator (`SplitMix64`).
-#[derive(Debug, Clone)]
-pub struct Rng(u64);
-
-impl Rng {
-    /// Seeded generator.
-    #[must_use]
-    pub fn new(seed: u64) -> Self {
-        Self(seed ^ 0x9E37_79B9_7F4A_7C15)
-    }
-    /// Next 64 random bits.
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-    /// Uniform in [0, 1).
-    pub fn unit(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 / (1_u64 << 53) as f64
-    }
-    /// Uniform in [lo, hi).
-    pub fn range(&mut self, lo: f64, hi: f64) -> f64 {
-        lo + (hi - lo) * self.unit()
-    }
-    /// Uniform index below `n` (n > 0).
-    pub fn below(&mut self, n: usize) -> usize {
-        (self.next_u64() % n.max(1) as u64) as usize
-    }
-    /// True with probability `p`.
-    pub fn chance(&mut self, p: f64) -> bool {
-        self.unit() < p
-    }
-    /// A child generator for a sub-stream.
-    #[must_use]
-    pub fn fork(&mut self, salt: u64) -> Self {
-        Self::new(self.next_u64() ^ salt.wrapping_mul(0xD6E8_FEB8_6659_FD93))
-    }
-}
+pub use grifdata_format::rng::Rng;
 
 /// An RGB colour with its name.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -476,7 +437,7 @@ pub const WORKSPACE: [f64; 4] = [-0.36, 0.36, 0.18, 0.78];
 #[must_use]
 pub fn scene(index: usize) -> Scene {
     let theme = THEMES[index % 3];
-    let mut rng = Rng::new(0x5CE7_E000 + index as u64);
+    let mut rng = Rng::new(0x5CE7_E000 + index as u64, 0);
     let surfaces: [[f64; 3]; 8] = [
         [0.72, 0.60, 0.45],
         [0.55, 0.42, 0.30],
@@ -517,7 +478,7 @@ pub fn scene(index: usize) -> Scene {
     let mut kinds: Vec<FixtureKind> = vec![options[0]];
     let mut rest: Vec<FixtureKind> = options[1..].to_vec();
     while kinds.len() < count && !rest.is_empty() {
-        kinds.push(rest.remove(rng.below(rest.len())));
+        kinds.push(rest.remove(rng.index(rest.len())));
     }
     let mut slots = vec![[-0.22, 0.64], [0.22, 0.64], [-0.22, 0.32], [0.22, 0.32]];
     let shift = index % 4;
@@ -554,7 +515,7 @@ pub fn scene(index: usize) -> Scene {
     let mut palette: Vec<usize> = (0..kinds.len()).collect();
     // Each scene uses 14 kinds, so scenes differ in what they hold.
     for i in (1..palette.len()).rev() {
-        palette.swap(i, rng.below(i + 1));
+        palette.swap(i, rng.index(i + 1));
     }
     palette.truncate(14);
     palette.sort_unstable();
@@ -693,29 +654,29 @@ impl World {
     pub fn random(scene_index: usize, rng: &mut Rng) -> Self {
         let scene = scene(scene_index);
         let kinds = object_kinds();
-        let n = 4 + rng.below(3);
+        let n = 4 + rng.index(3);
         let mut objects: Vec<Object> = Vec::new();
         let mut attempts = 0;
         while objects.len() < n && attempts < 200 {
             attempts += 1;
             // Same-kind distractors: sometimes repeat a base kind in another colour.
             let kind = if !objects.is_empty() && rng.chance(0.3) {
-                let prev: &Object = &objects[rng.below(objects.len())];
+                let prev: &Object = &objects[rng.index(objects.len())];
                 let base = prev.kind.base;
                 let colours = BASE_KINDS[base].colours;
                 ObjectKind {
                     base,
-                    colour: colours[rng.below(colours.len())],
+                    colour: colours[rng.index(colours.len())],
                 }
             } else {
-                kinds[scene.palette[rng.below(scene.palette.len())]]
+                kinds[scene.palette[rng.index(scene.palette.len())]]
             };
             if objects.iter().any(|o| o.kind == kind) {
                 continue;
             }
             let in_fixture = rng.chance(0.3) && !scene.fixtures.is_empty();
             let (pos, inside) = if in_fixture {
-                let f = rng.below(scene.fixtures.len());
+                let f = rng.index(scene.fixtures.len());
                 let fx = &scene.fixtures[f];
                 if fx.kind == FixtureKind::Stove || fx.kind == FixtureKind::Drawer {
                     (random_free_spot(&scene, &objects, rng), None)
@@ -1102,7 +1063,7 @@ mod tests {
 
     #[test]
     fn grasp_carry_and_place_into_a_container() {
-        let mut rng = Rng::new(3);
+        let mut rng = Rng::new(3, 0);
         let mut world = World::random(1, &mut rng);
         let scene = world.scene();
         let sink = scene

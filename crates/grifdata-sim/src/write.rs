@@ -290,8 +290,6 @@ pub fn write_mcap(path: &Path, episode: &McapEpisode<'_>) -> Result<(), String> 
 /// A Python value for the pickle writer.
 #[derive(Debug, Clone)]
 pub enum Py {
-    /// `None`.
-    None,
     /// `True` / `False`.
     Bool(bool),
     /// An int.
@@ -331,7 +329,6 @@ fn emit_str(out: &mut Vec<u8>, s: &str) {
 
 fn emit(out: &mut Vec<u8>, value: &Py) {
     match value {
-        Py::None => out.push(b'N'),
         Py::Bool(b) => out.push(if *b { 0x88 } else { 0x89 }),
         Py::Int(i) => {
             out.push(b'J');

@@ -14,16 +14,40 @@
 
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 
-use grifdata_format::Manifest;
-use grifdata_format::splits::{SplitParams, SplitRow, SplitTable};
+use std::path::{Path, PathBuf};
+
+use grifdata_format::splits::{SPLITS_PATH, SplitParams, SplitRow, SplitTable, write_splits};
+use grifdata_format::{BadOption, Dataset, ExistingOutput, FormatError, Manifest, SplitSummary};
 use sha2::{Digest, Sha256};
 
 /// A split that cannot be made.
-#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+#[derive(Debug, thiserror::Error)]
 pub enum SplitError {
-    /// Options or data that do not fit together; the message states the counts and a fix.
+    /// Data that cannot be split; the message states the counts and a fix.
     #[error("{0}")]
     Invalid(String),
+    /// An option whose value cannot work with this dataset.
+    #[error("{0}")]
+    Option(#[from] BadOption),
+    /// The dataset has no grifdata manifest, so no stable episode ids to split by.
+    #[error(
+        "the dataset has no grifdata manifest (no stable episode ids to split by); ingest its sources with grifdata ({path})"
+    )]
+    NoManifest {
+        /// The dataset root.
+        path: PathBuf,
+    },
+    /// The dataset has a split and replacing it was not asked for.
+    #[error(
+        "the dataset already has a split ({SPLITS_PATH}); replacing it changes which episodes are held out ({path})"
+    )]
+    AlreadySplit {
+        /// The dataset root.
+        path: PathBuf,
+    },
+    /// Reading or writing the dataset failed.
+    #[error(transparent)]
+    Format(#[from] FormatError),
 }
 
 /// What to hold out.
@@ -164,15 +188,21 @@ pub fn split(
         HoldoutSize::Default => default_holdout(labeled_count) as f64 / labeled_count as f64,
     };
     if !(fraction > 0.0 && fraction < 1.0) {
-        return Err(SplitError::Invalid(format!(
-            "a held-out share of {fraction:.3} of {labeled_count} labeled episodes leaves no {}; use --holdout between 1 and {} or --holdout-fraction in (0, 1)",
+        let problem = format!(
+            "a held-out share of {fraction:.3} of {labeled_count} labeled episodes leaves no {}; hold out between 1 and {} episodes, a share in (0, 1)",
             if fraction >= 1.0 {
                 "training labels"
             } else {
                 "evaluation set"
             },
             labeled_count.saturating_sub(1)
-        )));
+        );
+        return Err(match options.holdout {
+            HoldoutSize::Count(n) => BadOption::new("holdout", n, problem),
+            HoldoutSize::Fraction(f) => BadOption::new("holdout_fraction", f, problem),
+            HoldoutSize::Default => BadOption::new("holdout", "default", problem),
+        }
+        .into());
     }
     let mut held_units: BTreeSet<String> = units
         .iter()
@@ -207,10 +237,16 @@ pub fn split(
     let heldout = |i: usize| episodes[i].instruction.is_some() && held_units.contains(&unit_of(i));
     let mut pool: Vec<usize> = labeled.iter().copied().filter(|&i| !heldout(i)).collect();
     if pool.is_empty() {
-        return Err(SplitError::Invalid(format!(
-            "holding out {} units leaves no labeled training episodes (of {labeled_count} labeled); lower --holdout or --holdout-fraction",
+        let problem = format!(
+            "holding out {} units leaves no labeled training episodes (of {labeled_count} labeled); hold out fewer",
             held_units.len()
-        )));
+        );
+        return Err(match options.holdout {
+            HoldoutSize::Fraction(f) => BadOption::new("holdout_fraction", f, problem),
+            HoldoutSize::Count(n) => BadOption::new("holdout", n, problem),
+            HoldoutSize::Default => BadOption::new("holdout", "default", problem),
+        }
+        .into());
     }
     pool.sort_by(|&a, &b| {
         unit_hash(options.seed, "budget", &episodes[a].episode_id)
@@ -223,27 +259,37 @@ pub fn split(
         .budgets
         .clone()
         .unwrap_or_else(|| default_budgets(n_pool));
+    let list = |b: &[u64]| b.iter().map(u64::to_string).collect::<Vec<_>>().join(",");
     if budgets.is_empty() || budgets.contains(&0) {
-        return Err(SplitError::Invalid(
-            "budgets must be positive counts, e.g. --budgets 700,500,300,100".into(),
-        ));
+        return Err(BadOption::new(
+            "budgets",
+            list(&budgets),
+            "budgets must be positive counts, e.g. 700,500,300,100",
+        )
+        .into());
     }
     if budgets.windows(2).any(|w| w[0] <= w[1]) {
-        return Err(SplitError::Invalid(format!(
-            "budgets {budgets:?} must be strictly descending without duplicates, e.g. {:?}",
-            default_budgets(n_pool)
-        )));
+        return Err(BadOption::new(
+            "budgets",
+            list(&budgets),
+            format!(
+                "budgets must be strictly descending without duplicates, e.g. {}",
+                list(&default_budgets(n_pool))
+            ),
+        )
+        .into());
     }
     if budgets[0] > n_pool {
-        return Err(SplitError::Invalid(format!(
-            "budget {} exceeds the {n_pool} labeled training episodes ({labeled_count} labeled, {n_held} held out); use budgets up to {n_pool}, e.g. --budgets {}, or hold out fewer",
-            budgets[0],
-            default_budgets(n_pool)
-                .iter()
-                .map(u64::to_string)
-                .collect::<Vec<_>>()
-                .join(",")
-        )));
+        return Err(BadOption::new(
+            "budgets",
+            list(&budgets),
+            format!(
+                "budget {} exceeds the {n_pool} labeled training episodes ({labeled_count} labeled, {n_held} held out); use budgets up to {n_pool}, e.g. {}, or hold out fewer",
+                budgets[0],
+                list(&default_budgets(n_pool))
+            ),
+        )
+        .into());
     }
     let rank: HashMap<usize, usize> = pool.iter().enumerate().map(|(r, &i)| (i, r)).collect();
     let rows: Vec<SplitRow> = (0..episodes.len())
@@ -292,4 +338,40 @@ pub fn split(
         budgets,
     };
     Ok((SplitTable { params, rows }, report))
+}
+
+/// Splits the dataset at `root` and records the split: writes `meta/grif/splits.parquet` and
+/// the split's summary in the manifest. With [`ExistingOutput::Refuse`] a dataset that
+/// already has a split is left as it is ([`SplitError::AlreadySplit`]).
+pub fn apply(
+    root: &Path,
+    options: &SplitOptions,
+    existing: ExistingOutput,
+) -> Result<(SplitTable, SplitReport), SplitError> {
+    let dataset = Dataset::open(root)?;
+    let Some(mut manifest) = dataset.manifest else {
+        return Err(SplitError::NoManifest {
+            path: root.to_path_buf(),
+        });
+    };
+    if existing == ExistingOutput::Refuse && root.join(SPLITS_PATH).exists() {
+        return Err(SplitError::AlreadySplit {
+            path: root.to_path_buf(),
+        });
+    }
+    let (table, report) = split(&manifest, options)?;
+    write_splits(root, &table)?;
+    manifest.split = Some(SplitSummary {
+        seed: table.params.seed,
+        holdout_by: table.params.holdout_by.clone(),
+        holdout_fraction: table.params.holdout_fraction,
+        labeled: report.labeled,
+        heldout: report.heldout,
+        train_labeled: report.pool,
+        budgets: table.params.budgets.clone(),
+        heldout_instructions: report.heldout_instructions,
+        overlapping_instructions: report.overlapping_instructions,
+    });
+    manifest.write(root)?;
+    Ok((table, report))
 }

@@ -12,7 +12,8 @@ use std::fmt::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use grifdata_train::{Metrics, TaskInput, TrainOptions, TrainProgress};
+use grifdata_format::Progress;
+use grifdata_train::{Metrics, TaskInput, TrainOptions};
 use serde::{Deserialize, Serialize};
 
 pub use plot::plot;
@@ -45,6 +46,12 @@ pub enum SweepError {
     /// Bad options.
     #[error("{0}")]
     Options(String),
+    /// The dataset could not be read.
+    #[error(transparent)]
+    Format(#[from] grifdata_format::FormatError),
+    /// No budgets were given and the dataset has no split to take them from.
+    #[error("{} has no split to take the budgets from; run `grifdata split` first", .0.display())]
+    NoSplit(PathBuf),
 }
 
 /// Shorthand.
@@ -96,7 +103,7 @@ impl Variant {
 /// What to sweep.
 #[derive(Debug, Clone)]
 pub struct SweepOptions {
-    /// Budgets, in the order to run.
+    /// Budgets, in the order to run; empty means the dataset split's budgets.
     pub budgets: Vec<u64>,
     /// Seeds 0..seeds.
     pub seeds: u64,
@@ -129,12 +136,23 @@ pub struct CellResult {
     pub metrics: Metrics,
 }
 
-/// Progress across cells.
-pub trait SweepProgress: Sync {
-    /// Cell `index` of `total` starts (or is skipped as finished).
-    fn cell(&self, index: usize, total: usize, label: &str, skipped: bool);
-    /// Progress inside the running cell.
-    fn train(&self) -> &dyn TrainProgress;
+/// A cell's training progress shown inside the sweep's: stage "cells" keeps the bar, and
+/// the cell's own stages, status and lines are labeled with the cell.
+struct CellProgress<'a> {
+    sweep: &'a dyn Progress,
+    label: &'a str,
+}
+
+impl Progress for CellProgress<'_> {
+    fn stage(&self, name: &str, _total: u64) {
+        self.sweep.status(&format!("{}: {name}", self.label));
+    }
+    fn status(&self, text: &str) {
+        self.sweep.status(&format!("{}: {text}", self.label));
+    }
+    fn line(&self, text: &str) {
+        self.sweep.line(&format!("{}: {text}", self.label));
+    }
 }
 
 /// The cell list in run order.
@@ -158,11 +176,20 @@ fn cell_dir(out: &Path, budget: u64, seed: u64, v: Variant) -> PathBuf {
 }
 
 /// Runs (or resumes) the sweep on the dataset at `root` and writes its outputs.
-pub fn sweep(
-    root: &Path,
-    o: &SweepOptions,
-    progress: &dyn SweepProgress,
-) -> Result<Vec<CellResult>> {
+pub fn sweep(root: &Path, o: &SweepOptions, progress: &dyn Progress) -> Result<Vec<CellResult>> {
+    let split_budgets;
+    let o = if o.budgets.is_empty() {
+        split_budgets = SweepOptions {
+            budgets: grifdata_format::splits::read_splits(root)?
+                .ok_or_else(|| SweepError::NoSplit(root.to_path_buf()))?
+                .params
+                .budgets,
+            ..o.clone()
+        };
+        &split_budgets
+    } else {
+        o
+    };
     if o.budgets.is_empty() || o.seeds == 0 || o.variants.is_empty() {
         return Err(SweepError::Options(
             "a sweep needs at least one budget, one seed and one variant".into(),
@@ -170,6 +197,7 @@ pub fn sweep(
     }
     std::fs::create_dir_all(&o.out).map_err(io("create", &o.out))?;
     let list = cells(o);
+    progress.stage("cells", list.len() as u64);
     let mut results = Vec::new();
     for (i, &(budget, seed, variant)) in list.iter().enumerate() {
         let dir = cell_dir(&o.out, budget, seed, variant);
@@ -178,11 +206,17 @@ pub fn sweep(
         if let Ok(text) = std::fs::read_to_string(&done)
             && let Ok(r) = serde_json::from_str::<CellResult>(&text)
         {
-            progress.cell(i, list.len(), &label, true);
+            progress.line(&format!(
+                "cell {}/{} {label}: finished earlier, skipped",
+                i + 1,
+                list.len()
+            ));
+            progress.set_done(i as u64 + 1);
             results.push(r);
             continue;
         }
-        progress.cell(i, list.len(), &label, false);
+        progress.set_done(i as u64);
+        progress.status(&label);
         if dir.exists() {
             std::fs::remove_dir_all(&dir).map_err(io("clear the interrupted cell", &dir))?;
         }
@@ -196,7 +230,11 @@ pub fn sweep(
         };
         t.paraphrases = variant != Variant::NoParaphrases;
         let started = Instant::now();
-        let metrics = grifdata_train::train(root, &dir, &t, false, progress.train())?;
+        let cell_progress = CellProgress {
+            sweep: progress,
+            label: &label,
+        };
+        let metrics = grifdata_train::train(root, &dir, &t, false, &cell_progress)?;
         let r = CellResult {
             budget,
             seed,

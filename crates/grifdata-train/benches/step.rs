@@ -19,7 +19,7 @@ use std::time::Instant;
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
-use grifdata_plan::rng::Rng;
+use grifdata_format::rng::Rng;
 use grifdata_train::model::{ClipShape, Model, ModelConfig};
 use grifdata_train::nn::Activation;
 use grifdata_train::optim::{AdamW, OptimConfig};
@@ -30,12 +30,20 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
+/// `mi_option_purge_delay` in mimalloc v3's `mi_option_t`.
+const MI_OPTION_PURGE_DELAY: libmimalloc_sys::mi_option_t = 15;
+
 #[allow(
     clippy::too_many_lines,
     reason = "set-up, then alternating rounds, in order"
 )]
 fn main() {
-    grifdata_train::keep_freed_memory();
+    // The binary's allocator setting (src/main.rs), so the step is timed as it runs there.
+    // SAFETY: sets one integer option of mimalloc's before any thread starts.
+    #[allow(unsafe_code, reason = "mimalloc's option setter is a C function")]
+    unsafe {
+        libmimalloc_sys::mi_option_set(MI_OPTION_PURGE_DELAY, -1);
+    }
     let batch = 256;
     let threads = std::env::var("GRIFDATA_BENCH_THREADS")
         .ok()

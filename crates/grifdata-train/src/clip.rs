@@ -131,7 +131,7 @@ pub fn clip_config(dir: &Path, in_channels: usize) -> Result<ModelConfig> {
         bad(
             dir,
             format!(
-                "cannot read config.json ({e}); --clip takes a Hugging Face CLIP model directory \
+                "cannot read config.json ({e}); a CLIP checkpoint is a Hugging Face CLIP model directory \
                  (config.json, model.safetensors, tokenizer.json), as transformers' \
                  save_pretrained writes it"
             ),
@@ -231,7 +231,7 @@ fn weight_files(dir: &Path) -> Result<Vec<PathBuf>> {
         bad(
             dir,
             "neither model.safetensors nor model.safetensors.index.json is there; \
-             --clip takes a Hugging Face CLIPModel directory (save_pretrained with safe_serialization)",
+             a CLIP checkpoint is a Hugging Face CLIPModel directory (save_pretrained with safe_serialization)",
         )
     })?;
     let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| bad(&index, e))?;

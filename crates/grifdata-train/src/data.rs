@@ -8,7 +8,7 @@ use arrow_array::cast::AsArray;
 use arrow_array::types::Int64Type;
 use arrow_array::{Array, RecordBatch};
 use grifdata_format::Dataset;
-use grifdata_plan::rng::Rng;
+use grifdata_format::rng::Rng;
 use rayon::prelude::*;
 
 use crate::error::{Result, TrainError};
@@ -91,9 +91,7 @@ pub fn load_frames(
             };
             let images = batch
                 .column_by_name(camera)
-                .and_then(|c| c.as_struct_opt())
-                .and_then(|s| s.column_by_name("bytes"))
-                .and_then(|b| b.as_binary_opt::<i32>())
+                .and_then(|c| grifdata_format::schema::image_bytes(c.as_ref()))
                 .ok_or_else(|| {
                     TrainError::Data(format!(
                         "{}: column {camera} is not an image struct",

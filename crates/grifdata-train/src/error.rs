@@ -9,6 +9,15 @@ pub enum TrainError {
     /// The plan could not be made or read.
     #[error(transparent)]
     Plan(#[from] grifdata_plan::PlanError),
+    /// The run directory holds a run and continuing it was not asked for.
+    #[error(
+        "{} already holds a run; continue it, or choose another run directory",
+        path.display()
+    )]
+    RunExists {
+        /// The run directory.
+        path: std::path::PathBuf,
+    },
     /// Training data is missing or inconsistent.
     #[error("{0}")]
     Data(String),

@@ -19,13 +19,13 @@
     reason = "numeric kernels: the names (n, d, l, w, x, dx, dw) and index loops follow the math; layer and method names (AdamW, InfoNCE, ReLU) are prose; forward passes read best in one piece"
 )]
 
-pub mod checkpoint;
-pub mod clip;
-pub mod data;
-pub mod error;
+mod checkpoint;
+mod clip;
+mod data;
+mod error;
 pub mod eval;
 
-pub mod gemm;
+mod gemm;
 pub mod loss;
 pub mod model;
 pub mod nn;
@@ -36,19 +36,4 @@ pub mod tokenize;
 
 pub use error::{Result, TrainError};
 
-/// `mi_option_purge_delay` in mimalloc v3's `mi_option_t`.
-const MI_OPTION_PURGE_DELAY: libmimalloc_sys::mi_option_t = 15;
-
-/// Tells mimalloc (the allocator of the grifdata binary and of the benchmarks) never to hand
-/// freed memory back to the OS: a training step frees and reallocates the same ~100 MB, and
-/// each purge made those pages fault and be zeroed again (a quarter of a step in the
-/// profile). Call it first thing in `main`; without mimalloc as the global allocator it only
-/// sets an unused option.
-pub fn keep_freed_memory() {
-    // SAFETY: sets one integer option of mimalloc's; no memory is touched.
-    #[allow(unsafe_code, reason = "mimalloc's option setter is a C function")]
-    unsafe {
-        libmimalloc_sys::mi_option_set(MI_OPTION_PURGE_DELAY, -1);
-    }
-}
-pub use run::{Metrics, TaskInput, TrainOptions, TrainProgress, evaluate_run, train};
+pub use run::{Metrics, TaskInput, TrainOptions, evaluate_run, train};

@@ -168,7 +168,7 @@ pub struct Model {
 }
 
 /// Deterministic Gaussian initializer (Box-Muller on SplitMix64).
-struct Init(grifdata_plan::rng::Rng);
+struct Init(grifdata_format::rng::Rng);
 
 impl Init {
     fn normal(&mut self, std: f32) -> f32 {
@@ -247,7 +247,7 @@ impl Model {
     pub fn new(config: ModelConfig, seed: u64) -> Self {
         let mut b = Builder {
             params: Vec::new(),
-            init: Init(grifdata_plan::rng::Rng::new(seed, 0x696e_6974)),
+            init: Init(grifdata_format::rng::Rng::new(seed, 0x696e_6974)),
         };
         let (mut conv, mut norm, mut vit) = (Vec::new(), Vec::new(), None);
         let image_proj;

@@ -1,5 +1,5 @@
 //! The layers of grif-small with explicit forward and backward passes on `f32` slices.
-//! Every backward here is checked against finite differences in `tests/gradients.rs`.
+//! Every backward here is checked against finite differences in `tests/it/gradients.rs`.
 
 use rayon::prelude::*;
 

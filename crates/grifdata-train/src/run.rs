@@ -7,9 +7,9 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use grifdata_format::rng::Rng;
 use grifdata_format::splits::read_splits;
-use grifdata_format::{Dataset, Manifest};
-use grifdata_plan::rng::Rng;
+use grifdata_format::{Dataset, Manifest, Progress};
 use grifdata_plan::{Plan, PlanError, PlanOptions, make_plan};
 use serde::{Deserialize, Serialize};
 
@@ -68,6 +68,23 @@ pub struct TrainOptions {
 }
 
 impl TrainOptions {
+    /// The run directory when none is given:
+    /// `runs/budget-{B}-seed-{S}[-no-start][-no-paraphrases][-clip]`.
+    #[must_use]
+    pub fn default_run_dir(&self) -> PathBuf {
+        let mut name = format!("budget-{}-seed-{}", self.budget, self.seed);
+        if self.task_input == TaskInput::G {
+            name.push_str("-no-start");
+        }
+        if !self.paraphrases {
+            name.push_str("-no-paraphrases");
+        }
+        if self.clip.is_some() {
+            name.push_str("-clip");
+        }
+        PathBuf::from("runs").join(name)
+    }
+
     /// Defaults for `budget`.
     #[must_use]
     pub fn new(budget: u64) -> Self {
@@ -119,25 +136,6 @@ pub struct Metrics {
     pub retrieval_64: Retrieval,
 }
 
-/// Events for progress bars.
-pub trait TrainProgress: Sync {
-    /// A preparation phase started.
-    fn phase(&self, message: &str);
-    /// Frames decoded.
-    fn frames(&self, done: u64, total: u64);
-    /// A step finished.
-    fn step(&self, step: u64, total: u64, loss: f32, temperature: f32, samples_per_s: f64);
-    /// A periodic evaluation finished.
-    fn eval(&self, step: u64, top5: f64);
-}
-
-impl TrainProgress for () {
-    fn phase(&self, _: &str) {}
-    fn frames(&self, _: u64, _: u64) {}
-    fn step(&self, _: u64, _: u64, _: f32, _: f32, _: f64) {}
-    fn eval(&self, _: u64, _: f64) {}
-}
-
 /// The held-out evaluation set: one (first frame, final frame, instruction) per episode.
 #[derive(Debug, Clone)]
 pub struct HeldOut {
@@ -180,7 +178,8 @@ pub fn heldout_set(root: &Path) -> Result<HeldOut> {
             .filter(|e| e.episode_id == row.episode_id)
             .ok_or_else(|| {
                 TrainError::Data(
-                    "the split does not match the dataset; rerun `grifdata split --force`".into(),
+                    "the split does not match the dataset (it changed since); split it again"
+                        .into(),
                 )
             })?;
         let Some(instruction) = &e.instruction else {
@@ -195,7 +194,7 @@ pub fn heldout_set(root: &Path) -> Result<HeldOut> {
     }
     if h.episodes.len() < 2 {
         return Err(TrainError::Data(format!(
-            "the held-out set has {} usable episodes; retrieval needs at least 2 (grifdata split --holdout N)",
+            "the held-out set has {} usable episodes; retrieval needs at least 2: split again holding out more",
             h.episodes.len()
         )));
     }
@@ -327,7 +326,7 @@ pub fn evaluate(
 }
 
 /// Makes or reuses the plan for the run.
-fn ensure_plan(root: &Path, o: &TrainOptions, progress: &dyn TrainProgress) -> Result<Plan> {
+fn ensure_plan(root: &Path, o: &TrainOptions, progress: &dyn Progress) -> Result<Plan> {
     match Plan::open(root, o.budget, o.seed) {
         Ok(p)
             if p.info.params.batch_size == o.batch_size.min(p.pairs.len())
@@ -338,7 +337,7 @@ fn ensure_plan(root: &Path, o: &TrainOptions, progress: &dyn TrainProgress) -> R
         Ok(_) | Err(PlanError::Missing(_) | PlanError::Stale { .. }) => {}
         Err(e) => return Err(e.into()),
     }
-    progress.phase("planning batches");
+    progress.stage("planning batches", 0);
     let mut options = PlanOptions::new(o.budget);
     options.seed = o.seed;
     options.batch_size = o.batch_size;
@@ -404,7 +403,7 @@ pub fn train(
     out: &Path,
     o: &TrainOptions,
     resume: bool,
-    progress: &dyn TrainProgress,
+    progress: &dyn Progress,
 ) -> Result<Metrics> {
     let started = Instant::now();
     let paths = RunPaths {
@@ -413,10 +412,9 @@ pub fn train(
     std::fs::create_dir_all(out).map_err(io("create", out))?;
     let ckpt = paths.file("checkpoint.safetensors");
     if ckpt.exists() && !resume {
-        return Err(TrainError::Data(format!(
-            "{} already holds a run; pass --resume to continue it or choose another --out",
-            out.display()
-        )));
+        return Err(TrainError::RunExists {
+            path: out.to_path_buf(),
+        });
     }
     let dataset = Dataset::open(root)?;
     let plan = ensure_plan(root, o, progress)?;
@@ -429,7 +427,7 @@ pub fn train(
         }
     }
     let train_tasks: HashSet<u64> = plan.pairs.iter().map(|p| p.task_index).collect();
-    progress.phase("training the tokenizer");
+    progress.stage("training the tokenizer", 0);
     let tok_path = paths.file("tokenizer.json");
     let in_channels = if o.task_input == TaskInput::S0g { 6 } else { 3 };
     let clip_config = o
@@ -456,7 +454,7 @@ pub fn train(
         t.save(&tok_path)?;
         t
     };
-    progress.phase("decoding frames");
+
     let mut wanted: HashSet<(u64, u32)> = HashSet::new();
     for p in &plan.pairs {
         wanted.insert((p.episode_index, p.start_frame));
@@ -464,7 +462,10 @@ pub fn train(
     }
     wanted.extend(heldout.frames());
     let camera = first_camera(&dataset)?;
-    let frames = load_frames(&dataset, &camera, &wanted, &|d, t| progress.frames(d, t))?;
+    progress.stage("decoding frames", wanted.len() as u64);
+    let frames = load_frames(&dataset, &camera, &wanted, &|done, _| {
+        progress.set_done(done);
+    })?;
     let config =
         clip_config.unwrap_or_else(|| ModelConfig::grif_small(tokenizer.vocab_size(), in_channels));
     let sizes = |m: &Model| m.params.iter().map(|t| t.data.len()).collect::<Vec<_>>();
@@ -527,6 +528,7 @@ pub fn train(
 
     // Batch builder on its own thread, one step ahead.
     let (tx, rx) = crossbeam_channel::bounded::<Result<(u64, StepBatch)>>(2);
+    progress.stage("steps", o.steps);
     let loop_started = Instant::now();
     let (mut wait_ms, mut step_ms_total, mut last_loss) = (0.0, 0.0, resumed_loss);
     let model_config = model.config.clone();
@@ -619,13 +621,20 @@ pub fn train(
                 "grad_norm": s.grad_norm, "batch": batch.len(), "step_ms": ms, "data_wait_ms": waited,
             });
             writeln!(log, "{line}").map_err(io("write", &paths.file("log.jsonl")))?;
-            progress.step(step + 1, o.steps, s.loss, temperature, sps);
+            progress.set_done(step + 1);
+            progress.status(&format!(
+                "loss {:.3} temp {temperature:.3} {sps:.0} samples/s",
+                s.loss
+            ));
             let done = step + 1;
             if o.eval_every > 0 && done % o.eval_every == 0 && done < o.steps {
                 let (r256, _) = evaluate(&model, tokenizer, frames, &heldout, o.task_input)?;
                 let line = serde_json::json!({"step": step, "text_to_transition_top5": r256.text_to_transition_top5, "text_to_transition_top1": r256.text_to_transition_top1});
                 writeln!(evals, "{line}").map_err(io("write", &paths.file("evals.jsonl")))?;
-                progress.eval(done, r256.text_to_transition_top5);
+                progress.line(&format!(
+                    "step {done}: held-out top-5 text->transition {:.1}%",
+                    100.0 * r256.text_to_transition_top5
+                ));
             }
             if done % o.checkpoint_every.max(1) == 0 || done == o.steps {
                 checkpoint::save(&ckpt, &model, Some(&optim), done)?;
@@ -635,7 +644,7 @@ pub fn train(
         Ok(())
     })?;
     let train_s = loop_started.elapsed().as_secs_f64();
-    progress.phase("evaluating");
+    progress.stage("evaluating", 0);
     let (r256, r64) = evaluate(&model, &tokenizer, &frames, &heldout, o.task_input)?;
     let metrics = Metrics {
         budget: o.budget,

@@ -2,7 +2,7 @@
 //! `crates/grifdata-train/benches/step.rs` and `bench/grif_small_torch.py` (654,385
 //! parameters), timed per step. Layer norm and softmax are written with differentiable tensor
 //! ops: candle's fused `ops::layer_norm` and `softmax_last_dim` pass no gradient back
-//! (TRAINER-BENCH.md), and the step checks that every parameter received one.
+//! (bench/results/2026-12-15-frameworks.md), and the step checks that every parameter received one.
 //!
 //! usage: candle_step THREADS   (set RAYON_NUM_THREADS=THREADS too)
 

@@ -1,0 +1,453 @@
+//! Every bad input of the ingest issue, on files built here: each is reported with the file,
+//! the record and a fix, the episode (or message) is skipped, the rest of the run is kept.
+
+#![allow(clippy::unwrap_used, reason = "tests fail loudly on unexpected errors")]
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use grifdata_format::{Dataset, EncodedImage, ImageCodec, Manifest, validate};
+use grifdata_ingest::{ImageOptions, IngestOptions, IngestReport, Silent, ingest};
+
+const T0: i64 = 1_700_000_000_000_000_000;
+const MS: i64 = 1_000_000;
+
+/// A little CDR writer (little endian).
+struct Cdr(Vec<u8>);
+
+impl Cdr {
+    fn new() -> Self {
+        Self(vec![0, 1, 0, 0])
+    }
+    fn align(&mut self, n: usize) {
+        while !(self.0.len() - 4).is_multiple_of(n) {
+            self.0.push(0);
+        }
+    }
+    fn u32(&mut self, v: u32) -> &mut Self {
+        self.align(4);
+        self.0.extend(v.to_le_bytes());
+        self
+    }
+    fn f32(&mut self, v: f32) -> &mut Self {
+        self.align(4);
+        self.0.extend(v.to_le_bytes());
+        self
+    }
+    fn f64(&mut self, v: f64) -> &mut Self {
+        self.align(8);
+        self.0.extend(v.to_le_bytes());
+        self
+    }
+    fn string(&mut self, s: &str) -> &mut Self {
+        self.u32(s.len() as u32 + 1);
+        self.0.extend(s.as_bytes());
+        self.0.push(0);
+        self
+    }
+    fn bytes(&mut self, b: &[u8]) -> &mut Self {
+        self.u32(b.len() as u32);
+        self.0.extend(b);
+        self
+    }
+    fn header(&mut self, stamp: i64) -> &mut Self {
+        self.u32((stamp / 1_000_000_000) as u32);
+        self.u32((stamp % 1_000_000_000) as u32);
+        self.string("frame")
+    }
+}
+
+#[derive(Clone)]
+struct Log {
+    /// Camera stamps, ns after T0.
+    camera: Vec<i64>,
+    /// Raw encoding to use instead of JPEG.
+    raw_encoding: Option<&'static str>,
+    /// Map the camera under this topic.
+    camera_topic: &'static str,
+    instruction: Option<&'static str>,
+    /// Stamps of pose messages (50 Hz by default).
+    pose: Vec<i64>,
+    /// Swap the header stamps (not the log times) of these two camera frames.
+    swap_stamps: Option<(usize, usize)>,
+}
+
+impl Log {
+    fn new(seconds: i64) -> Self {
+        Self {
+            camera: (0..seconds * 10).map(|k| k * 100 * MS).collect(),
+            raw_encoding: None,
+            camera_topic: "/camera/image/compressed",
+            instruction: Some("push the block left"),
+            pose: (0..seconds * 50).map(|k| k * 20 * MS).collect(),
+            swap_stamps: None,
+        }
+    }
+
+    fn write(&self, path: &Path) {
+        let file = std::io::BufWriter::new(std::fs::File::create(path).unwrap());
+        let mut w = mcap::WriteOptions::new()
+            .compression(Some(mcap::Compression::Zstd))
+            .chunk_size(Some(64 * 1024))
+            .create(file)
+            .unwrap();
+        let meta = BTreeMap::new();
+        let schema =
+            |w: &mut mcap::Writer<_>, name: &str| w.add_schema(name, "ros2msg", b"").unwrap();
+        let image_type = if self.raw_encoding.is_some() {
+            "sensor_msgs/msg/Image"
+        } else {
+            "sensor_msgs/msg/CompressedImage"
+        };
+        let s_img = schema(&mut w, image_type);
+        let s_pose = schema(&mut w, "geometry_msgs/msg/PoseStamped");
+        let s_twist = schema(&mut w, "geometry_msgs/msg/TwistStamped");
+        let s_f32 = schema(&mut w, "std_msgs/msg/Float32");
+        let s_str = schema(&mut w, "std_msgs/msg/String");
+        let c_img = w
+            .add_channel(s_img, self.camera_topic, "cdr", &meta)
+            .unwrap();
+        let c_pose = w.add_channel(s_pose, "/eef_pose", "cdr", &meta).unwrap();
+        let c_twist = w.add_channel(s_twist, "/cmd_twist", "cdr", &meta).unwrap();
+        let c_grip = w.add_channel(s_f32, "/gripper_cmd", "cdr", &meta).unwrap();
+        let c_lang = w
+            .add_channel(s_str, "/task/instruction", "cdr", &meta)
+            .unwrap();
+        let mut messages: Vec<(i64, u16, Vec<u8>)> = Vec::new();
+        let mut header_stamps = self.camera.clone();
+        if let Some((a, b)) = self.swap_stamps {
+            header_stamps.swap(a, b);
+        }
+        for (k, &t) in self.camera.iter().enumerate() {
+            let mut m = Cdr::new();
+            m.header(T0 + header_stamps[k]);
+            let shade = (k * 7 % 250) as u8;
+            let rgb: Vec<u8> = (0..32 * 24 * 3)
+                .map(|i| shade.wrapping_add((i % 97) as u8))
+                .collect();
+            if let Some(encoding) = self.raw_encoding {
+                m.u32(24).u32(32).string(encoding);
+                m.0.push(0);
+                m.u32(96).bytes(&rgb);
+            } else {
+                let jpeg = EncodedImage::encode_rgb(&rgb, 32, 24, ImageCodec::Jpeg { quality: 90 })
+                    .unwrap();
+                m.string("jpeg").bytes(&jpeg.bytes);
+            }
+            messages.push((t + 10 * MS, c_img, m.0));
+        }
+        for (k, &t) in self.pose.iter().enumerate() {
+            let mut m = Cdr::new();
+            m.header(T0 + t);
+            m.f64(0.3 + k as f64 * 1e-3).f64(0.0).f64(0.2);
+            m.f64(1.0).f64(0.0).f64(0.0).f64(0.0);
+            messages.push((t.max(0) + MS / 2, c_pose, m.0));
+        }
+        let end = self.camera.last().copied().unwrap_or(0);
+        for k in 0..=end / (200 * MS) {
+            let t = k * 200 * MS;
+            let mut m = Cdr::new();
+            m.header(T0 + t);
+            for v in [0.01, 0.0, 0.0, 0.0, 0.0, 0.1] {
+                m.f64(v);
+            }
+            messages.push((t + MS / 3, c_twist, m.0));
+            let mut g = Cdr::new();
+            g.f32(if k < 5 { 1.0 } else { 0.0 });
+            messages.push((t + MS / 3, c_grip, g.0));
+        }
+        if let Some(text) = self.instruction {
+            let mut m = Cdr::new();
+            m.string(text);
+            messages.push((10 * MS, c_lang, m.0));
+        }
+        messages.sort_by_key(|(t, c, _)| (*t, *c));
+        for (i, (t, channel, data)) in messages.iter().enumerate() {
+            let time = (T0 + t) as u64;
+            w.write_to_known_channel(
+                &mcap::records::MessageHeader {
+                    channel_id: *channel,
+                    sequence: i as u32,
+                    log_time: time,
+                    publish_time: time,
+                },
+                data,
+            )
+            .unwrap();
+        }
+        w.finish().unwrap();
+    }
+}
+
+fn options(sources: Vec<PathBuf>, out: &Path) -> IngestOptions {
+    IngestOptions {
+        sources,
+        out: out.to_path_buf(),
+        recipe: None,
+        fps: 5,
+        image: ImageOptions {
+            width: 16,
+            height: 16,
+            ..ImageOptions::default()
+        },
+        jobs: 2,
+        overwrite: false,
+        strict: false,
+    }
+}
+
+/// Ingests a good log plus `bad`, and checks that exactly the bad one is reported.
+fn run_with_bad(dir: &Path, bad: &Path) -> IngestReport {
+    let good = dir.join("a_good.mcap");
+    Log::new(3).write(&good);
+    let out = dir.join(format!("ds-{}", bad.file_stem().unwrap().to_string_lossy()));
+    let report = ingest(&options(vec![good, bad.to_path_buf()], &out), &Silent).unwrap();
+    assert_eq!(report.new_episodes, 1, "{:?}", report.problems);
+    assert!(!report.problems.is_empty());
+    for p in &report.problems {
+        assert_eq!(p.file, bad, "{p}");
+        assert!(!p.record.is_empty() && !p.message.is_empty(), "{p}");
+    }
+    let valid = validate(&out).unwrap();
+    assert!(valid.is_valid(), "{valid:?}");
+    report
+}
+
+fn problem_text(report: &IngestReport) -> String {
+    report
+        .problems
+        .iter()
+        .map(ToString::to_string)
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
+#[test]
+fn a_good_log_ingests_with_the_expected_frames() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("good.mcap");
+    Log::new(4).write(&path);
+    let out = dir.path().join("ds");
+    let report = ingest(&options(vec![path], &out), &Silent).unwrap();
+    assert!(report.problems.is_empty(), "{}", problem_text(&report));
+    let m = Manifest::read(&out).unwrap().unwrap();
+    // Camera 0..3.9 s at 10 Hz: ticks 0, 0.2, ... 3.8 s.
+    assert_eq!(m.episodes[0].length, 20);
+    assert_eq!(
+        m.episodes[0].instruction.as_deref(),
+        Some("push the block left")
+    );
+    let dataset = Dataset::open(&out).unwrap();
+    let state = &dataset.info.features["observation.state"];
+    assert_eq!(
+        state.names.as_deref().unwrap(),
+        ["x", "y", "z", "roll", "pitch", "yaw", "gripper"]
+    );
+}
+
+#[test]
+fn a_camera_dropout_longer_than_the_staleness_skips_the_episode() {
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("dropout.mcap");
+    let mut log = Log::new(4);
+    log.camera.retain(|t| !(1000 * MS..2000 * MS).contains(t));
+    log.write(&bad);
+    let report = run_with_bad(dir.path(), &bad);
+    let text = problem_text(&report);
+    assert!(
+        text.contains("dropout") && text.contains("max_staleness_s"),
+        "{text}"
+    );
+    assert_eq!(report.skipped_episodes, 1);
+}
+
+#[test]
+fn non_monotonic_timestamps_skip_the_episode() {
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("backwards.mcap");
+    let mut log = Log::new(3);
+    // Frames 10 and 11 arrive in order but carry each other's header stamps.
+    log.swap_stamps = Some((10, 11));
+    log.write(&bad);
+    let report = run_with_bad(dir.path(), &bad);
+    assert!(
+        problem_text(&report).contains("not monotonic"),
+        "{}",
+        problem_text(&report)
+    );
+}
+
+#[test]
+fn an_unknown_image_encoding_is_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("yuv.mcap");
+    let mut log = Log::new(2);
+    log.raw_encoding = Some("yuv422");
+    log.camera_topic = "/camera/image_raw";
+    log.write(&bad);
+    let report = run_with_bad(dir.path(), &bad);
+    let text = problem_text(&report);
+    assert!(text.contains("unknown image encoding \"yuv422\""), "{text}");
+    assert!(
+        text.contains("rgb8"),
+        "the supported encodings are listed: {text}"
+    );
+}
+
+#[test]
+fn raw_encodings_ingest() {
+    let dir = tempfile::tempdir().unwrap();
+    for encoding in ["rgb8", "bgr8", "mono8"] {
+        let path = dir.path().join(format!("{encoding}.mcap"));
+        let mut log = Log::new(2);
+        log.raw_encoding = Some(encoding);
+        log.camera_topic = "/camera/image_raw";
+        // mono8 carries a third of the bytes; the builder writes rgb-sized rows, still valid.
+        log.write(&path);
+        let out = dir.path().join(format!("ds-{encoding}"));
+        let report = ingest(&options(vec![path], &out), &Silent).unwrap();
+        assert_eq!(
+            report.new_episodes,
+            1,
+            "{encoding}: {}",
+            problem_text(&report)
+        );
+    }
+}
+
+#[test]
+fn a_mapped_topic_missing_from_a_file_skips_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("other_camera.mcap");
+    let mut log = Log::new(2);
+    log.camera_topic = "/wrist/image/compressed";
+    log.write(&bad);
+    let good = dir.path().join("a_good.mcap");
+    Log::new(2).write(&good);
+    let recipe_text = r#"
+[mcap]
+[[mcap.cameras]]
+name = "image_0"
+topic = "/camera/image/compressed"
+[[mcap.state]]
+topic = "/eef_pose"
+[[mcap.state]]
+topic = "/gripper_cmd"
+names = ["gripper"]
+[[mcap.action]]
+topic = "/cmd_twist"
+[[mcap.action]]
+topic = "/gripper_cmd"
+names = ["gripper"]
+"#;
+    let recipe_path = dir.path().join("recipe.toml");
+    std::fs::write(&recipe_path, recipe_text).unwrap();
+    let mut opts = options(vec![good, bad.clone()], &dir.path().join("ds"));
+    opts.recipe = Some(grifdata_ingest::Recipe::read(&recipe_path).unwrap());
+    let report = ingest(&opts, &Silent).unwrap();
+    assert_eq!(report.new_episodes, 1);
+    let text = problem_text(&report);
+    assert!(
+        text.contains("/camera/image/compressed") && text.contains("no message"),
+        "{text}"
+    );
+    assert_eq!(report.problems[0].file, bad);
+}
+
+#[test]
+fn an_empty_episode_is_skipped() {
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("empty.mcap");
+    let mut log = Log::new(0);
+    log.instruction = None;
+    log.write(&bad);
+    let report = run_with_bad(dir.path(), &bad);
+    let text = problem_text(&report);
+    assert!(
+        text.contains("empty episode") || text.contains("no camera topic"),
+        "{text}"
+    );
+}
+
+#[test]
+fn a_corrupt_chunk_is_reported_and_the_other_files_are_kept() {
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("corrupt.mcap");
+    Log::new(6).write(&bad);
+    let mut bytes = std::fs::read(&bad).unwrap();
+    // Scramble bytes inside the first compressed chunk (it starts right after the header).
+    let middle = bytes.len() / 4;
+    for b in &mut bytes[middle..middle + 64] {
+        *b = b.wrapping_mul(31).wrapping_add(7);
+    }
+    std::fs::write(&bad, bytes).unwrap();
+    let report = run_with_bad(dir.path(), &bad);
+    let text = problem_text(&report);
+    assert!(text.contains("corrupt") || text.contains("byte"), "{text}");
+}
+
+fn copy_tree(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for entry in std::fs::read_dir(from).unwrap() {
+        let path = entry.unwrap().path();
+        let target = to.join(path.file_name().unwrap());
+        if path.is_dir() {
+            copy_tree(&path, &target);
+        } else {
+            std::fs::copy(&path, &target).unwrap();
+        }
+    }
+}
+
+fn bridge_copy(dir: &Path) -> (PathBuf, PathBuf) {
+    let fixture = grifdata_testdata::path(
+        "bridge_raw/bridge_data_v2/fixture_toykitchen1/put_cup_in_sink/01/2024-03-05_10-15-30",
+    );
+    let root = dir.join("bridge");
+    let dated = root.join("coll/env1/task/00/2024-03-05_10-15-30");
+    copy_tree(&fixture, &dated);
+    (root, dated.join("raw/traj_group0/traj1"))
+}
+
+#[test]
+fn a_trajectory_with_fewer_images_than_states_is_skipped() {
+    let dir = tempfile::tempdir().unwrap();
+    let (root, traj1) = bridge_copy(dir.path());
+    std::fs::remove_file(traj1.join("images0/im_13.jpg")).unwrap();
+    let report = ingest(&options(vec![root], &dir.path().join("ds")), &Silent).unwrap();
+    assert_eq!(report.new_episodes, 1);
+    let text = problem_text(&report);
+    assert!(
+        text.contains("images0/ holds 13 images but obs_dict.pkl has 14 states"),
+        "{text}"
+    );
+    assert_eq!(report.problems[0].file, traj1);
+}
+
+#[test]
+fn a_pickle_that_names_a_foreign_global_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let (root, traj1) = bridge_copy(dir.path());
+    // protocol 2: os.system("echo owned") -- must never run.
+    let evil = b"\x80\x02cos\nsystem\nq\x00X\n\x00\x00\x00echo ownedq\x01\x85q\x02Rq\x03.";
+    std::fs::write(traj1.join("obs_dict.pkl"), evil).unwrap();
+    let report = ingest(&options(vec![root], &dir.path().join("ds")), &Silent).unwrap();
+    assert_eq!(report.new_episodes, 1);
+    let text = problem_text(&report);
+    assert!(text.contains("os") && text.contains("system"), "{text}");
+}
+
+#[test]
+fn bridge_latency_fix_applies_to_old_folders() {
+    let dir = tempfile::tempdir().unwrap();
+    let (root, _) = bridge_copy(dir.path());
+    let old = root.join("coll/env1/task/00/2021-01-01_00-00-00");
+    std::fs::rename(root.join("coll/env1/task/00/2024-03-05_10-15-30"), &old).unwrap();
+    let out = dir.path().join("ds");
+    let report = ingest(&options(vec![root], &out), &Silent).unwrap();
+    assert!(report.problems.is_empty(), "{}", problem_text(&report));
+    let m = Manifest::read(&out).unwrap().unwrap();
+    // T = 16 and 14, minus the dropped first observation.
+    let lengths: Vec<u64> = m.episodes.iter().map(|e| e.length).collect();
+    assert_eq!(lengths, [15, 13]);
+}

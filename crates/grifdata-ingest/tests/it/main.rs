@@ -1,0 +1,6 @@
+//! Integration tests of `grifdata-ingest`, one binary (a module per area).
+#![allow(clippy::unwrap_used, reason = "tests fail loudly on unexpected errors")]
+
+mod bad_inputs;
+mod bridge_pickles;
+mod mcap_messages;

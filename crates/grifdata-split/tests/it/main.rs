@@ -1,0 +1,4 @@
+//! Integration tests of `grifdata-split`, one binary (a module per area).
+#![allow(clippy::unwrap_used, reason = "tests fail loudly on unexpected errors")]
+
+mod properties;

@@ -1,0 +1,7 @@
+//! Integration tests of `grifdata-train`, one binary (a module per area).
+#![allow(clippy::unwrap_used, reason = "tests fail loudly on unexpected errors")]
+
+mod clip;
+mod common;
+mod gradients;
+mod run;

@@ -1,0 +1,63 @@
+//! `grifdata demo --quick`: the README's first command, end to end.
+
+#![allow(clippy::unwrap_used, reason = "tests fail loudly on unexpected errors")]
+
+use crate::support;
+
+#[test]
+fn the_quick_demo_runs_the_whole_pipeline() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("demo");
+    let output = support::grifdata(&["demo", "--quick", "--out", out.to_str().unwrap()]);
+    let (stdout, stderr) = support::texts(&output);
+    assert!(output.status.success(), "{stdout}{stderr}");
+    assert!(stderr.contains("validate: valid ("), "{stderr}");
+    assert!(
+        stdout.contains("episodes      300 (225 labeled, 75 unlabeled)"),
+        "{stdout}"
+    );
+    assert!(stdout.contains("budgets 150 > 75"), "{stdout}");
+    // The mapping inferred for 150 MCAP logs is printed once per distinct mapping.
+    assert!(stderr.matches("inferred mapping").count() <= 2, "{stderr}");
+    // The table, the report and the plot.
+    assert!(
+        stdout.contains("| annotations | GRIF top-5 t→v @256 (%) | No Start top-5 t→v @256 (%) |"),
+        "{stdout}"
+    );
+    let sweep = out.join("sweep");
+    let report = std::fs::read_to_string(sweep.join("report.md")).unwrap();
+    assert!(
+        report.contains("| 150 |") && report.contains("| 75 |"),
+        "{report}"
+    );
+    assert!(report.contains("grifdata sweep"), "{report}");
+    let png = std::fs::read(sweep.join("sweep.png")).unwrap();
+    assert_eq!(&png[1..4], b"PNG");
+    assert!(png.len() > 10_000, "the plot is {} bytes", png.len());
+    let results: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(sweep.join("results.json")).unwrap()).unwrap();
+    let cells = results.as_array().unwrap();
+    assert_eq!(cells.len(), 4, "2 budgets x 1 seed x (GRIF, No Start)");
+    for cell in cells {
+        for size in ["retrieval_256", "retrieval_64"] {
+            let r = &cell["metrics"][size];
+            for key in [
+                "text_to_transition_top1",
+                "text_to_transition_top5",
+                "transition_to_text_top1",
+                "transition_to_text_top5",
+                "chance_top1",
+                "chance_top5",
+            ] {
+                let v = r[key].as_f64().unwrap();
+                assert!((0.0..=1.0).contains(&v), "{size}.{key} = {v}");
+            }
+        }
+    }
+    let csv = std::fs::read_to_string(sweep.join("results.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 5, "{csv}");
+    // A second run refuses to overwrite without --force.
+    let again = support::grifdata(&["demo", "--quick", "--out", out.to_str().unwrap()]);
+    assert_eq!(again.status.code(), Some(1));
+    assert!(support::texts(&again).1.contains("pass --force"));
+}

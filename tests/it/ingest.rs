@@ -1,0 +1,413 @@
+//! `grifdata ingest` on the real-client files of the test data (`grifdata_testdata`; counts from its
+//! `expected.json`), through the binary: exit codes, reruns, appends, locks, kill and rerun.
+
+#![allow(clippy::unwrap_used, reason = "tests fail loudly on unexpected errors")]
+
+use crate::support;
+
+use support::files;
+
+use std::collections::HashSet;
+use std::path::{Path, PathBuf};
+
+use arrow_array::cast::AsArray;
+use grifdata_format::{Dataset, Manifest, SourceKind, validate};
+
+fn testdata(relative: &str) -> String {
+    grifdata_testdata::path(relative)
+        .to_string_lossy()
+        .into_owned()
+}
+
+fn ingest(sources: &[&str], out: &Path, extra: &[&str]) -> (Option<i32>, String) {
+    let mut args = vec!["ingest"];
+    args.extend_from_slice(sources);
+    args.extend_from_slice(&["--out", out.to_str().unwrap()]);
+    args.extend_from_slice(extra);
+    let output = support::grifdata(&args);
+    let (stdout, stderr) = support::texts(&output);
+    (output.status.code(), format!("{stdout}{stderr}"))
+}
+
+fn manifest(out: &Path) -> Manifest {
+    Manifest::read(out).unwrap().unwrap()
+}
+
+fn expected() -> serde_json::Value {
+    let text = std::fs::read_to_string(grifdata_testdata::path("expected.json")).unwrap();
+    serde_json::from_str(&text).unwrap()
+}
+
+/// Distinct stored images per episode, in episode order.
+fn distinct_images(out: &Path) -> Vec<usize> {
+    let dataset = Dataset::open(out).unwrap();
+    let mut per_episode: Vec<HashSet<Vec<u8>>> = vec![HashSet::new(); dataset.episodes.len()];
+    for file in dataset.data_files().unwrap() {
+        for batch in dataset.frames(&file, 512).unwrap() {
+            let batch = batch.unwrap();
+            let episodes = batch
+                .column_by_name("episode_index")
+                .unwrap()
+                .as_primitive::<arrow_array::types::Int64Type>()
+                .clone();
+            let images = batch.column_by_name("observation.images.image_0").unwrap();
+            let bytes = images.as_struct().column(0).as_binary::<i32>().clone();
+            for row in 0..batch.num_rows() {
+                per_episode[episodes.value(row) as usize].insert(bytes.value(row).to_vec());
+            }
+        }
+    }
+    per_episode.iter().map(HashSet::len).collect()
+}
+
+fn assert_valid(out: &Path) {
+    let report = validate(out).unwrap();
+    assert!(report.is_valid(), "{report:?}");
+}
+
+#[test]
+fn mcap_fixtures_give_the_expected_episodes() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("ds");
+    let (code, text) = ingest(&[&testdata("mcap")], &out, &[]);
+    assert_eq!(code, Some(0), "{text}");
+    assert!(
+        text.contains("inferred mapping"),
+        "the chosen mapping is printed: {text}"
+    );
+    let expected = expected();
+    let m = manifest(&out);
+    let lengths: Vec<u64> = m.episodes.iter().map(|e| e.length).collect();
+    // Sources in natural order: teleop_compressed, teleop_raw_unlabeled, two_episodes_one_file.
+    let mcap = &expected["mcap"];
+    let frames = |file: &str| mcap[file]["frames_at_5hz"].as_u64().unwrap();
+    let per = &mcap["mcap/two_episodes_one_file.mcap"]["per_episode"];
+    assert_eq!(
+        lengths,
+        [
+            frames("mcap/teleop_compressed.mcap"),
+            frames("mcap/teleop_raw_unlabeled.mcap"),
+            per[0]["frames_at_5hz"].as_u64().unwrap(),
+            per[1]["frames_at_5hz"].as_u64().unwrap(),
+        ]
+    );
+    let instructions: Vec<Option<&str>> = m
+        .episodes
+        .iter()
+        .map(|e| e.instruction.as_deref())
+        .collect();
+    assert_eq!(
+        instructions,
+        [
+            Some("put the red cup in the sink"),
+            None,
+            Some("put the blue block on the white plate"),
+            Some("put the yellow cup in the brown bowl"),
+        ]
+    );
+    // The two episodes of one file keep their log-time ranges.
+    for (episode, expected) in m.episodes[2..].iter().zip(per.as_array().unwrap()) {
+        assert_eq!(
+            episode.range,
+            grifdata_format::SourceRange::Time {
+                start_nanos: expected["start_ns"].as_u64().unwrap(),
+                end_nanos: expected["end_ns"].as_u64().unwrap(),
+            }
+        );
+    }
+    assert!(
+        m.episodes
+            .iter()
+            .all(|e| e.source_kind == SourceKind::Teleop)
+    );
+    // 40 distinct images, 38 for the episode with the camera gap, one per tick elsewhere.
+    assert_eq!(distinct_images(&out), [40, 38, 20, 20]);
+    assert_valid(&out);
+}
+
+#[test]
+fn bridge_fixtures_give_the_expected_trajectories() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("ds");
+    let (code, text) = ingest(&[&testdata("bridge_raw")], &out, &[]);
+    assert_eq!(code, Some(0), "{text}");
+    let bridge = &expected()["bridge_raw"];
+    let m = manifest(&out);
+    assert_eq!(
+        m.episodes.len() as u64,
+        bridge["trajectories"].as_u64().unwrap()
+    );
+    let total: u64 = m.episodes.iter().map(|e| e.length).sum();
+    assert_eq!(total, bridge["total_images"].as_u64().unwrap());
+    assert_eq!(
+        total - m.episodes.len() as u64,
+        bridge["total_transitions"].as_u64().unwrap()
+    );
+    for (episode, want) in m
+        .episodes
+        .iter()
+        .zip(bridge["per_trajectory"].as_array().unwrap())
+    {
+        assert_eq!(episode.length, want["T"].as_u64().unwrap());
+        assert_eq!(episode.instruction.as_deref(), want["instruction"].as_str());
+        let scripted = want["policy_type"] == "ScriptedPolicy";
+        assert_eq!(episode.source_kind == SourceKind::Scripted, scripted);
+        let path = want["path"].as_str().unwrap();
+        assert!(path.ends_with(match &episode.range {
+            grifdata_format::SourceRange::Folder { path } => path.as_str(),
+            other => panic!("{other:?}"),
+        }));
+        let scene = path.split('/').nth(2).unwrap();
+        assert_eq!(episode.scene_id.as_deref(), Some(scene));
+    }
+    assert_valid(&out);
+}
+
+#[test]
+fn broken_files_are_reported_skipped_and_exit_3() {
+    let dir = tempfile::tempdir().unwrap();
+    let cases: [(&str, u64, &[&str]); 4] = [
+        ("corrupt/truncated.mcap", 25, &["ends inside a record"]),
+        (
+            "corrupt/bad_jpeg.mcap",
+            15,
+            &[
+                "frame 21 of the episode",
+                "neither JPEG nor PNG",
+                "reuses the previous frame",
+            ],
+        ),
+        (
+            "corrupt/bridge_truncated_pkl",
+            13,
+            &["traj1", "obs_dict.pkl", "truncated"],
+        ),
+        ("third_party", 0, &["no camera topic", "carries 30 bytes"]),
+    ];
+    for (i, (source, frames, needles)) in cases.iter().enumerate() {
+        let out = dir.path().join(format!("ds{i}"));
+        let (code, text) = ingest(&[&testdata(source)], &out, &[]);
+        assert_eq!(code, Some(3), "{source}: {text}");
+        for needle in *needles {
+            assert!(
+                text.contains(needle),
+                "{source}: {needle:?} missing in {text}"
+            );
+        }
+        if *frames == 0 {
+            assert!(!out.exists(), "{source}: nothing to write");
+            assert!(text.contains("nothing was written"), "{text}");
+        } else {
+            let m = manifest(&out);
+            assert_eq!(m.episodes.len(), 1, "{source}");
+            assert_eq!(m.episodes[0].length, *frames, "{source}");
+            assert_valid(&out);
+        }
+        // --strict turns the same run into an error that writes nothing.
+        let strict = dir.path().join(format!("strict{i}"));
+        let (code, text) = ingest(&[&testdata(source)], &strict, &["--strict"]);
+        assert_eq!(code, Some(1), "{source}: {text}");
+        assert!(!strict.exists());
+    }
+}
+
+#[test]
+fn reruns_do_no_work_and_new_sources_append() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("ds");
+    let (code, text) = ingest(&[&testdata("mcap")], &out, &[]);
+    assert_eq!(code, Some(0), "{text}");
+    let before: Vec<(PathBuf, Vec<u8>)> = files(&out);
+
+    let (code, text) = ingest(&[&testdata("mcap")], &out, &[]);
+    assert_eq!(code, Some(0), "{text}");
+    assert!(text.contains("already in the dataset"), "{text}");
+    assert!(text.contains("nothing new to add"), "{text}");
+    assert_eq!(files(&out), before, "a rerun changes nothing");
+
+    // Mixed sources in one run: the MCAP files are skipped, the Bridge tree is appended.
+    let (code, text) = ingest(&[&testdata("mcap"), &testdata("bridge_raw")], &out, &[]);
+    assert_eq!(code, Some(0), "{text}");
+    let m = manifest(&out);
+    assert_eq!(m.episodes.len(), 9);
+    assert_eq!(m.sources.len(), 3 + 5);
+    let ids: HashSet<&str> = m.episodes.iter().map(|e| e.episode_id.as_str()).collect();
+    assert_eq!(ids.len(), 9, "episode ids are distinct");
+    assert_valid(&out);
+    // The old data file is kept as it was.
+    let first = out.join("data/chunk-000/file-000.parquet");
+    let old = before
+        .iter()
+        .find(|(p, _)| p.ends_with("data/chunk-000/file-000.parquet"))
+        .unwrap();
+    assert_eq!(std::fs::read(first).unwrap(), old.1);
+}
+
+#[test]
+fn output_does_not_depend_on_thread_count() {
+    let dir = tempfile::tempdir().unwrap();
+    let one = dir.path().join("one");
+    let many = dir.path().join("many");
+    let sources = [testdata("mcap"), testdata("bridge_raw")];
+    let sources: Vec<&str> = sources.iter().map(String::as_str).collect();
+    assert_eq!(ingest(&sources, &one, &["--jobs", "1"]).0, Some(0));
+    assert_eq!(ingest(&sources, &many, &["--jobs", "4"]).0, Some(0));
+    assert_eq!(files(&one), files(&many));
+}
+
+#[test]
+fn a_second_ingest_into_the_same_dataset_is_locked_out() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("ds");
+    // Hold the dataset's writer lock the way a running ingest does.
+    let config = grifdata_format::DatasetConfig::new(5, Vec::new());
+    let _writer = grifdata_format::DatasetWriter::create(
+        &out,
+        config,
+        grifdata_format::ExistingOutput::Refuse,
+    )
+    .unwrap();
+    let (code, text) = ingest(&[&testdata("bridge_raw")], &out, &[]);
+    assert_eq!(code, Some(1), "{text}");
+    assert!(text.contains("another grifdata process"), "{text}");
+}
+
+#[test]
+fn a_killed_ingest_leaves_the_dataset_as_it_was_and_a_rerun_matches() {
+    let dir = tempfile::tempdir().unwrap();
+    let reference = dir.path().join("reference");
+    let out = dir.path().join("killed");
+    let sources = [testdata("bridge_raw"), testdata("mcap")];
+    // A first, complete ingest of part of the input, so that the kill hits an append.
+    assert_eq!(
+        ingest(&[&sources[0]], &reference, &["--jobs", "1"]).0,
+        Some(0)
+    );
+    assert_eq!(ingest(&[&sources[0]], &out, &["--jobs", "1"]).0, Some(0));
+    let before = files(&out);
+    assert_eq!(
+        ingest(&[&sources[0], &sources[1]], &reference, &["--jobs", "1"]).0,
+        Some(0)
+    );
+
+    let staging = dir.path().join(".killed.grif-tmp");
+    let mut killed_mid_run = false;
+    for delay_ms in [0_u64, 50, 150, 400] {
+        let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_grifdata"))
+            .args([
+                "ingest",
+                &sources[0],
+                &sources[1],
+                "--out",
+                out.to_str().unwrap(),
+                "--jobs",
+                "1",
+            ])
+            .env("GRIFDATA_QUIET", "1")
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap();
+        let started = std::time::Instant::now();
+        while !staging.exists() && started.elapsed().as_secs() < 20 {
+            if child.try_wait().unwrap().is_some() {
+                break;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(2));
+        }
+        std::thread::sleep(std::time::Duration::from_millis(delay_ms));
+        let finished = child.try_wait().unwrap().is_some();
+        child.kill().unwrap(); // SIGKILL on Unix
+        child.wait().unwrap();
+        if finished {
+            break;
+        }
+        killed_mid_run = true;
+        // The dataset is exactly the previous version, readable, and valid.
+        assert_eq!(files(&out), before, "killed after {delay_ms} ms");
+        assert_valid(&out);
+    }
+    assert!(
+        killed_mid_run,
+        "the ingest finished before it could be killed"
+    );
+    assert_eq!(
+        ingest(&[&sources[0], &sources[1]], &out, &["--jobs", "1"]).0,
+        Some(0)
+    );
+    assert_eq!(files(&out), files(&reference));
+}
+
+#[test]
+fn print_config_writes_a_recipe_that_ingest_accepts() {
+    let dir = tempfile::tempdir().unwrap();
+    let output = support::grifdata(&[
+        "ingest",
+        &testdata("mcap/two_episodes_one_file.mcap"),
+        "--print-config",
+    ]);
+    let (stdout, stderr) = support::texts(&output);
+    assert!(output.status.success(), "{stderr}");
+    assert!(
+        stdout.contains("boundary_topic = \"/episode_boundary\""),
+        "{stdout}"
+    );
+    let recipe = dir.path().join("recipe.toml");
+    std::fs::write(&recipe, &stdout).unwrap();
+    let out = dir.path().join("ds");
+    let (code, text) = ingest(
+        &[&testdata("mcap/two_episodes_one_file.mcap")],
+        &out,
+        &["--config", recipe.to_str().unwrap()],
+    );
+    assert_eq!(code, Some(0), "{text}");
+    assert!(!text.contains("inferred mapping"), "{text}");
+    assert_eq!(manifest(&out).episodes.len(), 2);
+}
+
+#[test]
+fn bad_arguments_name_the_fix() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("ds");
+    let (code, text) = ingest(&[dir.path().join("missing").to_str().unwrap()], &out, &[]);
+    assert_eq!(code, Some(1));
+    assert!(text.contains("does not exist"), "{text}");
+    let recipe = dir.path().join("bad.toml");
+    std::fs::write(&recipe, "[mcap]\nmax_staleness = 3\n").unwrap();
+    let (code, text) = ingest(
+        &[&testdata("mcap")],
+        &out,
+        &["--config", recipe.to_str().unwrap()],
+    );
+    assert_eq!(code, Some(1));
+    assert!(
+        text.contains("bad.toml") && text.contains("max_staleness"),
+        "{text}"
+    );
+    let (code, text) = ingest(&[&testdata("bridge_raw")], &out, &["--fps", "10"]);
+    assert_eq!(code, Some(3));
+    assert!(text.contains("ingest BridgeData at 5 fps"), "{text}");
+}
+
+#[test]
+fn every_example_recipe_parses_and_the_teleop_one_matches_inference() {
+    let datasets = Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets");
+    let mut count = 0;
+    for entry in std::fs::read_dir(&datasets).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().is_some_and(|e| e == "toml") {
+            grifdata_ingest::Recipe::read(&path).unwrap_or_else(|e| panic!("{e}"));
+            count += 1;
+        }
+    }
+    assert!(count >= 3);
+    let dir = tempfile::tempdir().unwrap();
+    let recipe = datasets.join("ros2-teleop-eef.toml");
+    let out = dir.path().join("ds");
+    let source = testdata("mcap/teleop_compressed.mcap");
+    let (code, text) = ingest(&[&source], &out, &["--config", recipe.to_str().unwrap()]);
+    assert_eq!(code, Some(0), "{text}");
+    let inferred = dir.path().join("inferred");
+    assert_eq!(ingest(&[&source], &inferred, &[]).0, Some(0));
+    assert_eq!(files(&out), files(&inferred));
+}
