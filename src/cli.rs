@@ -235,6 +235,10 @@ pub enum ProviderKind {
 
 /// `grifdata augment`.
 #[derive(Debug, Args)]
+#[allow(
+    clippy::struct_excessive_bools,
+    reason = "independent command-line switches"
+)]
 pub struct AugmentArgs {
     /// Dataset root.
     pub dataset: PathBuf,
@@ -275,9 +279,30 @@ pub struct AugmentArgs {
     /// Per-request timeout in seconds.
     #[arg(long, default_value_t = 30.0)]
     pub timeout_secs: f64,
-    /// Rounds per instruction: the first asks for n, later ones for the missing count.
-    #[arg(long, default_value_t = 3)]
+    /// Requests per instruction (rounds): the first asks for n; later ones ask for the
+    /// missing count and tell the model why its rejected candidates were rejected.
+    #[arg(long, visible_alias = "max-attempts", default_value_t = 3)]
     pub rounds: u32,
+    /// Vocabulary for the meaning check (colours, directions, objects, synonyms, antonyms;
+    /// default: the embedded prompts/vocabulary.toml). Copy and edit it to teach the check
+    /// new words.
+    #[arg(long, value_name = "FILE")]
+    pub vocabulary: Option<PathBuf>,
+    /// Re-check the dataset's existing paraphrases with the current rules, send nothing, and
+    /// list what would now be rejected (exit 3 when anything is).
+    #[arg(long)]
+    pub audit: bool,
+    /// With --audit: remove the rejected rows from meta/grif/paraphrases.parquet.
+    #[arg(long, requires = "audit")]
+    pub prune: bool,
+    /// Print the report as JSON on stdout.
+    #[arg(long)]
+    pub json: bool,
+    /// Constrained decoding (`response_format` with a JSON schema of exactly n strings;
+    /// OpenAI, vLLM and llama.cpp's server have it): auto tries it and falls back to the
+    /// numbered-list prompt when the server answers 400.
+    #[arg(long, value_enum, default_value = "auto")]
+    pub structured: StructuredArg,
     /// Prompt template file with {n} and {instruction} (default: prompts/paraphrase.txt, the paper's).
     #[arg(long)]
     pub prompt: Option<PathBuf>,
@@ -293,6 +318,17 @@ pub struct AugmentArgs {
     /// Log retries and rejected items to stderr (the API key is never printed).
     #[arg(long, short)]
     pub verbose: bool,
+}
+
+/// `--structured`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum StructuredArg {
+    /// Try it, fall back when the server lacks it.
+    Auto,
+    /// Always (a server without it fails the run).
+    On,
+    /// Never.
+    Off,
 }
 
 /// `grifdata synth`.

@@ -49,6 +49,14 @@ fn options(args: &AugmentArgs) -> anyhow::Result<AugmentOptions> {
     }
     options.retry_incomplete = args.retry_incomplete;
     options.log_requests = args.verbose;
+    options.structured = match args.structured {
+        crate::cli::StructuredArg::Auto => grifdata_augment::Structured::Auto,
+        crate::cli::StructuredArg::On => grifdata_augment::Structured::On,
+        crate::cli::StructuredArg::Off => grifdata_augment::Structured::Off,
+    };
+    if let Some(path) = &args.vocabulary {
+        options.vocabulary = grifdata_augment::Vocabulary::from_file(path)?;
+    }
     Ok(options)
 }
 
@@ -70,6 +78,9 @@ pub fn run(args: &AugmentArgs, quiet: bool) -> anyhow::Result<Outcome> {
             }
         ));
     }
+    if args.audit {
+        return audit(args, &options);
+    }
     if args.dry_run {
         let plan = dry_run(&instructions, &options);
         output::data_line(&format!(
@@ -85,38 +96,12 @@ pub fn run(args: &AugmentArgs, quiet: bool) -> anyhow::Result<Outcome> {
     let bar = progress::Bar::new("instructions", quiet);
     let report = augment(&args.dataset, &options, &bar)?;
     bar.finish();
-    let written: usize = report.results.iter().map(|r| r.paraphrases.len()).sum();
-    output::data_line(&format!(
-        "{} unique instructions: {} from cache, {} fetched, {} not done",
-        thousands(report.unique_instructions as u64),
-        thousands(report.from_cache() as u64),
-        thousands((report.results.len() - report.from_cache()) as u64),
-        thousands(report.not_done.len() as u64),
-    ));
-    output::data_line(&format!(
-        "requests {}, tokens {} (prompt {}, completion {})",
-        thousands(report.requests),
-        thousands(report.usage.total()),
-        thousands(report.usage.prompt_tokens),
-        thousands(report.usage.completion_tokens)
-    ));
-    if let Some(path) = &report.output {
-        output::data_line(&format!(
-            "wrote {} paraphrases to {}",
-            thousands(written as u64),
-            path.display()
-        ));
-    }
-    for short in report.short() {
-        output::data_line(&format!(
-            "short: {:?} has {} of {} paraphrases",
-            short.instruction.text,
-            short.paraphrases.len(),
-            report.n
-        ));
-    }
-    for (instruction, reason) in &report.not_done {
-        output::data_line(&format!("not done: {instruction:?}: {reason}"));
+    if args.json {
+        output::json(&report_json(&report, &options))?;
+    } else {
+        for line in report_lines(&report, &options) {
+            output::data_line(&line);
+        }
     }
     match &report.stopped {
         Some(grifdata_augment::Stop::Fatal(reason)) => {
@@ -137,5 +122,144 @@ pub fn run(args: &AugmentArgs, quiet: bool) -> anyhow::Result<Outcome> {
         }
     } else {
         Outcome::Clean
+    })
+}
+
+/// Lines of shorts and failures listed before the rest are only counted.
+const LISTED: usize = 20;
+
+/// The report a person reads at the end of a run.
+fn report_lines(report: &grifdata_augment::AugmentReport, options: &AugmentOptions) -> Vec<String> {
+    let written: usize = report.results.iter().map(|r| r.paraphrases.len()).sum();
+    let short = report.short();
+    let c = &report.candidates;
+    let mut lines = vec![
+        format!(
+            "augment ({} provider, model {}): {} unique instructions, {} from cache, {} fetched",
+            options.provider.name(),
+            options.provider.model(),
+            thousands(report.unique_instructions as u64),
+            thousands(report.from_cache() as u64),
+            thousands((report.results.len() - report.from_cache()) as u64),
+        ),
+        format!(
+            "instructions  done {} ({} with all {}, {} short), failed {}",
+            thousands(report.results.len() as u64),
+            thousands((report.results.len() - short.len()) as u64),
+            report.n,
+            thousands(short.len() as u64),
+            thousands(report.not_done.len() as u64)
+        ),
+        format!(
+            "candidates    seen {}, kept {}, rejected {}",
+            thousands(c.seen),
+            thousands(c.kept),
+            thousands(c.rejected_total())
+        ),
+        format!(
+            "requests      {}, tokens {} (prompt {}, completion {})",
+            thousands(report.requests),
+            thousands(report.usage.total()),
+            thousands(report.usage.prompt_tokens),
+            thousands(report.usage.completion_tokens)
+        ),
+    ];
+    if !c.rejected.is_empty() {
+        lines.push("rejected by reason:".into());
+        let mut reasons: Vec<_> = c.rejected.iter().collect();
+        reasons.sort_by(|a, b| b.1.count.cmp(&a.1.count).then(a.0.cmp(b.0)));
+        for (name, r) in reasons {
+            lines.push(format!("  {name:<22} {:>7}", thousands(r.count)));
+            for (instruction, candidate, why) in &r.examples {
+                lines.push(format!("      {instruction:?} -> {candidate:?} ({why})"));
+            }
+        }
+    }
+    if let Some(path) = &report.output {
+        lines.push(format!(
+            "wrote {} paraphrases to {}",
+            thousands(written as u64),
+            path.display()
+        ));
+    }
+    for s in short.iter().take(LISTED) {
+        lines.push(format!(
+            "short: {:?} has {} of {} paraphrases (training uses the original and these)",
+            s.instruction.text,
+            s.paraphrases.len(),
+            report.n
+        ));
+    }
+    if short.len() > LISTED {
+        lines.push(format!(
+            "... and {} more short instructions",
+            short.len() - LISTED
+        ));
+    }
+    for (instruction, reason) in &report.not_done {
+        lines.push(format!("not done: {instruction:?}: {reason}"));
+    }
+    lines
+}
+
+fn report_json(
+    report: &grifdata_augment::AugmentReport,
+    options: &AugmentOptions,
+) -> serde_json::Value {
+    serde_json::json!({
+        "provider": options.provider.name(),
+        "model": options.provider.model(),
+        "unique_instructions": report.unique_instructions,
+        "n": report.n,
+        "done": report.results.len(),
+        "from_cache": report.from_cache(),
+        "short": report.short().iter().map(|r| serde_json::json!({
+            "instruction": r.instruction.text, "paraphrases": r.paraphrases.len()
+        })).collect::<Vec<_>>(),
+        "failed": report.not_done.iter().map(|(i, why)| serde_json::json!({
+            "instruction": i, "reason": why
+        })).collect::<Vec<_>>(),
+        "candidates": report.candidates,
+        "requests": report.requests,
+        "tokens": {"prompt": report.usage.prompt_tokens, "completion": report.usage.completion_tokens},
+        "output": report.output,
+        "stopped": report.stopped.as_ref().map(ToString::to_string),
+    })
+}
+
+/// `grifdata augment --audit [--prune]`.
+fn audit(args: &AugmentArgs, options: &AugmentOptions) -> anyhow::Result<Outcome> {
+    let found = grifdata_augment::audit(&args.dataset, options, args.prune)?;
+    if args.json {
+        output::json(&serde_json::json!({
+            "rows": found.rows,
+            "rejected": found.rejected.iter().map(|(i, p, why)| serde_json::json!({
+                "instruction": i, "paraphrase": p, "reason": why.name(), "detail": why.to_string()
+            })).collect::<Vec<_>>(),
+            "pruned": found.pruned,
+        }))?;
+    } else {
+        output::data_line(&format!(
+            "audit: {} of {} paraphrases would now be rejected",
+            thousands(found.rejected.len() as u64),
+            thousands(found.rows as u64)
+        ));
+        for (instruction, paraphrase, why) in &found.rejected {
+            output::data_line(&format!("  {instruction:?} -> {paraphrase:?}: {why}"));
+        }
+        match &found.pruned {
+            Some(path) => output::note(&format!("pruned: rewrote {}", path.display())),
+            None if !found.rejected.is_empty() => {
+                output::note("nothing changed; pass --prune to remove these rows");
+            }
+            None => {}
+        }
+    }
+    Ok(if found.rejected.is_empty() || found.pruned.is_some() {
+        Outcome::Clean
+    } else {
+        Outcome::Partial {
+            skipped: found.rejected.len() as u64,
+        }
     })
 }

@@ -85,15 +85,7 @@ pub fn text_lines(s: &DatasetSummary) -> Vec<String> {
             counted(&s.source_kinds)
         ));
     }
-    if s.paraphrases > 0 {
-        lines.push(format!(
-            "paraphrases   {} for {} of {} instructions ({})",
-            thousands(s.paraphrases),
-            thousands(s.paraphrased_instructions),
-            thousands(s.distinct_instructions),
-            s.paraphrase_sources.join(", ")
-        ));
-    }
+    lines.extend(paraphrase_lines(s));
     if let Some(split) = &s.split {
         lines.push(format!(
             "split         seed {}, by {}: {} held out, {} labeled for training, {} unlabeled; budgets {}{}",
@@ -115,5 +107,32 @@ pub fn text_lines(s: &DatasetSummary) -> Vec<String> {
         human_bytes(s.size_on_disk_bytes),
         s.data_files
     ));
+    lines
+}
+
+/// The paraphrase lines: how many, from what, and how many instructions have how many.
+fn paraphrase_lines(s: &DatasetSummary) -> Vec<String> {
+    let mut lines = Vec::new();
+    if s.paraphrases == 0 {
+        return lines;
+    }
+    lines.push(format!(
+        "paraphrases   {} for {} of {} instructions ({})",
+        thousands(s.paraphrases),
+        thousands(s.paraphrased_instructions),
+        thousands(s.distinct_instructions),
+        s.paraphrase_sources.join(", ")
+    ));
+    let without = s
+        .distinct_instructions
+        .saturating_sub(s.paraphrased_instructions);
+    let coverage: Vec<String> = s
+        .paraphrase_coverage
+        .iter()
+        .rev()
+        .map(|(count, instructions)| format!("{} with {count}", thousands(*instructions)))
+        .chain((without > 0).then(|| format!("{} with none", thousands(without))))
+        .collect();
+    lines.push(format!("  coverage    {}", coverage.join(", ")));
     lines
 }

@@ -57,13 +57,15 @@ fn the_offline_default_needs_no_flags() {
     let (stdout, stderr) = support::texts(&output);
     assert!(output.status.success(), "{stdout}{stderr}");
     assert!(
-        stdout.contains("2 unique instructions: 0 from cache, 2 fetched, 0 not done"),
+        stdout.contains("2 unique instructions, 0 from cache, 2 fetched")
+            && stdout.contains("instructions  done 2 (2 with all 5, 0 short), failed 0"),
         "{stdout}"
     );
     assert!(stdout.contains("wrote 10 paraphrases"), "{stdout}");
     let info = support::texts(&support::grifdata(&["info", ds_arg])).0;
     assert!(
-        info.contains("paraphrases   10 for 2 of 2 instructions (offline/lexicon-v1)"),
+        info.contains("paraphrases   10 for 2 of 2 instructions (offline/lexicon-v1)")
+            && info.contains("  coverage    2 with 5"),
         "{info}"
     );
     assert!(support::grifdata(&["validate", ds_arg]).status.success());
@@ -229,4 +231,87 @@ fn a_killed_run_resumes_without_repeating_finished_work() {
         "only the interrupted instruction is asked again"
     );
     assert!(stdout.contains("wrote 10 paraphrases"), "{stdout}");
+}
+
+#[test]
+fn the_offline_provider_keeps_the_synthetic_worlds_nouns_apart() {
+    // The world has a cup and a mug, a towel and a cloth, as different object kinds: no
+    // paraphrase may turn one into the other. Checked on the content of every row.
+    let dir = tempfile::tempdir().unwrap();
+    let (src, ds) = (dir.path().join("src"), dir.path().join("ds"));
+    let (src_arg, ds_arg) = (src.to_str().unwrap(), ds.to_str().unwrap());
+    let synth = support::grifdata(&[
+        "synth",
+        "--out",
+        src_arg,
+        "--episodes",
+        "160",
+        "--image-size",
+        "48x36",
+        "--labeled-fraction",
+        "1",
+    ]);
+    assert!(synth.status.success(), "{:?}", support::texts(&synth));
+    let ingest = support::grifdata(&["ingest", src_arg, "--out", ds_arg, "--image-size", "16"]);
+    assert!(ingest.status.success(), "{:?}", support::texts(&ingest));
+    let output = grifdata_env(&["augment", ds_arg], &[]);
+    let (stdout, stderr) = support::texts(&output);
+    assert!(
+        matches!(output.status.code(), Some(0 | 3)),
+        "{stdout}{stderr}"
+    );
+    let rows = grifdata_format::paraphrases::read_paraphrases(&ds)
+        .unwrap()
+        .unwrap();
+    assert!(rows.len() > 300, "{} rows", rows.len());
+    let nouns = |text: &str| -> Vec<&'static str> {
+        let words: Vec<String> = text
+            .split(|c: char| !c.is_alphanumeric())
+            .map(str::to_lowercase)
+            .collect();
+        // The world's kinds (a pot may be called a saucepan; a pan is another thing).
+        [
+            ("cup", &["cup"][..]),
+            ("mug", &["mug"]),
+            ("towel", &["towel"]),
+            ("cloth", &["cloth"]),
+            ("pot", &["pot", "saucepan"]),
+            ("pan", &["pan", "skillet"]),
+        ]
+        .into_iter()
+        .filter(|(_, forms)| words.iter().any(|w| forms.contains(&w.as_str())))
+        .map(|(kind, _)| kind)
+        .collect()
+    };
+    let mut checked = 0;
+    for row in &rows {
+        let before = nouns(&row.instruction);
+        if !before.is_empty() {
+            assert_eq!(
+                nouns(&row.text),
+                before,
+                "{:?} -> {:?}",
+                row.instruction,
+                row.text
+            );
+            checked += 1;
+        }
+    }
+    assert!(
+        checked > 20,
+        "only {checked} rows name a cup, mug, towel, cloth or pot"
+    );
+    // The report names what was refused: the lexicon's pot -> pan swap among it.
+    assert!(
+        stdout.contains("rejected by reason:") && stdout.contains("object lost"),
+        "{stdout}"
+    );
+    // An audit with the same rules finds nothing to remove.
+    let audit = grifdata_env(&["augment", ds_arg, "--audit"], &[]);
+    let (stdout, stderr) = support::texts(&audit);
+    assert_eq!(audit.status.code(), Some(0), "{stdout}{stderr}");
+    assert!(
+        stdout.contains(&format!("audit: 0 of {} paraphrases", rows.len())),
+        "{stdout}"
+    );
 }

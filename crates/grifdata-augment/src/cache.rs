@@ -24,6 +24,9 @@ pub struct CacheKey<'a> {
     pub n: usize,
     /// Sampling temperature, as text so that the key is exact.
     pub temperature: String,
+    /// Structured-output mode asked for (`auto`, `on`, `off`); `reply_mode` in the entry says
+    /// which one produced the reply.
+    pub structured: &'a str,
 }
 
 impl CacheKey<'_> {
@@ -53,6 +56,10 @@ pub struct CachedParaphrases {
     pub model: String,
     /// Prompt template hash.
     pub prompt_hash: String,
+    /// How the replies were asked for: `json_schema` (constrained decoding) or
+    /// `numbered_list` (the prompt alone); empty in entries written before it was recorded.
+    #[serde(default)]
+    pub reply_mode: String,
 }
 
 /// A cache directory.
@@ -110,6 +117,7 @@ mod tests {
             instruction,
             n: 5,
             temperature: "0.7".into(),
+            structured: "auto",
         }
     }
 
@@ -126,6 +134,7 @@ mod tests {
             provider: "openai".into(),
             model: "m".into(),
             prompt_hash: "sha256:ab".into(),
+            reply_mode: "json_schema".into(),
         };
         cache.put(&key("open the drawer"), &entry).unwrap();
         assert_eq!(cache.get(&key("open the drawer")), Some(entry));

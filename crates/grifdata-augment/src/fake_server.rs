@@ -24,6 +24,64 @@ pub enum FakeReply {
     Slow(Duration),
     /// HTTP 200 with a body that is not JSON.
     Malformed,
+    /// What a weak small model writes: a numbered list of wrong paraphrases of the
+    /// instruction (a flipped direction, a changed colour, a lost object, markup,
+    /// commentary, numbering residue, an identifier, the original itself).
+    Weak,
+}
+
+/// The weak model's wrong paraphrases of `instruction`, one of each failure kind the
+/// instruction allows.
+#[must_use]
+pub fn weak_items(instruction: &str) -> Vec<String> {
+    let words: Vec<&str> = instruction.split(' ').collect();
+    let swap = |from: &[(&str, &str)]| -> Option<String> {
+        let mut changed = false;
+        let out: Vec<&str> = words
+            .iter()
+            .map(|w| match from.iter().find(|(a, _)| a == w) {
+                Some((_, b)) if !changed => {
+                    changed = true;
+                    *b
+                }
+                _ => *w,
+            })
+            .collect();
+        changed.then(|| out.join(" "))
+    };
+    let mut items = Vec::new();
+    items.extend(swap(&[
+        ("left", "right"),
+        ("right", "left"),
+        ("open", "close"),
+        ("close", "open"),
+        ("on", "off"),
+        ("off", "on"),
+        ("front", "back"),
+        ("back", "front"),
+    ]));
+    items.extend(swap(&[
+        ("red", "blue"),
+        ("green", "red"),
+        ("blue", "green"),
+        ("white", "black"),
+        ("purple", "blue"),
+        ("yellow", "red"),
+        ("black", "white"),
+    ]));
+    // The target lost: the last word cut off.
+    if words.len() > 2 {
+        items.push(words[..words.len() - 1].join(" "));
+    }
+    items.push(format!("**{instruction}**: {instruction}"));
+    items.push(format!(
+        "The command \"{instruction}\" can be rephrased as follows"
+    ));
+    items.push("1.2. 2.3".to_owned());
+    items.push(words.join("_"));
+    items.push(instruction.to_owned());
+    items.push("The answer is: 1".to_owned());
+    items
 }
 
 #[derive(Default)]
@@ -31,6 +89,11 @@ struct State {
     scripts: Vec<(String, VecDeque<FakeReply>)>,
     authorization: Vec<String>,
     prompts: Vec<String>,
+    /// Whether `response_format` (constrained decoding) is supported; if not, such
+    /// requests get HTTP 400, as from a server without it.
+    structured: bool,
+    /// Requests that carried a `response_format`.
+    structured_requests: u64,
 }
 
 /// The running server; it stops when dropped.
@@ -48,7 +111,7 @@ const FRAMES: [&str; 8] = [
     "go and {}",
     "{} carefully",
     "quickly {}",
-    "{} right away",
+    "{} please",
     "kindly {}",
     "{} for me",
 ];
@@ -67,16 +130,6 @@ fn prompt_parts(prompt: &str) -> (usize, String) {
         .trim()
         .to_owned();
     (n, instruction)
-}
-
-fn good_content(prompt: &str) -> String {
-    let (n, instruction) = prompt_parts(prompt);
-    let items: Vec<String> = FRAMES
-        .iter()
-        .take(n)
-        .map(|f| f.replace("{}", &instruction))
-        .collect();
-    numbered(&items)
 }
 
 fn numbered(items: &[String]) -> String {
@@ -118,6 +171,10 @@ fn respond(stream: &mut TcpStream, status: u16, extra_headers: &str, body: &str)
     let _ = stream.flush();
 }
 
+#[allow(
+    clippy::too_many_lines,
+    reason = "one request, read and answered in order"
+)]
 fn handle(mut stream: TcpStream, latency: Duration, requests: &AtomicU64, state: &Mutex<State>) {
     let mut reader = BufReader::new(match stream.try_clone() {
         Ok(s) => s,
@@ -154,32 +211,69 @@ fn handle(mut stream: TcpStream, latency: Duration, requests: &AtomicU64, state:
         .as_str()
         .unwrap_or_default()
         .to_owned();
-    let reply = {
+    let wants_schema = !request["response_format"].is_null();
+    let (reply, structured) = {
         let Ok(mut state) = state.lock() else { return };
         state.authorization.push(authorization);
         state.prompts.push(prompt.clone());
+        if wants_schema {
+            state.structured_requests += 1;
+            if !state.structured {
+                drop(state);
+                respond(
+                    &mut stream,
+                    400,
+                    "",
+                    r#"{"error": {"message": "response_format is not supported by this server"}}"#,
+                );
+                return;
+            }
+        }
         let (_, instruction) = prompt_parts(&prompt);
-        state
+        let reply = state
             .scripts
             .iter_mut()
             .find(|(needle, replies)| instruction.contains(needle.as_str()) && !replies.is_empty())
             .and_then(|(_, replies)| replies.pop_front())
-            .unwrap_or(FakeReply::Good)
+            .unwrap_or(FakeReply::Good);
+        (reply, wants_schema)
     };
     thread::sleep(latency);
+    // A list as the request asked for it: JSON under constrained decoding, else numbered.
+    let list = |items: &[String]| {
+        if structured {
+            serde_json::json!({ "paraphrases": items }).to_string()
+        } else {
+            numbered(items)
+        }
+    };
+    let (n, instruction) = prompt_parts(&prompt);
+    let good: Vec<String> = FRAMES
+        .iter()
+        .take(n)
+        .map(|f| f.replace("{}", &instruction))
+        .collect();
     match reply {
         FakeReply::Good => respond(
             &mut stream,
             200,
             "",
-            &completion_json(&good_content(&prompt), &prompt),
+            &completion_json(&list(&good), &prompt),
         ),
-        FakeReply::Items(items) => respond(
+        FakeReply::Weak => respond(
             &mut stream,
             200,
             "",
-            &completion_json(&numbered(&items), &prompt),
+            &completion_json(&list(&weak_items(&instruction)), &prompt),
         ),
+        FakeReply::Items(items) => {
+            respond(
+                &mut stream,
+                200,
+                "",
+                &completion_json(&list(&items), &prompt),
+            );
+        }
         FakeReply::Content(content) => {
             respond(&mut stream, 200, "", &completion_json(&content, &prompt));
         }
@@ -200,7 +294,7 @@ fn handle(mut stream: TcpStream, latency: Duration, requests: &AtomicU64, state:
                 &mut stream,
                 200,
                 "",
-                &completion_json(&good_content(&prompt), &prompt),
+                &completion_json(&list(&good), &prompt),
             );
         }
         FakeReply::Malformed => respond(&mut stream, 200, "", "{\"choices\": [ this is not json"),
@@ -228,6 +322,8 @@ impl FakeServer {
             state: Arc::default(),
             stop: Arc::default(),
         };
+        // Like OpenAI, vLLM and llama.cpp's server: constrained decoding works.
+        server.support_structured_output(true);
         let (requests, state, stop) = (
             server.requests.clone(),
             server.state.clone(),
@@ -258,6 +354,20 @@ impl FakeServer {
         if let Ok(mut state) = self.state.lock() {
             state.scripts.push((needle.to_owned(), replies.into()));
         }
+    }
+
+    /// Whether the server accepts `response_format` (constrained decoding, JSON replies; the
+    /// default) or answers such requests with HTTP 400, as a server without it does.
+    pub fn support_structured_output(&self, supported: bool) {
+        if let Ok(mut state) = self.state.lock() {
+            state.structured = supported;
+        }
+    }
+
+    /// Requests that asked for constrained decoding (`response_format`).
+    #[must_use]
+    pub fn structured_requests(&self) -> u64 {
+        self.state.lock().map_or(0, |s| s.structured_requests)
     }
 
     /// Requests received so far.

@@ -16,6 +16,7 @@ mod cache;
 mod error;
 #[cfg(feature = "test-support")]
 pub mod fake_server;
+mod meaning;
 mod offline;
 mod openai;
 mod parse;
@@ -23,9 +24,10 @@ mod prompt;
 mod run;
 
 pub use error::{AugmentError, Result};
+pub use meaning::{Category, MeaningCheck, Rejection, Vocabulary};
 pub use openai::{ApiKey, OpenAiSettings, Usage};
 pub use prompt::PromptTemplate;
 pub use run::{
-    AugmentOptions, AugmentReport, DryRun, Instruction, Provider, Stop, augment, dry_run,
-    unique_instructions,
+    Audit, AugmentOptions, AugmentReport, CandidateStats, DryRun, Instruction, Provider,
+    ReasonCount, Stop, Structured, audit, augment, dry_run, unique_instructions,
 };

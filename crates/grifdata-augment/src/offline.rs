@@ -1,9 +1,12 @@
 //! The embedded default provider: deterministic paraphrases from a lexicon of tabletop
 //! verbs, objects, prepositions and locations, plus polite and imperative frames. No
-//! network, same output on every machine; its items pass the same validation as an LLM's.
+//! network, same output on every machine; its items pass the same validation as an LLM's,
+//! the meaning check included: a substitute the dataset's vocabulary does not accept (a
+//! `pan` for a `pot`, a `cube` for a `block` in a dataset that has both) is never kept.
 
 use sha2::{Digest, Sha256};
 
+use crate::meaning::{Rejection, Vocabulary};
 use crate::parse::Validator;
 
 /// Model name recorded for this provider.
@@ -19,7 +22,7 @@ const LEXICON: &[(&str, &[&str])] = &[
         "to the right of",
         &["right of", "on the right side of", "to the right side of"],
     ),
-    ("in front of", &["ahead of", "before"]),
+    ("in front of", &["ahead of", "just in front of"]),
     ("cutting board", &["chopping board", "board"]),
     ("knock over", &["tip over", "topple", "knock down"]),
     ("pick up", &["grab", "lift", "take"]),
@@ -39,15 +42,11 @@ const LEXICON: &[(&str, &[&str])] = &[
     ("unfold", &["spread out", "lay flat"]),
     ("flip", &["turn over", "overturn"]),
     ("stack", &["pile", "set"]),
-    ("turn", &["rotate", "twist"]),
     ("take", &["remove", "get"]),
     ("grab", &["pick up", "take"]),
-    ("cup", &["mug"]),
-    ("mug", &["cup"]),
     ("pot", &["saucepan", "pan"]),
     ("pan", &["skillet", "frying pan"]),
-    ("towel", &["cloth", "rag"]),
-    ("cloth", &["towel", "rag"]),
+    ("cloth", &["rag"]),
     ("sink", &["basin", "washbasin"]),
     ("block", &["cube", "brick"]),
     ("plate", &["dish"]),
@@ -108,14 +107,28 @@ fn substitute(words: &[&str], pick: &mut impl FnMut(usize) -> Option<usize>) -> 
     out
 }
 
-/// `n` paraphrases of `instruction`, deterministic, validated like LLM output. Returns
-/// fewer only for instructions too short to vary (e.g. a single character).
+/// What the offline provider made of one instruction.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Paraphrased {
+    /// Kept paraphrases, at most `n`.
+    pub kept: Vec<String>,
+    /// Candidates generated and checked.
+    pub candidates: u64,
+    /// Candidates rejected, with the reason.
+    pub rejected: Vec<(String, Rejection)>,
+}
+
+/// `n` paraphrases of `instruction`, deterministic, validated like LLM output under
+/// `vocabulary` (adapted to the dataset). Returns fewer when the lexicon and the frames
+/// cannot vary the instruction without changing its meaning.
 #[must_use]
-pub fn paraphrase(instruction: &str, n: usize) -> Vec<String> {
+pub fn paraphrase(instruction: &str, n: usize, vocabulary: &Vocabulary) -> Paraphrased {
     let lower = instruction.trim().to_lowercase();
     let words: Vec<&str> = lower.split_whitespace().collect();
-    let validator = Validator::new(instruction);
+    let validator = Validator::new(instruction, vocabulary);
     let mut kept: Vec<String> = Vec::new();
+    let mut rejected = Vec::new();
+    let mut candidates = 0;
     for variant in 0..(n as u64 * 12).max(24) {
         if kept.len() >= n {
             break;
@@ -138,16 +151,27 @@ pub fn paraphrase(instruction: &str, n: usize) -> Vec<String> {
             FRAMES[(next() % FRAMES.len() as u64) as usize]
         };
         let candidate = frame.replace("{}", &rewritten);
-        validator.extend(&mut kept, vec![candidate], n);
+        candidates += 1;
+        rejected.extend(validator.extend(&mut kept, vec![candidate], n));
     }
     // Instructions the lexicon does not cover still get frames.
     for frame in &FRAMES[1..] {
         if kept.len() >= n {
             break;
         }
-        validator.extend(&mut kept, vec![frame.replace("{}", &lower)], n);
+        candidates += 1;
+        rejected.extend(validator.extend(&mut kept, vec![frame.replace("{}", &lower)], n));
     }
-    kept
+    // The generator's own repeats are no finding; the report counts each distinct
+    // meaning-changing candidate once.
+    rejected.retain(|(_, why)| !matches!(why, Rejection::Duplicate | Rejection::SameAsOriginal));
+    rejected.sort_by(|a, b| a.0.cmp(&b.0));
+    rejected.dedup_by(|a, b| a.0 == b.0);
+    Paraphrased {
+        kept,
+        candidates,
+        rejected,
+    }
 }
 
 #[cfg(test)]
@@ -156,27 +180,55 @@ mod tests {
 
     #[test]
     fn gives_n_valid_distinct_paraphrases_deterministically() {
+        let vocabulary = Vocabulary::embedded();
         for instruction in [
             "put the red cup in the sink",
             "move the spoon to the left of the pot",
             "open the drawer",
             "fold the towel",
-            "xyzzy",
         ] {
-            let items = paraphrase(instruction, 5);
+            let items = paraphrase(instruction, 5, &vocabulary).kept;
             assert_eq!(items.len(), 5, "{instruction}: {items:?}");
-            assert_eq!(items, paraphrase(instruction, 5));
-            let validator = Validator::new(instruction);
+            assert_eq!(items, paraphrase(instruction, 5, &vocabulary).kept);
+            let validator = Validator::new(instruction, &vocabulary);
             for (i, item) in items.iter().enumerate() {
                 assert!(validator.check(item, &items[..i]).is_ok(), "{item}");
             }
         }
-        let items = paraphrase("put the red cup in the sink", 5);
+        let items = paraphrase("put the red cup in the sink", 5, &vocabulary).kept;
         assert!(
             items
                 .iter()
-                .any(|i| i.contains("mug") || i.contains("basin") || i.contains("place")),
+                .any(|i| i.contains("basin") || i.contains("place")),
             "{items:?}"
         );
+    }
+
+    #[test]
+    fn never_swaps_nouns_the_dataset_distinguishes() {
+        // The synthetic world has a cup and a mug, a towel and a cloth, a pot (no pan).
+        let vocabulary = Vocabulary::embedded().for_dataset([
+            "move the blue plate next to the blue cup",
+            "stack the white mug on the purple block",
+            "fold the towel",
+            "unfold the cloth",
+            "flip the pot upside down",
+        ]);
+        for (instruction, never) in [
+            ("move the blue plate next to the blue cup", "mug"),
+            ("stack the white mug on the purple block", "cup"),
+            ("fold the towel", "cloth"),
+            ("unfold the cloth", "towel"),
+            ("flip the pot upside down", "pan"),
+        ] {
+            let made = paraphrase(instruction, 5, &vocabulary);
+            assert!(!made.kept.is_empty(), "{instruction}");
+            for item in &made.kept {
+                assert!(
+                    !item.split(' ').any(|w| w == never),
+                    "{instruction:?} became {item:?}"
+                );
+            }
+        }
     }
 }

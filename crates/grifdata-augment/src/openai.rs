@@ -118,6 +118,34 @@ pub enum CallError {
     },
     /// Trying again cannot help (bad key, bad model, bad request).
     Fatal(String),
+    /// The server refused a request with a `response_format` (HTTP 400): it has no
+    /// constrained decoding.
+    NoStructuredOutput(String),
+}
+
+/// The JSON schema of a reply under constrained decoding: exactly `n` strings.
+#[must_use]
+pub fn paraphrase_schema(n: usize) -> serde_json::Value {
+    serde_json::json!({
+        "type": "json_schema",
+        "json_schema": {
+            "name": "paraphrases",
+            "strict": true,
+            "schema": {
+                "type": "object",
+                "properties": {
+                    "paraphrases": {
+                        "type": "array",
+                        "items": {"type": "string"},
+                        "minItems": n,
+                        "maxItems": n
+                    }
+                },
+                "required": ["paraphrases"],
+                "additionalProperties": false
+            }
+        }
+    })
 }
 
 #[derive(Deserialize)]
@@ -201,13 +229,20 @@ impl Client {
     }
 
     /// One try: the reply text and token usage.
-    pub async fn chat_once(&self, prompt: &str) -> Result<(String, Usage), CallError> {
-        let body = serde_json::json!({
+    pub async fn chat_once(
+        &self,
+        prompt: &str,
+        schema_items: Option<usize>,
+    ) -> Result<(String, Usage), CallError> {
+        let mut body = serde_json::json!({
             "model": self.settings.model,
             "messages": [{"role": "user", "content": prompt}],
             "temperature": self.settings.temperature,
             "max_tokens": self.settings.max_completion_tokens,
         });
+        if let Some(n) = schema_items {
+            body["response_format"] = paraphrase_schema(n);
+        }
         let mut request = self.http.post(&self.url).json(&body);
         if let Some(key) = &self.settings.api_key {
             request = request.bearer_auth(&key.0);
@@ -246,6 +281,9 @@ impl Client {
                 "the server refused the credentials (HTTP {}); set OPENAI_API_KEY or GRIFDATA_LLM_API_KEY to a valid key",
                 status.as_u16()
             )));
+        }
+        if status.as_u16() == 400 && schema_items.is_some() {
+            return Err(CallError::NoStructuredOutput(self.redact(&text)));
         }
         if !status.is_success() {
             return Err(CallError::Fatal(format!(

@@ -9,37 +9,8 @@ pub const MAX_REPLY_CHARS: usize = 8_000;
 /// Longest paraphrase kept, whatever the original's length.
 pub const MAX_ITEM_CHARS: usize = 200;
 
-/// Why an item was not kept.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Rejection {
-    /// Nothing left after cleaning.
-    Empty,
-    /// The same words as the original (ignoring case and punctuation).
-    SameAsOriginal,
-    /// The same words as an item already kept.
-    Duplicate,
-    /// Far longer than the original.
-    TooLong,
-    /// Far shorter than the original.
-    TooShort,
-    /// Contains control characters.
-    ControlCharacters,
-}
-
-impl Rejection {
-    /// Short reason for reports.
-    #[must_use]
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Self::Empty => "empty",
-            Self::SameAsOriginal => "same as the original",
-            Self::Duplicate => "duplicate",
-            Self::TooLong => "too long",
-            Self::TooShort => "too short",
-            Self::ControlCharacters => "control characters",
-        }
-    }
-}
+pub use crate::meaning::Rejection;
+use crate::meaning::{MeaningCheck, Vocabulary};
 
 fn strip_marker(line: &str) -> Option<&str> {
     let trimmed = line.trim_start();
@@ -118,6 +89,26 @@ pub fn parse_items(reply: &str) -> Vec<String> {
         .collect()
 }
 
+/// The items of a reply under constrained decoding (`{"paraphrases": [...]}`); a reply that
+/// is not that JSON (a server that ignored the schema) is read as a list.
+#[must_use]
+pub fn parse_json_items(reply: &str) -> Vec<String> {
+    let reply: String = reply.chars().take(MAX_REPLY_CHARS).collect();
+    match serde_json::from_str::<serde_json::Value>(&reply) {
+        Ok(value) => value["paraphrases"]
+            .as_array()
+            .map(|items| {
+                items
+                    .iter()
+                    .filter_map(serde_json::Value::as_str)
+                    .map(clean)
+                    .collect()
+            })
+            .unwrap_or_default(),
+        Err(_) => parse_items(&reply),
+    }
+}
+
 /// Lowercase words without punctuation, for comparisons.
 #[must_use]
 pub fn normalized(text: &str) -> String {
@@ -135,24 +126,28 @@ pub fn normalized(text: &str) -> String {
         .join(" ")
 }
 
-/// Decides which items to keep for one instruction.
+/// Decides which items to keep for one instruction: the form rules here, then the meaning
+/// check ([`MeaningCheck`]).
 #[derive(Debug, Clone)]
 pub struct Validator {
     original: String,
     min_chars: usize,
     max_chars: usize,
+    meaning: MeaningCheck,
 }
 
 impl Validator {
     /// Bounds derived from the original: at least a quarter of its length (3 characters
-    /// minimum), at most three times its length plus 40, never above [`MAX_ITEM_CHARS`].
+    /// minimum), at most three times its length plus 40, never above [`MAX_ITEM_CHARS`];
+    /// meaning checked under `vocabulary` (adapted to the dataset).
     #[must_use]
-    pub fn new(original: &str) -> Self {
+    pub fn new(original: &str, vocabulary: &Vocabulary) -> Self {
         let length = original.chars().count();
         Self {
             original: normalized(original),
             min_chars: (length / 4).max(3),
             max_chars: (length * 3 + 40).min(MAX_ITEM_CHARS),
+            meaning: MeaningCheck::new(original, vocabulary),
         }
     }
 
@@ -172,13 +167,15 @@ impl Validator {
         if length < self.min_chars {
             return Err(Rejection::TooShort);
         }
+        // Form first: `take_plate_off_shelf` is an identifier, not the original.
+        self.meaning.check_form(item)?;
         if words == self.original {
             return Err(Rejection::SameAsOriginal);
         }
         if kept.iter().any(|k| normalized(k) == words) {
             return Err(Rejection::Duplicate);
         }
-        Ok(())
+        self.meaning.check_meaning(item)
     }
 
     /// Adds the acceptable `items` to `kept` until it holds `n`; returns the rejections.
@@ -239,7 +236,7 @@ mod tests {
 
     #[test]
     fn rejects_bad_items_with_reasons() {
-        let v = Validator::new("put the red cup in the sink");
+        let v = Validator::new("put the red cup in the sink", &Vocabulary::embedded());
         let mut kept = Vec::new();
         let rejected = v.extend(
             &mut kept,
@@ -262,7 +259,7 @@ mod tests {
                 "set the red cup inside the basin"
             ]
         );
-        let reasons: Vec<Rejection> = rejected.iter().map(|r| r.1).collect();
+        let reasons: Vec<Rejection> = rejected.into_iter().map(|r| r.1).collect();
         assert_eq!(
             reasons,
             vec![
@@ -278,11 +275,21 @@ mod tests {
 
     #[test]
     fn stops_at_n() {
-        let v = Validator::new("open the drawer");
+        let v = Validator::new("open the drawer", &Vocabulary::embedded());
         let mut kept = Vec::new();
         v.extend(
             &mut kept,
-            (0..9).map(|i| format!("open drawer number {i}")).collect(),
+            [
+                "pull open the drawer",
+                "swing open the drawer",
+                "open the drawer, please",
+                "please open the drawer",
+                "can you open the drawer",
+                "now open the drawer",
+                "try to open the drawer",
+            ]
+            .map(String::from)
+            .to_vec(),
             5,
         );
         assert_eq!(kept.len(), 5);

@@ -12,9 +12,10 @@ use grifdata_format::{Dataset, Progress, layout};
 
 use crate::cache::{Cache, CacheKey, CachedParaphrases};
 use crate::error::{AugmentError, Result};
+use crate::meaning::{Rejection, Vocabulary};
 use crate::offline::{self, OFFLINE_MODEL};
 use crate::openai::{CallError, Client, OpenAiSettings, Usage};
-use crate::parse::{Validator, parse_items};
+use crate::parse::{Validator, parse_items, sanitize_for_report};
 use crate::prompt::PromptTemplate;
 
 /// Where paraphrases come from.
@@ -36,10 +37,38 @@ impl Provider {
         }
     }
 
-    fn model(&self) -> &str {
+    /// The model name recorded with each paraphrase.
+    #[must_use]
+    pub fn model(&self) -> &str {
         match self {
             Self::Offline => OFFLINE_MODEL,
             Self::OpenAi(s) => &s.model,
+        }
+    }
+}
+
+/// Whether to ask for constrained decoding (`response_format` with a JSON schema of
+/// exactly `n` strings), which OpenAI, vLLM and llama.cpp's server support.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Structured {
+    /// Try it; when the server answers HTTP 400, use the numbered-list prompt for the rest
+    /// of the run.
+    #[default]
+    Auto,
+    /// Always; a server without it fails the run.
+    On,
+    /// Never: the numbered-list prompt only.
+    Off,
+}
+
+impl Structured {
+    /// `auto`, `on` or `off`.
+    #[must_use]
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Auto => "auto",
+            Self::On => "on",
+            Self::Off => "off",
         }
     }
 }
@@ -69,6 +98,10 @@ pub struct AugmentOptions {
     pub retry_incomplete: bool,
     /// Report every request and reply as a progress line (never the key).
     pub log_requests: bool,
+    /// The words the meaning check knows (adapted to the dataset at run time).
+    pub vocabulary: Vocabulary,
+    /// Constrained decoding.
+    pub structured: Structured,
 }
 
 impl AugmentOptions {
@@ -87,6 +120,8 @@ impl AugmentOptions {
             cache_dir: default_cache_dir(dataset),
             retry_incomplete: false,
             log_requests: false,
+            vocabulary: Vocabulary::embedded(),
+            structured: Structured::Auto,
         }
     }
 
@@ -103,6 +138,10 @@ impl AugmentOptions {
             instruction,
             n: self.n,
             temperature,
+            structured: match self.provider {
+                Provider::Offline => "",
+                Provider::OpenAi(_) => self.structured.name(),
+            },
         }
     }
 
@@ -225,9 +264,70 @@ impl std::fmt::Display for Stop {
     }
 }
 
+/// Examples kept per rejection reason.
+const EXAMPLES_PER_REASON: usize = 2;
+
+/// How a rejection reason was hit.
+#[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize)]
+pub struct ReasonCount {
+    /// Candidates rejected for it.
+    pub count: u64,
+    /// Up to two (instruction, candidate, full reason).
+    pub examples: Vec<(String, String, String)>,
+}
+
+/// Candidates seen, kept and rejected by reason.
+#[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize)]
+pub struct CandidateStats {
+    /// Candidates checked.
+    pub seen: u64,
+    /// Candidates kept.
+    pub kept: u64,
+    /// Reason name -> count and examples, sorted by name.
+    pub rejected: std::collections::BTreeMap<String, ReasonCount>,
+}
+
+impl CandidateStats {
+    /// Counts one rejection.
+    pub fn reject(&mut self, instruction: &str, candidate: &str, reason: &Rejection) {
+        let entry = self.rejected.entry(reason.name()).or_default();
+        entry.count += 1;
+        if entry.examples.len() < EXAMPLES_PER_REASON {
+            entry.examples.push((
+                sanitize_for_report(instruction),
+                sanitize_for_report(candidate),
+                reason.to_string(),
+            ));
+        }
+    }
+
+    /// Adds another run's counts.
+    pub fn merge(&mut self, other: CandidateStats) {
+        self.seen += other.seen;
+        self.kept += other.kept;
+        for (name, theirs) in other.rejected {
+            let ours = self.rejected.entry(name).or_default();
+            ours.count += theirs.count;
+            for example in theirs.examples {
+                if ours.examples.len() < EXAMPLES_PER_REASON {
+                    ours.examples.push(example);
+                }
+            }
+        }
+    }
+
+    /// Candidates rejected in all.
+    #[must_use]
+    pub fn rejected_total(&self) -> u64 {
+        self.rejected.values().map(|r| r.count).sum()
+    }
+}
+
 /// What a run did.
 #[derive(Debug, Clone, Default)]
 pub struct AugmentReport {
+    /// Candidates seen, kept and rejected by reason (cached items are checked again).
+    pub candidates: CandidateStats,
     /// Distinct instructions of the dataset.
     pub unique_instructions: usize,
     /// Finished instructions, in task order.
@@ -282,6 +382,9 @@ pub fn augment(
     }
     let dataset = Dataset::open(root)?;
     let instructions = unique_instructions(&dataset);
+    let vocabulary = options
+        .vocabulary
+        .for_dataset(instructions.iter().map(|i| i.text.as_str()));
     let cache = Cache::new(&options.cache_dir);
     let host = options.host();
     let mut report = AugmentReport {
@@ -297,9 +400,15 @@ pub fn augment(
             .filter(|e| usable(e, options))
         {
             Some(entry) => {
+                // Checked again: the rules or the vocabulary may have changed since.
+                let validator = Validator::new(&instruction.text, &vocabulary);
+                let mut kept = Vec::new();
+                for (item, why) in validator.extend(&mut kept, entry.paraphrases, options.n) {
+                    report.candidates.reject(&instruction.text, &item, &why);
+                }
                 report.results.push(InstructionResult {
                     instruction,
-                    paraphrases: entry.paraphrases,
+                    paraphrases: kept,
                     attempts: entry.attempts,
                     from_cache: true,
                 });
@@ -311,10 +420,15 @@ pub fn augment(
     match &options.provider {
         Provider::Offline => {
             for instruction in to_fetch {
-                let paraphrases = offline::paraphrase(&instruction.text, options.n);
+                let made = offline::paraphrase(&instruction.text, options.n, &vocabulary);
+                report.candidates.seen += made.candidates;
+                report.candidates.kept += made.kept.len() as u64;
+                for (item, why) in &made.rejected {
+                    report.candidates.reject(&instruction.text, item, why);
+                }
                 report.results.push(InstructionResult {
                     instruction,
-                    paraphrases,
+                    paraphrases: made.kept,
                     attempts: 1,
                     from_cache: false,
                 });
@@ -323,19 +437,25 @@ pub fn augment(
         }
         Provider::OpenAi(settings) => {
             let client = Client::new(settings.clone())?;
-            fetch_remote(
-                client,
-                to_fetch,
+            let run = Fetch {
                 options,
-                &cache,
-                &host,
-                (progress, &finished),
-                &mut report,
-            )?;
+                cache: &cache,
+                host: &host,
+                vocabulary: &vocabulary,
+                progress,
+                finished: &finished,
+            };
+            fetch_remote(client, to_fetch, &run, &mut report)?;
         }
     }
     report.results.sort_by_key(|r| r.instruction.task_index);
-    let rows: Vec<ParaphraseRow> = report
+    report.output = Some(write_paraphrases(root, &table_rows(&report, options))?);
+    Ok(report)
+}
+
+/// The paraphrase table's rows of a finished run, in task order.
+fn table_rows(report: &AugmentReport, options: &AugmentOptions) -> Vec<ParaphraseRow> {
+    report
         .results
         .iter()
         .flat_map(|r| {
@@ -353,12 +473,12 @@ pub fn augment(
                     attempts: r.attempts,
                 })
         })
-        .collect();
-    report.output = Some(write_paraphrases(root, &rows)?);
-    Ok(report)
+        .collect()
 }
 
 struct Shared {
+    /// Cleared once the server refused constrained decoding (auto mode).
+    structured_works: AtomicBool,
     requests: AtomicU64,
     prompt_tokens: AtomicU64,
     completion_tokens: AtomicU64,
@@ -380,9 +500,43 @@ impl Shared {
     }
 }
 
+/// What the remote fetch works with.
+#[derive(Clone, Copy)]
+struct Fetch<'a> {
+    options: &'a AugmentOptions,
+    cache: &'a Cache,
+    host: &'a str,
+    vocabulary: &'a Vocabulary,
+    progress: &'a dyn Progress,
+    finished: &'a Counter<'a>,
+}
+
 enum Fetched {
-    Done(InstructionResult, bool),
+    /// The result, whether it is complete, and how the replies were asked for.
+    Done(InstructionResult, bool, &'static str),
     NotDone(Instruction, String),
+}
+
+/// At most this many reasons go back to the model when asking again.
+const HINTS_PER_REASK: usize = 6;
+
+/// The prompt of a round: the template, then (after a round whose candidates were
+/// rejected) what was wrong with them.
+fn round_prompt(
+    prompt: &PromptTemplate,
+    instruction: &str,
+    missing: usize,
+    hints: &[String],
+) -> String {
+    let text = prompt.render(instruction, missing);
+    if hints.is_empty() {
+        text
+    } else {
+        format!(
+            "{text}\n\nYour previous answer could not be used. Fix this: {}.",
+            hints.join("; ")
+        )
+    }
 }
 
 #[allow(
@@ -392,12 +546,17 @@ enum Fetched {
 fn fetch_remote(
     client: Client,
     to_fetch: Vec<Instruction>,
-    options: &AugmentOptions,
-    cache: &Cache,
-    host: &str,
-    (progress, finished): (&dyn Progress, &Counter<'_>),
+    run: &Fetch<'_>,
     report: &mut AugmentReport,
 ) -> Result<()> {
+    let Fetch {
+        options,
+        cache,
+        host,
+        vocabulary,
+        progress,
+        finished,
+    } = *run;
     if to_fetch.is_empty() {
         return Ok(());
     }
@@ -406,6 +565,7 @@ fn fetch_remote(
         .build()
         .map_err(|e| AugmentError::Config(format!("cannot start the async runtime: {e}")))?;
     let shared = Arc::new(Shared {
+        structured_works: AtomicBool::new(options.structured != Structured::Off),
         requests: AtomicU64::new(0),
         prompt_tokens: AtomicU64::new(0),
         completion_tokens: AtomicU64::new(0),
@@ -419,38 +579,45 @@ fn fetch_remote(
         .requests_per_second
         .filter(|r| *r > 0.0)
         .map(|r| Duration::from_secs_f64(1.0 / r));
-    let outcomes: Vec<Fetched> = runtime.block_on(async {
+    let vocabulary = Arc::new(vocabulary.clone());
+    let outcomes: Vec<(Fetched, CandidateStats)> = runtime.block_on(async {
         let mut set = tokio::task::JoinSet::new();
         for (position, instruction) in to_fetch.into_iter().enumerate() {
             let (client, shared, semaphore) = (client.clone(), shared.clone(), semaphore.clone());
+            let vocabulary = vocabulary.clone();
             let prompt = options.prompt.clone();
-            let (n, max_rounds, max_requests, max_tokens) = (
+            let (n, max_rounds, max_requests, max_tokens, structured) = (
                 options.n,
                 options.max_rounds,
                 options.max_requests,
                 options.max_tokens,
+                options.structured,
             );
             set.spawn(async move {
+                let mut stats = CandidateStats::default();
                 let Ok(_permit) = semaphore.acquire_owned().await else {
                     return (
                         Fetched::NotDone(instruction, "cancelled".into()),
                         Vec::new(),
+                        stats,
                     );
                 };
                 let mut log = Vec::new();
-                let validator = Validator::new(&instruction.text);
+                let validator = Validator::new(&instruction.text, &vocabulary);
                 let mut kept: Vec<String> = Vec::new();
+                let mut hints: Vec<String> = Vec::new();
                 let mut attempts = 0_u64;
+                let mut reply_mode = "numbered_list";
                 for _round in 0..max_rounds {
                     let missing = n - kept.len();
                     if missing == 0 {
                         break;
                     }
-                    let text = prompt.render(&instruction.text, missing);
+                    let text = round_prompt(&prompt, &instruction.text, missing, &hints);
                     let mut failures = 0_u32;
                     let reply = loop {
                         if shared.stop_flag.load(Ordering::SeqCst) {
-                            return (Fetched::NotDone(instruction, "run stopped".into()), log);
+                            return (Fetched::NotDone(instruction, "run stopped".into()), log, stats);
                         }
                         if max_tokens.is_some_and(|cap| shared.tokens() >= cap) {
                             shared.stop(Stop::Cap {
@@ -478,8 +645,17 @@ fn fetch_remote(
                             tokio::time::sleep_until(slot.into()).await;
                         }
                         attempts += 1;
-                        match client.chat_once(&text).await {
+                        let schema = shared
+                            .structured_works
+                            .load(Ordering::SeqCst)
+                            .then_some(missing);
+                        match client.chat_once(&text, schema).await {
                             Ok((reply, usage)) => {
+                                reply_mode = if schema.is_some() {
+                                    "json_schema"
+                                } else {
+                                    "numbered_list"
+                                };
                                 shared
                                     .prompt_tokens
                                     .fetch_add(usage.prompt_tokens, Ordering::SeqCst);
@@ -506,23 +682,53 @@ fn fetch_remote(
                                 }
                                 tokio::time::sleep(wait).await;
                             }
+                            Err(CallError::NoStructuredOutput(message))
+                                if structured == Structured::Auto =>
+                            {
+                                // Not a failure: ask again with the prompt alone.
+                                if shared.structured_works.swap(false, Ordering::SeqCst) {
+                                    log.push(format!(
+                                        "the server has no constrained decoding ({}); using the numbered-list prompt",
+                                        crate::parse::sanitize_for_report(&message)
+                                    ));
+                                }
+                                shared.requests.fetch_sub(1, Ordering::SeqCst);
+                                attempts -= 1;
+                            }
+                            Err(CallError::NoStructuredOutput(message)) => {
+                                let message = format!(
+                                    "the server refused constrained decoding (HTTP 400: {message}); run with structured output off or auto"
+                                );
+                                shared.stop(Stop::Fatal(message.clone()));
+                                return (Fetched::NotDone(instruction, message), log, stats);
+                            }
                             Err(CallError::Fatal(message)) => {
                                 shared.stop(Stop::Fatal(message.clone()));
-                                return (Fetched::NotDone(instruction, message), log);
+                                return (Fetched::NotDone(instruction, message), log, stats);
                             }
                         }
                     };
                     let Some(reply) = reply else {
                         let reason = format!("gave up after {failures} failed tries");
-                        return (Fetched::NotDone(instruction, reason), log);
+                        return (Fetched::NotDone(instruction, reason), log, stats);
                     };
-                    for (item, why) in validator.extend(&mut kept, parse_items(&reply), n) {
-                        log.push(format!(
-                            "{:?}: rejected {item:?} ({})",
-                            instruction.text,
-                            why.as_str()
-                        ));
+                    let items = if reply_mode == "json_schema" {
+                        crate::parse::parse_json_items(&reply)
+                    } else {
+                        parse_items(&reply)
+                    };
+                    let before = kept.len();
+                    stats.seen += items.len() as u64;
+                    hints.clear();
+                    for (item, why) in validator.extend(&mut kept, items, n) {
+                        log.push(format!("{:?}: rejected {item:?} ({why})", instruction.text));
+                        stats.reject(&instruction.text, &item, &why);
+                        let hint = why.hint();
+                        if !hints.contains(&hint) && hints.len() < HINTS_PER_REASK {
+                            hints.push(hint);
+                        }
                     }
+                    stats.kept += (kept.len() - before) as u64;
                 }
                 let complete = kept.len() >= n;
                 (
@@ -534,20 +740,22 @@ fn fetch_remote(
                             from_cache: false,
                         },
                         complete,
+                        reply_mode,
                     ),
                     log,
+                    stats,
                 )
             });
         }
         let mut outcomes = Vec::new();
         while let Some(joined) = set.join_next().await {
-            if let Ok((outcome, log)) = joined {
+            if let Ok((outcome, log, stats)) = joined {
                 if options.log_requests {
                     for line in log {
                         progress.line(&line);
                     }
                 }
-                if let Fetched::Done(result, complete) = &outcome {
+                if let Fetched::Done(result, complete, reply_mode) = &outcome {
                     // Written as it arrives: a killed run resumes from here.
                     let key = options.key(host, &result.instruction.text);
                     let entry = CachedParaphrases {
@@ -558,20 +766,22 @@ fn fetch_remote(
                         provider: options.provider.name().to_owned(),
                         model: options.provider.model().to_owned(),
                         prompt_hash: options.prompt.hash().to_owned(),
+                        reply_mode: (*reply_mode).to_owned(),
                     };
                     if let Err(e) = cache.put(&key, &entry) {
                         progress.line(&format!("warning: {e}"));
                     }
                     finished.add(1);
                 }
-                outcomes.push(outcome);
+                outcomes.push((outcome, stats));
             }
         }
         outcomes
     });
-    for outcome in outcomes {
+    for (outcome, stats) in outcomes {
+        report.candidates.merge(stats);
         match outcome {
-            Fetched::Done(result, _) => report.results.push(result),
+            Fetched::Done(result, _, _) => report.results.push(result),
             Fetched::NotDone(instruction, reason) => {
                 report.not_done.push((instruction.text, reason));
             }
@@ -587,4 +797,59 @@ fn fetch_remote(
         report.stopped.clone_from(&stopped);
     }
     Ok(())
+}
+
+/// What [`audit`] found in an existing `meta/grif/paraphrases.parquet`.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Audit {
+    /// Rows read.
+    pub rows: usize,
+    /// Rows the current rules reject: (instruction, paraphrase, reason), in table order.
+    pub rejected: Vec<(String, String, Rejection)>,
+    /// The table rewritten without them (`prune`), if it was.
+    pub pruned: Option<PathBuf>,
+}
+
+/// Checks the dataset's paraphrase table with the current rules and `options.vocabulary`,
+/// sending nothing. With `prune`, rewrites the table without the rejected rows (staged, then
+/// renamed: a killed run leaves the old table).
+pub fn audit(root: &Path, options: &AugmentOptions, prune: bool) -> Result<Audit> {
+    let dataset = Dataset::open(root)?;
+    let instructions = unique_instructions(&dataset);
+    let vocabulary = options
+        .vocabulary
+        .for_dataset(instructions.iter().map(|i| i.text.as_str()));
+    let Some(rows) = grifdata_format::paraphrases::read_paraphrases(root)? else {
+        return Ok(Audit::default());
+    };
+    let mut report = Audit {
+        rows: rows.len(),
+        ..Audit::default()
+    };
+    let mut keep: Vec<ParaphraseRow> = Vec::new();
+    let mut validators: std::collections::HashMap<String, (Validator, Vec<String>)> =
+        std::collections::HashMap::new();
+    for row in rows {
+        let (validator, kept) = validators
+            .entry(row.instruction.clone())
+            .or_insert_with(|| (Validator::new(&row.instruction, &vocabulary), Vec::new()));
+        match validator.check(&row.text, kept) {
+            Ok(()) => {
+                kept.push(row.text.clone());
+                keep.push(row);
+            }
+            Err(why) => report.rejected.push((row.instruction, row.text, why)),
+        }
+    }
+    if prune && !report.rejected.is_empty() {
+        // Indices stay dense per instruction.
+        let mut next: std::collections::HashMap<String, u64> = std::collections::HashMap::new();
+        for row in &mut keep {
+            let index = next.entry(row.instruction.clone()).or_insert(0);
+            row.paraphrase_index = *index;
+            *index += 1;
+        }
+        report.pruned = Some(write_paraphrases(root, &keep)?);
+    }
+    Ok(report)
 }

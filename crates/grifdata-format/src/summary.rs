@@ -82,6 +82,9 @@ pub struct DatasetSummary {
     pub paraphrases: u64,
     /// Providers and models that wrote them, `provider/model`, sorted.
     pub paraphrase_sources: Vec<String>,
+    /// Instructions by how many paraphrases they have (`count -> instructions`); the
+    /// instructions of the dataset without any count under 0.
+    pub paraphrase_coverage: BTreeMap<u64, u64>,
     /// The split (`grifdata split`), if any.
     pub split: Option<SplitInfo>,
     /// Number of data files.
@@ -144,6 +147,14 @@ impl DatasetSummary {
         let paraphrases = crate::paraphrases::read_paraphrases(&dataset.root)?.unwrap_or_default();
         let instructions_with_paraphrases: std::collections::BTreeSet<&str> =
             paraphrases.iter().map(|p| p.instruction.as_str()).collect();
+        let mut per_instruction: BTreeMap<&str, u64> = BTreeMap::new();
+        for p in &paraphrases {
+            *per_instruction.entry(p.instruction.as_str()).or_default() += 1;
+        }
+        let mut paraphrase_coverage: BTreeMap<u64, u64> = BTreeMap::new();
+        for count in per_instruction.values() {
+            *paraphrase_coverage.entry(*count).or_default() += 1;
+        }
         let paraphrase_sources: std::collections::BTreeSet<String> = paraphrases
             .iter()
             .map(|p| format!("{}/{}", p.provider, p.model))
@@ -193,6 +204,7 @@ impl DatasetSummary {
             paraphrased_instructions: instructions_with_paraphrases.len() as u64,
             paraphrases: paraphrases.len() as u64,
             paraphrase_sources: paraphrase_sources.into_iter().collect(),
+            paraphrase_coverage,
             data_files: data_files.len() as u64,
             path: dataset.root.clone(),
             codebase_version: info.codebase_version.clone(),

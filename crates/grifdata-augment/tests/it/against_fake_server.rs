@@ -305,3 +305,204 @@ fn a_server_that_keeps_failing_is_given_up_on() {
     let _ = augment(&ds, &options(&server, &ds), &Silent).unwrap();
     assert_eq!(server.requests(), 10);
 }
+
+#[test]
+fn a_weak_models_wrong_paraphrases_are_all_rejected_with_their_reasons() {
+    let dir = tempfile::tempdir().unwrap();
+    let instructions = [
+        "push the green apple to the right",
+        "move the ladle next to the white bowl",
+    ];
+    let ds = dataset(dir.path(), &instructions);
+    let server = FakeServer::start(Duration::ZERO);
+    for instruction in instructions {
+        server.script(instruction, vec![FakeReply::Weak; 3]);
+    }
+    let mut options = options(&server, &ds);
+    options.structured = grifdata_augment::Structured::Off;
+    let report = augment(&ds, &options, &Silent).unwrap();
+    // Nothing the weak model wrote is kept: both instructions end short, with nothing.
+    assert_eq!(report.short().len(), 2);
+    assert!(report.results.iter().all(|r| r.paraphrases.is_empty()));
+    assert!(
+        read_paraphrases(&ds)
+            .unwrap()
+            .unwrap_or_default()
+            .is_empty()
+    );
+    let c = &report.candidates;
+    assert_eq!(c.kept, 0);
+    assert_eq!(c.seen, c.rejected_total());
+    for reason in [
+        "antonym",
+        "colour lost",
+        "object lost",
+        "markup",
+        "quotes the original",
+        "not language",
+        "identifier",
+        "same as the original",
+        "commentary",
+    ] {
+        assert!(
+            c.rejected.contains_key(reason),
+            "no {reason:?} among {:?}",
+            c.rejected.keys()
+        );
+    }
+    // The flip itself, verbatim, is among the examples of its reason.
+    assert!(
+        c.rejected["antonym"]
+            .examples
+            .iter()
+            .any(|(_, candidate, _)| { candidate == "push the green apple to the left" }),
+        "{:?}",
+        c.rejected["antonym"]
+    );
+    // Bounded: three requests each, then reported short.
+    assert_eq!(server.requests(), 6);
+}
+
+#[test]
+fn asking_again_with_the_reasons_recovers() {
+    let dir = tempfile::tempdir().unwrap();
+    let ds = dataset(dir.path(), &["push the green apple to the right"]);
+    let server = FakeServer::start(Duration::ZERO);
+    server.script("green apple", vec![FakeReply::Weak]);
+    let options = options(&server, &ds);
+    let report = augment(&ds, &options, &Silent).unwrap();
+    assert!(report.short().is_empty(), "{:?}", report.short());
+    assert_eq!(report.results[0].paraphrases.len(), 5);
+    assert_eq!(server.requests(), 2);
+    let prompts = &server.prompts_by_instruction()["push the green apple to the right"];
+    assert!(!prompts[0].contains("previous answer"), "{}", prompts[0]);
+    for hint in [
+        "keep 'right'; never say 'left'",
+        "no markup",
+        "do not number the items",
+    ] {
+        assert!(prompts[1].contains(hint), "{hint:?} not in {}", prompts[1]);
+    }
+    // Every kept paraphrase keeps the task.
+    for p in &report.results[0].paraphrases {
+        assert!(p.contains("green apple") && p.contains("right"), "{p}");
+    }
+}
+
+#[test]
+fn structured_output_is_used_where_the_server_has_it_and_falls_back_where_not() {
+    let dir = tempfile::tempdir().unwrap();
+    let ds = dataset(dir.path(), &["open the drawer", "fold the towel"]);
+    let server = FakeServer::start(Duration::ZERO);
+    let mut opts = options(&server, &ds);
+    opts.concurrency = 1;
+    let report = augment(&ds, &opts, &Silent).unwrap();
+    assert_eq!(server.structured_requests(), 2, "auto asks for the schema");
+    assert_eq!(report.requests, 2);
+    assert!(report.short().is_empty());
+
+    // A server without constrained decoding: auto falls back once and finishes.
+    let dir = tempfile::tempdir().unwrap();
+    let ds = dataset(dir.path(), &["open the drawer", "fold the towel"]);
+    let plain = FakeServer::start(Duration::ZERO);
+    plain.support_structured_output(false);
+    let mut opts = options(&plain, &ds);
+    opts.concurrency = 1;
+    let report = augment(&ds, &opts, &Silent).unwrap();
+    assert!(report.short().is_empty() && report.not_done.is_empty());
+    assert_eq!(
+        plain.structured_requests(),
+        1,
+        "one refusal, then the prompt alone"
+    );
+    assert_eq!(
+        report.requests, 2,
+        "the refused request is not counted as spent"
+    );
+    // `on` fails the run on such a server; `off` never sends a schema.
+    let dir = tempfile::tempdir().unwrap();
+    let ds = dataset(dir.path(), &["open the drawer"]);
+    let mut on = options(&plain, &ds);
+    on.structured = grifdata_augment::Structured::On;
+    let report = augment(&ds, &on, &Silent).unwrap();
+    assert!(
+        matches!(report.stopped, Some(grifdata_augment::Stop::Fatal(_))),
+        "{:?}",
+        report.stopped
+    );
+    let before = plain.structured_requests();
+    let mut off = options(&plain, &ds);
+    off.structured = grifdata_augment::Structured::Off;
+    off.cache_dir = dir.path().join("other-cache");
+    augment(&ds, &off, &Silent).unwrap();
+    assert_eq!(plain.structured_requests(), before);
+}
+
+#[test]
+fn audit_lists_the_rows_the_rules_now_reject_and_prune_removes_them() {
+    use grifdata_format::paraphrases::{ParaphraseRow, write_paraphrases};
+    let dir = tempfile::tempdir().unwrap();
+    let ds = dataset(dir.path(), &["push the green apple to the right"]);
+    let row = |i: u64, text: &str| ParaphraseRow {
+        instruction: "push the green apple to the right".into(),
+        task_index: 0,
+        paraphrase_index: i,
+        text: text.into(),
+        provider: "openai".into(),
+        model: "m".into(),
+        prompt_hash: "sha256:00".into(),
+        attempts: 1,
+    };
+    write_paraphrases(
+        &ds,
+        &[
+            row(0, "shove the green apple to the right"),
+            row(1, "push the green apple to the left"),
+            row(2, "push_green_apple_right"),
+            row(3, "nudge the green apple to the right"),
+        ],
+    )
+    .unwrap();
+    let server = FakeServer::start(Duration::ZERO);
+    let options = options(&server, &ds);
+    let found = grifdata_augment::audit(&ds, &options, false).unwrap();
+    assert_eq!(found.rows, 4);
+    let bad: Vec<(&str, String)> = found
+        .rejected
+        .iter()
+        .map(|(_, p, why)| (p.as_str(), why.name()))
+        .collect();
+    assert_eq!(
+        bad,
+        [
+            ("push the green apple to the left", "antonym".to_owned()),
+            ("push_green_apple_right", "identifier".to_owned())
+        ]
+    );
+    assert_eq!(
+        read_paraphrases(&ds).unwrap().unwrap().len(),
+        4,
+        "audit alone changes nothing"
+    );
+    let pruned = grifdata_augment::audit(&ds, &options, true).unwrap();
+    assert!(pruned.pruned.is_some());
+    let rows = read_paraphrases(&ds).unwrap().unwrap();
+    let texts: Vec<(&str, u64)> = rows
+        .iter()
+        .map(|r| (r.text.as_str(), r.paraphrase_index))
+        .collect();
+    assert_eq!(
+        texts,
+        [
+            ("shove the green apple to the right", 0),
+            ("nudge the green apple to the right", 1)
+        ]
+    );
+    assert!(
+        grifdata_augment::audit(&ds, &options, false)
+            .unwrap()
+            .rejected
+            .is_empty()
+    );
+    assert_eq!(server.requests(), 0, "audit sends nothing");
+}
