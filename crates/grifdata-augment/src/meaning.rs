@@ -111,6 +111,25 @@ pub enum Rejection {
         /// The candidate's word.
         word: String,
     },
+    /// Not an instruction: it does not start with a verb ("the drawer is closed",
+    /// "knocked over the apple", "the blue towel").
+    NotAnInstruction,
+    /// A grounded word said more often than in the original ("to the left of the can" for
+    /// "push the can to the left", "upside down upside down").
+    Repeated {
+        /// Its category.
+        category: Category,
+        /// The word.
+        word: String,
+    },
+    /// The same action twice ("flip it upside down and flip it over").
+    RepeatedAction {
+        /// The verb.
+        verb: String,
+    },
+    /// The objects in another order or with their colours swapped: "stack the blue pot on
+    /// the red pot" for "stack the red pot on the blue pot".
+    Reordered,
 }
 
 impl Rejection {
@@ -133,6 +152,10 @@ impl Rejection {
             Self::Antonym { .. } => "antonym".into(),
             Self::Missing { category, .. } => format!("{} lost", category.name()),
             Self::Added { category, .. } => format!("{} added", category.name()),
+            Self::NotAnInstruction => "not an instruction".into(),
+            Self::Repeated { category, .. } => format!("{} repeated", category.name()),
+            Self::RepeatedAction { .. } => "action repeated".into(),
+            Self::Reordered => "objects reordered".into(),
         }
     }
 
@@ -165,6 +188,10 @@ impl Rejection {
             Self::Added { category, word } => {
                 format!("do not add the {} '{word}'", category.name())
             }
+            Self::NotAnInstruction => "start each one with a verb, as a command".into(),
+            Self::Repeated { word, .. } => format!("say '{word}' only once"),
+            Self::RepeatedAction { verb } => format!("do not repeat the action '{verb}'"),
+            Self::Reordered => "keep which object goes where, and each object's colour".into(),
         }
     }
 }
@@ -182,6 +209,10 @@ impl fmt::Display for Rejection {
                 write!(f, "{} lost: '{word}'", category.name())
             }
             Self::Added { category, word } => write!(f, "{} added: '{word}'", category.name()),
+            Self::Repeated { category, word } => {
+                write!(f, "{} repeated: '{word}'", category.name())
+            }
+            Self::RepeatedAction { verb } => write!(f, "action repeated: '{verb}'"),
             other => f.write_str(&other.name()),
         }
     }
@@ -194,7 +225,9 @@ enum Meaning {
     Grounded(Category, String),
     /// A form of an antonym word that is no grounded concept (`open`, `push`).
     AntonymWord(String),
-    /// A verb, function word or frame: known, not grounded.
+    /// A verb in its base form (or a multi-word verb): what an instruction starts with.
+    Verb,
+    /// A function word or frame: known, not grounded.
     Plain,
     /// A word that marks commentary.
     Meta,
@@ -349,8 +382,12 @@ impl Vocabulary {
         };
         for phrase in phrases(&file.verb_phrases)
             .into_iter()
-            .chain(phrases(&file.function_phrases))
             .chain(file.verbs.words)
+        {
+            v.add(&phrase, Meaning::Verb)?;
+        }
+        for phrase in phrases(&file.function_phrases)
+            .into_iter()
             .chain(file.function_words.words)
         {
             v.add(&phrase, Meaning::Plain)?;
@@ -515,9 +552,10 @@ impl Vocabulary {
     }
 
     fn is_plain(&self, word: &str) -> bool {
-        self.phrases
-            .get(word)
-            .is_some_and(|m| m.iter().any(|m| matches!(m, Meaning::Plain)))
+        self.phrases.get(word).is_some_and(|m| {
+            m.iter()
+                .any(|m| matches!(m, Meaning::Plain | Meaning::Verb))
+        })
     }
 
     fn is_known(&self, word: &str) -> bool {
@@ -538,18 +576,58 @@ struct Reading {
     meta: Vec<String>,
     /// Words nobody knows.
     unknown: Vec<String>,
+    /// Whether the first word that is not a frame ("please", "can you") is a verb in its
+    /// base form: an imperative.
+    imperative: bool,
+    /// Mentions per grounded concept (a repeated "upside down upside down" counts twice).
+    mentions: BTreeMap<(Category, String), usize>,
+    /// Verb phrases, in order.
+    verbs: Vec<String>,
+    /// Object mentions in order, each with the colour right before it, if any.
+    objects: Vec<(Option<String>, Vec<String>)>,
 }
 
 impl Reading {
     fn of(vocabulary: &Vocabulary, text: &str) -> Self {
         let mut r = Self::default();
+        let mut first_content = None;
+        let mut colour_before: Option<String> = None;
         for (phrase, meanings) in vocabulary.read(text) {
+            let frame = meanings
+                .as_ref()
+                .is_some_and(|m| m.iter().all(|m| *m == Meaning::Plain));
+            if !frame && first_content.is_none() {
+                first_content = Some(
+                    meanings
+                        .as_ref()
+                        .is_some_and(|m| m.contains(&Meaning::Verb)),
+                );
+            }
             let Some(meanings) = meanings else {
                 if !vocabulary.is_known(&phrase) {
                     r.unknown.push(phrase);
                 }
+                colour_before = None;
                 continue;
             };
+            if meanings.contains(&Meaning::Verb) {
+                r.verbs.push(phrase.clone());
+            }
+            let object_ids: Vec<String> = meanings
+                .iter()
+                .filter_map(|m| match m {
+                    Meaning::Grounded(Category::Object, id) => Some(id.clone()),
+                    _ => None,
+                })
+                .collect();
+            let colour = meanings.iter().find_map(|m| match m {
+                Meaning::Grounded(Category::Colour, id) => Some(id.clone()),
+                _ => None,
+            });
+            if !object_ids.is_empty() {
+                r.objects.push((colour_before.take(), object_ids));
+            }
+            colour_before = colour;
             let mut by_category: BTreeMap<Category, Vec<String>> = BTreeMap::new();
             for m in &meanings {
                 match m {
@@ -557,6 +635,7 @@ impl Reading {
                         r.concepts
                             .entry((*category, id.clone()))
                             .or_insert_with(|| phrase.clone());
+                        *r.mentions.entry((*category, id.clone())).or_default() += 1;
                         r.antonym_words.insert(id.clone());
                         by_category.entry(*category).or_default().push(id.clone());
                     }
@@ -564,13 +643,14 @@ impl Reading {
                         r.antonym_words.insert(word.clone());
                     }
                     Meaning::Meta => r.meta.push(phrase.clone()),
-                    Meaning::Plain => {}
+                    Meaning::Plain | Meaning::Verb => {}
                 }
             }
             for (category, ids) in by_category {
                 r.grounded.push((phrase.clone(), category, ids));
             }
         }
+        r.imperative = first_content == Some(true);
         r
     }
 }
@@ -656,7 +736,51 @@ impl MeaningCheck {
                 });
             }
         }
-        Ok(())
+        self.check_structure(&reading)
+    }
+
+    /// An imperative, each grounded word and action said once, the objects in their order
+    /// with their colours.
+    fn check_structure(&self, reading: &Reading) -> std::result::Result<(), Rejection> {
+        if self.original.imperative && !reading.imperative {
+            return Err(Rejection::NotAnInstruction);
+        }
+        for (key, count) in &reading.mentions {
+            let allowed = self.original.mentions.get(key).copied().unwrap_or(0);
+            if *count > allowed.max(1) {
+                return Err(Rejection::Repeated {
+                    category: key.0,
+                    word: reading.concepts[key].clone(),
+                });
+            }
+        }
+        let stem = |v: &str| v.split(' ').next().unwrap_or(v).to_owned();
+        for (i, verb) in reading.verbs.iter().enumerate() {
+            let before = reading.verbs[..i]
+                .iter()
+                .filter(|v| stem(v) == stem(verb))
+                .count();
+            let original = self
+                .original
+                .verbs
+                .iter()
+                .filter(|v| stem(v) == stem(verb))
+                .count();
+            if before + 1 > original.max(1) {
+                return Err(Rejection::RepeatedAction { verb: verb.clone() });
+            }
+        }
+        let same_objects = reading.objects.len() == self.original.objects.len()
+            && reading.objects.iter().zip(&self.original.objects).all(
+                |((colour_a, ids_a), (colour_b, ids_b))| {
+                    colour_a == colour_b && ids_a.iter().any(|id| ids_b.contains(id))
+                },
+            );
+        if same_objects {
+            Ok(())
+        } else {
+            Err(Rejection::Reordered)
+        }
     }
 }
 
@@ -969,6 +1093,56 @@ mod tests {
                 "go ahead and put the spoon into the pot",
                 None,
             ),
+            (
+                true,
+                "take the plate out of the dish rack",
+                "remove the dish out of the rack",
+                None,
+            ),
+            (
+                true,
+                "turn on the left burner",
+                "please turn on the left burner now",
+                None,
+            ),
+            (
+                true,
+                "push the yellow mug to the right",
+                "push the yellow mug over to the right",
+                None,
+            ),
+            (
+                true,
+                "stack the blue plate on the blue block",
+                "pile the blue plate on the blue cube",
+                None,
+            ),
+            (
+                false,
+                "put the mug on the plate",
+                "could you set the mug onto the plate",
+                None,
+            ),
+            (false, "open the microwave", "now open the microwave", None),
+            (
+                true,
+                "put the black mug in the drawer",
+                "put the black mug into the drawer",
+                None,
+            ),
+            (
+                true,
+                "knock over the blue cup",
+                "tip over the blue cup",
+                None,
+            ),
+            (
+                true,
+                "put the white bowl in the dish rack",
+                "place the white bowl into the dish rack",
+                None,
+            ),
+            (true, "fold the blue towel", "fold up the blue towel", None),
             // Rejected: the real small model's replies.
             (
                 true,
@@ -1023,6 +1197,67 @@ mod tests {
                 "move the ladle next to the white bowl",
                 "The answer is: 1",
                 Some("commentary"),
+            ),
+            // Rejected: SmolLM2-135M's replies that passed the first rules, read by a person.
+            (
+                true,
+                "stack the red pot on the blue pot",
+                "stack the blue pot on the red pot",
+                Some("objects reordered"),
+            ),
+            (
+                true,
+                "put the red can in the tray",
+                "put the tray in the red can",
+                Some("objects reordered"),
+            ),
+            (
+                true,
+                "knock over the green apple",
+                "knock over the green apple to the green apple",
+                Some("colour repeated"),
+            ),
+            (
+                true,
+                "put the banana in the tray",
+                "put the banana in the banana tray",
+                Some("object repeated"),
+            ),
+            (
+                true,
+                "flip the lemon upside down",
+                "flip the lemon upside down upside down",
+                Some("direction repeated"),
+            ),
+            (
+                true,
+                "close the drawer",
+                "The drawer is closed",
+                Some("not an instruction"),
+            ),
+            (
+                true,
+                "fold the blue towel",
+                "The Blue Towel",
+                Some("not an instruction"),
+            ),
+            (
+                true,
+                "knock over the green apple",
+                "Knocked over the green apple",
+                Some("not an instruction"),
+            ),
+            (
+                true,
+                "unfold the white towel",
+                "Unfolded white towel",
+                Some("not an instruction"),
+            ),
+            (
+                true,
+                "flip the blue bottle upside down",
+                "Flip the blue bottle upside down and flip it over",
+                Some("action repeated"),
             ),
             // Rejected: the offline lexicon's old noun swap and other flips.
             (

@@ -105,8 +105,40 @@ pub fn parse_json_items(reply: &str) -> Vec<String> {
                     .collect()
             })
             .unwrap_or_default(),
+        // Cut off by the token limit mid-array: the strings that did close are items.
+        Err(_) if reply.trim_start().starts_with('{') => closed_json_strings(&reply),
         Err(_) => parse_items(&reply),
     }
+}
+
+/// The complete JSON string literals inside the first `[` of truncated JSON, unescaped.
+fn closed_json_strings(text: &str) -> Vec<String> {
+    let Some(start) = text.find('[') else {
+        return Vec::new();
+    };
+    let bytes = text.as_bytes();
+    let mut items = Vec::new();
+    let mut i = start + 1;
+    while i < bytes.len() {
+        match bytes[i] {
+            b'"' => {
+                let mut j = i + 1;
+                while j < bytes.len() && bytes[j] != b'"' {
+                    j += if bytes[j] == b'\\' { 2 } else { 1 };
+                }
+                if j >= bytes.len() {
+                    break;
+                }
+                if let Ok(item) = serde_json::from_str::<String>(&text[i..=j]) {
+                    items.push(clean(&item));
+                }
+                i = j + 1;
+            }
+            b']' => break,
+            _ => i += 1,
+        }
+    }
+    items
 }
 
 /// Lowercase words without punctuation, for comparisons.
@@ -270,6 +302,22 @@ mod tests {
                 Rejection::TooLong,
                 Rejection::ControlCharacters,
             ]
+        );
+    }
+
+    #[test]
+    fn reads_structured_replies_even_when_cut_off() {
+        assert_eq!(
+            parse_json_items(r#"{"paraphrases": ["open the drawer, please", "pull \"it\" open"]}"#),
+            ["open the drawer, please", "pull \"it\" open"]
+        );
+        assert_eq!(
+            parse_json_items(r#"{"paraphrases": ["swing open the drawer", "pull open the dr"#),
+            ["swing open the drawer"]
+        );
+        assert_eq!(
+            parse_json_items("1. open it\n2. shut it"),
+            ["open it", "shut it"]
         );
     }
 
