@@ -655,24 +655,24 @@ impl Reading {
     }
 }
 
-/// The meaning check for one original instruction.
+/// The meaning check for one original instruction. It borrows the run's vocabulary: one
+/// check is made per instruction, so copying the vocabulary into each would copy it
+/// thousands of times.
 #[derive(Debug, Clone)]
-pub struct MeaningCheck {
+pub struct MeaningCheck<'a> {
     original: Reading,
     original_words: String,
-    antonyms: Vec<[String; 2]>,
-    vocabulary: Vocabulary,
+    vocabulary: &'a Vocabulary,
 }
 
-impl MeaningCheck {
+impl<'a> MeaningCheck<'a> {
     /// The check of candidates for `original` under `vocabulary` (adapted to the dataset).
     #[must_use]
-    pub fn new(original: &str, vocabulary: &Vocabulary) -> Self {
+    pub fn new(original: &str, vocabulary: &'a Vocabulary) -> Self {
         Self {
             original: Reading::of(vocabulary, original),
             original_words: tokens(original).join(" "),
-            antonyms: vocabulary.antonyms.clone(),
-            vocabulary: vocabulary.clone(),
+            vocabulary,
         }
     }
 
@@ -690,14 +690,14 @@ impl MeaningCheck {
 
     /// The meaning rules alone: commentary words, unknown words, antonyms, grounded words.
     pub fn check_meaning(&self, candidate: &str) -> std::result::Result<(), Rejection> {
-        let reading = Reading::of(&self.vocabulary, candidate);
+        let reading = Reading::of(self.vocabulary, candidate);
         if let Some(word) = reading.meta.first() {
             return Err(Rejection::Commentary { word: word.clone() });
         }
         if let Some(word) = reading.unknown.first() {
             return Err(Rejection::UnknownWord { word: word.clone() });
         }
-        for [a, b] in &self.antonyms {
+        for [a, b] in &self.vocabulary.antonyms {
             for (had, flipped) in [(a, b), (b, a)] {
                 if self.original.antonym_words.contains(had)
                     && !self.original.antonym_words.contains(flipped)
@@ -1477,10 +1477,8 @@ mod tests {
         );
         // Cup and mug, towel and cloth: different kinds in the synthetic world, never
         // synonyms by default.
-        let sim = MeaningCheck::new(
-            "move the blue plate next to the blue cup",
-            &Vocabulary::embedded(),
-        );
+        let embedded = Vocabulary::embedded();
+        let sim = MeaningCheck::new("move the blue plate next to the blue cup", &embedded);
         assert_eq!(
             sim.check("move the blue plate next to the blue mug"),
             Err(Rejection::Missing {
@@ -1492,7 +1490,8 @@ mod tests {
 
     #[test]
     fn reasons_become_hints_for_the_model() {
-        let check = MeaningCheck::new("push the green bowl to the left", &bridge_vocabulary());
+        let bridge = bridge_vocabulary();
+        let check = MeaningCheck::new("push the green bowl to the left", &bridge);
         let r = check.check("push the bowl to the left").unwrap_err();
         assert_eq!(r.hint(), "keep the colour 'green'");
         let r = check.check("push the green bowl to the right").unwrap_err();

@@ -161,19 +161,19 @@ pub fn normalized(text: &str) -> String {
 /// Decides which items to keep for one instruction: the form rules here, then the meaning
 /// check ([`MeaningCheck`]).
 #[derive(Debug, Clone)]
-pub struct Validator {
+pub struct Validator<'a> {
     original: String,
     min_chars: usize,
     max_chars: usize,
-    meaning: MeaningCheck,
+    meaning: MeaningCheck<'a>,
 }
 
-impl Validator {
+impl<'a> Validator<'a> {
     /// Bounds derived from the original: at least a quarter of its length (3 characters
     /// minimum), at most three times its length plus 40, never above [`MAX_ITEM_CHARS`];
     /// meaning checked under `vocabulary` (adapted to the dataset).
     #[must_use]
-    pub fn new(original: &str, vocabulary: &Vocabulary) -> Self {
+    pub fn new(original: &str, vocabulary: &'a Vocabulary) -> Self {
         let length = original.chars().count();
         Self {
             original: normalized(original),
@@ -268,7 +268,8 @@ mod tests {
 
     #[test]
     fn rejects_bad_items_with_reasons() {
-        let v = Validator::new("put the red cup in the sink", &Vocabulary::embedded());
+        let vocabulary = Vocabulary::embedded();
+        let v = Validator::new("put the red cup in the sink", &vocabulary);
         let mut kept = Vec::new();
         let rejected = v.extend(
             &mut kept,
@@ -323,7 +324,8 @@ mod tests {
 
     #[test]
     fn stops_at_n() {
-        let v = Validator::new("open the drawer", &Vocabulary::embedded());
+        let vocabulary = Vocabulary::embedded();
+        let v = Validator::new("open the drawer", &vocabulary);
         let mut kept = Vec::new();
         v.extend(
             &mut kept,

@@ -827,7 +827,7 @@ pub fn audit(root: &Path, options: &AugmentOptions, prune: bool) -> Result<Audit
         ..Audit::default()
     };
     let mut keep: Vec<ParaphraseRow> = Vec::new();
-    let mut validators: std::collections::HashMap<String, (Validator, Vec<String>)> =
+    let mut validators: std::collections::HashMap<String, (Validator<'_>, Vec<String>)> =
         std::collections::HashMap::new();
     for row in rows {
         let (validator, kept) = validators
