@@ -81,6 +81,11 @@ pub fn weak_items(instruction: &str) -> Vec<String> {
     items.push(words.join("_"));
     items.push(instruction.to_owned());
     items.push("The answer is: 1".to_owned());
+    // Another action on the same objects ("take the blue cup" for "knock over the blue cup").
+    if let Some((verb, rest)) = words.split_first() {
+        let other = if *verb == "take" { "push" } else { "take" };
+        items.push(format!("{other} {}", rest.join(" ")));
+    }
     items
 }
 

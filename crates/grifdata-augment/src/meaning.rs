@@ -7,6 +7,10 @@
 //! - *Grounded words are kept.* Colours, directions and spatial relations, numbers and
 //!   object nouns of the original each appear in the candidate (a form of the same concept
 //!   of the [`Vocabulary`]), and the candidate adds none the original lacks.
+//! - *The action is kept.* Every action of the original (an `[actions]` entry: "knock
+//!   over", "tip over" and "topple" are one) is said by a verb of the candidate, and every
+//!   verb of the candidate says one of the original's actions: "take the cup" is another
+//!   task than "knock over the cup".
 //! - *Antonyms are caught* (left/right, open/close, on/off, ...).
 //! - *It is language*: words, not markup, numbering residue, identifiers or commentary.
 //! - *Every word is known*: a function word, a verb, a vocabulary word or a word of the
@@ -130,6 +134,18 @@ pub enum Rejection {
     /// The objects in another order or with their colours swapped: "stack the blue pot on
     /// the red pot" for "stack the red pot on the blue pot".
     Reordered,
+    /// A verb that says none of the original's actions: "take" for "knock over".
+    ActionChanged {
+        /// The original's verb.
+        original: String,
+        /// The candidate's verb.
+        candidate: String,
+    },
+    /// An action of the original that no verb of the candidate says.
+    ActionLost {
+        /// The original's verb.
+        verb: String,
+    },
 }
 
 impl Rejection {
@@ -156,6 +172,8 @@ impl Rejection {
             Self::Repeated { category, .. } => format!("{} repeated", category.name()),
             Self::RepeatedAction { .. } => "action repeated".into(),
             Self::Reordered => "objects reordered".into(),
+            Self::ActionChanged { .. } => "action changed".into(),
+            Self::ActionLost { .. } => "action lost".into(),
         }
     }
 
@@ -192,6 +210,11 @@ impl Rejection {
             Self::Repeated { word, .. } => format!("say '{word}' only once"),
             Self::RepeatedAction { verb } => format!("do not repeat the action '{verb}'"),
             Self::Reordered => "keep which object goes where, and each object's colour".into(),
+            Self::ActionChanged {
+                original,
+                candidate,
+            } => format!("keep the action '{original}'; do not say '{candidate}'"),
+            Self::ActionLost { verb } => format!("keep the action '{verb}'"),
         }
     }
 }
@@ -213,6 +236,11 @@ impl fmt::Display for Rejection {
                 write!(f, "{} repeated: '{word}'", category.name())
             }
             Self::RepeatedAction { verb } => write!(f, "action repeated: '{verb}'"),
+            Self::ActionChanged {
+                original,
+                candidate,
+            } => write!(f, "action changed: '{candidate}' for '{original}'"),
+            Self::ActionLost { verb } => write!(f, "action lost: '{verb}'"),
             other => f.write_str(&other.name()),
         }
     }
@@ -225,6 +253,8 @@ enum Meaning {
     Grounded(Category, String),
     /// A form of an antonym word that is no grounded concept (`open`, `push`).
     AntonymWord(String),
+    /// A verb that says action `id` of the `[actions]` table.
+    Action(String),
     /// A verb in its base form (or a multi-word verb): what an instruction starts with.
     Verb,
     /// A function word or frame: known, not grounded.
@@ -254,6 +284,8 @@ struct VocabularyFile {
     directions: BTreeMap<String, Vec<String>>,
     numbers: BTreeMap<String, Vec<String>>,
     objects: BTreeMap<String, Vec<String>>,
+    #[serde(default)]
+    actions: BTreeMap<String, Vec<String>>,
     antonyms: PairList,
     #[serde(default)]
     antonym_forms: BTreeMap<String, Vec<String>>,
@@ -370,6 +402,12 @@ impl Vocabulary {
                 }
             }
         }
+        for (action, forms) in &file.actions {
+            for form in forms {
+                v.add(form, Meaning::Action(action.clone()))?;
+                v.add(form, Meaning::Verb)?;
+            }
+        }
         for (word, forms) in &file.antonym_forms {
             for form in forms {
                 v.add(form, Meaning::AntonymWord(word.clone()))?;
@@ -398,11 +436,13 @@ impl Vocabulary {
         for pair in &v.antonyms {
             for word in pair {
                 if !v.phrases.values().flatten().any(|m| match m {
-                    Meaning::Grounded(_, id) | Meaning::AntonymWord(id) => id == word,
+                    Meaning::Grounded(_, id) | Meaning::AntonymWord(id) | Meaning::Action(id) => {
+                        id == word
+                    }
                     _ => false,
                 }) {
                     return Err(format!(
-                        "antonym '{word}' is neither a concept nor an [antonym_forms] entry"
+                        "antonym '{word}' is neither a concept, an action nor an [antonym_forms] entry"
                     ));
                 }
             }
@@ -583,6 +623,9 @@ struct Reading {
     mentions: BTreeMap<(Category, String), usize>,
     /// Verb phrases, in order.
     verbs: Vec<String>,
+    /// Each verb phrase with the actions it may say (a verb of no `[actions]` entry is an
+    /// action of its own, `verb:<phrase>`).
+    actions: Vec<(String, Vec<String>)>,
     /// Object mentions in order, each with the colour right before it, if any.
     objects: Vec<(Option<String>, Vec<String>)>,
 }
@@ -612,6 +655,22 @@ impl Reading {
             };
             if meanings.contains(&Meaning::Verb) {
                 r.verbs.push(phrase.clone());
+                let mut ids: Vec<String> = meanings
+                    .iter()
+                    .filter_map(|m| match m {
+                        Meaning::Action(id) => Some(id.clone()),
+                        _ => None,
+                    })
+                    .collect();
+                // An action is an antonym word only when the verb says nothing else ("slide"
+                // may be a push, so it is no antonym of "pull").
+                if let [id] = ids.as_slice() {
+                    r.antonym_words.insert(id.clone());
+                }
+                if ids.is_empty() {
+                    ids.push(format!("verb:{phrase}"));
+                }
+                r.actions.push((phrase.clone(), ids));
             }
             let object_ids: Vec<String> = meanings
                 .iter()
@@ -643,7 +702,7 @@ impl Reading {
                         r.antonym_words.insert(word.clone());
                     }
                     Meaning::Meta => r.meta.push(phrase.clone()),
-                    Meaning::Plain | Meaning::Verb => {}
+                    Meaning::Plain | Meaning::Verb | Meaning::Action(_) => {}
                 }
             }
             for (category, ids) in by_category {
@@ -736,7 +795,41 @@ impl<'a> MeaningCheck<'a> {
                 });
             }
         }
-        self.check_structure(&reading)
+        self.check_structure(&reading)?;
+        self.check_actions(&reading)
+    }
+
+    /// Every verb of the candidate says an action of the original, and every action of the
+    /// original is said. An original without a verb ("the cup in the sink") has no action
+    /// to keep.
+    fn check_actions(&self, reading: &Reading) -> std::result::Result<(), Rejection> {
+        let Some((first, _)) = self.original.actions.first() else {
+            return Ok(());
+        };
+        let original: BTreeSet<&String> = self
+            .original
+            .actions
+            .iter()
+            .flat_map(|(_, ids)| ids)
+            .collect();
+        for (verb, ids) in &reading.actions {
+            if !ids.iter().any(|id| original.contains(id)) {
+                return Err(Rejection::ActionChanged {
+                    original: first.clone(),
+                    candidate: verb.clone(),
+                });
+            }
+        }
+        for (verb, ids) in &self.original.actions {
+            let said = reading
+                .actions
+                .iter()
+                .any(|(_, said)| said.iter().any(|id| ids.contains(id)));
+            if !said {
+                return Err(Rejection::ActionLost { verb: verb.clone() });
+            }
+        }
+        Ok(())
     }
 
     /// An imperative, each grounded word and action said once, the objects in their order
@@ -1433,6 +1526,43 @@ mod tests {
                 "flip the mug upright",
                 "flip the mug upside down",
                 Some("antonym"),
+            ),
+            // The action: a real small model's replies, and the verbs of one action.
+            (
+                true,
+                "knock over the green bottle",
+                "tip over the green bottle",
+                None,
+            ),
+            (
+                true,
+                "turn on the left burner",
+                "switch on the left burner",
+                None,
+            ),
+            (
+                false,
+                "put the spoon in the pot",
+                "drop the spoon into the pot",
+                None,
+            ),
+            (
+                true,
+                "knock over the blue cup",
+                "take the blue cup",
+                Some("action changed"),
+            ),
+            (
+                true,
+                "sweep the sponge to the front of the table",
+                "wash the sponge to the front of the table",
+                Some("action changed"),
+            ),
+            (
+                true,
+                "fold the blue towel",
+                "hold the blue towel",
+                Some("action changed"),
             ),
         ]
     }

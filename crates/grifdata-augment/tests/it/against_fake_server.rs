@@ -343,6 +343,7 @@ fn a_weak_models_wrong_paraphrases_are_all_rejected_with_their_reasons() {
         "identifier",
         "same as the original",
         "commentary",
+        "action changed",
     ] {
         assert!(
             c.rejected.contains_key(reason),
