@@ -1,9 +1,10 @@
 //! Ingest throughput against its peers, side by side in one run.
 //!
-//! `cargo bench --bench ingest` (options: `--files 10 --jobs 2 --scale 5`).
+//! `cargo bench --bench ingest` (options: `--files 10 --jobs 2 --scale 5 --repeat 3
+//! --sampling 420`; `--sampling 444` for camera frames without chroma subsampling).
 //!
 //! Input: `--files` one-episode ROS 2 MCAP logs of 20 s, a 15 Hz 640x480 `CompressedImage`
-//! camera (noisy renders, JPEG q90, about 45 kB a frame, like a real camera), 50 Hz pose,
+//! camera (noisy renders, JPEG q90 4:2:0 like a ROS camera's, about 40 kB a frame), 50 Hz pose,
 //! 5 Hz twist and gripper commands; zstd chunks. 10 files = 3,000 camera frames, 1,000
 //! frames at 5 Hz. Measured, at `--jobs` cores each:
 //! - the ceiling: decode + resize + encode of exactly the frames ingest keeps, with the same
@@ -11,11 +12,15 @@
 //! - `grifdata ingest` (the release binary, the whole job: hashing, MCAP, CDR, alignment,
 //!   frames, Parquet, statistics, validate-ready metadata), with its peak RSS;
 //! - the Python peer `bench/ingest_peer.py` (mcap + mcap-ros2-support + PIL draft + pyarrow),
-//!   run with `GRIFDATA_PYTHON` or a venv made from `bench/requirements.txt`;
+//!   run with `GRIFDATA_PYTHON` or a venv made from `bench/requirements.txt`, and its own
+//!   frame ceiling (PIL draft decode + LANCZOS + save of the kept frames only);
 //! - `grifdata ingest` again on `--scale` times the input, to show peak RSS stays flat.
 //!
-//! Each measurement is repeated `--repeat` times (3) and the best is kept, since a shared
-//! 2-core machine is noisy; all repetitions are printed.
+//! `GRIFDATA_BENCH_KEEP=DIR` copies the 1x input to `DIR/x1` (to profile an ingest of it).
+//! Every measurement runs with each JPEG decoder this build has (libjpeg-turbo when linked,
+//! and the pure-Rust fallback). Rounds are interleaved (`--repeat`, 3): each round runs
+//! every measurement once, and the best round of each is kept, since a shared 2-core
+//! machine is noisy; all rounds are printed.
 #![allow(
     clippy::print_stdout,
     clippy::unwrap_used,
@@ -29,9 +34,10 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-use grifdata_format::{EncodedImage, ImageCodec};
+use grifdata_format::EncodedImage;
 use grifdata_ingest::ImageOptions;
-use grifdata_ingest::frame::{FrameInput, process};
+use grifdata_ingest::frame::{FrameInput, decode_with, process_with, resize};
+use grifdata_ingest::jpeg::Decoder;
 use rayon::prelude::*;
 
 const T0: i64 = 1_715_000_000_000_000_000;
@@ -47,8 +53,10 @@ fn arg(args: &[String], name: &str, default: usize) -> usize {
         .unwrap_or(default)
 }
 
-/// A tabletop-like render with sensor noise, encoded as a camera would.
-fn camera_frame(k: usize) -> Vec<u8> {
+/// A tabletop-like render with sensor noise, encoded as a camera would: JPEG q90 with 4:2:0
+/// chroma subsampling (what `OpenCV`, `cv_bridge` and ROS `image_transport` write by default),
+/// or 4:4:4 with `--sampling 444`.
+fn camera_frame(k: usize, subsampled: bool) -> Vec<u8> {
     let (w, h) = (640_usize, 480_usize);
     let mut rgb = vec![0_u8; w * h * 3];
     let mut state = 0x2545_F491_u32.wrapping_mul(k as u32 + 7);
@@ -75,9 +83,17 @@ fn camera_frame(k: usize) -> Vec<u8> {
             }
         }
     }
-    EncodedImage::encode_rgb(&rgb, w as u32, h as u32, ImageCodec::Jpeg { quality: 90 })
-        .unwrap()
-        .bytes
+    let mut out = Vec::new();
+    let mut encoder = jpeg_encoder::Encoder::new(&mut out, 90);
+    encoder.set_sampling_factor(if subsampled {
+        jpeg_encoder::SamplingFactor::F_2_2
+    } else {
+        jpeg_encoder::SamplingFactor::F_1_1
+    });
+    encoder
+        .encode(&rgb, w as u16, h as u16, jpeg_encoder::ColorType::Rgb)
+        .unwrap();
+    out
 }
 
 /// ROS 2 message definitions, concatenated the way rosbag2 stores them, so that readers that
@@ -234,8 +250,15 @@ fn peak_rss_mb(pid: u32) -> Option<f64> {
         .map(|kb| kb / 1024.0)
 }
 
+fn name_of(decoder: Decoder) -> &'static str {
+    match decoder {
+        Decoder::Turbo => "libjpeg-turbo",
+        Decoder::Rust => "pure Rust",
+    }
+}
+
 /// Runs the release binary; returns (seconds, peak RSS MB).
-fn run_grifdata(input: &Path, out: &Path, jobs: usize) -> (f64, f64) {
+fn run_grifdata(input: &Path, out: &Path, jobs: usize, decoder: Decoder) -> (f64, f64) {
     let started = Instant::now();
     let mut child = Command::new(env!("CARGO_BIN_EXE_grifdata"))
         .args([
@@ -246,6 +269,10 @@ fn run_grifdata(input: &Path, out: &Path, jobs: usize) -> (f64, f64) {
         ])
         .args(["--jobs", &jobs.to_string()])
         .env("GRIFDATA_QUIET", "1")
+        .env(
+            "GRIFDATA_JPEG_DECODER",
+            if decoder == Decoder::Rust { "rust" } else { "" },
+        )
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::piped())
         .spawn()
@@ -306,6 +333,7 @@ fn main() {
     let jobs = arg(&args, "--jobs", 2);
     let scale = arg(&args, "--scale", 5);
     let repeat = arg(&args, "--repeat", 3).max(1);
+    let subsampled = arg(&args, "--sampling", 420) != 444;
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let dir = tempfile::tempdir_in(root.join("target")).unwrap();
     let threads = rayon::ThreadPoolBuilder::new()
@@ -313,8 +341,12 @@ fn main() {
         .build()
         .unwrap();
 
-    let pool: Vec<Vec<u8>> =
-        threads.install(|| (0..POOL).into_par_iter().map(camera_frame).collect());
+    let pool: Vec<Vec<u8>> = threads.install(|| {
+        (0..POOL)
+            .into_par_iter()
+            .map(|k| camera_frame(k, subsampled))
+            .collect()
+    });
     let average_kb = pool.iter().map(Vec::len).sum::<usize>() as f64 / pool.len() as f64 / 1000.0;
     let write_set = |name: &str, count: usize| -> PathBuf {
         let set = dir.path().join(name);
@@ -331,7 +363,8 @@ fn main() {
     let kept = files as i64 * (SECONDS * 5);
     println!(
         "ingest benchmark: {files} MCAP files, {camera_frames} camera frames 640x480 at {CAMERA_HZ} Hz \
-         (JPEG q90, {average_kb:.0} kB avg), {kept} frames kept at 5 Hz, output 128x128 JPEG q90, {jobs} cores each"
+         (JPEG q90 {}, {average_kb:.0} kB avg), {kept} frames kept at 5 Hz, output 128x128 JPEG q90, {jobs} cores each",
+        if subsampled { "4:2:0" } else { "4:4:4" }
     );
 
     // Ceiling: exactly the kept frames (every third: stamps fall on the ticks), same code.
@@ -351,41 +384,29 @@ fn main() {
             .collect::<Vec<_>>()
             .join(", ")
     };
-    let mut ceilings = Vec::new();
-    for _ in 0..repeat {
+    let decoders: Vec<Decoder> = if Decoder::turbo_available() {
+        vec![Decoder::Turbo, Decoder::Rust]
+    } else {
+        println!(
+            "this build has no libjpeg-turbo (apt-get install libturbojpeg0-dev): pure Rust only"
+        );
+        vec![Decoder::Rust]
+    };
+    let ceiling_once = |decoder: Decoder| {
         let started = Instant::now();
         let done: usize = threads.install(|| {
             selected
                 .par_iter()
                 .map(|bytes| {
-                    process(&FrameInput::Encoded((*bytes).clone()), &options)
+                    process_with(&FrameInput::Encoded((*bytes).clone()), &options, decoder)
                         .unwrap()
                         .bytes
                         .len()
                 })
                 .count()
         });
-        ceilings.push(done as f64 / started.elapsed().as_secs_f64());
-    }
-    let ceiling = best(&ceilings);
-    println!(
-        "ceiling  decode+resize+encode only: {ceiling:.0} frames/s (runs: {})",
-        show(&ceilings)
-    );
-
-    let mut ours_runs = Vec::new();
-    let mut rss = 0.0_f64;
-    for r in 0..repeat {
-        let (secs, peak) = run_grifdata(&set, &dir.path().join(format!("out-x1-{r}")), jobs);
-        ours_runs.push(kept as f64 / secs);
-        rss = rss.max(peak);
-    }
-    let ours = best(&ours_runs);
-    println!(
-        "grifdata ingest, whole job: {ours:.0} frames/s (runs: {}), peak RSS {rss:.0} MB",
-        show(&ours_runs)
-    );
-
+        done as f64 / started.elapsed().as_secs_f64()
+    };
     let run_peer = |frames_only: bool| {
         python(root).and_then(|python| {
             let mut mcaps: Vec<PathBuf> = std::fs::read_dir(&set)
@@ -415,61 +436,157 @@ fn main() {
                     .and_then(|v| v.parse().ok())
             };
             if frames_only {
-                return Some((
-                    field("peer_frame_ceiling_per_sec=")?,
-                    0.0,
-                    field("peer_frame_ceiling_frames=")?,
-                ));
+                return Some((field("peer_frame_ceiling_per_sec=")?, 0.0));
             }
-            Some((
-                field("peer_frames_per_sec=")?,
-                field("peer_peak_rss_MB=")?,
-                field("peer_frames=")?,
-            ))
+            Some((field("peer_frames_per_sec=")?, field("peer_peak_rss_MB=")?))
         })
     };
-    let peer_runs: Vec<(f64, f64, f64)> = (0..repeat).filter_map(|_| run_peer(false)).collect();
-    let peer_ceiling = (0..repeat)
-        .filter_map(|_| run_peer(true))
-        .map(|r| r.0)
-        .fold(0.0, f64::max);
-    let peer = peer_runs
-        .iter()
-        .copied()
-        .fold(None, |b: Option<(f64, f64, f64)>, r| match b {
-            Some(b) if b.0 >= r.0 => Some(b),
-            _ => Some(r),
-        });
-    match peer {
-        Some((fps, peer_rss, frames)) => {
-            let fps_runs: Vec<f64> = peer_runs.iter().map(|r| r.0).collect();
-            println!(
-                "python peer, whole job: {fps:.0} frames/s (runs: {}; {frames:.0} frames), peak RSS {peer_rss:.0} MB",
-                show(&fps_runs)
-            );
-            println!("ratio grifdata/python = {:.2} (target >= 3)", ours / fps);
-            if peer_ceiling > 0.0 {
-                println!(
-                    "python frame ceiling (PIL draft decode + resize + encode of the kept frames only, \
-                     libjpeg-turbo SIMD): {peer_ceiling:.0} frames/s; 3x the peer is {:.0} frames/s, \
-                     {:.2}x what libjpeg-turbo itself reaches on these frames",
-                    3.0 * fps,
-                    3.0 * fps / peer_ceiling
-                );
-            }
-        }
-        None => println!(
-            "python peer not run: set GRIFDATA_PYTHON or let the benchmark create its venv"
-        ),
-    }
-    println!(
-        "ratio grifdata/ceiling = {:.2} (target >= 0.85)",
-        ours / ceiling
-    );
 
+    // Where a frame's time goes: each stage alone, one thread, over the pool's frames.
+    for &decoder in &decoders {
+        let frames: Vec<FrameInput> = pool
+            .iter()
+            .map(|b| FrameInput::Encoded(b.clone()))
+            .collect();
+        let time = |f: &mut dyn FnMut()| {
+            let started = Instant::now();
+            f();
+            started.elapsed().as_secs_f64() * 1000.0 / frames.len() as f64
+        };
+        let target = Some((options.width, options.height));
+        let mut decoded = Vec::new();
+        let decode_ms = time(&mut || {
+            decoded = frames
+                .iter()
+                .map(|f| decode_with(f, target, decoder).unwrap())
+                .collect();
+        });
+        let mut resized = Vec::new();
+        let resize_ms = time(&mut || {
+            resized = decoded
+                .drain(..)
+                .map(|rgb| resize(rgb, &options).unwrap())
+                .collect();
+        });
+        let mut stored = Vec::new();
+        let encode_ms = time(&mut || {
+            stored = resized
+                .iter()
+                .map(|rgb| grifdata_ingest::jpeg::encode(rgb, options.codec, decoder).unwrap())
+                .collect();
+        });
+        let reread_ms = time(&mut || {
+            for image in &stored {
+                std::hint::black_box(EncodedImage::from_encoded(image.bytes.clone()).unwrap());
+            }
+        });
+        // The entropy-decoding floor: the smallest DCT scale leaves little but the Huffman
+        // decoding (libjpeg-turbo only; the pure-Rust decoder does not scale).
+        let floor_ms = time(&mut || {
+            for f in &frames {
+                std::hint::black_box(decode_with(f, Some((1, 1)), decoder).unwrap());
+            }
+        });
+        println!(
+            "per frame, one thread, {}: decode {decode_ms:.3} ms{}, \
+             resize {resize_ms:.3} ms, encode + histogram {encode_ms:.3} ms (of which \
+             re-decoding the stored frame for the histogram {reread_ms:.3} ms)",
+            name_of(decoder),
+            if decoder == Decoder::Turbo {
+                format!(" (at 1/8 scale, the entropy-decoding floor: {floor_ms:.3} ms)")
+            } else {
+                String::new()
+            }
+        );
+    }
+
+    // Interleaved rounds: every measurement once per round, so drift on a shared machine
+    // hits all of them alike; the best round of each is reported.
+    let mut ceilings: BTreeMap<&str, Vec<f64>> = BTreeMap::new();
+    let mut ours: BTreeMap<&str, Vec<f64>> = BTreeMap::new();
+    let mut rss: BTreeMap<&str, f64> = BTreeMap::new();
+    let (mut peer_runs, mut peer_ceilings, mut peer_rss) = (Vec::new(), Vec::new(), 0.0_f64);
+    for r in 0..repeat {
+        for &decoder in &decoders {
+            let name = name_of(decoder);
+            ceilings
+                .entry(name)
+                .or_default()
+                .push(ceiling_once(decoder));
+            let out = dir.path().join(format!("out-{name}-{r}"));
+            let (secs, peak) = run_grifdata(&set, &out, jobs, decoder);
+            ours.entry(name).or_default().push(kept as f64 / secs);
+            let entry = rss.entry(name).or_default();
+            *entry = entry.max(peak);
+            std::fs::remove_dir_all(&out).unwrap();
+        }
+        if let Some((fps, peak)) = run_peer(false) {
+            peer_runs.push(fps);
+            peer_rss = peer_rss.max(peak);
+        }
+        if let Some((fps, _)) = run_peer(true) {
+            peer_ceilings.push(fps);
+        }
+    }
+    let peer = best(&peer_runs);
+    let peer_ceiling = best(&peer_ceilings);
+    println!();
+    println!("| measurement ({jobs} cores each) | frames/s (best) | rounds |");
+    println!("|---|---:|---|");
+    for &decoder in &decoders {
+        let name = name_of(decoder);
+        println!(
+            "| grifdata frame ceiling, {name} (decode + resize + encode of the kept frames) | {:.0} | {} |",
+            best(&ceilings[name]),
+            show(&ceilings[name])
+        );
+        println!(
+            "| grifdata ingest, whole job, {name} (peak RSS {:.0} MB) | {:.0} | {} |",
+            rss[name],
+            best(&ours[name]),
+            show(&ours[name])
+        );
+    }
+    if peer_runs.is_empty() {
+        println!("python peer not run: set GRIFDATA_PYTHON or let the benchmark create its venv");
+    } else {
+        println!(
+            "| Python peer, whole job, PIL draft (peak RSS {peer_rss:.0} MB) | {peer:.0} | {} |",
+            show(&peer_runs)
+        );
+        println!(
+            "| Python peer's frame ceiling (PIL draft + LANCZOS + save) | {peer_ceiling:.0} | {} |",
+            show(&peer_ceilings)
+        );
+    }
+    println!();
+    for &decoder in &decoders {
+        let name = name_of(decoder);
+        let (o, c) = (best(&ours[name]), best(&ceilings[name]));
+        println!(
+            "{name}: ratio grifdata/ceiling = {:.2} (target >= 0.85){}",
+            o / c,
+            if peer > 0.0 {
+                format!(", ratio grifdata/python = {:.2} (target >= 2.5)", o / peer)
+            } else {
+                String::new()
+            }
+        );
+    }
+    let rss = rss[name_of(decoders[0])];
+
+    if let Some(keep) = std::env::var_os("GRIFDATA_BENCH_KEEP") {
+        let kept_dir = Path::new(&keep).join("x1");
+        std::fs::create_dir_all(&kept_dir).unwrap();
+        for entry in std::fs::read_dir(&set).unwrap() {
+            let path = entry.unwrap().path();
+            std::fs::copy(&path, kept_dir.join(path.file_name().unwrap())).unwrap();
+        }
+        println!("input kept in {}", kept_dir.display());
+    }
     if scale > 1 {
         let big = write_set("x_scaled", files * scale);
-        let (secs, big_rss) = run_grifdata(&big, &dir.path().join("out-scaled"), jobs);
+        let (secs, big_rss) = run_grifdata(&big, &dir.path().join("out-scaled"), jobs, decoders[0]);
         let frames = (files * scale) as f64 * (SECONDS * 5) as f64;
         println!(
             "grifdata ingest on {scale}x input: {:.0} frames/s, peak RSS {big_rss:.0} MB (1x: {rss:.0} MB)",

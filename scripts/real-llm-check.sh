@@ -13,6 +13,9 @@
 #   PORT          server port (default 18080)
 #   GRIFDATA_BIN  the grifdata binary (default: cargo build --release)
 #   PYTHON        a Python with pyarrow, to list the kept rows (default: the interop venv)
+#   LLAMA_ARGS    more llama-server arguments (`--poll 0` lets it share the CPU politely)
+#   RESUME        keep the caches of an interrupted run (the same dataset is regenerated),
+#                 so only the instructions not yet answered are asked
 #
 # It writes a synthetic dataset, runs `grifdata augment` twice (structured output on, then
 # off, each with its own cache), prints both reports and a sample of 50 kept paraphrases
@@ -77,7 +80,8 @@ if [[ -z "${GRIFDATA_BIN:-}" ]]; then
 fi
 grifdata=$GRIFDATA_BIN
 
-"$LLAMA_SERVER" -m "$GGUF" --host 127.0.0.1 --port "$port" -c 4096 -t 2 --parallel 2 \
+# shellcheck disable=SC2086 # LLAMA_ARGS is a list of words
+"$LLAMA_SERVER" -m "$GGUF" --host 127.0.0.1 --port "$port" -c 4096 -t 2 --parallel 2 ${LLAMA_ARGS:-} \
   > "$work/server.log" 2>&1 &
 server=$!
 trap 'kill $server 2> /dev/null || true' EXIT
@@ -97,7 +101,7 @@ rm -rf "$work/src" "$work/ds"
 status=0
 for mode in on off; do
   echo "== structured output: $mode"
-  rm -rf "$work/cache-$mode"
+  [[ -n "${RESUME:-}" ]] || rm -rf "$work/cache-$mode"
   "$grifdata" augment "$work/ds" --provider openai --base-url "http://127.0.0.1:$port/v1" \
     --model smollm2-135m --structured "$mode" --cache-dir "$work/cache-$mode" \
     --concurrency 2 --temperature 0.7 | tee "$work/report-$mode.txt" || status=$?

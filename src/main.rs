@@ -11,7 +11,7 @@ mod flags;
 mod output;
 mod progress;
 
-use clap::Parser;
+use clap::{CommandFactory, FromArgMatches};
 
 // The trainer allocates its per-step buffers afresh; mimalloc keeps freed blocks for reuse
 // where glibc unmaps large ones, which cost a page fault per page every step.
@@ -35,7 +35,16 @@ fn keep_freed_memory() {
 
 fn main() -> std::process::ExitCode {
     keep_freed_memory();
-    let cli = cli::Cli::parse();
+    // `--version` names the JPEG decoder of this build, which decides ingest's speed.
+    let long_version = format!(
+        "{}\nJPEG decoder: {}",
+        env!("CARGO_PKG_VERSION"),
+        grifdata_ingest::jpeg::Decoder::active().describe()
+    );
+    // Leaked once: clap keeps its version text for the whole process.
+    let long_version: &'static str = Box::leak(long_version.into_boxed_str());
+    let matches = cli::Cli::command().long_version(long_version).get_matches();
+    let cli = cli::Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
     let outcome = commands::run(cli);
     exit::report(outcome)
 }

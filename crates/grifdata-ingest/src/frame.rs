@@ -1,9 +1,12 @@
-//! One camera frame from source bytes to the stored image: decode (JPEG with zune-jpeg, PNG with
-//! `image`, raw ROS encodings by hand), resize with `fast_image_resize` (SIMD Lanczos3), encode.
+//! One camera frame from source bytes to the stored image: decode (JPEG by [`jpeg`], DCT-scaled
+//! toward the output size; PNG with `image`; raw ROS encodings by hand), resize with
+//! `fast_image_resize` (SIMD Lanczos3), encode.
 //! This is the hot path of ingest; `benches/ingest.rs` measures it as the "ceiling".
 
 use fast_image_resize as fir;
 use grifdata_format::{EncodedImage, ImageCodec};
+
+use crate::jpeg;
 
 /// A frame as the source holds it.
 #[derive(Debug, Clone)]
@@ -89,10 +92,25 @@ pub struct Rgb {
     pub pixels: Vec<u8>,
 }
 
-/// Decodes a frame to RGB8.
+/// Decodes a frame to RGB8 at its full size.
 pub fn decode(input: &FrameInput) -> Result<Rgb, String> {
+    decode_for(input, None)
+}
+
+/// Decodes a frame to RGB8; a JPEG is decoded DCT-reduced when the result still covers
+/// `target` (see [`jpeg::draft_denominator`]), so the output may be larger than `target`.
+pub fn decode_for(input: &FrameInput, target: Option<(u32, u32)>) -> Result<Rgb, String> {
+    decode_with(input, target, jpeg::Decoder::active())
+}
+
+/// [`decode_for`] with a chosen JPEG decoder.
+pub fn decode_with(
+    input: &FrameInput,
+    target: Option<(u32, u32)>,
+    decoder: jpeg::Decoder,
+) -> Result<Rgb, String> {
     match input {
-        FrameInput::Encoded(bytes) => decode_encoded(bytes),
+        FrameInput::Encoded(bytes) => decode_encoded(bytes, target, decoder),
         FrameInput::Raw {
             width,
             height,
@@ -104,32 +122,13 @@ pub fn decode(input: &FrameInput) -> Result<Rgb, String> {
     }
 }
 
-fn decode_encoded(bytes: &[u8]) -> Result<Rgb, String> {
+fn decode_encoded(
+    bytes: &[u8],
+    target: Option<(u32, u32)>,
+    decoder: jpeg::Decoder,
+) -> Result<Rgb, String> {
     if bytes.starts_with(&[0xFF, 0xD8]) {
-        let options = zune_core::options::DecoderOptions::new_fast()
-            .jpeg_set_out_colorspace(zune_core::colorspace::ColorSpace::RGB);
-        let mut decoder = zune_jpeg::JpegDecoder::new_with_options(
-            zune_core::bytestream::ZCursor::new(bytes),
-            options,
-        );
-        let pixels = decoder
-            .decode()
-            .map_err(|e| format!("corrupt JPEG ({} bytes): {e}", bytes.len()))?;
-        let (width, height) = decoder
-            .dimensions()
-            .ok_or_else(|| "JPEG without dimensions".to_owned())?;
-        let (width, height) = (width as u32, height as u32);
-        if pixels.len() != width as usize * height as usize * 3 {
-            return Err(format!(
-                "JPEG decoded to {} bytes for {width}x{height} RGB",
-                pixels.len()
-            ));
-        }
-        return Ok(Rgb {
-            width,
-            height,
-            pixels,
-        });
+        return jpeg::decode(bytes, target, decoder);
     }
     if bytes.starts_with(b"\x89PNG") {
         let image = image::load_from_memory_with_format(bytes, image::ImageFormat::Png)
@@ -249,11 +248,28 @@ pub fn resize(rgb: Rgb, options: &ImageOptions) -> Result<Rgb, String> {
     })
 }
 
-/// Decode, resize and encode one frame.
+/// Decode, resize and encode one frame, with this process's JPEG decoder.
 pub fn process(input: &FrameInput, options: &ImageOptions) -> Result<EncodedImage, String> {
-    let rgb = resize(decode(input)?, options)?;
-    EncodedImage::encode_rgb(&rgb.pixels, rgb.width, rgb.height, options.codec)
-        .map_err(|e| e.to_string())
+    process_with(input, options, jpeg::Decoder::active())
+}
+
+/// The decoded and resized pixels of one frame, before encoding.
+pub fn pixels(
+    input: &FrameInput,
+    options: &ImageOptions,
+    decoder: jpeg::Decoder,
+) -> Result<Rgb, String> {
+    let target = Some((options.width, options.height));
+    resize(decode_with(input, target, decoder)?, options)
+}
+
+/// [`process`] with a chosen JPEG decoder.
+pub fn process_with(
+    input: &FrameInput,
+    options: &ImageOptions,
+    decoder: jpeg::Decoder,
+) -> Result<EncodedImage, String> {
+    jpeg::encode(&pixels(input, options, decoder)?, options.codec, decoder)
 }
 
 #[cfg(test)]

@@ -16,6 +16,7 @@ mod bridge;
 pub mod cdr;
 mod error;
 pub mod frame;
+pub mod jpeg;
 pub mod mcap_source;
 pub mod pickle;
 pub mod recipe;

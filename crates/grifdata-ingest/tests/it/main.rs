@@ -3,4 +3,5 @@
 
 mod bad_inputs;
 mod bridge_pickles;
+mod decoders;
 mod mcap_messages;
