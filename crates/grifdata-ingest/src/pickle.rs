@@ -1,7 +1,8 @@
 //! A pickle reader for protocols 2 to 5 that understands numpy arrays and nothing that
 //! could execute: the only globals it resolves are numpy's array and dtype reconstruction
 //! (`numpy.core.multiarray._reconstruct`, `numpy._core.multiarray._reconstruct`,
-//! `numpy.ndarray`, `numpy.dtype`, `numpy.core.multiarray.scalar`) and `_codecs.encode`
+//! `numpy.ndarray`, `numpy.dtype`, `numpy.core.multiarray.scalar`, numpy 2's protocol-5
+//! `numpy._core.numeric._frombuffer` with the in-band buffer opcodes) and `_codecs.encode`
 //! (how protocol 2 spells bytes). Any other global is an error naming it.
 
 use std::collections::HashMap;
@@ -202,6 +203,11 @@ pub enum AllowedGlobal {
     Scalar,
     /// `_codecs.encode`.
     Encode,
+    /// `builtins.bytes` (protocol 2 writes empty bytes as `bytes()`).
+    EmptyBytes,
+    /// `numpy._core.numeric._frombuffer` (numpy 2 with protocol 5: an array rebuilt from a
+    /// buffer, a dtype, a shape and an order).
+    FromBuffer,
 }
 
 impl Value {
@@ -267,6 +273,8 @@ fn resolve_global(module: &str, name: &str) -> Result<AllowedGlobal> {
         ("numpy", "ndarray") => AllowedGlobal::NdArrayClass,
         ("numpy", "dtype") => AllowedGlobal::DtypeClass,
         ("_codecs", "encode") => AllowedGlobal::Encode,
+        ("__builtin__" | "builtins", "bytes") => AllowedGlobal::EmptyBytes,
+        ("numpy.core.numeric" | "numpy._core.numeric", "_frombuffer") => AllowedGlobal::FromBuffer,
         _ => {
             return Err(PickleError::ForbiddenGlobal {
                 module: module.to_owned(),
@@ -408,8 +416,52 @@ impl Machine<'_> {
                 }
                 _ => Err(self.malformed("_codecs.encode without text")),
             },
+            Value::Global(AllowedGlobal::FromBuffer) => self.from_buffer(&args),
+            Value::Global(AllowedGlobal::EmptyBytes) if args.is_empty() => {
+                Ok(Value::Bytes(Vec::new()))
+            }
             _ => Err(self.malformed("REDUCE on something that is not an allowed global")),
         }
+    }
+
+    /// `_frombuffer(buffer, dtype, shape, order)`: numpy's protocol-5 array.
+    fn from_buffer(&self, args: &[Value]) -> Result<Value> {
+        let [buffer, dtype, shape, order] = args else {
+            return Err(self.malformed("_frombuffer without (buffer, dtype, shape, order)"));
+        };
+        let (Value::Bytes(data), Value::Dtype(dtype)) = (buffer, dtype) else {
+            return Err(self.malformed("_frombuffer without a byte buffer and a numeric dtype"));
+        };
+        let shape = match shape {
+            Value::Tuple(dims) => dims
+                .iter()
+                .map(|d| match d {
+                    Value::Int(n) if *n >= 0 => Some(*n as usize),
+                    _ => None,
+                })
+                .collect::<Option<Vec<_>>>(),
+            _ => None,
+        }
+        .ok_or_else(|| self.malformed("_frombuffer shape is not a tuple of sizes"))?;
+        let fortran_order = match order {
+            Value::Str(o) if o == "F" => true,
+            Value::Str(o) if o == "C" || o == "A" || o == "K" => false,
+            _ => return Err(self.malformed("_frombuffer order is not 'C' or 'F'")),
+        };
+        let elements: usize = shape.iter().product();
+        if data.len() != elements * dtype.size {
+            return Err(self.malformed(format!(
+                "array of shape {shape:?} and {}-byte elements has {} data bytes",
+                dtype.size,
+                data.len()
+            )));
+        }
+        Ok(Value::Array(NdArray {
+            dtype: *dtype,
+            shape,
+            fortran_order,
+            data: data.clone(),
+        }))
     }
 
     fn build(&mut self, target: Value, state: Value) -> Result<Value> {
@@ -554,6 +606,14 @@ impl Machine<'_> {
                     let b = self.take(n)?.to_vec();
                     self.stack.push(Value::Bytes(b));
                 }
+                // NEXT_BUFFER: a buffer passed out of band, which a file never holds.
+                0x97 => {
+                    return Err(self.malformed(
+                        "an out-of-band buffer (NEXT_BUFFER): the pickle was written with a buffer_callback and is not complete on its own",
+                    ));
+                }
+                // READONLY_BUFFER: the buffer on the stack is read-only; it is copied anyway.
+                0x98 => {}
                 0x8e | 0x96 => {
                     let n = self.u64()?;
                     let n = self.length(n)?;

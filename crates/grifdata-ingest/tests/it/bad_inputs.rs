@@ -451,3 +451,28 @@ fn bridge_latency_fix_applies_to_old_folders() {
     let lengths: Vec<u64> = m.episodes.iter().map(|e| e.length).collect();
     assert_eq!(lengths, [15, 13]);
 }
+
+#[test]
+fn a_trajectory_re_saved_by_numpy_2_with_protocol_5_ingests_to_the_same_data() {
+    let dir = tempfile::tempdir().unwrap();
+    let (root, _) = bridge_copy(dir.path());
+    let before = dir.path().join("ds-numpy1");
+    let report = ingest(&options(vec![root.clone()], &before), &Silent).unwrap();
+    assert!(report.problems.is_empty(), "{}", problem_text(&report));
+    // traj0's pickles as numpy 2.4 writes them with protocol 5 (_frombuffer, BYTEARRAY8).
+    let traj0 = root.join("coll/env1/task/00/2024-03-05_10-15-30/raw/traj_group0/traj0");
+    let resaved = grifdata_testdata::path("pickles/numpy2_protocol5_traj0");
+    for name in ["obs_dict.pkl", "policy_out.pkl", "agent_data.pkl"] {
+        std::fs::copy(resaved.join(name), traj0.join(name)).unwrap();
+    }
+    let after = dir.path().join("ds-numpy2");
+    let report = ingest(&options(vec![root], &after), &Silent).unwrap();
+    assert!(report.problems.is_empty(), "{}", problem_text(&report));
+    assert_eq!(report.new_episodes, 2);
+    let data = "data/chunk-000/file-000.parquet";
+    assert_eq!(
+        std::fs::read(before.join(data)).unwrap(),
+        std::fs::read(after.join(data)).unwrap(),
+        "the same states, actions and frames"
+    );
+}

@@ -91,3 +91,96 @@ fn walk(dir: &Path) -> Vec<PathBuf> {
     }
     out
 }
+
+/// One case of `pickles/expected-numpyN.json` against the loaded value.
+fn check_case(file: &str, name: &str, got: &Value, expected: &serde_json::Value) {
+    if let Some(items) = expected.as_array() {
+        let Value::List(values) = got else {
+            panic!("{file} {name}: expected a list, got {got:?}");
+        };
+        assert_eq!(values.len(), items.len(), "{file} {name}");
+        for (i, (v, e)) in values.iter().zip(items).enumerate() {
+            check_case(file, &format!("{name}[{i}]"), v, e);
+        }
+        return;
+    }
+    let want: Vec<f64> = expected["values"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    let shape: Vec<usize> = expected["shape"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_u64().unwrap() as usize)
+        .collect();
+    if expected["scalar"].as_bool().unwrap() {
+        assert_eq!(got.as_f64(), Some(want[0]), "{file} {name}: {got:?}");
+        return;
+    }
+    let array = got
+        .as_array()
+        .unwrap_or_else(|| panic!("{file} {name}: not an array: {got:?}"));
+    assert_eq!(array.shape, shape, "{file} {name}");
+    assert_eq!(array.to_f64(), want, "{file} {name}");
+}
+
+#[test]
+fn numpy_1_and_2_pickles_of_every_protocol_read_to_the_same_values() {
+    let dir = testdata().join("pickles");
+    for major in [1, 2] {
+        let expected: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(dir.join(format!("expected-numpy{major}.json"))).unwrap(),
+        )
+        .unwrap();
+        let cases = expected["cases"].as_object().unwrap();
+        assert!(cases.len() >= 14);
+        for protocol in 2..=5 {
+            let file = format!("numpy{major}_protocol{protocol}.pkl");
+            let value = load(&std::fs::read(dir.join(&file)).unwrap())
+                .unwrap_or_else(|e| panic!("{file}: {e}"));
+            for (name, want) in cases {
+                let got = value
+                    .get(name)
+                    .unwrap_or_else(|| panic!("{file}: no {name}"));
+                check_case(&file, name, got, want);
+            }
+        }
+    }
+    // The two numpy versions pickle the same values.
+    let one = std::fs::read_to_string(dir.join("expected-numpy1.json")).unwrap();
+    let two = std::fs::read_to_string(dir.join("expected-numpy2.json")).unwrap();
+    let cases =
+        |text: &str| serde_json::from_str::<serde_json::Value>(text).unwrap()["cases"].clone();
+    assert_eq!(cases(&one), cases(&two));
+}
+
+#[test]
+fn numpy_2_protocol_5_uses_frombuffer_and_an_out_of_band_buffer_is_refused() {
+    let bytes = std::fs::read(testdata().join("pickles/numpy2_protocol5.pkl")).unwrap();
+    let text = String::from_utf8_lossy(&bytes);
+    assert!(text.contains("numpy._core.numeric") && text.contains("_frombuffer"));
+    // NEXT_BUFFER (0x97) in place of the first in-band buffer (BYTEARRAY8, 0x96 + 8 bytes).
+    let at = bytes.iter().position(|b| *b == 0x96).unwrap();
+    let n = u64::from_le_bytes(bytes[at + 1..at + 9].try_into().unwrap()) as usize;
+    let mut out_of_band = bytes[..at].to_vec();
+    out_of_band.push(0x97);
+    out_of_band.extend_from_slice(&bytes[at + 9 + n..]);
+    let error = load(&out_of_band).unwrap_err().to_string();
+    assert!(error.contains("out-of-band"), "{error}");
+    // Everything outside the allow-list stays refused by name.
+    let at = bytes.windows(11).position(|w| w == b"_frombuffer").unwrap();
+    let mut evil = bytes.clone();
+    evil[at] = b'x';
+    match load(&evil) {
+        Err(PickleError::ForbiddenGlobal { module, name }) => {
+            assert_eq!(
+                (module.as_str(), name.as_str()),
+                ("numpy._core.numeric", "xfrombuffer")
+            );
+        }
+        other => panic!("{other:?}"),
+    }
+}
