@@ -416,7 +416,7 @@ impl Machine<'_> {
                 }
                 _ => Err(self.malformed("_codecs.encode without text")),
             },
-            Value::Global(AllowedGlobal::FromBuffer) => self.from_buffer(&args),
+            Value::Global(AllowedGlobal::FromBuffer) => self.array_from_buffer(&args),
             Value::Global(AllowedGlobal::EmptyBytes) if args.is_empty() => {
                 Ok(Value::Bytes(Vec::new()))
             }
@@ -425,7 +425,7 @@ impl Machine<'_> {
     }
 
     /// `_frombuffer(buffer, dtype, shape, order)`: numpy's protocol-5 array.
-    fn from_buffer(&self, args: &[Value]) -> Result<Value> {
+    fn array_from_buffer(&self, args: &[Value]) -> Result<Value> {
         let [buffer, dtype, shape, order] = args else {
             return Err(self.malformed("_frombuffer without (buffer, dtype, shape, order)"));
         };
