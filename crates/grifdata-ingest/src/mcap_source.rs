@@ -219,6 +219,17 @@ struct Episode {
     messages: u64,
 }
 
+/// Metadata keys that hold an episode's instruction, in the order they are tried
+/// (case-insensitively) when the recipe names none.
+pub const METADATA_INSTRUCTION_KEYS: &[&str] = &[
+    "language_instruction",
+    "natural_language_instruction",
+    "instruction",
+    "task",
+    "lang",
+    "prompt",
+];
+
 /// Reads one MCAP file into episodes, after its [`scan`].
 pub fn read(path: &Path, scanned: Scan, ctx: &mut SourceContext<'_>) {
     let Scan {
@@ -882,21 +893,51 @@ impl<'p> FileReader<'p> {
             .filter(|v| !v.trim().is_empty())
     }
 
+    /// The instruction in the metadata: (text, record name, key as written).
+    fn metadata_instruction(&self) -> Option<(String, String, String)> {
+        let source = &self.recipe.instruction;
+        let keys: Vec<&str> = match &source.metadata_key {
+            Some(key) => vec![key.as_str()],
+            None => METADATA_INSTRUCTION_KEYS.to_vec(),
+        };
+        for wanted in keys {
+            for (record, entries) in &self.metadata {
+                if source.metadata_record.as_ref().is_some_and(|r| r != record) {
+                    continue;
+                }
+                for (key, value) in entries {
+                    if key.eq_ignore_ascii_case(wanted) && !value.trim().is_empty() {
+                        return Some((value.trim().to_owned(), record.clone(), key.clone()));
+                    }
+                }
+            }
+        }
+        None
+    }
+
+    /// The episode's instruction and variants, from the first source that has one: the
+    /// topic, the metadata, the sidecar file. Says once per kind of origin where it came
+    /// from, and once when text metadata was there but none of it was used.
     fn instruction(
         &self,
         from_topic: Option<String>,
         ctx: &SourceContext<'_>,
     ) -> (Option<String>, Vec<String>) {
+        let file = self.path.display();
         if from_topic.is_some() {
+            if let Some(topic) = &self.recipe.instruction.topic {
+                ctx.note_once(
+                    format!("instruction-topic:{topic}"),
+                    format!("{file}: instructions from topic {topic}"),
+                );
+            }
             return (from_topic, Vec::new());
         }
-        let key = self
-            .recipe
-            .instruction
-            .metadata_key
-            .as_deref()
-            .unwrap_or("instruction");
-        if let Some(value) = self.metadata_value(key) {
+        if let Some((value, record, key)) = self.metadata_instruction() {
+            ctx.note_once(
+                format!("instruction-metadata:{record}/{key}"),
+                format!("{file}: instructions from metadata record '{record}', key '{key}'"),
+            );
             return (Some(value), Vec::new());
         }
         let pattern = self
@@ -914,10 +955,48 @@ impl<'p> FileReader<'p> {
         if let Ok(text) = std::fs::read_to_string(&sidecar) {
             let mut lines = crate::bridge::instruction_lines(&text);
             if !lines.is_empty() {
+                ctx.note_once(
+                    format!("instruction-sidecar:{pattern}"),
+                    format!("{file}: instructions from sidecar files {pattern}"),
+                );
                 let first = lines.remove(0);
                 return (Some(first), lines);
             }
             ctx.note(format!("{}: no instruction line in it", sidecar.display()));
+        }
+        // Keys with another use (the scene, the source kind) are no candidates.
+        let scene_key = self.recipe.scene.metadata_key.as_deref().unwrap_or("scene");
+        let text_keys: Vec<String> = self
+            .metadata
+            .iter()
+            .flat_map(|(record, entries)| {
+                entries
+                    .iter()
+                    .filter(|(k, v)| {
+                        v.chars().any(char::is_alphabetic)
+                            && !k.eq_ignore_ascii_case(scene_key)
+                            && !k.eq_ignore_ascii_case("source_kind")
+                    })
+                    .map(move |(k, _)| format!("{record}/{k}"))
+            })
+            .collect();
+        if text_keys.is_empty() {
+            ctx.note_once(
+                "instruction-none".into(),
+                format!(
+                    "{file}: no instruction (no topic, metadata key or sidecar file): unlabeled"
+                ),
+            );
+        } else {
+            ctx.note_once(
+                "instruction-unused-metadata".into(),
+                format!(
+                    "{file}: no instruction found, but its metadata has text under {}; if one \
+                     of them is the instruction, name it in a recipe ([mcap.instruction] \
+                     metadata_record and metadata_key): unlabeled",
+                    text_keys.join(", ")
+                ),
+            );
         }
         (None, Vec::new())
     }

@@ -158,9 +158,14 @@ pub struct InstructionSource {
     /// A `std_msgs/String` topic; the first message inside the episode is its instruction.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub topic: Option<String>,
-    /// A key looked up in every MCAP metadata record (default `instruction`).
+    /// A key looked up (case-insensitively) in the MCAP metadata records. Default: the
+    /// common names, in this order: `language_instruction` (RLDS / Open X-Embodiment),
+    /// `natural_language_instruction`, `instruction`, `task`, `lang`, `prompt`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub metadata_key: Option<String>,
+    /// Only this metadata record (by name, e.g. `episode`) is searched; default: every one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub metadata_record: Option<String>,
     /// A text file next to the log, `{stem}` replaced by the file stem (default
     /// `{stem}.lang.txt`); lang.txt rules: the first non-empty line that is not a
     /// `confidence:` line is the instruction, later ones are variants.

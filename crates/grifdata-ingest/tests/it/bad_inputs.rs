@@ -70,6 +70,8 @@ struct Log {
     pose: Vec<i64>,
     /// Swap the header stamps (not the log times) of these two camera frames.
     swap_stamps: Option<(usize, usize)>,
+    /// Metadata records: (name, key -> value).
+    metadata: Vec<(&'static str, Vec<(&'static str, &'static str)>)>,
 }
 
 impl Log {
@@ -81,9 +83,11 @@ impl Log {
             instruction: Some("push the block left"),
             pose: (0..seconds * 50).map(|k| k * 20 * MS).collect(),
             swap_stamps: None,
+            metadata: Vec::new(),
         }
     }
 
+    #[allow(clippy::too_many_lines, reason = "one log, stream by stream")]
     fn write(&self, path: &Path) {
         let file = std::io::BufWriter::new(std::fs::File::create(path).unwrap());
         let mut w = mcap::WriteOptions::new()
@@ -160,6 +164,16 @@ impl Log {
             let mut m = Cdr::new();
             m.string(text);
             messages.push((10 * MS, c_lang, m.0));
+        }
+        for (name, entries) in &self.metadata {
+            w.write_metadata(&mcap::records::Metadata {
+                name: (*name).to_owned(),
+                metadata: entries
+                    .iter()
+                    .map(|(k, v)| ((*k).to_owned(), (*v).to_owned()))
+                    .collect(),
+            })
+            .unwrap();
         }
         messages.sort_by_key(|(t, c, _)| (*t, *c));
         for (i, (t, channel, data)) in messages.iter().enumerate() {
@@ -474,5 +488,103 @@ fn a_trajectory_re_saved_by_numpy_2_with_protocol_5_ingests_to_the_same_data() {
         std::fs::read(before.join(data)).unwrap(),
         std::fs::read(after.join(data)).unwrap(),
         "the same states, actions and frames"
+    );
+}
+
+/// Collects the lines a run prints.
+#[derive(Default)]
+struct Lines(std::sync::Mutex<Vec<String>>);
+
+impl grifdata_format::Progress for Lines {
+    fn line(&self, text: &str) {
+        self.0.lock().unwrap().push(text.to_owned());
+    }
+}
+
+impl grifdata_ingest::Events for Lines {}
+
+/// Ingests one log; returns the episode's tasks and the printed lines.
+fn tasks_and_lines(
+    dir: &Path,
+    log: &Log,
+    recipe: Option<grifdata_ingest::Recipe>,
+) -> (Vec<String>, String) {
+    std::fs::create_dir_all(dir).unwrap();
+    let path = dir.join("log.mcap");
+    log.write(&path);
+    let out = dir.join("ds");
+    let mut opts = options(vec![path], &out);
+    opts.recipe = recipe;
+    let lines = Lines::default();
+    let report = ingest(&opts, &lines).unwrap();
+    assert_eq!(report.new_episodes, 1, "{}", problem_text(&report));
+    let episodes = grifdata_format::reader::read_episodes(&out).unwrap();
+    let text = lines.0.lock().unwrap().join("\n");
+    (episodes[0].tasks.clone(), text)
+}
+
+#[test]
+fn an_instruction_in_mcap_metadata_labels_the_episode_and_says_where_it_came_from() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut log = Log::new(3);
+    log.instruction = None;
+    log.metadata = vec![
+        ("robot", vec![("name", "widowx")]),
+        (
+            "episode",
+            vec![("Language_Instruction", "put the cup in the sink")],
+        ),
+    ];
+    let (tasks, lines) = tasks_and_lines(dir.path(), &log, None);
+    assert_eq!(tasks, vec!["put the cup in the sink".to_owned()]);
+    assert!(
+        lines.contains("instructions from metadata record 'episode', key 'Language_Instruction'"),
+        "{lines}"
+    );
+}
+
+#[test]
+fn a_recipe_names_the_metadata_record_and_key_of_the_instruction() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut log = Log::new(3);
+    log.instruction = None;
+    log.metadata = vec![
+        ("other", vec![("goal", "not this one")]),
+        (
+            "meta",
+            vec![("goal", "open the drawer"), ("task", "a task name")],
+        ),
+    ];
+    let mut recipe = grifdata_ingest::Recipe::default();
+    recipe.mcap.instruction.metadata_key = Some("goal".into());
+    recipe.mcap.instruction.metadata_record = Some("meta".into());
+    let (tasks, lines) = tasks_and_lines(dir.path(), &log, Some(recipe));
+    assert_eq!(tasks, vec!["open the drawer".to_owned()]);
+    assert!(lines.contains("record 'meta', key 'goal'"), "{lines}");
+}
+
+#[test]
+fn text_metadata_that_is_not_used_is_said_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut log = Log::new(3);
+    log.instruction = None;
+    log.metadata = vec![(
+        "episode",
+        vec![("description", "wipe the table"), ("scene", "kitchen")],
+    )];
+    let (tasks, lines) = tasks_and_lines(dir.path(), &log, None);
+    assert!(tasks.iter().all(String::is_empty), "unlabeled: {tasks:?}");
+    assert!(
+        lines
+            .contains("no instruction found, but its metadata has text under episode/description;"),
+        "{lines}"
+    );
+    assert!(!lines.contains("episode/scene"), "{lines}");
+    // With the instruction on its topic, the topic wins and says so.
+    let (tasks, lines) = tasks_and_lines(&dir.path().join("b"), &Log::new(3), None);
+    assert_eq!(tasks, vec!["push the block left".to_owned()]);
+    assert!(
+        lines.contains("instructions from topic /task/instruction"),
+        "{lines}"
     );
 }
