@@ -35,9 +35,13 @@ pub enum Command {
     /// SOURCE may be .mcap files, directories of them, or BridgeData raw roots, mixed. Each
     /// MCAP file is one episode unless the recipe names a boundary topic or metadata
     /// records. Without --config, the topic mapping is inferred from the message types
-    /// (images are cameras, the end-effector pose plus a gripper scalar is the state, a twist
-    /// command plus the gripper command is the action, else actions are state deltas) and
-    /// printed; --print-config writes it out as a recipe to edit (examples in datasets/).
+    /// (images are cameras, the end-effector pose plus a gripper scalar is the state; the
+    /// action is a recorded command when there is one: a Float64/Float32MultiArray named
+    /// like action/command/cmd, else a Twist command plus the gripper command, else joint
+    /// commands; only without any are actions state deltas) and printed; --print-config
+    /// writes it out as a recipe to edit (examples in datasets/). Instructions come from a
+    /// String topic, MCAP metadata (language_instruction, instruction, task, ...) or a
+    /// `{stem}.lang.txt` file; the run says which.
     ///
     /// Alignment: ticks every 1/fps s from the first camera frame; each stream contributes
     /// its latest sample at or before the tick (zero-order hold); a camera or state sample

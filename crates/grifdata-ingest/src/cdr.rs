@@ -92,8 +92,21 @@ pub enum RosMessage {
     },
     /// `std_msgs/Float32`.
     Float32(f32),
-    /// `std_msgs/Float64MultiArray` (layout dropped), or `std_msgs/Float64` as one value.
-    Float64Array(Vec<f64>),
+    /// `geometry_msgs/Twist`: a velocity command without a header (timed by log time).
+    Velocity {
+        /// Linear velocity.
+        linear: [f64; 3],
+        /// Angular velocity.
+        angular: [f64; 3],
+    },
+    /// `std_msgs/Float64MultiArray` or `Float32MultiArray` (values as f64, with the layout's
+    /// dimension labels), or `std_msgs/Float64` as one value with no labels.
+    Float64Array {
+        /// The data.
+        values: Vec<f64>,
+        /// `layout.dim[*].label`, in order (empty labels kept).
+        labels: Vec<String>,
+    },
     /// `std_msgs/String`.
     Text(String),
 }
@@ -203,6 +216,19 @@ impl<'a> Reader<'a> {
         (0..length).map(|_| self.f64(field)).collect()
     }
 
+    fn f32_sequence(&mut self, field: &'static str) -> Result<Vec<f64>> {
+        let length = self.u32(field)? as usize;
+        if length > self.body.len() / 4 + 1 {
+            return Err(CdrError::Truncated {
+                offset: self.body.len() + 4,
+                field,
+            });
+        }
+        (0..length)
+            .map(|_| self.f32(field).map(f64::from))
+            .collect()
+    }
+
     fn header(&mut self) -> Result<i64> {
         let seconds = self.i32("header.stamp.sec")?;
         let nanos = self.u32("header.stamp.nanosec")?;
@@ -225,9 +251,11 @@ pub fn decode(schema_name: &str, payload: &[u8]) -> Result<Option<RosMessage>> {
             | "sensor_msgs/JointState"
             | "geometry_msgs/PoseStamped"
             | "geometry_msgs/TwistStamped"
+            | "geometry_msgs/Twist"
             | "std_msgs/Float32"
             | "std_msgs/Float64"
             | "std_msgs/Float64MultiArray"
+            | "std_msgs/Float32MultiArray"
             | "std_msgs/String"
     );
     if !known {
@@ -285,16 +313,29 @@ pub fn decode(schema_name: &str, payload: &[u8]) -> Result<Option<RosMessage>> {
             angular: r.vector3("twist.angular")?,
         },
         "std_msgs/Float32" => RosMessage::Float32(r.f32("data")?),
-        "std_msgs/Float64" => RosMessage::Float64Array(vec![r.f64("data")?]),
-        "std_msgs/Float64MultiArray" => {
+        "geometry_msgs/Twist" => RosMessage::Velocity {
+            linear: r.vector3("linear")?,
+            angular: r.vector3("angular")?,
+        },
+        "std_msgs/Float64" => RosMessage::Float64Array {
+            values: vec![r.f64("data")?],
+            labels: Vec::new(),
+        },
+        "std_msgs/Float64MultiArray" | "std_msgs/Float32MultiArray" => {
             let dimensions = r.u32("layout.dim")? as usize;
+            let mut labels = Vec::new();
             for _ in 0..dimensions.min(r.body.len()) {
-                r.string("layout.dim.label")?;
+                labels.push(r.string("layout.dim.label")?);
                 r.u32("layout.dim.size")?;
                 r.u32("layout.dim.stride")?;
             }
             r.u32("layout.data_offset")?;
-            RosMessage::Float64Array(r.f64_sequence("data")?)
+            let values = if kind == "std_msgs/Float32MultiArray" {
+                r.f32_sequence("data")?
+            } else {
+                r.f64_sequence("data")?
+            };
+            RosMessage::Float64Array { values, labels }
         }
         _ => RosMessage::Text(r.string("data")?),
     };

@@ -278,9 +278,9 @@ fn describe(r: &McapRecipe) -> String {
         format!("state {}", list(&r.state)),
     ];
     if r.action_from_state {
-        parts.push("action from state deltas".into());
+        parts.push("action from state deltas (no recorded command topic)".into());
     } else {
-        parts.push(format!("action {}", list(&r.action)));
+        parts.push(format!("action (recorded commands) {}", list(&r.action)));
     }
     if let Some(t) = &r.instruction.topic {
         parts.push(format!("instruction {t}"));
@@ -557,7 +557,7 @@ impl<'p> FileReader<'p> {
                             e.failure = Some(format!(
                                 "mapped topic {topic} has type {schema}, which grifdata cannot map \
                                  (Image, CompressedImage, JointState, PoseStamped, TwistStamped, \
-                                 Float32, Float64, Float64MultiArray, String)"
+                                 Twist, Float32, Float64, Float32MultiArray, Float64MultiArray, String)"
                             ));
                         }
                         return;
@@ -1178,13 +1178,28 @@ fn values_of(message: &RosMessage, spec: &StreamTopic) -> Option<(Vec<f64>, Vec<
             (values, names)
         }
         RosMessage::Float32(v) => (vec![f64::from(*v)], vec![last]),
-        RosMessage::Float64Array(v) => {
-            let names = if v.len() == 1 {
+        RosMessage::Velocity { linear, angular } => (
+            vec![
+                linear[0], linear[1], linear[2], angular[0], angular[1], angular[2],
+            ],
+            axes(),
+        ),
+        RosMessage::Float64Array { values, labels } => {
+            // The layout's labels name the elements when there is one per element; a single
+            // label names the vector.
+            let labelled = labels.iter().all(|l| !l.trim().is_empty());
+            let names = if labelled && labels.len() == values.len() && values.len() > 1 {
+                labels.clone()
+            } else if values.len() == 1 {
                 vec![last]
             } else {
-                (0..v.len()).map(|i| format!("{last}_{i}")).collect()
+                let stem = match labels.as_slice() {
+                    [one] if labelled => one.clone(),
+                    _ => last,
+                };
+                (0..values.len()).map(|i| format!("{stem}_{i}")).collect()
             };
-            (v.clone(), names)
+            (values.clone(), names)
         }
         _ => return None,
     };

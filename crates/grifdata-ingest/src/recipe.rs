@@ -370,13 +370,21 @@ pub fn infer(topics: &[TopicInfo], base: &McapRecipe, fps: u32) -> Result<McapRe
         names: Some(vec!["gripper".to_owned()]),
         ..StreamTopic::topic(&topic)
     };
+    // Joint commands are actions, never the state.
+    let joint_states: Vec<&TopicInfo> = of_kind("sensor_msgs/JointState")
+        .into_iter()
+        .filter(|t| !is_command(&t.topic))
+        .collect();
     let mut state = Vec::new();
     if let Some(pose) = pick(
-        of_kind("geometry_msgs/PoseStamped"),
+        of_kind("geometry_msgs/PoseStamped")
+            .into_iter()
+            .filter(|t| !is_command(&t.topic))
+            .collect(),
         &["eef", "ee_", "tcp", "tool", "pose"],
     ) {
         state.push(StreamTopic::topic(&pose));
-    } else if let Some(joints) = pick(of_kind("sensor_msgs/JointState"), &["joint_states"]) {
+    } else if let Some(joints) = pick(joint_states, &["joint_states"]) {
         state.push(StreamTopic::topic(&joints));
     } else {
         return Err(
@@ -389,18 +397,37 @@ pub fn infer(topics: &[TopicInfo], base: &McapRecipe, fps: u32) -> Result<McapRe
     if let Some(g) = gripper_state.clone().or_else(|| gripper_command.clone()) {
         state.push(gripper(g));
     }
+    // Recorded commands first, state deltas only when there is none. In order: a numeric
+    // array named like an action (the commanded end-effector delta with the gripper), a
+    // velocity command, joint commands.
+    let arrays: Vec<&TopicInfo> = of_kind("std_msgs/Float64MultiArray")
+        .into_iter()
+        .chain(of_kind("std_msgs/Float32MultiArray"))
+        .filter(|t| is_action(&t.topic))
+        .collect();
+    let twists: Vec<&TopicInfo> = of_kind("geometry_msgs/TwistStamped")
+        .into_iter()
+        .chain(of_kind("geometry_msgs/Twist"))
+        .collect();
+    let joint_commands: Vec<&TopicInfo> = of_kind("sensor_msgs/JointState")
+        .into_iter()
+        .filter(|t| is_command(&t.topic))
+        .collect();
     let mut action = Vec::new();
-    let twist = pick(
-        of_kind("geometry_msgs/TwistStamped"),
-        &["cmd", "command", "twist"],
-    );
-    if let Some(twist) = &twist {
+    if let Some(array) = pick(arrays, &["action", "command", "cmd"]) {
+        action.push(StreamTopic::topic(&array));
+    } else if let Some(twist) = pick(twists, &["cmd", "command", "twist"]) {
         // A twist is a velocity; scaled by the control period it becomes the per-tick
         // displacement BridgeData's actions use, so MCAP and Bridge episodes agree.
         action.push(StreamTopic {
             scale: Some(1.0 / f64::from(fps.max(1))),
-            ..StreamTopic::topic(twist)
+            ..StreamTopic::topic(&twist)
         });
+        if let Some(g) = gripper_command.clone().or(gripper_state) {
+            action.push(gripper(g));
+        }
+    } else if let Some(joints) = pick(joint_commands, &["joint_command", "command"]) {
+        action.push(StreamTopic::topic(&joints));
         if let Some(g) = gripper_command.clone().or(gripper_state) {
             action.push(gripper(g));
         }
@@ -432,7 +459,7 @@ pub fn infer(topics: &[TopicInfo], base: &McapRecipe, fps: u32) -> Result<McapRe
             })
             .collect(),
         state,
-        action_from_state: twist.is_none(),
+        action_from_state: action.is_empty(),
         action,
         instruction: InstructionSource {
             topic: base.instruction.topic.clone().or(instruction_topic),
@@ -448,6 +475,12 @@ pub fn infer(topics: &[TopicInfo], base: &McapRecipe, fps: u32) -> Result<McapRe
         },
         ..base.clone()
     })
+}
+
+/// A topic named like an action: `/action`, `/actions`, `/robot/command`, `/cmd`.
+fn is_action(topic: &str) -> bool {
+    let t = topic.to_lowercase();
+    t.contains("action") || is_command(topic)
 }
 
 fn is_command(topic: &str) -> bool {

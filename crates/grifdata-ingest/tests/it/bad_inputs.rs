@@ -72,6 +72,8 @@ struct Log {
     swap_stamps: Option<(usize, usize)>,
     /// Metadata records: (name, key -> value).
     metadata: Vec<(&'static str, Vec<(&'static str, &'static str)>)>,
+    /// A `Float64MultiArray` on `/action` at 5 Hz (7 values, these layout labels).
+    action_array: Option<Vec<&'static str>>,
 }
 
 impl Log {
@@ -84,6 +86,7 @@ impl Log {
             pose: (0..seconds * 50).map(|k| k * 20 * MS).collect(),
             swap_stamps: None,
             metadata: Vec::new(),
+            action_array: None,
         }
     }
 
@@ -164,6 +167,22 @@ impl Log {
             let mut m = Cdr::new();
             m.string(text);
             messages.push((10 * MS, c_lang, m.0));
+        }
+        if let Some(labels) = &self.action_array {
+            let s_array = schema(&mut w, "std_msgs/msg/Float64MultiArray");
+            let c_action = w.add_channel(s_array, "/action", "cdr", &meta).unwrap();
+            for k in 0..=end / (200 * MS) {
+                let mut m = Cdr::new();
+                m.u32(labels.len() as u32);
+                for label in labels {
+                    m.string(label).u32(1).u32(1);
+                }
+                m.u32(0).u32(7);
+                for v in [0.01, -0.02, 0.03, 0.0, 0.0, 0.05, 1.0] {
+                    m.f64(v * (1.0 + k as f64 / 100.0));
+                }
+                messages.push((k * 200 * MS + MS / 4, c_action, m.0));
+            }
         }
         for (name, entries) in &self.metadata {
             w.write_metadata(&mcap::records::Metadata {
@@ -585,6 +604,45 @@ fn text_metadata_that_is_not_used_is_said_once() {
     assert_eq!(tasks, vec!["push the block left".to_owned()]);
     assert!(
         lines.contains("instructions from topic /task/instruction"),
+        "{lines}"
+    );
+}
+
+#[test]
+fn a_recorded_action_array_is_the_action_not_state_deltas() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut log = Log::new(3);
+    let labels = vec!["dx", "dy", "dz", "droll", "dpitch", "dyaw", "gripper"];
+    log.action_array = Some(labels.clone());
+    let (_, lines) = tasks_and_lines(dir.path(), &log, None);
+    assert!(
+        lines.contains("action (recorded commands) /action"),
+        "{lines}"
+    );
+    let out = dir.path().join("ds");
+    let info: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("meta/info.json")).unwrap())
+            .unwrap();
+    let names: Vec<&str> = info["features"]["action"]["names"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_str().unwrap())
+        .collect();
+    assert_eq!(names, labels, "the layout's labels name the action");
+    // The commanded values themselves: dz is 0.03 and up, where state deltas would be 0.
+    let stats: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("meta/stats.json")).unwrap())
+            .unwrap();
+    let max = stats["action"]["max"].as_array().unwrap();
+    // (The log writes v * (1 + k / 100) at tick k, 15 ticks.)
+    let at = |i: usize| max[i].as_f64().unwrap();
+    assert!(at(2) > 0.03 && at(2) < 0.035, "{max:?}");
+    assert!(at(6) > 1.1 && at(6) < 1.15, "{max:?}");
+    // Without it, the twist command is the action; with neither, state deltas, said so.
+    let (_, lines) = tasks_and_lines(&dir.path().join("twist"), &Log::new(3), None);
+    assert!(
+        lines.contains("action (recorded commands) /cmd_twist + /gripper_cmd"),
         "{lines}"
     );
 }
