@@ -40,7 +40,7 @@ pub enum Command {
     /// like action/command/cmd, else a Twist command plus the gripper command, else joint
     /// commands; only without any are actions state deltas) and printed; --print-config
     /// writes it out as a recipe to edit (examples in datasets/). Instructions come from a
-    /// String topic, MCAP metadata (language_instruction, instruction, task, ...) or a
+    /// String topic, MCAP metadata (`language_instruction`, `instruction`, `task`, ...) or a
     /// `{stem}.lang.txt` file; the run says which.
     ///
     /// Alignment: ticks every 1/fps s from the first camera frame; each stream contributes

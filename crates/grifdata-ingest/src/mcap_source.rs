@@ -1152,7 +1152,8 @@ fn values_of(message: &RosMessage, spec: &StreamTopic) -> Option<(Vec<f64>, Vec<
         }
         RosMessage::Twist {
             linear, angular, ..
-        } => (
+        }
+        | RosMessage::Velocity { linear, angular } => (
             vec![
                 linear[0], linear[1], linear[2], angular[0], angular[1], angular[2],
             ],
@@ -1178,12 +1179,6 @@ fn values_of(message: &RosMessage, spec: &StreamTopic) -> Option<(Vec<f64>, Vec<
             (values, names)
         }
         RosMessage::Float32(v) => (vec![f64::from(*v)], vec![last]),
-        RosMessage::Velocity { linear, angular } => (
-            vec![
-                linear[0], linear[1], linear[2], angular[0], angular[1], angular[2],
-            ],
-            axes(),
-        ),
         RosMessage::Float64Array { values, labels } => {
             // The layout's labels name the elements when there is one per element; a single
             // label names the vector.
