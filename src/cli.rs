@@ -32,9 +32,9 @@ pub enum Command {
     Synth(SynthArgs),
     /// Turn ROS 2 MCAP logs and BridgeData raw folders into a dataset (or append to one).
     ///
-    /// SOURCE may be .mcap files, directories of them, or BridgeData raw roots, mixed. Each
-    /// MCAP file is one episode unless the recipe names a boundary topic or metadata
-    /// records. Without --config, the topic mapping is inferred from the message types
+    /// SOURCE may be .mcap files, directories of them, ROS 2 bag folders in the sqlite3
+    /// storage (metadata.yaml + .db3), or BridgeData raw roots, mixed. Each MCAP file or bag
+    /// folder is one episode unless the recipe names a boundary topic or metadata records. Without --config, the topic mapping is inferred from the message types
     /// (images are cameras, the end-effector pose plus a gripper scalar is the state; the
     /// action is a recorded command when there is one: a Float64/Float32MultiArray named
     /// like action/command/cmd, else a Twist command plus the gripper command, else joint

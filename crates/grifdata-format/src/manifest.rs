@@ -47,6 +47,8 @@ pub enum SourceFormat {
     Mcap,
     /// A `BridgeData` V2 raw trajectory folder.
     BridgeRaw,
+    /// A ROS 2 bag folder in the sqlite3 storage (`metadata.yaml` and `.db3` files).
+    Rosbag2Sqlite,
     /// Made in memory by a program (tests, generators); `path` names the generator.
     Generated,
 }

@@ -20,6 +20,7 @@ pub mod jpeg;
 pub mod mcap_source;
 pub mod pickle;
 pub mod recipe;
+pub mod rosbag2;
 pub mod run;
 
 pub use error::{IngestError, Problem};

@@ -21,11 +21,11 @@ pub type MetadataRecord = (String, BTreeMap<String, String>);
 
 /// What a pass over a file ended with.
 #[derive(Debug)]
-struct PassEnd {
+pub(crate) struct PassEnd {
     /// Bytes consumed.
-    offset: u64,
+    pub(crate) offset: u64,
     /// The error that stopped it, if any, and whether it was a clean truncation (EOF).
-    error: Option<(String, bool)>,
+    pub(crate) error: Option<(String, bool)>,
 }
 
 /// Feeds every record of `path` to `on_record` (streaming, 1 MiB reads).
@@ -230,8 +230,26 @@ pub const METADATA_INSTRUCTION_KEYS: &[&str] = &[
     "prompt",
 ];
 
+/// Something that feeds a log's records (schemas, channels, messages, metadata) in log
+/// order: the MCAP file reader here, the rosbag2 `SQLite` reader in [`crate::rosbag2`].
+pub(crate) type Feed<'f> = dyn FnMut(&mut dyn FnMut(&[u8]), &mut dyn FnMut(Record<'_>) -> bool) -> Result<PassEnd, String>
+    + 'f;
+
 /// Reads one MCAP file into episodes, after its [`scan`].
 pub fn read(path: &Path, scanned: Scan, ctx: &mut SourceContext<'_>) {
+    read_records(path, scanned, ctx, &mut |on_bytes, on_record| {
+        for_each_record(path, false, on_bytes, on_record)
+    });
+}
+
+/// Reads one log into episodes from its records, after its scan: the topic mapping (the
+/// recipe's or inferred), then the episodes.
+pub(crate) fn read_records(
+    path: &Path,
+    scanned: Scan,
+    ctx: &mut SourceContext<'_>,
+    feed: &mut Feed<'_>,
+) {
     let Scan {
         topics, metadata, ..
     } = scanned;
@@ -255,7 +273,7 @@ pub fn read(path: &Path, scanned: Scan, ctx: &mut SourceContext<'_>) {
         }
     };
     let mut reader = FileReader::new(path, recipe, &topics, metadata, ctx);
-    reader.run(ctx);
+    reader.run(ctx, feed);
 }
 
 fn describe(r: &McapRecipe) -> String {
@@ -362,7 +380,7 @@ impl<'p> FileReader<'p> {
         roles
     }
 
-    fn run(&mut self, ctx: &mut SourceContext<'_>) {
+    fn run(&mut self, ctx: &mut SourceContext<'_>, feed: &mut Feed<'_>) {
         let by_boundary = self.recipe.episodes.boundary_topic.is_some();
         let intervals = self.metadata_intervals();
         if !by_boundary && intervals.is_empty() {
@@ -373,7 +391,6 @@ impl<'p> FileReader<'p> {
             bytes += b.len() as u64;
         };
         let mut stop = false;
-        let path = self.path;
         let end = {
             let mut on_record = |record: Record<'_>| -> bool {
                 if ctx.cancelled() {
@@ -383,7 +400,7 @@ impl<'p> FileReader<'p> {
                 self.on_record(record, ctx, &intervals);
                 true
             };
-            for_each_record(path, false, &mut on_bytes, &mut on_record)
+            feed(&mut on_bytes, &mut on_record)
         };
         ctx.add_bytes(bytes);
         if stop {

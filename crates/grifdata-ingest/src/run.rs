@@ -95,6 +95,8 @@ pub struct IngestReport {
 pub enum Unit {
     /// An MCAP file.
     Mcap(PathBuf),
+    /// A ROS 2 bag folder in the sqlite3 storage.
+    Rosbag2(PathBuf),
     /// A Bridge trajectory folder and the root it was found under.
     Bridge {
         /// The `traj{i}` folder.
@@ -109,7 +111,7 @@ impl Unit {
     #[must_use]
     pub fn path(&self) -> &Path {
         match self {
-            Self::Mcap(p) => p,
+            Self::Mcap(p) | Self::Rosbag2(p) => p,
             Self::Bridge { trajectory, .. } => trajectory,
         }
     }
@@ -143,7 +145,7 @@ pub fn discover(sources: &[PathBuf]) -> Result<Vec<Unit>, IngestError> {
         if units.len() == before {
             return Err(IngestError::Source {
                 path: source.clone(),
-                message: "holds no .mcap file and no BridgeData trajectory (a folder with obs_dict.pkl and images0/)".into(),
+                message: "holds no .mcap file, no rosbag2 folder (metadata.yaml and .db3 files) and no BridgeData trajectory (a folder with obs_dict.pkl and images0/)".into(),
             });
         }
     }
@@ -156,6 +158,10 @@ fn has_extension(path: &Path, ext: &str) -> bool {
 }
 
 fn walk(dir: &Path, root: &Path, units: &mut Vec<Unit>) -> Result<(), IngestError> {
+    if crate::rosbag2::is_bag(dir) {
+        units.push(Unit::Rosbag2(dir.to_path_buf()));
+        return Ok(());
+    }
     if crate::bridge::is_trajectory(dir) {
         units.push(Unit::Bridge {
             trajectory: dir.to_path_buf(),
@@ -487,6 +493,13 @@ pub fn unit_hash(unit: &Unit) -> Result<(String, u64), IngestError> {
     let mut hasher = Sha256::new();
     let size = match unit {
         Unit::Mcap(path) => hash_file(path, &mut hasher)?,
+        Unit::Rosbag2(path) => {
+            let scan = crate::rosbag2::scan(path).map_err(|message| IngestError::Source {
+                path: path.clone(),
+                message,
+            })?;
+            return Ok((scan.content_hash, scan.size));
+        }
         Unit::Bridge { trajectory, .. } => {
             let mut files = Vec::new();
             collect_files(trajectory, trajectory, &mut files)?;
@@ -655,10 +668,15 @@ fn read_all(
         if cancelled.load(Ordering::Relaxed) {
             return;
         }
-        // MCAP files are hashed in the same read that finds their topics.
+        // Logs are hashed in the same read that finds their topics.
         let mut scanned = None;
-        let hashed = match unit {
-            Unit::Mcap(path) => match crate::mcap_source::scan(path) {
+        let scan_log = match unit {
+            Unit::Mcap(path) => Some((path, crate::mcap_source::scan(path), "MCAP log")),
+            Unit::Rosbag2(path) => Some((path, crate::rosbag2::scan(path), "rosbag2 folder")),
+            Unit::Bridge { .. } => None,
+        };
+        let hashed = match scan_log {
+            Some((path, result, kind)) => match result {
                 Ok(scan) => {
                     let h = (scan.content_hash.clone(), scan.size);
                     scanned = Some(scan);
@@ -669,13 +687,13 @@ fn read_all(
                         file: path.clone(),
                         record: "file".into(),
                         message,
-                        fix: "check that it is a readable MCAP log; it is skipped".into(),
+                        fix: format!("check that it is a readable {kind}; it is skipped"),
                         episode_skipped: true,
                     }));
                     continue;
                 }
             },
-            Unit::Bridge { .. } => unit_hash(unit),
+            None => unit_hash(unit),
         };
         let (hash, size) = match hashed {
             Ok(h) => h,
@@ -691,6 +709,7 @@ fn read_all(
         }
         let (format, display) = match unit {
             Unit::Mcap(p) => (grifdata_format::SourceFormat::Mcap, p.clone()),
+            Unit::Rosbag2(p) => (grifdata_format::SourceFormat::Rosbag2Sqlite, p.clone()),
             Unit::Bridge { trajectory, .. } => {
                 (grifdata_format::SourceFormat::BridgeRaw, trajectory.clone())
             }
@@ -718,6 +737,11 @@ fn read_all(
             Unit::Mcap(path) => {
                 if let Some(scan) = scanned {
                     crate::mcap_source::read(path, scan, &mut ctx);
+                }
+            }
+            Unit::Rosbag2(path) => {
+                if let Some(scan) = scanned {
+                    crate::rosbag2::read(path, scan, &mut ctx);
                 }
             }
             Unit::Bridge { trajectory, root } => crate::bridge::read(trajectory, root, &mut ctx),

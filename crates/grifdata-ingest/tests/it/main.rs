@@ -5,3 +5,4 @@ mod bad_inputs;
 mod bridge_pickles;
 mod decoders;
 mod mcap_messages;
+mod rosbag2;
