@@ -79,12 +79,16 @@ fn print_config(args: &IngestArgs, recipe: Option<&Recipe>) -> anyhow::Result<Ou
         return Ok(Outcome::Clean);
     }
     let units = discover(&args.sources)?;
-    let Some(Unit::Mcap(first)) = units.iter().find(|u| matches!(u, Unit::Mcap(_))) else {
+    let Some((first, scan)) = units.iter().find_map(|u| match u {
+        Unit::Mcap(p) => Some((p, grifdata_ingest::mcap_source::scan(p))),
+        Unit::Rosbag2(p) => Some((p, grifdata_ingest::rosbag2::scan(p))),
+        Unit::Bridge { .. } => None,
+    }) else {
         bail!(
-            "--print-config needs an MCAP source to infer topics from (Bridge folders need no mapping)"
+            "--print-config needs an MCAP log or a rosbag2 folder to infer topics from (Bridge folders need no mapping)"
         );
     };
-    let topics = grifdata_ingest::mcap_source::scan(first)
+    let topics = scan
         .map_err(|e| anyhow::anyhow!("{}: {e}", first.display()))?
         .topics;
     let base = recipe.map(|r| r.mcap.clone()).unwrap_or_default();
