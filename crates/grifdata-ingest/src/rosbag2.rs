@@ -44,7 +44,8 @@ pub fn db3_files(dir: &Path) -> Vec<PathBuf> {
             out
         })
         .unwrap_or_default();
-    listed.retain(|p| p.is_file());
+    // A bag in the mcap storage lists .mcap files: those are read as MCAP logs.
+    listed.retain(|p| p.is_file() && p.extension().is_some_and(|e| e == "db3"));
     let mut others: Vec<PathBuf> = std::fs::read_dir(dir)
         .map(|entries| {
             entries

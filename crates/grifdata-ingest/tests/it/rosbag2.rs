@@ -68,3 +68,10 @@ fn sqlite_bags_are_found_and_ingest_like_mcap_logs() {
     let again = ingest(&options, &Silent).unwrap();
     assert_eq!((again.new_episodes, again.sources_already_ingested), (0, 2));
 }
+
+#[test]
+fn a_bag_in_the_mcap_storage_is_still_an_mcap_log() {
+    let root = grifdata_testdata::path("third_party/rosbag2/talker");
+    let units = discover(std::slice::from_ref(&root)).unwrap();
+    assert!(matches!(units.as_slice(), [Unit::Mcap(_)]), "{units:?}");
+}
