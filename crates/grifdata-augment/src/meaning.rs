@@ -134,6 +134,9 @@ pub enum Rejection {
     /// The objects in another order or with their colours swapped: "stack the blue pot on
     /// the red pot" for "stack the red pot on the blue pot".
     Reordered,
+    /// The grounded words in another order: "push the right blue cup" for "push the blue
+    /// cup to the right" (a direction become a modifier).
+    OrderChanged,
     /// A verb that says none of the original's actions: "take" for "knock over".
     ActionChanged {
         /// The original's verb.
@@ -172,6 +175,7 @@ impl Rejection {
             Self::Repeated { category, .. } => format!("{} repeated", category.name()),
             Self::RepeatedAction { .. } => "action repeated".into(),
             Self::Reordered => "objects reordered".into(),
+            Self::OrderChanged => "word order changed".into(),
             Self::ActionChanged { .. } => "action changed".into(),
             Self::ActionLost { .. } => "action lost".into(),
         }
@@ -210,6 +214,9 @@ impl Rejection {
             Self::Repeated { word, .. } => format!("say '{word}' only once"),
             Self::RepeatedAction { verb } => format!("do not repeat the action '{verb}'"),
             Self::Reordered => "keep which object goes where, and each object's colour".into(),
+            Self::OrderChanged => {
+                "keep the objects, colours and places in the original's order".into()
+            }
             Self::ActionChanged {
                 original,
                 candidate,
@@ -869,10 +876,22 @@ impl<'a> MeaningCheck<'a> {
                     colour_a == colour_b && ids_a.iter().any(|id| ids_b.contains(id))
                 },
             );
-        if same_objects {
+        if !same_objects {
+            return Err(Rejection::Reordered);
+        }
+        // The grounded words in the original's order: "push the right blue cup" names
+        // another cup and no direction, though it says every word of "push the blue cup to
+        // the right".
+        let same_order = reading.grounded.len() == self.original.grounded.len()
+            && reading.grounded.iter().zip(&self.original.grounded).all(
+                |((_, category_a, ids_a), (_, category_b, ids_b))| {
+                    category_a == category_b && ids_a.iter().any(|id| ids_b.contains(id))
+                },
+            );
+        if same_order {
             Ok(())
         } else {
-            Err(Rejection::Reordered)
+            Err(Rejection::OrderChanged)
         }
     }
 }
@@ -1533,6 +1552,19 @@ mod tests {
                 "knock over the green bottle",
                 "tip over the green bottle",
                 None,
+            ),
+            // A real small model's reply: every word kept, the direction become a modifier.
+            (
+                true,
+                "push the blue cup to the right",
+                "push blue cup to the right",
+                None,
+            ),
+            (
+                true,
+                "push the blue cup to the right",
+                "push the right blue cup",
+                Some("word order changed"),
             ),
             (
                 true,
