@@ -1568,6 +1568,18 @@ mod tests {
             ),
             (
                 true,
+                "push the green apple to the left",
+                "push green apple to the left",
+                None,
+            ),
+            (
+                true,
+                "push the green apple to the left",
+                "push to the left of the green apple",
+                Some("word order changed"),
+            ),
+            (
+                true,
                 "turn on the left burner",
                 "switch on the left burner",
                 None,
