@@ -628,9 +628,7 @@ struct Reading {
     imperative: bool,
     /// Mentions per grounded concept (a repeated "upside down upside down" counts twice).
     mentions: BTreeMap<(Category, String), usize>,
-    /// Verb phrases, in order.
-    verbs: Vec<String>,
-    /// Each verb phrase with the actions it may say (a verb of no `[actions]` entry is an
+    /// Each verb phrase, in order, with the actions it may say (a verb of no `[actions]` entry is an
     /// action of its own, `verb:<phrase>`).
     actions: Vec<(String, Vec<String>)>,
     /// Object mentions in order, each with the colour right before it, if any.
@@ -661,7 +659,6 @@ impl Reading {
                 continue;
             };
             if meanings.contains(&Meaning::Verb) {
-                r.verbs.push(phrase.clone());
                 let mut ids: Vec<String> = meanings
                     .iter()
                     .filter_map(|m| match m {
@@ -855,16 +852,16 @@ impl<'a> MeaningCheck<'a> {
             }
         }
         let stem = |v: &str| v.split(' ').next().unwrap_or(v).to_owned();
-        for (i, verb) in reading.verbs.iter().enumerate() {
-            let before = reading.verbs[..i]
+        for (i, (verb, _)) in reading.actions.iter().enumerate() {
+            let before = reading.actions[..i]
                 .iter()
-                .filter(|v| stem(v) == stem(verb))
+                .filter(|(v, _)| stem(v) == stem(verb))
                 .count();
             let original = self
                 .original
-                .verbs
+                .actions
                 .iter()
-                .filter(|v| stem(v) == stem(verb))
+                .filter(|(v, _)| stem(v) == stem(verb))
                 .count();
             if before + 1 > original.max(1) {
                 return Err(Rejection::RepeatedAction { verb: verb.clone() });

@@ -205,25 +205,25 @@ impl<'a> Reader<'a> {
         Ok(self.bytes(length, field)?.to_vec())
     }
 
-    fn f64_sequence(&mut self, field: &'static str) -> Result<Vec<f64>> {
+    /// A sequence's length, checked against the bytes left for `element` bytes each.
+    fn sequence_length(&mut self, field: &'static str, element: usize) -> Result<usize> {
         let length = self.u32(field)? as usize;
-        if length > self.body.len() / 8 + 1 {
+        if length > self.body.len() / element + 1 {
             return Err(CdrError::Truncated {
                 offset: self.body.len() + 4,
                 field,
             });
         }
+        Ok(length)
+    }
+
+    fn f64_sequence(&mut self, field: &'static str) -> Result<Vec<f64>> {
+        let length = self.sequence_length(field, 8)?;
         (0..length).map(|_| self.f64(field)).collect()
     }
 
     fn f32_sequence(&mut self, field: &'static str) -> Result<Vec<f64>> {
-        let length = self.u32(field)? as usize;
-        if length > self.body.len() / 4 + 1 {
-            return Err(CdrError::Truncated {
-                offset: self.body.len() + 4,
-                field,
-            });
-        }
+        let length = self.sequence_length(field, 4)?;
         (0..length)
             .map(|_| self.f32(field).map(f64::from))
             .collect()

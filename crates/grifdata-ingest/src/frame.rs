@@ -94,16 +94,12 @@ pub struct Rgb {
 
 /// Decodes a frame to RGB8 at its full size.
 pub fn decode(input: &FrameInput) -> Result<Rgb, String> {
-    decode_for(input, None)
+    decode_with(input, None, jpeg::Decoder::active())
 }
 
-/// Decodes a frame to RGB8; a JPEG is decoded DCT-reduced when the result still covers
-/// `target` (see [`jpeg::draft_denominator`]), so the output may be larger than `target`.
-pub fn decode_for(input: &FrameInput, target: Option<(u32, u32)>) -> Result<Rgb, String> {
-    decode_with(input, target, jpeg::Decoder::active())
-}
-
-/// [`decode_for`] with a chosen JPEG decoder.
+/// Decodes a frame to RGB8 with a chosen JPEG decoder; a JPEG is decoded DCT-reduced when
+/// the result still covers `target` (see [`jpeg::draft_denominator`]), so the output may be
+/// larger than `target`.
 pub fn decode_with(
     input: &FrameInput,
     target: Option<(u32, u32)>,

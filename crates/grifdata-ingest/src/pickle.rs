@@ -284,6 +284,19 @@ fn resolve_global(module: &str, name: &str) -> Result<AllowedGlobal> {
     })
 }
 
+/// A tuple of non-negative ints as an array shape.
+fn shape_of(value: &Value) -> Option<Vec<usize>> {
+    let Value::Tuple(dims) = value else {
+        return None;
+    };
+    dims.iter()
+        .map(|d| match d {
+            Value::Int(n) if *n >= 0 => Some(*n as usize),
+            _ => None,
+        })
+        .collect()
+}
+
 struct Machine<'a> {
     data: &'a [u8],
     position: usize,
@@ -432,22 +445,24 @@ impl Machine<'_> {
         let (Value::Bytes(data), Value::Dtype(dtype)) = (buffer, dtype) else {
             return Err(self.malformed("_frombuffer without a byte buffer and a numeric dtype"));
         };
-        let shape = match shape {
-            Value::Tuple(dims) => dims
-                .iter()
-                .map(|d| match d {
-                    Value::Int(n) if *n >= 0 => Some(*n as usize),
-                    _ => None,
-                })
-                .collect::<Option<Vec<_>>>(),
-            _ => None,
-        }
-        .ok_or_else(|| self.malformed("_frombuffer shape is not a tuple of sizes"))?;
+        let shape = shape_of(shape)
+            .ok_or_else(|| self.malformed("_frombuffer shape is not a tuple of sizes"))?;
         let fortran_order = match order {
             Value::Str(o) if o == "F" => true,
             Value::Str(o) if o == "C" || o == "A" || o == "K" => false,
             _ => return Err(self.malformed("_frombuffer order is not 'C' or 'F'")),
         };
+        self.array(*dtype, shape, fortran_order, data.clone())
+    }
+
+    /// An array whose data holds exactly its shape's elements.
+    fn array(
+        &self,
+        dtype: Dtype,
+        shape: Vec<usize>,
+        fortran_order: bool,
+        data: Vec<u8>,
+    ) -> Result<Value> {
         let elements: usize = shape.iter().product();
         if data.len() != elements * dtype.size {
             return Err(self.malformed(format!(
@@ -457,27 +472,18 @@ impl Machine<'_> {
             )));
         }
         Ok(Value::Array(NdArray {
-            dtype: *dtype,
+            dtype,
             shape,
             fortran_order,
-            data: data.clone(),
+            data,
         }))
     }
 
     fn build(&mut self, target: Value, state: Value) -> Result<Value> {
         match (target, state) {
             (Value::PendingArray, Value::Tuple(state)) if state.len() == 5 => {
-                let shape = match &state[1] {
-                    Value::Tuple(dims) => dims
-                        .iter()
-                        .map(|d| match d {
-                            Value::Int(n) if *n >= 0 => Some(*n as usize),
-                            _ => None,
-                        })
-                        .collect::<Option<Vec<_>>>(),
-                    _ => None,
-                }
-                .ok_or_else(|| self.malformed("array shape is not a tuple of sizes"))?;
+                let shape = shape_of(&state[1])
+                    .ok_or_else(|| self.malformed("array shape is not a tuple of sizes"))?;
                 let Value::Dtype(dtype) = state[2] else {
                     return Err(
                         self.malformed("array without a numeric dtype (object arrays are refused)")
@@ -492,20 +498,7 @@ impl Machine<'_> {
                             .malformed("array data is not raw bytes (object arrays are refused)"));
                     }
                 };
-                let elements: usize = shape.iter().product();
-                if data.len() != elements * dtype.size {
-                    return Err(self.malformed(format!(
-                        "array of shape {shape:?} and {}-byte elements has {} data bytes",
-                        dtype.size,
-                        data.len()
-                    )));
-                }
-                Ok(Value::Array(NdArray {
-                    dtype,
-                    shape,
-                    fortran_order,
-                    data,
-                }))
+                self.array(dtype, shape, fortran_order, data)
             }
             (Value::Dtype(mut dtype), Value::Tuple(state)) => {
                 if let Some(Value::Str(order)) = state.get(1) {

@@ -89,15 +89,18 @@ pub fn scan(dir: &Path) -> Result<Scan, String> {
     let mut files = vec![dir.join("metadata.yaml")];
     files.extend(db3_files(dir));
     for file in &files {
-        let bytes = std::fs::read(file).map_err(|e| format!("{}: {e}", file.display()))?;
+        // Streamed: a bag's .db3 files may be gigabytes.
+        let mut inner = Sha256::new();
+        size += std::fs::File::open(file)
+            .and_then(|mut f| crate::run::hash_into(&mut f, &mut inner))
+            .map_err(|e| format!("{}: {e}", file.display()))?;
         let name = file
             .file_name()
             .map(|n| n.to_string_lossy().into_owned())
             .unwrap_or_default();
         hasher.update(name.as_bytes());
         hasher.update([0]);
-        hasher.update(Sha256::digest(&bytes));
-        size += bytes.len() as u64;
+        hasher.update(inner.finalize());
     }
     let mut topics: BTreeMap<String, String> = BTreeMap::new();
     for file in &files[1..] {

@@ -464,6 +464,25 @@ impl Permits {
     }
 }
 
+/// Feeds a file's bytes to `hasher` in 1 MiB reads; returns its size.
+pub(crate) fn hash_into(
+    file: &mut std::fs::File,
+    hasher: &mut sha2::Sha256,
+) -> std::io::Result<u64> {
+    use sha2::Digest;
+    use std::io::Read;
+    let mut buffer = vec![0; 1 << 20];
+    let mut total = 0;
+    loop {
+        let n = file.read(&mut buffer)?;
+        if n == 0 {
+            return Ok(total);
+        }
+        hasher.update(&buffer[..n]);
+        total += n as u64;
+    }
+}
+
 /// `sha256:` hash and size of a unit: an MCAP file's bytes; for a Bridge trajectory, the
 /// hashes of its files (relative name and bytes) in name order.
 pub fn unit_hash(unit: &Unit) -> Result<(String, u64), IngestError> {
@@ -477,18 +496,8 @@ pub fn unit_hash(unit: &Unit) -> Result<(String, u64), IngestError> {
         }
     };
     let hash_file = |path: &Path, hasher: &mut Sha256| -> Result<u64, IngestError> {
-        use std::io::Read;
         let mut file = std::fs::File::open(path).map_err(io("open", path))?;
-        let mut buffer = vec![0; 1 << 20];
-        let mut total = 0;
-        loop {
-            let n = file.read(&mut buffer).map_err(io("read", path))?;
-            if n == 0 {
-                return Ok(total);
-            }
-            hasher.update(&buffer[..n]);
-            total += n as u64;
-        }
+        hash_into(&mut file, hasher).map_err(io("read", path))
     };
     let mut hasher = Sha256::new();
     let size = match unit {

@@ -212,7 +212,8 @@ impl Log {
     }
 }
 
-fn options(sources: Vec<PathBuf>, out: &Path) -> IngestOptions {
+/// The tests' ingest options: 16x16 frames at 5 Hz, 2 jobs.
+pub(crate) fn options(sources: Vec<PathBuf>, out: &Path) -> IngestOptions {
     IngestOptions {
         sources,
         out: out.to_path_buf(),

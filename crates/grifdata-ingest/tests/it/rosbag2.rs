@@ -3,7 +3,7 @@
 
 use grifdata_format::reader::read_episodes;
 use grifdata_ingest::run::{Unit, discover};
-use grifdata_ingest::{ImageOptions, IngestOptions, Silent, ingest};
+use grifdata_ingest::{Silent, ingest};
 
 #[test]
 fn sqlite_bags_are_found_and_ingest_like_mcap_logs() {
@@ -17,20 +17,7 @@ fn sqlite_bags_are_found_and_ingest_like_mcap_logs() {
 
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("ds");
-    let options = IngestOptions {
-        sources: vec![root],
-        out: out.clone(),
-        recipe: None,
-        fps: 5,
-        image: ImageOptions {
-            width: 16,
-            height: 16,
-            ..ImageOptions::default()
-        },
-        jobs: 2,
-        overwrite: false,
-        strict: false,
-    };
+    let options = crate::bad_inputs::options(vec![root], &out);
     let report = ingest(&options, &Silent).unwrap();
     assert!(report.problems.is_empty(), "{:?}", report.problems);
     assert_eq!(report.new_episodes, 2);
