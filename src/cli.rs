@@ -155,10 +155,16 @@ pub struct IngestArgs {
     /// TOML recipe mapping topics to cameras, state, action, instruction, episodes, scene.
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
-    /// Print the recipe in use (the given one, or the one inferred from the first MCAP file)
-    /// as TOML on stdout and exit.
+    /// Print where every source's cameras, state, actions and instruction come from (as `#`
+    /// comment lines), then the recipe in use (the given one, or the one inferred from the
+    /// first log) as TOML on stdout, and exit.
     #[arg(long)]
     pub print_config: bool,
+    /// The dataset's cameras, by topic (logs) or folder (Bridge: `images0`), in column
+    /// order. Default: the cameras every source has; a source's other cameras are listed
+    /// as not ingested. A source without one of these is refused by name.
+    #[arg(long, value_delimiter = ',', value_name = "TOPIC|FOLDER,...")]
+    pub cameras: Vec<String>,
     /// Control rate in Hz.
     #[arg(long, default_value_t = 5)]
     pub fps: u32,

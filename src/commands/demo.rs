@@ -78,6 +78,7 @@ pub fn run(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
         jobs: std::thread::available_parallelism().map_or(1, usize::from),
         overwrite: false,
         strict: false,
+        cameras: Vec::new(),
     };
     let report = grifdata_ingest::ingest(&options, &grifdata_ingest::Silent)?;
     for problem in &report.problems {

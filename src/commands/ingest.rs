@@ -5,7 +5,7 @@ use std::sync::Mutex;
 use anyhow::{Context, bail};
 use grifdata_format::ImageCodec;
 use grifdata_format::Progress;
-use grifdata_ingest::run::{Unit, discover};
+use grifdata_ingest::source::discover;
 use grifdata_ingest::{Events, Fit, ImageOptions, IngestOptions, Problem, Recipe, ingest};
 
 use super::{human_bytes, thousands};
@@ -73,35 +73,46 @@ fn parse_size(text: &str) -> anyhow::Result<(u32, u32)> {
     }
 }
 
+/// Every source's mapping as `#` lines (what the run would print), then the recipe in use
+/// as TOML: the given one, or the one inferred from the first log. The mapping comes from
+/// each source's scan, the same call the run makes.
 fn print_config(args: &IngestArgs, recipe: Option<&Recipe>) -> anyhow::Result<Outcome> {
+    let units = discover(&args.sources)?;
+    let mut first_log = None;
+    for unit in &units {
+        match unit.format.scan(unit, recipe, args.fps) {
+            Ok(scanned) => {
+                output::data_line(&format!("# {}: {}", unit.path.display(), scanned.mapping));
+                if first_log.is_none()
+                    && let Some(mapping) = scanned.recipe
+                {
+                    first_log = Some((unit.path.clone(), mapping));
+                }
+            }
+            Err(reason) => output::data_line(&format!(
+                "# {}: skipped: {reason}; {}",
+                unit.path.display(),
+                reason.fix()
+            )),
+        }
+    }
     if let Some(recipe) = recipe.filter(|r| r.maps_mcap_topics()) {
+        output::data_line("# the given recipe; edit and pass with --config");
         output::data_line(&recipe.to_toml());
         return Ok(Outcome::Clean);
     }
-    let units = discover(&args.sources)?;
-    let Some((first, scan)) = units.iter().find_map(|u| match u {
-        Unit::Mcap(p) => Some((p, grifdata_ingest::mcap_source::scan(p))),
-        Unit::Rosbag2(p) => Some((p, grifdata_ingest::rosbag2::scan(p))),
-        Unit::Bridge { .. } => None,
-    }) else {
+    let Some((first, mapping)) = first_log else {
         bail!(
             "--print-config needs an MCAP log or a rosbag2 folder to infer topics from (Bridge folders need no mapping)"
         );
     };
-    let topics = scan
-        .map_err(|e| anyhow::anyhow!("{}: {e}", first.display()))?
-        .topics;
-    let base = recipe.map(|r| r.mcap.clone()).unwrap_or_default();
-    let inferred = grifdata_ingest::recipe::infer(&topics, &base, args.fps)
-        .map_err(|e| anyhow::anyhow!("{}: {e}", first.display()))?;
     output::data_line(&format!(
-        "# inferred from {} ({} topics); edit and pass with --config",
-        first.display(),
-        topics.len()
+        "# inferred from {}; edit and pass with --config",
+        first.display()
     ));
     output::data_line(
         &Recipe {
-            mcap: inferred,
+            mcap: mapping,
             ..recipe.cloned().unwrap_or_default()
         }
         .to_toml(),
@@ -150,6 +161,7 @@ pub fn run(args: &IngestArgs, quiet: bool) -> anyhow::Result<Outcome> {
             .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, usize::from)),
         overwrite: args.overwrite,
         strict: args.strict,
+        cameras: args.cameras.clone(),
     };
     let events = CliEvents {
         bar: progress::Bar::bytes(quiet),

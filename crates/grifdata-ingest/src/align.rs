@@ -18,6 +18,8 @@
 //! next one shows it is the latest before a tick, so only selected frames are ever decoded and
 //! an episode never holds its raw images in memory.
 
+use crate::skip::Skip;
+
 /// One stream's samples: (time in ns, values).
 pub type Samples = Vec<(i64, Vec<f64>)>;
 
@@ -117,7 +119,7 @@ impl<T> CameraSelector<T> {
             && stamp < last
         {
             return Err(format!(
-                "frame {} is stamped {:.3} s, before the previous frame ({:.3} s): timestamps are not monotonic",
+                "frame {} is stamped {:.3} s, before the previous frame ({:.3} s)",
                 self.frames,
                 seconds(stamp - grid.start),
                 seconds(last - grid.start)
@@ -233,21 +235,18 @@ pub fn align(
     action: &[NumericStream],
     rule: &ActionRule,
     max_staleness: i64,
-) -> Result<Aligned, String> {
+) -> Result<Aligned, Skip> {
     for stream in state.iter().chain(action) {
         if let Some(w) = stream.samples.windows(2).position(|w| w[1].0 < w[0].0) {
-            return Err(format!(
-                "topic {}: message {} is stamped before message {}: timestamps are not monotonic",
-                stream.topic,
-                w + 1,
-                w
-            ));
+            return Err(Skip::NotMonotonic {
+                topic: stream.topic.clone(),
+                detail: format!("message {} is stamped before message {w}", w + 1),
+            });
         }
         if stream.samples.is_empty() {
-            return Err(format!(
-                "mapped topic {} has no messages in this episode",
-                stream.topic
-            ));
+            return Err(Skip::NoMessages {
+                topic: stream.topic.clone(),
+            });
         }
     }
     let ready = |n: usize| -> bool {
@@ -258,19 +257,12 @@ pub fn align(
             && state.iter().all(|s| latest_at(&s.samples, t).is_some())
     };
     let Some(first) = (0..ticks).find(|&n| ready(n)) else {
-        let silent: Vec<&str> = cameras
+        let silent: Vec<String> = cameras
             .iter()
             .filter(|(_, shown)| shown.iter().all(|s| s.stamp().is_none()))
-            .map(|(topic, _)| *topic)
+            .map(|(topic, _)| (*topic).to_owned())
             .collect();
-        let why = if silent.is_empty() {
-            String::new()
-        } else {
-            format!(" (no usable frame on {})", silent.join(", "))
-        };
-        return Err(format!(
-            "no control tick has a frame from every camera and a state sample{why}"
-        ));
+        return Err(Skip::NoCompleteTick { silent });
     };
     let frames = ticks - first;
     let mut states = Vec::new();
@@ -281,20 +273,19 @@ pub fn align(
             match stamp {
                 Some(s) if t - s <= max_staleness => {}
                 Some(s) => {
-                    return Err(format!(
-                        "camera {topic} dropout: at {:.3} s the newest frame is from {:.3} s, \
-                         {:.3} s old, more than the allowed staleness of {:.3} s",
-                        seconds(t - grid.start),
-                        seconds(s - grid.start),
-                        seconds(t - s),
-                        seconds(max_staleness)
-                    ));
+                    return Err(Skip::Stale {
+                        what: "camera",
+                        topic: (*topic).to_owned(),
+                        at_s: seconds(t - grid.start),
+                        gap_s: seconds(t - s),
+                        allowed_s: seconds(max_staleness),
+                    });
                 }
                 None => {
-                    return Err(format!(
-                        "camera {topic} has no frame at {:.3} s",
-                        seconds(t - grid.start)
-                    ));
+                    return Err(Skip::FrameMissing {
+                        camera: (*topic).to_owned(),
+                        tick: n,
+                    });
                 }
             }
         }
@@ -304,14 +295,13 @@ pub fn align(
             };
             let (s, values) = &stream.samples[i];
             if t - s > max_staleness {
-                return Err(format!(
-                    "state topic {} dropout: at {:.3} s the newest message is {:.3} s old, \
-                     more than the allowed staleness of {:.3} s",
-                    stream.topic,
-                    seconds(t - grid.start),
-                    seconds(t - s),
-                    seconds(max_staleness)
-                ));
+                return Err(Skip::Stale {
+                    what: "state topic",
+                    topic: stream.topic.clone(),
+                    at_s: seconds(t - grid.start),
+                    gap_s: seconds(t - s),
+                    allowed_s: seconds(max_staleness),
+                });
             }
             states.extend_from_slice(values);
         }
@@ -432,7 +422,7 @@ mod tests {
         let error = selector
             .push(&grid, 50 * MS, (), &mut |_, ()| {})
             .unwrap_err();
-        assert!(error.contains("not monotonic"), "{error}");
+        assert!(error.contains("before the previous frame"), "{error}");
     }
 
     fn stream(topic: &str, period_ms: i64, start_ms: i64, count: i64) -> NumericStream {
@@ -486,7 +476,14 @@ mod tests {
             400 * MS,
         )
         .unwrap_err();
-        assert!(error.contains("state topic /state dropout"), "{error}");
+        let Skip::Stale {
+            what, topic, gap_s, ..
+        } = &error
+        else {
+            panic!("{error:?}")
+        };
+        assert_eq!((*what, topic.as_str()), ("state topic", "/state"));
+        assert!(*gap_s > 0.4, "{error}");
         // A late state stream drops the leading ticks.
         let late = [stream("/state", 20, 250, 50)];
         let aligned = align(

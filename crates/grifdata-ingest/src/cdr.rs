@@ -111,6 +111,119 @@ pub enum RosMessage {
     Text(String),
 }
 
+impl RosMessage {
+    /// The header stamp (ns) of a message that has a header.
+    #[must_use]
+    pub fn stamp(&self) -> Option<i64> {
+        match self {
+            Self::Image { stamp_nanos, .. }
+            | Self::CompressedImage { stamp_nanos, .. }
+            | Self::JointState { stamp_nanos, .. }
+            | Self::Pose { stamp_nanos, .. }
+            | Self::Twist { stamp_nanos, .. } => Some(*stamp_nanos),
+            _ => None,
+        }
+    }
+
+    /// The numbers of a numeric message and their default names: a pose as x, y, z, roll,
+    /// pitch, yaw; a twist as its six velocities; a joint state's `field` (position by
+    /// default) under its joint names; a scalar or an array under its layout labels, else
+    /// `stem` (`stem_0`, `stem_1`, ...). `None` for a message that is not numeric.
+    #[must_use]
+    pub fn values(&self, field: Option<&str>, stem: &str) -> Option<(Vec<f64>, Vec<String>)> {
+        let axes = || -> Vec<String> {
+            ["x", "y", "z", "roll", "pitch", "yaw"]
+                .iter()
+                .map(|s| (*s).to_owned())
+                .collect()
+        };
+        let last = stem.to_owned();
+        let (values, names) = match self {
+            Self::Pose {
+                position,
+                orientation,
+                ..
+            } => {
+                let rpy = quaternion_to_rpy(*orientation);
+                (
+                    vec![
+                        position[0],
+                        position[1],
+                        position[2],
+                        rpy[0],
+                        rpy[1],
+                        rpy[2],
+                    ],
+                    axes(),
+                )
+            }
+            Self::Twist {
+                linear, angular, ..
+            }
+            | Self::Velocity { linear, angular } => (
+                vec![
+                    linear[0], linear[1], linear[2], angular[0], angular[1], angular[2],
+                ],
+                axes(),
+            ),
+            Self::JointState {
+                names,
+                position,
+                velocity,
+                effort,
+                ..
+            } => {
+                let values = match field.unwrap_or("position") {
+                    "velocity" => velocity.clone(),
+                    "effort" => effort.clone(),
+                    _ => position.clone(),
+                };
+                let names = if names.len() == values.len() {
+                    names.clone()
+                } else {
+                    (0..values.len()).map(|i| format!("{last}_{i}")).collect()
+                };
+                (values, names)
+            }
+            Self::Float32(v) => (vec![f64::from(*v)], vec![last]),
+            Self::Float64Array { values, labels } => {
+                // The layout's labels name the elements when there is one per element; a single
+                // label names the vector.
+                let labelled = labels.iter().all(|l| !l.trim().is_empty());
+                let names = if labelled && labels.len() == values.len() && values.len() > 1 {
+                    labels.clone()
+                } else if values.len() == 1 {
+                    vec![last]
+                } else {
+                    let stem = match labels.as_slice() {
+                        [one] if labelled => one.clone(),
+                        _ => last,
+                    };
+                    (0..values.len()).map(|i| format!("{stem}_{i}")).collect()
+                };
+                (values.clone(), names)
+            }
+            _ => return None,
+        };
+        Some((values, names))
+    }
+}
+
+/// Roll, pitch, yaw (x-y-z extrinsic, ROS convention) of a quaternion (x, y, z, w).
+#[must_use]
+#[allow(
+    clippy::many_single_char_names,
+    reason = "the textbook formula's names"
+)]
+pub fn quaternion_to_rpy(q: [f64; 4]) -> [f64; 3] {
+    let [x, y, z, w] = q;
+    let roll = (2.0 * (w * x + y * z)).atan2(1.0 - 2.0 * (x * x + y * y));
+    let sin_pitch = (2.0 * (w * y - z * x)).clamp(-1.0, 1.0);
+    let pitch = sin_pitch.asin();
+    let yaw = (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z));
+    [roll, pitch, yaw]
+}
+
 /// `pkg/msg/Type` or `pkg/Type` as `pkg/Type`.
 #[must_use]
 pub fn canonical_type(schema_name: &str) -> String {
@@ -394,5 +507,16 @@ mod tests {
         let mut huge = vec![0, 1, 0, 0];
         huge.extend(u32::MAX.to_le_bytes());
         assert!(decode("std_msgs/Float64MultiArray", &huge).is_err());
+    }
+
+    #[test]
+    fn quaternions_become_rpy() {
+        let [r, p, y] = quaternion_to_rpy([1.0, 0.0, 0.0, 0.0]);
+        assert!(
+            (r.abs() - std::f64::consts::PI).abs() < 1e-12 && p.abs() < 1e-12 && y.abs() < 1e-12
+        );
+        let half = std::f64::consts::FRAC_PI_4;
+        let [_, _, y] = quaternion_to_rpy([0.0, 0.0, half.sin(), half.cos()]);
+        assert!((y - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
     }
 }

@@ -3,6 +3,8 @@
 use std::fmt;
 use std::path::PathBuf;
 
+use crate::skip::Skip;
+
 /// An error that ends the run (nothing is written).
 #[derive(Debug, thiserror::Error)]
 pub enum IngestError {
@@ -67,32 +69,41 @@ pub enum IngestError {
 }
 
 /// A problem with one record: the episode (or message) it concerns is skipped, the run goes on.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct Problem {
     /// The source file or folder.
     pub file: PathBuf,
     /// The record: an episode, a message (topic and time), a pickle.
     pub record: String,
-    /// What is wrong.
-    pub message: String,
-    /// What the user can do about it.
-    pub fix: String,
+    /// Why, as a typed reason; its `Display` is the message and [`Skip::fix`] the fix.
+    pub reason: Skip,
     /// True when the whole episode was dropped, false when only a message was.
     pub episode_skipped: bool,
+}
+
+impl Problem {
+    /// What is wrong.
+    #[must_use]
+    pub fn message(&self) -> String {
+        self.reason.to_string()
+    }
+
+    /// What the user can do about it.
+    #[must_use]
+    pub fn fix(&self) -> String {
+        self.reason.fix()
+    }
 }
 
 impl fmt::Display for Problem {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         write!(
             f,
-            "{}: {}: {}",
+            "{}: {}: {}; {}",
             self.file.display(),
             self.record,
-            self.message
-        )?;
-        if !self.fix.is_empty() {
-            write!(f, "; {}", self.fix)?;
-        }
-        Ok(())
+            self.reason,
+            self.reason.fix()
+        )
     }
 }

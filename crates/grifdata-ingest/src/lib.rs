@@ -1,8 +1,11 @@
-//! Source readers and the ingest pipeline of `grifdata ingest`: ROS 2 MCAP logs ([`mcap_source`],
-//! with [`cdr`] decoding) and BridgeData raw folders ([`bridge`], with the safe numpy-aware
-//! [`pickle`] reader), aligned to the control rate ([`align`]) by a [`recipe`], decoded and
-//! resized on a thread pool ([`frame`]) and streamed into a dataset in a deterministic order
-//! ([`run`]).
+//! Source readers and the ingest pipeline of `grifdata ingest`. Each source format implements
+//! one interface ([`source::Format`]): ROS 2 MCAP logs ([`source::mcap`]) and rosbag2 `SQLite`
+//! bags ([`source::rosbag2`]), decoded by [`cdr`], and BridgeData raw folders
+//! ([`source::bridge`], with the safe numpy-aware [`pickle`] reader). The pipeline ([`run`])
+//! scans every source, decides the dataset's cameras and widths once (`layout`), then reads
+//! the episodes, aligned to the control rate (`align`) by a [`recipe`], decoded and resized on
+//! a thread pool ([`frame`]), into a dataset in a deterministic order. A skipped record
+//! carries a typed reason ([`Skip`]) with its fix.
 //!
 //! ```no_run
 //! let bytes = std::fs::read("traj0/obs_dict.pkl").unwrap();
@@ -12,19 +15,20 @@
 //! ```
 
 mod align;
-mod bridge;
 pub mod cdr;
 mod error;
 pub mod frame;
 pub mod jpeg;
-pub mod mcap_source;
+mod layout;
 pub mod pickle;
 pub mod recipe;
-pub mod rosbag2;
 pub mod run;
+mod skip;
+pub mod source;
 
 pub use error::{IngestError, Problem};
 pub use frame::{Fit, ImageOptions};
 pub use grifdata_format::Silent;
 pub use recipe::Recipe;
 pub use run::{Events, IngestOptions, IngestReport, ingest};
+pub use skip::Skip;

@@ -8,6 +8,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::cdr::canonical_type;
 use crate::error::IngestError;
+use crate::skip::Skip;
 
 /// A whole recipe file.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -212,8 +213,8 @@ pub struct SceneSource {
 #[derive(Debug, Clone, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct BridgeRecipe {
-    /// Camera folders to read (`images0` ...); default: every `images{k}` of the first
-    /// trajectory, named `image_{k}`.
+    /// Camera folders to read (`images0` ...); default: the `images{k}` folders every
+    /// trajectory of the run has, named `image_0`, `image_1`, ... in that order.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub cameras: Vec<String>,
 }
@@ -303,7 +304,10 @@ impl TopicInfo {
     clippy::too_many_lines,
     reason = "one inference rule per role, in order"
 )]
-pub fn infer(topics: &[TopicInfo], base: &McapRecipe, fps: u32) -> Result<McapRecipe, String> {
+///
+/// # Errors
+/// [`Skip::NoCameraTopic`] or [`Skip::NoStateTopic`] when no topic can have that role.
+pub fn infer(topics: &[TopicInfo], base: &McapRecipe, fps: u32) -> Result<McapRecipe, Skip> {
     let of_kind = |kind: &str| -> Vec<&TopicInfo> {
         let mut found: Vec<&TopicInfo> = topics.iter().filter(|t| t.kind() == kind).collect();
         found.sort_by(|a, b| a.topic.cmp(&b.topic));
@@ -324,12 +328,10 @@ pub fn infer(topics: &[TopicInfo], base: &McapRecipe, fps: u32) -> Result<McapRe
             .iter()
             .map(|t| format!("{} ({})", t.topic, t.kind()))
             .collect();
-        return Err(format!(
-            "no camera topic (sensor_msgs/Image or CompressedImage) among {} topics [{}]; \
-             map one in a recipe (examples in datasets/)",
-            topics.len(),
-            shorten(&listing, 6)
-        ));
+        return Err(Skip::NoCameraTopic {
+            count: topics.len(),
+            listing: shorten(&listing, 6),
+        });
     }
     let score = |topic: &str, good: &[&str]| -> usize {
         good.iter().filter(|g| topic.contains(*g)).count()
@@ -387,11 +389,7 @@ pub fn infer(topics: &[TopicInfo], base: &McapRecipe, fps: u32) -> Result<McapRe
     } else if let Some(joints) = pick(joint_states, &["joint_states"]) {
         state.push(StreamTopic::topic(&joints));
     } else {
-        return Err(
-            "no state topic (geometry_msgs/PoseStamped or sensor_msgs/JointState); \
-                    map one in a recipe"
-                .into(),
-        );
+        return Err(Skip::NoStateTopic);
     }
     // Without a gripper state topic, the last gripper command stands in for it.
     if let Some(g) = gripper_state.clone().or_else(|| gripper_command.clone()) {
@@ -597,8 +595,11 @@ mod tests {
             topic("/rosout", "rcl_interfaces/msg/Log"),
         ];
         let error = infer(&topics, &McapRecipe::default(), 5).unwrap_err();
-        assert!(error.contains("no camera topic"), "{error}");
-        assert!(error.contains("/rosout (rcl_interfaces/Log)"), "{error}");
+        let Skip::NoCameraTopic { count, listing } = &error else {
+            panic!("{error:?}")
+        };
+        assert_eq!(*count, 2);
+        assert!(listing.contains("/rosout (rcl_interfaces/Log)"), "{error}");
     }
 
     #[test]

@@ -24,14 +24,18 @@ use std::time::Duration;
 
 use grifdata_format::{
     CameraSpec, DatasetConfig, DatasetWriter, EncodedImage, EpisodeData, EpisodeMeta,
-    EpisodeRecord, ExistingOutput, Manifest, Progress, SourceKind, SourceRange, SourceRecord,
-    WriteSummary,
+    EpisodeRecord, ExistingOutput, Manifest, Progress, SourceRecord, WriteSummary,
 };
 
 use crate::align::Shown;
 use crate::error::{IngestError, Problem};
 use crate::frame::{FrameInput, ImageOptions};
+use crate::layout;
 use crate::recipe::Recipe;
+use crate::skip::Skip;
+use crate::source::{
+    EpisodeHandle, EpisodePlan, Scanned, Sink, Unit, discover, episode_label, size_of,
+};
 
 /// What to ingest and how.
 #[derive(Debug, Clone)]
@@ -52,6 +56,9 @@ pub struct IngestOptions {
     pub overwrite: bool,
     /// Write nothing when any record is skipped.
     pub strict: bool,
+    /// The dataset's cameras by topic (logs) or folder (Bridge), in column order; empty:
+    /// the cameras every source has.
+    pub cameras: Vec<String>,
 }
 
 /// What an ingest reports while it runs (called from the caller's thread): progress in the
@@ -90,226 +97,37 @@ pub struct IngestReport {
     pub aborted_strict: bool,
 }
 
-/// A source unit: one MCAP file or one Bridge trajectory folder.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub enum Unit {
-    /// An MCAP file.
-    Mcap(PathBuf),
-    /// A ROS 2 bag folder in the sqlite3 storage.
-    Rosbag2(PathBuf),
-    /// A Bridge trajectory folder and the root it was found under.
-    Bridge {
-        /// The `traj{i}` folder.
-        trajectory: PathBuf,
-        /// The SOURCE argument it was found under.
-        root: PathBuf,
-    },
-}
-
-impl Unit {
-    /// The path of the unit.
-    #[must_use]
-    pub fn path(&self) -> &Path {
-        match self {
-            Self::Mcap(p) | Self::Rosbag2(p) => p,
-            Self::Bridge { trajectory, .. } => trajectory,
-        }
-    }
-}
-
-/// Finds the units under the SOURCE arguments, in a deterministic (natural) order.
-pub fn discover(sources: &[PathBuf]) -> Result<Vec<Unit>, IngestError> {
-    let mut units = Vec::new();
-    for source in sources {
-        let before = units.len();
-        if !source.exists() {
-            return Err(IngestError::Source {
-                path: source.clone(),
-                message:
-                    "does not exist; pass MCAP files, directories of them, or BridgeData raw roots"
-                        .into(),
-            });
-        }
-        if source.is_file() {
-            if has_extension(source, "mcap") {
-                units.push(Unit::Mcap(source.clone()));
-            } else {
-                return Err(IngestError::Source {
-                    path: source.clone(),
-                    message: "is not an .mcap file; pass MCAP files, directories of them, or BridgeData raw roots".into(),
-                });
-            }
-        } else {
-            walk(source, source, &mut units)?;
-        }
-        if units.len() == before {
-            return Err(IngestError::Source {
-                path: source.clone(),
-                message: "holds no .mcap file, no rosbag2 folder (metadata.yaml and .db3 files) and no BridgeData trajectory (a folder with obs_dict.pkl and images0/)".into(),
-            });
-        }
-    }
-    Ok(units)
-}
-
-fn has_extension(path: &Path, ext: &str) -> bool {
-    path.extension()
-        .is_some_and(|e| e.eq_ignore_ascii_case(ext))
-}
-
-fn walk(dir: &Path, root: &Path, units: &mut Vec<Unit>) -> Result<(), IngestError> {
-    if crate::rosbag2::is_bag(dir) {
-        units.push(Unit::Rosbag2(dir.to_path_buf()));
-        return Ok(());
-    }
-    if crate::bridge::is_trajectory(dir) {
-        units.push(Unit::Bridge {
-            trajectory: dir.to_path_buf(),
-            root: root.to_path_buf(),
-        });
-        return Ok(());
-    }
-    let mut entries: Vec<PathBuf> = std::fs::read_dir(dir)
-        .map_err(|cause| IngestError::Io {
-            action: "list",
-            path: dir.to_path_buf(),
-            cause,
-        })?
-        .filter_map(Result::ok)
-        .map(|e| e.path())
-        .filter(|p| {
-            !p.file_name()
-                .is_some_and(|n| n.to_string_lossy().starts_with('.'))
-        })
-        .collect();
-    entries.sort_by(|a, b| natural_cmp(&a.to_string_lossy(), &b.to_string_lossy()));
-    for entry in entries {
-        if entry.is_dir() {
-            walk(&entry, root, units)?;
-        } else if has_extension(&entry, "mcap") {
-            units.push(Unit::Mcap(entry));
-        }
-    }
-    Ok(())
-}
-
-/// Compares strings with digit runs as numbers (`traj2` < `traj10`, `im_2` < `im_10`).
-#[must_use]
-#[allow(clippy::many_single_char_names, reason = "two cursors and their heads")]
-pub fn natural_cmp(a: &str, b: &str) -> std::cmp::Ordering {
-    let (mut x, mut y) = (a.as_bytes(), b.as_bytes());
-    loop {
-        match (x.first(), y.first()) {
-            (None, None) => return std::cmp::Ordering::Equal,
-            (None, _) => return std::cmp::Ordering::Less,
-            (_, None) => return std::cmp::Ordering::Greater,
-            (Some(c), Some(d)) if c.is_ascii_digit() && d.is_ascii_digit() => {
-                let nx = x.iter().take_while(|c| c.is_ascii_digit()).count();
-                let ny = y.iter().take_while(|c| c.is_ascii_digit()).count();
-                let (dx, dy) = (&x[..nx], &y[..ny]);
-                let tx = trim_zeros(dx);
-                let ty = trim_zeros(dy);
-                let order = tx
-                    .len()
-                    .cmp(&ty.len())
-                    .then_with(|| tx.cmp(ty))
-                    .then(nx.cmp(&ny));
-                if order != std::cmp::Ordering::Equal {
-                    return order;
-                }
-                x = &x[nx..];
-                y = &y[ny..];
-            }
-            (Some(c), Some(d)) => {
-                if c != d {
-                    return c.cmp(d);
-                }
-                x = &x[1..];
-                y = &y[1..];
-            }
-        }
-    }
-}
-
-fn trim_zeros(digits: &[u8]) -> &[u8] {
-    let zeros = digits.iter().take_while(|d| **d == b'0').count();
-    &digits[zeros.min(digits.len().saturating_sub(1))..]
-}
-
-/// An episode as a source reader hands it over.
-#[derive(Debug, Clone)]
-pub struct EpisodePlan {
-    /// Part of the source.
-    pub range: SourceRange,
-    /// Teleop or scripted.
-    pub source_kind: SourceKind,
-    /// Scene id.
-    pub scene_id: Option<String>,
-    /// Instruction, if labeled.
-    pub instruction: Option<String>,
-    /// Further phrasings.
-    pub instruction_variants: Vec<String>,
-    /// Camera names.
-    pub cameras: Vec<String>,
-    /// State component names.
-    pub state_names: Vec<String>,
-    /// Action component names.
-    pub action_names: Vec<String>,
-    /// First kept tick.
-    pub first_tick: usize,
-    /// Kept frames.
-    pub frames: usize,
-    /// Per camera, what it showed at every tick (kept or not).
-    pub shown: Vec<Vec<Shown>>,
-    /// `frames x state_dim`.
-    pub states: Vec<f32>,
-    /// `frames x action_dim`.
-    pub actions: Vec<f32>,
-}
-
-/// The interface source readers use.
-pub struct SourceContext<'a> {
+/// The pipeline's side of a source being read: the [`Sink`] a reader writes into.
+struct SourceContext<'a> {
     tx: mpsc::Sender<Msg>,
     pool: &'a rayon::ThreadPool,
     permits: Arc<Permits>,
     image: ImageOptions,
     next_seq: &'a mut usize,
-    /// Control rate.
-    pub fps: u32,
-    /// The recipe (given or inferred later per file).
-    pub recipe: Option<&'a Recipe>,
+    fps: u32,
+    recipe: Option<&'a Recipe>,
     bytes_read: &'a AtomicU64,
     cancelled: &'a AtomicBool,
     source: SourceRecord,
     display: PathBuf,
 }
 
-/// An episode being read.
-pub struct EpisodeHandle {
-    seq: usize,
-    spawned: usize,
-}
-
-impl EpisodeHandle {
-    /// A stand-in while the real handle is borrowed elsewhere.
-    pub(crate) fn placeholder() -> Self {
-        Self {
-            seq: usize::MAX,
-            spawned: 0,
-        }
+impl Sink for SourceContext<'_> {
+    fn fps(&self) -> u32 {
+        self.fps
     }
-}
 
-impl SourceContext<'_> {
-    /// Starts an episode.
-    pub fn begin(&mut self) -> EpisodeHandle {
+    fn recipe(&self) -> Option<&Recipe> {
+        self.recipe
+    }
+
+    fn begin(&mut self) -> EpisodeHandle {
         let seq = *self.next_seq;
         *self.next_seq += 1;
         EpisodeHandle { seq, spawned: 0 }
     }
 
-    /// Queues a selected frame for decoding; blocks while too many frames are in flight.
-    pub fn frame(
+    fn frame(
         &self,
         episode: &mut EpisodeHandle,
         camera: usize,
@@ -335,12 +153,7 @@ impl SourceContext<'_> {
         });
     }
 
-    /// Ends an episode with its plan or the reason it is dropped.
-    #[allow(
-        clippy::needless_pass_by_value,
-        reason = "the handle is used up: an episode ends once"
-    )]
-    pub fn end(&self, episode: EpisodeHandle, outcome: Result<EpisodePlan, Problem>) {
+    fn end(&self, episode: EpisodeHandle, outcome: Result<EpisodePlan, Problem>) {
         let _ = self.tx.send(Msg::End {
             seq: episode.seq,
             spawned: episode.spawned,
@@ -350,55 +163,28 @@ impl SourceContext<'_> {
         });
     }
 
-    /// Reports a problem that drops no episode of its own (a message, a whole source).
-    pub fn problem(&self, problem: Problem) {
+    fn problem(&self, problem: Problem) {
         let _ = self.tx.send(Msg::Problem(problem));
     }
 
-    /// An informational line.
-    pub fn note(&self, line: String) {
+    fn note(&self, line: String) {
         let _ = self.tx.send(Msg::Note(line));
     }
 
-    /// An informational line printed only for the first source that sends `key` (a mapping
-    /// inferred the same way for a thousand files is printed once).
-    pub fn note_once(&self, key: String, line: String) {
+    fn note_once(&self, key: String, line: String) {
         let _ = self.tx.send(Msg::NoteOnce(key, line));
     }
 
-    /// Adds to the bytes-read counter.
-    pub fn add_bytes(&self, bytes: u64) {
+    fn add_bytes(&self, bytes: u64) {
         self.bytes_read.fetch_add(bytes, Ordering::Relaxed);
     }
 
-    /// True when the run is being abandoned.
-    #[must_use]
-    pub fn cancelled(&self) -> bool {
+    fn cancelled(&self) -> bool {
         self.cancelled.load(Ordering::Relaxed)
     }
 
-    /// The record of the source being read.
-    #[must_use]
-    pub fn source(&self) -> &SourceRecord {
-        &self.source
-    }
-
-    /// A problem about `record` of the current source.
-    #[must_use]
-    pub fn problem_at(
-        &self,
-        record: &str,
-        message: String,
-        fix: &str,
-        episode_skipped: bool,
-    ) -> Problem {
-        Problem {
-            file: self.display.clone(),
-            record: record.to_owned(),
-            message,
-            fix: fix.to_owned(),
-            episode_skipped,
-        }
+    fn display(&self) -> &Path {
+        &self.display
     }
 }
 
@@ -422,7 +208,6 @@ enum Msg {
     NoteOnce(String, String),
     AlreadyIngested(PathBuf),
     SourceRead,
-    Failed(IngestError),
     Done,
 }
 
@@ -464,88 +249,10 @@ impl Permits {
     }
 }
 
-/// Feeds a file's bytes to `hasher` in 1 MiB reads; returns its size.
-pub(crate) fn hash_into(
-    file: &mut std::fs::File,
-    hasher: &mut sha2::Sha256,
-) -> std::io::Result<u64> {
-    use sha2::Digest;
-    use std::io::Read;
-    let mut buffer = vec![0; 1 << 20];
-    let mut total = 0;
-    loop {
-        let n = file.read(&mut buffer)?;
-        if n == 0 {
-            return Ok(total);
-        }
-        hasher.update(&buffer[..n]);
-        total += n as u64;
-    }
-}
-
-/// `sha256:` hash and size of a unit: an MCAP file's bytes; for a Bridge trajectory, the
-/// hashes of its files (relative name and bytes) in name order.
-pub fn unit_hash(unit: &Unit) -> Result<(String, u64), IngestError> {
-    use sha2::{Digest, Sha256};
-    let io = |action: &'static str, path: &Path| {
-        let path = path.to_path_buf();
-        move |cause| IngestError::Io {
-            action,
-            path,
-            cause,
-        }
-    };
-    let hash_file = |path: &Path, hasher: &mut Sha256| -> Result<u64, IngestError> {
-        let mut file = std::fs::File::open(path).map_err(io("open", path))?;
-        hash_into(&mut file, hasher).map_err(io("read", path))
-    };
-    let mut hasher = Sha256::new();
-    let size = match unit {
-        Unit::Mcap(path) => hash_file(path, &mut hasher)?,
-        Unit::Rosbag2(path) => {
-            let scan = crate::rosbag2::scan(path).map_err(|message| IngestError::Source {
-                path: path.clone(),
-                message,
-            })?;
-            return Ok((scan.content_hash, scan.size));
-        }
-        Unit::Bridge { trajectory, .. } => {
-            let mut files = Vec::new();
-            collect_files(trajectory, trajectory, &mut files)?;
-            files.sort();
-            let mut total = 0;
-            for relative in files {
-                let mut inner = Sha256::new();
-                total += hash_file(&trajectory.join(&relative), &mut inner)?;
-                hasher.update(relative.as_bytes());
-                hasher.update([0]);
-                hasher.update(inner.finalize());
-            }
-            total
-        }
-    };
-    let digest = hasher.finalize();
-    Ok((grifdata_format::manifest::hash_string(&digest), size))
-}
-
-fn collect_files(base: &Path, dir: &Path, out: &mut Vec<String>) -> Result<(), IngestError> {
-    let entries = std::fs::read_dir(dir).map_err(|cause| IngestError::Io {
-        action: "list",
-        path: dir.to_path_buf(),
-        cause,
-    })?;
-    for entry in entries.filter_map(Result::ok) {
-        let path = entry.path();
-        if path.is_dir() {
-            collect_files(base, &path, out)?;
-        } else if let Ok(relative) = path.strip_prefix(base) {
-            out.push(relative.to_string_lossy().replace('\\', "/"));
-        }
-    }
-    Ok(())
-}
-
 /// Runs an ingest.
+///
+/// # Errors
+/// Options that cannot work, sources that do not exist, an output that cannot be written.
 pub fn ingest(options: &IngestOptions, events: &dyn Events) -> Result<IngestReport, IngestError> {
     if options.fps == 0 {
         return Err(grifdata_format::BadOption::new(
@@ -556,8 +263,7 @@ pub fn ingest(options: &IngestOptions, events: &dyn Events) -> Result<IngestRepo
         .into());
     }
     let units = discover(&options.sources)?;
-    let total_bytes: u64 = units.iter().map(|u| dir_or_file_size(u.path())).sum();
-    events.stage(&format!("reading {} sources", units.len()), total_bytes);
+    let total_bytes: u64 = units.iter().map(|u| size_of(&u.path)).sum();
 
     let existing = if options.out.exists() && !options.overwrite {
         match Manifest::read(&options.out) {
@@ -594,6 +300,18 @@ pub fn ingest(options: &IngestOptions, events: &dyn Events) -> Result<IngestRepo
         .thread_name(|i| format!("grifdata-frame-{i}"))
         .build()
         .map_err(|e| IngestError::Usage(format!("cannot start worker threads: {e}")))?;
+
+    // Every source is scanned before anything is read: the dataset's cameras and widths are
+    // decided once, from all of them.
+    events.stage(&format!("scanning {} sources", units.len()), total_bytes);
+    let scans = scan_all(&units, options, &pool, events);
+    let existing_config = writer.as_ref().map(DatasetWriter::config);
+    let layout = layout::decide(&units, &scans, &known, existing_config, &options.cameras);
+    for line in &layout.notes {
+        events.line(line);
+    }
+
+    events.stage(&format!("reading {} sources", units.len()), total_bytes);
     let permits = Arc::new(Permits::new(options.jobs.max(1) * 6));
     let bytes_read = AtomicU64::new(0);
     let cancelled = AtomicBool::new(false);
@@ -602,12 +320,17 @@ pub fn ingest(options: &IngestOptions, events: &dyn Events) -> Result<IngestRepo
 
     std::thread::scope(|scope| -> Result<(), IngestError> {
         let reader_tx = tx.clone();
-        let (pool, permits, bytes_read, cancelled, units, known) =
-            (&pool, &permits, &bytes_read, &cancelled, &units, &known);
+        let shared = Shared {
+            options,
+            pool: &pool,
+            permits: &permits,
+            bytes_read: &bytes_read,
+            cancelled: &cancelled,
+            known: &known,
+        };
+        let (units, verdicts) = (&units, layout.verdicts);
         scope.spawn(move || {
-            read_all(
-                units, known, options, pool, permits, bytes_read, cancelled, &reader_tx,
-            );
+            read_all(units, scans, verdicts, &shared, &reader_tx);
             let _ = reader_tx.send(Msg::Done);
         });
         drop(tx);
@@ -616,8 +339,8 @@ pub fn ingest(options: &IngestOptions, events: &dyn Events) -> Result<IngestRepo
             options,
             &mut writer,
             &mut report,
-            permits,
-            bytes_read,
+            &permits,
+            &bytes_read,
             events,
         );
         if result.is_err() {
@@ -645,118 +368,129 @@ pub fn ingest(options: &IngestOptions, events: &dyn Events) -> Result<IngestRepo
     Ok(report)
 }
 
-fn dir_or_file_size(path: &Path) -> u64 {
-    if path.is_file() {
-        return path.metadata().map_or(0, |m| m.len());
-    }
-    std::fs::read_dir(path).map_or(0, |entries| {
-        entries
-            .filter_map(Result::ok)
-            .map(|e| dir_or_file_size(&e.path()))
-            .sum()
+/// Scans every unit on the pool, in parallel, keeping their order; reports the bytes
+/// scanned as progress from the caller's thread.
+fn scan_all(
+    units: &[Unit],
+    options: &IngestOptions,
+    pool: &rayon::ThreadPool,
+    events: &dyn Events,
+) -> Vec<Result<Scanned, Skip>> {
+    use rayon::prelude::*;
+    let scanned_bytes = AtomicU64::new(0);
+    let finished = AtomicBool::new(false);
+    std::thread::scope(|scope| {
+        let worker = scope.spawn(|| {
+            let out = pool.install(|| {
+                units
+                    .par_iter()
+                    .map(|unit| {
+                        let scan = unit.format.scan(unit, options.recipe.as_ref(), options.fps);
+                        scanned_bytes.fetch_add(size_of(&unit.path), Ordering::Relaxed);
+                        scan
+                    })
+                    .collect()
+            });
+            finished.store(true, Ordering::Relaxed);
+            out
+        });
+        while !finished.load(Ordering::Relaxed) {
+            events.set_done(scanned_bytes.load(Ordering::Relaxed));
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        events.set_done(scanned_bytes.load(Ordering::Relaxed));
+        worker
+            .join()
+            .unwrap_or_else(|panic| std::panic::resume_unwind(panic))
     })
 }
 
-#[allow(
-    clippy::too_many_arguments,
-    reason = "the reader thread's whole shared state"
-)]
+/// What the reader thread shares with the pipeline.
+struct Shared<'a> {
+    options: &'a IngestOptions,
+    pool: &'a rayon::ThreadPool,
+    permits: &'a Arc<Permits>,
+    bytes_read: &'a AtomicU64,
+    cancelled: &'a AtomicBool,
+    known: &'a HashSet<String>,
+}
+
 fn read_all(
     units: &[Unit],
-    known: &HashSet<String>,
-    options: &IngestOptions,
-    pool: &rayon::ThreadPool,
-    permits: &Arc<Permits>,
-    bytes_read: &AtomicU64,
-    cancelled: &AtomicBool,
+    scans: Vec<Result<Scanned, Skip>>,
+    verdicts: Vec<layout::Verdict>,
+    shared: &Shared<'_>,
     tx: &mpsc::Sender<Msg>,
 ) {
     let mut next_seq = 0;
     let mut seen = HashSet::new();
-    for unit in units {
-        if cancelled.load(Ordering::Relaxed) {
+    for ((unit, scan), verdict) in units.iter().zip(scans).zip(verdicts) {
+        if shared.cancelled.load(Ordering::Relaxed) {
             return;
         }
-        // Logs are hashed in the same read that finds their topics.
-        let mut scanned = None;
-        let scan_log = match unit {
-            Unit::Mcap(path) => Some((path, crate::mcap_source::scan(path), "MCAP log")),
-            Unit::Rosbag2(path) => Some((path, crate::rosbag2::scan(path), "rosbag2 folder")),
-            Unit::Bridge { .. } => None,
+        let size = size_of(&unit.path);
+        let problem = |record: &str, reason: Skip| {
+            let _ = tx.send(Msg::Problem(Problem {
+                file: unit.path.clone(),
+                record: record.to_owned(),
+                reason,
+                episode_skipped: true,
+            }));
         };
-        let hashed = match scan_log {
-            Some((path, result, kind)) => match result {
-                Ok(scan) => {
-                    let h = (scan.content_hash.clone(), scan.size);
-                    scanned = Some(scan);
-                    Ok(h)
-                }
-                Err(message) => {
-                    let _ = tx.send(Msg::Problem(Problem {
-                        file: path.clone(),
-                        record: "file".into(),
-                        message,
-                        fix: format!("check that it is a readable {kind}; it is skipped"),
-                        episode_skipped: true,
-                    }));
-                    continue;
-                }
-            },
-            None => unit_hash(unit),
-        };
-        let (hash, size) = match hashed {
-            Ok(h) => h,
-            Err(e) => {
-                let _ = tx.send(Msg::Failed(e));
-                return;
+        let scanned = match scan {
+            Ok(s) => s,
+            Err(reason) => {
+                let record = match reason {
+                    Skip::Unreadable { .. } => "file",
+                    _ => "topics",
+                };
+                problem(record, reason);
+                shared.bytes_read.fetch_add(size, Ordering::Relaxed);
+                continue;
             }
         };
-        if known.contains(&hash) || !seen.insert(hash.clone()) {
-            bytes_read.fetch_add(size, Ordering::Relaxed);
-            let _ = tx.send(Msg::AlreadyIngested(unit.path().to_path_buf()));
+        if shared.known.contains(&scanned.content_hash)
+            || !seen.insert(scanned.content_hash.clone())
+        {
+            shared.bytes_read.fetch_add(size, Ordering::Relaxed);
+            let _ = tx.send(Msg::AlreadyIngested(unit.path.clone()));
             continue;
         }
-        let (format, display) = match unit {
-            Unit::Mcap(p) => (grifdata_format::SourceFormat::Mcap, p.clone()),
-            Unit::Rosbag2(p) => (grifdata_format::SourceFormat::Rosbag2Sqlite, p.clone()),
-            Unit::Bridge { trajectory, .. } => {
-                (grifdata_format::SourceFormat::BridgeRaw, trajectory.clone())
+        let cameras = match verdict {
+            layout::Verdict::Read { cameras } => cameras,
+            layout::Verdict::Refuse(reason) => {
+                problem("all episodes", reason);
+                shared.bytes_read.fetch_add(size, Ordering::Relaxed);
+                continue;
             }
+            layout::Verdict::Skip => continue,
         };
-        let before = bytes_read.load(Ordering::Relaxed);
+        let _ = tx.send(Msg::NoteOnce(
+            scanned.mapping.clone(),
+            format!("{}: {}", unit.path.display(), scanned.mapping),
+        ));
+        let before = shared.bytes_read.load(Ordering::Relaxed);
         let mut ctx = SourceContext {
             tx: tx.clone(),
-            pool,
-            permits: permits.clone(),
-            image: options.image,
+            pool: shared.pool,
+            permits: shared.permits.clone(),
+            image: shared.options.image,
             next_seq: &mut next_seq,
-            fps: options.fps,
-            recipe: options.recipe.as_ref(),
-            bytes_read,
-            cancelled,
+            fps: shared.options.fps,
+            recipe: shared.options.recipe.as_ref(),
+            bytes_read: shared.bytes_read,
+            cancelled: shared.cancelled,
             source: SourceRecord {
-                path: display.to_string_lossy().into_owned(),
-                content_hash: hash,
-                size_bytes: size,
-                format,
+                path: unit.path.to_string_lossy().into_owned(),
+                content_hash: scanned.content_hash.clone(),
+                size_bytes: scanned.size,
+                format: unit.format.record_format(),
             },
-            display,
+            display: unit.path.clone(),
         };
-        match unit {
-            Unit::Mcap(path) => {
-                if let Some(scan) = scanned {
-                    crate::mcap_source::read(path, scan, &mut ctx);
-                }
-            }
-            Unit::Rosbag2(path) => {
-                if let Some(scan) = scanned {
-                    crate::rosbag2::read(path, scan, &mut ctx);
-                }
-            }
-            Unit::Bridge { trajectory, root } => crate::bridge::read(trajectory, root, &mut ctx),
-        }
+        unit.format.read(unit, scanned, &cameras, &mut ctx);
         // Keep the progress exact whatever the reader counted.
-        bytes_read.store(before + size, Ordering::Relaxed);
+        shared.bytes_read.store(before + size, Ordering::Relaxed);
         let _ = tx.send(Msg::SourceRead);
     }
 }
@@ -842,7 +576,6 @@ fn assemble(
                 report.sources_read += 1;
                 events.set_done(bytes_read.load(Ordering::Relaxed));
             }
-            Msg::Failed(error) => return Err(error),
             Msg::Done => done = true,
         }
         // Write every episode that is complete, in order.
@@ -897,11 +630,10 @@ fn write_one(
         }
     };
     let mut frames = entry.frames;
-    let problem = |record: String, message: String, fix: &str, skipped: bool| Problem {
+    let problem = |record: String, reason: Skip, skipped: bool| Problem {
         file: display.clone(),
         record,
-        message,
-        fix: fix.to_owned(),
+        reason,
         episode_skipped: skipped,
     };
     let episode_label = episode_label(&plan.range);
@@ -926,8 +658,7 @@ fn write_one(
                         if matches!(s, Shown::New { .. }) {
                             message_problems.push(problem(
                                 label.clone(),
-                                format!("undecodable image: {e}"),
-                                "the tick reuses the previous frame",
+                                Skip::UndecodableFrame { cause: e.clone() },
                                 false,
                             ));
                         }
@@ -935,8 +666,7 @@ fn write_one(
                     } else {
                         let p = problem(
                             format!("{episode_label}, {label}"),
-                            format!("undecodable image and no earlier frame to fall back on: {e}"),
-                            "check the camera topic's encoding; the episode is skipped",
+                            Skip::UndecodableFirstFrame { cause: e.clone() },
                             true,
                         );
                         record_problem(report, events, p);
@@ -946,11 +676,10 @@ fn write_one(
                 None => {
                     let p = problem(
                         episode_label.clone(),
-                        format!(
-                            "camera {} has no frame at tick {tick}",
-                            plan.cameras[camera]
-                        ),
-                        "",
+                        Skip::FrameMissing {
+                            camera: plan.cameras[camera].clone(),
+                            tick,
+                        },
                         true,
                     );
                     record_problem(report, events, p);
@@ -988,22 +717,23 @@ fn write_one(
     };
     let config = w.config();
     let cameras: Vec<&str> = config.cameras.iter().map(|c| c.name.as_str()).collect();
-    let mismatch = if cameras == plan.cameras.iter().map(String::as_str).collect::<Vec<_>>() {
+    // The run-wide decision made these agree wherever the scan could know them; this
+    // catches what it could not (a stream whose first message was not decodable).
+    let mismatch = if let Some(missing) = cameras
+        .iter()
+        .find(|c| !plan.cameras.iter().any(|p| p == *c))
+    {
+        Some(Skip::MissingCamera {
+            camera: (*missing).to_owned(),
+            identity: "by name".into(),
+            present: plan.cameras.join(", "),
+        })
+    } else {
         dimension_mismatch("state", &plan.state_names, &config.state_names)
             .or_else(|| dimension_mismatch("action", &plan.action_names, &config.action_names))
-    } else {
-        Some(format!(
-            "cameras {:?} but the dataset has {:?}",
-            plan.cameras, cameras
-        ))
     };
-    if let Some(mismatch) = mismatch {
-        let p = problem(
-            episode_label,
-            format!("has {mismatch}"),
-            "map the same cameras and state/action topics for every source (a recipe), or ingest it into another dataset",
-            true,
-        );
+    if let Some(reason) = mismatch {
+        let p = problem(episode_label, reason, true);
         record_problem(report, events, p);
         return Ok(());
     }
@@ -1044,42 +774,13 @@ fn write_one(
     Ok(())
 }
 
-/// "a 6-D state [...] but the dataset's state is 7-D [...]" when the sizes differ.
-fn dimension_mismatch(what: &str, episode: &[String], dataset: &[String]) -> Option<String> {
-    (episode.len() != dataset.len()).then(|| {
-        format!(
-            "a {}-D {what} {episode:?} but the dataset's {what} is {}-D {dataset:?}",
-            episode.len(),
-            dataset.len()
-        )
+/// A width mismatch when the sizes differ.
+fn dimension_mismatch(what: &'static str, episode: &[String], dataset: &[String]) -> Option<Skip> {
+    (episode.len() != dataset.len()).then(|| Skip::WidthMismatch {
+        what,
+        got: episode.len(),
+        got_names: episode.join(", "),
+        want: dataset.len(),
+        want_names: dataset.join(", "),
     })
-}
-
-/// A short name of an episode's range for messages.
-#[must_use]
-pub fn episode_label(range: &SourceRange) -> String {
-    match range {
-        SourceRange::Whole => "episode (whole file)".to_owned(),
-        SourceRange::Time {
-            start_nanos,
-            end_nanos,
-        } => format!("episode log time {start_nanos}..{end_nanos} ns"),
-        SourceRange::Bytes { start, end } => format!("episode bytes {start}..{end}"),
-        SourceRange::Folder { path } => format!("trajectory {path}"),
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn natural_order_compares_numbers() {
-        let mut names = vec!["im_10.jpg", "im_2.jpg", "im_1.jpg", "traj10", "traj9"];
-        names.sort_by(|a, b| natural_cmp(a, b));
-        assert_eq!(
-            names,
-            ["im_1.jpg", "im_2.jpg", "im_10.jpg", "traj9", "traj10"]
-        );
-    }
 }

@@ -7,7 +7,8 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use grifdata_format::{Dataset, EncodedImage, ImageCodec, Manifest, validate};
-use grifdata_ingest::{ImageOptions, IngestOptions, IngestReport, Silent, ingest};
+use grifdata_ingest::pickle::PickleError;
+use grifdata_ingest::{ImageOptions, IngestOptions, IngestReport, Silent, Skip, ingest};
 
 const T0: i64 = 1_700_000_000_000_000_000;
 const MS: i64 = 1_000_000;
@@ -74,6 +75,10 @@ struct Log {
     metadata: Vec<(&'static str, Vec<(&'static str, &'static str)>)>,
     /// A `Float64MultiArray` on `/action` at 5 Hz (7 values, these layout labels).
     action_array: Option<Vec<&'static str>>,
+    /// Further compressed cameras, each showing a solid blue frame at the camera's stamps.
+    extra_cameras: Vec<&'static str>,
+    /// A `JointState` on `/joint_states` with this many joints instead of the pose.
+    joints: Option<usize>,
 }
 
 impl Log {
@@ -87,6 +92,8 @@ impl Log {
             swap_stamps: None,
             metadata: Vec::new(),
             action_array: None,
+            extra_cameras: Vec::new(),
+            joints: None,
         }
     }
 
@@ -114,7 +121,11 @@ impl Log {
         let c_img = w
             .add_channel(s_img, self.camera_topic, "cdr", &meta)
             .unwrap();
-        let c_pose = w.add_channel(s_pose, "/eef_pose", "cdr", &meta).unwrap();
+        let c_pose = if self.joints.is_none() {
+            w.add_channel(s_pose, "/eef_pose", "cdr", &meta).unwrap()
+        } else {
+            u16::MAX
+        };
         let c_twist = w.add_channel(s_twist, "/cmd_twist", "cdr", &meta).unwrap();
         let c_grip = w.add_channel(s_f32, "/gripper_cmd", "cdr", &meta).unwrap();
         let c_lang = w
@@ -143,9 +154,39 @@ impl Log {
             }
             messages.push((t + 10 * MS, c_img, m.0));
         }
+        for camera in &self.extra_cameras {
+            let channel = w.add_channel(s_img, camera, "cdr", &meta).unwrap();
+            let blue: Vec<u8> = (0..32 * 24).flat_map(|_| [0, 0, 255]).collect();
+            let jpeg =
+                EncodedImage::encode_rgb(&blue, 32, 24, ImageCodec::Jpeg { quality: 90 }).unwrap();
+            for (k, &t) in self.camera.iter().enumerate() {
+                let mut m = Cdr::new();
+                m.header(T0 + header_stamps[k]);
+                m.string("jpeg").bytes(&jpeg.bytes);
+                messages.push((t + 11 * MS, channel, m.0));
+            }
+        }
+        let c_joints = self.joints.map(|_| {
+            let s_joints = schema(&mut w, "sensor_msgs/msg/JointState");
+            w.add_channel(s_joints, "/joint_states", "cdr", &meta)
+                .unwrap()
+        });
         for (k, &t) in self.pose.iter().enumerate() {
             let mut m = Cdr::new();
             m.header(T0 + t);
+            if let (Some(joints), Some(channel)) = (self.joints, c_joints) {
+                m.u32(joints as u32);
+                for j in 0..joints {
+                    m.string(&format!("joint{j}"));
+                }
+                m.u32(joints as u32);
+                for j in 0..joints {
+                    m.f64(j as f64 + k as f64 * 1e-3);
+                }
+                m.u32(0).u32(0);
+                messages.push((t.max(0) + MS / 2, channel, m.0));
+                continue;
+            }
             m.f64(0.3 + k as f64 * 1e-3).f64(0.0).f64(0.2);
             m.f64(1.0).f64(0.0).f64(0.0).f64(0.0);
             messages.push((t.max(0) + MS / 2, c_pose, m.0));
@@ -227,6 +268,7 @@ pub(crate) fn options(sources: Vec<PathBuf>, out: &Path) -> IngestOptions {
         jobs: 2,
         overwrite: false,
         strict: false,
+        cameras: Vec::new(),
     }
 }
 
@@ -240,11 +282,19 @@ fn run_with_bad(dir: &Path, bad: &Path) -> IngestReport {
     assert!(!report.problems.is_empty());
     for p in &report.problems {
         assert_eq!(p.file, bad, "{p}");
-        assert!(!p.record.is_empty() && !p.message.is_empty(), "{p}");
+        assert!(
+            !p.record.is_empty() && !p.message().is_empty() && !p.fix().is_empty(),
+            "{p}"
+        );
     }
     let valid = validate(&out).unwrap();
     assert!(valid.is_valid(), "{valid:?}");
     report
+}
+
+/// The reasons of a report's problems, in order.
+fn reasons(report: &IngestReport) -> Vec<&Skip> {
+    report.problems.iter().map(|p| &p.reason).collect()
 }
 
 fn problem_text(report: &IngestReport) -> String {
@@ -287,11 +337,15 @@ fn a_camera_dropout_longer_than_the_staleness_skips_the_episode() {
     log.camera.retain(|t| !(1000 * MS..2000 * MS).contains(t));
     log.write(&bad);
     let report = run_with_bad(dir.path(), &bad);
-    let text = problem_text(&report);
     assert!(
-        text.contains("dropout") && text.contains("max_staleness_s"),
-        "{text}"
+        matches!(
+            reasons(&report).as_slice(),
+            [Skip::Stale { what: "camera", gap_s, .. }] if *gap_s > 0.5
+        ),
+        "{}",
+        problem_text(&report)
     );
+    assert!(problem_text(&report).contains("max_staleness_s"));
     assert_eq!(report.skipped_episodes, 1);
 }
 
@@ -305,7 +359,7 @@ fn non_monotonic_timestamps_skip_the_episode() {
     log.write(&bad);
     let report = run_with_bad(dir.path(), &bad);
     assert!(
-        problem_text(&report).contains("not monotonic"),
+        matches!(reasons(&report).as_slice(), [Skip::NotMonotonic { .. }]),
         "{}",
         problem_text(&report)
     );
@@ -321,7 +375,12 @@ fn an_unknown_image_encoding_is_named() {
     log.write(&bad);
     let report = run_with_bad(dir.path(), &bad);
     let text = problem_text(&report);
-    assert!(text.contains("unknown image encoding \"yuv422\""), "{text}");
+    assert!(
+        reasons(&report)
+            .iter()
+            .any(|r| matches!(r, Skip::BadImage { detail } if detail.contains("\"yuv422\""))),
+        "{text}"
+    );
     assert!(
         text.contains("rgb8"),
         "the supported encodings are listed: {text}"
@@ -380,10 +439,13 @@ names = ["gripper"]
     opts.recipe = Some(grifdata_ingest::Recipe::read(&recipe_path).unwrap());
     let report = ingest(&opts, &Silent).unwrap();
     assert_eq!(report.new_episodes, 1);
-    let text = problem_text(&report);
     assert!(
-        text.contains("/camera/image/compressed") && text.contains("no message"),
-        "{text}"
+        matches!(
+            reasons(&report).as_slice(),
+            [Skip::NoCamera { topic }] if topic == "/camera/image/compressed"
+        ),
+        "{}",
+        problem_text(&report)
     );
     assert_eq!(report.problems[0].file, bad);
 }
@@ -396,10 +458,13 @@ fn an_empty_episode_is_skipped() {
     log.instruction = None;
     log.write(&bad);
     let report = run_with_bad(dir.path(), &bad);
-    let text = problem_text(&report);
     assert!(
-        text.contains("empty episode") || text.contains("no camera topic"),
-        "{text}"
+        matches!(
+            reasons(&report).as_slice(),
+            [Skip::NoCamera { .. } | Skip::NoCameraTopic { .. }]
+        ),
+        "{}",
+        problem_text(&report)
     );
 }
 
@@ -416,8 +481,14 @@ fn a_corrupt_chunk_is_reported_and_the_other_files_are_kept() {
     }
     std::fs::write(&bad, bytes).unwrap();
     let report = run_with_bad(dir.path(), &bad);
-    let text = problem_text(&report);
-    assert!(text.contains("corrupt") || text.contains("byte"), "{text}");
+    assert!(
+        reasons(&report).iter().all(|r| matches!(
+            r,
+            Skip::Corrupt { .. } | Skip::Truncated { .. } | Skip::Unreadable { .. }
+        )),
+        "{}",
+        problem_text(&report)
+    );
 }
 
 fn copy_tree(from: &Path, to: &Path) {
@@ -450,10 +521,13 @@ fn a_trajectory_with_fewer_images_than_states_is_skipped() {
     std::fs::remove_file(traj1.join("images0/im_13.jpg")).unwrap();
     let report = ingest(&options(vec![root], &dir.path().join("ds")), &Silent).unwrap();
     assert_eq!(report.new_episodes, 1);
-    let text = problem_text(&report);
     assert!(
-        text.contains("images0/ holds 13 images but obs_dict.pkl has 14 states"),
-        "{text}"
+        matches!(
+            reasons(&report).as_slice(),
+            [Skip::Incomplete { detail }] if detail == "images0/ holds 13 images but obs_dict.pkl has 14 states"
+        ),
+        "{}",
+        problem_text(&report)
     );
     assert_eq!(report.problems[0].file, traj1);
 }
@@ -467,8 +541,19 @@ fn a_pickle_that_names_a_foreign_global_is_refused() {
     std::fs::write(traj1.join("obs_dict.pkl"), evil).unwrap();
     let report = ingest(&options(vec![root], &dir.path().join("ds")), &Silent).unwrap();
     assert_eq!(report.new_episodes, 1);
-    let text = problem_text(&report);
-    assert!(text.contains("os") && text.contains("system"), "{text}");
+    assert!(
+        matches!(
+            reasons(&report).as_slice(),
+            [Skip::Pickle(PickleError::ForbiddenGlobal { module, name })] if module == "os" && name == "system"
+        ),
+        "{}",
+        problem_text(&report)
+    );
+    assert!(
+        report.problems[0].fix().contains("re-save it"),
+        "the fix fits the cause: {}",
+        report.problems[0]
+    );
 }
 
 #[test]
@@ -647,3 +732,174 @@ fn a_recorded_action_array_is_the_action_not_state_deltas() {
         "{lines}"
     );
 }
+
+/// The mean colour of the first stored frame of every episode, in episode order.
+fn first_frame_colours(out: &Path) -> Vec<[f64; 3]> {
+    use arrow_array::cast::AsArray;
+    let dataset = Dataset::open(out).unwrap();
+    let mut seen = std::collections::BTreeMap::new();
+    for file in dataset.data_files().unwrap() {
+        for batch in dataset.frames(&file, 512).unwrap() {
+            let batch = batch.unwrap();
+            let episodes = batch
+                .column_by_name("episode_index")
+                .unwrap()
+                .as_primitive::<arrow_array::types::Int64Type>()
+                .clone();
+            let images = batch.column_by_name("observation.images.image_0").unwrap();
+            let bytes = images.as_struct().column(0).as_binary::<i32>().clone();
+            for row in 0..batch.num_rows() {
+                seen.entry(episodes.value(row)).or_insert_with(|| {
+                    let rgb = image::load_from_memory(bytes.value(row))
+                        .unwrap()
+                        .into_rgb8();
+                    let n = f64::from(rgb.width() * rgb.height());
+                    let mut sum = [0.0; 3];
+                    for p in rgb.pixels() {
+                        for c in 0..3 {
+                            sum[c] += f64::from(p.0[c]) / n;
+                        }
+                    }
+                    sum
+                });
+            }
+        }
+    }
+    seen.into_values().collect()
+}
+
+#[test]
+fn one_and_two_camera_logs_keep_every_episode_in_any_order() {
+    let dir = tempfile::tempdir().unwrap();
+    let one = dir.path().join("one.mcap");
+    Log::new(2).write(&one);
+    let two = dir.path().join("two.mcap");
+    let mut log = Log::new(2);
+    // Sorted by topic, the wrist camera comes first: matching by position would store it.
+    log.extra_cameras = vec!["/a_wrist/image/compressed"];
+    log.instruction = Some("pick up the block");
+    log.write(&two);
+    for (k, order) in [[&one, &two], [&two, &one]].iter().enumerate() {
+        let out = dir.path().join(format!("ds{k}"));
+        let lines = CollectLines::default();
+        let report = ingest(
+            &options(order.iter().map(|p| (*p).clone()).collect(), &out),
+            &lines,
+        )
+        .unwrap();
+        assert_eq!(report.new_episodes, 2, "{}", problem_text(&report));
+        assert!(report.problems.is_empty(), "{}", problem_text(&report));
+        let text = lines.0.into_inner().unwrap().join("\n");
+        assert!(
+            text.contains("cameras not ingested (not in every source): /a_wrist/image/compressed in 1 source(s)"),
+            "{text}"
+        );
+        let dataset = Dataset::open(&out).unwrap();
+        assert!(
+            dataset
+                .info
+                .features
+                .contains_key("observation.images.image_0")
+        );
+        assert!(
+            !dataset
+                .info
+                .features
+                .contains_key("observation.images.image_1")
+        );
+        // The stored camera is the shared one in both episodes, not the blue wrist camera.
+        for colour in first_frame_colours(&out) {
+            assert!(
+                colour[2] < colour[0] + 60.0,
+                "a blue frame was stored: {colour:?}"
+            );
+        }
+    }
+}
+
+#[test]
+fn a_state_of_another_width_is_refused_by_name_in_any_order() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut paths = Vec::new();
+    for (name, joints, instruction) in [
+        ("a7.mcap", 7, "push the block left"),
+        ("b6.mcap", 6, "push the block left"),
+        ("c7.mcap", 7, "push the block right"),
+    ] {
+        let path = dir.path().join(name);
+        let mut log = Log::new(2);
+        log.joints = Some(joints);
+        log.instruction = Some(instruction);
+        log.write(&path);
+        paths.push(path);
+    }
+    for (k, order) in [paths.clone(), paths.iter().rev().cloned().collect()]
+        .into_iter()
+        .enumerate()
+    {
+        let out = dir.path().join(format!("ds{k}"));
+        let report = ingest(&options(order, &out), &Silent).unwrap();
+        assert_eq!(report.new_episodes, 2, "{}", problem_text(&report));
+        assert_eq!(report.problems.len(), 1, "{}", problem_text(&report));
+        let p = &report.problems[0];
+        assert!(p.file.ends_with("b6.mcap"), "{p}");
+        assert!(
+            matches!(
+                &p.reason,
+                Skip::WidthMismatch {
+                    what: "state",
+                    got: 7,
+                    want: 8,
+                    ..
+                }
+            ),
+            "{p}"
+        );
+        assert!(p.fix().contains("recipe"), "{p}");
+    }
+}
+
+#[test]
+fn a_log_without_a_named_camera_is_refused_with_the_fix() {
+    let dir = tempfile::tempdir().unwrap();
+    let one = dir.path().join("one.mcap");
+    Log::new(2).write(&one);
+    let two = dir.path().join("two.mcap");
+    let mut log = Log::new(2);
+    log.extra_cameras = vec!["/wrist/image/compressed"];
+    log.write(&two);
+    let mut opts = options(vec![one.clone(), two], &dir.path().join("ds"));
+    opts.cameras = vec![
+        "/camera/image/compressed".into(),
+        "/wrist/image/compressed".into(),
+    ];
+    let report = ingest(&opts, &Silent).unwrap();
+    assert_eq!(report.new_episodes, 1, "{}", problem_text(&report));
+    let p = &report.problems[0];
+    assert_eq!(p.file, one);
+    assert!(
+        matches!(&p.reason, Skip::MissingCamera { camera, identity, .. }
+            if camera == "image_1" && identity == "/wrist/image/compressed"),
+        "{p}"
+    );
+    assert!(p.fix().contains("--cameras"), "{p}");
+    let dataset = Dataset::open(&dir.path().join("ds")).unwrap();
+    assert!(
+        dataset
+            .info
+            .features
+            .contains_key("observation.images.image_1")
+    );
+}
+
+/// Keeps the lines a run prints.
+#[derive(Default)]
+struct CollectLines(std::sync::Mutex<Vec<String>>);
+
+impl grifdata_format::Progress for CollectLines {
+    fn line(&self, text: &str) {
+        self.0.lock().unwrap().push(text.to_owned());
+    }
+}
+
+impl grifdata_ingest::Events for CollectLines {}

@@ -3,6 +3,7 @@
 
 mod bad_inputs;
 mod bridge_pickles;
+mod corpus;
 mod decoders;
 mod mcap_messages;
 mod rosbag2;

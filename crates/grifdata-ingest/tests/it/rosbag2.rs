@@ -2,7 +2,7 @@
 //! (`grifdata-testdata/data/gen/make_rosbag2.py`).
 
 use grifdata_format::reader::read_episodes;
-use grifdata_ingest::run::{Unit, discover};
+use grifdata_ingest::source::discover;
 use grifdata_ingest::{Silent, ingest};
 
 #[test]
@@ -11,7 +11,7 @@ fn sqlite_bags_are_found_and_ingest_like_mcap_logs() {
     let units = discover(std::slice::from_ref(&root)).unwrap();
     assert_eq!(units.len(), 2, "{units:?}");
     assert!(
-        units.iter().all(|u| matches!(u, Unit::Rosbag2(_))),
+        units.iter().all(|u| u.kind() == "rosbag2 folder"),
         "{units:?}"
     );
 
@@ -60,5 +60,8 @@ fn sqlite_bags_are_found_and_ingest_like_mcap_logs() {
 fn a_bag_in_the_mcap_storage_is_still_an_mcap_log() {
     let root = grifdata_testdata::path("third_party/rosbag2/talker");
     let units = discover(std::slice::from_ref(&root)).unwrap();
-    assert!(matches!(units.as_slice(), [Unit::Mcap(_)]), "{units:?}");
+    assert!(
+        units.len() == 1 && units[0].kind() == "MCAP log",
+        "{units:?}"
+    );
 }

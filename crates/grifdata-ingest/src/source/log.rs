@@ -1,20 +1,22 @@
-//! ROS 2 MCAP logs: read linearly with the `mcap` crate's sans-io reader (chunked or not, zstd
-//! or lz4, with or without a summary, so a file from a crashed recorder still ingests up to its
-//! last whole message), cut into episodes, aligned to the control rate.
+//! ROS 2 logs as records (schemas, channels, messages, metadata), from an MCAP file or a
+//! rosbag2 bag: the topic mapping (the recipe's or inferred), the layout the scan reports, and
+//! the episodes, cut, mapped and aligned to the control rate.
 
 use std::collections::{BTreeMap, HashMap};
-use std::io::Read;
 use std::path::Path;
 
 use grifdata_format::{SourceKind, SourceRange};
 use mcap::records::Record;
-use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 
+use super::lang::task_and_variants;
+use super::{EpisodeHandle, EpisodePlan, Layout, Scanned, Sink};
 use crate::align::{self, ActionRule, CameraSelector, NumericStream, TickGrid};
 use crate::cdr::{self, RosMessage};
 use crate::frame::FrameInput;
-use crate::recipe::{self, McapRecipe, StreamTopic, TimeBase, TopicInfo};
-use crate::run::{EpisodeHandle, EpisodePlan, SourceContext};
+use crate::recipe::{
+    self, CameraTopic, InstructionSource, McapRecipe, Recipe, StreamTopic, TimeBase, TopicInfo,
+};
+use crate::skip::Skip;
 
 /// A metadata record.
 pub type MetadataRecord = (String, BTreeMap<String, String>);
@@ -26,159 +28,6 @@ pub(crate) struct PassEnd {
     pub(crate) offset: u64,
     /// The error that stopped it, if any, and whether it was a clean truncation (EOF).
     pub(crate) error: Option<(String, bool)>,
-}
-
-/// Feeds every record of `path` to `on_record` (streaming, 1 MiB reads).
-fn for_each_record(
-    path: &Path,
-    emit_chunks: bool,
-    on_bytes: &mut dyn FnMut(&[u8]),
-    on_record: &mut dyn FnMut(Record<'_>) -> bool,
-) -> Result<PassEnd, String> {
-    let mut file = std::fs::File::open(path).map_err(|e| format!("cannot open: {e}"))?;
-    let end = records_of(&mut file, emit_chunks, on_bytes, on_record)?;
-    // Whatever stopped the records, the caller sees every byte (the content hash needs them).
-    let mut rest = vec![0; 1 << 20];
-    loop {
-        match file.read(&mut rest) {
-            Ok(0) => break,
-            Ok(n) => on_bytes(&rest[..n]),
-            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
-            Err(e) => return Err(format!("read failed: {e}")),
-        }
-    }
-    Ok(end)
-}
-
-fn records_of(
-    file: &mut std::fs::File,
-    emit_chunks: bool,
-    on_bytes: &mut dyn FnMut(&[u8]),
-    on_record: &mut dyn FnMut(Record<'_>) -> bool,
-) -> Result<PassEnd, String> {
-    // Chunk CRCs are checked before a chunk's messages are used, so a corrupt chunk
-    // contributes nothing; a file cut short keeps every whole chunk before the cut.
-    let options = LinearReaderOptions::default()
-        .with_skip_end_magic(true)
-        .with_emit_chunks(emit_chunks)
-        .with_prevalidate_chunk_crcs(!emit_chunks)
-        .with_record_length_limit(1 << 30);
-    let mut reader = LinearReader::new_with_options(options);
-    let mut offset = 0_u64;
-    while let Some(event) = reader.next_event() {
-        match event {
-            Ok(LinearReadEvent::ReadRequest(need)) => {
-                let buffer = reader.insert(need.max(1 << 20));
-                let n = loop {
-                    match file.read(buffer) {
-                        Ok(n) => break n,
-                        Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
-                        Err(e) => return Err(format!("read failed at byte {offset}: {e}")),
-                    }
-                };
-                on_bytes(&buffer[..n]);
-                reader.notify_read(n);
-                offset += n as u64;
-            }
-            Ok(LinearReadEvent::Record { opcode, data }) => {
-                match mcap::parse_record(opcode, data) {
-                    Ok(record) => {
-                        if !on_record(record) {
-                            return Ok(PassEnd {
-                                offset,
-                                error: None,
-                            });
-                        }
-                    }
-                    Err(e) => {
-                        return Ok(PassEnd {
-                            offset,
-                            error: Some((
-                                format!("record with opcode {opcode:#04x} cannot be parsed: {e}"),
-                                false,
-                            )),
-                        });
-                    }
-                }
-            }
-            Err(e) => {
-                let eof = matches!(e, mcap::McapError::UnexpectedEof);
-                return Ok(PassEnd {
-                    offset,
-                    error: Some((e.to_string(), eof)),
-                });
-            }
-        }
-    }
-    Ok(PassEnd {
-        offset,
-        error: None,
-    })
-}
-
-/// What a first pass over a file learns.
-#[derive(Debug, Clone)]
-pub struct Scan {
-    /// Channels and their schema names.
-    pub topics: Vec<TopicInfo>,
-    /// Metadata records.
-    pub metadata: Vec<MetadataRecord>,
-    /// `sha256:` of the file's bytes.
-    pub content_hash: String,
-    /// File size.
-    pub size: u64,
-}
-
-/// Topics, metadata and content hash of a file in one read. Channels come from the summary
-/// section when present (no chunk is decompressed); otherwise a second pass decompresses.
-pub fn scan(path: &Path) -> Result<Scan, String> {
-    use sha2::{Digest, Sha256};
-    let mut schemas: HashMap<u16, String> = HashMap::new();
-    let mut channels: BTreeMap<u16, (String, u16)> = BTreeMap::new();
-    let mut metadata = Vec::new();
-    let mut hasher = Sha256::new();
-    let mut size = 0_u64;
-    for emit_chunks in [true, false] {
-        let mut on_record = |record: Record<'_>| {
-            match record {
-                Record::Schema { header, .. } => {
-                    schemas.insert(header.id, header.name);
-                }
-                Record::Channel(c) => {
-                    channels.insert(c.id, (c.topic, c.schema_id));
-                }
-                Record::Metadata(m) if emit_chunks => {
-                    metadata.push((m.name, m.metadata));
-                }
-                _ => {}
-            }
-            true
-        };
-        let mut on_bytes = |bytes: &[u8]| {
-            if emit_chunks {
-                hasher.update(bytes);
-                size += bytes.len() as u64;
-            }
-        };
-        for_each_record(path, emit_chunks, &mut on_bytes, &mut on_record)?;
-        if !channels.is_empty() {
-            break;
-        }
-    }
-    let content_hash = grifdata_format::manifest::hash_string(&hasher.finalize());
-    let topics = channels
-        .values()
-        .map(|(topic, schema)| TopicInfo {
-            topic: topic.clone(),
-            schema_name: schemas.get(schema).cloned().unwrap_or_default(),
-        })
-        .collect();
-    Ok(Scan {
-        topics,
-        metadata,
-        content_hash,
-        size,
-    })
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -215,7 +64,7 @@ struct Episode {
     state_slots: Vec<StreamSlot>,
     action_slots: Vec<StreamSlot>,
     instruction: Option<String>,
-    failure: Option<String>,
+    failure: Option<Skip>,
     messages: u64,
 }
 
@@ -230,50 +79,186 @@ pub const METADATA_INSTRUCTION_KEYS: &[&str] = &[
     "prompt",
 ];
 
+/// What a first pass over a log learns.
+#[derive(Debug, Clone)]
+pub(crate) struct LogScan {
+    /// Channels and their schema names.
+    pub(crate) topics: Vec<TopicInfo>,
+    /// Metadata records.
+    pub(crate) metadata: Vec<MetadataRecord>,
+    /// `sha256:` of the log's bytes.
+    pub(crate) content_hash: String,
+    /// Size in bytes.
+    pub(crate) size: u64,
+}
+
 /// Something that feeds a log's records (schemas, channels, messages, metadata) in log
-/// order: the MCAP file reader here, the rosbag2 `SQLite` reader in [`crate::rosbag2`].
+/// order, and its bytes: the MCAP file reader, the rosbag2 `SQLite` reader.
 pub(crate) type Feed<'f> = dyn FnMut(&mut dyn FnMut(&[u8]), &mut dyn FnMut(Record<'_>) -> bool) -> Result<PassEnd, String>
     + 'f;
 
-/// Reads one MCAP file into episodes, after its [`scan`].
-pub fn read(path: &Path, scanned: Scan, ctx: &mut SourceContext<'_>) {
-    read_records(path, scanned, ctx, &mut |on_bytes, on_record| {
-        for_each_record(path, false, on_bytes, on_record)
-    });
+/// Feeds a log's records from its start until the callback returns false (the scan's look
+/// at the first messages).
+pub(crate) type Peek<'f> =
+    dyn FnMut(&mut dyn FnMut(Record<'_>) -> bool) -> Result<PassEnd, String> + 'f;
+
+/// The topic mapping of a log: the recipe's when it names topics, else inferred from the
+/// log's topics. The one place a mapping is decided: the run and `--print-config` both get
+/// it from a source's scan.
+///
+/// # Errors
+/// When no topic can be the camera or the state.
+pub fn mapping(
+    topics: &[TopicInfo],
+    recipe: Option<&Recipe>,
+    fps: u32,
+) -> Result<McapRecipe, Skip> {
+    let base = recipe.map(|r| r.mcap.clone()).unwrap_or_default();
+    if recipe.is_some_and(Recipe::maps_mcap_topics) {
+        Ok(base)
+    } else {
+        recipe::infer(topics, &base, fps)
+    }
 }
 
-/// Reads one log into episodes from its records, after its scan: the topic mapping (the
-/// recipe's or inferred), then the episodes.
-pub(crate) fn read_records(
+/// A log's scan for the run: its mapping, its layout (cameras by topic; state and action
+/// names from the first message of each mapped stream) and the mapping in words.
+pub(crate) fn scanned(
     path: &Path,
-    scanned: Scan,
-    ctx: &mut SourceContext<'_>,
+    scan: LogScan,
+    recipe: Option<&Recipe>,
+    fps: u32,
+    peek: &mut Peek<'_>,
+) -> Result<Scanned, Skip> {
+    let map = mapping(&scan.topics, recipe, fps)?;
+    let (state_names, action_names) = first_names(&map, peek);
+    let origin = if recipe.is_some_and(Recipe::maps_mcap_topics) {
+        "mapping from the recipe"
+    } else {
+        "inferred mapping"
+    };
+    let words = format!(
+        "{origin}: {}; instruction {}",
+        describe(&map),
+        instruction_origin(&map, &scan.metadata, path)
+    );
+    Ok(Scanned {
+        content_hash: scan.content_hash.clone(),
+        size: scan.size,
+        layout: Layout {
+            cameras: map.cameras.iter().map(|c| c.topic.clone()).collect(),
+            state_names,
+            action_names,
+        },
+        mapping: words,
+        recipe: Some(map),
+        detail: Box::new(scan),
+    })
+}
+
+/// State and action component names from the first message of each mapped stream; `None`
+/// for a part whose streams do not all have a decodable first message.
+fn first_names(
+    map: &McapRecipe,
+    peek: &mut Peek<'_>,
+) -> (Option<Vec<String>>, Option<Vec<String>>) {
+    let specs: Vec<(bool, usize, &StreamTopic)> = map
+        .state
+        .iter()
+        .enumerate()
+        .map(|(i, s)| (true, i, s))
+        .chain(
+            map.action
+                .iter()
+                .enumerate()
+                .filter(|_| !map.action_from_state)
+                .map(|(i, s)| (false, i, s)),
+        )
+        .collect();
+    let mut state: Vec<Option<Vec<String>>> = vec![None; map.state.len()];
+    let mut action: Vec<Option<Vec<String>>> = vec![None; map.action.len()];
+    let mut schemas: HashMap<u16, String> = HashMap::new();
+    let mut channels: HashMap<u16, (String, String)> = HashMap::new();
+    let mut missing = specs.len();
+    let mut on_record = |record: Record<'_>| -> bool {
+        match record {
+            Record::Schema { header, .. } => {
+                schemas.insert(header.id, header.name);
+            }
+            Record::Channel(c) => {
+                let schema = schemas.get(&c.schema_id).cloned().unwrap_or_default();
+                channels.insert(c.id, (c.topic, schema));
+            }
+            Record::Message { header, data } => {
+                let Some((topic, schema)) = channels.get(&header.channel_id) else {
+                    return true;
+                };
+                for (is_state, i, spec) in &specs {
+                    let slot = if *is_state {
+                        &mut state[*i]
+                    } else {
+                        &mut action[*i]
+                    };
+                    if slot.is_some() || &spec.topic != topic {
+                        continue;
+                    }
+                    if let Ok(Some(message)) = cdr::decode(schema, &data)
+                        && let Some((_, names)) = values_of(&message, spec)
+                    {
+                        *slot = Some(names);
+                        missing -= 1;
+                    }
+                }
+            }
+            _ => {}
+        }
+        missing > 0
+    };
+    if !specs.is_empty() {
+        let _ = peek(&mut on_record);
+    }
+    let join = |parts: Vec<Option<Vec<String>>>| -> Option<Vec<String>> {
+        parts.into_iter().try_fold(Vec::new(), |mut all, part| {
+            all.extend(part?);
+            Some(all)
+        })
+    };
+    let state_names = join(state);
+    let action_names = if map.action_from_state {
+        state_names.clone()
+    } else {
+        join(action)
+    };
+    (state_names, action_names)
+}
+
+/// Reads one log into episodes from its records, after its scan, keeping the cameras
+/// `cameras` (indices into the mapping's cameras) under the dataset's names.
+pub(crate) fn read(
+    path: &Path,
+    scanned: Scanned,
+    cameras: &[usize],
+    sink: &mut dyn Sink,
     feed: &mut Feed<'_>,
 ) {
-    let Scan {
-        topics, metadata, ..
-    } = scanned;
-    let base = ctx.recipe.map(|r| r.mcap.clone()).unwrap_or_default();
-    let recipe = if ctx.recipe.is_some_and(recipe::Recipe::maps_mcap_topics) {
-        base
-    } else {
-        match recipe::infer(&topics, &base, ctx.fps) {
-            Ok(r) => {
-                let description = describe(&r);
-                ctx.note_once(
-                    description.clone(),
-                    format!("{}: inferred mapping: {description}", path.display()),
-                );
-                r
-            }
-            Err(e) => {
-                ctx.problem(ctx.problem_at("topics", e, "", true));
-                return;
-            }
-        }
+    let (Ok(scan), Some(mut map)) = (scanned.detail.downcast::<LogScan>(), scanned.recipe) else {
+        unreachable!("a log's scan holds its LogScan and its mapping")
     };
-    let mut reader = FileReader::new(path, recipe, &topics, metadata, ctx);
-    reader.run(ctx, feed);
+    map.cameras = cameras
+        .iter()
+        .enumerate()
+        .filter_map(|(k, &i)| {
+            map.cameras.get(i).map(|c| CameraTopic {
+                name: super::camera_name(k),
+                topic: c.topic.clone(),
+            })
+        })
+        .collect();
+    let LogScan {
+        topics, metadata, ..
+    } = *scan;
+    let mut reader = FileReader::new(path, map, &topics, metadata, sink);
+    reader.run(sink, feed);
 }
 
 fn describe(r: &McapRecipe) -> String {
@@ -300,13 +285,65 @@ fn describe(r: &McapRecipe) -> String {
     } else {
         parts.push(format!("action (recorded commands) {}", list(&r.action)));
     }
-    if let Some(t) = &r.instruction.topic {
-        parts.push(format!("instruction {t}"));
-    }
     if let Some(t) = &r.episodes.boundary_topic {
         parts.push(format!("episodes cut by {t}"));
     }
-    parts.join("; ") + " (print the inferred recipe, edit it and pass it to change this)"
+    parts.join("; ")
+}
+
+/// Where a log's instruction will come from, in words, as far as the scan can tell.
+fn instruction_origin(map: &McapRecipe, metadata: &[MetadataRecord], path: &Path) -> String {
+    if let Some(topic) = &map.instruction.topic {
+        return format!("topic {topic}");
+    }
+    if let Some((_, record, key)) = metadata_instruction(&map.instruction, metadata) {
+        return format!("metadata record '{record}', key '{key}'");
+    }
+    let (sidecar, _) = sidecar_path(&map.instruction, path);
+    if sidecar.is_file() {
+        return format!("sidecar file {}", sidecar.display());
+    }
+    "none (no topic, metadata key or sidecar file: unlabeled)".into()
+}
+
+/// The instruction in the metadata: (text, record name, key as written).
+fn metadata_instruction(
+    source: &InstructionSource,
+    metadata: &[MetadataRecord],
+) -> Option<(String, String, String)> {
+    let keys: Vec<&str> = match &source.metadata_key {
+        Some(key) => vec![key.as_str()],
+        None => METADATA_INSTRUCTION_KEYS.to_vec(),
+    };
+    for wanted in keys {
+        for (record, entries) in metadata {
+            if source.metadata_record.as_ref().is_some_and(|r| r != record) {
+                continue;
+            }
+            for (key, value) in entries {
+                if key.eq_ignore_ascii_case(wanted) && !value.trim().is_empty() {
+                    return Some((value.trim().to_owned(), record.clone(), key.clone()));
+                }
+            }
+        }
+    }
+    None
+}
+
+/// The sidecar instruction file of a log, and the pattern it came from.
+fn sidecar_path(source: &InstructionSource, path: &Path) -> (std::path::PathBuf, String) {
+    let pattern = source
+        .sidecar
+        .clone()
+        .unwrap_or_else(|| "{stem}.lang.txt".to_owned());
+    let stem = path
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    (
+        path.with_file_name(pattern.replace("{stem}", &stem)),
+        pattern,
+    )
 }
 
 struct FileReader<'p> {
@@ -327,7 +364,7 @@ impl<'p> FileReader<'p> {
         recipe: McapRecipe,
         topics: &[TopicInfo],
         metadata: Vec<MetadataRecord>,
-        ctx: &SourceContext<'_>,
+        ctx: &dyn Sink,
     ) -> Self {
         for missing in mapped_topics(&recipe)
             .into_iter()
@@ -380,7 +417,7 @@ impl<'p> FileReader<'p> {
         roles
     }
 
-    fn run(&mut self, ctx: &mut SourceContext<'_>, feed: &mut Feed<'_>) {
+    fn run(&mut self, ctx: &mut dyn Sink, feed: &mut Feed<'_>) {
         let by_boundary = self.recipe.episodes.boundary_topic.is_some();
         let intervals = self.metadata_intervals();
         if !by_boundary && intervals.is_empty() {
@@ -409,7 +446,10 @@ impl<'p> FileReader<'p> {
         match end {
             Err(e) => {
                 if let Some(mut episode) = self.current.take() {
-                    episode.failure = Some(e);
+                    episode.failure = Some(Skip::Unreadable {
+                        format: "log",
+                        cause: e,
+                    });
                     self.finish_episode(episode, ctx, None);
                 }
                 return;
@@ -423,18 +463,26 @@ impl<'p> FileReader<'p> {
                     let kept = self.current.as_ref().map_or(0, |e| e.messages);
                     ctx.problem(ctx.problem_at(
                         &format!("data after byte {offset}"),
-                        format!("the file ends inside a record ({message}); the last episode keeps the {kept} mapped messages before the cut"),
-                        "the rest of the log is lost; re-export it from the recorder if it still exists",
+                        Skip::Truncated {
+                            offset,
+                            kept,
+                            cause: message,
+                        },
                         false,
                     ));
                 } else if let Some(mut episode) = self.current.take() {
-                    episode.failure = Some(format!("corrupt data near byte {offset}: {message}"));
+                    episode.failure = Some(Skip::Corrupt {
+                        offset,
+                        cause: message,
+                    });
                     self.finish_episode(episode, ctx, None);
                 } else {
                     ctx.problem(ctx.problem_at(
                         &format!("data near byte {offset}"),
-                        format!("corrupt: {message}"),
-                        "reading stopped here",
+                        Skip::Corrupt {
+                            offset,
+                            cause: message,
+                        },
                         false,
                     ));
                 }
@@ -451,16 +499,7 @@ impl<'p> FileReader<'p> {
             self.finish_episode(episode, ctx, None);
         }
         if self.episodes_started == 0 {
-            ctx.problem(ctx.problem_at(
-                "episodes",
-                "no episode found".into(),
-                if by_boundary {
-                    "the boundary topic carried no start marker; check mcap.episodes.start"
-                } else {
-                    "check mcap.episodes.metadata_name"
-                },
-                true,
-            ));
+            ctx.problem(ctx.problem_at("episodes", Skip::NoEpisode { by_boundary }, true));
         }
         if self.outside_messages > 0 {
             ctx.note(format!(
@@ -489,7 +528,7 @@ impl<'p> FileReader<'p> {
         out
     }
 
-    fn start_episode(&mut self, ctx: &mut SourceContext<'_>, log_time: u64) {
+    fn start_episode(&mut self, ctx: &mut dyn Sink, log_time: u64) {
         self.episodes_started += 1;
         let cameras = self.recipe.cameras.len();
         let streams = |n: &[StreamTopic]| -> Vec<NumericStream> {
@@ -525,7 +564,7 @@ impl<'p> FileReader<'p> {
     fn on_record(
         &mut self,
         record: Record<'_>,
-        ctx: &mut SourceContext<'_>,
+        ctx: &mut dyn Sink,
         intervals: &[(u64, u64, BTreeMap<String, String>)],
     ) {
         match record {
@@ -558,9 +597,7 @@ impl<'p> FileReader<'p> {
                     if let Some(e) = self.current.as_mut()
                         && e.failure.is_none()
                     {
-                        e.failure = Some(format!(
-                            "mapped topic {topic} is encoded as {encoding:?}; grifdata reads ROS 2 CDR"
-                        ));
+                        e.failure = Some(Skip::NotCdr { topic, encoding });
                     }
                     return;
                 }
@@ -571,11 +608,7 @@ impl<'p> FileReader<'p> {
                         if let Some(e) = self.current.as_mut()
                             && e.failure.is_none()
                         {
-                            e.failure = Some(format!(
-                                "mapped topic {topic} has type {schema}, which grifdata cannot map \
-                                 (Image, CompressedImage, JointState, PoseStamped, TwistStamped, \
-                                 Twist, Float32, Float64, Float32MultiArray, Float64MultiArray, String)"
-                            ));
+                            e.failure = Some(Skip::UnmappableType { topic, schema });
                         }
                         return;
                     }
@@ -585,8 +618,9 @@ impl<'p> FileReader<'p> {
                                 "topic {} message {} (log time {} ns)",
                                 channel.topic, header.sequence, header.log_time
                             ),
-                            format!("cannot be decoded: {e}"),
-                            "the message is skipped",
+                            Skip::Undecodable {
+                                cause: e.to_string(),
+                            },
                             false,
                         ));
                         return;
@@ -624,7 +658,7 @@ impl<'p> FileReader<'p> {
         log_time: u64,
         sequence: u32,
         mut message: RosMessage,
-        ctx: &mut SourceContext<'_>,
+        ctx: &mut dyn Sink,
         intervals: &[(u64, u64, BTreeMap<String, String>)],
     ) {
         // Episode boundaries first.
@@ -687,7 +721,7 @@ impl<'p> FileReader<'p> {
         if intervals.is_empty() {
             episode.end_log = episode.end_log.max(log_time);
         }
-        let stamp = match (time_base, message_stamp(&message)) {
+        let stamp = match (time_base, message.stamp()) {
             (TimeBase::Header, Some(s)) if s != 0 => s,
             _ => log_time as i64 - latency,
         };
@@ -713,13 +747,12 @@ impl<'p> FileReader<'p> {
                             data,
                             ..
                         } => {
-                            if let Some(problem) =
+                            if let Some(detail) =
                                 raw_image_problem(*width, *height, encoding, *step, data.len())
                             {
                                 ctx.problem(ctx.problem_at(
                                     &format!("topic {topic} message {sequence} (stamp {stamp} ns)"),
-                                    problem,
-                                    "the frame is dropped",
+                                    Skip::BadImage { detail },
                                     false,
                                 ));
                                 continue;
@@ -741,7 +774,7 @@ impl<'p> FileReader<'p> {
                     let label = format!(
                         "topic {topic} frame {index} of the episode (sequence {sequence}, stamp {stamp} ns)"
                     );
-                    push_frame(episode, camera, stamp, input, label, ctx, ctx.fps);
+                    push_frame(episode, camera, topic, stamp, input, label, ctx);
                 }
                 Role::State(i) => {
                     let spec = &recipe.state[i];
@@ -768,12 +801,7 @@ impl<'p> FileReader<'p> {
         clippy::too_many_lines,
         reason = "the steps of closing an episode, in order"
     )]
-    fn finish_episode(
-        &mut self,
-        mut episode: Episode,
-        ctx: &mut SourceContext<'_>,
-        end: Option<u64>,
-    ) {
+    fn finish_episode(&mut self, mut episode: Episode, ctx: &mut dyn Sink, end: Option<u64>) {
         let range = if self.recipe.episodes.boundary_topic.is_some()
             || self.recipe.episodes.metadata_name.is_some()
         {
@@ -784,28 +812,20 @@ impl<'p> FileReader<'p> {
         } else {
             SourceRange::Whole
         };
-        let label = crate::run::episode_label(&range);
-        let fail = |ctx: &SourceContext<'_>, message: String, fix: &str| {
-            ctx.problem_at(&label, message, fix, true)
-        };
+        let label = super::episode_label(&range);
+        let fail = |ctx: &dyn Sink, reason: Skip| ctx.problem_at(&label, reason, true);
         if let Some(failure) = episode.failure.take() {
-            let p = fail(
-                ctx,
-                failure,
-                "fix the recipe or the log; the episode is skipped",
-            );
+            let p = fail(ctx, failure);
             ctx.end(episode.handle, Err(p));
             return;
         }
         let Some(grid) = episode.grid else {
-            let camera = self.recipe.cameras.first().map_or("", |c| c.topic.as_str());
-            let p = fail(
-                ctx,
-                format!(
-                    "no message on the camera topic {camera} in this episode (an empty episode or a missing topic)"
-                ),
-                "check [[mcap.cameras]] topic names against `mcap info`; the episode is skipped",
-            );
+            let topic = self
+                .recipe
+                .cameras
+                .first()
+                .map_or(String::new(), |c| c.topic.clone());
+            let p = fail(ctx, Skip::NoCamera { topic });
             ctx.end(episode.handle, Err(p));
             return;
         };
@@ -855,11 +875,7 @@ impl<'p> FileReader<'p> {
         let aligned = match aligned {
             Ok(a) => a,
             Err(e) => {
-                let p = fail(
-                    ctx,
-                    e,
-                    "raise mcap.max_staleness_s or fix the mapping; the episode is skipped",
-                );
+                let p = fail(ctx, e);
                 ctx.end(handle, Err(p));
                 return;
             }
@@ -874,12 +890,12 @@ impl<'p> FileReader<'p> {
         if state_names.len() != state_dim || action_names.len() != action_dim {
             let p = fail(
                 ctx,
-                format!(
-                    "{} state names for {state_dim} state values, {} action names for {action_dim} action values",
-                    state_names.len(),
-                    action_names.len()
-                ),
-                "make `names` in the recipe match the message sizes",
+                Skip::NamesMismatch {
+                    state_names: state_names.len(),
+                    state_dim,
+                    action_names: action_names.len(),
+                    action_dim,
+                },
             );
             ctx.end(handle, Err(p));
             return;
@@ -910,35 +926,13 @@ impl<'p> FileReader<'p> {
             .filter(|v| !v.trim().is_empty())
     }
 
-    /// The instruction in the metadata: (text, record name, key as written).
-    fn metadata_instruction(&self) -> Option<(String, String, String)> {
-        let source = &self.recipe.instruction;
-        let keys: Vec<&str> = match &source.metadata_key {
-            Some(key) => vec![key.as_str()],
-            None => METADATA_INSTRUCTION_KEYS.to_vec(),
-        };
-        for wanted in keys {
-            for (record, entries) in &self.metadata {
-                if source.metadata_record.as_ref().is_some_and(|r| r != record) {
-                    continue;
-                }
-                for (key, value) in entries {
-                    if key.eq_ignore_ascii_case(wanted) && !value.trim().is_empty() {
-                        return Some((value.trim().to_owned(), record.clone(), key.clone()));
-                    }
-                }
-            }
-        }
-        None
-    }
-
     /// The episode's instruction and variants, from the first source that has one: the
     /// topic, the metadata, the sidecar file. Says once per kind of origin where it came
     /// from, and once when text metadata was there but none of it was used.
     fn instruction(
         &self,
         from_topic: Option<String>,
-        ctx: &SourceContext<'_>,
+        ctx: &dyn Sink,
     ) -> (Option<String>, Vec<String>) {
         let file = self.path.display();
         if from_topic.is_some() {
@@ -950,34 +944,23 @@ impl<'p> FileReader<'p> {
             }
             return (from_topic, Vec::new());
         }
-        if let Some((value, record, key)) = self.metadata_instruction() {
+        if let Some((value, record, key)) =
+            metadata_instruction(&self.recipe.instruction, &self.metadata)
+        {
             ctx.note_once(
                 format!("instruction-metadata:{record}/{key}"),
                 format!("{file}: instructions from metadata record '{record}', key '{key}'"),
             );
             return (Some(value), Vec::new());
         }
-        let pattern = self
-            .recipe
-            .instruction
-            .sidecar
-            .as_deref()
-            .unwrap_or("{stem}.lang.txt");
-        let stem = self
-            .path
-            .file_stem()
-            .map(|s| s.to_string_lossy().into_owned())
-            .unwrap_or_default();
-        let sidecar = self.path.with_file_name(pattern.replace("{stem}", &stem));
+        let (sidecar, pattern) = sidecar_path(&self.recipe.instruction, self.path);
         if let Ok(text) = std::fs::read_to_string(&sidecar) {
-            let mut lines = crate::bridge::instruction_lines(&text);
-            if !lines.is_empty() {
+            if let Some((first, variants)) = task_and_variants(&text) {
                 ctx.note_once(
                     format!("instruction-sidecar:{pattern}"),
                     format!("{file}: instructions from sidecar files {pattern}"),
                 );
-                let first = lines.remove(0);
-                return (Some(first), lines);
+                return (Some(first), variants);
             }
             ctx.note(format!("{}: no instruction line in it", sidecar.display()));
         }
@@ -1056,12 +1039,13 @@ fn mapped_topics(r: &McapRecipe) -> Vec<String> {
 fn push_frame(
     episode: &mut Episode,
     camera: usize,
+    topic: &str,
     stamp: i64,
     input: FrameInput,
     label: String,
-    ctx: &mut SourceContext<'_>,
-    fps: u32,
+    ctx: &mut dyn Sink,
 ) {
+    let fps = ctx.fps();
     if episode.grid.is_none() {
         if camera != 0 {
             episode.before_grid[camera] = Some((stamp, input, label));
@@ -1091,7 +1075,10 @@ fn push_frame(
     if let Err(e) = episode.selectors[camera].push(&grid, stamp, (input, label), &mut emit)
         && episode.failure.is_none()
     {
-        episode.failure = Some(format!("camera {camera}: {e}"));
+        episode.failure = Some(Skip::NotMonotonic {
+            topic: topic.to_owned(),
+            detail: e,
+        });
     }
     episode.handle = handle;
 }
@@ -1123,98 +1110,14 @@ fn raw_image_problem(
     })
 }
 
-fn message_stamp(message: &RosMessage) -> Option<i64> {
-    match message {
-        RosMessage::Image { stamp_nanos, .. }
-        | RosMessage::CompressedImage { stamp_nanos, .. }
-        | RosMessage::JointState { stamp_nanos, .. }
-        | RosMessage::Pose { stamp_nanos, .. }
-        | RosMessage::Twist { stamp_nanos, .. } => Some(*stamp_nanos),
-        _ => None,
-    }
-}
-
-/// Values and default names of a numeric message.
+/// Values and default names of a numeric message, scaled and named as the recipe says.
 fn values_of(message: &RosMessage, spec: &StreamTopic) -> Option<(Vec<f64>, Vec<String>)> {
-    let axes = || -> Vec<String> {
-        ["x", "y", "z", "roll", "pitch", "yaw"]
-            .iter()
-            .map(|s| (*s).to_owned())
-            .collect()
-    };
-    let last = spec
+    let stem = spec
         .topic
         .rsplit('/')
         .find(|s| !s.is_empty())
-        .unwrap_or("value")
-        .to_owned();
-    let (values, names) = match message {
-        RosMessage::Pose {
-            position,
-            orientation,
-            ..
-        } => {
-            let rpy = quaternion_to_rpy(*orientation);
-            (
-                vec![
-                    position[0],
-                    position[1],
-                    position[2],
-                    rpy[0],
-                    rpy[1],
-                    rpy[2],
-                ],
-                axes(),
-            )
-        }
-        RosMessage::Twist {
-            linear, angular, ..
-        }
-        | RosMessage::Velocity { linear, angular } => (
-            vec![
-                linear[0], linear[1], linear[2], angular[0], angular[1], angular[2],
-            ],
-            axes(),
-        ),
-        RosMessage::JointState {
-            names,
-            position,
-            velocity,
-            effort,
-            ..
-        } => {
-            let values = match spec.field.as_deref().unwrap_or("position") {
-                "velocity" => velocity.clone(),
-                "effort" => effort.clone(),
-                _ => position.clone(),
-            };
-            let names = if names.len() == values.len() {
-                names.clone()
-            } else {
-                (0..values.len()).map(|i| format!("{last}_{i}")).collect()
-            };
-            (values, names)
-        }
-        RosMessage::Float32(v) => (vec![f64::from(*v)], vec![last]),
-        RosMessage::Float64Array { values, labels } => {
-            // The layout's labels name the elements when there is one per element; a single
-            // label names the vector.
-            let labelled = labels.iter().all(|l| !l.trim().is_empty());
-            let names = if labelled && labels.len() == values.len() && values.len() > 1 {
-                labels.clone()
-            } else if values.len() == 1 {
-                vec![last]
-            } else {
-                let stem = match labels.as_slice() {
-                    [one] if labelled => one.clone(),
-                    _ => last,
-                };
-                (0..values.len()).map(|i| format!("{stem}_{i}")).collect()
-            };
-            (values.clone(), names)
-        }
-        _ => return None,
-    };
+        .unwrap_or("value");
+    let (values, names) = message.values(spec.field.as_deref(), stem)?;
     let scale = spec.scale.unwrap_or(1.0);
     let values = values.into_iter().map(|v| v * scale).collect();
     Some((values, spec.names.clone().unwrap_or(names)))
@@ -1245,12 +1148,11 @@ fn push_numeric(
         }
         Some(_) if stream.width != values.len() => {
             if episode.failure.is_none() {
-                episode.failure = Some(format!(
-                    "topic {} changes size from {} to {} values",
-                    spec.topic,
-                    stream.width,
-                    values.len()
-                ));
+                episode.failure = Some(Skip::WidthChanges {
+                    topic: spec.topic.clone(),
+                    from: stream.width,
+                    to: values.len(),
+                });
             }
             return;
         }
@@ -1265,35 +1167,4 @@ fn names_of(specs: &[StreamTopic], slots: &[StreamSlot]) -> Vec<String> {
         .zip(slots)
         .flat_map(|(_, slot)| slot.names.clone().unwrap_or_default())
         .collect()
-}
-
-/// Roll, pitch, yaw (x-y-z extrinsic, ROS convention) of a quaternion (x, y, z, w).
-#[must_use]
-#[allow(
-    clippy::many_single_char_names,
-    reason = "the textbook formula's names"
-)]
-pub fn quaternion_to_rpy(q: [f64; 4]) -> [f64; 3] {
-    let [x, y, z, w] = q;
-    let roll = (2.0 * (w * x + y * z)).atan2(1.0 - 2.0 * (x * x + y * y));
-    let sin_pitch = (2.0 * (w * y - z * x)).clamp(-1.0, 1.0);
-    let pitch = sin_pitch.asin();
-    let yaw = (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z));
-    [roll, pitch, yaw]
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn quaternions_become_rpy() {
-        let [r, p, y] = quaternion_to_rpy([1.0, 0.0, 0.0, 0.0]);
-        assert!(
-            (r.abs() - std::f64::consts::PI).abs() < 1e-12 && p.abs() < 1e-12 && y.abs() < 1e-12
-        );
-        let half = std::f64::consts::FRAC_PI_4;
-        let [_, _, y] = quaternion_to_rpy([0.0, 0.0, half.sin(), half.cos()]);
-        assert!((y - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
-    }
 }

@@ -11,29 +11,24 @@
 
 use std::path::{Path, PathBuf};
 
-use grifdata_format::{SourceKind, SourceRange, end_effector_axis_names};
+use grifdata_format::{SourceFormat, SourceKind, SourceRange, end_effector_axis_names};
 
+use super::lang::task_and_variants;
+use super::{EpisodePlan, Format, Layout, Scanned, Sink, Unit, natural_cmp};
 use crate::align::Shown;
 use crate::frame::FrameInput;
 use crate::pickle::{self, Value};
-use crate::run::{EpisodePlan, SourceContext, natural_cmp};
+use crate::recipe::Recipe;
+use crate::skip::Skip;
+
+/// The BridgeData raw format.
+pub struct Bridge;
 
 /// True for a trajectory folder.
 #[must_use]
 pub fn is_trajectory(dir: &Path) -> bool {
     dir.join("obs_dict.pkl").is_file()
         || (dir.join("images0").is_dir() && dir.join("policy_out.pkl").is_file())
-}
-
-/// The instruction lines of a `lang.txt`: non-empty, `confidence:` lines dropped. The first is
-/// the task, the rest are variants.
-#[must_use]
-pub fn instruction_lines(text: &str) -> Vec<String> {
-    text.lines()
-        .map(str::trim)
-        .filter(|l| !l.is_empty() && !l.to_lowercase().starts_with("confidence"))
-        .map(str::to_owned)
-        .collect()
 }
 
 /// Path elements around `raw/`: (collection, env, task, date).
@@ -62,14 +57,20 @@ fn needs_latency_fix(date: Option<&str>) -> bool {
         .is_some_and(|d| d.len() == 10 && d.as_bytes()[4] == b'-' && d < "2021-07-23")
 }
 
-fn load_pickle(path: &Path) -> Result<Value, String> {
-    let bytes = std::fs::read(path).map_err(|e| format!("cannot read: {e}"))?;
-    pickle::load(&bytes).map_err(|e| e.to_string())
+fn load_pickle(path: &Path) -> Result<Value, Skip> {
+    let bytes = std::fs::read(path).map_err(|e| Skip::CannotRead {
+        path: path.display().to_string(),
+        cause: e.to_string(),
+    })?;
+    pickle::load(&bytes).map_err(Skip::Pickle)
 }
 
-fn image_files(dir: &Path) -> Result<Vec<PathBuf>, String> {
+fn image_files(dir: &Path) -> Result<Vec<PathBuf>, Skip> {
     let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
-        .map_err(|e| format!("cannot list {}: {e}", dir.display()))?
+        .map_err(|e| Skip::CannotRead {
+            path: dir.display().to_string(),
+            cause: e.to_string(),
+        })?
         .filter_map(Result::ok)
         .map(|e| e.path())
         .filter(|p| {
@@ -95,37 +96,32 @@ struct Trajectory {
     cameras: Vec<Vec<PathBuf>>,
 }
 
-fn read_trajectory(
-    dir: &Path,
-    camera_dirs: &[String],
-) -> Result<Trajectory, (String, String, &'static str)> {
-    let obs_path = dir.join("obs_dict.pkl");
-    let obs = load_pickle(&obs_path).map_err(|e| {
-        (
-            "obs_dict.pkl".to_owned(),
-            e,
-            "re-copy the trajectory from the original collection; it is skipped",
-        )
-    })?;
+/// Reads the pickles and lists the images; a failure names the file it concerns.
+fn read_trajectory(dir: &Path, camera_dirs: &[String]) -> Result<Trajectory, (String, Skip)> {
+    let obs_file = "obs_dict.pkl".to_owned();
+    let obs = load_pickle(&dir.join("obs_dict.pkl")).map_err(|e| (obs_file.clone(), e))?;
     let full_state = obs
         .get("full_state")
         .or_else(|| obs.get("state"))
         .and_then(Value::as_array)
         .ok_or_else(|| {
             (
-                "obs_dict.pkl".to_owned(),
-                "has no full_state array".to_owned(),
-                "a BridgeData obs_dict.pkl holds full_state (T x 7)",
+                obs_file.clone(),
+                Skip::MissingArray {
+                    field: "full_state",
+                    expected: "a BridgeData obs_dict.pkl holds full_state (T x 7)",
+                },
             )
         })?;
     if full_state.shape.len() != 2 || full_state.shape[1] != 7 {
         return Err((
-            "obs_dict.pkl".to_owned(),
-            format!(
-                "full_state has shape {:?}, expected [T, 7]",
-                full_state.shape
-            ),
-            "",
+            obs_file,
+            Skip::BadArray {
+                detail: format!(
+                    "full_state has shape {:?}, expected [T, 7]",
+                    full_state.shape
+                ),
+            },
         ));
     }
     let values = full_state.to_f64();
@@ -133,18 +129,14 @@ fn read_trajectory(
         .chunks_exact(7)
         .map(|c| [c[0], c[1], c[2], c[3], c[4], c[5], c[6]])
         .collect();
-    let policy = load_pickle(&dir.join("policy_out.pkl")).map_err(|e| {
-        (
-            "policy_out.pkl".to_owned(),
-            e,
-            "re-copy the trajectory; it is skipped",
-        )
-    })?;
+    let policy_file = "policy_out.pkl".to_owned();
+    let policy = load_pickle(&dir.join("policy_out.pkl")).map_err(|e| (policy_file.clone(), e))?;
     let Value::List(steps) = &policy else {
         return Err((
-            "policy_out.pkl".to_owned(),
-            "is not a list of per-step dicts".to_owned(),
-            "",
+            policy_file,
+            Skip::BadArray {
+                detail: "is not a list of per-step dicts".into(),
+            },
         ));
     };
     let mut actions = Vec::with_capacity(steps.len());
@@ -155,16 +147,18 @@ fn read_trajectory(
             .and_then(Value::to_f64_vec)
             .ok_or_else(|| {
                 (
-                    "policy_out.pkl".to_owned(),
-                    format!("step {t} has no actions array"),
-                    "",
+                    policy_file.clone(),
+                    Skip::BadArray {
+                        detail: format!("step {t} has no actions array"),
+                    },
                 )
             })?;
         if action.len() != 7 {
             return Err((
-                "policy_out.pkl".to_owned(),
-                format!("step {t} has a {}-D action, expected 7", action.len()),
-                "",
+                policy_file,
+                Skip::BadArray {
+                    detail: format!("step {t} has a {}-D action, expected 7", action.len()),
+                },
             ));
         }
         actions.push([
@@ -179,7 +173,7 @@ fn read_trajectory(
     }
     let mut cameras = Vec::new();
     for name in camera_dirs {
-        let files = image_files(&dir.join(name)).map_err(|e| (name.clone(), e, ""))?;
+        let files = image_files(&dir.join(name)).map_err(|e| (name.clone(), e))?;
         cameras.push(files);
     }
     Ok(Trajectory {
@@ -190,6 +184,7 @@ fn read_trajectory(
     })
 }
 
+/// The camera folders of a trajectory: the recipe's, else every `images{k}` in it.
 fn camera_dirs(dir: &Path, configured: &[String]) -> Vec<String> {
     if !configured.is_empty() {
         return configured.to_vec();
@@ -206,86 +201,157 @@ fn camera_dirs(dir: &Path, configured: &[String]) -> Vec<String> {
         })
         .collect();
     found.sort_by(|a, b| natural_cmp(a, b));
-    // Only images0 is present in every Bridge trajectory; more cameras need a recipe.
-    found.truncate(1);
     found
 }
 
-/// Reads one trajectory folder as one episode.
-#[allow(
-    clippy::too_many_lines,
-    reason = "the checks of one trajectory, in order"
-)]
-pub fn read(trajectory: &Path, root: &Path, ctx: &mut SourceContext<'_>) {
-    let relative = trajectory
-        .strip_prefix(root)
-        .unwrap_or(trajectory)
+/// The episode's range: the trajectory's folder relative to the SOURCE argument.
+fn range_of(unit: &Unit) -> SourceRange {
+    let relative = unit
+        .path
+        .strip_prefix(&unit.root)
+        .unwrap_or(&unit.path)
         .to_string_lossy()
         .replace('\\', "/");
-    let range = SourceRange::Folder {
+    SourceRange::Folder {
         path: if relative.is_empty() {
             ".".into()
         } else {
             relative
         },
+    }
+}
+
+impl Format for Bridge {
+    fn name(&self) -> &'static str {
+        "BridgeData trajectory"
+    }
+
+    fn record_format(&self) -> SourceFormat {
+        SourceFormat::BridgeRaw
+    }
+
+    fn probe(&self, path: &Path) -> bool {
+        path.is_dir() && is_trajectory(path)
+    }
+
+    fn scan(&self, unit: &Unit, recipe: Option<&Recipe>, _fps: u32) -> Result<Scanned, Skip> {
+        let (content_hash, size) = folder_hash(&unit.path)?;
+        let configured = recipe.map(|r| r.bridge.cameras.clone()).unwrap_or_default();
+        let cameras = camera_dirs(&unit.path, &configured);
+        let instruction = if unit.path.join("lang.txt").is_file() {
+            "lang.txt"
+        } else {
+            "none (no lang.txt: unlabeled)"
+        };
+        let mapping = format!(
+            "cameras {}; state obs_dict.pkl full_state (7-D end effector); action policy_out.pkl actions (recorded commands); instruction {instruction}",
+            if cameras.is_empty() {
+                "none".to_owned()
+            } else {
+                cameras.join(", ")
+            }
+        );
+        Ok(Scanned {
+            content_hash,
+            size,
+            layout: Layout {
+                cameras,
+                state_names: Some(end_effector_axis_names()),
+                action_names: Some(end_effector_axis_names()),
+            },
+            mapping,
+            recipe: None,
+            detail: Box::new(()),
+        })
+    }
+
+    fn read(&self, unit: &Unit, scanned: Scanned, cameras: &[usize], sink: &mut dyn Sink) {
+        let dirs: Vec<String> = cameras
+            .iter()
+            .filter_map(|&i| scanned.layout.cameras.get(i).cloned())
+            .collect();
+        read(unit, &dirs, sink);
+    }
+}
+
+/// `sha256:` of a trajectory folder: the hashes of its files (relative name and bytes) in
+/// name order; and its size.
+fn folder_hash(trajectory: &Path) -> Result<(String, u64), Skip> {
+    use sha2::{Digest, Sha256};
+    let mut files = Vec::new();
+    collect_files(trajectory, trajectory, &mut files);
+    files.sort();
+    let mut hasher = Sha256::new();
+    let mut total = 0;
+    for relative in files {
+        let path = trajectory.join(&relative);
+        let mut inner = Sha256::new();
+        total += std::fs::File::open(&path)
+            .and_then(|mut f| super::hash_into(&mut f, &mut inner))
+            .map_err(|e| Skip::CannotRead {
+                path: path.display().to_string(),
+                cause: e.to_string(),
+            })?;
+        hasher.update(relative.as_bytes());
+        hasher.update([0]);
+        hasher.update(inner.finalize());
+    }
+    Ok((
+        grifdata_format::manifest::hash_string(&hasher.finalize()),
+        total,
+    ))
+}
+
+fn collect_files(base: &Path, dir: &Path, out: &mut Vec<String>) {
+    for entry in std::fs::read_dir(dir)
+        .into_iter()
+        .flatten()
+        .filter_map(Result::ok)
+    {
+        let path = entry.path();
+        if path.is_dir() {
+            collect_files(base, &path, out);
+        } else if let Ok(relative) = path.strip_prefix(base) {
+            out.push(relative.to_string_lossy().replace('\\', "/"));
+        }
+    }
+}
+
+/// Reads one trajectory folder as one episode, with the camera folders `dirs`.
+#[allow(
+    clippy::too_many_lines,
+    reason = "the checks of one trajectory, in order"
+)]
+fn read(unit: &Unit, dirs: &[String], sink: &mut dyn Sink) {
+    let trajectory = unit.path.as_path();
+    let range = range_of(unit);
+    let label = super::episode_label(&range);
+    let handle = sink.begin();
+    let fail = |sink: &dyn Sink, handle, record: &str, reason| {
+        let p = sink.problem_at(record, reason, true);
+        sink.end(handle, Err(p));
     };
-    let label = crate::run::episode_label(&range);
-    let handle = ctx.begin();
-    if ctx.fps != 5 {
-        let p = ctx.problem_at(
-            &label,
-            format!(
-                "BridgeData is recorded at 5 Hz, the run is at {} fps",
-                ctx.fps
-            ),
-            "ingest BridgeData at 5 fps",
-            true,
-        );
-        ctx.end(handle, Err(p));
+    if sink.fps() != 5 {
+        let fps = sink.fps();
+        fail(sink, handle, &label, Skip::WrongRate { fps });
         return;
     }
-    let configured = ctx
-        .recipe
-        .map(|r| r.bridge.cameras.clone())
-        .unwrap_or_default();
-    let dirs = camera_dirs(trajectory, &configured);
     if dirs.is_empty() {
-        let p = ctx.problem_at(
-            &label,
-            "has no images0/ folder".into(),
-            "a BridgeData trajectory keeps its camera frames in images0/im_{t}.jpg",
-            true,
-        );
-        ctx.end(handle, Err(p));
+        let folder = "images0".to_owned();
+        fail(sink, handle, &label, Skip::NoCameraFolder { folder });
         return;
     }
-    let traj = match read_trajectory(trajectory, &dirs) {
+    let traj = match read_trajectory(trajectory, dirs) {
         Ok(t) => t,
-        Err((file, message, fix)) => {
-            let p = ctx.problem_at(
-                &format!("{label}, {file}"),
-                message,
-                if fix.is_empty() {
-                    "the trajectory is skipped"
-                } else {
-                    fix
-                },
-                true,
-            );
-            ctx.end(handle, Err(p));
+        Err((file, reason)) => {
+            fail(sink, handle, &format!("{label}, {file}"), reason);
             return;
         }
     };
     if let Ok(agent) = load_pickle(&trajectory.join("agent_data.pkl"))
         && matches!(agent.get("traj_ok"), Some(Value::Bool(false)))
     {
-        let p = ctx.problem_at(
-            &label,
-            "agent_data.pkl marks it traj_ok = False (the collector flagged it as failed)".into(),
-            "the trajectory is skipped",
-            true,
-        );
-        ctx.end(handle, Err(p));
+        fail(sink, handle, &label, Skip::FlaggedFailed);
         return;
     }
     let (collection, env, _task, date) = layout_names(trajectory);
@@ -295,30 +361,20 @@ pub fn read(trajectory: &Path, root: &Path, ctx: &mut SourceContext<'_>) {
     let t = states.len();
     for (dir, files) in dirs.iter().zip(&cameras) {
         if files.len() != t {
-            let p = ctx.problem_at(
-                &label,
-                format!(
-                    "{dir}/ holds {} images but obs_dict.pkl has {t} states",
-                    files.len()
-                ),
-                "the trajectory is incomplete; it is skipped",
-                true,
+            let detail = format!(
+                "{dir}/ holds {} images but obs_dict.pkl has {t} states",
+                files.len()
             );
-            ctx.end(handle, Err(p));
+            fail(sink, handle, &label, Skip::Incomplete { detail });
             return;
         }
     }
     if actions.len() + 1 != t {
-        let p = ctx.problem_at(
-            &label,
-            format!(
-                "policy_out.pkl has {} actions for {t} states (expected T-1)",
-                actions.len()
-            ),
-            "the trajectory is incomplete; it is skipped",
-            true,
+        let detail = format!(
+            "policy_out.pkl has {} actions for {t} states (expected T-1)",
+            actions.len()
         );
-        ctx.end(handle, Err(p));
+        fail(sink, handle, &label, Skip::Incomplete { detail });
         return;
     }
     if needs_latency_fix(date.as_deref()) && t > 2 {
@@ -330,13 +386,7 @@ pub fn read(trajectory: &Path, root: &Path, ctx: &mut SourceContext<'_>) {
     }
     let t = states.len();
     if t < 2 {
-        let p = ctx.problem_at(
-            &label,
-            format!("has {t} frame(s)"),
-            "an episode needs at least 2 frames; it is skipped",
-            true,
-        );
-        ctx.end(handle, Err(p));
+        fail(sink, handle, &label, Skip::TooShort { frames: t });
         return;
     }
     let mut handle = handle;
@@ -349,16 +399,14 @@ pub fn read(trajectory: &Path, root: &Path, ctx: &mut SourceContext<'_>) {
                         .unwrap_or(file)
                         .display()
                         .to_string();
-                    ctx.frame(&mut handle, camera, tick, FrameInput::Encoded(bytes), name);
+                    sink.frame(&mut handle, camera, tick, FrameInput::Encoded(bytes), name);
                 }
                 Err(e) => {
-                    let p = ctx.problem_at(
-                        &label,
-                        format!("cannot read {}: {e}", file.display()),
-                        "the trajectory is skipped",
-                        true,
-                    );
-                    ctx.end(handle, Err(p));
+                    let reason = Skip::CannotRead {
+                        path: file.display().to_string(),
+                        cause: e.to_string(),
+                    };
+                    fail(sink, handle, &label, reason);
                     return;
                 }
             }
@@ -367,8 +415,10 @@ pub fn read(trajectory: &Path, root: &Path, ctx: &mut SourceContext<'_>) {
     let last_gripper = actions.last().map_or(states[t - 1][6], |a| a[6]);
     actions.push([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, last_gripper]);
     let lang = std::fs::read_to_string(trajectory.join("lang.txt")).unwrap_or_default();
-    let mut lines = instruction_lines(&lang);
-    let instruction = (!lines.is_empty()).then(|| lines.remove(0));
+    let (instruction, variants) = match task_and_variants(&lang) {
+        Some((task, variants)) => (Some(task), variants),
+        None => (None, Vec::new()),
+    };
     let scripted = traj
         .policy_type
         .as_deref()
@@ -385,8 +435,8 @@ pub fn read(trajectory: &Path, root: &Path, ctx: &mut SourceContext<'_>) {
         },
         scene_id: env,
         instruction,
-        instruction_variants: lines,
-        cameras: (0..cameras.len()).map(|k| format!("image_{k}")).collect(),
+        instruction_variants: variants,
+        cameras: (0..cameras.len()).map(super::camera_name).collect(),
         state_names: end_effector_axis_names(),
         action_names: end_effector_axis_names(),
         first_tick: 0,
@@ -405,23 +455,12 @@ pub fn read(trajectory: &Path, root: &Path, ctx: &mut SourceContext<'_>) {
         states: states.iter().flatten().map(|v| *v as f32).collect(),
         actions: actions.iter().flatten().map(|v| *v as f32).collect(),
     };
-    ctx.end(handle, Ok(plan));
+    sink.end(handle, Ok(plan));
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn lang_txt_rules() {
-        let lines = instruction_lines(
-            "put the cup in the sink\nconfidence: 1\n\nplace the cup into the sink\n",
-        );
-        assert_eq!(
-            lines,
-            ["put the cup in the sink", "place the cup into the sink"]
-        );
-    }
 
     #[test]
     fn layout_names_come_from_around_raw() {

@@ -12,9 +12,47 @@ use std::path::{Path, PathBuf};
 use mcap::records::{MessageHeader, Record, SchemaHeader};
 use sha2::{Digest, Sha256};
 
-use crate::mcap_source::{PassEnd, Scan};
-use crate::recipe::TopicInfo;
-use crate::run::SourceContext;
+use grifdata_format::SourceFormat;
+
+use super::log::{self, LogScan, PassEnd};
+use super::{Format, Scanned, Sink, Unit};
+use crate::recipe::{Recipe, TopicInfo};
+use crate::skip::Skip;
+
+/// The rosbag2 `sqlite3` storage.
+pub struct Rosbag2;
+
+impl Format for Rosbag2 {
+    fn name(&self) -> &'static str {
+        "rosbag2 folder"
+    }
+
+    fn record_format(&self) -> SourceFormat {
+        SourceFormat::Rosbag2Sqlite
+    }
+
+    fn probe(&self, path: &Path) -> bool {
+        path.is_dir() && is_bag(path)
+    }
+
+    fn scan(&self, unit: &Unit, recipe: Option<&Recipe>, fps: u32) -> Result<Scanned, Skip> {
+        let dir = unit.path.as_path();
+        let scan = scan(dir).map_err(|cause| Skip::Unreadable {
+            format: self.name(),
+            cause,
+        })?;
+        log::scanned(dir, scan, recipe, fps, &mut |on_record| {
+            feed(dir, &mut |_| {}, on_record)
+        })
+    }
+
+    fn read(&self, unit: &Unit, scanned: Scanned, cameras: &[usize], sink: &mut dyn Sink) {
+        let dir = unit.path.as_path();
+        log::read(dir, scanned, cameras, sink, &mut |on_bytes, on_record| {
+            feed(dir, on_bytes, on_record)
+        });
+    }
+}
 
 /// Whether `dir` is a rosbag2 folder in the sqlite3 storage.
 #[must_use]
@@ -83,7 +121,7 @@ fn topics_of(
 
 /// Topics and content hash of a bag folder (`metadata.yaml` and every `.db3`, by relative
 /// name and bytes).
-pub fn scan(dir: &Path) -> Result<Scan, String> {
+pub(crate) fn scan(dir: &Path) -> Result<LogScan, String> {
     let mut hasher = Sha256::new();
     let mut size = 0_u64;
     let mut files = vec![dir.join("metadata.yaml")];
@@ -92,7 +130,7 @@ pub fn scan(dir: &Path) -> Result<Scan, String> {
         // Streamed: a bag's .db3 files may be gigabytes.
         let mut inner = Sha256::new();
         size += std::fs::File::open(file)
-            .and_then(|mut f| crate::run::hash_into(&mut f, &mut inner))
+            .and_then(|mut f| super::hash_into(&mut f, &mut inner))
             .map_err(|e| format!("{}: {e}", file.display()))?;
         let name = file
             .file_name()
@@ -108,7 +146,7 @@ pub fn scan(dir: &Path) -> Result<Scan, String> {
             topics.entry(name).or_insert(kind);
         }
     }
-    Ok(Scan {
+    Ok(LogScan {
         topics: topics
             .into_iter()
             .map(|(topic, schema_name)| TopicInfo { topic, schema_name })
@@ -206,11 +244,4 @@ fn feed(
         offset,
         error: None,
     })
-}
-
-/// Reads a bag folder into episodes, after its [`scan`].
-pub fn read(dir: &Path, scanned: Scan, ctx: &mut SourceContext<'_>) {
-    crate::mcap_source::read_records(dir, scanned, ctx, &mut |on_bytes, on_record| {
-        feed(dir, on_bytes, on_record)
-    });
 }

@@ -1,0 +1,342 @@
+//! Why a record was skipped: one typed reason per cause, each with its message (`Display`)
+//! and its fix ([`Skip::fix`]), made here and nowhere else. Readers and the pipeline build a
+//! [`Skip`]; tests match on the variant, users read the message and the fix.
+
+use crate::pickle::PickleError;
+
+/// The reason an episode, a message or a whole source was skipped.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum Skip {
+    /// The file could not be opened or read as its format.
+    #[error("{cause}")]
+    Unreadable {
+        /// What kind of source it claimed to be ("MCAP log", "rosbag2 folder").
+        format: &'static str,
+        /// The reader's error.
+        cause: String,
+    },
+    /// The file ends inside a record (a recorder that crashed).
+    #[error(
+        "the file ends inside a record ({cause}); the last episode keeps the {kept} mapped messages before the cut"
+    )]
+    Truncated {
+        /// Bytes read before the cut.
+        offset: u64,
+        /// Mapped messages kept from the last episode.
+        kept: u64,
+        /// The reader's words.
+        cause: String,
+    },
+    /// Corrupt data in the middle of a file.
+    #[error("corrupt data near byte {offset}: {cause}")]
+    Corrupt {
+        /// Where reading stopped.
+        offset: u64,
+        /// The reader's words.
+        cause: String,
+    },
+    /// No topic of the log can be a camera.
+    #[error(
+        "no camera topic (sensor_msgs/Image or CompressedImage) among {count} topics [{listing}]"
+    )]
+    NoCameraTopic {
+        /// Topics in the log.
+        count: usize,
+        /// A shortened list of them with their types.
+        listing: String,
+    },
+    /// No topic of the log can be the state.
+    #[error("no state topic (geometry_msgs/PoseStamped or sensor_msgs/JointState)")]
+    NoStateTopic,
+    /// A trajectory folder without camera images.
+    #[error("has no {folder}/ folder")]
+    NoCameraFolder {
+        /// The folder expected.
+        folder: String,
+    },
+    /// The mapped camera topic carried no message in the episode.
+    #[error(
+        "no message on the camera topic {topic} in this episode (an empty episode or a missing topic)"
+    )]
+    NoCamera {
+        /// The camera topic.
+        topic: String,
+    },
+    /// A camera or state stream has a gap longer than the allowed staleness.
+    #[error(
+        "{what} {topic} dropout: at {at_s:.3} s the newest sample is {gap_s:.3} s old, more than the allowed staleness of {allowed_s:.3} s"
+    )]
+    Stale {
+        /// "camera" or "state topic".
+        what: &'static str,
+        /// The topic.
+        topic: String,
+        /// Time of the tick from the episode start.
+        at_s: f64,
+        /// Age of the newest sample.
+        gap_s: f64,
+        /// The recipe's `max_staleness_s`.
+        allowed_s: f64,
+    },
+    /// Timestamps that go backwards on one stream.
+    #[error("topic {topic}: {detail}: timestamps are not monotonic")]
+    NotMonotonic {
+        /// The topic.
+        topic: String,
+        /// Which messages.
+        detail: String,
+    },
+    /// A mapped stream with no message in the episode.
+    #[error("mapped topic {topic} has no messages in this episode")]
+    NoMessages {
+        /// The topic.
+        topic: String,
+    },
+    /// No control tick has every camera and the state.
+    #[error(
+        "no control tick has a frame from every camera and a state sample{}",
+        silent_note(silent)
+    )]
+    NoCompleteTick {
+        /// Cameras that never had a usable frame.
+        silent: Vec<String>,
+    },
+    /// A mapped topic in an encoding other than CDR.
+    #[error("mapped topic {topic} is encoded as {encoding:?}; grifdata reads ROS 2 CDR")]
+    NotCdr {
+        /// The topic.
+        topic: String,
+        /// Its message encoding.
+        encoding: String,
+    },
+    /// A mapped topic of a type grifdata cannot map.
+    #[error(
+        "mapped topic {topic} has type {schema}, which grifdata cannot map (Image, CompressedImage, JointState, PoseStamped, TwistStamped, Twist, Float32, Float64, Float32MultiArray, Float64MultiArray, String)"
+    )]
+    UnmappableType {
+        /// The topic.
+        topic: String,
+        /// Its schema name.
+        schema: String,
+    },
+    /// A numeric stream whose width changes within an episode.
+    #[error("topic {topic} changes size from {from} to {to} values")]
+    WidthChanges {
+        /// The topic.
+        topic: String,
+        /// The first message's width.
+        from: usize,
+        /// The offending message's width.
+        to: usize,
+    },
+    /// Names in the recipe that do not match the message sizes.
+    #[error(
+        "{state_names} state names for {state_dim} state values, {action_names} action names for {action_dim} action values"
+    )]
+    NamesMismatch {
+        /// Names given for the state.
+        state_names: usize,
+        /// State values per frame.
+        state_dim: usize,
+        /// Names given for the action.
+        action_names: usize,
+        /// Action values per frame.
+        action_dim: usize,
+    },
+    /// A message whose CDR cannot be decoded.
+    #[error("cannot be decoded: {cause}")]
+    Undecodable {
+        /// The decoder's words.
+        cause: String,
+    },
+    /// A raw image message that cannot hold the frame it declares.
+    #[error("{detail}")]
+    BadImage {
+        /// What it claims and carries.
+        detail: String,
+    },
+    /// A frame that does not decode; the tick reuses the previous frame.
+    #[error("undecodable image: {cause}")]
+    UndecodableFrame {
+        /// The decoder's words.
+        cause: String,
+    },
+    /// A frame that does not decode with no earlier frame to stand in for it.
+    #[error("undecodable image and no earlier frame to fall back on: {cause}")]
+    UndecodableFirstFrame {
+        /// The decoder's words.
+        cause: String,
+    },
+    /// A camera with no frame at a kept tick.
+    #[error("camera {camera} has no frame at tick {tick}")]
+    FrameMissing {
+        /// The camera's name in the dataset.
+        camera: String,
+        /// The tick.
+        tick: usize,
+    },
+    /// A log in which no episode was found.
+    #[error("no episode found")]
+    NoEpisode {
+        /// True when the episodes are cut by a boundary topic.
+        by_boundary: bool,
+    },
+    /// A source recorded at another rate than the run's.
+    #[error("BridgeData is recorded at 5 Hz, the run is at {fps} fps")]
+    WrongRate {
+        /// The run's rate.
+        fps: u32,
+    },
+    /// A pickle that cannot be read.
+    #[error("{0}")]
+    Pickle(PickleError),
+    /// A file of a trajectory that cannot be read from disk.
+    #[error("cannot read {path}: {cause}")]
+    CannotRead {
+        /// The file.
+        path: String,
+        /// The OS error.
+        cause: String,
+    },
+    /// A pickle without the array a trajectory needs.
+    #[error("has no {field} array")]
+    MissingArray {
+        /// The array's key.
+        field: &'static str,
+        /// What a good file holds.
+        expected: &'static str,
+    },
+    /// An array of the wrong shape.
+    #[error("{detail}")]
+    BadArray {
+        /// The array and its shape.
+        detail: String,
+    },
+    /// A trajectory whose parts disagree in length.
+    #[error("{detail}")]
+    Incomplete {
+        /// Which parts and their lengths.
+        detail: String,
+    },
+    /// An episode with fewer than two frames.
+    #[error("has {frames} frame(s)")]
+    TooShort {
+        /// Frames left.
+        frames: usize,
+    },
+    /// The collector flagged the trajectory as failed.
+    #[error("agent_data.pkl marks it traj_ok = False (the collector flagged it as failed)")]
+    FlaggedFailed,
+    /// A source without one of the cameras the dataset has.
+    #[error("has no camera {camera} ({identity}); its cameras are [{present}]")]
+    MissingCamera {
+        /// The dataset's camera name.
+        camera: String,
+        /// The topic or folder it is matched by.
+        identity: String,
+        /// The source's cameras.
+        present: String,
+    },
+    /// A state or action of another width than the dataset's.
+    #[error(
+        "has a {got}-D {what} [{got_names}] but the dataset's {what} is {want}-D [{want_names}]"
+    )]
+    WidthMismatch {
+        /// "state" or "action".
+        what: &'static str,
+        /// This source's width.
+        got: usize,
+        /// Its component names.
+        got_names: String,
+        /// The dataset's width.
+        want: usize,
+        /// The dataset's names.
+        want_names: String,
+    },
+}
+
+fn silent_note(silent: &[String]) -> String {
+    if silent.is_empty() {
+        String::new()
+    } else {
+        format!(" (no usable frame on {})", silent.join(", "))
+    }
+}
+
+impl Skip {
+    /// What the user can do about it, and what happened to the record.
+    #[must_use]
+    pub fn fix(&self) -> String {
+        match self {
+            Self::Unreadable { format, .. } => {
+                format!("check that it is a readable {format}; it is skipped")
+            }
+            Self::Truncated { .. } => {
+                "the rest of the log is lost; re-export it from the recorder if it still exists"
+                    .into()
+            }
+            Self::Corrupt { .. } => {
+                "the episode (or the rest of the file) is skipped; re-export the log if the recorder still has it".into()
+            }
+            Self::NoCameraTopic { .. } | Self::NoStateTopic => {
+                "map the topics in a recipe (grifdata ingest --print-config writes one to edit; examples in datasets/)".into()
+            }
+            Self::NoCameraFolder { folder } => format!(
+                "a BridgeData trajectory keeps its camera frames in {folder}/im_{{t}}.jpg; it is skipped"
+            ),
+            Self::NoCamera { .. } => {
+                "check [[mcap.cameras]] topic names against `mcap info`; the episode is skipped"
+                    .into()
+            }
+            Self::Stale { .. } => {
+                "raise mcap.max_staleness_s or fix the mapping; the episode is skipped".into()
+            }
+            Self::NotMonotonic { .. }
+            | Self::NoMessages { .. }
+            | Self::NoCompleteTick { .. }
+            | Self::NotCdr { .. }
+            | Self::UnmappableType { .. }
+            | Self::WidthChanges { .. } => {
+                "fix the recipe or the log; the episode is skipped".into()
+            }
+            Self::NamesMismatch { .. } => {
+                "make `names` in the recipe match the message sizes; the episode is skipped".into()
+            }
+            Self::Undecodable { .. } => "the message is skipped".into(),
+            Self::BadImage { .. } => "the frame is dropped".into(),
+            Self::UndecodableFrame { .. } => "the tick reuses the previous frame".into(),
+            Self::UndecodableFirstFrame { .. } => {
+                "check the camera topic's encoding; the episode is skipped".into()
+            }
+            Self::FrameMissing { .. } => "the episode is skipped".into(),
+            Self::NoEpisode { by_boundary: true } => {
+                "the boundary topic carried no start marker; check mcap.episodes.start".into()
+            }
+            Self::NoEpisode { by_boundary: false } => {
+                "check mcap.episodes.metadata_name".into()
+            }
+            Self::WrongRate { .. } => "ingest BridgeData at 5 fps".into(),
+            Self::Pickle(PickleError::ForbiddenGlobal { .. }) => {
+                "the pickle holds objects other than arrays; re-save it with numpy arrays, numbers and strings only; it is skipped".into()
+            }
+            Self::Pickle(PickleError::UnknownOpcode { .. }) => {
+                "re-save the pickle with protocol 2 to 5 (numpy's pickle.dump default); it is skipped".into()
+            }
+            Self::Pickle(_) | Self::CannotRead { .. } => {
+                "re-copy the trajectory from the original collection; it is skipped".into()
+            }
+            Self::MissingArray { expected, .. } => format!("{expected}; it is skipped"),
+            Self::BadArray { .. } | Self::Incomplete { .. } => {
+                "the trajectory is incomplete; it is skipped".into()
+            }
+            Self::TooShort { .. } => "an episode needs at least 2 frames; it is skipped".into(),
+            Self::FlaggedFailed => "the trajectory is skipped".into(),
+            Self::MissingCamera { .. } => {
+                "pass --cameras with the cameras every source has, map the cameras in a recipe, or ingest it into another dataset; it is skipped".into()
+            }
+            Self::WidthMismatch { .. } => {
+                "map the same state/action components for every source (a recipe), or ingest it into another dataset; it is skipped".into()
+            }
+        }
+    }
+}

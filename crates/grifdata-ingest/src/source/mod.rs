@@ -1,0 +1,394 @@
+//! Source formats behind one interface. Each format implements [`Format`]: it recognises its
+//! paths (probe), identifies a source by its content (scan: content hash and size, plus what
+//! the run-wide layout decision needs: cameras, state and action widths, and the mapping it
+//! will use), and reads episodes into a [`Sink`]. The pipeline (`run`) consumes only this
+//! interface and never names a format.
+//!
+//! Adding a format is one new file implementing [`Format`] plus one line in [`FORMATS`].
+//!
+//! - [`mcap`]: ROS 2 MCAP files (the episode logic shared with rosbag2 is in `log`).
+//! - [`rosbag2`]: ROS 2 bags in the `sqlite3` storage.
+//! - [`bridge`]: BridgeData V2 raw trajectory folders.
+//! - [`lang`]: `lang.txt` / sidecar instruction files.
+
+use std::any::Any;
+use std::path::{Path, PathBuf};
+
+use grifdata_format::{SourceFormat, SourceKind, SourceRange};
+
+use crate::align::Shown;
+use crate::error::{IngestError, Problem};
+use crate::frame::FrameInput;
+use crate::recipe::{McapRecipe, Recipe};
+use crate::skip::Skip;
+
+pub mod bridge;
+pub mod lang;
+pub(crate) mod log;
+pub mod mcap;
+pub mod rosbag2;
+
+/// Every format, in probing order: folder formats first (a rosbag2 folder, then a Bridge
+/// trajectory), then file formats.
+pub static FORMATS: &[&dyn Format] = &[&rosbag2::Rosbag2, &bridge::Bridge, &mcap::Mcap];
+
+/// One source format.
+pub trait Format: Sync {
+    /// What a user calls a source of this format ("MCAP log").
+    fn name(&self) -> &'static str;
+    /// The manifest's name of the format.
+    fn record_format(&self) -> SourceFormat;
+    /// Whether `path` (a file or a folder) is one source of this format.
+    fn probe(&self, path: &Path) -> bool;
+    /// Content hash, size, layout and mapping of a source, in one read where possible.
+    ///
+    /// # Errors
+    /// When the source cannot be read as this format; it is skipped by the caller.
+    fn scan(&self, unit: &Unit, recipe: Option<&Recipe>, fps: u32) -> Result<Scanned, Skip>;
+    /// Reads the source's episodes into `sink`, keeping the cameras of `cameras` (indices
+    /// into the scan's `layout.cameras`, in the dataset's column order).
+    fn read(&self, unit: &Unit, scanned: Scanned, cameras: &[usize], sink: &mut dyn Sink);
+}
+
+/// One source: a file or a folder of one format, and the SOURCE argument it was found under.
+#[derive(Clone)]
+pub struct Unit {
+    /// Its format.
+    pub format: &'static dyn Format,
+    /// The file or folder.
+    pub path: PathBuf,
+    /// The SOURCE argument it was found under.
+    pub root: PathBuf,
+}
+
+impl std::fmt::Debug for Unit {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{} {}", self.format.name(), self.path.display())
+    }
+}
+
+impl Unit {
+    /// The path of the unit.
+    #[must_use]
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// The format's name.
+    #[must_use]
+    pub fn kind(&self) -> &'static str {
+        self.format.name()
+    }
+}
+
+/// What a source's scan tells the run before anything is read.
+pub struct Scanned {
+    /// `sha256:` content hash.
+    pub content_hash: String,
+    /// Bytes.
+    pub size: u64,
+    /// Cameras, state and action as this source would give them.
+    pub layout: Layout,
+    /// Where its cameras, state, actions and instruction come from, in words.
+    pub mapping: String,
+    /// The topic mapping a log is read with (given or inferred); `None` for folders.
+    pub recipe: Option<McapRecipe>,
+    /// What the format keeps from the scan for its read.
+    pub(crate) detail: Box<dyn Any + Send>,
+}
+
+/// A source's cameras and widths.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Layout {
+    /// Each camera's identity (its topic, or its folder), in the source's own order.
+    pub cameras: Vec<String>,
+    /// State component names, when the scan can know them.
+    pub state_names: Option<Vec<String>>,
+    /// Action component names, when the scan can know them.
+    pub action_names: Option<Vec<String>>,
+}
+
+/// Where readers put episodes: implemented by the pipeline.
+pub trait Sink {
+    /// Control rate.
+    fn fps(&self) -> u32;
+    /// The run's recipe, if one was given.
+    fn recipe(&self) -> Option<&Recipe>;
+    /// Starts an episode.
+    fn begin(&mut self) -> EpisodeHandle;
+    /// Queues a selected frame for decoding; may block while too many frames are in flight.
+    fn frame(
+        &self,
+        episode: &mut EpisodeHandle,
+        camera: usize,
+        tick: usize,
+        input: FrameInput,
+        label: String,
+    );
+    /// Ends an episode with its plan or the reason it is dropped.
+    fn end(&self, episode: EpisodeHandle, outcome: Result<EpisodePlan, Problem>);
+    /// A problem that drops no episode of its own (a message, a whole source).
+    fn problem(&self, problem: Problem);
+    /// An informational line.
+    fn note(&self, line: String);
+    /// A line printed only for the first source that sends `key`.
+    fn note_once(&self, key: String, line: String);
+    /// Adds to the bytes-read counter.
+    fn add_bytes(&self, bytes: u64);
+    /// True when the run is being abandoned.
+    fn cancelled(&self) -> bool;
+    /// The source being read, as messages name it.
+    fn display(&self) -> &Path;
+    /// A problem about `record` of the current source.
+    fn problem_at(&self, record: &str, reason: Skip, episode_skipped: bool) -> Problem {
+        Problem {
+            file: self.display().to_path_buf(),
+            record: record.to_owned(),
+            reason,
+            episode_skipped,
+        }
+    }
+}
+
+/// An episode being read.
+pub struct EpisodeHandle {
+    pub(crate) seq: usize,
+    pub(crate) spawned: usize,
+}
+
+impl EpisodeHandle {
+    /// A stand-in while the real handle is borrowed elsewhere.
+    pub(crate) fn placeholder() -> Self {
+        Self {
+            seq: usize::MAX,
+            spawned: 0,
+        }
+    }
+}
+
+/// An episode as a source reader hands it over.
+#[derive(Debug, Clone)]
+pub struct EpisodePlan {
+    /// Part of the source.
+    pub range: SourceRange,
+    /// Teleop or scripted.
+    pub source_kind: SourceKind,
+    /// Scene id.
+    pub scene_id: Option<String>,
+    /// Instruction, if labeled.
+    pub instruction: Option<String>,
+    /// Further phrasings.
+    pub instruction_variants: Vec<String>,
+    /// Camera names.
+    pub cameras: Vec<String>,
+    /// State component names.
+    pub state_names: Vec<String>,
+    /// Action component names.
+    pub action_names: Vec<String>,
+    /// First kept tick.
+    pub first_tick: usize,
+    /// Kept frames.
+    pub frames: usize,
+    /// Per camera, what it showed at every tick (kept or not).
+    pub shown: Vec<Vec<Shown>>,
+    /// `frames x state_dim`.
+    pub states: Vec<f32>,
+    /// `frames x action_dim`.
+    pub actions: Vec<f32>,
+}
+
+/// The dataset's name of its `i`-th camera.
+#[must_use]
+pub fn camera_name(i: usize) -> String {
+    format!("image_{i}")
+}
+
+/// Finds the sources under the SOURCE arguments, in a deterministic (natural) order.
+///
+/// # Errors
+/// A SOURCE that does not exist, or holds no source of any format.
+pub fn discover(sources: &[PathBuf]) -> Result<Vec<Unit>, IngestError> {
+    let mut units = Vec::new();
+    for source in sources {
+        let before = units.len();
+        if !source.exists() {
+            return Err(IngestError::Source {
+                path: source.clone(),
+                message:
+                    "does not exist; pass MCAP files, rosbag2 folders, directories of them, or BridgeData raw roots"
+                        .into(),
+            });
+        }
+        if source.is_file() {
+            match FORMATS.iter().find(|f| f.probe(source)) {
+                Some(format) => units.push(Unit {
+                    format: *format,
+                    path: source.clone(),
+                    root: source.clone(),
+                }),
+                None => {
+                    return Err(IngestError::Source {
+                        path: source.clone(),
+                        message: "is not an .mcap file; pass MCAP files, rosbag2 folders, directories of them, or BridgeData raw roots".into(),
+                    });
+                }
+            }
+        } else {
+            walk(source, source, &mut units)?;
+        }
+        if units.len() == before {
+            return Err(IngestError::Source {
+                path: source.clone(),
+                message: "holds no .mcap file, no rosbag2 folder (metadata.yaml and .db3 files) and no BridgeData trajectory (a folder with obs_dict.pkl and images0/)".into(),
+            });
+        }
+    }
+    Ok(units)
+}
+
+fn walk(dir: &Path, root: &Path, units: &mut Vec<Unit>) -> Result<(), IngestError> {
+    if let Some(format) = FORMATS.iter().find(|f| f.probe(dir)) {
+        units.push(Unit {
+            format: *format,
+            path: dir.to_path_buf(),
+            root: root.to_path_buf(),
+        });
+        return Ok(());
+    }
+    let mut entries: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map_err(|cause| IngestError::Io {
+            action: "list",
+            path: dir.to_path_buf(),
+            cause,
+        })?
+        .filter_map(Result::ok)
+        .map(|e| e.path())
+        .filter(|p| {
+            !p.file_name()
+                .is_some_and(|n| n.to_string_lossy().starts_with('.'))
+        })
+        .collect();
+    entries.sort_by(|a, b| natural_cmp(&a.to_string_lossy(), &b.to_string_lossy()));
+    for entry in entries {
+        if entry.is_dir() {
+            walk(&entry, root, units)?;
+        } else if let Some(format) = FORMATS.iter().find(|f| f.probe(&entry)) {
+            units.push(Unit {
+                format: *format,
+                path: entry,
+                root: root.to_path_buf(),
+            });
+        }
+    }
+    Ok(())
+}
+
+pub(crate) fn has_extension(path: &Path, ext: &str) -> bool {
+    path.extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case(ext))
+}
+
+/// Compares strings with digit runs as numbers (`traj2` < `traj10`, `im_2` < `im_10`).
+#[must_use]
+#[allow(clippy::many_single_char_names, reason = "two cursors and their heads")]
+pub fn natural_cmp(a: &str, b: &str) -> std::cmp::Ordering {
+    let (mut x, mut y) = (a.as_bytes(), b.as_bytes());
+    loop {
+        match (x.first(), y.first()) {
+            (None, None) => return std::cmp::Ordering::Equal,
+            (None, _) => return std::cmp::Ordering::Less,
+            (_, None) => return std::cmp::Ordering::Greater,
+            (Some(c), Some(d)) if c.is_ascii_digit() && d.is_ascii_digit() => {
+                let nx = x.iter().take_while(|c| c.is_ascii_digit()).count();
+                let ny = y.iter().take_while(|c| c.is_ascii_digit()).count();
+                let (dx, dy) = (&x[..nx], &y[..ny]);
+                let tx = trim_zeros(dx);
+                let ty = trim_zeros(dy);
+                let order = tx
+                    .len()
+                    .cmp(&ty.len())
+                    .then_with(|| tx.cmp(ty))
+                    .then(nx.cmp(&ny));
+                if order != std::cmp::Ordering::Equal {
+                    return order;
+                }
+                x = &x[nx..];
+                y = &y[ny..];
+            }
+            (Some(c), Some(d)) => {
+                if c != d {
+                    return c.cmp(d);
+                }
+                x = &x[1..];
+                y = &y[1..];
+            }
+        }
+    }
+}
+
+fn trim_zeros(digits: &[u8]) -> &[u8] {
+    let zeros = digits.iter().take_while(|d| **d == b'0').count();
+    &digits[zeros.min(digits.len().saturating_sub(1))..]
+}
+
+/// Feeds a file's bytes to `hasher` in 1 MiB reads; returns its size.
+pub(crate) fn hash_into(
+    file: &mut std::fs::File,
+    hasher: &mut sha2::Sha256,
+) -> std::io::Result<u64> {
+    use sha2::Digest;
+    use std::io::Read;
+    let mut buffer = vec![0; 1 << 20];
+    let mut total = 0;
+    loop {
+        let n = file.read(&mut buffer)?;
+        if n == 0 {
+            return Ok(total);
+        }
+        hasher.update(&buffer[..n]);
+        total += n as u64;
+    }
+}
+
+/// A short name of an episode's range for messages.
+#[must_use]
+pub fn episode_label(range: &SourceRange) -> String {
+    match range {
+        SourceRange::Whole => "episode (whole file)".to_owned(),
+        SourceRange::Time {
+            start_nanos,
+            end_nanos,
+        } => format!("episode log time {start_nanos}..{end_nanos} ns"),
+        SourceRange::Bytes { start, end } => format!("episode bytes {start}..{end}"),
+        SourceRange::Folder { path } => format!("trajectory {path}"),
+    }
+}
+
+/// Size in bytes of a file, or of everything under a folder.
+#[must_use]
+pub fn size_of(path: &Path) -> u64 {
+    if path.is_file() {
+        return path.metadata().map_or(0, |m| m.len());
+    }
+    std::fs::read_dir(path).map_or(0, |entries| {
+        entries
+            .filter_map(Result::ok)
+            .map(|e| size_of(&e.path()))
+            .sum()
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn natural_order_compares_numbers() {
+        let mut names = vec!["im_10.jpg", "im_2.jpg", "im_1.jpg", "traj10", "traj9"];
+        names.sort_by(|a, b| natural_cmp(a, b));
+        assert_eq!(
+            names,
+            ["im_1.jpg", "im_2.jpg", "im_10.jpg", "traj9", "traj10"]
+        );
+    }
+}

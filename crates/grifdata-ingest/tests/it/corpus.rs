@@ -1,0 +1,149 @@
+//! The generality corpus: logs written by the real writers (`mcap-ros2-support`, `rosbags`
+//! in its sqlite3 and mcap storages) over raw and compressed image encodings, chunking,
+//! compression, summaries, camera rates, jitter, a dropped frame, instruction sources and
+//! action sources (`tests/interop/make_corpus.py`, listed in `corpus/expected.json`). Every
+//! log ingests with no recipe; the test checks the counts, the labels, the lengths at 5 Hz,
+//! the colours of a known patch (a BGR frame stored as RGB would swap red and blue) and where
+//! the actions and instruction came from. A bug found on a real file becomes a row here.
+
+use std::path::Path;
+use std::sync::Mutex;
+
+use arrow_array::Array;
+use arrow_array::cast::AsArray;
+use grifdata_format::reader::Dataset;
+use grifdata_format::{Manifest, Progress};
+use grifdata_ingest::{Events, ingest};
+use serde_json::Value;
+
+use crate::bad_inputs::options;
+
+/// Keeps the lines a run prints.
+#[derive(Default)]
+struct Lines(Mutex<Vec<String>>);
+
+impl Progress for Lines {
+    fn line(&self, text: &str) {
+        self.0.lock().unwrap().push(text.to_owned());
+    }
+}
+
+impl Events for Lines {}
+
+fn expected() -> Value {
+    let text = std::fs::read_to_string(grifdata_testdata::path("corpus/expected.json")).unwrap();
+    serde_json::from_str(&text).unwrap()
+}
+
+/// The first stored frame of camera 0, decoded to RGB.
+fn first_frame(out: &Path) -> image::RgbImage {
+    let dataset = Dataset::open(out).unwrap();
+    let file = &dataset.data_files().unwrap()[0];
+    let batch = dataset.frames(file, 16).unwrap().next().unwrap().unwrap();
+    let images = batch.column_by_name("observation.images.image_0").unwrap();
+    let bytes = images.as_struct().column(0).as_binary::<i32>().clone();
+    assert!(!bytes.is_empty());
+    image::load_from_memory(bytes.value(0)).unwrap().into_rgb8()
+}
+
+/// Where the mapping line says a log's actions come from.
+fn action_phrase(from: &str, topic: Option<&str>) -> String {
+    match from {
+        "state_deltas" => "action from state deltas".to_owned(),
+        _ => format!("action (recorded commands) {}", topic.unwrap()),
+    }
+}
+
+fn instruction_phrase(from: &str) -> &'static str {
+    match from {
+        "topic" => "instruction topic /task/instruction",
+        "metadata" => "instruction metadata record 'episode', key 'language_instruction'",
+        _ => "instruction none",
+    }
+}
+
+#[test]
+fn every_corpus_log_ingests_right_with_no_recipe() {
+    let expected = expected();
+    let tolerance = expected["colour_tolerance"].as_i64().unwrap();
+    let logs = expected["logs"].as_array().unwrap();
+    assert!(logs.len() >= 20, "the corpus lists {} logs", logs.len());
+    let dir = tempfile::tempdir().unwrap();
+    let mut failures = Vec::new();
+    for (i, log) in logs.iter().enumerate() {
+        let name = log["path"].as_str().unwrap();
+        let source = grifdata_testdata::path(&format!("corpus/{name}"));
+        let out = dir.path().join(format!("ds{i}"));
+        let lines = Lines::default();
+        let report = ingest(&options(vec![source], &out), &lines).unwrap();
+        let lines = lines.0.into_inner().unwrap().join("\n");
+        let mut fail = |what: String| failures.push(format!("{name}: {what}"));
+        if !report.problems.is_empty() {
+            fail(format!("problems {:?}", report.problems));
+            continue;
+        }
+        let episodes = log["episodes"].as_u64().unwrap();
+        if report.new_episodes != episodes {
+            fail(format!(
+                "{} episodes, expected {episodes}",
+                report.new_episodes
+            ));
+            continue;
+        }
+        let manifest = Manifest::read(&out).unwrap().unwrap();
+        let episode = &manifest.episodes[0];
+        let frames = log["frames"].as_u64().unwrap();
+        if episode.length != frames {
+            fail(format!(
+                "{} frames at 5 Hz, expected {frames}",
+                episode.length
+            ));
+        }
+        let instruction = log["instruction"].as_str();
+        if episode.instruction.as_deref() != instruction {
+            fail(format!(
+                "instruction {:?}, expected {instruction:?}",
+                episode.instruction
+            ));
+        }
+        let action = action_phrase(
+            log["action_from"].as_str().unwrap(),
+            log["action_topic"].as_str(),
+        );
+        if !lines.contains(&action) {
+            fail(format!("the mapping does not say {action:?}: {lines}"));
+        }
+        let origin = instruction_phrase(log["instruction_from"].as_str().unwrap());
+        if !lines.contains(origin) {
+            fail(format!("the mapping does not say {origin:?}: {lines}"));
+        }
+        let camera = format!("image_0={}", log["camera_topic"].as_str().unwrap());
+        if !lines.contains(&camera) {
+            fail(format!("the mapping does not say {camera:?}: {lines}"));
+        }
+        let frame = first_frame(&out);
+        let (w, h) = (frame.width(), frame.height());
+        for (quadrant, (x, y)) in [
+            ("top_left", (w / 4, h / 4)),
+            ("top_right", (3 * w / 4, h / 4)),
+            ("bottom_left", (w / 4, 3 * h / 4)),
+            ("bottom_right", (3 * w / 4, 3 * h / 4)),
+        ] {
+            let want: Vec<i64> = log["quadrants"][quadrant]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|v| v.as_i64().unwrap())
+                .collect();
+            let got = frame.get_pixel(x, y).0;
+            if got
+                .iter()
+                .zip(&want)
+                .any(|(g, w)| (i64::from(*g) - w).abs() > tolerance)
+            {
+                fail(format!("{quadrant} is {got:?}, expected {want:?}"));
+            }
+        }
+    }
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
+}
