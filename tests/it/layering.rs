@@ -156,3 +156,186 @@ fn the_format_crate_stays_at_the_bottom() {
         "{reached:?}"
     );
 }
+
+/// Module cycles known today, each with the issue that removes it. A new cycle fails the
+/// test below; one that disappears must be taken off this list.
+const KNOWN_MODULE_CYCLES: &[(&str, &[&str])] = &[
+    // CLIP hangs off grif-small's model; issue 18 gives each network its own module.
+    ("grifdata-train", &["clip", "model"]),
+];
+
+/// The modules of one level of a crate: `src/x.rs` and `src/x/` are module `x`. For each,
+/// the sibling modules its files name (`crate::y` at the top level; `super::y` or
+/// `crate::parent::y` one level down).
+fn module_graph(dir: &std::path::Path, parent: Option<&str>) -> BTreeMap<String, BTreeSet<String>> {
+    fn files(path: &std::path::Path, out: &mut Vec<std::path::PathBuf>) {
+        if path.is_dir() {
+            for entry in std::fs::read_dir(path).unwrap() {
+                files(&entry.unwrap().path(), out);
+            }
+        } else if path.extension().is_some_and(|e| e == "rs") {
+            out.push(path.to_path_buf());
+        }
+    }
+    let mut modules: BTreeMap<String, Vec<std::path::PathBuf>> = BTreeMap::new();
+    for entry in std::fs::read_dir(dir).unwrap() {
+        let path = entry.unwrap().path();
+        let name = path.file_stem().unwrap().to_string_lossy().into_owned();
+        if ["lib", "main", "mod"].contains(&name.as_str()) {
+            continue;
+        }
+        if path.is_dir() || path.extension().is_some_and(|e| e == "rs") {
+            files(&path, modules.entry(name).or_default());
+        }
+    }
+    let names: BTreeSet<String> = modules.keys().cloned().collect();
+    let prefixes: Vec<String> = match parent {
+        None => vec!["crate::".into()],
+        Some(p) => vec!["super::".into(), format!("crate::{p}::")],
+    };
+    modules
+        .iter()
+        .map(|(module, paths)| {
+            let mut uses = BTreeSet::new();
+            for path in paths {
+                let text = std::fs::read_to_string(path).unwrap();
+                // Strip comments so that doc links and prose do not count.
+                let code: String = text
+                    .lines()
+                    .map(|l| l.split("//").next().unwrap_or(""))
+                    .collect::<Vec<_>>()
+                    .join("\n");
+                // A nested file's `super::` is its own module, not a sibling.
+                let nested = path.parent() != Some(dir);
+                for prefix in &prefixes {
+                    if nested && prefix == "super::" {
+                        continue;
+                    }
+                    for (at, _) in code.match_indices(prefix.as_str()) {
+                        let rest = &code[at + prefix.len()..];
+                        let targets: Vec<String> = if let Some(group) = rest.strip_prefix('{') {
+                            let end = group.find('}').unwrap_or(group.len());
+                            group[..end]
+                                .split(',')
+                                .map(|t| t.trim().split("::").next().unwrap_or("").to_owned())
+                                .collect()
+                        } else {
+                            vec![
+                                rest.split(|c: char| !(c.is_alphanumeric() || c == '_'))
+                                    .next()
+                                    .unwrap_or("")
+                                    .to_owned(),
+                            ]
+                        };
+                        for target in targets {
+                            if names.contains(&target) && &target != module {
+                                uses.insert(target);
+                            }
+                        }
+                    }
+                }
+            }
+            (module.clone(), uses)
+        })
+        .collect()
+}
+
+/// The modules on a cycle of `graph`, each cycle as its sorted member list.
+fn cycles(graph: &BTreeMap<String, BTreeSet<String>>) -> BTreeSet<Vec<String>> {
+    let reaches = |from: &str, to: &str| -> bool {
+        let mut stack = vec![from.to_owned()];
+        let mut seen = BTreeSet::new();
+        while let Some(m) = stack.pop() {
+            for next in graph.get(&m).into_iter().flatten() {
+                if next == to {
+                    return true;
+                }
+                if seen.insert(next.clone()) {
+                    stack.push(next.clone());
+                }
+            }
+        }
+        false
+    };
+    let mut out = BTreeSet::new();
+    for a in graph.keys() {
+        if !reaches(a, a) {
+            continue;
+        }
+        let mut members: Vec<String> = graph
+            .keys()
+            .filter(|b| *b == a || (reaches(a, b) && reaches(b, a)))
+            .cloned()
+            .collect();
+        members.sort();
+        out.insert(members);
+    }
+    out
+}
+
+#[test]
+fn no_module_imports_a_module_that_imports_it() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut crates = vec![("grifdata".to_owned(), root.join("src"))];
+    for entry in std::fs::read_dir(root.join("crates")).unwrap() {
+        let path = entry.unwrap().path();
+        let name = path.file_name().unwrap().to_string_lossy().into_owned();
+        crates.push((name, path.join("src")));
+    }
+    let mut found = Vec::new();
+    for (name, src) in &crates {
+        let mut levels = vec![(src.clone(), None)];
+        for entry in std::fs::read_dir(src).unwrap() {
+            let path = entry.unwrap().path();
+            if path.is_dir() {
+                let module = path.file_name().unwrap().to_string_lossy().into_owned();
+                levels.push((path, Some(module)));
+            }
+        }
+        for (dir, parent) in levels {
+            for cycle in cycles(&module_graph(&dir, parent.as_deref())) {
+                let members: Vec<String> = cycle
+                    .iter()
+                    .map(|m| match &parent {
+                        Some(p) => format!("{p}::{m}"),
+                        None => m.clone(),
+                    })
+                    .collect();
+                found.push((name.clone(), members));
+            }
+        }
+    }
+    let known: Vec<(String, Vec<String>)> = KNOWN_MODULE_CYCLES
+        .iter()
+        .map(|(c, ms)| {
+            (
+                (*c).to_owned(),
+                ms.iter().map(|m| (*m).to_owned()).collect(),
+            )
+        })
+        .collect();
+    let new: Vec<_> = found.iter().filter(|f| !known.contains(f)).collect();
+    assert!(
+        new.is_empty(),
+        "modules that import each other (break the cycle: move the shared types down into a module both use): {new:?}"
+    );
+    let gone: Vec<_> = known.iter().filter(|k| !found.contains(k)).collect();
+    assert!(
+        gone.is_empty(),
+        "these cycles are gone; take them off KNOWN_MODULE_CYCLES: {gone:?}"
+    );
+}
+
+#[test]
+fn the_cycle_check_finds_a_cycle() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("a.rs"), "use crate::b::Thing;\n").unwrap();
+    std::fs::write(dir.path().join("b.rs"), "use crate::{a, c};\n").unwrap();
+    std::fs::write(dir.path().join("c.rs"), "// crate::a in a comment\n").unwrap();
+    let graph = module_graph(dir.path(), None);
+    let found = cycles(&graph);
+    assert_eq!(
+        found.into_iter().collect::<Vec<_>>(),
+        [vec!["a".to_owned(), "b".to_owned()]]
+    );
+}

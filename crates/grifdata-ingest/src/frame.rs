@@ -7,6 +7,7 @@ use fast_image_resize as fir;
 use grifdata_format::{EncodedImage, ImageCodec};
 
 use crate::jpeg;
+pub use crate::jpeg::Rgb;
 
 /// A frame as the source holds it.
 #[derive(Debug, Clone)]
@@ -79,17 +80,6 @@ impl Default for ImageOptions {
             codec: ImageCodec::Jpeg { quality: 90 },
         }
     }
-}
-
-/// Interleaved RGB8 pixels.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct Rgb {
-    /// Columns.
-    pub width: u32,
-    /// Rows.
-    pub height: u32,
-    /// `width * height * 3` bytes.
-    pub pixels: Vec<u8>,
 }
 
 /// Decodes a frame to RGB8 at its full size.

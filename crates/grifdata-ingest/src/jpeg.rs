@@ -25,7 +25,16 @@ use std::sync::OnceLock;
 
 use grifdata_format::{EncodedImage, ImageCodec};
 
-use crate::frame::Rgb;
+/// Interleaved RGB8 pixels.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Rgb {
+    /// Columns.
+    pub width: u32,
+    /// Rows.
+    pub height: u32,
+    /// `width * height * 3` bytes.
+    pub pixels: Vec<u8>,
+}
 
 /// Which JPEG decoder the frame path uses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

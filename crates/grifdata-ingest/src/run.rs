@@ -265,35 +265,7 @@ pub fn ingest(options: &IngestOptions, events: &dyn Events) -> Result<IngestRepo
     let units = discover(&options.sources)?;
     let total_bytes: u64 = units.iter().map(|u| size_of(&u.path)).sum();
 
-    let existing = if options.out.exists() && !options.overwrite {
-        match Manifest::read(&options.out) {
-            Ok(Some(m)) => Some(m),
-            Ok(None) | Err(_) => {
-                return Err(IngestError::NotADataset {
-                    path: options.out.clone(),
-                });
-            }
-        }
-    } else {
-        None
-    };
-    let known: HashSet<String> = existing
-        .iter()
-        .flat_map(|m| m.sources.iter().map(|s| s.content_hash.clone()))
-        .collect();
-    let mut writer = if existing.is_some() {
-        let writer = DatasetWriter::append(&options.out)?;
-        if writer.config().fps != options.fps {
-            return Err(IngestError::FpsMismatch {
-                path: options.out.clone(),
-                dataset_fps: writer.config().fps,
-                run_fps: options.fps,
-            });
-        }
-        Some(writer)
-    } else {
-        None
-    };
+    let (known, mut writer) = open_existing(options)?;
 
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(options.jobs.max(1))
@@ -366,6 +338,43 @@ pub fn ingest(options: &IngestOptions, events: &dyn Events) -> Result<IngestRepo
         report.written = Some(writer.finish()?);
     }
     Ok(report)
+}
+
+/// The content hashes the output already holds, and a writer appending to it (none for a
+/// new dataset).
+fn open_existing(
+    options: &IngestOptions,
+) -> Result<(HashSet<String>, Option<DatasetWriter>), IngestError> {
+    let existing = if options.out.exists() && !options.overwrite {
+        match Manifest::read(&options.out) {
+            Ok(Some(m)) => Some(m),
+            Ok(None) | Err(_) => {
+                return Err(IngestError::NotADataset {
+                    path: options.out.clone(),
+                });
+            }
+        }
+    } else {
+        None
+    };
+    let known: HashSet<String> = existing
+        .iter()
+        .flat_map(|m| m.sources.iter().map(|s| s.content_hash.clone()))
+        .collect();
+    let writer = if existing.is_some() {
+        let writer = DatasetWriter::append(&options.out)?;
+        if writer.config().fps != options.fps {
+            return Err(IngestError::FpsMismatch {
+                path: options.out.clone(),
+                dataset_fps: writer.config().fps,
+                run_fps: options.fps,
+            });
+        }
+        Some(writer)
+    } else {
+        None
+    };
+    Ok((known, writer))
 }
 
 /// Scans every unit on the pool, in parallel, keeping their order; reports the bytes

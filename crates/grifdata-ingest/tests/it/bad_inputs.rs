@@ -756,8 +756,8 @@ fn first_frame_colours(out: &Path) -> Vec<[f64; 3]> {
                     let n = f64::from(rgb.width() * rgb.height());
                     let mut sum = [0.0; 3];
                     for p in rgb.pixels() {
-                        for c in 0..3 {
-                            sum[c] += f64::from(p.0[c]) / n;
+                        for (total, value) in sum.iter_mut().zip(p.0) {
+                            *total += f64::from(value) / n;
                         }
                     }
                     sum
