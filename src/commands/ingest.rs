@@ -6,7 +6,7 @@ use anyhow::{Context, bail};
 use grifdata_format::ImageCodec;
 use grifdata_format::Progress;
 use grifdata_ingest::source::discover;
-use grifdata_ingest::{Events, Fit, ImageOptions, IngestOptions, Problem, Recipe, ingest};
+use grifdata_ingest::{Events, Fit, ImageOptions, IngestOptions, Problem, Recipe, Skip, ingest};
 
 use super::{human_bytes, thousands};
 use crate::cli::{CodecArg, IngestArgs};
@@ -49,8 +49,22 @@ impl Events for CliEvents {
             } else {
                 "dropped message"
             };
-            self.bar.line(&format!("{kind}: {problem}"));
+            match flag_for(&problem.reason) {
+                Some(flag) => self.bar.line(&format!("{kind}: {problem} ({flag})")),
+                None => self.bar.line(&format!("{kind}: {problem}")),
+            }
         }
+    }
+}
+
+/// The flag that carries out a skip reason's fix, where one does.
+fn flag_for(reason: &Skip) -> Option<&'static str> {
+    match reason {
+        Skip::MissingCamera { .. } => Some("--cameras TOPIC,... names the dataset's cameras"),
+        Skip::NoCameraTopic { .. } | Skip::NoStateTopic => {
+            Some("--print-config writes the inferred recipe to edit")
+        }
+        _ => None,
     }
 }
 

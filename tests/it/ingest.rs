@@ -366,6 +366,42 @@ fn print_config_writes_a_recipe_that_ingest_accepts() {
 }
 
 #[test]
+fn print_config_states_every_sources_mapping() {
+    let output = support::grifdata(&[
+        "ingest",
+        &testdata("mcap/teleop_raw_unlabeled.mcap"),
+        &testdata("corpus/w2_sqlite3_raw_bgr8"),
+        &testdata("bridge_raw"),
+        "--print-config",
+    ]);
+    let (stdout, stderr) = support::texts(&output);
+    assert!(output.status.success(), "{stderr}");
+    let comments: Vec<&str> = stdout.lines().filter(|l| l.starts_with("# ")).collect();
+    // One line per source (the log, the bag, the five Bridge trajectories), then the recipe's.
+    assert_eq!(comments.len(), 8, "{stdout}");
+    let of = |needle: &str| comments.iter().find(|l| l.contains(needle)).unwrap();
+    let log = of("teleop_raw_unlabeled.mcap");
+    assert!(
+        log.contains("cameras image_0=/camera/color/image_raw")
+            && log.contains("state /eef_pose")
+            && log.contains("action (recorded commands) /cmd_twist")
+            && log.contains("instruction none"),
+        "{log}"
+    );
+    let bag = of("w2_sqlite3_raw_bgr8");
+    assert!(
+        bag.contains("image_0=/wrist/image_raw") && bag.contains("/cmd_vel"),
+        "{bag}"
+    );
+    let trajectory = of("traj0");
+    assert!(
+        trajectory.contains("cameras images0") && trajectory.contains("policy_out.pkl actions"),
+        "{trajectory}"
+    );
+    assert!(stdout.contains("[[mcap.cameras]]"), "{stdout}");
+}
+
+#[test]
 fn bad_arguments_name_the_fix() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("ds");

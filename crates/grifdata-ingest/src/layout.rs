@@ -162,7 +162,7 @@ fn choose_cameras(
             .unwrap_or(0);
         notes.push(format!(
             "the sources share no camera topic or folder, so cameras are matched by role: \
-             {} (each source's first {n} camera(s), in its own order); pass --cameras to choose",
+             {} (each source's first {n} camera(s), in its own order); name the cameras to choose others",
             (0..n).map(camera_name).collect::<Vec<_>>().join(", ")
         ));
         return Cameras::ByPosition(n);

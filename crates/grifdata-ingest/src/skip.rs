@@ -279,7 +279,7 @@ impl Skip {
                 "the episode (or the rest of the file) is skipped; re-export the log if the recorder still has it".into()
             }
             Self::NoCameraTopic { .. } | Self::NoStateTopic => {
-                "map the topics in a recipe (grifdata ingest --print-config writes one to edit; examples in datasets/)".into()
+                "map the topics in a recipe (examples in datasets/)".into()
             }
             Self::NoCameraFolder { folder } => format!(
                 "a BridgeData trajectory keeps its camera frames in {folder}/im_{{t}}.jpg; it is skipped"
@@ -332,7 +332,7 @@ impl Skip {
             Self::TooShort { .. } => "an episode needs at least 2 frames; it is skipped".into(),
             Self::FlaggedFailed => "the trajectory is skipped".into(),
             Self::MissingCamera { .. } => {
-                "pass --cameras with the cameras every source has, map the cameras in a recipe, or ingest it into another dataset; it is skipped".into()
+                "name only cameras every source has, map the cameras in a recipe, or ingest it into another dataset; it is skipped".into()
             }
             Self::WidthMismatch { .. } => {
                 "map the same state/action components for every source (a recipe), or ingest it into another dataset; it is skipped".into()

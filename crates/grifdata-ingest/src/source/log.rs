@@ -299,9 +299,9 @@ fn instruction_origin(map: &McapRecipe, metadata: &[MetadataRecord], path: &Path
     if let Some((_, record, key)) = metadata_instruction(&map.instruction, metadata) {
         return format!("metadata record '{record}', key '{key}'");
     }
-    let (sidecar, _) = sidecar_path(&map.instruction, path);
+    let (sidecar, pattern) = sidecar_path(&map.instruction, path);
     if sidecar.is_file() {
-        return format!("sidecar file {}", sidecar.display());
+        return format!("sidecar files {pattern}");
     }
     "none (no topic, metadata key or sidecar file: unlabeled)".into()
 }

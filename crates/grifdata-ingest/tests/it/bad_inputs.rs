@@ -882,7 +882,10 @@ fn a_log_without_a_named_camera_is_refused_with_the_fix() {
             if camera == "image_1" && identity == "/wrist/image/compressed"),
         "{p}"
     );
-    assert!(p.fix().contains("--cameras"), "{p}");
+    assert!(
+        p.fix().contains("name only cameras every source has"),
+        "{p}"
+    );
     let dataset = Dataset::open(&dir.path().join("ds")).unwrap();
     assert!(
         dataset
