@@ -14,6 +14,8 @@ Writers:
 
 Every camera frame shows four flat quadrants (top-left red, top-right green, bottom-left
 blue, bottom-right white) and a 2x2 grey marker that moves along the horizontal centre line.
+Two logs (`*_two_cameras*`) add a second camera, /wrist/image_raw[/compressed], whose frames
+are solid yellow, with the same header stamps as the first camera (log_time 1 ms later).
 Timing: header.stamp = T0 + k/rate (+ seeded +-3 ms jitter on camera stamps where chosen);
 log_time = stamp + 5 ms (camera) or + 1 ms (everything else); messages in log_time order.
 Run from anywhere; the default output folder is crates/grifdata-testdata/data/corpus.
@@ -55,6 +57,7 @@ OTHER_LATENCY = 1 * MS
 TICK = 200 * MS  # 5 Hz
 JOINTS = [f"joint{i}" for i in range(1, 8)]
 RED, GREEN, BLUE, WHITE, GREY = (255, 0, 0), (0, 255, 0), (0, 0, 255), (255, 255, 255), (128, 128, 128)
+YELLOW = (255, 255, 0)
 TS = get_typestore(Stores.ROS2_HUMBLE)
 
 WRITER_VERSIONS = {"mcap-ros2-support": "0.6.0", "rosbags": "0.11.9"}
@@ -63,7 +66,7 @@ CHANNELS = {"rgb8": 3, "bgr8": 3, "mono8": 1, "rgba8": 4, "bgra8": 4}
 # ---------------------------------------------------------------------------
 # The matrix. Fields: name, writer (w1/w2), storage, topic, msg (raw/comp), encoding or format,
 # hz, jitter, drop, duration_s, [chunked, compression, summary] (W1), instruction source,
-# action source, action rate.
+# action source, action rate, extra cameras ((topic, msg, enc, solid rgb), after the first one).
 # ---------------------------------------------------------------------------
 INSTRUCTIONS = iter([
     "put the red cup in the sink",
@@ -84,22 +87,26 @@ INSTRUCTIONS = iter([
     "lift the lid off the pot",
     "slide the book to the edge of the table",
     "put the carrot on the cutting board",
+    "put the pear on the plate",
+    "place the lemon next to the jar",
 ])
 
 
 def L(name, writer, storage, topic, msg, enc, hz, *, jitter=False, drop=False, dur=2.0,
       chunked=None, compression=None, summary=None, instr="none", action="state_deltas",
-      action_hz=10, layout=True, size=SIZE):
+      action_hz=10, layout=True, size=SIZE, extra=()):
     return dict(name=name, writer=writer, storage=storage, topic=topic, msg=msg, enc=enc, hz=hz,
                 jitter=jitter, drop=drop, dur=dur, chunked=chunked, compression=compression,
                 summary=summary, instr_from=instr, instruction=next(INSTRUCTIONS) if instr != "none" else None,
-                action=action, action_hz=action_hz, layout=layout, size=size)
+                action=action, action_hz=action_hz, layout=layout, size=size,
+                extra=[dict(topic=t, msg=m, enc=e, solid=tuple(c)) for t, m, e, c in extra])
 
 
 CC = "/camera/color/image_raw"
 CCC = "/camera/color/image_raw/compressed"
 HIGH = "/cam_high/image_raw/compressed"
 WRIST = "/wrist/image_raw"
+WRISTC = "/wrist/image_raw/compressed"
 FRONT = "/front_camera/image"
 BJ, RJ, BP = "bgr8; jpeg compressed bgr8", "rgb8; jpeg compressed bgr8", "bgr8; png compressed bgr8"
 
@@ -148,6 +155,14 @@ MATRIX = [
       action="joint_commands"),
     L("w2_mcap_raw_bgr8_drop", "w2", "mcap", WRIST, "raw", "bgr8", 10, drop=True, jitter=True, size=SMALL),
     L("w2_mcap_png_zstd", "w2", "mcap", HIGH, "comp", "png", 30, instr="topic", action="array"),
+    # --- two cameras (appended last, so the seeds and instructions of the logs above stay put):
+    # the first camera shows the quadrants, the second (/wrist..., sorts after /camera...) is
+    # solid yellow, same size and header stamps. 7-D /action with the "action" layout label.
+    L("w1_two_cameras_jpeg.mcap", "w1", "mcap", CCC, "comp", "jpeg", 10,
+      chunked=True, compression="zstd", summary=True, instr="topic", action="array",
+      extra=[(WRISTC, "comp", "jpeg", YELLOW)]),
+    L("w2_sqlite3_two_cameras", "w2", "sqlite3", CC, "raw", "rgb8", 10, size=SMALL, instr="topic",
+      action="array", extra=[(WRIST, "raw", "rgb8", YELLOW)]),
 ]
 
 ACTION_TOPIC = {"array": "/action", "twist": "/cmd_vel", "joint_commands": "/joint_commands",
@@ -236,15 +251,24 @@ def episode(spec, seed):
             continue
         rgb = frame_rgb(k, spec["size"])
         W, H = spec["size"]
-        header = {"stamp": stamp(st), "frame_id": "camera_color_optical_frame"}
-        if spec["msg"] == "raw":
-            enc = spec["enc"]
-            msg = {"header": header, "height": H, "width": W, "encoding": enc, "is_bigendian": 0,
-                   "step": W * CHANNELS[enc], "data": raw_bytes(rgb, enc)}
-            add(st + CAM_LATENCY, spec["topic"], "sensor_msgs/msg/Image", msg)
-        else:
-            msg = {"header": header, "format": spec["enc"], "data": compressed_bytes(rgb, spec["enc"])}
-            add(st + CAM_LATENCY, spec["topic"], "sensor_msgs/msg/CompressedImage", msg)
+
+        def add_frame(log_time, topic, kind, enc, img, frame_id):
+            header = {"stamp": stamp(st), "frame_id": frame_id}
+            if kind == "raw":
+                msg = {"header": header, "height": H, "width": W, "encoding": enc, "is_bigendian": 0,
+                       "step": W * CHANNELS[enc], "data": raw_bytes(img, enc)}
+                add(log_time, topic, "sensor_msgs/msg/Image", msg)
+            else:
+                msg = {"header": header, "format": enc, "data": compressed_bytes(img, enc)}
+                add(log_time, topic, "sensor_msgs/msg/CompressedImage", msg)
+
+        add_frame(st + CAM_LATENCY, spec["topic"], spec["msg"], spec["enc"], rgb, "camera_color_optical_frame")
+        for j, cam in enumerate(spec["extra"]):
+            # same header stamp as the first camera, log_time 1 ms later per extra camera
+            solid = np.empty((H, W, 3), np.uint8)
+            solid[:, :] = cam["solid"]
+            add_frame(st + CAM_LATENCY + (j + 1) * MS, cam["topic"], cam["msg"], cam["enc"], solid,
+                      cam["topic"].strip("/").split("/")[0] + "_optical_frame")
         stamps.append(st)
 
     # /joint_states at 50 Hz, from one tick before T0 to one tick after the episode end
@@ -420,6 +444,8 @@ def generate(out):
             "episodes": 1,
             "frames": facts["frames"],
             "quadrants": expected_quadrants(spec),
+            # further cameras after camera_topic (topics sort after it); [] for one-camera logs
+            "extra_cameras": [{"topic": c["topic"], "solid": list(c["solid"])} for c in spec["extra"]],
             # beyond the schema sketch: per-topic message counts, for the read-back check
             "message_counts": facts["counts"],
         })
@@ -503,10 +529,12 @@ def check(out):
         total += size
         problems = []
         msgs = []  # (topic, log_time, obj) where obj has attribute or dict access
+        types = {}  # topic -> ros type name, as the reader reports it
         meta = {}
         if log["writer"] == "mcap-ros2-support":
             decoded = read_mcap(path, log["summary"])
             msgs = [(t, lt, d) for t, _, lt, d in decoded]
+            types = {t: s for t, s, _, _ in decoded}
             chunks, comps, meta, footer = scan_records(path)
             if log["chunked"] != (chunks > 0):
                 problems.append(f"chunks={chunks}")
@@ -519,6 +547,7 @@ def check(out):
             with BagReader(path) as reader:
                 for conn, lt, raw in reader.messages():
                     msgs.append((conn.topic, lt, TS.deserialize_cdr(raw, conn.msgtype)))
+                    types[conn.topic] = conn.msgtype
             if log["storage"] == "mcap":
                 # a second, independent reader for the mcap storage
                 mc = next(path.glob("*.mcap"))
@@ -543,11 +572,13 @@ def check(out):
 
         cam = [o for t, _, o in msgs if t == log["camera_topic"]]
         worst = 0
+        first_shape = None
         for o in cam:
             rgb = decode_rgb(log["camera_message"], g(o, "encoding") if log["camera_message"] == "Image" else None,
                              g(o, "height") if log["camera_message"] == "Image" else 0,
                              g(o, "width") if log["camera_message"] == "Image" else 0,
                              g(o, "step") if log["camera_message"] == "Image" else 0, g(o, "data"))
+            first_shape = first_shape or rgb.shape[:2]
             if log["camera_message"] == "Image" and g(o, "encoding") != log["encoding"]:
                 problems.append("encoding")
             if log["camera_message"] == "CompressedImage" and g(o, "format") != log["encoding"]:
@@ -577,10 +608,39 @@ def check(out):
             first = next(o for t, _, o in msgs if t == "/action")
             if len(g(first, "data")) != 7:
                 problems.append("action len")
+        # further cameras: solid colour on every frame, one frame per first-camera frame, same stamps
+        extra_info = ""
+        if not isinstance(log.get("extra_cameras"), list):
+            problems.append("extra_cameras missing")
+        for ec in log.get("extra_cameras") or []:
+            if not ec["topic"] > log["camera_topic"]:
+                problems.append(f"{ec['topic']} does not sort after {log['camera_topic']}")
+            ecam = [o for t, _, o in msgs if t == ec["topic"]]
+            kind = {"sensor_msgs/msg/Image": "Image",
+                    "sensor_msgs/msg/CompressedImage": "CompressedImage"}.get(types.get(ec["topic"]))
+            if kind is None or len(ecam) != len(cam):
+                problems.append(f"{ec['topic']}: {len(ecam)} frames of {types.get(ec['topic'])}, want {len(cam)}")
+                continue
+            ew = 0
+            for o in ecam:
+                rgb = decode_rgb(kind, g(o, "encoding") if kind == "Image" else None,
+                                 g(o, "height") if kind == "Image" else 0,
+                                 g(o, "width") if kind == "Image" else 0,
+                                 g(o, "step") if kind == "Image" else 0, g(o, "data"))
+                if rgb.shape[:2] != first_shape:
+                    problems.append(f"{ec['topic']}: size {rgb.shape[:2]} != {first_shape}")
+                ew = max(ew, int(np.max(np.abs(rgb.astype(int) - np.array(ec["solid"])))))
+            if ew > 8:
+                problems.append(f"{ec['topic']}: not solid {ec['solid']} (max |dRGB| {ew})")
+            est = [g(g(g(o, "header"), "stamp"), "sec") * NS + g(g(g(o, "header"), "stamp"), "nanosec")
+                   for o in ecam]
+            if est != st:
+                problems.append(f"{ec['topic']}: header stamps differ from {log['camera_topic']}")
+            extra_info += f" +{len(ecam)} {ec['topic']} solid |d|={ew}"
         status = "ok" if not problems else "FAIL " + "; ".join(problems)
         failures += bool(problems)
         print(f"{log['path']:50s} {log['writer']:17s} {log['storage']:7s} {len(cam):3d} cam "
-              f"{len(msgs):4d} msgs frames={frames:2d} max|dRGB|={worst:2d} {size:7d} B  {status}")
+              f"{len(msgs):4d} msgs frames={frames:2d} max|dRGB|={worst:2d} {size:7d} B  {status}{extra_info}")
     print(f"{len(doc['logs'])} logs, {total} bytes, {failures} failed")
     return failures
 

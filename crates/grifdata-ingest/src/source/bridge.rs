@@ -244,7 +244,7 @@ impl Format for Bridge {
             "none (no lang.txt: unlabeled)"
         };
         let mapping = format!(
-            "cameras {}; state obs_dict.pkl full_state (7-D end effector); action policy_out.pkl actions (recorded commands); instruction {instruction}",
+            "BridgeData mapping: cameras {}; state obs_dict.pkl full_state (7-D end effector); action policy_out.pkl actions (recorded commands); instruction {instruction}",
             if cameras.is_empty() {
                 "none".to_owned()
             } else {

@@ -147,3 +147,103 @@ fn every_corpus_log_ingests_right_with_no_recipe() {
     }
     assert!(failures.is_empty(), "{}", failures.join("\n"));
 }
+
+/// Each episode's first stored frame of camera 0, in episode order.
+fn first_frames(out: &Path) -> Vec<image::RgbImage> {
+    let dataset = Dataset::open(out).unwrap();
+    let mut frames = std::collections::BTreeMap::new();
+    for file in dataset.data_files().unwrap() {
+        for batch in dataset.frames(&file, 512).unwrap() {
+            let batch = batch.unwrap();
+            let episodes = batch
+                .column_by_name("episode_index")
+                .unwrap()
+                .as_primitive::<arrow_array::types::Int64Type>()
+                .clone();
+            let images = batch.column_by_name("observation.images.image_0").unwrap();
+            let bytes = images.as_struct().column(0).as_binary::<i32>().clone();
+            for row in 0..batch.num_rows() {
+                frames.entry(episodes.value(row)).or_insert_with(|| {
+                    image::load_from_memory(bytes.value(row))
+                        .unwrap()
+                        .into_rgb8()
+                });
+            }
+        }
+    }
+    frames.into_values().collect()
+}
+
+#[test]
+fn one_and_two_camera_logs_keep_every_episode_in_any_order() {
+    let expected = expected();
+    let logs = expected["logs"].as_array().unwrap();
+    let two_camera: Vec<&Value> = logs
+        .iter()
+        .filter(|l| l["extra_cameras"].as_array().is_some_and(|c| !c.is_empty()))
+        .collect();
+    assert!(two_camera.len() >= 2, "the corpus has two-camera logs");
+    let dir = tempfile::tempdir().unwrap();
+    for (k, two) in two_camera.iter().enumerate() {
+        // Every one-camera log with the same camera topic and widths (7 joints, 7-D array).
+        let mut group: Vec<&str> = logs
+            .iter()
+            .filter(|l| {
+                l["camera_topic"] == two["camera_topic"]
+                    && l["action_from"] == "array"
+                    && l["encoding"] != "mono8"
+                    && l["extra_cameras"].as_array().is_some_and(Vec::is_empty)
+            })
+            .map(|l| l["path"].as_str().unwrap())
+            .collect();
+        assert!(
+            !group.is_empty(),
+            "a one-camera partner for {}",
+            two["path"]
+        );
+        group.push(two["path"].as_str().unwrap());
+        let extra = two["extra_cameras"][0]["topic"].as_str().unwrap();
+        for (o, order) in [group.clone(), group.iter().rev().copied().collect()]
+            .into_iter()
+            .enumerate()
+        {
+            let sources = order
+                .iter()
+                .map(|p| grifdata_testdata::path(&format!("corpus/{p}")))
+                .collect();
+            let out = dir.path().join(format!("mixed{k}-{o}"));
+            let lines = Lines::default();
+            let report = ingest(&options(sources, &out), &lines).unwrap();
+            let lines = lines.0.into_inner().unwrap().join("\n");
+            assert!(
+                report.problems.is_empty(),
+                "{order:?}: {:?}",
+                report.problems
+            );
+            assert_eq!(report.new_episodes, order.len() as u64, "{order:?}");
+            assert!(
+                lines.contains(&format!(
+                    "cameras not ingested (not in every source): {extra}"
+                )),
+                "{lines}"
+            );
+            let dataset = Dataset::open(&out).unwrap();
+            assert!(
+                !dataset
+                    .info
+                    .features
+                    .contains_key("observation.images.image_1")
+            );
+            // Every stored first frame is the shared camera's patch, not the solid extra one.
+            for frame in first_frames(&out) {
+                let (w, h) = (frame.width(), frame.height());
+                let top_left = frame.get_pixel(w / 4, h / 4).0;
+                let bottom_left = frame.get_pixel(w / 4, 3 * h / 4).0;
+                assert!(
+                    top_left[2] < 80 && bottom_left[2] > 170,
+                    "{order:?}: a frame of the extra camera was stored: {top_left:?} {bottom_left:?}"
+                );
+            }
+        }
+    }
+}
