@@ -52,6 +52,16 @@ pub enum Command {
     /// before and a rerun gives the same result as an uninterrupted run. Skipped episodes
     /// or messages are listed and the run exits 3 (--strict: exit 1, nothing written).
     Ingest(IngestArgs),
+    /// Join datasets into one: episodes re-indexed, tasks unified, statistics exact.
+    ///
+    /// Episodes follow the inputs' order, then each input's order; the shards of one
+    /// sharded ingest (`ingest --shard I/N`) go back into the order of the run's sources, so
+    /// merging every shard gives the bytes of an unsharded ingest. Frames are copied as
+    /// stored. A source that an earlier input already holds (same content hash) is kept
+    /// once and reported. Inputs with other cameras, image sizes, fps or state/action
+    /// components are refused by name. Splits, plans and paraphrases are not carried over:
+    /// run `grifdata split` on the result. One transaction: killed, --out is as before.
+    Merge(MergeArgs),
     /// Choose the held-out evaluation set and nested annotation budgets.
     ///
     /// Writes meta/grif/splits.parquet (per episode: labeled, train / heldout, one column per
@@ -165,6 +175,16 @@ pub struct IngestArgs {
     /// as not ingested. A source without one of these is refused by name.
     #[arg(long, value_delimiter = ',', value_name = "TOPIC|FOLDER,...")]
     pub cameras: Vec<String>,
+    /// Ingest one shard of the sources: `I/N` (0-based), or `auto` to read a scheduler's
+    /// array index (`SLURM_ARRAY_TASK_ID` with `SLURM_ARRAY_TASK_COUNT`, or Kubernetes'
+    /// `JOB_COMPLETION_INDEX` with `GRIFDATA_SHARD_COUNT`). Sources go to shards by a stable
+    /// hash of their path below the SOURCE argument, so every shard agrees with no
+    /// coordination; write each shard to its own --out, then `grifdata merge` them.
+    #[arg(long, value_name = "I/N|auto")]
+    pub shard: Option<String>,
+    /// Print how many sources and bytes each of N shards would get, and exit.
+    #[arg(long, value_name = "N")]
+    pub plan_shards: Option<u32>,
     /// Control rate in Hz.
     #[arg(long, default_value_t = 5)]
     pub fps: u32,
@@ -208,6 +228,26 @@ pub struct InfoArgs {
     /// Print JSON instead of text.
     #[arg(long)]
     pub json: bool,
+}
+
+/// `grifdata merge`.
+#[derive(Debug, Args)]
+pub struct MergeArgs {
+    /// Datasets to merge, in order.
+    #[arg(required = true, value_name = "DATASET")]
+    pub inputs: Vec<PathBuf>,
+    /// The merged dataset to write.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Replace --out if it exists.
+    #[arg(long)]
+    pub overwrite: bool,
+    /// Write nothing when a source would be dropped as a duplicate (exit 1).
+    #[arg(long)]
+    pub strict: bool,
+    /// Threads that decode frames for the statistics (default: all cores).
+    #[arg(long)]
+    pub jobs: Option<usize>,
 }
 
 /// `grifdata validate`.

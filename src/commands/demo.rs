@@ -79,6 +79,7 @@ pub fn run(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
         overwrite: false,
         strict: false,
         cameras: Vec::new(),
+        shard: None,
     };
     let report = grifdata_ingest::ingest(&options, &grifdata_ingest::Silent)?;
     for problem in &report.problems {

@@ -5,6 +5,7 @@ use std::sync::Mutex;
 use anyhow::{Context, bail};
 use grifdata_format::ImageCodec;
 use grifdata_format::Progress;
+use grifdata_ingest::shard::Shard;
 use grifdata_ingest::source::discover;
 use grifdata_ingest::{Events, Fit, ImageOptions, IngestOptions, Problem, Recipe, Skip, ingest};
 
@@ -87,6 +88,86 @@ fn parse_size(text: &str) -> anyhow::Result<(u32, u32)> {
     }
 }
 
+/// `--shard I/N`, or `auto`: the array index a scheduler sets.
+fn parse_shard(text: &str) -> anyhow::Result<Shard> {
+    if text != "auto" {
+        return Shard::parse(text).map_err(|e| anyhow::anyhow!("--shard {e}"));
+    }
+    let var = |name: &str| std::env::var(name).ok().filter(|v| !v.trim().is_empty());
+    let number = |name: &str, value: String| -> anyhow::Result<u32> {
+        value
+            .trim()
+            .parse()
+            .with_context(|| format!("--shard auto: {name}={value:?} is not a number"))
+    };
+    let (index, count) = if let Some(id) = var("SLURM_ARRAY_TASK_ID") {
+        let Some(count) = var("SLURM_ARRAY_TASK_COUNT") else {
+            bail!(
+                "--shard auto: SLURM_ARRAY_TASK_ID is set but SLURM_ARRAY_TASK_COUNT is not; pass --shard I/N"
+            );
+        };
+        // Arrays may start at any index (--array=1-8): count from the first.
+        let min = var("SLURM_ARRAY_TASK_MIN")
+            .map(|m| number("SLURM_ARRAY_TASK_MIN", m))
+            .transpose()?
+            .unwrap_or(0);
+        let id = number("SLURM_ARRAY_TASK_ID", id)?;
+        (
+            id.saturating_sub(min),
+            number("SLURM_ARRAY_TASK_COUNT", count)?,
+        )
+    } else if let Some(index) = var("JOB_COMPLETION_INDEX") {
+        let Some(count) = var("GRIFDATA_SHARD_COUNT") else {
+            bail!(
+                "--shard auto: JOB_COMPLETION_INDEX is set but GRIFDATA_SHARD_COUNT is not; set it to the Job's completions"
+            );
+        };
+        (
+            number("JOB_COMPLETION_INDEX", index)?,
+            number("GRIFDATA_SHARD_COUNT", count)?,
+        )
+    } else {
+        bail!(
+            "--shard auto: no scheduler index found (SLURM_ARRAY_TASK_ID with SLURM_ARRAY_TASK_COUNT, or JOB_COMPLETION_INDEX with GRIFDATA_SHARD_COUNT); pass --shard I/N"
+        );
+    };
+    Shard::new(index, count).map_err(|e| anyhow::anyhow!("--shard auto: {e}"))
+}
+
+/// `--plan-shards N`: sources and bytes per shard, so a user can size the array.
+fn plan_shards(args: &IngestArgs, count: u32) -> anyhow::Result<Outcome> {
+    if count == 0 {
+        bail!("--plan-shards needs at least 1 shard");
+    }
+    let units = discover(&args.sources)?;
+    let mut per: Vec<(u64, u64)> = vec![(0, 0); count as usize];
+    for unit in &units {
+        let shard = grifdata_ingest::shard::shard_of(unit, count) as usize;
+        per[shard].0 += 1;
+        per[shard].1 += grifdata_ingest::source::size_of(&unit.path);
+    }
+    output::data_line("| shard | sources | bytes |");
+    output::data_line("|---:|---:|---:|");
+    for (i, (sources, bytes)) in per.iter().enumerate() {
+        output::data_line(&format!(
+            "| {i}/{count} | {} | {} |",
+            thousands(*sources),
+            human_bytes(*bytes)
+        ));
+    }
+    let empty = per.iter().filter(|(n, _)| *n == 0).count();
+    output::note(&format!(
+        "{} sources over {count} shards{}",
+        thousands(units.len() as u64),
+        if empty > 0 {
+            format!("; {empty} shard(s) would get none: use fewer shards")
+        } else {
+            String::new()
+        }
+    ));
+    Ok(Outcome::Clean)
+}
+
 /// Every source's mapping as `#` lines (what the run would print), then the recipe in use
 /// as TOML: the given one, or the one inferred from the first log. The mapping comes from
 /// each source's scan, the same call the run makes.
@@ -140,9 +221,13 @@ fn print_config(args: &IngestArgs, recipe: Option<&Recipe>) -> anyhow::Result<Ou
 )]
 pub fn run(args: &IngestArgs, quiet: bool) -> anyhow::Result<Outcome> {
     let recipe = args.config.as_deref().map(Recipe::read).transpose()?;
+    if let Some(count) = args.plan_shards {
+        return plan_shards(args, count);
+    }
     if args.print_config {
         return print_config(args, recipe.as_ref());
     }
+    let shard = args.shard.as_deref().map(parse_shard).transpose()?;
     let Some(out) = &args.out else {
         bail!("--out DATASET is required (the dataset to create or append to)");
     };
@@ -176,6 +261,7 @@ pub fn run(args: &IngestArgs, quiet: bool) -> anyhow::Result<Outcome> {
         overwrite: args.overwrite,
         strict: args.strict,
         cameras: args.cameras.clone(),
+        shard,
     };
     let events = CliEvents {
         bar: progress::Bar::bytes(quiet),

@@ -4,6 +4,7 @@ mod augment;
 mod demo;
 mod info;
 mod ingest;
+mod merge;
 mod plan;
 mod split;
 mod sweep;
@@ -19,6 +20,7 @@ pub fn run(cli: Cli) -> anyhow::Result<Outcome> {
     match cli.command {
         Command::Ingest(args) => ingest::run(&args, cli.quiet),
         Command::Synth(args) => synth::run(&args, cli.quiet),
+        Command::Merge(args) => merge::run(&args, cli.quiet),
         Command::Split(args) => split::run(&args),
         Command::Plan(args) => plan::run(&args, cli.quiet),
         Command::Train(args) => train::run(&args, cli.quiet),

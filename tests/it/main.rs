@@ -8,6 +8,7 @@ mod ingest;
 mod interop_python;
 mod layering;
 mod library_messages;
+mod merge;
 mod plan;
 mod schemas_drift;
 mod split;

@@ -73,6 +73,7 @@ fn child(frames: u64) {
             content_hash: content_hash(b"bench"),
             size_bytes: 0,
             format: SourceFormat::Generated,
+            order: None,
         })
         .unwrap();
     let mut bytes = 0_u64;

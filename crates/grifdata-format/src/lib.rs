@@ -18,6 +18,7 @@
 //! let hash = grifdata_format::content_hash(b"source bytes");
 //! let source = writer.add_source(&SourceRecord {
 //!     path: "log.mcap".into(), content_hash: hash.clone(), size_bytes: 12, format: SourceFormat::Mcap,
+//!     order: None,
 //! })?;
 //! let frame = EncodedImage::encode_rgb(&vec![0; 64 * 64 * 3], 64, 64, ImageCodec::Png)?;
 //! writer.write_episode(&EpisodeData {
@@ -40,6 +41,7 @@ mod image;
 mod info;
 pub mod layout;
 pub mod manifest;
+pub mod merge;
 mod option;
 pub mod paraphrases;
 pub mod progress;
@@ -58,8 +60,8 @@ pub use error::{FormatError, Result};
 pub use image::{EncodedImage, ImageCodec, decode_rgb};
 pub use info::{Feature, Info};
 pub use manifest::{
-    EpisodeRecord, Manifest, SourceFormat, SourceKind, SourceRange, SourceRecord, SplitSummary,
-    content_hash,
+    EpisodeRecord, Manifest, ShardRecord, SourceFormat, SourceKind, SourceRange, SourceRecord,
+    SplitSummary, content_hash,
 };
 pub use option::BadOption;
 pub use progress::{Progress, Silent};

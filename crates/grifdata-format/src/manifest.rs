@@ -64,6 +64,22 @@ pub struct SourceRecord {
     pub size_bytes: u64,
     /// Format the source was read as.
     pub format: SourceFormat,
+    /// Position of the source among all the sources its run found (before a shard took its
+    /// share), so `grifdata merge` can put the episodes of a sharded run back in the order an
+    /// unsharded run writes. Only sharded runs (and merges of some of their shards) record it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub order: Option<u64>,
+}
+
+/// A dataset made by some shards of one sharded ingest (`grifdata ingest --shard I/N`).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+pub struct ShardRecord {
+    /// Identifies the run: a hash of its SOURCE arguments and options, the same in every shard.
+    pub run: String,
+    /// Shards in the run.
+    pub count: u32,
+    /// The shards this dataset holds, ascending.
+    pub indices: Vec<u32>,
 }
 
 /// Which part of its source an episode came from.
@@ -158,6 +174,9 @@ pub struct Manifest {
     /// Summary of `meta/grif/splits.parquet`, written by `grifdata split`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub split: Option<SplitSummary>,
+    /// Set when the dataset holds some, not all, shards of a sharded ingest.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shard: Option<ShardRecord>,
 }
 
 /// What `grifdata split` recorded in the manifest.

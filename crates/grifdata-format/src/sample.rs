@@ -38,6 +38,7 @@ pub fn write_dataset(
         content_hash: content_hash(b"grifdata sample"),
         size_bytes: 0,
         format: SourceFormat::Generated,
+        order: None,
     })?;
     for (index, (frames, instruction)) in (0_u64..).zip(episodes) {
         writer.write_episode(&episode(

@@ -36,7 +36,7 @@ use crate::image::EncodedImage;
 use crate::info::{Feature, Info, to_json_indent4};
 use crate::layout::{self, columns};
 use crate::manifest::{
-    EpisodeRecord, MANIFEST_FORMAT_VERSION, SourceKind, SourceRange, SourceRecord,
+    EpisodeRecord, MANIFEST_FORMAT_VERSION, ShardRecord, SourceKind, SourceRange, SourceRecord,
 };
 use crate::schema::{self, LIST_ELEMENT};
 use crate::stats::{FeatureStats, STAT_NAMES, StatsSummary};
@@ -343,6 +343,7 @@ pub struct DatasetWriter {
     sources_part: BufWriter<File>,
     episodes_part: BufWriter<File>,
     source_count: u64,
+    shard: Option<ShardRecord>,
     finished: bool,
 }
 
@@ -419,6 +420,7 @@ impl DatasetWriter {
             total_frames: 0,
             total_episodes: 0,
             source_count: 0,
+            shard: None,
             finished: false,
         })
     }
@@ -486,6 +488,7 @@ impl DatasetWriter {
         for source in &manifest.sources {
             self.add_source(source)?;
         }
+        self.shard.clone_from(&manifest.shard);
         for record in &manifest.episodes {
             write_json_line(
                 &mut self.episodes_part,
@@ -555,6 +558,17 @@ impl DatasetWriter {
     #[must_use]
     pub fn episodes_written(&self) -> u64 {
         self.total_episodes
+    }
+
+    /// Marks the dataset as holding these shards of a sharded ingest (`None`: a whole run).
+    pub fn set_shard(&mut self, shard: Option<ShardRecord>) {
+        self.shard = shard;
+    }
+
+    /// The shards the dataset holds, when it holds part of a sharded ingest.
+    #[must_use]
+    pub fn shard(&self) -> Option<&ShardRecord> {
+        self.shard.as_ref()
     }
 
     /// Records an input source and returns the index episodes refer to it by.
@@ -1031,11 +1045,21 @@ impl DatasetWriter {
             "{{\n  \"format_version\": {MANIFEST_FORMAT_VERSION},\n  \"grifdata_version\": {},\n",
             serde_json::Value::from(env!("CARGO_PKG_VERSION"))
         );
+        let shard = self
+            .shard
+            .as_ref()
+            .map(|s| {
+                serde_json::to_string(s).map_err(|cause| FormatError::Json {
+                    path: path.clone(),
+                    cause,
+                })
+            })
+            .transpose()?;
         let mut body = || -> std::io::Result<()> {
             out.write_all(header.as_bytes())?;
             for (key, part, last) in [
                 ("sources", &sources_path, false),
-                ("episodes", &episodes_path, true),
+                ("episodes", &episodes_path, shard.is_none()),
             ] {
                 write!(out, "  \"{key}\": [")?;
                 let reader = BufReader::new(File::open(part)?);
@@ -1044,6 +1068,9 @@ impl DatasetWriter {
                     write!(out, "{separator}{}", line?)?;
                 }
                 write!(out, "\n  ]{}\n", if last { "" } else { "," })?;
+            }
+            if let Some(shard) = &shard {
+                writeln!(out, "  \"shard\": {shard}")?;
             }
             out.write_all(b"}\n")?;
             out.flush()?;

@@ -23,6 +23,7 @@ mod layout;
 pub mod pickle;
 pub mod recipe;
 pub mod run;
+pub mod shard;
 mod skip;
 pub mod source;
 

@@ -24,7 +24,7 @@ use std::time::Duration;
 
 use grifdata_format::{
     CameraSpec, DatasetConfig, DatasetWriter, EncodedImage, EpisodeData, EpisodeMeta,
-    EpisodeRecord, ExistingOutput, Manifest, Progress, SourceRecord, WriteSummary,
+    EpisodeRecord, ExistingOutput, Manifest, Progress, ShardRecord, SourceRecord, WriteSummary,
 };
 
 use crate::align::Shown;
@@ -32,6 +32,7 @@ use crate::error::{IngestError, Problem};
 use crate::frame::{FrameInput, ImageOptions};
 use crate::layout;
 use crate::recipe::Recipe;
+use crate::shard::Shard;
 use crate::skip::Skip;
 use crate::source::{
     EpisodeHandle, EpisodePlan, Scanned, Sink, Unit, discover, episode_label, size_of,
@@ -59,6 +60,8 @@ pub struct IngestOptions {
     /// The dataset's cameras by topic (logs) or folder (Bridge), in column order; empty:
     /// the cameras every source has.
     pub cameras: Vec<String>,
+    /// Ingest only this shard's share of the sources (`None`: all of them).
+    pub shard: Option<Shard>,
 }
 
 /// What an ingest reports while it runs (called from the caller's thread): progress in the
@@ -262,10 +265,31 @@ pub fn ingest(options: &IngestOptions, events: &dyn Events) -> Result<IngestRepo
         )
         .into());
     }
-    let units = discover(&options.sources)?;
+    let (units, positions): (Vec<Unit>, Vec<u64>) = discover(&options.sources)?
+        .into_iter()
+        .enumerate()
+        .filter(|(_, unit)| {
+            options
+                .shard
+                .is_none_or(|s| crate::shard::shard_of(unit, s.count) == s.index)
+        })
+        .map(|(i, unit)| (unit, i as u64))
+        .unzip();
     let total_bytes: u64 = units.iter().map(|u| size_of(&u.path)).sum();
 
     let (known, mut writer) = open_existing(options)?;
+    if let Some(w) = &writer
+        && w.shard() != shard_record(options).as_ref()
+    {
+        let held = w.shard().map_or_else(
+            || "a whole (unsharded) ingest".to_owned(),
+            |s| format!("shard(s) {:?} of {} of run {}", s.indices, s.count, s.run),
+        );
+        return Err(IngestError::Usage(format!(
+            "{} holds {held}; write each shard of a run to a folder of its own, and append to a shard only with the same sources and options",
+            options.out.display()
+        )));
+    }
 
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(options.jobs.max(1))
@@ -300,9 +324,9 @@ pub fn ingest(options: &IngestOptions, events: &dyn Events) -> Result<IngestRepo
             cancelled: &cancelled,
             known: &known,
         };
-        let (units, verdicts) = (&units, layout.verdicts);
+        let (units, positions, verdicts) = (&units, &positions, layout.verdicts);
         scope.spawn(move || {
-            read_all(units, scans, verdicts, &shared, &reader_tx);
+            read_all(units, positions, scans, verdicts, &shared, &reader_tx);
             let _ = reader_tx.send(Msg::Done);
         });
         drop(tx);
@@ -338,6 +362,38 @@ pub fn ingest(options: &IngestOptions, events: &dyn Events) -> Result<IngestRepo
         report.written = Some(writer.finish()?);
     }
     Ok(report)
+}
+
+/// Identifies a sharded run: the same in every shard given the same SOURCE arguments and
+/// options, different for another run.
+fn run_id(options: &IngestOptions, count: u32) -> String {
+    use sha2::{Digest, Sha256};
+    let mut hasher = Sha256::new();
+    for source in &options.sources {
+        hasher.update(source.to_string_lossy().as_bytes());
+        hasher.update([0]);
+    }
+    let image = &options.image;
+    hasher.update(
+        format!(
+            "fps={};size={}x{};fit={:?};codec={:?};cameras={:?};shards={count}",
+            options.fps, image.width, image.height, image.fit, image.codec, options.cameras
+        )
+        .as_bytes(),
+    );
+    if let Some(recipe) = &options.recipe {
+        hasher.update(recipe.to_toml().as_bytes());
+    }
+    grifdata_format::manifest::hash_string(&hasher.finalize()[..16])
+}
+
+/// The manifest's record of a sharded run's shard.
+fn shard_record(options: &IngestOptions) -> Option<ShardRecord> {
+    options.shard.map(|s| ShardRecord {
+        run: run_id(options, s.count),
+        count: s.count,
+        indices: vec![s.index],
+    })
 }
 
 /// The content hashes the output already holds, and a writer appending to it (none for a
@@ -426,6 +482,7 @@ struct Shared<'a> {
 
 fn read_all(
     units: &[Unit],
+    positions: &[u64],
     scans: Vec<Result<Scanned, Skip>>,
     verdicts: Vec<layout::Verdict>,
     shared: &Shared<'_>,
@@ -433,7 +490,8 @@ fn read_all(
 ) {
     let mut next_seq = 0;
     let mut seen = HashSet::new();
-    for ((unit, scan), verdict) in units.iter().zip(scans).zip(verdicts) {
+    for (((unit, &position), scan), verdict) in units.iter().zip(positions).zip(scans).zip(verdicts)
+    {
         if shared.cancelled.load(Ordering::Relaxed) {
             return;
         }
@@ -494,6 +552,7 @@ fn read_all(
                 content_hash: scanned.content_hash.clone(),
                 size_bytes: scanned.size,
                 format: unit.format.record_format(),
+                order: shared.options.shard.map(|_| position),
             },
             display: unit.path.clone(),
         };
@@ -719,7 +778,9 @@ fn write_one(
         } else {
             ExistingOutput::Refuse
         };
-        *writer = Some(DatasetWriter::create(&options.out, config, existing)?);
+        let mut created = DatasetWriter::create(&options.out, config, existing)?;
+        created.set_shard(shard_record(options));
+        *writer = Some(created);
     }
     let Some(w) = writer.as_mut() else {
         unreachable!("created above")

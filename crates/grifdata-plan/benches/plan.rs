@@ -47,6 +47,7 @@ fn run(episodes: u64, frames: u64) {
         sources: Vec::new(),
         episodes: records,
         split: None,
+        shard: None,
     };
     let table = split(
         &manifest,

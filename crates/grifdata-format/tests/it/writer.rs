@@ -28,6 +28,7 @@ fn source() -> SourceRecord {
         content_hash: content_hash(b"grifdata sample"),
         size_bytes: 0,
         format: SourceFormat::Generated,
+        order: None,
     }
 }
 

@@ -269,6 +269,7 @@ pub(crate) fn options(sources: Vec<PathBuf>, out: &Path) -> IngestOptions {
         overwrite: false,
         strict: false,
         cameras: Vec::new(),
+        shard: None,
     }
 }
 

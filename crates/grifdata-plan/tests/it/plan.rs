@@ -57,6 +57,7 @@ fn random_manifest(
         sources: Vec::new(),
         episodes,
         split: None,
+        shard: None,
     };
     (manifest, tasks)
 }

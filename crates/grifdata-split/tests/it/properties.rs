@@ -43,6 +43,7 @@ fn manifest(episodes: Vec<EpisodeRecord>) -> Manifest {
         sources: Vec::new(),
         episodes,
         split: None,
+        shard: None,
     }
 }
 

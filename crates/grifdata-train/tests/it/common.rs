@@ -43,6 +43,7 @@ pub fn colour_dataset(root: &Path) {
             content_hash: hash.clone(),
             size_bytes: 0,
             format: SourceFormat::Generated,
+            order: None,
         })
         .unwrap();
     for e in 0..240u64 {

@@ -1,0 +1,73 @@
+//! Sharded ingest: every shard of an array job finds the same sources, keeps those whose
+//! path hashes to its index, and writes a dataset of its own; `grifdata merge` joins them.
+//! No coordination is needed: the assignment is a stable hash of each source's path relative
+//! to the SOURCE argument it was found under, so a rerun of one shard redoes only that shard.
+
+use sha2::{Digest, Sha256};
+
+use crate::source::Unit;
+
+/// One shard of a sharded run: `index` of `count` (0-based).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Shard {
+    /// This shard, 0-based.
+    pub index: u32,
+    /// Shards in the run.
+    pub count: u32,
+}
+
+impl Shard {
+    /// A shard, checked: `count` at least 1, `index` below it.
+    ///
+    /// # Errors
+    /// When the numbers cannot name a shard.
+    pub fn new(index: u32, count: u32) -> Result<Self, String> {
+        if count == 0 {
+            return Err("a run has at least 1 shard".into());
+        }
+        if index >= count {
+            return Err(format!(
+                "shard index {index} is not below the shard count {count} (indices are 0-based)"
+            ));
+        }
+        Ok(Self { index, count })
+    }
+
+    /// Parses `I/N`.
+    ///
+    /// # Errors
+    /// When the text is not two numbers naming a shard.
+    pub fn parse(text: &str) -> Result<Self, String> {
+        let (i, n) = text
+            .split_once('/')
+            .ok_or_else(|| format!("{text:?} is not I/N (for example 0/4)"))?;
+        let number = |s: &str| {
+            s.trim()
+                .parse::<u32>()
+                .map_err(|_| format!("{text:?} is not I/N (for example 0/4)"))
+        };
+        Self::new(number(i)?, number(n)?)
+    }
+}
+
+/// The relative path a unit is assigned by: its path below the SOURCE argument it was found
+/// under (its file name when the argument was the file itself).
+#[must_use]
+pub fn key_of(unit: &Unit) -> String {
+    let relative = unit.path.strip_prefix(&unit.root).unwrap_or(&unit.path);
+    let relative = if relative.as_os_str().is_empty() {
+        unit.path.file_name().map_or(relative, std::path::Path::new)
+    } else {
+        relative
+    };
+    relative.to_string_lossy().replace('\\', "/")
+}
+
+/// The shard (of `count`) a unit belongs to.
+#[must_use]
+pub fn shard_of(unit: &Unit, count: u32) -> u32 {
+    let digest = Sha256::digest(key_of(unit).as_bytes());
+    let mut head = [0_u8; 8];
+    head.copy_from_slice(&digest[..8]);
+    (u64::from_le_bytes(head) % u64::from(count.max(1))) as u32
+}
