@@ -393,3 +393,24 @@ fn shard_options_say_what_is_wrong() {
         .sum();
     assert_eq!(counts, 5, "{text}");
 }
+
+#[test]
+fn python_tools_load_a_merged_dataset() {
+    let dir = tempfile::tempdir().unwrap();
+    let a = dir.path().join("a");
+    let b = dir.path().join("b");
+    for (source, out) in [(testdata("bridge_raw"), &a), (testdata("mcap"), &b)] {
+        let (code, text) = run(&["ingest", &source, "--out", path(out), "--image-size", "32"]);
+        assert_eq!(code, Some(0), "{text}");
+    }
+    let merged = dir.path().join("merged");
+    let (code, text) = run(&["merge", path(&a), path(&b), "--out", path(&merged)]);
+    assert_eq!(code, Some(0), "{text}");
+    let stdout = support::run_python("check_dataset.py", &[&merged]);
+    let seen: serde_json::Value = serde_json::from_str(stdout.lines().last().unwrap()).unwrap();
+    let manifest = Manifest::read(&merged).unwrap().unwrap();
+    let frames: u64 = manifest.episodes.iter().map(|e| e.length).sum();
+    assert_eq!(seen["episodes"], manifest.episodes.len() as u64);
+    assert_eq!(seen["rows"], frames);
+    assert_eq!(seen["hf_rows"], seen["rows"]);
+}
