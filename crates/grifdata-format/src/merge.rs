@@ -72,18 +72,22 @@ pub struct MergeReport {
     pub aborted_strict: bool,
 }
 
-/// One input, opened.
+/// One input, opened. Only what the merge needs per episode is kept: its manifest record
+/// and where its rows are (a data file index and a row group), not the episode table.
 struct Input {
-    dataset: Dataset,
+    root: PathBuf,
+    info: crate::info::Info,
     manifest: Manifest,
-    /// Per episode (by index): data file and row group.
-    places: Vec<(PathBuf, usize)>,
+    /// The data files episodes live in.
+    files: Vec<PathBuf>,
+    /// Per episode (by index): index into `files`, and row group.
+    places: Vec<(u32, u32)>,
 }
 
 impl Input {
     fn open(path: &Path) -> Result<Self> {
-        let dataset = Dataset::open(path)?;
-        let Some(manifest) = dataset.manifest.clone() else {
+        let mut dataset = Dataset::open(path)?;
+        let Some(manifest) = dataset.manifest.take() else {
             return Err(FormatError::Invalid {
                 path: path.to_path_buf(),
                 message: "has no meta/grif/manifest.json (it was not written by grifdata), so its \
@@ -102,21 +106,27 @@ impl Input {
             });
         }
         // The writer puts each episode in a row group of its own, in episode order.
-        let mut seen: HashMap<(u64, u64), usize> = HashMap::new();
+        let mut files: Vec<PathBuf> = Vec::new();
+        let mut seen: HashMap<(u64, u64), (u32, u32)> = HashMap::new();
         let places = dataset
             .episodes
             .iter()
             .map(|e| {
                 let key = (e.data_chunk_index, e.data_file_index);
-                let group = seen.entry(key).or_insert(0);
-                let place = (path.join(layout::data_file(key.0, key.1)), *group);
+                let (file, group) = seen.entry(key).or_insert_with(|| {
+                    files.push(path.join(layout::data_file(key.0, key.1)));
+                    ((files.len() - 1) as u32, 0)
+                });
+                let place = (*file, *group);
                 *group += 1;
                 place
             })
             .collect();
         Ok(Self {
-            dataset,
+            root: dataset.root,
+            info: dataset.info,
             manifest,
+            files,
             places,
         })
     }
@@ -247,8 +257,8 @@ fn open_inputs(paths: &[PathBuf]) -> Result<(Vec<Input>, DatasetConfig)> {
     let configs: Vec<DatasetConfig> = inputs
         .iter()
         .map(|i| {
-            DatasetConfig::from_info(&i.dataset.info).map_err(|message| FormatError::Invalid {
-                path: i.dataset.root.clone(),
+            DatasetConfig::from_info(&i.info).map_err(|message| FormatError::Invalid {
+                path: i.root.clone(),
                 message: format!("cannot be merged: {message}"),
             })
         })
@@ -256,10 +266,10 @@ fn open_inputs(paths: &[PathBuf]) -> Result<(Vec<Input>, DatasetConfig)> {
     for (input, config) in inputs.iter().zip(&configs).skip(1) {
         if let Some(why) = incompatible(&configs[0], config) {
             return Err(FormatError::Invalid {
-                path: input.dataset.root.clone(),
+                path: input.root.clone(),
                 message: format!(
                     "cannot be merged with {}: it has {why}; merge only datasets ingested with the same cameras, image size, fps and state/action mapping",
-                    inputs[0].dataset.root.display()
+                    inputs[0].root.display()
                 ),
             });
         }
@@ -275,7 +285,7 @@ fn open_inputs(paths: &[PathBuf]) -> Result<(Vec<Input>, DatasetConfig)> {
 fn not_carried_over(inputs: &[Input]) -> Vec<String> {
     let mut notes = Vec::new();
     for input in inputs {
-        let root = &input.dataset.root;
+        let root = &input.root;
         for (relative, what) in [
             (crate::splits::SPLITS_PATH, "its split"),
             ("meta/grif/plans", "its plans"),
@@ -316,7 +326,7 @@ fn keep_sources_once(
             let source = source_of(i, e);
             let keep = first_input_of[source.content_hash.as_str()] == i;
             if !keep && reported.insert((i, source.content_hash.as_str())) {
-                duplicates.push((inputs[i].dataset.root.clone(), source.path.clone()));
+                duplicates.push((inputs[i].root.clone(), source.path.clone()));
             }
             keep
         })
@@ -381,7 +391,14 @@ fn write_merged(
             index
         };
         let batch = read_episode(input, e, &mut metadata, i)?;
-        let episode = episode_data(&batch, record, source, config, &pool, &input.places[e].0)?;
+        let episode = episode_data(
+            &batch,
+            record,
+            source,
+            config,
+            &pool,
+            &input.files[input.places[e].0 as usize],
+        )?;
         writer.write_episode(&episode)?;
         report.episodes += 1;
         report.frames += record.length;
@@ -398,7 +415,8 @@ fn read_episode(
     cache: &mut HashMap<usize, (PathBuf, ArrowReaderMetadata)>,
     key: usize,
 ) -> Result<RecordBatch> {
-    let (path, group) = &input.places[e];
+    let (file, group) = input.places[e];
+    let (path, group) = (&input.files[file as usize], group as usize);
     let parquet = |cause| FormatError::Parquet {
         path: path.clone(),
         cause,
@@ -413,7 +431,7 @@ fn read_episode(
     let Some((_, metadata)) = cache.get(&key) else {
         unreachable!("inserted above")
     };
-    if *group >= metadata.metadata().num_row_groups() {
+    if group >= metadata.metadata().num_row_groups() {
         return Err(FormatError::Invalid {
             path: path.clone(),
             message: format!(
@@ -422,9 +440,9 @@ fn read_episode(
             ),
         });
     }
-    let rows = metadata.metadata().row_group(*group).num_rows() as usize;
+    let rows = metadata.metadata().row_group(group).num_rows() as usize;
     let mut reader = ParquetRecordBatchReaderBuilder::new_with_metadata(file, metadata.clone())
-        .with_row_groups(vec![*group])
+        .with_row_groups(vec![group])
         .with_batch_size(rows.max(1))
         .build()
         .map_err(parquet)?;
