@@ -98,6 +98,19 @@ pub struct IngestReport {
     pub problems: Vec<Problem>,
     /// True when `--strict` turned problems into writing nothing.
     pub aborted_strict: bool,
+    /// Every distinct mapping the sources were read with, in first-use order.
+    pub mappings: Vec<MappingUse>,
+}
+
+/// One mapping (where cameras, state, actions and instruction come from) and its sources.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct MappingUse {
+    /// The mapping in words, as printed.
+    pub mapping: String,
+    /// The first source read with it.
+    pub first: PathBuf,
+    /// How many sources were read with it.
+    pub sources: u64,
 }
 
 /// The pipeline's side of a source being read: the [`Sink`] a reader writes into.
@@ -209,6 +222,12 @@ enum Msg {
     Problem(Problem),
     Note(String),
     NoteOnce(String, String),
+    /// The mapping a source is read with: printed for the first source that uses it,
+    /// counted for the others.
+    Mapping {
+        mapping: String,
+        path: PathBuf,
+    },
     AlreadyIngested(PathBuf),
     SourceRead,
     Done,
@@ -532,10 +551,10 @@ fn read_all(
             }
             layout::Verdict::Skip => continue,
         };
-        let _ = tx.send(Msg::NoteOnce(
-            scanned.mapping.clone(),
-            format!("{}: {}", unit.path.display(), scanned.mapping),
-        ));
+        let _ = tx.send(Msg::Mapping {
+            mapping: scanned.mapping.clone(),
+            path: unit.path.clone(),
+        });
         let before = shared.bytes_read.load(Ordering::Relaxed);
         let mut ctx = SourceContext {
             tx: tx.clone(),
@@ -633,6 +652,18 @@ fn assemble(
                     events.line(&line);
                 }
             }
+            Msg::Mapping { mapping, path } => {
+                if let Some(used) = report.mappings.iter_mut().find(|m| m.mapping == mapping) {
+                    used.sources += 1;
+                } else {
+                    events.line(&format!("{}: {mapping}", path.display()));
+                    report.mappings.push(MappingUse {
+                        mapping,
+                        first: path,
+                        sources: 1,
+                    });
+                }
+            }
             Msg::AlreadyIngested(path) => {
                 report.sources_already_ingested += 1;
                 events.line(&format!(
@@ -661,6 +692,13 @@ fn assemble(
             next_write += 1;
             write_one(entry, options, writer, report, &mut source_index, events)?;
         }
+    }
+    for used in report.mappings.iter().filter(|m| m.sources > 1) {
+        events.line(&format!(
+            "{} sources were read with the mapping shown for {}",
+            used.sources,
+            used.first.display()
+        ));
     }
     Ok(())
 }

@@ -82,7 +82,7 @@ pub fn plot(s: &Summary, path: &Path) -> Result<()> {
                 color.stroke_width(3),
             ))
             .map_err(|e| err(e.to_string()))?
-            .label(format!("{} (this run, mean ± std over seeds)", v.label()))
+            .label(format!("{} (this run, {})", v.label(), seeds_phrase(s, *v)))
             .legend(move |(x, y)| {
                 PathElement::new(vec![(x, y), (x + 24, y)], color.stroke_width(3))
             });
@@ -187,6 +187,23 @@ fn nice_above(x: f64) -> f64 {
         .unwrap_or(10.0 * p)
 }
 
+/// What a variant's points are: "1 seed" (no spread to show) or "mean ± std over N seeds"
+/// (the fewest seeds any of its cells has).
+fn seeds_phrase(s: &Summary, variant: Variant) -> String {
+    let seeds = s
+        .cells
+        .iter()
+        .filter(|(k, _)| k.0 == variant)
+        .filter_map(|(_, m)| m.get("t2v_top5_256").map(|x| x.n))
+        .min()
+        .unwrap_or(0);
+    if seeds <= 1 {
+        "1 seed, no error bars".to_owned()
+    } else {
+        format!("mean ± std over {seeds} seeds")
+    }
+}
+
 #[cfg(test)]
 #[allow(
     clippy::float_cmp,
@@ -206,6 +223,34 @@ mod tests {
         assert_eq!(
             super::log_ticks(200.0, 10000.0),
             [200.0, 500.0, 1000.0, 2000.0, 5000.0, 10000.0]
+        );
+    }
+
+    #[test]
+    fn the_legend_says_how_many_seeds() {
+        use crate::Variant;
+        use crate::report::MeanStd;
+        let cell = |n| {
+            std::collections::BTreeMap::from([(
+                "t2v_top5_256",
+                MeanStd {
+                    mean: 0.5,
+                    std: 0.0,
+                    n,
+                },
+            )])
+        };
+        let mut s = crate::Summary::default();
+        s.cells.insert((Variant::Grif, 400), cell(1));
+        assert_eq!(
+            super::seeds_phrase(&s, Variant::Grif),
+            "1 seed, no error bars"
+        );
+        s.cells.insert((Variant::Grif, 400), cell(3));
+        s.cells.insert((Variant::Grif, 800), cell(3));
+        assert_eq!(
+            super::seeds_phrase(&s, Variant::Grif),
+            "mean ± std over 3 seeds"
         );
     }
 }

@@ -857,6 +857,15 @@ fn a_state_of_another_width_is_refused_by_name_in_any_order() {
             "{p}"
         );
         assert!(p.fix().contains("recipe"), "{p}");
+        // Every source read is accounted to a mapping: the two 7-joint logs share one.
+        assert_eq!(
+            report
+                .mappings
+                .iter()
+                .map(|m| m.sources)
+                .collect::<Vec<_>>(),
+            [2]
+        );
     }
 }
 
