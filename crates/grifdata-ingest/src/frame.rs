@@ -215,23 +215,90 @@ pub fn resize(rgb: Rgb, options: &ImageOptions) -> Result<Rgb, String> {
     if rgb.width == options.width && rgb.height == options.height {
         return Ok(rgb);
     }
-    let (src_w, src_h) = (rgb.width, rgb.height);
-    let source = fir::images::Image::from_vec_u8(src_w, src_h, rgb.pixels, fir::PixelType::U8x3)
+    resize_from(rgb.width, rgb.height, &rgb.pixels, options)
+}
+
+/// Resizes `pixels` (`width * height` RGB8) to the output size, with this thread's
+/// [`fir::Resizer`] (its scratch buffers are kept from frame to frame).
+fn resize_from(
+    width: u32,
+    height: u32,
+    pixels: &[u8],
+    options: &ImageOptions,
+) -> Result<Rgb, String> {
+    thread_local! {
+        static RESIZER: std::cell::RefCell<fir::Resizer> =
+            std::cell::RefCell::new(fir::Resizer::new());
+    }
+    let source = fir::images::ImageRef::new(width, height, pixels, fir::PixelType::U8x3)
         .map_err(|e| format!("bad pixel buffer: {e}"))?;
     let mut target = fir::images::Image::new(options.width, options.height, fir::PixelType::U8x3);
-    let mut resize_options = fir::ResizeOptions::new()
-        .resize_alg(fir::ResizeAlg::Convolution(fir::FilterType::Lanczos3));
+    let mut resize_options =
+        fir::ResizeOptions::new().resize_alg(fir::ResizeAlg::Convolution(lanczos3()));
     if options.fit == Fit::CenterCrop {
         resize_options = resize_options.fit_into_destination(Some((0.5, 0.5)));
     }
-    fir::Resizer::new()
-        .resize(&source, &mut target, &resize_options)
+    RESIZER
+        .with_borrow_mut(|resizer| resizer.resize(&source, &mut target, &resize_options))
         .map_err(|e| format!("resize failed: {e}"))?;
     Ok(Rgb {
         width: options.width,
         height: options.height,
         pixels: target.into_vec(),
     })
+}
+
+/// Lanczos3 (`sinc(x) sinc(x / 3)` on `|x| < 3`), read from a table.
+///
+/// `fast_image_resize` recomputes a resize's coefficients on every call, and with its
+/// built-in Lanczos3 that is two `sin` calls a tap: about 0.12 ms of a 320x240 -> 128x128
+/// frame's 0.27 ms in the profile. The table holds the exact function every 1/4096 and is
+/// read with linear interpolation. The error is below 1e-7, three orders under the 14-bit
+/// fixed-point steps the u8 convolution rounds the coefficients to.
+fn lanczos3() -> fir::FilterType {
+    let filter = fir::Filter::new("Lanczos3 (tabulated)", lanczos3_tabulated, LANCZOS_SUPPORT)
+        .unwrap_or_else(|_| unreachable!("a finite, positive support"));
+    fir::FilterType::Custom(filter)
+}
+
+const LANCZOS_STEPS: usize = 4096;
+const LANCZOS_SUPPORT: f64 = 3.0;
+
+/// [`lanczos3_exact`] by linear interpolation in a table of its values every
+/// `1 / LANCZOS_STEPS`.
+fn lanczos3_tabulated(x: f64) -> f64 {
+    static TABLE: std::sync::OnceLock<Vec<f64>> = std::sync::OnceLock::new();
+    let x = x.abs();
+    if x >= LANCZOS_SUPPORT {
+        return 0.0;
+    }
+    let table = TABLE.get_or_init(|| {
+        (0..=LANCZOS_STEPS * 3 + 1)
+            .map(|i| lanczos3_exact(i as f64 / LANCZOS_STEPS as f64))
+            .collect()
+    });
+    let at = x * LANCZOS_STEPS as f64;
+    #[allow(
+        clippy::cast_possible_truncation,
+        clippy::cast_sign_loss,
+        reason = "0 <= at < 3 * LANCZOS_STEPS"
+    )]
+    let i = at as usize;
+    let frac = at - i as f64;
+    table[i] + (table[i + 1] - table[i]) * frac
+}
+
+/// `sinc(x) sinc(x / 3)` for `|x| < 3`, else 0: the function [`lanczos3`] tabulates.
+fn lanczos3_exact(x: f64) -> f64 {
+    if x.abs() >= 3.0 {
+        return 0.0;
+    }
+    if x == 0.0 {
+        return 1.0;
+    }
+    let a = std::f64::consts::PI * x;
+    let b = a / 3.0;
+    (a.sin() / a) * (b.sin() / b)
 }
 
 /// Decode, resize and encode one frame, with this process's JPEG decoder.
@@ -246,6 +313,26 @@ pub fn pixels(
     decoder: jpeg::Decoder,
 ) -> Result<Rgb, String> {
     let target = Some((options.width, options.height));
+    if let FrameInput::Encoded(bytes) = input
+        && bytes.starts_with(&[0xFF, 0xD8])
+    {
+        // The decoded frame is only an input to the resize: decode it into this thread's
+        // buffer, reused frame after frame (no allocation, no zeroing, no page faults).
+        thread_local! {
+            static DECODED: std::cell::RefCell<Vec<u8>> = const { std::cell::RefCell::new(Vec::new()) };
+        }
+        return DECODED.with_borrow_mut(|buffer| {
+            let (width, height) = jpeg::decode_into(bytes, target, decoder, buffer)?;
+            if (width, height) == (options.width, options.height) {
+                return Ok(Rgb {
+                    width,
+                    height,
+                    pixels: buffer.clone(),
+                });
+            }
+            resize_from(width, height, buffer, options)
+        });
+    }
     resize(decode_with(input, target, decoder)?, options)
 }
 
@@ -261,6 +348,22 @@ pub fn process_with(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_tabulated_lanczos_matches_the_function() {
+        let fir::FilterType::Custom(filter) = lanczos3() else {
+            unreachable!()
+        };
+        assert!((filter.support() - 3.0).abs() < f64::EPSILON);
+        let mut worst = 0.0_f64;
+        for i in -40_000..=40_000 {
+            let x = f64::from(i) * 3.1 / 40_000.0;
+            worst = worst.max((lanczos3_tabulated(x) - lanczos3_exact(x)).abs());
+        }
+        assert!(worst < 1e-7, "largest error {worst}");
+        assert!((lanczos3_exact(0.0) - 1.0).abs() < f64::EPSILON);
+        assert!(lanczos3_exact(1.0).abs() < 1e-15 && lanczos3_exact(3.0) == 0.0);
+    }
 
     #[test]
     fn raw_encodings_convert_to_rgb() {

@@ -95,15 +95,33 @@ pub fn draft_denominator(width: u32, height: u32, target: Option<(u32, u32)>) ->
 /// allows one (the output is then at least `target` in both dimensions, not exactly it);
 /// the pure-Rust decoder always at full size.
 pub fn decode(bytes: &[u8], target: Option<(u32, u32)>, decoder: Decoder) -> Result<Rgb, String> {
+    let mut pixels = Vec::new();
+    let (width, height) = decode_into(bytes, target, decoder, &mut pixels)?;
+    Ok(Rgb {
+        width,
+        height,
+        pixels,
+    })
+}
+
+/// [`decode`] into a buffer the caller keeps: `pixels` is resized to the decoded image
+/// (`width * height * 3` bytes) and overwritten, so a buffer reused frame after frame costs
+/// neither an allocation nor zeroing. Returns the decoded width and height.
+pub fn decode_into(
+    bytes: &[u8],
+    target: Option<(u32, u32)>,
+    decoder: Decoder,
+    pixels: &mut Vec<u8>,
+) -> Result<(u32, u32), String> {
     match decoder {
         #[cfg(grifdata_turbojpeg)]
-        Decoder::Turbo => turbo::decode(bytes, target),
+        Decoder::Turbo => turbo::decode_into(bytes, target, pixels),
         #[cfg(not(grifdata_turbojpeg))]
         Decoder::Turbo => {
-            let _ = target;
+            let _ = (target, pixels);
             Err("this build has no libjpeg-turbo".into())
         }
-        Decoder::Rust => zune_decode(bytes),
+        Decoder::Rust => zune_decode_into(bytes, pixels),
     }
 }
 
@@ -125,29 +143,30 @@ fn corrupt(bytes: &[u8], e: impl std::fmt::Display) -> String {
     format!("corrupt JPEG ({} bytes): {e}", bytes.len())
 }
 
-fn zune_decode(bytes: &[u8]) -> Result<Rgb, String> {
+fn zune_decode_into(bytes: &[u8], pixels: &mut Vec<u8>) -> Result<(u32, u32), String> {
     let options = zune_core::options::DecoderOptions::new_fast()
         .jpeg_set_out_colorspace(zune_core::colorspace::ColorSpace::RGB);
     let mut decoder = zune_jpeg::JpegDecoder::new_with_options(
         zune_core::bytestream::ZCursor::new(bytes),
         options,
     );
-    let pixels = decoder.decode().map_err(|e| corrupt(bytes, e))?;
+    decoder.decode_headers().map_err(|e| corrupt(bytes, e))?;
     let (width, height) = decoder
         .dimensions()
         .ok_or_else(|| "JPEG without dimensions".to_owned())?;
     let (width, height) = (width as u32, height as u32);
-    if pixels.len() != width as usize * height as usize * 3 {
+    let size = width as usize * height as usize * 3;
+    if decoder.output_buffer_size() != Some(size) {
         return Err(format!(
-            "JPEG decoded to {} bytes for {width}x{height} RGB",
-            pixels.len()
+            "JPEG decodes to {:?} bytes for {width}x{height} RGB",
+            decoder.output_buffer_size()
         ));
     }
-    Ok(Rgb {
-        width,
-        height,
-        pixels,
-    })
+    if pixels.len() != size {
+        pixels.resize(size, 0);
+    }
+    decoder.decode_into(pixels).map_err(|e| corrupt(bytes, e))?;
+    Ok((width, height))
 }
 
 /// The system libjpeg-turbo through its `TurboJPEG` API (2.x, the one Debian 12 ships; 3.x
@@ -310,7 +329,11 @@ mod turbo {
         }
     }
 
-    pub(super) fn decode(bytes: &[u8], target: Option<(u32, u32)>) -> Result<Rgb, String> {
+    pub(super) fn decode_into(
+        bytes: &[u8],
+        target: Option<(u32, u32)>,
+        pixels: &mut Vec<u8>,
+    ) -> Result<(u32, u32), String> {
         let size = c_ulong::try_from(bytes.len()).map_err(|e| corrupt(bytes, e))?;
         DECOMPRESSOR.with(|cell| {
             let handle = handle(cell, tjInitDecompress)?;
@@ -333,7 +356,10 @@ mod turbo {
             let (full_w, full_h) = (width.unsigned_abs(), height.unsigned_abs());
             let denominator = draft_denominator(full_w, full_h, target);
             let (w, h) = (full_w.div_ceil(denominator), full_h.div_ceil(denominator));
-            let mut pixels = vec![0_u8; w as usize * h as usize * 3];
+            let needed = w as usize * h as usize * 3;
+            if pixels.len() != needed {
+                pixels.resize(needed, 0);
+            }
             // SAFETY: `pixels` holds w * h * 3 bytes, the size libjpeg-turbo writes for a
             // scaling factor of 1/denominator (TJSCALED rounds up, as div_ceil does).
             let status = unsafe {
@@ -352,11 +378,7 @@ mod turbo {
             if status != 0 {
                 return Err(corrupt(bytes, error(handle)));
             }
-            Ok(Rgb {
-                width: w,
-                height: h,
-                pixels,
-            })
+            Ok((w, h))
         })
     }
 }

@@ -462,7 +462,9 @@ fn scan_all(
 ) -> Vec<Result<Scanned, Skip>> {
     use rayon::prelude::*;
     let scanned_bytes = AtomicU64::new(0);
-    let finished = AtomicBool::new(false);
+    // The caller's thread shows progress until the scan ends, and wakes the moment it
+    // does (a sleep-and-poll here held the read back by up to a poll period).
+    let (finished_tx, finished_rx) = mpsc::channel::<()>();
     std::thread::scope(|scope| {
         let worker = scope.spawn(|| {
             let out = pool.install(|| {
@@ -475,12 +477,13 @@ fn scan_all(
                     })
                     .collect()
             });
-            finished.store(true, Ordering::Relaxed);
+            drop(finished_tx);
             out
         });
-        while !finished.load(Ordering::Relaxed) {
+        while let Err(mpsc::RecvTimeoutError::Timeout) =
+            finished_rx.recv_timeout(Duration::from_millis(50))
+        {
             events.set_done(scanned_bytes.load(Ordering::Relaxed));
-            std::thread::sleep(Duration::from_millis(50));
         }
         events.set_done(scanned_bytes.load(Ordering::Relaxed));
         worker
