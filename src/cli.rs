@@ -143,9 +143,11 @@ pub enum Command {
     /// synth (4,000 episodes: teleop MCAP logs and scripted BridgeData folders, 90% labeled)
     /// into DIR/sources, ingest at 64x64 into DIR/dataset, validate, offline paraphrases,
     /// split (256 held out; budgets 3200/1600/800/400), then the budget sweep of GRIF and
-    /// the No Start ablation (plan, train 300 steps, evaluate per cell) into DIR/sweep:
-    /// the table on stdout, report.md, sweep.png, results.csv. About 7 minutes on 2 cores;
-    /// --quick runs 300 episodes and 15 steps per cell in about a minute.
+    /// the No Start ablation into DIR/sweep (per cell: plan, 50 epochs of its own pairs and
+    /// at least 300 steps, a validation share of its budget picks the best checkpoint, early
+    /// stop, held-out evaluation of that checkpoint): the table on stdout, report.md,
+    /// sweep.png, results.csv. About 10 minutes on 2 cores; --quick runs 300 episodes and 5
+    /// epochs per cell in about a minute.
     Demo(DemoArgs),
 }
 
@@ -493,6 +495,20 @@ pub struct TrainArgs {
     /// Optimizer steps.
     #[arg(long, default_value_t = 600)]
     pub steps: u64,
+    /// Train for N epochs over the budget's own pairs instead of --steps.
+    #[arg(long, value_name = "N", conflicts_with = "steps")]
+    pub epochs: Option<u32>,
+    /// With --epochs: at least this many steps (a small budget's epoch is a batch or two).
+    #[arg(long, value_name = "N", default_value_t = 0, requires = "epochs")]
+    pub min_steps: u64,
+    /// Share of the budget's labeled episodes held back for validation (never the held-out
+    /// set): the run evaluates on it, keeps the best checkpoint and reports the held-out
+    /// numbers of that one. Default 0.1 with --epochs, else 0 (none).
+    #[arg(long, value_name = "SHARE")]
+    pub validation: Option<f64>,
+    /// Stop after N validation evaluations without a new best (0: never stop early).
+    #[arg(long, value_name = "N", default_value_t = 5)]
+    pub patience: u64,
     /// Run directory (default: runs/budget-{B}-seed-{S}[-no-start][-no-paraphrases]).
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -521,6 +537,9 @@ pub struct TrainArgs {
     /// Warmup steps (default: a tenth of --steps, at most 2,000).
     #[arg(long)]
     pub warmup: Option<u64>,
+    /// `AdamW` weight decay.
+    #[arg(long, default_value_t = 0.01)]
+    pub weight_decay: f32,
     /// Evaluate on the held-out set every N steps (0: only at the end).
     #[arg(long, default_value_t = 0)]
     pub eval_every: u64,
@@ -555,9 +574,26 @@ pub struct SweepArgs {
     /// Seeds per budget (0, 1, ...).
     #[arg(long, default_value_t = 3)]
     pub seeds: u64,
-    /// Training steps per cell.
-    #[arg(long, default_value_t = 300)]
-    pub steps: u64,
+    /// Epochs per cell over the cell's own pairs, so each budget gets the steps its pair
+    /// count needs; with a validation set and early stopping (--validation, --patience),
+    /// each cell reports its best checkpoint.
+    #[arg(long, value_name = "N", default_value_t = 50)]
+    pub epochs: u32,
+    /// With --epochs: at least this many steps per cell (a small budget's epoch is a batch
+    /// or two; early stopping and the best checkpoint keep the extra steps from
+    /// overfitting it).
+    #[arg(long, value_name = "N", default_value_t = 300)]
+    pub min_steps: u64,
+    /// A fixed number of steps per cell instead of --epochs (the old protocol).
+    #[arg(long, value_name = "N")]
+    pub steps: Option<u64>,
+    /// Share of each cell's labeled episodes held back for checkpoint selection (never the
+    /// held-out set; 0: none, the last step is reported).
+    #[arg(long, value_name = "SHARE", default_value_t = 0.1)]
+    pub validation: f64,
+    /// Stop a cell after N validation evaluations without a new best (0: never).
+    #[arg(long, value_name = "N", default_value_t = 5)]
+    pub patience: u64,
     /// Ablations besides GRIF: no-start, no-paraphrases (empty: GRIF only).
     #[arg(long, value_delimiter = ',', default_value = "no-start")]
     pub ablations: Vec<AblationArg>,

@@ -22,11 +22,25 @@ pub fn run(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
     let started = Instant::now();
     // Sized for the 2-core reference machine: the full demo under 10 minutes after the
     // build, --quick in about a minute (CI runs it).
-    let (episodes, (width, height), holdout, budgets, steps, batch) = if args.quick {
-        (300, (96, 72), 48, vec![150, 75], 15, 64)
+    // Each cell trains `epochs` epochs over its own pairs (so the top budget gets the most
+    // steps), keeps its best checkpoint on a validation share of its labeled episodes and
+    // stops early when that stops improving.
+    let (episodes, (width, height), holdout, budgets, epochs, min_steps, batch) = if args.quick {
+        (300, (96, 72), 48, vec![150, 75], 5, 0, 64)
     } else {
-        (4000, (160, 120), 256, vec![3200, 1600, 800, 400], 300, 256)
+        (
+            4000,
+            (160, 120),
+            256,
+            vec![3200, 1600, 800, 400],
+            50,
+            300,
+            256,
+        )
     };
+    // The learning rate the trials on this dataset picked (bench/results/
+    // 2026-12-18-train-protocol-trials.md): 4e-3 lifts the top budget from 36.7% to 51.6%.
+    let (val_share, patience, lr) = (0.1, 5, 4e-3);
     let sweep_dir = args.out.join("sweep");
     let sources = args.out.join("sources");
     let dataset_path = args.out.join("dataset");
@@ -137,10 +151,14 @@ pub fn run(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
     }
     let prepared = started.elapsed().as_secs_f64();
     let mut train = grifdata_train::TrainOptions::new(budgets[0]);
-    train.steps = steps;
+    train.epochs = Some(epochs);
+    train.min_steps = min_steps;
+    train.lr = lr;
+    train.validation = val_share;
+    train.patience = patience;
     train.batch_size = batch;
     let command = format!(
-        "grifdata demo{} --out {}\n# the sweep step alone, on the dataset the demo wrote:\ngrifdata sweep {} --budgets {} --seeds 1 --steps {steps} --batch-size {batch} --ablations no-start --out {}",
+        "grifdata demo{} --out {}\n# the sweep step alone, on the dataset the demo wrote:\ngrifdata sweep {} --budgets {} --seeds 1 --epochs {epochs} --min-steps {min_steps} --lr {lr} --validation {val_share} --patience {patience} --batch-size {batch} --ablations no-start --out {}",
         if args.quick { " --quick" } else { "" },
         args.out.display(),
         dataset_path.display(),

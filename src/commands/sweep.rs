@@ -49,7 +49,14 @@ pub fn run(args: &SweepArgs, quiet: bool) -> anyhow::Result<Outcome> {
         .clone()
         .unwrap_or_else(|| PathBuf::from("sweeps").join(name));
     let mut train = TrainOptions::new(budgets.first().copied().unwrap_or(0));
-    train.steps = args.steps;
+    if let Some(steps) = args.steps {
+        train.steps = steps;
+    } else {
+        train.epochs = Some(args.epochs);
+        train.min_steps = args.min_steps;
+    }
+    train.validation = args.validation;
+    train.patience = args.patience;
     train.batch_size = args.batch_size;
     train.lr = args.lr;
     let command = std::env::args()

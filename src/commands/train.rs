@@ -12,6 +12,13 @@ pub fn options(args: &TrainArgs) -> TrainOptions {
     let mut o = TrainOptions::new(args.budget);
     o.seed = args.seed;
     o.steps = args.steps;
+    o.epochs = args.epochs;
+    o.min_steps = args.min_steps;
+    o.validation = args
+        .validation
+        .unwrap_or(if args.epochs.is_some() { 0.1 } else { 0.0 });
+    o.patience = args.patience;
+    o.weight_decay = args.weight_decay;
     o.batch_size = args.batch_size;
     o.lr = args.lr;
     o.warmup = args.warmup;
@@ -83,6 +90,19 @@ pub fn run(args: &TrainArgs, quiet: bool) -> anyhow::Result<Outcome> {
         m.heldout_episodes,
         m.heldout_instructions
     ));
+    if let Some(v) = m.validation_top5 {
+        output::note(&format!(
+            "selected the checkpoint of step {} (validation top-5 text->transition {:.1}% on {} episodes of the budget){}; the held-out numbers are that checkpoint's",
+            m.selected_step,
+            100.0 * v,
+            m.validation_episodes,
+            if m.stopped_early {
+                ", stopped early"
+            } else {
+                ""
+            }
+        ));
+    }
     print_retrieval("held-out", &m.retrieval_256);
     print_retrieval("held-out", &m.retrieval_64);
     output::note(&format!("metrics: {}", out.join("metrics.json").display()));

@@ -31,6 +31,12 @@ fn the_quick_demo_runs_the_whole_pipeline() {
         "{report}"
     );
     assert!(report.contains("grifdata sweep"), "{report}");
+    assert!(
+        report.contains("Protocol: each cell trains 5 epochs")
+            && report.contains("held back as its validation set")
+            && report.contains("| selected step |"),
+        "{report}"
+    );
     let png = std::fs::read(sweep.join("sweep.png")).unwrap();
     assert_eq!(&png[1..4], b"PNG");
     assert!(png.len() > 10_000, "the plot is {} bytes", png.len());
@@ -39,6 +45,16 @@ fn the_quick_demo_runs_the_whole_pipeline() {
     let cells = results.as_array().unwrap();
     assert_eq!(cells.len(), 4, "2 budgets x 1 seed x (GRIF, No Start)");
     for cell in cells {
+        // The per-budget protocol: a validation set carved out of the cell's budget, and the
+        // held-out numbers from the checkpoint it selected.
+        let m = &cell["metrics"];
+        assert!(m["validation_episodes"].as_u64().unwrap() >= 2, "{cell}");
+        let (selected, steps) = (
+            m["selected_step"].as_u64().unwrap(),
+            m["steps"].as_u64().unwrap(),
+        );
+        assert!(selected >= 1 && selected <= steps, "{cell}");
+        assert!(m["validation_top5"].as_f64().is_some(), "{cell}");
         for size in ["retrieval_256", "retrieval_64"] {
             let r = &cell["metrics"][size];
             for key in [

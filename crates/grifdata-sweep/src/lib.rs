@@ -239,7 +239,7 @@ pub fn sweep(root: &Path, o: &SweepOptions, progress: &dyn Progress) -> Result<V
             budget,
             seed,
             variant,
-            steps: t.steps,
+            steps: metrics.steps,
             wall_s: started.elapsed().as_secs_f64(),
             train_pairs: metrics.train_pairs,
             metrics,
@@ -251,21 +251,59 @@ pub fn sweep(root: &Path, o: &SweepOptions, progress: &dyn Progress) -> Result<V
     Ok(results)
 }
 
+/// The training protocol of every cell, in words, for the report.
+#[must_use]
+pub fn protocol(t: &TrainOptions) -> String {
+    let length = t.epochs.map_or_else(
+        || format!("{} steps", t.steps),
+        |e| {
+            format!(
+                "{e} epochs over its own pairs, and at least {} steps (so a larger budget trains more steps)",
+                t.min_steps
+            )
+        },
+    );
+    let selection = if t.validation > 0.0 {
+        format!(
+            "{:.0}% of the cell's labeled episodes are held back as its validation set (never the held-out set) and their pairs are not trained on; the cell is validated every epoch (at least every 25 steps), keeps its best checkpoint by validation top-5{}, and the held-out numbers are that checkpoint's",
+            100.0 * t.validation,
+            if t.patience > 0 {
+                format!(
+                    ", and stops after {} evaluations without a new best",
+                    t.patience
+                )
+            } else {
+                String::new()
+            }
+        )
+    } else {
+        "no validation set: the held-out numbers are the last step's".to_owned()
+    };
+    format!(
+        "each cell trains {length} at batch {}, peak learning rate {}, weight decay {}, image augmentation {}; {selection}.",
+        t.batch_size,
+        t.lr,
+        t.weight_decay,
+        if t.augment { "on" } else { "off" }
+    )
+}
+
 /// Writes `results.csv`, `results.json`, `report.md` and `sweep.png`.
 pub fn write_outputs(root: &Path, o: &SweepOptions, results: &[CellResult]) -> Result<()> {
     grifdata_train::run::write_json(&o.out.join("results.json"), &results)?;
     let mut csv = String::from(
-        "budget,seed,variant,steps,wall_s,train_pairs,heldout_episodes,t2v_top1_256,t2v_top5_256,v2t_top1_256,v2t_top5_256,chance_top1_256,chance_top5_256,t2v_top1_64,t2v_top5_64,v2t_top1_64,v2t_top5_64,chance_top1_64,chance_top5_64,final_loss,temperature\n",
+        "budget,seed,variant,steps,selected_step,wall_s,train_pairs,heldout_episodes,t2v_top1_256,t2v_top5_256,v2t_top1_256,v2t_top5_256,chance_top1_256,chance_top5_256,t2v_top1_64,t2v_top5_64,v2t_top1_64,v2t_top5_64,chance_top1_64,chance_top5_64,final_loss,temperature\n",
     );
     for r in results {
         let (a, b) = (&r.metrics.retrieval_256, &r.metrics.retrieval_64);
         let _ = writeln!(
             csv,
-            "{},{},{},{},{:.1},{},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4}",
+            "{},{},{},{},{},{:.1},{},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4}",
             r.budget,
             r.seed,
             r.variant.name(),
             r.steps,
+            r.metrics.selected_step,
             r.wall_s,
             r.train_pairs,
             r.metrics.heldout_episodes,
@@ -289,7 +327,7 @@ pub fn write_outputs(root: &Path, o: &SweepOptions, results: &[CellResult]) -> R
     std::fs::write(&path, csv).map_err(io("write", &path))?;
     let summary = summarize(results);
     let dataset = grifdata_format::Dataset::open(root).map_err(grifdata_train::TrainError::from)?;
-    let report = markdown_report(&summary, results, &dataset, &o.command);
+    let report = markdown_report(&summary, results, &dataset, &protocol(&o.train), &o.command);
     let path = o.out.join("report.md");
     std::fs::write(&path, report).map_err(io("write", &path))?;
     plot(&summary, &o.out.join("sweep.png"))

@@ -175,6 +175,7 @@ pub fn markdown_report(
     s: &Summary,
     results: &[CellResult],
     dataset: &Dataset,
+    protocol: &str,
     command: &str,
 ) -> String {
     let mut out = String::from("# Annotation-budget ablation\n\n");
@@ -210,6 +211,38 @@ pub fn markdown_report(
             .join(", "),
     );
     out.push_str(". Absolute numbers are not comparable (different world, model and data size); the trend is.\n\n");
+    let _ = writeln!(out, "Protocol: {protocol}\n");
+    if heldout > 0 {
+        let n = heldout as f64;
+        let se = |p: f64| 100.0 * (p * (1.0 - p) / n).sqrt();
+        let _ = writeln!(
+            out,
+            "The standard error of one cell from the held-out count ({heldout} episodes, one query each): sqrt(p(1-p)/n), {:.1} points at 30%, {:.1} at 50%, {:.1} at 70%. The ± over seeds is the spread of the training, on top of it.\n",
+            se(0.3),
+            se(0.5),
+            se(0.7)
+        );
+    }
+    out.push_str("Cells (the held-out numbers are those of the selected checkpoint):\n\n| variant | annotations | seed | training pairs | steps planned | selected step | stopped early | validation top-5 (%) | held-out top-5 t→v @256 (%) | s |\n|---|---:|---:|---:|---:|---:|---|---:|---:|---:|\n");
+    for r in results {
+        let m = &r.metrics;
+        let _ = writeln!(
+            out,
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {:.1} | {:.0} |",
+            r.variant.label(),
+            r.budget,
+            r.seed,
+            r.train_pairs,
+            m.steps,
+            m.selected_step,
+            if m.stopped_early { "yes" } else { "no" },
+            m.validation_top5
+                .map_or_else(|| "–".to_owned(), |v| format!("{:.1}", 100.0 * v)),
+            100.0 * m.retrieval_256.text_to_transition_top5,
+            r.wall_s
+        );
+    }
+    out.push('\n');
     let wall: f64 = results.iter().map(|r| r.wall_s).sum();
     let _ = writeln!(
         out,

@@ -65,6 +65,23 @@ pub struct TrainOptions {
     /// CLIP towers from this Hugging Face checkpoint directory instead of grif-small.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub clip: Option<PathBuf>,
+    /// Train for this many epochs over the run's own pairs instead of `steps` (the step
+    /// count is then epochs x the plan's batches per epoch).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub epochs: Option<u32>,
+    /// With `epochs`: train at least this many steps (a small budget's epoch is one or two
+    /// batches, and a few epochs of them are too few steps to learn from).
+    #[serde(default)]
+    pub min_steps: u64,
+    /// Share of the budget's labeled episodes held back as a validation set (seeded; never
+    /// the held-out set). 0: none. With one, the run evaluates on it as it trains, keeps
+    /// the best checkpoint, and reports the held-out numbers of that checkpoint.
+    #[serde(default)]
+    pub validation: f64,
+    /// Stop after this many validation evaluations without a new best (0: never stop
+    /// early).
+    #[serde(default)]
+    pub patience: u64,
 }
 
 impl TrainOptions {
@@ -103,6 +120,10 @@ impl TrainOptions {
             checkpoint_every: 200,
             vocab: 2000,
             clip: None,
+            epochs: None,
+            min_steps: 0,
+            validation: 0.0,
+            patience: 0,
         }
     }
 }
@@ -134,6 +155,20 @@ pub struct Metrics {
     pub retrieval_256: Retrieval,
     /// Retrieval in batches of 64 (official code).
     pub retrieval_64: Retrieval,
+    /// Validation episodes carved out of the budget (0: no validation set).
+    #[serde(default)]
+    pub validation_episodes: u64,
+    /// The step of the checkpoint the held-out numbers are from: the best on the
+    /// validation set, or the last step without one.
+    #[serde(default)]
+    pub selected_step: u64,
+    /// Validation top-5 text->transition of the selected checkpoint.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub validation_top5: Option<f64>,
+    /// True when training stopped before its last step (no new best for `patience`
+    /// evaluations).
+    #[serde(default)]
+    pub stopped_early: bool,
 }
 
 /// The held-out evaluation set: one (first frame, final frame, instruction) per episode.
@@ -197,6 +232,56 @@ pub fn heldout_set(root: &Path) -> Result<HeldOut> {
             "the held-out set has {} usable episodes; retrieval needs at least 2: split again holding out more",
             h.episodes.len()
         )));
+    }
+    Ok(h)
+}
+
+/// The validation set of a run: a seeded `share` of the episodes its training pairs come
+/// from (at least 2 when there are 4 or more), one (first frame, final frame,
+/// instruction) per episode, as the held-out set is built. The pairs of these episodes are
+/// not trained on.
+pub fn validation_set(
+    root: &Path,
+    plan: &Plan,
+    tasks: &[String],
+    share: f64,
+    seed: u64,
+) -> Result<HeldOut> {
+    let mut h = HeldOut {
+        episodes: Vec::new(),
+        instructions: Vec::new(),
+        scenes: Vec::new(),
+    };
+    if share <= 0.0 {
+        return Ok(h);
+    }
+    let mut task_of: std::collections::BTreeMap<u64, u64> = std::collections::BTreeMap::new();
+    for p in &plan.pairs {
+        task_of.entry(p.episode_index).or_insert(p.task_index);
+    }
+    let mut episodes: Vec<u64> = task_of.keys().copied().collect();
+    if episodes.len() < 4 {
+        return Ok(h);
+    }
+    #[allow(
+        clippy::cast_possible_truncation,
+        clippy::cast_sign_loss,
+        clippy::cast_precision_loss,
+        reason = "a share of an episode count"
+    )]
+    let take = ((episodes.len() as f64 * share.min(0.5)).round() as usize).max(2);
+    Rng::new(seed, 0x5641_4C49_4441_5445).shuffle(&mut episodes);
+    episodes.truncate(take);
+    episodes.sort_unstable();
+    let manifest = Manifest::read(root)?
+        .ok_or_else(|| TrainError::Data(format!("{} has no grifdata manifest", root.display())))?;
+    for e in episodes {
+        let Some(record) = manifest.episodes.get(e as usize).filter(|r| r.length >= 2) else {
+            continue;
+        };
+        h.episodes.push((e, (record.length - 1) as u32));
+        h.instructions.push(tasks[task_of[&e] as usize].clone());
+        h.scenes.push(record.scene_id.clone().unwrap_or_default());
     }
     Ok(h)
 }
@@ -325,14 +410,21 @@ pub fn evaluate(
     ))
 }
 
-/// Makes or reuses the plan for the run.
-fn ensure_plan(root: &Path, o: &TrainOptions, progress: &dyn Progress) -> Result<Plan> {
+/// Makes or reuses the plan for the run; returns it with the run's step count (from
+/// `epochs` when given) and the plan's batches per epoch.
+fn ensure_plan(root: &Path, o: &TrainOptions, progress: &dyn Progress) -> Result<(Plan, u64, u64)> {
+    let steps_for = |per_epoch: u64| {
+        o.epochs.map_or(o.steps, |e| {
+            (u64::from(e) * per_epoch.max(1)).max(o.min_steps)
+        })
+    };
     match Plan::open(root, o.budget, o.seed) {
         Ok(p)
             if p.info.params.batch_size == o.batch_size.min(p.pairs.len())
-                && p.info.counts.batches >= o.steps =>
+                && p.info.counts.batches >= steps_for(p.info.counts.batches_per_epoch) =>
         {
-            return Ok(p);
+            let per_epoch = p.info.counts.batches_per_epoch.max(1);
+            return Ok((p, steps_for(per_epoch), per_epoch));
         }
         Ok(_) | Err(PlanError::Missing(_) | PlanError::Stale { .. }) => {}
         Err(e) => return Err(e.into()),
@@ -351,11 +443,12 @@ fn ensure_plan(root: &Path, o: &TrainOptions, progress: &dyn Progress) -> Result
         other => other?,
     };
     let per_epoch = info.counts.batches_per_epoch.max(1);
-    options.epochs = o.steps.div_ceil(per_epoch).max(1) as u32;
+    let steps = steps_for(per_epoch);
+    options.epochs = u32::try_from(steps.div_ceil(per_epoch).max(1)).unwrap_or(u32::MAX);
     if options.epochs > 1 {
         make_plan(root, &options, &())?;
     }
-    Ok(Plan::open(root, o.budget, o.seed)?)
+    Ok((Plan::open(root, o.budget, o.seed)?, steps, per_epoch))
 }
 
 /// Where a run's files are.
@@ -417,9 +510,20 @@ pub fn train(
         });
     }
     let dataset = Dataset::open(root)?;
-    let plan = ensure_plan(root, o, progress)?;
+    let (plan, steps, per_epoch) = ensure_plan(root, o, progress)?;
+    let resolved = TrainOptions { steps, ..o.clone() };
+    let o = &resolved;
     let heldout = heldout_set(root)?;
     let tasks = &dataset.tasks;
+    let validation = validation_set(root, &plan, tasks, o.validation, o.seed)?;
+    let held_back: HashSet<u64> = validation.episodes.iter().map(|(e, _)| *e).collect();
+    // Validation every epoch, but not more often than every 25 steps (a small budget's
+    // epoch is one or two steps), unless --eval-every says otherwise.
+    let validate_every = if o.eval_every > 0 {
+        o.eval_every
+    } else {
+        per_epoch.max(25)
+    };
     let mut variants: HashMap<u64, Vec<String>> = HashMap::new();
     if o.paraphrases {
         for row in grifdata_format::paraphrases::read_paraphrases(root)?.unwrap_or_default() {
@@ -456,11 +560,16 @@ pub fn train(
     };
 
     let mut wanted: HashSet<(u64, u32)> = HashSet::new();
-    for p in &plan.pairs {
+    for p in plan
+        .pairs
+        .iter()
+        .filter(|p| !held_back.contains(&p.episode_index))
+    {
         wanted.insert((p.episode_index, p.start_frame));
         wanted.insert((p.episode_index, p.goal_frame));
     }
     wanted.extend(heldout.frames());
+    wanted.extend(validation.frames());
     let camera = first_camera(&dataset)?;
     progress.stage("decoding frames", wanted.len() as u64);
     let frames = load_frames(&dataset, &camera, &wanted, &|done, _| {
@@ -522,15 +631,31 @@ pub fn train(
         .find(|v| start > 0 && v["step"].as_u64() == Some(start - 1))
         .and_then(|v| v["loss"].as_f64())
         .map_or(f32::NAN, |l| l as f32);
+    // The validation record before the resume point: the best score and step so far, and
+    // how many evaluations since it.
+    let mut select = Selection::default();
+    for v in std::fs::read_to_string(paths.file("evals.jsonl"))
+        .unwrap_or_default()
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter(|v| v["step"].as_u64().is_some_and(|s| s < start))
+    {
+        if let (Some(step), Some(score)) = (v["step"].as_u64(), v["validation_top5"].as_f64()) {
+            select.record(step + 1, score);
+        }
+    }
     let mut log = keep_before("log.jsonl")?;
     let mut evals = keep_before("evals.jsonl")?;
+    let best_path = paths.file("best.safetensors");
     let prepare_s = started.elapsed().as_secs_f64();
+    let stopped_before = !validation.episodes.is_empty() && select.exhausted(o.patience);
 
     // Batch builder on its own thread, one step ahead.
     let (tx, rx) = crossbeam_channel::bounded::<Result<(u64, StepBatch)>>(2);
     progress.stage("steps", o.steps);
     let loop_started = Instant::now();
     let (mut wait_ms, mut step_ms_total, mut last_loss) = (0.0, 0.0, resumed_loss);
+    let mut stopped_early = stopped_before && start < o.steps;
     let model_config = model.config.clone();
     std::thread::scope(|scope| -> Result<()> {
         // Owned here, so that an early return or a panic below drops the receiver before the
@@ -542,6 +667,7 @@ pub fn train(
         let tokenizer = &tokenizer;
         let variants = &variants;
         let model_config = &model_config;
+        let held_back = &held_back;
         scope.spawn(move || {
             let batches = match plan.batches() {
                 Ok(b) => b,
@@ -557,11 +683,21 @@ pub fn train(
                 let built = batch.map_err(TrainError::from).and_then(|b| {
                     let mut rng = Rng::new(o.seed, 0x5354_4550_0000_0000 ^ step);
                     let per = in_channels * model_config.image_size * model_config.image_size;
+                    // The validation episodes' pairs are not trained on.
+                    let kept: Vec<(u32, u32)> = b
+                        .pair_ids
+                        .iter()
+                        .zip(&b.positive_class)
+                        .filter(|(id, _)| {
+                            !held_back.contains(&plan.pairs[**id as usize].episode_index)
+                        })
+                        .map(|(id, class)| (*id, *class))
+                        .collect();
                     let mut sb = StepBatch {
-                        images: vec![0.0; b.pair_ids.len() * per],
+                        images: vec![0.0; kept.len() * per],
                         ..StepBatch::default()
                     };
-                    for (k, id) in b.pair_ids.iter().enumerate() {
+                    for (k, (id, _)) in kept.iter().enumerate() {
                         let p = plan.pairs[*id as usize];
                         let aug = if o.augment {
                             Augment::random(&mut rng)
@@ -590,7 +726,7 @@ pub fn train(
                         sb.tokens.extend(ids);
                         sb.lens.push(len);
                     }
-                    sb.classes.clone_from(&b.positive_class);
+                    sb.classes = kept.iter().map(|(_, class)| *class).collect();
                     trim_tokens(&mut sb.tokens, &sb.lens, tokenizer.max_len);
                     Ok((step, sb))
                 });
@@ -600,6 +736,9 @@ pub fn train(
             }
         });
         for _ in start..o.steps {
+            if stopped_before {
+                break;
+            }
             let t = Instant::now();
             let Ok(msg) = rx.recv() else {
                 return Err(TrainError::Data(
@@ -636,8 +775,31 @@ pub fn train(
                     100.0 * r256.text_to_transition_top5
                 ));
             }
-            if done % o.checkpoint_every.max(1) == 0 || done == o.steps {
+            let mut stop = false;
+            if !validation.episodes.is_empty() && (done % validate_every == 0 || done == o.steps) {
+                let (v, _) = evaluate(&model, tokenizer, frames, &validation, o.task_input)?;
+                let score = v.text_to_transition_top5;
+                if select.record(done, score) {
+                    checkpoint::save(&best_path, &model, None, done)?;
+                }
+                let line = serde_json::json!({"step": step, "validation_top5": score, "validation_top1": v.text_to_transition_top1, "best_step": select.best_step});
+                writeln!(evals, "{line}").map_err(io("write", &paths.file("evals.jsonl")))?;
+                stop = select.exhausted(o.patience);
+                if stop {
+                    progress.line(&format!(
+                        "step {done}: no better validation top-5 for {} evaluations; stopping (best {:.1}% at step {})",
+                        o.patience,
+                        100.0 * select.best_score,
+                        select.best_step
+                    ));
+                }
+            }
+            if stop || done % o.checkpoint_every.max(1) == 0 || done == o.steps {
                 checkpoint::save(&ckpt, &model, Some(&optim), done)?;
+            }
+            if stop {
+                stopped_early = done < o.steps;
+                break;
             }
         }
         drop(rx);
@@ -645,20 +807,38 @@ pub fn train(
     })?;
     let train_s = loop_started.elapsed().as_secs_f64();
     progress.stage("evaluating", 0);
-    let (r256, r64) = evaluate(&model, &tokenizer, &frames, &heldout, o.task_input)?;
+    // The held-out numbers come from the selected checkpoint only: the best on the
+    // validation set when there is one, else the last step.
+    let (selected, selected_step) = if validation.episodes.is_empty() || !best_path.exists() {
+        (None, o.steps)
+    } else {
+        let best = checkpoint::load(&best_path)?;
+        let step = best.step;
+        (Some(best.model), step)
+    };
+    let chosen = selected.as_ref().unwrap_or(&model);
+    let (r256, r64) = evaluate(chosen, &tokenizer, &frames, &heldout, o.task_input)?;
     let metrics = Metrics {
         budget: o.budget,
         seed: o.seed,
         task_input: o.task_input,
         paraphrases: o.paraphrases,
         steps: o.steps,
-        train_pairs: plan.pairs.len() as u64,
+        train_pairs: plan
+            .pairs
+            .iter()
+            .filter(|p| !held_back.contains(&p.episode_index))
+            .count() as u64,
         heldout_episodes: heldout.episodes.len() as u64,
         heldout_instructions: heldout.instructions.iter().collect::<HashSet<_>>().len() as u64,
         final_loss: last_loss,
-        temperature: (-model.params[model.logit_scale].data[0]).exp(),
+        temperature: (-chosen.params[chosen.logit_scale].data[0]).exp(),
         retrieval_256: r256,
         retrieval_64: r64,
+        validation_episodes: validation.episodes.len() as u64,
+        selected_step,
+        validation_top5: (!validation.episodes.is_empty()).then_some(select.best_score),
+        stopped_early,
     };
     write_json(&paths.file("metrics.json"), &metrics)?;
     let trained = (o.steps - start).max(1) as f64;
@@ -676,6 +856,38 @@ pub fn train(
         },
     )?;
     Ok(metrics)
+}
+
+/// Checkpoint selection on the validation set: the best score, its step, and how many
+/// evaluations have passed since it.
+#[derive(Debug, Default, Clone, Copy)]
+struct Selection {
+    best_score: f64,
+    best_step: u64,
+    evaluations: u64,
+    since_best: u64,
+}
+
+impl Selection {
+    /// Records an evaluation after `step` steps; true when it is a new best (ties keep the
+    /// earlier, shorter-trained checkpoint).
+    fn record(&mut self, step: u64, score: f64) -> bool {
+        self.evaluations += 1;
+        if self.evaluations == 1 || score > self.best_score {
+            self.best_score = score;
+            self.best_step = step;
+            self.since_best = 0;
+            true
+        } else {
+            self.since_best += 1;
+            false
+        }
+    }
+
+    /// True when `patience` evaluations in a row brought no new best.
+    fn exhausted(&self, patience: u64) -> bool {
+        patience > 0 && self.since_best >= patience
+    }
 }
 
 /// Writes pretty JSON atomically.

@@ -163,3 +163,87 @@ impl grifdata_format::Progress for CrashAfter {
         }
     }
 }
+
+/// The per-budget protocol: epochs over the budget's own pairs, a validation share of its
+/// labeled episodes held back, the best checkpoint kept, early stopping, and held-out
+/// numbers that are the selected checkpoint's (checked by re-evaluating that file).
+#[test]
+fn validation_selects_the_best_checkpoint_and_stops_early() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("ds");
+    colour_dataset(&root);
+    let mut o = TrainOptions::new(160);
+    o.epochs = Some(30);
+    o.batch_size = 64;
+    o.lr = 3e-3;
+    o.validation = 0.2;
+    o.patience = 2;
+    o.eval_every = 5;
+    let run = dir.path().join("v");
+    let m = train(&root, &run, &o, false, &()).unwrap();
+    // 160 pairs in batches of 64 make 3 batches an epoch; 30 epochs plan 90 steps.
+    assert_eq!(m.steps, 90, "{m:?}");
+    assert!(m.validation_episodes >= 2, "{m:?}");
+    assert!(
+        m.train_pairs < 160,
+        "validation pairs were trained on: {m:?}"
+    );
+
+    let evals: Vec<serde_json::Value> = std::fs::read_to_string(run.join("evals.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let scores: Vec<(u64, f64)> = evals
+        .iter()
+        .map(|v| {
+            (
+                v["step"].as_u64().unwrap() + 1,
+                v["validation_top5"].as_f64().unwrap(),
+            )
+        })
+        .collect();
+    assert!(!scores.is_empty());
+    // The selected step is the first best validation score.
+    let best = scores
+        .iter()
+        .fold(scores[0], |b, s| if s.1 > b.1 { *s } else { b });
+    assert_eq!(m.selected_step, best.0, "{scores:?}");
+    assert_eq!(m.validation_top5, Some(best.1));
+    // Stopping early means `patience` evaluations after the best and fewer steps logged.
+    let log_lines = std::fs::read_to_string(run.join("log.jsonl"))
+        .unwrap()
+        .lines()
+        .count() as u64;
+    let after_best = scores.iter().filter(|s| s.0 > best.0).count() as u64;
+    if m.stopped_early {
+        assert_eq!(after_best, o.patience, "{scores:?}");
+        assert!(log_lines < m.steps, "{log_lines} steps logged");
+    } else {
+        assert_eq!(log_lines, m.steps);
+    }
+    assert!(
+        scores.len() >= 3,
+        "too few evaluations to test the selection: {scores:?}"
+    );
+
+    // The held-out numbers are those of best.safetensors, not of the last step.
+    let copy = dir.path().join("best-only");
+    std::fs::create_dir_all(&copy).unwrap();
+    for f in ["config.json", "tokenizer.json"] {
+        std::fs::copy(run.join(f), copy.join(f)).unwrap();
+    }
+    std::fs::copy(
+        run.join("best.safetensors"),
+        copy.join("checkpoint.safetensors"),
+    )
+    .unwrap();
+    let (r256, _, _) = grifdata_train::evaluate_run(&copy, &root).unwrap();
+    assert_eq!(r256, m.retrieval_256);
+
+    // Resuming the finished run trains nothing more and reports the same selection.
+    let again = train(&root, &run, &o, true, &()).unwrap();
+    assert_eq!(again.selected_step, m.selected_step);
+    assert_eq!(again.retrieval_256, m.retrieval_256);
+    assert_eq!(again.stopped_early, m.stopped_early);
+}
