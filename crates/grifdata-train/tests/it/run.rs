@@ -194,14 +194,11 @@ fn validation_selects_the_best_checkpoint_and_stops_early() {
         .lines()
         .map(|l| serde_json::from_str(l).unwrap())
         .collect();
+    // evals.jsonl also holds the held-out evaluations of --eval-every; the validation
+    // ones carry `validation_top5`.
     let scores: Vec<(u64, f64)> = evals
         .iter()
-        .map(|v| {
-            (
-                v["step"].as_u64().unwrap() + 1,
-                v["validation_top5"].as_f64().unwrap(),
-            )
-        })
+        .filter_map(|v| Some((v["step"].as_u64()? + 1, v["validation_top5"].as_f64()?)))
         .collect();
     assert!(!scores.is_empty());
     // The selected step is the first best validation score.
