@@ -584,6 +584,11 @@ pub struct SweepArgs {
     /// overfitting it).
     #[arg(long, value_name = "N", default_value_t = 300)]
     pub min_steps: u64,
+    /// How the peak learning rate (--lr, the largest budget's) changes with the budget:
+    /// `sqrt` gives budget B the rate times sqrt(B / largest budget), `none` the same rate
+    /// to every cell.
+    #[arg(long, value_enum, default_value_t = LrScalingArg::None)]
+    pub lr_scaling: LrScalingArg,
     /// A fixed number of steps per cell instead of --epochs (the old protocol).
     #[arg(long, value_name = "N")]
     pub steps: Option<u64>,
@@ -609,6 +614,15 @@ pub struct SweepArgs {
     /// Compute threads (default: all cores).
     #[arg(long)]
     pub threads: Option<usize>,
+}
+
+/// Learning rate against the budget.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum LrScalingArg {
+    /// The same rate for every budget.
+    None,
+    /// Rate times sqrt(budget / largest budget).
+    Sqrt,
 }
 
 /// Ablations of the sweep.

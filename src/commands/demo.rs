@@ -39,7 +39,8 @@ pub fn run(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
         )
     };
     // The learning rate the trials on this dataset picked (bench/results/
-    // 2026-12-18-train-protocol-trials.md): 4e-3 lifts the top budget from 36.7% to 51.6%.
+    // 2026-12-18-train-protocol-trials.md): 4e-3 lifts the top budget from 36.7% to 51.6%;
+    // smaller budgets do better with less, so a budget B gets 4e-3 x sqrt(B / 3200).
     let (val_share, patience, lr) = (0.1, 5, 4e-3);
     let sweep_dir = args.out.join("sweep");
     let sources = args.out.join("sources");
@@ -158,7 +159,7 @@ pub fn run(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
     train.patience = patience;
     train.batch_size = batch;
     let command = format!(
-        "grifdata demo{} --out {}\n# the sweep step alone, on the dataset the demo wrote:\ngrifdata sweep {} --budgets {} --seeds 1 --epochs {epochs} --min-steps {min_steps} --lr {lr} --validation {val_share} --patience {patience} --batch-size {batch} --ablations no-start --out {}",
+        "grifdata demo{} --out {}\n# the sweep step alone, on the dataset the demo wrote:\ngrifdata sweep {} --budgets {} --seeds 1 --epochs {epochs} --min-steps {min_steps} --lr {lr}{} --validation {val_share} --patience {patience} --batch-size {batch} --ablations no-start --out {}",
         if args.quick { " --quick" } else { "" },
         args.out.display(),
         dataset_path.display(),
@@ -167,6 +168,7 @@ pub fn run(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
             .map(u64::to_string)
             .collect::<Vec<_>>()
             .join(","),
+        if args.quick { "" } else { " --lr-scaling sqrt" },
         sweep_dir.display()
     );
     let options = grifdata_sweep::SweepOptions {
@@ -179,6 +181,7 @@ pub fn run(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
         train,
         out: sweep_dir.clone(),
         command,
+        lr_sqrt_scaling: !args.quick,
     };
     super::sweep::run_sweep(&dataset_path, &options, quiet)?;
     output::note(&format!(

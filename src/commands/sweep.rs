@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use grifdata_sweep::{SweepOptions, Variant, summarize, table_lines};
 use grifdata_train::TrainOptions;
 
-use crate::cli::{AblationArg, SweepArgs};
+use crate::cli::{AblationArg, LrScalingArg, SweepArgs};
 use crate::exit::Outcome;
 use crate::{output, progress};
 
@@ -70,6 +70,7 @@ pub fn run(args: &SweepArgs, quiet: bool) -> anyhow::Result<Outcome> {
         train,
         out,
         command,
+        lr_sqrt_scaling: args.lr_scaling == LrScalingArg::Sqrt,
     };
     run_sweep(&args.dataset, &options, quiet)?;
     Ok(Outcome::Clean)

@@ -115,6 +115,26 @@ pub struct SweepOptions {
     pub out: PathBuf,
     /// The command line that made the sweep, for the report.
     pub command: String,
+    /// Scale each cell's peak learning rate by the square root of its budget over the
+    /// largest budget (`train.lr` is the largest budget's): fewer pairs, a gentler rate.
+    pub lr_sqrt_scaling: bool,
+}
+
+/// The peak learning rate of a cell at `budget`.
+#[must_use]
+pub fn cell_lr(o: &SweepOptions, budget: u64) -> f32 {
+    let largest = o.budgets.iter().copied().max().unwrap_or(budget).max(1);
+    if o.lr_sqrt_scaling && budget < largest {
+        #[allow(
+            clippy::cast_possible_truncation,
+            clippy::cast_precision_loss,
+            reason = "a ratio of budgets"
+        )]
+        let scale = (budget as f64 / largest as f64).sqrt() as f32;
+        o.train.lr * scale
+    } else {
+        o.train.lr
+    }
 }
 
 /// One finished cell.
@@ -229,6 +249,7 @@ pub fn sweep(root: &Path, o: &SweepOptions, progress: &dyn Progress) -> Result<V
             TaskInput::S0g
         };
         t.paraphrases = variant != Variant::NoParaphrases;
+        t.lr = cell_lr(o, budget);
         let started = Instant::now();
         let cell_progress = CellProgress {
             sweep: progress,
@@ -327,8 +348,46 @@ pub fn write_outputs(root: &Path, o: &SweepOptions, results: &[CellResult]) -> R
     std::fs::write(&path, csv).map_err(io("write", &path))?;
     let summary = summarize(results);
     let dataset = grifdata_format::Dataset::open(root).map_err(grifdata_train::TrainError::from)?;
-    let report = markdown_report(&summary, results, &dataset, &protocol(&o.train), &o.command);
+    let mut protocol = protocol(&o.train);
+    if o.lr_sqrt_scaling {
+        let _ = write!(
+            protocol,
+            " The peak learning rate is the largest budget's; a smaller budget B gets it times sqrt(B / {}) ({}).",
+            o.budgets.iter().max().copied().unwrap_or(0),
+            o.budgets
+                .iter()
+                .map(|b| format!("{b}: {:.2e}", cell_lr(o, *b)))
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
+    let report = markdown_report(&summary, results, &dataset, &protocol, &o.command);
     let path = o.out.join("report.md");
     std::fs::write(&path, report).map_err(io("write", &path))?;
     plot(&summary, &o.out.join("sweep.png"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sqrt_scaling_gives_the_largest_budget_the_rate_and_smaller_ones_less() {
+        let mut train = TrainOptions::new(3200);
+        train.lr = 4e-3;
+        let mut o = SweepOptions {
+            budgets: vec![3200, 800, 400],
+            seeds: 1,
+            variants: vec![Variant::Grif],
+            train,
+            out: PathBuf::from("unused"),
+            command: String::new(),
+            lr_sqrt_scaling: true,
+        };
+        assert!((cell_lr(&o, 3200) - 4e-3).abs() < 1e-9);
+        assert!((cell_lr(&o, 800) - 2e-3).abs() < 1e-7);
+        assert!((cell_lr(&o, 400) - 4e-3 * 0.125_f32.sqrt()).abs() < 1e-7);
+        o.lr_sqrt_scaling = false;
+        assert!((cell_lr(&o, 400) - 4e-3).abs() < 1e-9);
+    }
 }
