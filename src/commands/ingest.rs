@@ -318,15 +318,7 @@ pub fn run(args: &IngestArgs, quiet: bool) -> anyhow::Result<Outcome> {
         }
     ));
     match &report.written {
-        Some(summary) => output::note(&format!(
-            "{}: {} episodes, {} frames, {} tasks, {} data files ({})",
-            summary.path.display(),
-            thousands(summary.episodes),
-            thousands(summary.frames),
-            summary.tasks,
-            summary.data_files,
-            human_bytes(grifdata_format::reader::directory_size(&summary.path).unwrap_or(0)),
-        )),
+        Some(summary) => output::note(&super::written_line(summary)),
         None if report.new_episodes == 0 && report.sources_already_ingested > 0 && skipped == 0 => {
             output::note(&format!("{}: nothing new to add", out.display()));
         }

@@ -2,7 +2,6 @@
 
 use grifdata_format::merge::{MergeOptions, merge};
 
-use super::{human_bytes, thousands};
 use crate::cli::MergeArgs;
 use crate::exit::Outcome;
 use crate::{output, progress};
@@ -50,15 +49,10 @@ pub fn run(args: &MergeArgs, quiet: bool) -> anyhow::Result<Outcome> {
     }
     if let Some(summary) = &report.written {
         output::note(&format!(
-            "merged {} datasets in {:.1} s: {}: {} episodes, {} frames, {} tasks, {} data files ({})",
+            "merged {} datasets in {:.1} s: {}",
             args.inputs.len(),
             started.elapsed().as_secs_f64(),
-            summary.path.display(),
-            thousands(summary.episodes),
-            thousands(summary.frames),
-            summary.tasks,
-            summary.data_files,
-            human_bytes(grifdata_format::reader::directory_size(&summary.path).unwrap_or(0)),
+            super::written_line(summary)
         ));
     }
     Ok(Outcome::Clean)

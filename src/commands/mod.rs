@@ -47,6 +47,20 @@ pub fn thousands(n: u64) -> String {
 }
 
 /// Bytes as a short human string (`12.3 MB`).
+/// `PATH: N episodes, N frames, N tasks, N data files (SIZE)`: what a written dataset holds,
+/// as ingest and merge print it.
+pub fn written_line(summary: &grifdata_format::WriteSummary) -> String {
+    format!(
+        "{}: {} episodes, {} frames, {} tasks, {} data files ({})",
+        summary.path.display(),
+        thousands(summary.episodes),
+        thousands(summary.frames),
+        summary.tasks,
+        summary.data_files,
+        human_bytes(grifdata_format::reader::directory_size(&summary.path).unwrap_or(0)),
+    )
+}
+
 pub fn human_bytes(bytes: u64) -> String {
     let units = ["B", "kB", "MB", "GB", "TB"];
     let mut value = bytes as f64;

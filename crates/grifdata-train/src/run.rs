@@ -172,7 +172,7 @@ pub struct Metrics {
 }
 
 /// The held-out evaluation set: one (first frame, final frame, instruction) per episode.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Default)]
 pub struct HeldOut {
     /// (episode row, final frame index).
     pub episodes: Vec<(u64, u32)>,
@@ -201,11 +201,7 @@ pub fn heldout_set(root: &Path) -> Result<HeldOut> {
             root.display()
         ))
     })?;
-    let mut h = HeldOut {
-        episodes: Vec::new(),
-        instructions: Vec::new(),
-        scenes: Vec::new(),
-    };
+    let mut h = HeldOut::default();
     for row in split.rows.iter().filter(|r| r.heldout) {
         let e = manifest
             .episodes
@@ -241,17 +237,13 @@ pub fn heldout_set(root: &Path) -> Result<HeldOut> {
 /// instruction) per episode, as the held-out set is built. The pairs of these episodes are
 /// not trained on.
 pub fn validation_set(
-    root: &Path,
+    manifest: &Manifest,
     plan: &Plan,
     tasks: &[String],
     share: f64,
     seed: u64,
 ) -> Result<HeldOut> {
-    let mut h = HeldOut {
-        episodes: Vec::new(),
-        instructions: Vec::new(),
-        scenes: Vec::new(),
-    };
+    let mut h = HeldOut::default();
     if share <= 0.0 {
         return Ok(h);
     }
@@ -273,8 +265,6 @@ pub fn validation_set(
     Rng::new(seed, 0x5641_4C49_4441_5445).shuffle(&mut episodes);
     episodes.truncate(take);
     episodes.sort_unstable();
-    let manifest = Manifest::read(root)?
-        .ok_or_else(|| TrainError::Data(format!("{} has no grifdata manifest", root.display())))?;
     for e in episodes {
         let Some(record) = manifest.episodes.get(e as usize).filter(|r| r.length >= 2) else {
             continue;
@@ -515,7 +505,16 @@ pub fn train(
     let o = &resolved;
     let heldout = heldout_set(root)?;
     let tasks = &dataset.tasks;
-    let validation = validation_set(root, &plan, tasks, o.validation, o.seed)?;
+    let validation = match &dataset.manifest {
+        Some(manifest) => validation_set(manifest, &plan, tasks, o.validation, o.seed)?,
+        None if o.validation > 0.0 => {
+            return Err(TrainError::Data(format!(
+                "{} has no grifdata manifest",
+                root.display()
+            )));
+        }
+        None => HeldOut::default(),
+    };
     let held_back: HashSet<u64> = validation.episodes.iter().map(|(e, _)| *e).collect();
     // Validation every epoch, but not more often than every 25 steps (a small budget's
     // epoch is one or two steps), unless --eval-every says otherwise.

@@ -734,11 +734,11 @@ fn a_recorded_action_array_is_the_action_not_state_deltas() {
     );
 }
 
-/// The mean colour of the first stored frame of every episode, in episode order.
-fn first_frame_colours(out: &Path) -> Vec<[f64; 3]> {
+/// Each episode's first stored frame of camera 0, in episode order.
+pub(crate) fn first_frames(out: &Path) -> Vec<image::RgbImage> {
     use arrow_array::cast::AsArray;
     let dataset = Dataset::open(out).unwrap();
-    let mut seen = std::collections::BTreeMap::new();
+    let mut frames = std::collections::BTreeMap::new();
     for file in dataset.data_files().unwrap() {
         for batch in dataset.frames(&file, 512).unwrap() {
             let batch = batch.unwrap();
@@ -750,23 +750,32 @@ fn first_frame_colours(out: &Path) -> Vec<[f64; 3]> {
             let images = batch.column_by_name("observation.images.image_0").unwrap();
             let bytes = images.as_struct().column(0).as_binary::<i32>().clone();
             for row in 0..batch.num_rows() {
-                seen.entry(episodes.value(row)).or_insert_with(|| {
-                    let rgb = image::load_from_memory(bytes.value(row))
+                frames.entry(episodes.value(row)).or_insert_with(|| {
+                    image::load_from_memory(bytes.value(row))
                         .unwrap()
-                        .into_rgb8();
-                    let n = f64::from(rgb.width() * rgb.height());
-                    let mut sum = [0.0; 3];
-                    for p in rgb.pixels() {
-                        for (total, value) in sum.iter_mut().zip(p.0) {
-                            *total += f64::from(value) / n;
-                        }
-                    }
-                    sum
+                        .into_rgb8()
                 });
             }
         }
     }
-    seen.into_values().collect()
+    frames.into_values().collect()
+}
+
+/// The mean colour of the first stored frame of every episode, in episode order.
+fn first_frame_colours(out: &Path) -> Vec<[f64; 3]> {
+    first_frames(out)
+        .iter()
+        .map(|rgb| {
+            let n = f64::from(rgb.width() * rgb.height());
+            let mut sum = [0.0; 3];
+            for p in rgb.pixels() {
+                for (total, value) in sum.iter_mut().zip(p.0) {
+                    *total += f64::from(value) / n;
+                }
+            }
+            sum
+        })
+        .collect()
 }
 
 #[test]

@@ -16,7 +16,7 @@ use grifdata_format::{Manifest, Progress};
 use grifdata_ingest::{Events, ingest};
 use serde_json::Value;
 
-use crate::bad_inputs::options;
+use crate::bad_inputs::{first_frames, options};
 
 /// Keeps the lines a run prints.
 #[derive(Default)]
@@ -146,32 +146,6 @@ fn every_corpus_log_ingests_right_with_no_recipe() {
         }
     }
     assert!(failures.is_empty(), "{}", failures.join("\n"));
-}
-
-/// Each episode's first stored frame of camera 0, in episode order.
-fn first_frames(out: &Path) -> Vec<image::RgbImage> {
-    let dataset = Dataset::open(out).unwrap();
-    let mut frames = std::collections::BTreeMap::new();
-    for file in dataset.data_files().unwrap() {
-        for batch in dataset.frames(&file, 512).unwrap() {
-            let batch = batch.unwrap();
-            let episodes = batch
-                .column_by_name("episode_index")
-                .unwrap()
-                .as_primitive::<arrow_array::types::Int64Type>()
-                .clone();
-            let images = batch.column_by_name("observation.images.image_0").unwrap();
-            let bytes = images.as_struct().column(0).as_binary::<i32>().clone();
-            for row in 0..batch.num_rows() {
-                frames.entry(episodes.value(row)).or_insert_with(|| {
-                    image::load_from_memory(bytes.value(row))
-                        .unwrap()
-                        .into_rgb8()
-                });
-            }
-        }
-    }
-    frames.into_values().collect()
 }
 
 #[test]
