@@ -116,6 +116,18 @@ pub enum Command {
     /// directions in batches of 256 and 64, chance, per scene) and run.json (timings).
     /// Same seed and thread count give the same metrics.json.
     Train(TrainArgs),
+    /// Pretrain the transition tower h(s0, g) without language on every training episode,
+    /// labeled or not (an option beyond the paper, for datasets that are mostly unlabeled).
+    ///
+    /// Two-view contrastive pretraining: each batch row is an episode outside the held-out
+    /// set, its two views are two of its sub-transitions `(s_a, g)` and `(s_b, g)` (g its final
+    /// frame, a and b from its first half), each augmented on its own; the batch's other
+    /// episodes, drawn 64 per scene, are the negatives. Writes to `RUN_DIR`: config.json,
+    /// checkpoint.safetensors (--resume continues), log.jsonl (loss and the share of rows
+    /// whose nearest other view is their own), pretrain.json and pretrained.safetensors,
+    /// which `grifdata train --init-image-tower RUN_DIR/pretrained.safetensors` starts from
+    /// before aligning as usual. `grifdata sweep --ablations pretrained` does both per seed.
+    Pretrain(PretrainArgs),
     /// Re-evaluate a training run's checkpoint on a dataset's held-out set.
     Eval(EvalArgs),
     /// The annotation-budget ablation: train and evaluate every budget x seed x variant.
@@ -549,6 +561,47 @@ pub struct TrainArgs {
     /// Continue the run in --out from its checkpoint.
     #[arg(long)]
     pub resume: bool,
+    /// Start the image tower from a pretrained one (`grifdata pretrain`'s
+    /// `RUN_DIR/pretrained.safetensors`, the same --task-input) instead of a random one.
+    #[arg(long, value_name = "PATH", conflicts_with = "clip")]
+    pub init_image_tower: Option<PathBuf>,
+    /// Compute threads (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+}
+
+/// `grifdata pretrain`.
+#[derive(Debug, Args)]
+pub struct PretrainArgs {
+    /// Dataset root (split already: the held-out episodes are left out).
+    pub dataset: PathBuf,
+    /// Run directory.
+    #[arg(long, default_value = "runs/pretrain-seed-0")]
+    pub out: PathBuf,
+    /// Seed of the initialization, batches and augmentation.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Optimizer steps.
+    #[arg(long, default_value_t = 600)]
+    pub steps: u64,
+    /// Episodes per batch.
+    #[arg(long, default_value_t = 256)]
+    pub batch_size: usize,
+    /// Peak learning rate (warmup a tenth of the steps, cosine decay).
+    #[arg(long, default_value_t = 2e-3)]
+    pub lr: f32,
+    /// `AdamW` weight decay.
+    #[arg(long, default_value_t = 0.01)]
+    pub weight_decay: f32,
+    /// Image tower input; the aligned run must use the same.
+    #[arg(long, value_enum, default_value_t = TaskInputArg::S0g)]
+    pub task_input: TaskInputArg,
+    /// Checkpoint every N steps (and at the end).
+    #[arg(long, default_value_t = 200)]
+    pub checkpoint_every: u64,
+    /// Continue the run in --out from its checkpoint.
+    #[arg(long)]
+    pub resume: bool,
     /// Compute threads (default: all cores).
     #[arg(long)]
     pub threads: Option<usize>,
@@ -599,7 +652,7 @@ pub struct SweepArgs {
     /// Stop a cell after N validation evaluations without a new best (0: never).
     #[arg(long, value_name = "N", default_value_t = 5)]
     pub patience: u64,
-    /// Ablations besides GRIF: no-start, no-paraphrases (empty: GRIF only).
+    /// Ablations besides GRIF: no-start, no-paraphrases, pretrained (empty: GRIF only).
     #[arg(long, value_delimiter = ',', default_value = "no-start")]
     pub ablations: Vec<AblationArg>,
     /// Output folder (default: sweeps/<dataset folder name>).
@@ -611,6 +664,12 @@ pub struct SweepArgs {
     /// Peak learning rate.
     #[arg(long, default_value_t = 1e-3)]
     pub lr: f32,
+    /// With --ablations pretrained: pretraining steps of each seed's image tower.
+    #[arg(long, value_name = "N", default_value_t = 600)]
+    pub pretrain_steps: u64,
+    /// With --ablations pretrained: the pretraining's peak learning rate.
+    #[arg(long, value_name = "LR", default_value_t = 2e-3)]
+    pub pretrain_lr: f32,
     /// Compute threads (default: all cores).
     #[arg(long)]
     pub threads: Option<usize>,
@@ -632,6 +691,9 @@ pub enum AblationArg {
     NoStart,
     /// Original instructions only.
     NoParaphrases,
+    /// GRIF whose image tower is first pretrained without language on every training
+    /// episode, labeled or not (`grifdata pretrain`, once per seed, --pretrain-steps).
+    Pretrained,
 }
 
 /// `grifdata eval`.

@@ -182,6 +182,7 @@ pub fn run(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
         out: sweep_dir.clone(),
         command,
         lr_sqrt_scaling: !args.quick,
+        pretrain: grifdata_train::PretrainOptions::default(),
     };
     super::sweep::run_sweep(&dataset_path, &options, quiet)?;
     output::note(&format!(

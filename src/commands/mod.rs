@@ -24,6 +24,7 @@ pub fn run(cli: Cli) -> anyhow::Result<Outcome> {
         Command::Split(args) => split::run(&args),
         Command::Plan(args) => plan::run(&args, cli.quiet),
         Command::Train(args) => train::run(&args, cli.quiet),
+        Command::Pretrain(args) => train::pretrain(&args, cli.quiet),
         Command::Eval(args) => train::eval(&args),
         Command::Sweep(args) => sweep::run(&args, cli.quiet),
         Command::Info(args) => info::run(&args),

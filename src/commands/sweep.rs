@@ -3,7 +3,7 @@
 use std::path::{Path, PathBuf};
 
 use grifdata_sweep::{SweepOptions, Variant, summarize, table_lines};
-use grifdata_train::TrainOptions;
+use grifdata_train::{PretrainOptions, TrainOptions};
 
 use crate::cli::{AblationArg, LrScalingArg, SweepArgs};
 use crate::exit::Outcome;
@@ -35,6 +35,7 @@ pub fn run(args: &SweepArgs, quiet: bool) -> anyhow::Result<Outcome> {
         let v = match a {
             AblationArg::NoStart => Variant::NoStart,
             AblationArg::NoParaphrases => Variant::NoParaphrases,
+            AblationArg::Pretrained => Variant::Pretrained,
         };
         if !variants.contains(&v) {
             variants.push(v);
@@ -71,6 +72,12 @@ pub fn run(args: &SweepArgs, quiet: bool) -> anyhow::Result<Outcome> {
         out,
         command,
         lr_sqrt_scaling: args.lr_scaling == LrScalingArg::Sqrt,
+        pretrain: PretrainOptions {
+            steps: args.pretrain_steps,
+            lr: args.pretrain_lr,
+            batch_size: args.batch_size,
+            ..PretrainOptions::default()
+        },
     };
     run_sweep(&args.dataset, &options, quiet)?;
     Ok(Outcome::Clean)

@@ -1,9 +1,9 @@
 //! `grifdata train` and `grifdata eval`.
 
 use grifdata_train::eval::Retrieval;
-use grifdata_train::{TaskInput, TrainOptions};
+use grifdata_train::{PretrainOptions, TaskInput, TrainOptions};
 
-use crate::cli::{EvalArgs, TaskInputArg, TrainArgs};
+use crate::cli::{EvalArgs, PretrainArgs, TaskInputArg, TrainArgs};
 use crate::exit::Outcome;
 use crate::{output, progress};
 
@@ -31,6 +31,7 @@ pub fn options(args: &TrainArgs) -> TrainOptions {
     o.clip.clone_from(&args.clip);
     o.eval_every = args.eval_every;
     o.checkpoint_every = args.checkpoint_every;
+    o.init_image_tower.clone_from(&args.init_image_tower);
     o
 }
 
@@ -117,5 +118,49 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<Outcome> {
         print_retrieval("held-out", &r256);
         print_retrieval("held-out", &r64);
     }
+    Ok(Outcome::Clean)
+}
+
+pub fn pretrain(args: &PretrainArgs, quiet: bool) -> anyhow::Result<Outcome> {
+    set_threads(args.threads);
+    let o = PretrainOptions {
+        seed: args.seed,
+        steps: args.steps,
+        batch_size: args.batch_size,
+        lr: args.lr,
+        weight_decay: args.weight_decay,
+        task_input: match args.task_input {
+            TaskInputArg::S0g => TaskInput::S0g,
+            TaskInputArg::G => TaskInput::G,
+        },
+        checkpoint_every: args.checkpoint_every,
+    };
+    let bar = progress::Bar::new("", quiet);
+    let m =
+        grifdata_train::pretrain(&args.dataset, &args.out, &o, args.resume, &bar).map_err(|e| {
+            match e {
+                grifdata_train::TrainError::RunExists { .. } => crate::flags::with_fix(
+                    e,
+                    "pass --resume to continue it, or choose another --out",
+                ),
+                other => other.into(),
+            }
+        })?;
+    bar.finish();
+    output::note(&format!(
+        "pretrained {} steps on {} episodes ({} unlabeled, {} frames) in {:.0} s; final loss {:.3}, the other view is the nearest for {:.0}% of rows",
+        o.steps,
+        m.episodes,
+        m.unlabeled_episodes,
+        m.frames,
+        m.train_s,
+        m.final_loss,
+        100.0 * m.final_view_top1
+    ));
+    output::note(&format!(
+        "start an alignment from it: grifdata train {} --budget B --init-image-tower {}",
+        args.dataset.display(),
+        args.out.join("pretrained.safetensors").display()
+    ));
     Ok(Outcome::Clean)
 }

@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use grifdata_format::Progress;
-use grifdata_train::{Metrics, TaskInput, TrainOptions};
+use grifdata_train::{Metrics, PretrainMetrics, PretrainOptions, TaskInput, TrainOptions};
 use serde::{Deserialize, Serialize};
 
 pub use plot::plot;
@@ -76,6 +76,9 @@ pub enum Variant {
     NoStart,
     /// Original instructions only.
     NoParaphrases,
+    /// GRIF with its image tower pretrained self-supervised on every training episode,
+    /// labeled or not (`grifdata pretrain`), before the alignment.
+    Pretrained,
 }
 
 impl Variant {
@@ -86,6 +89,7 @@ impl Variant {
             Variant::Grif => "grif",
             Variant::NoStart => "no-start",
             Variant::NoParaphrases => "no-paraphrases",
+            Variant::Pretrained => "pretrained",
         }
     }
 
@@ -96,6 +100,7 @@ impl Variant {
             Variant::Grif => "GRIF",
             Variant::NoStart => "No Start",
             Variant::NoParaphrases => "No Paraphrases",
+            Variant::Pretrained => "GRIF + pretrained",
         }
     }
 }
@@ -118,6 +123,9 @@ pub struct SweepOptions {
     /// Scale each cell's peak learning rate by the square root of its budget over the
     /// largest budget (`train.lr` is the largest budget's): fewer pairs, a gentler rate.
     pub lr_sqrt_scaling: bool,
+    /// The pretraining of the `Pretrained` variant's image tower (seed set per seed); run
+    /// once per seed into `SWEEP_DIR/pretrain/seed-{S}/` and shared by that seed's cells.
+    pub pretrain: PretrainOptions,
 }
 
 /// The peak learning rate of a cell at `budget`.
@@ -250,11 +258,15 @@ pub fn sweep(root: &Path, o: &SweepOptions, progress: &dyn Progress) -> Result<V
         };
         t.paraphrases = variant != Variant::NoParaphrases;
         t.lr = cell_lr(o, budget);
-        let started = Instant::now();
         let cell_progress = CellProgress {
             sweep: progress,
             label: &label,
         };
+        if variant == Variant::Pretrained {
+            let dir = ensure_pretrained(root, o, seed, &cell_progress)?;
+            t.init_image_tower = Some(dir.join("pretrained.safetensors"));
+        }
+        let started = Instant::now();
         let metrics = grifdata_train::train(root, &dir, &t, false, &cell_progress)?;
         let r = CellResult {
             budget,
@@ -270,6 +282,48 @@ pub fn sweep(root: &Path, o: &SweepOptions, progress: &dyn Progress) -> Result<V
     }
     write_outputs(root, o, &results)?;
     Ok(results)
+}
+
+/// The pretraining folder of `seed`.
+#[must_use]
+pub fn pretrain_dir(out: &Path, seed: u64) -> PathBuf {
+    out.join("pretrain").join(format!("seed-{seed}"))
+}
+
+/// Pretrains the image tower of `seed` once (a folder with `pretrain.json` is finished; any
+/// other resumes from its checkpoint) and returns its folder.
+fn ensure_pretrained(
+    root: &Path,
+    o: &SweepOptions,
+    seed: u64,
+    progress: &dyn Progress,
+) -> Result<PathBuf> {
+    let dir = pretrain_dir(&o.out, seed);
+    let options = PretrainOptions {
+        seed,
+        task_input: TaskInput::S0g,
+        ..o.pretrain.clone()
+    };
+    let finished = std::fs::read_to_string(dir.join("pretrain.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str::<PretrainMetrics>(&t).ok())
+        .is_some_and(|m| m.options == options);
+    if !finished {
+        progress.line(&format!(
+            "pretraining the image tower of seed {seed} on every training episode ({} steps)",
+            options.steps
+        ));
+        let resume = dir.join("config.json").exists()
+            && std::fs::read_to_string(dir.join("config.json"))
+                .ok()
+                .and_then(|t| serde_json::from_str::<PretrainOptions>(&t).ok())
+                .is_some_and(|c| c == options);
+        if !resume && dir.exists() {
+            std::fs::remove_dir_all(&dir).map_err(io("clear the pretraining", &dir))?;
+        }
+        grifdata_train::pretrain(root, &dir, &options, resume, progress)?;
+    }
+    Ok(dir)
 }
 
 /// The training protocol of every cell, in words, for the report.
@@ -361,10 +415,42 @@ pub fn write_outputs(root: &Path, o: &SweepOptions, results: &[CellResult]) -> R
                 .join(", ")
         );
     }
+    if o.variants.contains(&Variant::Pretrained) {
+        let _ = write!(
+            protocol,
+            " {}: before the alignment, the image tower is pretrained without language on every episode outside the held-out set, labeled or not: {} steps of a two-view contrastive loss (two sub-transitions (s_a, g), (s_b, g) of one episode are positives, the batch's other episodes, mostly of the same scene, negatives) at batch {}, peak learning rate {}, once per seed{}.",
+            Variant::Pretrained.label(),
+            o.pretrain.steps,
+            o.pretrain.batch_size,
+            o.pretrain.lr,
+            pretrain_cost(o)
+        );
+    }
     let report = markdown_report(&summary, results, &dataset, &protocol, &o.command);
     let path = o.out.join("report.md");
     std::fs::write(&path, report).map_err(io("write", &path))?;
     plot(&summary, &o.out.join("sweep.png"))
+}
+
+/// What the pretraining of each seed cost, in words (`""` when no record is readable).
+fn pretrain_cost(o: &SweepOptions) -> String {
+    let records: Vec<PretrainMetrics> = (0..o.seeds)
+        .filter_map(|s| std::fs::read_to_string(pretrain_dir(&o.out, s).join("pretrain.json")).ok())
+        .filter_map(|t| serde_json::from_str(&t).ok())
+        .collect();
+    let Some(first) = records.first() else {
+        return String::new();
+    };
+    let seconds: Vec<String> = records
+        .iter()
+        .map(|m| format!("{:.0} s", m.train_s))
+        .collect();
+    format!(
+        " ({} episodes, {} of them unlabeled; {} of pretraining per seed)",
+        first.episodes,
+        first.unlabeled_episodes,
+        seconds.join(", ")
+    )
 }
 
 #[cfg(test)]
@@ -383,6 +469,7 @@ mod tests {
             out: PathBuf::from("unused"),
             command: String::new(),
             lr_sqrt_scaling: true,
+            pretrain: PretrainOptions::default(),
         };
         assert!((cell_lr(&o, 3200) - 4e-3).abs() < 1e-9);
         assert!((cell_lr(&o, 800) - 2e-3).abs() < 1e-7);

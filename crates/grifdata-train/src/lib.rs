@@ -30,10 +30,12 @@ pub mod loss;
 pub mod model;
 pub mod nn;
 pub mod optim;
+pub mod pretrain;
 pub mod run;
 pub mod step;
 pub mod tokenize;
 
 pub use error::{Result, TrainError};
 
+pub use pretrain::{PretrainMetrics, PretrainOptions, pretrain};
 pub use run::{Metrics, TaskInput, TrainOptions, evaluate_run, train};

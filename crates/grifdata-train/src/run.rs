@@ -82,11 +82,15 @@ pub struct TrainOptions {
     /// early).
     #[serde(default)]
     pub patience: u64,
+    /// Start the image tower from this pretrained checkpoint (`grifdata pretrain`'s
+    /// `pretrained.safetensors`) instead of a random initialization.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub init_image_tower: Option<PathBuf>,
 }
 
 impl TrainOptions {
     /// The run directory when none is given:
-    /// `runs/budget-{B}-seed-{S}[-no-start][-no-paraphrases][-clip]`.
+    /// `runs/budget-{B}-seed-{S}[-no-start][-no-paraphrases][-clip][-pretrained]`.
     #[must_use]
     pub fn default_run_dir(&self) -> PathBuf {
         let mut name = format!("budget-{}-seed-{}", self.budget, self.seed);
@@ -98,6 +102,9 @@ impl TrainOptions {
         }
         if self.clip.is_some() {
             name.push_str("-clip");
+        }
+        if self.init_image_tower.is_some() {
+            name.push_str("-pretrained");
         }
         PathBuf::from("runs").join(name)
     }
@@ -124,6 +131,7 @@ impl TrainOptions {
             min_steps: 0,
             validation: 0.0,
             patience: 0,
+            init_image_tower: None,
         }
     }
 }
@@ -276,7 +284,7 @@ pub fn validation_set(
     Ok(h)
 }
 
-fn write_image_input(
+pub(crate) fn write_image_input(
     frames: &FrameCache,
     episode: u64,
     start: u32,
@@ -591,10 +599,13 @@ pub fn train(
             .unwrap_or_else(|| AdamW::new(optim_config.clone(), &sizes(&l.model)));
         (l.model, optim, l.step)
     } else {
-        let m = match &o.clip {
+        let mut m = match &o.clip {
             Some(dir) => Model::from_clip_config(dir, config)?,
             None => Model::new(config, o.seed),
         };
+        if let Some(path) = &o.init_image_tower {
+            crate::pretrain::load_image_tower(&mut m, path)?;
+        }
         let optim = AdamW::new(optim_config, &sizes(&m));
         (m, optim, 0)
     };

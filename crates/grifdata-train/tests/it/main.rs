@@ -4,4 +4,5 @@
 mod clip;
 mod common;
 mod gradients;
+mod pretrain;
 mod run;

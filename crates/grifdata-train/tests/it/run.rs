@@ -137,14 +137,15 @@ fn a_short_run_beats_chance_repeats_exactly_and_resumes() {
     assert_eq!(log.lines().count(), 60);
 }
 
-/// Progress that panics once step `last` has finished, like a killed process.
-struct CrashAfter {
+/// Progress that panics once step `last` of a step stage ("steps", "pretraining steps")
+/// has finished, like a killed process.
+pub(crate) struct CrashAfter {
     last: u64,
     stepping: std::sync::atomic::AtomicBool,
 }
 
 impl CrashAfter {
-    fn new(last: u64) -> Self {
+    pub(crate) fn new(last: u64) -> Self {
         Self {
             last,
             stepping: std::sync::atomic::AtomicBool::new(false),
@@ -155,7 +156,7 @@ impl CrashAfter {
 impl grifdata_format::Progress for CrashAfter {
     fn stage(&self, name: &str, _: u64) {
         self.stepping
-            .store(name == "steps", std::sync::atomic::Ordering::SeqCst);
+            .store(name.ends_with("steps"), std::sync::atomic::Ordering::SeqCst);
     }
     fn set_done(&self, done: u64) {
         if self.stepping.load(std::sync::atomic::Ordering::SeqCst) {
