@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # grifdata augment against a real small model behind a local OpenAI-compatible server:
 # llama.cpp's llama-server with SmolLM2-135M-Instruct (Q4_1 GGUF). Not run by CI: it builds
-# llama.cpp (about 10 minutes on 2 cores the first time) and takes a few minutes to run.
+# llama.cpp (about 15 minutes on 2 cores the first time) and takes a few minutes to run.
 #
 #   scripts/real-llm-check.sh [EPISODES]      (default 160: about 100 unique instructions)
 #
@@ -14,27 +14,36 @@
 #   GRIFDATA_BIN  the grifdata binary (default: cargo build --release)
 #   PYTHON        a Python with pyarrow, to list the kept rows (default: the interop venv)
 #   LLAMA_ARGS    more llama-server arguments (`--poll 0` lets it share the CPU politely)
+#   CONCURRENCY   requests in flight and server slots (default 2; a 135M model decodes 8
+#                 sequences together in little more time than one)
+#   WORK          the folder for the dataset, caches and reports (default target/tmp/real-llm)
+#   MODES         the structured-output modes to run, in order (default "on off")
+#   PROMPT        a prompt template file (default: the paper's prompt, built in);
+#                 prompts/paraphrase-small-model.txt adds two worked examples, which a
+#                 135M model needs to answer in the right shape at all
 #   RESUME        keep the caches of an interrupted run (the same dataset is regenerated),
 #                 so only the instructions not yet answered are asked
 #
 # It writes a synthetic dataset, runs `grifdata augment` twice (structured output on, then
 # off, each with its own cache), prints both reports and a sample of 50 kept paraphrases
-# for a person to read, and leaves everything under target/tmp/real-llm/.
+# for a person to read, and leaves everything under $WORK (target/tmp/real-llm/).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 root=$PWD
-work=$root/target/tmp/real-llm
+work=${WORK:-$root/target/tmp/real-llm}
 tools=$root/target/tmp
 episodes=${1:-160}
 port=${PORT:-18080}
+concurrency=${CONCURRENCY:-2}
+modes=${MODES:-on off}
 mkdir -p "$work" "$tools"
 
 if [[ -z "${LLAMA_SERVER:-}" ]]; then
   if command -v llama-server > /dev/null; then
     LLAMA_SERVER=$(command -v llama-server)
   else
-    if [[ ! -x "$tools/llm-venv/bin/llama-server" ]]; then
-      echo "building llama-server from the llama-cpp-bin sdist (once; about 10 minutes)" >&2
+    if [[ -z "$(find "$tools/llm-venv" -name llama-server -type f -perm -u+x 2> /dev/null | head -1)" ]]; then
+      echo "building llama-server from the llama-cpp-bin sdist (once; about 15 minutes on 2 cores)" >&2
       python3 -m venv "$tools/llm-venv"
       CMAKE_ARGS="-DLLAMA_BUILD_TESTS=OFF -DLLAMA_BUILD_EXAMPLES=OFF ${CMAKE_ARGS:-}" \
         "$tools/llm-venv/bin/pip" install --quiet llama-cpp-bin
@@ -81,7 +90,7 @@ fi
 grifdata=$GRIFDATA_BIN
 
 # shellcheck disable=SC2086 # LLAMA_ARGS is a list of words
-"$LLAMA_SERVER" -m "$GGUF" --host 127.0.0.1 --port "$port" -c 4096 -t 2 --parallel 2 ${LLAMA_ARGS:-} \
+"$LLAMA_SERVER" -m "$GGUF" --host 127.0.0.1 --port "$port" -c $((1024 * concurrency)) -t 2 --parallel "$concurrency" ${LLAMA_ARGS:-} \
   > "$work/server.log" 2>&1 &
 server=$!
 trap 'kill $server 2> /dev/null || true' EXIT
@@ -99,16 +108,17 @@ rm -rf "$work/src" "$work/ds"
 "$grifdata" -q ingest "$work/src" --out "$work/ds" --image-size 16
 
 status=0
-for mode in on off; do
+for mode in $modes; do
   echo "== structured output: $mode"
   [[ -n "${RESUME:-}" ]] || rm -rf "$work/cache-$mode"
   "$grifdata" augment "$work/ds" --provider openai --base-url "http://127.0.0.1:$port/v1" \
     --model smollm2-135m --structured "$mode" --cache-dir "$work/cache-$mode" \
-    --concurrency 2 --temperature 0.7 | tee "$work/report-$mode.txt" || status=$?
+    --concurrency "$concurrency" --temperature 0.7 ${PROMPT:+--prompt "$PROMPT"} --timeout-secs 120 | tee "$work/report-$mode.txt" || status=$?
   "$grifdata" augment "$work/ds" --provider openai --base-url "http://127.0.0.1:$port/v1" \
     --model smollm2-135m --structured "$mode" --cache-dir "$work/cache-$mode" --json \
+    ${PROMPT:+--prompt "$PROMPT"} --timeout-secs 120 \
     > "$work/report-$mode.json" || true
-  echo "rerun from the cache: $(grep -o '"requests": [0-9]*' "$work/report-$mode.json") (must be 0)"
+  echo "rerun from the cache: $(grep -o '"requests": [0-9]*' "$work/report-$mode.json") (0 unless the first run had failed instructions: failures are not cached, and are asked again)"
   python=${PYTHON:-$root/target/tmp/interop-venv/bin/python}
   [[ -x "$python" ]] || python=python3
   "$python" - "$work/ds/meta/grif/paraphrases.parquet" "$work/kept-$mode.tsv" <<'EOF' || true
@@ -124,11 +134,20 @@ with open(sys.argv[2], "w") as out:
 EOF
 done
 
-echo "== a sample of 50 kept paraphrases (structured output on), for a person to read"
-if [[ -f "$work/kept-on.tsv" ]]; then
-  awk 'NR % 3 == 1' "$work/kept-on.tsv" | head -50
+echo "== a sample of 50 kept paraphrases (every mode run), for a person to read"
+sample=$work/sample.tsv
+: > "$sample"
+for mode in $modes; do
+  [[ -f "$work/kept-$mode.tsv" ]] && sed "s/^/$mode\t/" "$work/kept-$mode.tsv" >> "$sample"
+done
+if [[ -s "$sample" ]]; then
+  # Evenly spaced over all kept rows, so the sample is not one instruction's replies.
+  total=$(wc -l < "$sample")
+  awk -v total="$total" 'BEGIN { step = total > 50 ? total / 50 : 1 } NR >= next_row { print; next_row += step }' \
+    next_row=1 "$sample" | head -50
+  echo "($total kept rows in all; the sample is in $sample)"
 else
-  echo "(pyarrow not installed here: the kept rows are in $work/ds/meta/grif/paraphrases.parquet)"
+  echo "(no kept rows, or pyarrow not installed here: see $work/ds/meta/grif/paraphrases.parquet)"
 fi
 echo "reports: $work/report-on.txt $work/report-off.txt"
 # Exit 3 (short instructions) is the expected outcome with a 135M model.

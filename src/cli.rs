@@ -122,7 +122,8 @@ pub enum Command {
     /// Two-view contrastive pretraining: each batch row is an episode outside the held-out
     /// set, its two views are two of its sub-transitions `(s_a, g)` and `(s_b, g)` (g its final
     /// frame, a and b from its first half), each augmented on its own; the batch's other
-    /// episodes, drawn 64 per scene, are the negatives. Writes to `RUN_DIR`: config.json,
+    /// episodes, drawn 64 per scene, are the negatives, and so is every episode played
+    /// backwards, `(g, s_a)`, so the tower must encode the direction of the change. Writes to `RUN_DIR`: config.json,
     /// checkpoint.safetensors (--resume continues), log.jsonl (loss and the share of rows
     /// whose nearest other view is their own), pretrain.json and pretrained.safetensors,
     /// which `grifdata train --init-image-tower RUN_DIR/pretrained.safetensors` starts from
@@ -584,9 +585,14 @@ pub struct PretrainArgs {
     /// Optimizer steps.
     #[arg(long, default_value_t = 600)]
     pub steps: u64,
-    /// Episodes per batch.
-    #[arg(long, default_value_t = 256)]
+    /// Episodes per batch (each gives two rows, forward and reversed, unless
+    /// --no-reversed-negatives).
+    #[arg(long, default_value_t = 128)]
     pub batch_size: usize,
+    /// Leave out the time-reversed rows: the negatives are then only the other episodes,
+    /// which the tower tells apart by the scene's look alone (measured: no lift).
+    #[arg(long)]
+    pub no_reversed_negatives: bool,
     /// Peak learning rate (warmup a tenth of the steps, cosine decay).
     #[arg(long, default_value_t = 2e-3)]
     pub lr: f32,

@@ -75,7 +75,6 @@ pub fn run(args: &SweepArgs, quiet: bool) -> anyhow::Result<Outcome> {
         pretrain: PretrainOptions {
             steps: args.pretrain_steps,
             lr: args.pretrain_lr,
-            batch_size: args.batch_size,
             ..PretrainOptions::default()
         },
     };

@@ -134,6 +134,7 @@ pub fn pretrain(args: &PretrainArgs, quiet: bool) -> anyhow::Result<Outcome> {
             TaskInputArg::G => TaskInput::G,
         },
         checkpoint_every: args.checkpoint_every,
+        reversed_negatives: !args.no_reversed_negatives,
     };
     let bar = progress::Bar::new("", quiet);
     let m =

@@ -633,6 +633,9 @@ struct Reading {
     actions: Vec<(String, Vec<String>)>,
     /// Object mentions in order, each with the colour right before it, if any.
     objects: Vec<(Option<String>, Vec<String>)>,
+    /// A word that can only be a verb right after an article ("to do the sweep the can"):
+    /// the action is used as a noun, so the text is no command.
+    verb_as_noun: bool,
 }
 
 impl Reading {
@@ -640,7 +643,18 @@ impl Reading {
         let mut r = Self::default();
         let mut first_content = None;
         let mut colour_before: Option<String> = None;
+        let mut after_article = false;
         for (phrase, meanings) in vocabulary.read(text) {
+            let only_verb = meanings.as_ref().is_some_and(|m| {
+                m.iter().all(|m| {
+                    matches!(
+                        m,
+                        Meaning::Verb | Meaning::Action(_) | Meaning::AntonymWord(_)
+                    )
+                })
+            });
+            r.verb_as_noun |= after_article && only_verb;
+            after_article = matches!(phrase.as_str(), "the" | "a" | "an");
             let frame = meanings
                 .as_ref()
                 .is_some_and(|m| m.iter().all(|m| *m == Meaning::Plain));
@@ -839,7 +853,9 @@ impl<'a> MeaningCheck<'a> {
     /// An imperative, each grounded word and action said once, the objects in their order
     /// with their colours.
     fn check_structure(&self, reading: &Reading) -> std::result::Result<(), Rejection> {
-        if self.original.imperative && !reading.imperative {
+        if self.original.imperative && !reading.imperative
+            || reading.verb_as_noun && !self.original.verb_as_noun
+        {
             return Err(Rejection::NotAnInstruction);
         }
         for (key, count) in &reading.mentions {
@@ -1548,6 +1564,31 @@ mod tests {
                 true,
                 "knock over the green bottle",
                 "tip over the green bottle",
+                None,
+            ),
+            (
+                false,
+                "knock over the white can",
+                "Knock the white can",
+                Some("action changed"),
+            ),
+            (
+                true,
+                "knock over the white can",
+                "You can knock over the white can",
+                None,
+            ),
+            // A real small model's reply: the action used as a noun.
+            (
+                false,
+                "sweep the can to the front of the table",
+                "To do the sweep the can to the front of the table",
+                Some("not an instruction"),
+            ),
+            (
+                true,
+                "sweep the can to the front of the table",
+                "To sweep the can to the front of the table",
                 None,
             ),
             // A real small model's reply: every word kept, the direction become a modifier.

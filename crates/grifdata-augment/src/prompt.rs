@@ -76,6 +76,16 @@ mod tests {
     use super::*;
 
     #[test]
+    fn the_small_model_prompt_in_prompts_is_a_valid_template() {
+        let prompt =
+            PromptTemplate::new(include_str!("../../../prompts/paraphrase-small-model.txt"))
+                .unwrap();
+        let text = prompt.render("open the drawer", 5);
+        assert!(text.ends_with("Instruction: open the drawer"), "{text}");
+        assert_ne!(prompt.hash(), PromptTemplate::paper_default().hash());
+    }
+
+    #[test]
     fn default_is_the_papers_prompt() {
         let prompt = PromptTemplate::paper_default();
         assert_eq!(

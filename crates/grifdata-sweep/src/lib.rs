@@ -418,9 +418,14 @@ pub fn write_outputs(root: &Path, o: &SweepOptions, results: &[CellResult]) -> R
     if o.variants.contains(&Variant::Pretrained) {
         let _ = write!(
             protocol,
-            " {}: before the alignment, the image tower is pretrained without language on every episode outside the held-out set, labeled or not: {} steps of a two-view contrastive loss (two sub-transitions (s_a, g), (s_b, g) of one episode are positives, the batch's other episodes, mostly of the same scene, negatives) at batch {}, peak learning rate {}, once per seed{}.",
+            " {}: before the alignment, the image tower is pretrained without language on every episode outside the held-out set, labeled or not: {} steps of a two-view contrastive loss (two sub-transitions (s_a, g), (s_b, g) of one episode are positives, the batch's other episodes, mostly of the same scene, negatives{}) at {} episodes a batch, peak learning rate {}, once per seed{}.",
             Variant::Pretrained.label(),
             o.pretrain.steps,
+            if o.pretrain.reversed_negatives {
+                ", and so is each episode played backwards, (g, s_a)"
+            } else {
+                ""
+            },
             o.pretrain.batch_size,
             o.pretrain.lr,
             pretrain_cost(o)

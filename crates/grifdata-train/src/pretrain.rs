@@ -6,8 +6,9 @@
 //! batch is an episode, and its two views are (s_a, g) and (s_b, g), with g the episode's
 //! final frame, a and b drawn independently from its first half, and each view augmented
 //! independently. The other episodes of the batch are the negatives; batches are drawn a
-//! few scenes at a time, so most negatives share the scene and the tower must tell the
-//! episodes apart by what changed, not by the table they were recorded on. The held-out
+//! few scenes at a time, so most negatives share the scene, and (by default) every episode
+//! also enters the batch played backwards, (g, s_a) and (g, s_b), as rows of their own, so
+//! the hardest negative of a transition is the same frames in the other order. The held-out
 //! episodes are never seen. A training run then starts its image tower from the result
 //! (`TrainOptions::init_image_tower`) and aligns as before.
 
@@ -39,7 +40,7 @@ pub struct PretrainOptions {
     pub seed: u64,
     /// Optimizer steps.
     pub steps: u64,
-    /// Episodes per batch.
+    /// Episodes per batch (rows: twice as many with `reversed_negatives`).
     pub batch_size: usize,
     /// Peak learning rate.
     pub lr: f32,
@@ -49,6 +50,12 @@ pub struct PretrainOptions {
     pub task_input: TaskInput,
     /// Checkpoint every this many steps (and at the end).
     pub checkpoint_every: u64,
+    /// Add each episode's time-reversed views (g, s_a), (g, s_b) to the batch as rows of
+    /// their own: the hardest negative of a transition is then itself played backwards,
+    /// the same frames in the other order, so the tower must encode the direction of the
+    /// change and not only what the scene looks like. Doubles the rows of a step.
+    #[serde(default)]
+    pub reversed_negatives: bool,
 }
 
 impl Default for PretrainOptions {
@@ -56,11 +63,12 @@ impl Default for PretrainOptions {
         PretrainOptions {
             seed: 0,
             steps: 600,
-            batch_size: 256,
+            batch_size: 128,
             lr: 2e-3,
             weight_decay: 0.01,
             task_input: TaskInput::S0g,
             checkpoint_every: 200,
+            reversed_negatives: true,
         }
     }
 }
@@ -259,18 +267,25 @@ pub fn pretrain(
     for step in start..o.steps {
         let mut rng = Rng::new(o.seed, 0x5052_4554_0000_0000 ^ step);
         let rows = draw_batch(&scenes, o.batch_size, &mut rng);
-        let n = rows.len();
+        // (episode, reversed) per batch row: the forward views, then the reversed ones.
+        let reversed = o.reversed_negatives && o.task_input == TaskInput::S0g;
+        let mut batch: Vec<(Episode, bool)> = rows.iter().map(|e| (*e, false)).collect();
+        if reversed {
+            batch.extend(rows.iter().map(|e| (*e, true)));
+        }
+        let n = batch.len();
         let per = in_channels * model.config.image_size * model.config.image_size;
         let (mut a, mut b) = (vec![0.0; n * per], vec![0.0; n * per]);
-        for (k, e) in rows.iter().enumerate() {
+        for (k, (e, backwards)) in batch.iter().enumerate() {
             for view in [&mut a, &mut b] {
                 let s = rng.below(u64::from(e.max_start) + 1) as u32;
                 let aug = Augment::random(&mut rng);
+                let (from, to) = if *backwards { (e.last, s) } else { (s, e.last) };
                 write_image_input(
                     &frames,
                     e.index,
-                    s,
-                    e.last,
+                    from,
+                    to,
                     o.task_input,
                     &model.config,
                     &aug,

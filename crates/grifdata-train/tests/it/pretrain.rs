@@ -36,7 +36,9 @@ fn pretraining_tells_episodes_apart_repeats_resumes_and_starts_an_alignment() {
     let a = pretrain(&root, &dir.path().join("a"), &o, false, &()).unwrap();
     // The held-out episodes are never decoded. Each of the others gives its first half
     // (frames 0 and 1 of 3) and its final frame.
-    let split = grifdata_format::splits::read_splits(&root).unwrap().unwrap();
+    let split = grifdata_format::splits::read_splits(&root)
+        .unwrap()
+        .unwrap();
     let heldout = split.rows.iter().filter(|r| r.heldout).count() as u64;
     assert!(heldout >= 30, "{heldout} held out");
     let others = 240 - heldout;
