@@ -27,8 +27,9 @@ use crate::data::{Augment, first_camera, load_frames};
 use crate::error::{Result, TrainError, io};
 use crate::loss::info_nce;
 use crate::model::{Model, ModelConfig};
-use crate::optim::{AdamW, OptimConfig, clamp_theta};
-use crate::run::{TaskInput, write_image_input, write_json};
+use crate::optim::{AdamW, OptimConfig};
+use crate::run::{TaskInput, reopen_log, write_image_input, write_json};
+use crate::step::{add_grads, apply_update};
 
 /// Episodes per scene group of a pretraining batch.
 const GROUP: usize = 64;
@@ -241,27 +242,12 @@ pub fn pretrain(
     };
     write_json(&out.join("config.json"), o)?;
     let log_path = out.join("log.jsonl");
-    let kept: Vec<String> = std::fs::read_to_string(&log_path)
-        .unwrap_or_default()
-        .lines()
-        .filter(|l| {
-            serde_json::from_str::<serde_json::Value>(l)
-                .ok()
-                .and_then(|v| v["step"].as_u64())
-                .is_some_and(|s| s < start)
-        })
-        .map(str::to_owned)
-        .collect();
-    let mut log = std::fs::File::create(&log_path).map_err(io("create", &log_path))?;
-    for l in &kept {
-        writeln!(log, "{l}").map_err(io("write", &log_path))?;
-    }
+    let (mut log, kept) = reopen_log(&log_path, start)?;
     let mut recent: Vec<(f32, f64)> = kept
         .iter()
         .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
         .filter_map(|v| Some((v["loss"].as_f64()? as f32, v["view_top1"].as_f64()?)))
         .collect();
-    let decay: Vec<bool> = model.params.iter().map(|t| t.shape.len() > 1).collect();
     progress.stage("pretraining steps", o.steps);
     let started = Instant::now();
     for step in start..o.steps {
@@ -293,7 +279,7 @@ pub fn pretrain(
                 )?;
             }
         }
-        let (loss, top1, grad_norm) = contrastive_step(&mut model, &mut optim, &a, &b, n, &decay);
+        let (loss, top1, grad_norm) = contrastive_step(&mut model, &mut optim, &a, &b, n);
         recent.push((loss, top1));
         let line = serde_json::json!({
             "step": step, "loss": loss, "view_top1": top1, "grad_norm": grad_norm,
@@ -335,7 +321,6 @@ fn contrastive_step(
     a: &[f32],
     b: &[f32],
     n: usize,
-    decay: &[bool],
 ) -> (f32, f64, f32) {
     let m: &Model = model;
     let ((ea, ca), (eb, cb)) = rayon::join(
@@ -352,18 +337,10 @@ fn contrastive_step(
         || m.image_backward(&ca, &out.d_text, &mut grads),
         || m.image_backward(&cb, &out.d_image, &mut gb),
     );
-    for (g, t) in grads.iter_mut().zip(gb) {
-        for (x, y) in g.iter_mut().zip(t) {
-            *x += y;
-        }
-    }
+    add_grads(&mut grads, gb);
     grads[m.logit_scale][0] += out.d_theta;
     drop((ca, cb));
-    let mut params: Vec<&mut Vec<f32>> = model.params.iter_mut().map(|t| &mut t.data).collect();
-    let grad_norm = optim.step(&mut params, &mut grads, decay);
-    let ls = model.logit_scale;
-    model.params[ls].data[0] = clamp_theta(model.params[ls].data[0]);
-    (out.loss, top1, grad_norm)
+    (out.loss, top1, apply_update(model, optim, &mut grads))
 }
 
 /// Share of rows of `a` whose most similar row of `b` (cosine) is the same row.

@@ -613,25 +613,7 @@ pub fn train(
     std::fs::write(paths.file("config.json"), cfg_text)
         .map_err(io("write", &paths.file("config.json")))?;
     // Logs keep only the steps before the resume point.
-    let keep_before = |name: &str| -> Result<std::fs::File> {
-        let path = paths.file(name);
-        let kept: Vec<String> = std::fs::read_to_string(&path)
-            .unwrap_or_default()
-            .lines()
-            .filter(|l| {
-                serde_json::from_str::<serde_json::Value>(l)
-                    .ok()
-                    .and_then(|v| v["step"].as_u64())
-                    .is_some_and(|s| s < start)
-            })
-            .map(str::to_owned)
-            .collect();
-        let mut f = std::fs::File::create(&path).map_err(io("create", &path))?;
-        for l in kept {
-            writeln!(f, "{l}").map_err(io("write", &path))?;
-        }
-        Ok(f)
-    };
+    let keep_before = |name: &str| reopen_log(&paths.file(name), start).map(|(f, _)| f);
     // The loss of the last step before the resume point: the final loss of a finished run
     // that is resumed (and trains nothing more) stays what it was.
     let resumed_loss = std::fs::read_to_string(paths.file("log.jsonl"))
@@ -866,6 +848,28 @@ pub fn train(
         },
     )?;
     Ok(metrics)
+}
+
+/// Opens a run's JSON-lines log for writing with only its lines of steps before `start`
+/// (a resumed run writes again what came after its checkpoint); returns the file and the
+/// kept lines.
+pub(crate) fn reopen_log(path: &Path, start: u64) -> Result<(std::fs::File, Vec<String>)> {
+    let kept: Vec<String> = std::fs::read_to_string(path)
+        .unwrap_or_default()
+        .lines()
+        .filter(|l| {
+            serde_json::from_str::<serde_json::Value>(l)
+                .ok()
+                .and_then(|v| v["step"].as_u64())
+                .is_some_and(|s| s < start)
+        })
+        .map(str::to_owned)
+        .collect();
+    let mut f = std::fs::File::create(path).map_err(io("create", path))?;
+    for l in &kept {
+        writeln!(f, "{l}").map_err(io("write", path))?;
+    }
+    Ok((f, kept))
 }
 
 /// Checkpoint selection on the validation set: the best score, its step, and how many

@@ -67,19 +67,11 @@ pub fn train_step(model: &mut Model, optim: &mut AdamW, batch: &StepBatch) -> St
         || m.image_backward(&ic, &out.d_image, &mut grads),
         || m.text_backward(&tc, &out.d_text, &mut gt),
     );
-    for (g, t) in grads.iter_mut().zip(gt) {
-        for (x, y) in g.iter_mut().zip(t) {
-            *x += y;
-        }
-    }
+    add_grads(&mut grads, gt);
     grads[m.logit_scale][0] += out.d_theta;
     drop((ic, tc));
     let t2 = std::time::Instant::now();
-    let decay: Vec<bool> = model.params.iter().map(|t| t.shape.len() > 1).collect();
-    let mut params: Vec<&mut Vec<f32>> = model.params.iter_mut().map(|t| &mut t.data).collect();
-    let grad_norm = optim.step(&mut params, &mut grads, &decay);
-    let ls = model.logit_scale;
-    model.params[ls].data[0] = clamp_theta(model.params[ls].data[0]);
+    let grad_norm = apply_update(model, optim, &mut grads);
     let t3 = std::time::Instant::now();
     StepStats {
         loss: out.loss,
@@ -88,4 +80,24 @@ pub fn train_step(model: &mut Model, optim: &mut AdamW, batch: &StepBatch) -> St
         backward_ms: (t2 - t1).as_secs_f64() * 1e3,
         optimizer_ms: (t3 - t2).as_secs_f64() * 1e3,
     }
+}
+
+/// Adds `other` into `grads` (two passes that touched the same or disjoint tensors).
+pub(crate) fn add_grads(grads: &mut [Vec<f32>], other: Vec<Vec<f32>>) {
+    for (g, t) in grads.iter_mut().zip(other) {
+        for (x, y) in g.iter_mut().zip(t) {
+            *x += y;
+        }
+    }
+}
+
+/// One AdamW update of every parameter (weight decay on matrices only), then the logit
+/// scale clamped; returns the gradient norm before clipping.
+pub(crate) fn apply_update(model: &mut Model, optim: &mut AdamW, grads: &mut [Vec<f32>]) -> f32 {
+    let decay: Vec<bool> = model.params.iter().map(|t| t.shape.len() > 1).collect();
+    let mut params: Vec<&mut Vec<f32>> = model.params.iter_mut().map(|t| &mut t.data).collect();
+    let grad_norm = optim.step(&mut params, grads, &decay);
+    let ls = model.logit_scale;
+    model.params[ls].data[0] = clamp_theta(model.params[ls].data[0]);
+    grad_norm
 }
