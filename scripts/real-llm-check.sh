@@ -16,6 +16,7 @@
 #   LLAMA_ARGS    more llama-server arguments (`--poll 0` lets it share the CPU politely)
 #   CONCURRENCY   requests in flight and server slots (default 2; a 135M model decodes 8
 #                 sequences together in little more time than one)
+#   SEED          the synthetic world's seed (default 0; another seed, other instructions)
 #   WORK          the folder for the dataset, caches and reports (default target/tmp/real-llm)
 #   MODES         the structured-output modes to run, in order (default "on off")
 #   PROMPT        a prompt template file (default: the paper's prompt, built in);
@@ -104,7 +105,7 @@ until curl -sf "http://127.0.0.1:$port/health" > /dev/null; do
 done
 
 rm -rf "$work/src" "$work/ds"
-"$grifdata" -q synth --out "$work/src" --episodes "$episodes" --image-size 48x36 --labeled-fraction 1
+"$grifdata" -q synth --out "$work/src" --episodes "$episodes" --seed "${SEED:-0}" --image-size 48x36 --labeled-fraction 1
 "$grifdata" -q ingest "$work/src" --out "$work/ds" --image-size 16
 
 status=0
