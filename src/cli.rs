@@ -534,6 +534,14 @@ pub struct TrainArgs {
     /// Train without image augmentation.
     #[arg(long)]
     pub no_augment: bool,
+    /// Chance that a labeled sample shows a paraphrase instead of its original instruction
+    /// (default: uniform over the original and its paraphrases, 5 in 6 with five).
+    #[arg(long, value_name = "P")]
+    pub paraphrase_rate: Option<f64>,
+    /// Scale of the augmentation's ranges: 1 is a crop of 0.8-1 of the area and colour
+    /// jitter by up to 20%; 2 doubles both.
+    #[arg(long, value_name = "S", default_value_t = 1.0)]
+    pub augment_strength: f32,
     /// Fine-tune CLIP towers instead of grif-small: a Hugging Face CLIP model directory
     /// (config.json, model.safetensors, tokenizer.json; e.g. openai/clip-vit-base-patch32
     /// as transformers saves it). The 6-channel input gets the patch embedding [W/2; W/2],

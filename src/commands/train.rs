@@ -32,6 +32,8 @@ pub fn options(args: &TrainArgs) -> TrainOptions {
     o.eval_every = args.eval_every;
     o.checkpoint_every = args.checkpoint_every;
     o.init_image_tower.clone_from(&args.init_image_tower);
+    o.paraphrase_rate = args.paraphrase_rate;
+    o.augment_strength = args.augment_strength;
     o
 }
 

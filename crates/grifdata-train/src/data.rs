@@ -191,6 +191,29 @@ impl Augment {
         .with_origin(rng)
     }
 
+    /// [`Augment::random`] with every range scaled by `strength` (1: the default ranges,
+    /// the same draws; 2: crop area 0.6-1 and jitter by up to 40%).
+    pub fn random_scaled(rng: &mut Rng, strength: f32) -> Self {
+        #[allow(
+            clippy::float_cmp,
+            reason = "1.0 exactly is the default, drawn as before"
+        )]
+        if strength == 1.0 {
+            return Self::random(rng);
+        }
+        let area = (1.0 - 0.2 * strength + 0.2 * strength * rng.unit() as f32).clamp(0.25, 1.0);
+        let mut j = || (1.0 - 0.2 * strength + 0.4 * strength * rng.unit() as f32).max(0.05);
+        Augment {
+            side: area.sqrt(),
+            x: 0.0,
+            y: 0.0,
+            brightness: j(),
+            contrast: j(),
+            saturation: j(),
+        }
+        .with_origin(rng)
+    }
+
     fn with_origin(mut self, rng: &mut Rng) -> Self {
         self.x = rng.unit() as f32;
         self.y = rng.unit() as f32;
@@ -273,5 +296,36 @@ pub fn render_input(
                 }
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn scaled_augmentation_keeps_the_default_draws_and_widens_the_ranges() {
+        for seed in 0..50 {
+            let (mut a, mut b) = (Rng::new(seed, 1), Rng::new(seed, 1));
+            let (x, y) = (Augment::random(&mut a), Augment::random_scaled(&mut b, 1.0));
+            assert_eq!(
+                (x.side, x.x, x.brightness, x.saturation),
+                (y.side, y.x, y.brightness, y.saturation)
+            );
+        }
+        let (mut narrow, mut wide) = ((f32::MAX, 0.0f32), (f32::MAX, 0.0f32));
+        let mut rng = Rng::new(7, 2);
+        for _ in 0..2000 {
+            let d = Augment::random(&mut rng);
+            let s = Augment::random_scaled(&mut rng, 2.0);
+            narrow = (narrow.0.min(d.side * d.side), narrow.1.max(d.brightness));
+            wide = (wide.0.min(s.side * s.side), wide.1.max(s.brightness));
+        }
+        assert!(
+            narrow.0 >= 0.8 - 1e-6 && narrow.1 <= 1.2 + 1e-6,
+            "{narrow:?}"
+        );
+        assert!(wide.0 < 0.65 && wide.0 >= 0.6 - 1e-6, "{wide:?}");
+        assert!(wide.1 > 1.35 && wide.1 <= 1.4 + 1e-6, "{wide:?}");
     }
 }

@@ -18,6 +18,9 @@ pub enum TrainError {
         /// The run directory.
         path: std::path::PathBuf,
     },
+    /// An option value that cannot work.
+    #[error("{0}")]
+    Option(#[from] grifdata_format::BadOption),
     /// Training data is missing or inconsistent.
     #[error("{0}")]
     Data(String),

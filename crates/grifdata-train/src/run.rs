@@ -82,6 +82,14 @@ pub struct TrainOptions {
     /// early).
     #[serde(default)]
     pub patience: u64,
+    /// With paraphrases: the chance that a labeled sample shows a paraphrase instead of
+    /// its original instruction (`None`: uniform over the original and its paraphrases, 5
+    /// of 6 with five).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub paraphrase_rate: Option<f64>,
+    /// Scale of the augmentation's ranges (1: crop area 0.8-1, jitter up to 20%).
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub augment_strength: f32,
     /// Start the image tower from this pretrained checkpoint (`grifdata pretrain`'s
     /// `pretrained.safetensors`) instead of a random initialization.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -132,8 +140,22 @@ impl TrainOptions {
             validation: 0.0,
             patience: 0,
             init_image_tower: None,
+            paraphrase_rate: None,
+            augment_strength: 1.0,
         }
     }
+}
+
+fn one() -> f32 {
+    1.0
+}
+
+#[allow(
+    clippy::trivially_copy_pass_by_ref,
+    reason = "serde's skip_serializing_if signature"
+)]
+fn is_one(v: &f32) -> bool {
+    (*v - 1.0).abs() < f32::EPSILON
 }
 
 /// `metrics.json`: deterministic for a given seed and thread count.
@@ -497,6 +519,24 @@ pub fn train(
     progress: &dyn Progress,
 ) -> Result<Metrics> {
     let started = Instant::now();
+    if let Some(rate) = o.paraphrase_rate
+        && !(0.0..=1.0).contains(&rate)
+    {
+        return Err(grifdata_format::BadOption::new(
+            "paraphrase_rate",
+            rate,
+            "outside [0, 1]: it is the chance that a sample shows a paraphrase",
+        )
+        .into());
+    }
+    if !(o.augment_strength > 0.0 && o.augment_strength <= 4.0) {
+        return Err(grifdata_format::BadOption::new(
+            "augment_strength",
+            o.augment_strength,
+            "use a scale in (0, 4]: 1 is the default ranges, 4 already crops to a quarter of the area",
+        )
+        .into());
+    }
     let paths = RunPaths {
         dir: out.to_path_buf(),
     };
@@ -692,7 +732,7 @@ pub fn train(
                     for (k, (id, _)) in kept.iter().enumerate() {
                         let p = plan.pairs[*id as usize];
                         let aug = if o.augment {
-                            Augment::random(&mut rng)
+                            Augment::random_scaled(&mut rng, o.augment_strength)
                         } else {
                             Augment::NONE
                         };
@@ -708,10 +748,16 @@ pub fn train(
                         )?;
                         let original = &tasks[p.task_index as usize];
                         let text = match variants.get(&p.task_index) {
-                            Some(v) if !v.is_empty() => {
-                                let pick = rng.below(v.len() as u64 + 1) as usize;
-                                if pick == 0 { original } else { &v[pick - 1] }
-                            }
+                            Some(v) if !v.is_empty() => match o.paraphrase_rate {
+                                None => {
+                                    let pick = rng.below(v.len() as u64 + 1) as usize;
+                                    if pick == 0 { original } else { &v[pick - 1] }
+                                }
+                                Some(rate) if rng.unit() < rate => {
+                                    &v[rng.below(v.len() as u64) as usize]
+                                }
+                                Some(_) => original,
+                            },
                             _ => original,
                         };
                         let (ids, len) = tokenizer.encode(text)?;
