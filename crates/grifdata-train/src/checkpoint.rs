@@ -133,3 +133,42 @@ pub fn load(path: &Path) -> Result<Loaded> {
     };
     Ok(Loaded { model, optim, step })
 }
+
+/// Copies the image tower of a pretrained checkpoint (every `image.*` tensor) into `model`.
+pub fn load_image_tower(model: &mut Model, path: &Path) -> Result<()> {
+    let loaded = load(path)?;
+    let bad = |message: String| TrainError::Checkpoint {
+        path: path.to_path_buf(),
+        message,
+    };
+    if model.config.clip.is_some() {
+        return Err(bad(
+            "a pretrained image tower is grif-small's conv tower; it cannot start CLIP's".into(),
+        ));
+    }
+    let mut copied = 0;
+    for t in model
+        .params
+        .iter_mut()
+        .filter(|t| t.name.starts_with("image."))
+    {
+        let src = loaded
+            .model
+            .params
+            .iter()
+            .find(|s| s.name == t.name)
+            .ok_or_else(|| bad(format!("it has no tensor {}", t.name)))?;
+        if src.shape != t.shape {
+            return Err(bad(format!(
+                "its {} is {:?}, this run's is {:?} (pretrain with the same task input)",
+                t.name, src.shape, t.shape
+            )));
+        }
+        t.data.clone_from(&src.data);
+        copied += 1;
+    }
+    if copied == 0 {
+        return Err(bad("it has no image tower tensors".into()));
+    }
+    Ok(())
+}

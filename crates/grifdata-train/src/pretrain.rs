@@ -23,6 +23,7 @@ use grifdata_format::{Dataset, Manifest, Progress};
 use serde::{Deserialize, Serialize};
 
 use crate::checkpoint;
+pub use crate::checkpoint::load_image_tower;
 use crate::data::{Augment, first_camera, load_frames};
 use crate::error::{Result, TrainError, io};
 use crate::loss::info_nce;
@@ -357,43 +358,4 @@ fn nearest_is_own(a: &[f32], b: &[f32], n: usize, d: usize) -> f64 {
         })
         .count();
     hits as f64 / n.max(1) as f64
-}
-
-/// Copies the image tower of a pretrained checkpoint (every `image.*` tensor) into `model`.
-pub fn load_image_tower(model: &mut Model, path: &Path) -> Result<()> {
-    let loaded = checkpoint::load(path)?;
-    let bad = |message: String| TrainError::Checkpoint {
-        path: path.to_path_buf(),
-        message,
-    };
-    if model.config.clip.is_some() {
-        return Err(bad(
-            "a pretrained image tower is grif-small's conv tower; it cannot start CLIP's".into(),
-        ));
-    }
-    let mut copied = 0;
-    for t in model
-        .params
-        .iter_mut()
-        .filter(|t| t.name.starts_with("image."))
-    {
-        let src = loaded
-            .model
-            .params
-            .iter()
-            .find(|s| s.name == t.name)
-            .ok_or_else(|| bad(format!("it has no tensor {}", t.name)))?;
-        if src.shape != t.shape {
-            return Err(bad(format!(
-                "its {} is {:?}, this run's is {:?} (pretrain with the same task input)",
-                t.name, src.shape, t.shape
-            )));
-        }
-        t.data.clone_from(&src.data);
-        copied += 1;
-    }
-    if copied == 0 {
-        return Err(bad("it has no image tower tensors".into()));
-    }
-    Ok(())
 }

@@ -644,7 +644,7 @@ pub fn train(
             None => Model::new(config, o.seed),
         };
         if let Some(path) = &o.init_image_tower {
-            crate::pretrain::load_image_tower(&mut m, path)?;
+            checkpoint::load_image_tower(&mut m, path)?;
         }
         let optim = AdamW::new(optim_config, &sizes(&m));
         (m, optim, 0)
