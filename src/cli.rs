@@ -678,6 +678,10 @@ pub struct SweepArgs {
     /// Peak learning rate.
     #[arg(long, default_value_t = 1e-3)]
     pub lr: f32,
+    /// Scale of the augmentation's ranges: 1 is a crop of 0.8-1 of the area and colour
+    /// jitter by up to 20%; 1.5 (the demo's) 0.7-1 and 30%.
+    #[arg(long, value_name = "S", default_value_t = 1.0)]
+    pub augment_strength: f32,
     /// With --ablations pretrained: pretraining steps of each seed's image tower.
     #[arg(long, value_name = "N", default_value_t = 600)]
     pub pretrain_steps: u64,

@@ -359,7 +359,18 @@ pub fn protocol(t: &TrainOptions) -> String {
         t.batch_size,
         t.lr,
         t.weight_decay,
-        if t.augment { "on" } else { "off" }
+        if !t.augment {
+            "off".to_owned()
+        } else if (t.augment_strength - 1.0).abs() < f32::EPSILON {
+            "on (crop area 0.8-1, colour jitter up to 20%)".to_owned()
+        } else {
+            format!(
+                "on, its ranges scaled {}x (crop area {:.2}-1, colour jitter up to {:.0}%)",
+                t.augment_strength,
+                (1.0 - 0.2 * t.augment_strength).max(0.25),
+                20.0 * t.augment_strength
+            )
+        }
     )
 }
 

@@ -10,14 +10,15 @@ use grifdata_train::model::Model;
 use grifdata_train::pretrain::load_image_tower;
 use grifdata_train::{PretrainOptions, TaskInput, TrainOptions, pretrain, train};
 
-fn image_tensors(path: &Path) -> Vec<(String, Vec<f32>)> {
+/// The image tower of a checkpoint, as the bits of each value.
+fn image_tensors(path: &Path) -> Vec<(String, Vec<u32>)> {
     let mut model = Model::new(grifdata_train::model::ModelConfig::grif_small(2, 6), 99);
     load_image_tower(&mut model, path).unwrap();
     model
         .params
         .into_iter()
         .filter(|t| t.name.starts_with("image."))
-        .map(|t| (t.name, t.data))
+        .map(|t| (t.name, t.data.iter().map(|x| x.to_bits()).collect()))
         .collect()
 }
 
@@ -56,10 +57,10 @@ fn pretraining_tells_episodes_apart_repeats_resumes_and_starts_an_alignment() {
         1.0 / 64.0
     );
 
-    // Same seed: the same weights, byte for byte.
+    // Same seed: the same weights, bit for bit (compared as tensors: the file's metadata
+    // header is written from a hash map, in no fixed order).
     pretrain(&root, &dir.path().join("b"), &o, false, &()).unwrap();
-    let weights =
-        |run: &str| std::fs::read(dir.path().join(run).join("pretrained.safetensors")).unwrap();
+    let weights = |run: &str| image_tensors(&dir.path().join(run).join("pretrained.safetensors"));
     assert_eq!(weights("a"), weights("b"));
     let err = pretrain(&root, &dir.path().join("a"), &o, false, &()).unwrap_err();
     assert!(
