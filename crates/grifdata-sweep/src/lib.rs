@@ -313,11 +313,10 @@ fn ensure_pretrained(
             "pretraining the image tower of seed {seed} on every training episode ({} steps)",
             options.steps
         ));
-        let resume = dir.join("config.json").exists()
-            && std::fs::read_to_string(dir.join("config.json"))
-                .ok()
-                .and_then(|t| serde_json::from_str::<PretrainOptions>(&t).ok())
-                .is_some_and(|c| c == options);
+        let resume = std::fs::read_to_string(dir.join("config.json"))
+            .ok()
+            .and_then(|t| serde_json::from_str::<PretrainOptions>(&t).ok())
+            .is_some_and(|c| c == options);
         if !resume && dir.exists() {
             std::fs::remove_dir_all(&dir).map_err(io("clear the pretraining", &dir))?;
         }
@@ -359,17 +358,19 @@ pub fn protocol(t: &TrainOptions) -> String {
         t.batch_size,
         t.lr,
         t.weight_decay,
-        if !t.augment {
-            "off".to_owned()
-        } else if (t.augment_strength - 1.0).abs() < f32::EPSILON {
-            "on (crop area 0.8-1, colour jitter up to 20%)".to_owned()
-        } else {
+        if t.augment {
+            let (area, jitter) = t.augment_ranges();
             format!(
-                "on, its ranges scaled {}x (crop area {:.2}-1, colour jitter up to {:.0}%)",
-                t.augment_strength,
-                (1.0 - 0.2 * t.augment_strength).max(0.25),
-                20.0 * t.augment_strength
+                "on{} (crop area {area:.2}-1, colour jitter up to {:.0}%)",
+                if (t.augment_strength - 1.0).abs() < f32::EPSILON {
+                    String::new()
+                } else {
+                    format!(", its ranges scaled {}x", t.augment_strength)
+                },
+                100.0 * jitter
             )
+        } else {
+            "off".to_owned()
         }
     )
 }

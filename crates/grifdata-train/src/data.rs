@@ -178,31 +178,17 @@ impl Augment {
     /// Random resized crop (area 0.8-1, square) and jitter of brightness, contrast and
     /// saturation by up to 20%.
     pub fn random(rng: &mut Rng) -> Self {
-        let area = 0.8 + 0.2 * rng.unit() as f32;
-        let mut j = || 0.8 + 0.4 * rng.unit() as f32;
-        Augment {
-            side: area.sqrt(),
-            x: 0.0,
-            y: 0.0,
-            brightness: j(),
-            contrast: j(),
-            saturation: j(),
-        }
-        .with_origin(rng)
+        Self::random_scaled(rng, 1.0)
     }
 
-    /// [`Augment::random`] with every range scaled by `strength` (1: the default ranges,
-    /// the same draws; 2: crop area 0.6-1 and jitter by up to 40%).
+    /// [`Augment::random`] with every range scaled by `strength` (1: the default ranges;
+    /// 2: crop area 0.6-1 and jitter by up to 40%; see [`augment_ranges`]).
     pub fn random_scaled(rng: &mut Rng, strength: f32) -> Self {
-        #[allow(
-            clippy::float_cmp,
-            reason = "1.0 exactly is the default, drawn as before"
-        )]
-        if strength == 1.0 {
-            return Self::random(rng);
-        }
-        let area = (1.0 - 0.2 * strength + 0.2 * strength * rng.unit() as f32).clamp(0.25, 1.0);
-        let mut j = || (1.0 - 0.2 * strength + 0.4 * strength * rng.unit() as f32).max(0.05);
+        // Written as the default's `0.8 + 0.2 u` and `0.8 + 0.4 u` at strength 1, so the
+        // default draws stay the same values.
+        let (area_min, jitter) = augment_ranges(strength);
+        let area = (area_min + 0.2 * strength * rng.unit() as f32).clamp(0.25, 1.0);
+        let mut j = || (1.0 - jitter + 2.0 * jitter * rng.unit() as f32).max(0.05);
         Augment {
             side: area.sqrt(),
             x: 0.0,
@@ -219,6 +205,13 @@ impl Augment {
         self.y = rng.unit() as f32;
         self
     }
+}
+
+/// The augmentation's ranges at `strength`: the crop's smallest share of the area and the
+/// largest relative change of brightness, contrast and saturation (1: 0.8 and 0.2).
+#[must_use]
+pub fn augment_ranges(strength: f32) -> (f32, f32) {
+    ((1.0 - 0.2 * strength).max(0.25), 0.2 * strength)
 }
 
 /// Writes `rgb` (`w x h`) cropped, resized to `size x size` (bilinear) and jittered into
@@ -305,12 +298,24 @@ mod tests {
 
     #[test]
     fn scaled_augmentation_keeps_the_default_draws_and_widens_the_ranges() {
+        // The default draws are the values of the original formulas, bit for bit.
         for seed in 0..50 {
             let (mut a, mut b) = (Rng::new(seed, 1), Rng::new(seed, 1));
-            let (x, y) = (Augment::random(&mut a), Augment::random_scaled(&mut b, 1.0));
+            let x = Augment::random(&mut a);
+            let area = 0.8 + 0.2 * b.unit() as f32;
+            let mut j = || 0.8 + 0.4 * b.unit() as f32;
+            let (brightness, contrast, saturation) = (j(), j(), j());
+            let origin = (b.unit() as f32, b.unit() as f32);
             assert_eq!(
-                (x.side, x.x, x.brightness, x.saturation),
-                (y.side, y.x, y.brightness, y.saturation)
+                (x.side, x.x, x.y, x.brightness, x.contrast, x.saturation),
+                (
+                    area.sqrt(),
+                    origin.0,
+                    origin.1,
+                    brightness,
+                    contrast,
+                    saturation
+                )
             );
         }
         let (mut narrow, mut wide) = ((f32::MAX, 0.0f32), (f32::MAX, 0.0f32));

@@ -29,7 +29,7 @@ use crate::error::{Result, TrainError, io};
 use crate::loss::info_nce;
 use crate::model::{Model, ModelConfig};
 use crate::optim::{AdamW, OptimConfig};
-use crate::run::{TaskInput, reopen_log, write_image_input, write_json};
+use crate::run::{TaskInput, reopen_log, start_or_resume, write_image_input, write_json};
 use crate::step::{add_grads, apply_update};
 
 /// Episodes per scene group of a pretraining batch.
@@ -222,7 +222,6 @@ pub fn pretrain(
     let in_channels = if o.task_input == TaskInput::S0g { 6 } else { 3 };
     // The text tower is not trained here; its vocabulary size only shapes unused tensors.
     let config = ModelConfig::grif_small(2, in_channels);
-    let sizes = |m: &Model| m.params.iter().map(|t| t.data.len()).collect::<Vec<_>>();
     let optim_config = OptimConfig {
         lr: o.lr,
         warmup: (o.steps / 10).clamp(1, 2000),
@@ -230,17 +229,9 @@ pub fn pretrain(
         weight_decay: o.weight_decay,
         clip_norm: 1.0,
     };
-    let (mut model, mut optim, start) = if resume && ckpt.exists() {
-        let l = checkpoint::load(&ckpt)?;
-        let optim = l
-            .optim
-            .unwrap_or_else(|| AdamW::new(optim_config.clone(), &sizes(&l.model)));
-        (l.model, optim, l.step)
-    } else {
-        let m = Model::new(config, o.seed);
-        let optim = AdamW::new(optim_config, &sizes(&m));
-        (m, optim, 0)
-    };
+    let (mut model, mut optim, start) = start_or_resume(&ckpt, resume, optim_config, || {
+        Ok(Model::new(config, o.seed))
+    })?;
     write_json(&out.join("config.json"), o)?;
     let log_path = out.join("log.jsonl");
     let (mut log, kept) = reopen_log(&log_path, start)?;
@@ -249,19 +240,24 @@ pub fn pretrain(
         .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
         .filter_map(|v| Some((v["loss"].as_f64()? as f32, v["view_top1"].as_f64()?)))
         .collect();
+    // Each episode's views: forward, and (with reversed negatives) backwards as rows of
+    // their own after the forward ones.
+    let directions: &[bool] = if o.reversed_negatives && o.task_input == TaskInput::S0g {
+        &[false, true]
+    } else {
+        &[false]
+    };
+    let per = in_channels * model.config.image_size * model.config.image_size;
     progress.stage("pretraining steps", o.steps);
     let started = Instant::now();
     for step in start..o.steps {
         let mut rng = Rng::new(o.seed, 0x5052_4554_0000_0000 ^ step);
         let rows = draw_batch(&scenes, o.batch_size, &mut rng);
-        // (episode, reversed) per batch row: the forward views, then the reversed ones.
-        let reversed = o.reversed_negatives && o.task_input == TaskInput::S0g;
-        let mut batch: Vec<(Episode, bool)> = rows.iter().map(|e| (*e, false)).collect();
-        if reversed {
-            batch.extend(rows.iter().map(|e| (*e, true)));
-        }
+        let batch: Vec<(Episode, bool)> = directions
+            .iter()
+            .flat_map(|&backwards| rows.iter().map(move |e| (*e, backwards)))
+            .collect();
         let n = batch.len();
-        let per = in_channels * model.config.image_size * model.config.image_size;
         let (mut a, mut b) = (vec![0.0; n * per], vec![0.0; n * per]);
         for (k, (e, backwards)) in batch.iter().enumerate() {
             for view in [&mut a, &mut b] {

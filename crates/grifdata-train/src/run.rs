@@ -117,6 +117,13 @@ impl TrainOptions {
         PathBuf::from("runs").join(name)
     }
 
+    /// The augmentation's ranges: the crop's smallest share of the area and the largest
+    /// relative colour jitter (0.8 and 0.2 at `augment_strength` 1).
+    #[must_use]
+    pub fn augment_ranges(&self) -> (f32, f32) {
+        crate::data::augment_ranges(self.augment_strength)
+    }
+
     /// Defaults for `budget`.
     #[must_use]
     pub fn new(budget: u64) -> Self {
@@ -624,7 +631,6 @@ pub fn train(
     })?;
     let config =
         clip_config.unwrap_or_else(|| ModelConfig::grif_small(tokenizer.vocab_size(), in_channels));
-    let sizes = |m: &Model| m.params.iter().map(|t| t.data.len()).collect::<Vec<_>>();
     let optim_config = OptimConfig {
         lr: o.lr,
         warmup: o.warmup.unwrap_or((o.steps / 10).min(2000)).max(1),
@@ -632,13 +638,7 @@ pub fn train(
         weight_decay: o.weight_decay,
         clip_norm: 1.0,
     };
-    let (mut model, mut optim, start) = if resume && ckpt.exists() {
-        let l = checkpoint::load(&ckpt)?;
-        let optim = l
-            .optim
-            .unwrap_or_else(|| AdamW::new(optim_config.clone(), &sizes(&l.model)));
-        (l.model, optim, l.step)
-    } else {
+    let (mut model, mut optim, start) = start_or_resume(&ckpt, resume, optim_config, || {
         let mut m = match &o.clip {
             Some(dir) => Model::from_clip_config(dir, config)?,
             None => Model::new(config, o.seed),
@@ -646,9 +646,8 @@ pub fn train(
         if let Some(path) = &o.init_image_tower {
             checkpoint::load_image_tower(&mut m, path)?;
         }
-        let optim = AdamW::new(optim_config, &sizes(&m));
-        (m, optim, 0)
-    };
+        Ok(m)
+    })?;
     let cfg_text = serde_json::to_string_pretty(o).unwrap_or_default();
     std::fs::write(paths.file("config.json"), cfg_text)
         .map_err(io("write", &paths.file("config.json")))?;
@@ -894,6 +893,28 @@ pub fn train(
         },
     )?;
     Ok(metrics)
+}
+
+/// The model, optimizer and first step of a run: the checkpoint's when resuming one that
+/// exists (with its optimizer state, or a fresh optimizer when it has none), else
+/// `fresh()` with a fresh optimizer at step 0.
+pub(crate) fn start_or_resume(
+    ckpt: &Path,
+    resume: bool,
+    optim_config: OptimConfig,
+    fresh: impl FnOnce() -> Result<Model>,
+) -> Result<(Model, AdamW, u64)> {
+    let sizes = |m: &Model| m.params.iter().map(|t| t.data.len()).collect::<Vec<_>>();
+    if resume && ckpt.exists() {
+        let l = checkpoint::load(ckpt)?;
+        let optim = l
+            .optim
+            .unwrap_or_else(|| AdamW::new(optim_config, &sizes(&l.model)));
+        return Ok((l.model, optim, l.step));
+    }
+    let m = fresh()?;
+    let optim = AdamW::new(optim_config, &sizes(&m));
+    Ok((m, optim, 0))
 }
 
 /// Opens a run's JSON-lines log for writing with only its lines of steps before `start`
