@@ -19,7 +19,8 @@ const LAYERS: &[(&str, u32)] = &[
     ("grifdata-split", 2),
     ("grifdata-plan", 3),
     ("grifdata-train", 4),
-    ("grifdata-sweep", 5),
+    ("grifdata-rollout", 5),
+    ("grifdata-sweep", 6),
     ("grifdata", 100),
 ];
 

@@ -66,6 +66,7 @@ pub use manifest::{
 pub use option::BadOption;
 pub use progress::{Progress, Silent};
 pub use reader::{Dataset, EpisodeRow};
+pub use stats::StatsSummary;
 pub use summary::DatasetSummary;
 pub use validate::{Problem, ValidationReport, validate, validate_with_progress};
 pub use writer::{

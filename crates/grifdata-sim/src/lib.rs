@@ -14,6 +14,7 @@
     reason = "geometry and generation code: short names (x, y, z, r, g, b), index loops over coordinates, long straight-line builders"
 )]
 
+mod env;
 pub mod render;
 pub mod skills;
 pub mod world;
@@ -26,7 +27,8 @@ use grifdata_format::progress::Counter;
 use grifdata_format::{BadOption, Progress};
 use rayon::prelude::*;
 
-use skills::{Controller, Policy, SKILLS, Skill, Task};
+pub use env::{EVAL_STREAM, Env, EvalFilter};
+use skills::{Controller, Policy, SKILLS, Task};
 use world::{Held, Rng, SCENES, World};
 
 /// Control period at 5 Hz, ns.
@@ -95,7 +97,11 @@ pub struct EpisodeFacts {
     pub camera_frames: usize,
 }
 
-fn encode(rgb: &[u8], width: usize, height: usize, quality: u8) -> Result<Vec<u8>, String> {
+/// Encodes RGB8 pixels as the JPEG a synthetic camera writes (`jpeg-encoder`, 4:2:0).
+///
+/// # Errors
+/// When the encoder refuses the size.
+pub fn encode(rgb: &[u8], width: usize, height: usize, quality: u8) -> Result<Vec<u8>, String> {
     let mut out = Vec::new();
     jpeg_encoder::Encoder::new(&mut out, quality)
         .encode(
@@ -443,101 +449,4 @@ pub fn synth(
     )
     .map_err(|e| SynthError::Write(format!("cannot write synth_manifest.json: {e}")))?;
     Ok(facts)
-}
-
-/// A steppable environment for closed-loop evaluation: reset to a task, step 7-D actions,
-/// observe images.
-pub struct Env {
-    /// The world.
-    pub world: World,
-    scene: world::Scene,
-    task: Option<Task>,
-    width: usize,
-    height: usize,
-    ticks: u64,
-}
-
-impl Env {
-    /// A fresh arrangement of `scene_index` with a feasible task of `skill` (any skill when
-    /// `None`); returns the environment and the instruction.
-    #[must_use]
-    pub fn reset(
-        scene_index: usize,
-        seed: u64,
-        skill: Option<Skill>,
-        width: usize,
-        height: usize,
-    ) -> (Self, Option<String>) {
-        let mut rng = Rng::new(seed, 0);
-        let scene = world::scene(scene_index % SCENES);
-        for _ in 0..100 {
-            let world = World::random(scene_index % SCENES, &mut rng);
-            let s = skill.unwrap_or(SKILLS[rng.index(SKILLS.len())]);
-            if let Some(task) = skills::propose(&world, &scene, s, &mut rng) {
-                let instruction = Some(task.instruction.clone());
-                return (
-                    Self {
-                        world,
-                        scene,
-                        task: Some(task),
-                        width,
-                        height,
-                        ticks: 0,
-                    },
-                    instruction,
-                );
-            }
-        }
-        let world = World::random(scene_index % SCENES, &mut rng);
-        (
-            Self {
-                world,
-                scene,
-                task: None,
-                width,
-                height,
-                ticks: 0,
-            },
-            None,
-        )
-    }
-
-    /// Applies one action (x, y, z, roll, pitch, yaw deltas; gripper 1 open, 0 closed).
-    pub fn step(&mut self, action: &[f64; 7]) {
-        self.world.step(action, &self.scene);
-        self.ticks += 1;
-    }
-
-    /// The current camera image, RGB8.
-    #[must_use]
-    pub fn observe(&self) -> Vec<u8> {
-        render::render(
-            &self.world,
-            &self.scene,
-            self.width,
-            self.height,
-            self.ticks,
-        )
-    }
-
-    /// The 7-D end-effector state.
-    #[must_use]
-    pub fn state(&self) -> [f64; 7] {
-        self.world.state()
-    }
-
-    /// True once the task's change is visible and the gripper let go.
-    #[must_use]
-    pub fn success(&self) -> bool {
-        self.task.as_ref().is_some_and(|t| t.succeeded(&self.world))
-    }
-
-    /// The scripted plan for the task from the current state (an oracle for tests).
-    #[must_use]
-    pub fn oracle_plan(&self) -> Vec<[f64; 6]> {
-        self.task
-            .as_ref()
-            .map(|t| t.plan(&self.world, &self.scene))
-            .unwrap_or_default()
-    }
 }

@@ -8,22 +8,29 @@ use std::path::Path;
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 
 use crate::error::{Result, TrainError, io};
-use crate::model::{Model, ModelConfig};
+use crate::model::{Model, ModelConfig, Tensor};
 use crate::optim::{AdamW, OptimConfig};
 
 fn bytes(v: &[f32]) -> Vec<u8> {
     v.iter().flat_map(|x| x.to_le_bytes()).collect()
 }
 
-/// Writes `model` (and `optim` when given) at `step` to `path`.
-pub fn save(path: &Path, model: &Model, optim: Option<&AdamW>, step: u64) -> Result<()> {
-    let mut owned: Vec<(String, Vec<usize>, Vec<u8>)> = model
-        .params
+/// Writes `tensors` under their names (and the moments of `optim`, an optimizer over the
+/// same tensors in the same order) with `meta` and the step in the metadata, to a temporary
+/// file renamed into place.
+pub(crate) fn save_tensors(
+    path: &Path,
+    tensors: &[&Tensor],
+    optim: Option<&AdamW>,
+    step: u64,
+    mut meta: HashMap<String, String>,
+) -> Result<()> {
+    let mut owned: Vec<(String, Vec<usize>, Vec<u8>)> = tensors
         .iter()
         .map(|t| (t.name.clone(), t.shape.clone(), bytes(&t.data)))
         .collect();
     if let Some(o) = optim {
-        for (i, t) in model.params.iter().enumerate() {
+        for (i, t) in tensors.iter().enumerate() {
             owned.push((
                 format!("adam.m.{}", t.name),
                 t.shape.clone(),
@@ -48,12 +55,7 @@ pub fn save(path: &Path, model: &Model, optim: Option<&AdamW>, step: u64) -> Res
                 .map_err(|e| bad(e.to_string()))
         })
         .collect::<Result<_>>()?;
-    let mut meta = HashMap::new();
     meta.insert("step".to_owned(), step.to_string());
-    meta.insert(
-        "model_config".to_owned(),
-        serde_json::to_string(&model.config).unwrap_or_default(),
-    );
     if let Some(o) = optim {
         meta.insert(
             "optim_config".to_owned(),
@@ -65,6 +67,112 @@ pub fn save(path: &Path, model: &Model, optim: Option<&AdamW>, step: u64) -> Res
     let tmp = path.with_extension("safetensors.tmp");
     std::fs::write(&tmp, data).map_err(io("write", &tmp))?;
     std::fs::rename(&tmp, path).map_err(io("rename", &tmp))
+}
+
+/// A checkpoint file read into memory: its metadata, then its tensors by name.
+pub(crate) struct Stored {
+    path: std::path::PathBuf,
+    data: Vec<u8>,
+    /// The metadata.
+    pub(crate) meta: HashMap<String, String>,
+}
+
+impl Stored {
+    pub(crate) fn open(path: &Path) -> Result<Self> {
+        let data = std::fs::read(path).map_err(io("read", path))?;
+        let (_, meta) = SafeTensors::read_metadata(&data).map_err(|e| TrainError::Checkpoint {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })?;
+        let meta = meta.metadata().clone().unwrap_or_default();
+        Ok(Stored {
+            path: path.to_path_buf(),
+            data,
+            meta,
+        })
+    }
+
+    pub(crate) fn bad(&self, message: String) -> TrainError {
+        TrainError::Checkpoint {
+            path: self.path.clone(),
+            message,
+        }
+    }
+
+    /// A metadata entry parsed as JSON.
+    pub(crate) fn json<T: serde::de::DeserializeOwned>(&self, key: &str) -> Result<T> {
+        self.meta
+            .get(key)
+            .and_then(|c| serde_json::from_str(c).ok())
+            .ok_or_else(|| {
+                self.bad(format!(
+                    "no {key} in the metadata; not a grifdata checkpoint of this kind"
+                ))
+            })
+    }
+
+    /// The step the checkpoint was taken after.
+    pub(crate) fn step(&self) -> u64 {
+        self.meta
+            .get("step")
+            .and_then(|s| s.parse().ok())
+            .unwrap_or(0)
+    }
+
+    fn read(&self, tensors: &SafeTensors<'_>, name: &str, shape: &[usize]) -> Result<Vec<f32>> {
+        let t = tensors
+            .tensor(name)
+            .map_err(|_| self.bad(format!("tensor {name} is missing")))?;
+        if t.dtype() != Dtype::F32 || t.shape() != shape {
+            return Err(self.bad(format!(
+                "tensor {name} is {:?} {:?}, expected F32 {shape:?}",
+                t.dtype(),
+                t.shape()
+            )));
+        }
+        Ok(t.data()
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect())
+    }
+
+    /// Fills every tensor of `tensors` from the file by name and shape; returns the
+    /// optimizer over them (in that order) when the file has its moments.
+    pub(crate) fn fill(&self, tensors: &mut [&mut Tensor]) -> Result<Option<AdamW>> {
+        let stored = SafeTensors::deserialize(&self.data).map_err(|e| self.bad(e.to_string()))?;
+        for t in tensors.iter_mut() {
+            t.data = self.read(&stored, &t.name, &t.shape)?;
+        }
+        let Some(oc) = self
+            .meta
+            .get("optim_config")
+            .and_then(|c| serde_json::from_str::<OptimConfig>(c).ok())
+        else {
+            return Ok(None);
+        };
+        let sizes: Vec<usize> = tensors.iter().map(|t| t.data.len()).collect();
+        let mut o = AdamW::new(oc, &sizes);
+        for (i, t) in tensors.iter().enumerate() {
+            o.m[i] = self.read(&stored, &format!("adam.m.{}", t.name), &t.shape)?;
+            o.v[i] = self.read(&stored, &format!("adam.v.{}", t.name), &t.shape)?;
+        }
+        o.t = self
+            .meta
+            .get("optim_t")
+            .and_then(|s| s.parse().ok())
+            .unwrap_or_else(|| self.step());
+        Ok(Some(o))
+    }
+}
+
+/// Writes `model` (and `optim` when given) at `step` to `path`.
+pub fn save(path: &Path, model: &Model, optim: Option<&AdamW>, step: u64) -> Result<()> {
+    let meta = HashMap::from([(
+        "model_config".to_owned(),
+        serde_json::to_string(&model.config).unwrap_or_default(),
+    )]);
+    let tensors: Vec<&Tensor> = model.params.iter().collect();
+    save_tensors(path, &tensors, optim, step, meta)
 }
 
 /// A loaded checkpoint.
@@ -79,59 +187,16 @@ pub struct Loaded {
 
 /// Reads a checkpoint written by [`save`].
 pub fn load(path: &Path) -> Result<Loaded> {
-    let bad = |message: String| TrainError::Checkpoint {
-        path: path.to_path_buf(),
-        message,
-    };
-    let data = std::fs::read(path).map_err(io("read", path))?;
-    let (_, meta) = SafeTensors::read_metadata(&data).map_err(|e| bad(e.to_string()))?;
-    let meta = meta.metadata().clone().unwrap_or_default();
-    let config: ModelConfig = meta
-        .get("model_config")
-        .and_then(|c| serde_json::from_str(c).ok())
-        .ok_or_else(|| bad("no model_config in the metadata; not a grifdata checkpoint".into()))?;
-    let step = meta.get("step").and_then(|s| s.parse().ok()).unwrap_or(0);
-    let tensors = SafeTensors::deserialize(&data).map_err(|e| bad(e.to_string()))?;
-    let read = |name: &str, shape: &[usize]| -> Result<Vec<f32>> {
-        let t = tensors
-            .tensor(name)
-            .map_err(|_| bad(format!("tensor {name} is missing")))?;
-        if t.dtype() != Dtype::F32 || t.shape() != shape {
-            return Err(bad(format!(
-                "tensor {name} is {:?} {:?}, expected F32 {shape:?}",
-                t.dtype(),
-                t.shape()
-            )));
-        }
-        Ok(t.data()
-            .chunks_exact(4)
-            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-            .collect())
-    };
+    let stored = Stored::open(path)?;
+    let config: ModelConfig = stored.json("model_config")?;
     let mut model = Model::new(config, 0);
-    for t in &mut model.params {
-        t.data = read(&t.name, &t.shape)?;
-    }
-    let optim = match meta
-        .get("optim_config")
-        .and_then(|c| serde_json::from_str::<OptimConfig>(c).ok())
-    {
-        Some(oc) => {
-            let sizes: Vec<usize> = model.params.iter().map(|t| t.data.len()).collect();
-            let mut o = AdamW::new(oc, &sizes);
-            for (i, t) in model.params.iter().enumerate() {
-                o.m[i] = read(&format!("adam.m.{}", t.name), &t.shape)?;
-                o.v[i] = read(&format!("adam.v.{}", t.name), &t.shape)?;
-            }
-            o.t = meta
-                .get("optim_t")
-                .and_then(|s| s.parse().ok())
-                .unwrap_or(step);
-            Some(o)
-        }
-        None => None,
-    };
-    Ok(Loaded { model, optim, step })
+    let mut tensors: Vec<&mut Tensor> = model.params.iter_mut().collect();
+    let optim = stored.fill(&mut tensors)?;
+    Ok(Loaded {
+        model,
+        optim,
+        step: stored.step(),
+    })
 }
 
 /// Copies the image tower of a pretrained checkpoint (every `image.*` tensor) into `model`.

@@ -147,6 +147,76 @@ pub fn load_frames(
     Ok(cache)
 }
 
+/// The `action` vectors of every frame of `episodes`, keyed by (episode row, frame index).
+pub fn load_actions(
+    dataset: &Dataset,
+    episodes: &HashSet<u64>,
+) -> Result<HashMap<(u64, u32), Vec<f32>>> {
+    let mut out = HashMap::new();
+    for file in dataset.data_files()? {
+        for batch in dataset.frames(&file, 4096)? {
+            let batch = batch.map_err(|e| TrainError::Data(format!("{}: {e}", file.display())))?;
+            let (Some(ep), Some(fr)) = (
+                int_column(&batch, "episode_index"),
+                int_column(&batch, "frame_index"),
+            ) else {
+                return Err(TrainError::Data(format!(
+                    "{}: no episode_index / frame_index columns",
+                    file.display()
+                )));
+            };
+            let actions = batch
+                .column_by_name("action")
+                .and_then(|c| c.as_fixed_size_list_opt())
+                .ok_or_else(|| {
+                    TrainError::Data(format!(
+                        "{}: no action column (a fixed-size list); behaviour cloning needs actions",
+                        file.display()
+                    ))
+                })?;
+            let values = actions
+                .values()
+                .as_primitive_opt::<arrow_array::types::Float32Type>()
+                .ok_or_else(|| {
+                    TrainError::Data(format!("{}: action values are not float32", file.display()))
+                })?;
+            let width = actions.value_length() as usize;
+            for r in 0..batch.num_rows() {
+                let e = ep.value(r) as u64;
+                if episodes.contains(&e) && !actions.is_null(r) {
+                    let start = actions.value_offset_at(r);
+                    out.insert(
+                        (e, fr.value(r) as u32),
+                        values.values()[start..start + width].to_vec(),
+                    );
+                }
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// Per-component mean and standard deviation of `feature` from the dataset's
+/// `meta/stats.json` (standard deviations below 1e-6 become 1, so constant components pass
+/// through unscaled).
+pub fn feature_norm(dataset: &Dataset, feature: &str) -> Result<(Vec<f32>, Vec<f32>)> {
+    let path = dataset.root.join(grifdata_format::layout::STATS_PATH);
+    let bad = |m: String| TrainError::Data(format!("{}: {m}", path.display()));
+    let text = std::fs::read(&path).map_err(|e| bad(e.to_string()))?;
+    let value: serde_json::Value = serde_json::from_slice(&text).map_err(|e| bad(e.to_string()))?;
+    let stats = value
+        .get(feature)
+        .and_then(grifdata_format::StatsSummary::from_json)
+        .ok_or_else(|| bad(format!("no statistics of {feature}; rewrite the dataset")))?;
+    let mean = stats.mean.iter().map(|v| *v as f32).collect();
+    let std = stats
+        .std
+        .iter()
+        .map(|v| if *v < 1e-6 { 1.0 } else { *v as f32 })
+        .collect();
+    Ok((mean, std))
+}
+
 /// Augmentation of one (start, goal) pair: the same crop and colour change for both.
 #[derive(Debug, Clone, Copy)]
 pub struct Augment {

@@ -19,6 +19,7 @@
     reason = "numeric kernels: the names (n, d, l, w, x, dx, dw) and index loops follow the math; layer and method names (AdamW, InfoNCE, ReLU) are prose; forward passes read best in one piece"
 )]
 
+pub mod bc;
 mod checkpoint;
 mod clip;
 mod data;
@@ -30,6 +31,7 @@ pub mod loss;
 pub mod model;
 pub mod nn;
 pub mod optim;
+pub mod policy;
 pub mod pretrain;
 pub mod run;
 pub mod step;

@@ -168,7 +168,7 @@ pub struct Model {
 }
 
 /// Deterministic Gaussian initializer (Box-Muller on SplitMix64).
-struct Init(grifdata_format::rng::Rng);
+pub(crate) struct Init(pub(crate) grifdata_format::rng::Rng);
 
 impl Init {
     fn normal(&mut self, std: f32) -> f32 {
@@ -179,9 +179,9 @@ impl Init {
 }
 
 /// Parameters in the order they are added, each initialized as it is added.
-struct Builder {
-    params: Vec<Tensor>,
-    init: Init,
+pub(crate) struct Builder {
+    pub(crate) params: Vec<Tensor>,
+    pub(crate) init: Init,
 }
 
 impl Builder {
@@ -201,16 +201,16 @@ impl Builder {
         self.params.len() - 1
     }
 
-    fn normal(&mut self, name: String, shape: Vec<usize>, std: f32) -> usize {
+    pub(crate) fn normal(&mut self, name: String, shape: Vec<usize>, std: f32) -> usize {
         self.add(name, shape, &mut |i| i.normal(std))
     }
 
-    fn constant(&mut self, name: String, shape: Vec<usize>, v: f32) -> usize {
+    pub(crate) fn constant(&mut self, name: String, shape: Vec<usize>, v: f32) -> usize {
         self.add(name, shape, &mut |_| v)
     }
 
     /// A linear map `i -> o` stored `i x o`, Xavier-like, bias zero.
-    fn linear(&mut self, name: &str, i: usize, o: usize) -> (usize, usize) {
+    pub(crate) fn linear(&mut self, name: &str, i: usize, o: usize) -> (usize, usize) {
         let w = self.normal(
             format!("{name}.weight"),
             vec![i, o],
@@ -219,7 +219,7 @@ impl Builder {
         (w, self.constant(format!("{name}.bias"), vec![o], 0.0))
     }
 
-    fn layer_norm(&mut self, name: &str, d: usize) -> (usize, usize) {
+    pub(crate) fn layer_norm(&mut self, name: &str, d: usize) -> (usize, usize) {
         (
             self.constant(format!("{name}.weight"), vec![d], 1.0),
             self.constant(format!("{name}.bias"), vec![d], 0.0),

@@ -364,9 +364,52 @@ pub(crate) fn write_image_input(
     Ok(())
 }
 
+/// grif-small's tokenizer, trained on the training tasks' instructions and their
+/// paraphrases, in task order.
+pub(crate) fn dataset_tokenizer(
+    tasks: &[String],
+    train_tasks: &HashSet<u64>,
+    variants: &HashMap<u64, Vec<String>>,
+    vocab: usize,
+) -> Result<TextTokenizer> {
+    let mut corpus: Vec<String> = Vec::new();
+    let mut sorted: Vec<u64> = train_tasks.iter().copied().collect();
+    sorted.sort_unstable();
+    for t in &sorted {
+        corpus.push(tasks[*t as usize].clone());
+        corpus.extend(variants.get(t).cloned().unwrap_or_default());
+    }
+    TextTokenizer::train(&corpus, vocab, 16)
+}
+
+/// The text a sample shows: the original or one of its paraphrases, uniformly over all of
+/// them when `rate` is `None`, else a paraphrase with chance `rate`.
+pub(crate) fn pick_text<'a>(
+    original: &'a str,
+    variants: &'a [String],
+    rate: Option<f64>,
+    rng: &mut Rng,
+) -> &'a str {
+    if variants.is_empty() {
+        return original;
+    }
+    match rate {
+        None => {
+            let pick = rng.below(variants.len() as u64 + 1) as usize;
+            if pick == 0 {
+                original
+            } else {
+                &variants[pick - 1]
+            }
+        }
+        Some(rate) if rng.unit() < rate => &variants[rng.below(variants.len() as u64) as usize],
+        Some(_) => original,
+    }
+}
+
 /// Cuts `batch x max_len` token rows to the longest real length in the batch (padding
 /// columns only: results are unchanged, the text tower does less work).
-fn trim_tokens(tokens: &mut Vec<u32>, lens: &[usize], max_len: usize) {
+pub(crate) fn trim_tokens(tokens: &mut Vec<u32>, lens: &[usize], max_len: usize) {
     let l = lens.iter().copied().max().unwrap_or(1).clamp(1, max_len);
     if l == max_len {
         return;
@@ -439,7 +482,11 @@ pub fn evaluate(
 
 /// Makes or reuses the plan for the run; returns it with the run's step count (from
 /// `epochs` when given) and the plan's batches per epoch.
-fn ensure_plan(root: &Path, o: &TrainOptions, progress: &dyn Progress) -> Result<(Plan, u64, u64)> {
+pub(crate) fn ensure_plan(
+    root: &Path,
+    o: &TrainOptions,
+    progress: &dyn Progress,
+) -> Result<(Plan, u64, u64)> {
     let steps_for = |per_epoch: u64| {
         o.epochs.map_or(o.steps, |e| {
             (u64::from(e) * per_epoch.max(1)).max(o.min_steps)
@@ -601,14 +648,7 @@ pub fn train(
         t.save(&tok_path)?;
         t
     } else {
-        let mut corpus: Vec<String> = Vec::new();
-        let mut sorted: Vec<u64> = train_tasks.iter().copied().collect();
-        sorted.sort_unstable();
-        for t in &sorted {
-            corpus.push(tasks[*t as usize].clone());
-            corpus.extend(variants.get(t).cloned().unwrap_or_default());
-        }
-        let t = TextTokenizer::train(&corpus, o.vocab, 16)?;
+        let t = dataset_tokenizer(tasks, &train_tasks, &variants, o.vocab)?;
         t.save(&tok_path)?;
         t
     };
@@ -746,19 +786,12 @@ pub fn train(
                             &mut sb.images[k * per..(k + 1) * per],
                         )?;
                         let original = &tasks[p.task_index as usize];
-                        let text = match variants.get(&p.task_index) {
-                            Some(v) if !v.is_empty() => match o.paraphrase_rate {
-                                None => {
-                                    let pick = rng.below(v.len() as u64 + 1) as usize;
-                                    if pick == 0 { original } else { &v[pick - 1] }
-                                }
-                                Some(rate) if rng.unit() < rate => {
-                                    &v[rng.below(v.len() as u64) as usize]
-                                }
-                                Some(_) => original,
-                            },
-                            _ => original,
-                        };
+                        let text = pick_text(
+                            original,
+                            variants.get(&p.task_index).map_or(&[][..], Vec::as_slice),
+                            o.paraphrase_rate,
+                            &mut rng,
+                        );
                         let (ids, len) = tokenizer.encode(text)?;
                         sb.tokens.extend(ids);
                         sb.lens.push(len);

@@ -254,3 +254,126 @@ fn chunked_image_batches_equal_samples_one_at_a_time() {
     }
     assert!(touched >= 10, "only {touched} tensors got a gradient");
 }
+
+mod policy {
+    use grifdata_train::policy::{Policy, PolicyConfig};
+
+    fn tiny() -> Policy {
+        Policy::new(
+            PolicyConfig {
+                image_size: 8,
+                channels: vec![4, 8],
+                groups: 2,
+                task_dim: 6,
+                hidden: 10,
+                action_dim: 7,
+            },
+            3,
+        )
+    }
+
+    struct Inputs {
+        images: Vec<f32>,
+        z: Vec<f32>,
+        target: Vec<f32>,
+        n: usize,
+    }
+
+    fn inputs(p: &Policy) -> Inputs {
+        let n = 5;
+        let per = 3 * p.config.image_size.pow(2);
+        Inputs {
+            images: (0..n * per)
+                .map(|i| ((i * 7919 % 1000) as f32 / 500.0) - 1.0)
+                .collect(),
+            z: (0..n * p.config.task_dim)
+                .map(|i| ((i * 131 % 97) as f32 / 48.0) - 1.0)
+                .collect(),
+            target: (0..n * p.config.action_dim)
+                .map(|i| ((i * 37 % 23) as f32 / 11.0) - 1.0)
+                .collect(),
+            n,
+        }
+    }
+
+    /// Mean squared error against the target, in f64.
+    fn loss(p: &Policy, x: &Inputs) -> f64 {
+        let (out, _) = p.forward(&x.images, &x.z, x.n, false);
+        out.iter()
+            .zip(&x.target)
+            .map(|(a, b)| f64::from(a - b).powi(2))
+            .sum::<f64>()
+            / out.len() as f64
+    }
+
+    fn numeric(f: &mut dyn FnMut(f32) -> f64, orig: f32) -> f64 {
+        let eps = 1e-3f32;
+        (f(orig + eps) - f(orig - eps)) / (2.0 * f64::from(eps))
+    }
+
+    fn close(name: &str, analytic: f64, numeric: f64) {
+        let err = (numeric - analytic).abs() / (numeric.abs().max(analytic.abs()) + 0.02);
+        assert!(err < 0.05, "{name}: analytic {analytic}, numeric {numeric}");
+    }
+
+    #[test]
+    fn policy_gradients_match_finite_differences_for_every_tensor_and_the_task_embedding() {
+        let mut p = tiny();
+        let x = inputs(&p);
+        let (out, cache) = p.forward(&x.images, &x.z, x.n, true);
+        let d_out: Vec<f32> = out
+            .iter()
+            .zip(&x.target)
+            .map(|(a, b)| 2.0 * (a - b) / out.len() as f32)
+            .collect();
+        let mut grads = p.zero_grads();
+        let d_z = p.backward(&cache, &d_out, &mut grads);
+        drop(cache);
+        for t in 0..p.params.len() {
+            let name = p.params[t].name.clone();
+            assert!(
+                grads[t].iter().any(|g| *g != 0.0),
+                "{name} received no gradient"
+            );
+            let len = p.params[t].data.len();
+            for k in 0..6 {
+                let i = (k * 7 + t) * 2_654_435_761 % len;
+                let orig = p.params[t].data[i];
+                let n = numeric(
+                    &mut |v| {
+                        p.params[t].data[i] = v;
+                        let l = loss(&p, &x);
+                        p.params[t].data[i] = orig;
+                        l
+                    },
+                    orig,
+                );
+                close(&format!("{name}[{i}]"), f64::from(grads[t][i]), n);
+            }
+        }
+        let mut x = x;
+        for i in [0, 5, 11, 17, 23, 29] {
+            let orig = x.z[i];
+            let n = numeric(
+                &mut |v| {
+                    x.z[i] = v;
+                    let l = loss(&p, &x);
+                    x.z[i] = orig;
+                    l
+                },
+                orig,
+            );
+            close(&format!("z[{i}]"), f64::from(d_z[i]), n);
+        }
+    }
+
+    #[test]
+    fn the_task_embedding_changes_the_action() {
+        let p = tiny();
+        let x = inputs(&p);
+        let (a, _) = p.forward(&x.images, &x.z, x.n, false);
+        let z: Vec<f32> = x.z.iter().map(|v| -v).collect();
+        let (b, _) = p.forward(&x.images, &z, x.n, false);
+        assert!(a.iter().zip(&b).any(|(u, v)| (u - v).abs() > 1e-4));
+    }
+}

@@ -1,0 +1,564 @@
+//! `grifdata rollout`: closed-loop evaluation in the synthetic world.
+//!
+//! Each episode resets the simulator to a fresh task from the world's own task sampler
+//! (`grifdata_sim::Env::evaluation`, a seed stream disjoint from every generated
+//! episode's), shows the agent each tick's camera image through the preprocessing the
+//! training frames went through (render at the source camera's size, that camera's JPEG,
+//! ingest's decode, resize and JPEG, the trainer's decode), steps its action at the 5 Hz
+//! control rate and judges success with the task's own test. An episode succeeds the first
+//! tick the test holds; it fails at the horizon.
+//!
+//! Three kinds of agent go through the same harness: a trained policy, the scripted expert
+//! (the harness's check: it must succeed almost always) and a random-action policy (the
+//! floor). Rates come with Wilson 95% intervals, overall and per skill and scene.
+
+#![allow(
+    clippy::doc_markdown,
+    reason = "skill and scene names in prose (put_in, kitchen_03) are not code"
+)]
+
+mod video;
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use grifdata_format::progress::Counter;
+use grifdata_format::rng::Rng;
+use grifdata_format::{BadOption, Progress};
+use grifdata_ingest::frame::{FrameInput, process};
+use grifdata_ingest::{Fit, ImageOptions};
+use grifdata_sim::skills::{SKILLS, Skill};
+use grifdata_sim::{Env, EvalFilter};
+use grifdata_train::bc::PolicyModel;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+/// Why a rollout could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum RolloutError {
+    /// An option value that cannot work.
+    #[error("{0}")]
+    Option(#[from] BadOption),
+    /// The policy failed.
+    #[error(transparent)]
+    Train(#[from] grifdata_train::TrainError),
+    /// An observation could not be made.
+    #[error("observation of episode {episode}: {message}")]
+    Observation {
+        /// Episode.
+        episode: u64,
+        /// What failed.
+        message: String,
+    },
+    /// A file could not be written.
+    #[error("cannot write {}: {message}", path.display())]
+    Write {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        message: String,
+    },
+}
+
+/// Result alias.
+pub type Result<T> = std::result::Result<T, RolloutError>;
+
+/// Options of a rollout.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RolloutOptions {
+    /// Episodes.
+    pub episodes: u64,
+    /// Seed of the evaluation stream (tasks and worlds).
+    pub seed: u64,
+    /// Control ticks before an episode fails.
+    pub horizon: u64,
+    /// Scene numbers (all when empty).
+    pub scenes: Vec<usize>,
+    /// Skill names (all when empty).
+    pub skills: Vec<String>,
+    /// The source camera: width, height and JPEG quality of the frames the dataset was
+    /// ingested from (the synthetic world's: `grifdata synth`'s image size).
+    pub camera: (usize, usize, u8),
+    /// The stored frames: width, height and JPEG quality (`grifdata ingest`'s).
+    pub stored: (u32, u32, u8),
+    /// Write this many episodes as animated GIFs into `video_dir`.
+    pub videos: usize,
+    /// Where the GIFs go.
+    pub video_dir: Option<PathBuf>,
+}
+
+impl Default for RolloutOptions {
+    fn default() -> Self {
+        RolloutOptions {
+            episodes: 200,
+            seed: 0,
+            horizon: 60,
+            scenes: Vec::new(),
+            skills: Vec::new(),
+            camera: (160, 120, 90),
+            stored: (64, 64, 90),
+            videos: 0,
+            video_dir: None,
+        }
+    }
+}
+
+impl RolloutOptions {
+    fn filter(&self) -> Result<EvalFilter> {
+        let mut skills = Vec::new();
+        for name in &self.skills {
+            let s = SKILLS.iter().find(|s| s.name() == name).ok_or_else(|| {
+                let known: Vec<&str> = SKILLS.iter().map(|s| s.name()).collect();
+                BadOption::new(
+                    "skills",
+                    name,
+                    format!("is not a skill; the skills are {}", known.join(", ")),
+                )
+            })?;
+            skills.push(*s);
+        }
+        if let Some(bad) = self
+            .scenes
+            .iter()
+            .find(|s| **s >= grifdata_sim::world::SCENES)
+        {
+            return Err(BadOption::new(
+                "scenes",
+                bad,
+                format!(
+                    "scenes are numbered 0 to {}",
+                    grifdata_sim::world::SCENES - 1
+                ),
+            )
+            .into());
+        }
+        Ok(EvalFilter {
+            scenes: self.scenes.clone(),
+            skills,
+        })
+    }
+
+    fn check(&self) -> Result<()> {
+        if self.episodes == 0 {
+            return Err(BadOption::new("episodes", 0, "must be at least 1").into());
+        }
+        if self.horizon == 0 {
+            return Err(BadOption::new("horizon", 0, "must be at least 1").into());
+        }
+        Ok(())
+    }
+}
+
+/// Who acts.
+pub enum Agent<'a> {
+    /// The scripted expert: the task's own plan through the scripted controller.
+    Expert,
+    /// Uniformly random actions in the range of the expert's.
+    Random,
+    /// A trained policy: told the task by its instruction, or (GCBC) by the expert's
+    /// final image.
+    Policy(&'a PolicyModel),
+}
+
+impl Agent<'_> {
+    /// Name in reports: `expert`, `random`, or the policy's method.
+    #[must_use]
+    pub fn name(&self) -> &'static str {
+        match self {
+            Agent::Expert => "expert",
+            Agent::Random => "random",
+            Agent::Policy(p) => p.method.name(),
+        }
+    }
+}
+
+/// A success rate with its Wilson 95% interval.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Rate {
+    /// Successful episodes.
+    pub successes: u64,
+    /// Episodes.
+    pub episodes: u64,
+    /// Successes / episodes.
+    pub rate: f64,
+    /// Lower end of the 95% interval.
+    pub low: f64,
+    /// Upper end.
+    pub high: f64,
+}
+
+impl Rate {
+    /// The rate of `successes` in `episodes`, with the Wilson score interval (z = 1.96),
+    /// which stays inside [0, 1] and is honest at 0 and at 1.
+    #[must_use]
+    pub fn new(successes: u64, episodes: u64) -> Self {
+        if episodes == 0 {
+            return Rate {
+                successes,
+                episodes,
+                rate: 0.0,
+                low: 0.0,
+                high: 1.0,
+            };
+        }
+        let (k, n, z) = (successes as f64, episodes as f64, 1.96_f64);
+        let p = k / n;
+        let denom = 1.0 + z * z / n;
+        let centre = (p + z * z / (2.0 * n)) / denom;
+        let half = z * (p * (1.0 - p) / n + z * z / (4.0 * n * n)).sqrt() / denom;
+        Rate {
+            successes,
+            episodes,
+            rate: p,
+            low: (centre - half).max(0.0),
+            high: (centre + half).min(1.0),
+        }
+    }
+}
+
+/// One episode's outcome.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeOutcome {
+    /// Episode number in the evaluation stream.
+    pub episode: u64,
+    /// Scene id.
+    pub scene: String,
+    /// Skill name.
+    pub skill: String,
+    /// The instruction.
+    pub instruction: String,
+    /// The task's test held before the horizon.
+    pub success: bool,
+    /// Ticks taken (to success, or the horizon).
+    pub ticks: u64,
+}
+
+/// `rollouts.json`: what a rollout measured.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RolloutReport {
+    /// The agent (`expert`, `random`, `grif`, `lcbc`, `gcbc`).
+    pub agent: String,
+    /// Options.
+    pub options: RolloutOptions,
+    /// Overall.
+    pub overall: Rate,
+    /// Per skill.
+    pub per_skill: BTreeMap<String, Rate>,
+    /// Per scene.
+    pub per_scene: BTreeMap<String, Rate>,
+    /// Every episode.
+    pub episodes: Vec<EpisodeOutcome>,
+}
+
+impl RolloutReport {
+    /// A plain-text table: overall, then per skill.
+    #[must_use]
+    pub fn table(&self) -> String {
+        let pct = |r: &Rate| {
+            format!(
+                "{:5.1}%  [{:4.1}, {:5.1}]  {:>3}/{}",
+                100.0 * r.rate,
+                100.0 * r.low,
+                100.0 * r.high,
+                r.successes,
+                r.episodes
+            )
+        };
+        let mut out = format!("{:<16} {}\n", self.agent, pct(&self.overall));
+        for (skill, r) in &self.per_skill {
+            out.push_str(&format!("  {skill:<14} {}\n", pct(r)));
+        }
+        out
+    }
+}
+
+/// The harness's view of the world: an observation made exactly as the training frames
+/// were, from the camera's render to the trainer's decoded 64x64 frame.
+struct Camera {
+    width: usize,
+    height: usize,
+    quality: u8,
+    stored: ImageOptions,
+}
+
+impl Camera {
+    fn new(o: &RolloutOptions) -> Self {
+        Camera {
+            width: o.camera.0,
+            height: o.camera.1,
+            quality: o.camera.2,
+            stored: ImageOptions {
+                width: o.stored.0,
+                height: o.stored.1,
+                fit: Fit::Squash,
+                codec: grifdata_format::ImageCodec::Jpeg {
+                    quality: o.stored.2,
+                },
+            },
+        }
+    }
+
+    /// RGB8 of the stored frame size.
+    fn frame(&self, rgb: &[u8]) -> std::result::Result<Vec<u8>, String> {
+        let jpeg = grifdata_sim::encode(rgb, self.width, self.height, self.quality)?;
+        let stored = process(&FrameInput::Encoded(jpeg), &self.stored)?;
+        let decoded = grifdata_format::decode_rgb(&stored.bytes).map_err(|e| e.to_string())?;
+        Ok(decoded.into_raw())
+    }
+}
+
+/// The state of one episode in flight.
+struct Episode {
+    env: Env,
+    number: u64,
+    /// Expert actions to play back.
+    script: Vec<[f64; 7]>,
+    rng: Rng,
+    gripper: f64,
+    /// Task embedding for a policy.
+    z: Vec<f32>,
+    done: Option<(bool, u64)>,
+    frames: Vec<Vec<u8>>,
+}
+
+/// The random policy's action: translations and rotations uniform in the expert's range,
+/// the gripper toggled now and then.
+fn random_action(rng: &mut Rng, gripper: &mut f64) -> [f64; 7] {
+    let t = 0.035;
+    if rng.chance(0.1) {
+        *gripper = 1.0 - *gripper;
+    }
+    [
+        rng.range(-t, t),
+        rng.range(-t, t),
+        rng.range(-t, t),
+        rng.range(-0.1, 0.1),
+        0.0,
+        rng.range(-0.3, 0.3),
+        *gripper,
+    ]
+}
+
+/// Runs `o.episodes` episodes of `agent`, all in lockstep (one batched policy call per
+/// tick), and reports their success.
+pub fn rollout(
+    agent: &Agent,
+    o: &RolloutOptions,
+    progress: &dyn Progress,
+) -> Result<RolloutReport> {
+    o.check()?;
+    let filter = o.filter()?;
+    let camera = Camera::new(o);
+    let (sw, sh) = (o.stored.0 as usize, o.stored.1 as usize);
+    let observe = |ep: u64, rgb: &[u8]| {
+        camera
+            .frame(rgb)
+            .map_err(|message| RolloutError::Observation {
+                episode: ep,
+                message,
+            })
+    };
+    let mut episodes: Vec<Episode> = (0..o.episodes)
+        .into_par_iter()
+        .map(|k| {
+            let env = Env::evaluation(o.seed, k, &filter, camera.width, camera.height);
+            let script = match agent {
+                Agent::Expert => env.expert_actions(),
+                _ => Vec::new(),
+            };
+            Episode {
+                env,
+                number: k,
+                script,
+                rng: Rng::new(o.seed, 0x5241_4e44_0000_0000 ^ k),
+                gripper: 1.0,
+                z: Vec::new(),
+                done: None,
+                frames: Vec::new(),
+            }
+        })
+        .collect();
+    if let Agent::Policy(p) = agent {
+        if p.method.follows_language() {
+            let texts: Vec<&str> = episodes
+                .iter()
+                .map(|e| e.env.instruction().unwrap_or(""))
+                .collect();
+            let z = p.instruction_embeddings(&texts)?;
+            let d = z.len() / episodes.len().max(1);
+            for (e, row) in episodes.iter_mut().zip(z.chunks(d)) {
+                e.z = row.to_vec();
+            }
+        } else {
+            // GCBC is told the goal by picture: the expert's final world, seen through the
+            // same camera, with the episode's first frame as s0.
+            let pairs: Vec<(Vec<u8>, Vec<u8>)> = episodes
+                .par_iter()
+                .map(|e| {
+                    let s0 = observe(e.number, &e.env.observe())?;
+                    let g = observe(e.number, &e.env.render_world(&e.env.expert_goal()))?;
+                    Ok((s0, g))
+                })
+                .collect::<Result<_>>()?;
+            let refs: Vec<(&[u8], &[u8])> = pairs
+                .iter()
+                .map(|(a, b)| (a.as_slice(), b.as_slice()))
+                .collect();
+            let z = p.goal_embeddings(&refs, sw, sh);
+            let d = z.len() / episodes.len().max(1);
+            for (e, row) in episodes.iter_mut().zip(z.chunks(d)) {
+                e.z = row.to_vec();
+            }
+        }
+    }
+    let keep_frames = o.video_dir.is_some() && o.videos > 0;
+    let counter = Counter::start(progress, "rollout ticks", o.horizon);
+    for tick in 0..o.horizon {
+        let active: Vec<usize> = (0..episodes.len())
+            .filter(|i| episodes[*i].done.is_none())
+            .collect();
+        if active.is_empty() {
+            break;
+        }
+        let actions: Vec<[f64; 7]> = match agent {
+            Agent::Expert => active
+                .iter()
+                .map(|&i| {
+                    let e = &episodes[i];
+                    e.script
+                        .get(tick as usize)
+                        .copied()
+                        .unwrap_or([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
+                })
+                .collect(),
+            Agent::Random => active
+                .iter()
+                .map(|&i| {
+                    let e = &mut episodes[i];
+                    random_action(&mut e.rng, &mut e.gripper)
+                })
+                .collect(),
+            Agent::Policy(p) => {
+                let frames: Vec<Vec<u8>> = active
+                    .par_iter()
+                    .map(|&i| observe(episodes[i].number, &episodes[i].env.observe()))
+                    .collect::<Result<_>>()?;
+                let z: Vec<f32> = active.iter().flat_map(|&i| episodes[i].z.clone()).collect();
+                let refs: Vec<&[u8]> = frames.iter().map(Vec::as_slice).collect();
+                let acts = p.act(&refs, sw, sh, &z);
+                if keep_frames {
+                    for (&i, f) in active.iter().zip(frames) {
+                        if (episodes[i].number as usize) < o.videos {
+                            episodes[i].frames.push(f);
+                        }
+                    }
+                }
+                acts.iter()
+                    .map(|a| {
+                        let mut out = [0.0; 7];
+                        for (o, v) in out.iter_mut().zip(a) {
+                            *o = *v;
+                        }
+                        out[6] = out[6].clamp(0.0, 1.0);
+                        out
+                    })
+                    .collect()
+            }
+        };
+        if keep_frames && !matches!(agent, Agent::Policy(_)) {
+            for &i in &active {
+                if (episodes[i].number as usize) < o.videos {
+                    let f = observe(episodes[i].number, &episodes[i].env.observe())?;
+                    episodes[i].frames.push(f);
+                }
+            }
+        }
+        let horizon = o.horizon;
+        active
+            .iter()
+            .zip(&actions)
+            .map(|(&i, a)| (i, *a))
+            .collect::<Vec<_>>()
+            .into_iter()
+            .for_each(|(i, a)| {
+                let e = &mut episodes[i];
+                e.env.step(&a);
+                if e.env.success() {
+                    e.done = Some((true, tick + 1));
+                } else if tick + 1 == horizon {
+                    e.done = Some((false, horizon));
+                }
+            });
+        counter.add(1);
+    }
+    if keep_frames && let Some(dir) = &o.video_dir {
+        for e in episodes
+            .iter_mut()
+            .filter(|e| (e.number as usize) < o.videos)
+        {
+            // The last observation, after the final step.
+            let last = observe(e.number, &e.env.observe())?;
+            e.frames.push(last);
+            let (success, _) = e.done.unwrap_or((false, o.horizon));
+            let path = dir.join(format!("{}-episode-{:03}.gif", agent.name(), e.number));
+            video::write_gif(&path, &e.frames, sw, sh, success).map_err(|message| {
+                RolloutError::Write {
+                    path: path.clone(),
+                    message,
+                }
+            })?;
+        }
+    }
+    let outcomes: Vec<EpisodeOutcome> = episodes
+        .iter()
+        .map(|e| {
+            let (success, ticks) = e.done.unwrap_or((false, o.horizon));
+            EpisodeOutcome {
+                episode: e.number,
+                scene: e.env.scene_id().to_owned(),
+                skill: e.env.skill().map_or("none", Skill::name).to_owned(),
+                instruction: e.env.instruction().unwrap_or("").to_owned(),
+                success,
+                ticks,
+            }
+        })
+        .collect();
+    Ok(report(agent.name(), o, outcomes))
+}
+
+fn report(agent: &str, o: &RolloutOptions, episodes: Vec<EpisodeOutcome>) -> RolloutReport {
+    let tally = |key: &dyn Fn(&EpisodeOutcome) -> String| {
+        let mut counts: BTreeMap<String, (u64, u64)> = BTreeMap::new();
+        for e in &episodes {
+            let c = counts.entry(key(e)).or_default();
+            c.0 += u64::from(e.success);
+            c.1 += 1;
+        }
+        counts
+            .into_iter()
+            .map(|(k, (s, n))| (k, Rate::new(s, n)))
+            .collect()
+    };
+    let successes = episodes.iter().filter(|e| e.success).count() as u64;
+    RolloutReport {
+        agent: agent.to_owned(),
+        options: o.clone(),
+        overall: Rate::new(successes, episodes.len() as u64),
+        per_skill: tally(&|e| e.skill.clone()),
+        per_scene: tally(&|e| e.scene.clone()),
+        episodes,
+    }
+}
+
+/// Writes `report` as pretty JSON to `path` (temporary file, then rename).
+pub fn write_report(path: &Path, report: &RolloutReport) -> Result<()> {
+    let bad = |message: String| RolloutError::Write {
+        path: path.to_path_buf(),
+        message,
+    };
+    let mut text = serde_json::to_string_pretty(report).map_err(|e| bad(e.to_string()))?;
+    text.push('\n');
+    let tmp = path.with_extension("json.tmp");
+    std::fs::write(&tmp, text).map_err(|e| bad(e.to_string()))?;
+    std::fs::rename(&tmp, path).map_err(|e| bad(e.to_string()))
+}

@@ -1,0 +1,67 @@
+//! Rollouts as animated GIFs: each observation the agent saw, scaled up 4x, inside a frame
+//! that turns green on success or red on failure at the end, with a progress strip along
+//! the bottom (one tick per frame at 5 Hz, so the GIF plays at the control rate).
+
+use std::path::Path;
+
+use image::codecs::gif::{GifEncoder, Repeat};
+use image::{Delay, Frame, RgbaImage};
+
+const SCALE: usize = 4;
+const BORDER: usize = 6;
+
+/// Writes `frames` (RGB8 `w x h`) to `path`; the last frame's border says `success`.
+pub(crate) fn write_gif(
+    path: &Path,
+    frames: &[Vec<u8>],
+    w: usize,
+    h: usize,
+    success: bool,
+) -> Result<(), String> {
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir).map_err(|e| e.to_string())?;
+    }
+    let (fw, fh) = (w * SCALE + 2 * BORDER, h * SCALE + 2 * BORDER + 8);
+    let file = std::fs::File::create(path).map_err(|e| e.to_string())?;
+    let mut encoder = GifEncoder::new_with_speed(std::io::BufWriter::new(file), 10);
+    encoder
+        .set_repeat(Repeat::Infinite)
+        .map_err(|e| e.to_string())?;
+    let n = frames.len();
+    for (k, rgb) in frames.iter().enumerate() {
+        let last = k + 1 == n;
+        let border = match (last, success) {
+            (false, _) => [90, 90, 90, 255],
+            (true, true) => [40, 200, 60, 255],
+            (true, false) => [220, 40, 40, 255],
+        };
+        let mut img = RgbaImage::from_pixel(fw as u32, fh as u32, image::Rgba(border));
+        for y in 0..h * SCALE {
+            for x in 0..w * SCALE {
+                let i = ((y / SCALE) * w + x / SCALE) * 3;
+                img.put_pixel(
+                    (x + BORDER) as u32,
+                    (y + BORDER) as u32,
+                    image::Rgba([rgb[i], rgb[i + 1], rgb[i + 2], 255]),
+                );
+            }
+        }
+        // Progress strip: how far into the episode this frame is.
+        let filled = (fw - 2 * BORDER) * (k + 1) / n.max(1);
+        for y in fh - 6..fh - 2 {
+            for x in BORDER..BORDER + filled {
+                img.put_pixel(x as u32, y as u32, image::Rgba([255, 255, 255, 255]));
+            }
+        }
+        let delay = if last { 1500 } else { 200 };
+        encoder
+            .encode_frame(Frame::from_parts(
+                img,
+                0,
+                0,
+                Delay::from_numer_denom_ms(delay, 1),
+            ))
+            .map_err(|e| e.to_string())?;
+    }
+    Ok(())
+}

@@ -1,0 +1,562 @@
+//! The policy network π(a | s_t, z): a conv encoder of the current observation, FiLM-
+//! conditioned on a task embedding z at every block, and an MLP head that predicts the
+//! mean of a fixed-std Gaussian over the normalized 7-D action (so its loss is a mean
+//! squared error). z is GRIF's task representation: the transition tower's h(s0, g) or the
+//! language tower's f(l), L2-normalized (the space the alignment shapes).
+//!
+//! Encoder: 4 x [3x3 conv stride 2, GroupNorm(8), FiLM, ReLU], channels 16/32/64/128 as
+//! grif-small's image tower, global average pool. FiLM scales and shifts each channel by
+//! `(1 + γ(z), β(z))`, one linear map of z per block, so a fresh network starts close to
+//! unconditioned. Head: `[pool, z]` -> 256 -> 256 -> 7 with ReLUs.
+//!
+//! Every parameter's gradient is checked against finite differences in
+//! `tests/it/gradients.rs`.
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::gemm::{gemm, linear, linear_backward};
+use crate::model::{Builder, Init, Tensor};
+use crate::nn::{
+    GroupNormCache, col2im, conv_forward, conv_out, group_norm_backward, group_norm_forward, im2col,
+};
+
+/// Shape of the policy network.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct PolicyConfig {
+    /// Observation side in pixels (RGB, square).
+    pub image_size: usize,
+    /// Conv channels per block.
+    pub channels: Vec<usize>,
+    /// Groups of the group norms.
+    pub groups: usize,
+    /// Size of the task embedding z.
+    pub task_dim: usize,
+    /// Width of the head's hidden layers.
+    pub hidden: usize,
+    /// Action size.
+    pub action_dim: usize,
+}
+
+impl PolicyConfig {
+    /// The default policy for 64x64 observations, 128-d task embeddings and 7-D actions.
+    #[must_use]
+    pub fn small(task_dim: usize, action_dim: usize) -> Self {
+        PolicyConfig {
+            image_size: 64,
+            channels: vec![16, 32, 64, 128],
+            groups: 8,
+            task_dim,
+            hidden: 256,
+            action_dim,
+        }
+    }
+}
+
+/// Where a linear map's tensors sit in [`Policy::params`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) struct Linear {
+    pub(crate) w: usize,
+    pub(crate) b: usize,
+}
+
+impl From<(usize, usize)> for Linear {
+    fn from((w, b): (usize, usize)) -> Self {
+        Linear { w, b }
+    }
+}
+
+/// One encoder block: convolution, its group norm's affine, its FiLM map.
+#[derive(Debug, Clone, Copy)]
+struct Block {
+    conv: Linear,
+    norm: Linear,
+    film: Linear,
+}
+
+/// The policy: its config, its tensors (named `policy.*`) and where each one sits.
+#[derive(Debug, Clone)]
+pub struct Policy {
+    /// Shape.
+    pub config: PolicyConfig,
+    /// Parameters, in a fixed order.
+    pub params: Vec<Tensor>,
+    blocks: Vec<Block>,
+    head: Vec<Linear>,
+}
+
+/// Fixed number of sample chunks, so gradient sums do not depend on the thread count.
+const CHUNKS: usize = 16;
+
+/// What the backward pass needs of one sample's encoder.
+#[derive(Debug, Default)]
+struct Sample {
+    norms: Vec<GroupNormCache>,
+    /// Each block's output after the ReLU.
+    acts: Vec<Vec<f32>>,
+}
+
+/// The forward pass's record (borrows the observations).
+#[derive(Debug, Default)]
+pub struct PolicyCache<'a> {
+    images: &'a [f32],
+    z: Vec<f32>,
+    /// Per sample, every block's `[γ, β]`, blocks in order.
+    film: Vec<f32>,
+    samples: Vec<Sample>,
+    /// Head inputs: `[pool, z]`, then each hidden layer after its ReLU.
+    head_in: Vec<Vec<f32>>,
+    n: usize,
+}
+
+impl Policy {
+    /// A freshly initialized policy (He init for convs, Xavier-like for linears).
+    #[must_use]
+    pub fn new(config: PolicyConfig, seed: u64) -> Self {
+        let mut b = Builder {
+            params: Vec::new(),
+            init: Init(grifdata_format::rng::Rng::new(seed, 0x706f_6c69)),
+        };
+        let mut blocks = Vec::new();
+        let mut cin = 3;
+        for (i, &cout) in config.channels.iter().enumerate() {
+            let std = (2.0 / (cin * 9) as f32).sqrt();
+            let w = b.normal(format!("policy.conv{i}.weight"), vec![cout, cin, 3, 3], std);
+            let conv = Linear {
+                w,
+                b: b.constant(format!("policy.conv{i}.bias"), vec![cout], 0.0),
+            };
+            let norm = b.layer_norm(&format!("policy.norm{i}"), cout).into();
+            let film = b
+                .linear(&format!("policy.film{i}"), config.task_dim, 2 * cout)
+                .into();
+            blocks.push(Block { conv, norm, film });
+            cin = cout;
+        }
+        let mut head = Vec::new();
+        let mut width = cin + config.task_dim;
+        for i in 0..2 {
+            head.push(
+                b.linear(&format!("policy.head{i}"), width, config.hidden)
+                    .into(),
+            );
+            width = config.hidden;
+        }
+        head.push(b.linear("policy.out", width, config.action_dim).into());
+        Policy {
+            config,
+            params: b.params,
+            blocks,
+            head,
+        }
+    }
+
+    /// Number of parameters.
+    #[must_use]
+    pub fn parameter_count(&self) -> usize {
+        self.params.iter().map(|t| t.data.len()).sum()
+    }
+
+    /// Zeroed gradients shaped like the parameters.
+    #[must_use]
+    pub fn zero_grads(&self) -> Vec<Vec<f32>> {
+        self.params
+            .iter()
+            .map(|t| vec![0.0; t.data.len()])
+            .collect()
+    }
+
+    fn p(&self, i: usize) -> &[f32] {
+        &self.params[i].data
+    }
+
+    fn sides(&self) -> Vec<usize> {
+        let mut sides = vec![self.config.image_size];
+        for _ in &self.config.channels {
+            let s = conv_out(*sides.last().unwrap_or(&1));
+            sides.push(s);
+        }
+        sides
+    }
+
+    fn film_width(&self) -> usize {
+        2 * self.config.channels.iter().sum::<usize>()
+    }
+
+    /// Predicted normalized actions (`n x action_dim`) for `n` observations (`n x 3 x
+    /// size x size`, values about in [-1, 1]) and task embeddings `z` (`n x task_dim`).
+    /// With `keep`, also what [`Policy::backward`] needs.
+    pub fn forward<'a>(
+        &self,
+        images: &'a [f32],
+        z: &[f32],
+        n: usize,
+        keep: bool,
+    ) -> (Vec<f32>, PolicyCache<'a>) {
+        let c = &self.config;
+        let t = c.task_dim;
+        // FiLM parameters of every block, one product each.
+        let fw = self.film_width();
+        let mut film = vec![0.0; n * fw];
+        let mut offset = 0;
+        for (blk, &cout) in self.blocks.iter().zip(&c.channels) {
+            let out = linear(z, self.p(blk.film.w), self.p(blk.film.b), n, t, 2 * cout);
+            for (row, o) in film.chunks_mut(fw).zip(out.chunks(2 * cout)) {
+                row[offset..offset + 2 * cout].copy_from_slice(o);
+            }
+            offset += 2 * cout;
+        }
+        let feat = *c.channels.last().unwrap_or(&0);
+        let mut pooled = vec![0.0; n * feat];
+        let per_chunk = n.div_ceil(CHUNKS).max(1);
+        let samples: Vec<Sample> = pooled
+            .par_chunks_mut(per_chunk * feat)
+            .enumerate()
+            .map(|(chunk, pool)| {
+                let start = chunk * per_chunk;
+                pool.chunks_mut(feat)
+                    .enumerate()
+                    .map(|(k, p)| {
+                        let s = start + k;
+                        self.encode(images, &film[s * fw..(s + 1) * fw], s, keep, p)
+                    })
+                    .collect::<Vec<_>>()
+            })
+            .collect::<Vec<_>>()
+            .into_iter()
+            .flatten()
+            .collect();
+        let mut x = Vec::with_capacity(n * (feat + t));
+        for (p, zr) in pooled.chunks(feat).zip(z.chunks(t)) {
+            x.extend_from_slice(p);
+            x.extend_from_slice(zr);
+        }
+        let mut head_in = vec![x];
+        let mut width = feat + t;
+        let last = self.head.len() - 1;
+        let mut out = Vec::new();
+        for (i, lin) in self.head.iter().enumerate() {
+            let o = if i == last { c.action_dim } else { c.hidden };
+            let mut y = linear(
+                head_in.last().map_or(&[][..], Vec::as_slice),
+                self.p(lin.w),
+                self.p(lin.b),
+                n,
+                width,
+                o,
+            );
+            if i == last {
+                out = y;
+            } else {
+                for v in &mut y {
+                    *v = v.max(0.0);
+                }
+                head_in.push(y);
+            }
+            width = o;
+        }
+        let cache = if keep {
+            PolicyCache {
+                images,
+                z: z.to_vec(),
+                film,
+                samples,
+                head_in,
+                n,
+            }
+        } else {
+            PolicyCache::default()
+        };
+        (out, cache)
+    }
+
+    /// The encoder of sample `s`: writes its pooled features into `pool`.
+    fn encode(
+        &self,
+        images: &[f32],
+        film: &[f32],
+        s: usize,
+        keep: bool,
+        pool: &mut [f32],
+    ) -> Sample {
+        let c = &self.config;
+        let sides = self.sides();
+        let per = 3 * c.image_size * c.image_size;
+        let mut sample = Sample::default();
+        let mut input: Vec<f32> = images[s * per..(s + 1) * per].to_vec();
+        let mut cin = 3;
+        let mut offset = 0;
+        for (l, (blk, &cout)) in self.blocks.iter().zip(&c.channels).enumerate() {
+            let (side, hw) = (sides[l], sides[l + 1] * sides[l + 1]);
+            let mut col = vec![0.0; cin * 9 * hw];
+            im2col(&input, cin, side, side, &mut col);
+            let mut z = vec![0.0; cout * hw];
+            conv_forward(
+                &col,
+                self.p(blk.conv.w),
+                self.p(blk.conv.b),
+                cin,
+                cout,
+                hw,
+                &mut z,
+            );
+            let mut y = vec![0.0; cout * hw];
+            let norm = group_norm_forward(
+                &z,
+                self.p(blk.norm.w),
+                self.p(blk.norm.b),
+                cout,
+                hw,
+                c.groups,
+                &mut y,
+            );
+            let (gamma, beta) = film[offset..offset + 2 * cout].split_at(cout);
+            for (ch, row) in y.chunks_mut(hw).enumerate() {
+                let (g, b) = (1.0 + gamma[ch], beta[ch]);
+                for v in row {
+                    *v = (*v * g + b).max(0.0);
+                }
+            }
+            offset += 2 * cout;
+            if keep {
+                sample.norms.push(norm);
+                sample.acts.push(y.clone());
+            }
+            input = y;
+            cin = cout;
+        }
+        let hw = sides[c.channels.len()].pow(2);
+        for (ch, p) in pool.iter_mut().enumerate() {
+            *p = input[ch * hw..(ch + 1) * hw].iter().sum::<f32>() / hw as f32;
+        }
+        sample
+    }
+
+    /// Adds the gradients of the loss whose gradient at the output is `d_out` (`n x
+    /// action_dim`) to `grads`; returns the gradient with respect to z (`n x task_dim`).
+    pub fn backward(&self, cache: &PolicyCache, d_out: &[f32], grads: &mut [Vec<f32>]) -> Vec<f32> {
+        let c = &self.config;
+        let (n, t) = (cache.n, c.task_dim);
+        let feat = *c.channels.last().unwrap_or(&0);
+        // Head, last layer first.
+        let mut d = d_out.to_vec();
+        let mut d_x = Vec::new();
+        for (i, lin) in self.head.iter().enumerate().rev() {
+            let x = &cache.head_in[i];
+            let k = x.len() / n;
+            let o = d.len() / n;
+            let mut dx = vec![0.0; n * k];
+            let (mut gw, mut gb) = (
+                std::mem::take(&mut grads[lin.w]),
+                std::mem::take(&mut grads[lin.b]),
+            );
+            linear_backward(
+                x,
+                self.p(lin.w),
+                &d,
+                n,
+                k,
+                o,
+                &mut gw,
+                &mut gb,
+                Some(&mut dx),
+            );
+            grads[lin.w] = gw;
+            grads[lin.b] = gb;
+            if i > 0 {
+                for (g, v) in dx.iter_mut().zip(x) {
+                    if *v <= 0.0 {
+                        *g = 0.0;
+                    }
+                }
+                d = dx;
+            } else {
+                d_x = dx;
+            }
+        }
+        let mut d_z = vec![0.0; n * t];
+        let mut d_pooled = vec![0.0; n * feat];
+        for s in 0..n {
+            let row = &d_x[s * (feat + t)..(s + 1) * (feat + t)];
+            d_pooled[s * feat..(s + 1) * feat].copy_from_slice(&row[..feat]);
+            d_z[s * t..(s + 1) * t].copy_from_slice(&row[feat..]);
+        }
+        // Encoder, in fixed chunks summed in order.
+        let fw = self.film_width();
+        let ids: Vec<usize> = self
+            .blocks
+            .iter()
+            .flat_map(|b| [b.conv.w, b.conv.b, b.norm.w, b.norm.b])
+            .collect();
+        let per_chunk = n.div_ceil(CHUNKS).max(1);
+        let partials: Vec<(Vec<Vec<f32>>, Vec<f32>)> = (0..n.div_ceil(per_chunk))
+            .into_par_iter()
+            .map(|chunk| {
+                let mut local: Vec<Vec<f32>> =
+                    ids.iter().map(|i| vec![0.0; self.p(*i).len()]).collect();
+                let range = chunk * per_chunk..((chunk + 1) * per_chunk).min(n);
+                let mut d_film = vec![0.0; range.len() * fw];
+                for (k, s) in range.enumerate() {
+                    self.encode_backward(
+                        cache,
+                        s,
+                        &d_pooled[s * feat..(s + 1) * feat],
+                        &mut local,
+                        &mut d_film[k * fw..(k + 1) * fw],
+                    );
+                }
+                (local, d_film)
+            })
+            .collect();
+        let mut d_film = Vec::with_capacity(n * fw);
+        for (local, df) in partials {
+            for (slot, g) in ids.iter().zip(local) {
+                for (a, b) in grads[*slot].iter_mut().zip(g) {
+                    *a += b;
+                }
+            }
+            d_film.extend(df);
+        }
+        // FiLM maps: their gradients and their share of d_z.
+        let mut offset = 0;
+        for (blk, &cout) in self.blocks.iter().zip(&c.channels) {
+            let dy: Vec<f32> = d_film
+                .chunks(fw)
+                .flat_map(|r| r[offset..offset + 2 * cout].iter().copied())
+                .collect();
+            let mut dz = vec![0.0; n * t];
+            let (mut gw, mut gb) = (
+                std::mem::take(&mut grads[blk.film.w]),
+                std::mem::take(&mut grads[blk.film.b]),
+            );
+            linear_backward(
+                &cache.z,
+                self.p(blk.film.w),
+                &dy,
+                n,
+                t,
+                2 * cout,
+                &mut gw,
+                &mut gb,
+                Some(&mut dz),
+            );
+            grads[blk.film.w] = gw;
+            grads[blk.film.b] = gb;
+            for (a, b) in d_z.iter_mut().zip(dz) {
+                *a += b;
+            }
+            offset += 2 * cout;
+        }
+        d_z
+    }
+
+    /// Backward of sample `s`'s encoder: adds to `local` (conv weight, conv bias, norm
+    /// weight, norm bias per block) and writes the FiLM gradient `d_film`.
+    fn encode_backward(
+        &self,
+        cache: &PolicyCache,
+        s: usize,
+        d_pool: &[f32],
+        local: &mut [Vec<f32>],
+        d_film: &mut [f32],
+    ) {
+        let c = &self.config;
+        let sides = self.sides();
+        let blocks = c.channels.len();
+        let per = 3 * c.image_size * c.image_size;
+        let sample = &cache.samples[s];
+        let fw = self.film_width();
+        let film = &cache.film[s * fw..(s + 1) * fw];
+        let last_hw = sides[blocks].pow(2);
+        let mut d_act: Vec<f32> = d_pool
+            .iter()
+            .flat_map(|g| std::iter::repeat_n(g / last_hw as f32, last_hw))
+            .collect();
+        let offsets: Vec<usize> = c
+            .channels
+            .iter()
+            .scan(0, |o, ch| {
+                let at = *o;
+                *o += 2 * ch;
+                Some(at)
+            })
+            .collect();
+        for l in (0..blocks).rev() {
+            let blk = self.blocks[l];
+            let cout = c.channels[l];
+            let cin = if l == 0 { 3 } else { c.channels[l - 1] };
+            let (side, hw) = (sides[l], sides[l + 1] * sides[l + 1]);
+            let (gamma, _) = film[offsets[l]..offsets[l] + 2 * cout].split_at(cout);
+            let (dgamma, dbeta) = d_film[offsets[l]..offsets[l] + 2 * cout].split_at_mut(cout);
+            let norm = &sample.norms[l];
+            let (ng, nb) = (self.p(blk.norm.w), self.p(blk.norm.b));
+            let act = &sample.acts[l];
+            let mut dy = vec![0.0; cout * hw];
+            for ch in 0..cout {
+                let (mut sg, mut sb) = (0.0f32, 0.0f32);
+                for i in ch * hw..(ch + 1) * hw {
+                    if act[i] > 0.0 {
+                        let df = d_act[i];
+                        let y = norm.xhat[i] * ng[ch] + nb[ch];
+                        sg += df * y;
+                        sb += df;
+                        dy[i] = df * (1.0 + gamma[ch]);
+                    }
+                }
+                dgamma[ch] = sg;
+                dbeta[ch] = sb;
+            }
+            let mut dz = vec![0.0; cout * hw];
+            let (conv_grads, norm_grads) = local[4 * l..4 * l + 4].split_at_mut(2);
+            let (gng, gnb) = norm_grads.split_at_mut(1);
+            group_norm_backward(
+                &dy,
+                norm,
+                ng,
+                cout,
+                hw,
+                c.groups,
+                &mut dz,
+                &mut gng[0],
+                &mut gnb[0],
+            );
+            for (co, row) in dz.chunks(hw).enumerate() {
+                conv_grads[1][co] += row.iter().sum::<f32>();
+            }
+            let input: &[f32] = if l == 0 {
+                &cache.images[s * per..(s + 1) * per]
+            } else {
+                &sample.acts[l - 1]
+            };
+            let mut col = vec![0.0; cin * 9 * hw];
+            im2col(input, cin, side, side, &mut col);
+            gemm(
+                cout,
+                hw,
+                cin * 9,
+                &dz,
+                false,
+                &col,
+                true,
+                &mut conv_grads[0],
+                1.0,
+            );
+            if l > 0 {
+                gemm(
+                    cin * 9,
+                    cout,
+                    hw,
+                    self.p(blk.conv.w),
+                    true,
+                    &dz,
+                    false,
+                    &mut col,
+                    0.0,
+                );
+                let mut dx = vec![0.0; cin * side * side];
+                col2im(&col, cin, side, side, &mut dx);
+                d_act = dx;
+            }
+        }
+    }
+}
