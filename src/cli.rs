@@ -129,6 +129,39 @@ pub enum Command {
     /// which `grifdata train --init-image-tower RUN_DIR/pretrained.safetensors` starts from
     /// before aligning as usual. `grifdata sweep --ablations pretrained` does both per seed.
     Pretrain(PretrainArgs),
+    /// Train a policy that follows instructions (GRIF), or a baseline, by behaviour cloning.
+    ///
+    /// The policy: a conv encoder of the current 64x64 frame, FiLM-conditioned at every
+    /// block on a task embedding z, and an MLP head predicting the normalized 7-D action
+    /// (mean of a fixed-std Gaussian: a mean squared error; normalization from stats.json).
+    /// z is GRIF's task representation, L2-normalized: h(s0, g) of the transition tower or
+    /// f(l) of the language tower.
+    ///
+    /// --method grif: goal-conditioned BC on every training frame, labeled or not, with the
+    /// plan's hindsight goals (z = h(s0, g)), language-conditioned BC on the budget's
+    /// labeled frames (z = f(l)), and the alignment loss on its labeled pairs, all three
+    /// weighted 1 in one objective (the paper's). With --align-run the towers start from a
+    /// `grifdata train` run; --freeze-towers keeps them fixed and trains the policy alone.
+    /// --method lcbc: language-conditioned BC on the labeled frames only (the paper's
+    /// baseline). --method gcbc: goal-conditioned BC on every frame, told the task by a goal
+    /// image at evaluation (a reference, not an instruction follower).
+    ///
+    /// Writes to RUN_DIR: config.json, tokenizer.json, checkpoint.safetensors (with optimizer
+    /// state; --resume continues), log.jsonl (one line per step: each part's loss),
+    /// policy.safetensors and policy.json. `grifdata rollout RUN_DIR` evaluates it.
+    TrainPolicy(TrainPolicyArgs),
+    /// Evaluate a policy in closed loop in the synthetic world: success rate per skill.
+    ///
+    /// Each episode resets the world to a fresh task from its own task sampler, on a seed
+    /// stream no generated episode uses; the policy sees every tick's camera image through
+    /// the preprocessing of the training frames (render at --camera-size, its JPEG, ingest's
+    /// resize to --stored-size and JPEG, the trainer's decode), acts at 5 Hz, and succeeds the
+    /// first tick the task's own test holds (it fails at --horizon). RUN_DIR may also be
+    /// `expert` (the scripted plans: the harness's check, at least 95%) or `random` (the
+    /// floor). Writes rollouts.json (overall, per skill, per scene, every episode, 95%
+    /// Wilson intervals) into RUN_DIR or --out and prints the table; --video DIR writes the
+    /// first --videos episodes as GIFs (green frame: success, red: failure).
+    Rollout(RolloutArgs),
     /// Re-evaluate a training run's checkpoint on a dataset's held-out set.
     Eval(EvalArgs),
     /// The annotation-budget ablation: train and evaluate every budget x seed x variant.
@@ -616,6 +649,110 @@ pub struct PretrainArgs {
     /// Continue the run in --out from its checkpoint.
     #[arg(long)]
     pub resume: bool,
+    /// Compute threads (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+}
+
+/// `grifdata train-policy`.
+#[derive(Debug, Args)]
+pub struct TrainPolicyArgs {
+    /// Dataset root (split already).
+    pub dataset: PathBuf,
+    /// Annotation budget: the labeled episodes the language parts may use.
+    #[arg(long)]
+    pub budget: u64,
+    /// What to train.
+    #[arg(long, value_enum, default_value_t = PolicyMethodArg::Grif)]
+    pub method: PolicyMethodArg,
+    /// A `grifdata train` run (same budget and seed) whose towers and tokenizer the task
+    /// encoders start from.
+    #[arg(long)]
+    pub align_run: Option<PathBuf>,
+    /// Keep the towers from --align-run fixed; train the policy alone (no alignment loss).
+    #[arg(long)]
+    pub freeze_towers: bool,
+    /// Weight of the alignment loss in the GRIF objective (0 turns it off).
+    #[arg(long, default_value_t = 1.0)]
+    pub align_weight: f32,
+    /// Optimizer steps.
+    #[arg(long, default_value_t = 2000)]
+    pub steps: u64,
+    /// Rows per part of a step (goal rows, language rows, alignment pairs).
+    #[arg(long, default_value_t = 128)]
+    pub batch_size: usize,
+    /// Peak learning rate (warmup a tenth of the steps, cosine decay).
+    #[arg(long, default_value_t = 1e-3)]
+    pub lr: f32,
+    /// Seed of the plan, initialization, batches and augmentation.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// No random crop and colour jitter.
+    #[arg(long)]
+    pub no_augment: bool,
+    /// Run directory [default: runs/policy-{method}-budget-{B}-seed-{S}].
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Continue the run in --out from its checkpoint.
+    #[arg(long)]
+    pub resume: bool,
+    /// Checkpoint every N steps (and at the end).
+    #[arg(long, default_value_t = 500)]
+    pub checkpoint_every: u64,
+    /// Compute threads (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+}
+
+/// Policy training methods.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum PolicyMethodArg {
+    /// GRIF: goal BC on all frames + language BC on labeled frames + alignment.
+    Grif,
+    /// Language-conditioned BC on the labeled frames only.
+    Lcbc,
+    /// Goal-conditioned BC on all frames (evaluated with goal images).
+    Gcbc,
+}
+
+/// `grifdata rollout`.
+#[derive(Debug, Args)]
+pub struct RolloutArgs {
+    /// A `grifdata train-policy` run directory, or `expert`, or `random`.
+    pub run_dir: PathBuf,
+    /// Episodes.
+    #[arg(long, default_value_t = 200)]
+    pub episodes: u64,
+    /// Seed of the evaluation tasks (a stream no generated episode uses).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Control ticks (5 Hz) before an episode counts as failed.
+    #[arg(long, default_value_t = 60)]
+    pub horizon: u64,
+    /// Only these scene numbers (0-23).
+    #[arg(long, value_delimiter = ',')]
+    pub scenes: Vec<usize>,
+    /// Only these skills (put_in, sweep, open_drawer, ...).
+    #[arg(long, value_delimiter = ',')]
+    pub skills: Vec<String>,
+    /// The source camera the dataset was made from, WxH (`grifdata synth --image-size`).
+    #[arg(long, default_value = "160x120")]
+    pub camera_size: String,
+    /// The stored frame size, WxH (`grifdata ingest --image-size`).
+    #[arg(long, default_value = "64x64")]
+    pub stored_size: String,
+    /// Write the first --videos episodes as animated GIFs here.
+    #[arg(long)]
+    pub video: Option<PathBuf>,
+    /// Episodes written by --video.
+    #[arg(long, default_value_t = 4)]
+    pub videos: usize,
+    /// Where rollouts.json goes [default: RUN_DIR, or rollouts/{expert,random}].
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Print rollouts.json's summary as JSON on stdout.
+    #[arg(long)]
+    pub json: bool,
     /// Compute threads (default: all cores).
     #[arg(long)]
     pub threads: Option<usize>,

@@ -6,6 +6,7 @@ mod info;
 mod ingest;
 mod merge;
 mod plan;
+mod policy;
 mod split;
 mod sweep;
 mod synth;
@@ -25,6 +26,8 @@ pub fn run(cli: Cli) -> anyhow::Result<Outcome> {
         Command::Plan(args) => plan::run(&args, cli.quiet),
         Command::Train(args) => train::run(&args, cli.quiet),
         Command::Pretrain(args) => train::pretrain(&args, cli.quiet),
+        Command::TrainPolicy(args) => policy::train(&args, cli.quiet),
+        Command::Rollout(args) => policy::rollout(&args, cli.quiet),
         Command::Eval(args) => train::eval(&args),
         Command::Sweep(args) => sweep::run(&args, cli.quiet),
         Command::Info(args) => info::run(&args),

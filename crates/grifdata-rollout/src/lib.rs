@@ -246,6 +246,9 @@ pub struct RolloutReport {
     pub per_skill: BTreeMap<String, Rate>,
     /// Per scene.
     pub per_scene: BTreeMap<String, Rate>,
+    /// Draws the task sampler turned down because the scripted plan did not achieve the
+    /// proposed task (the generator turns the same ones down).
+    pub unsolvable_draws: u64,
     /// Every episode.
     pub episodes: Vec<EpisodeOutcome>,
 }
@@ -310,6 +313,8 @@ impl Camera {
 /// The state of one episode in flight.
 struct Episode {
     env: Env,
+    /// Draws turned down before this episode's task.
+    unsolved: u32,
     number: u64,
     /// Expert actions to play back.
     script: Vec<[f64; 7]>,
@@ -361,13 +366,14 @@ pub fn rollout(
     let mut episodes: Vec<Episode> = (0..o.episodes)
         .into_par_iter()
         .map(|k| {
-            let env = Env::evaluation(o.seed, k, &filter, camera.width, camera.height);
+            let (env, unsolved) = Env::evaluation(o.seed, k, &filter, camera.width, camera.height);
             let script = match agent {
                 Agent::Expert => env.expert_actions(),
                 _ => Vec::new(),
             };
             Episode {
                 env,
+                unsolved,
                 number: k,
                 script,
                 rng: Rng::new(o.seed, 0x5241_4e44_0000_0000 ^ k),
@@ -523,10 +529,16 @@ pub fn rollout(
             }
         })
         .collect();
-    Ok(report(agent.name(), o, outcomes))
+    let unsolvable = episodes.iter().map(|e| u64::from(e.unsolved)).sum();
+    Ok(report(agent.name(), o, outcomes, unsolvable))
 }
 
-fn report(agent: &str, o: &RolloutOptions, episodes: Vec<EpisodeOutcome>) -> RolloutReport {
+fn report(
+    agent: &str,
+    o: &RolloutOptions,
+    episodes: Vec<EpisodeOutcome>,
+    unsolvable_draws: u64,
+) -> RolloutReport {
     let tally = |key: &dyn Fn(&EpisodeOutcome) -> String| {
         let mut counts: BTreeMap<String, (u64, u64)> = BTreeMap::new();
         for e in &episodes {
@@ -546,6 +558,7 @@ fn report(agent: &str, o: &RolloutOptions, episodes: Vec<EpisodeOutcome>) -> Rol
         overall: Rate::new(successes, episodes.len() as u64),
         per_skill: tally(&|e| e.skill.clone()),
         per_scene: tally(&|e| e.scene.clone()),
+        unsolvable_draws,
         episodes,
     }
 }

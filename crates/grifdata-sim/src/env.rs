@@ -49,9 +49,11 @@ impl Env {
     }
 
     /// Evaluation episode `episode` of `seed`: a scene and skill drawn uniformly (from
-    /// `filter` when it names some), a fresh world and a feasible task of that skill, as
-    /// the generator draws them, from stream [`EVAL_STREAM`]` + episode`. A draw without a
-    /// feasible task draws again, so every episode has one.
+    /// `filter` when it names some), a fresh world and a task of that skill, from stream
+    /// [`EVAL_STREAM`]` + episode`, accepted by the generator's own rule: the skill proposes
+    /// a task and the scripted plan achieves it within the longest episode (generated
+    /// episodes are the attempts that passed it). Returns the environment and how many draws
+    /// were turned down because the plan did not achieve the proposed task.
     #[must_use]
     pub fn evaluation(
         seed: u64,
@@ -59,7 +61,7 @@ impl Env {
         filter: &EvalFilter,
         width: usize,
         height: usize,
-    ) -> Self {
+    ) -> (Self, u32) {
         let mut rng = Rng::new(seed, EVAL_STREAM.wrapping_add(episode));
         let scenes: Vec<usize> = if filter.scenes.is_empty() {
             (0..SCENES).collect()
@@ -72,16 +74,36 @@ impl Env {
             &filter.skills
         };
         let mut last = None;
+        let mut unsolved = 0;
         for _ in 0..200 {
             let scene_index = scenes[rng.index(scenes.len())] % SCENES;
             let skill = skills[rng.index(skills.len())];
             let env = Self::with_task(scene_index, Some(skill), &mut rng, width, height);
             if env.task.is_some() {
-                return env;
+                if env.expert_solves() {
+                    return (env, unsolved);
+                }
+                unsolved += 1;
             }
             last = Some(env);
         }
-        last.unwrap_or_else(|| Self::with_task(0, None, &mut rng, width, height))
+        (
+            last.unwrap_or_else(|| Self::with_task(0, None, &mut rng, width, height)),
+            unsolved,
+        )
+    }
+
+    /// Whether the scripted plan achieves the task within the longest episode.
+    fn expert_solves(&self) -> bool {
+        let actions = self.expert_actions();
+        let Some(task) = &self.task else {
+            return false;
+        };
+        let mut world = self.world.clone();
+        for a in &actions {
+            world.step(a, &self.scene);
+        }
+        actions.len() <= MAX_TICKS && task.succeeded(&world)
     }
 
     fn with_task(

@@ -1,0 +1,149 @@
+//! `grifdata train-policy` and `grifdata rollout`.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use grifdata_rollout::{Agent, RolloutOptions, RolloutReport};
+use grifdata_train::bc::{PolicyMethod, PolicyModel, PolicyOptions};
+
+use super::train::set_threads;
+use crate::cli::{PolicyMethodArg, RolloutArgs, TrainPolicyArgs};
+use crate::exit::Outcome;
+use crate::{output, progress};
+
+/// `WxH` for `flag`.
+fn parse_wxh(flag: &str, text: &str) -> anyhow::Result<(u32, u32)> {
+    let bad = || format!("{flag} {text:?}: expected WxH, e.g. 160x120");
+    let (w, h) = text.split_once(['x', 'X']).with_context(bad)?;
+    let w: u32 = w.trim().parse().with_context(bad)?;
+    let h: u32 = h.trim().parse().with_context(bad)?;
+    if !(8..=4096).contains(&w) || !(8..=4096).contains(&h) {
+        anyhow::bail!("{flag} {text:?}: sides must be between 8 and 4096 pixels");
+    }
+    Ok((w, h))
+}
+
+pub fn method(m: PolicyMethodArg) -> PolicyMethod {
+    match m {
+        PolicyMethodArg::Grif => PolicyMethod::Grif,
+        PolicyMethodArg::Lcbc => PolicyMethod::Lcbc,
+        PolicyMethodArg::Gcbc => PolicyMethod::Gcbc,
+    }
+}
+
+pub fn train(args: &TrainPolicyArgs, quiet: bool) -> anyhow::Result<Outcome> {
+    set_threads(args.threads);
+    let mut o = PolicyOptions::new(method(args.method), args.budget);
+    o.seed = args.seed;
+    o.steps = args.steps;
+    o.batch_size = args.batch_size;
+    o.lr = args.lr;
+    o.align_run.clone_from(&args.align_run);
+    o.freeze_towers = args.freeze_towers;
+    o.align_weight = args.align_weight;
+    o.augment = !args.no_augment;
+    o.checkpoint_every = args.checkpoint_every;
+    let out = args.out.clone().unwrap_or_else(|| o.default_run_dir());
+    let bar = progress::Bar::new("", quiet);
+    let m = grifdata_train::bc::train_policy(&args.dataset, &out, &o, args.resume, &bar).map_err(
+        |e| match e {
+            grifdata_train::TrainError::RunExists { .. } => crate::flags::with_fix(
+                e,
+                "pass --resume to continue it, or choose another --out",
+            ),
+            other => other.into(),
+        },
+    )?;
+    bar.finish();
+    let part = |name: &str, v: Option<f32>| v.map(|l| format!("{name} {l:.3}"));
+    let losses: Vec<String> = [
+        part("goal BC", m.final_goal_loss),
+        part("language BC", m.final_language_loss),
+        part("alignment", m.final_align_loss),
+    ]
+    .into_iter()
+    .flatten()
+    .collect();
+    output::note(&format!(
+        "{} policy: {} steps on {} episodes ({} labeled; {} goal rows, {} language rows) in {:.0} s; last 50 steps: {}",
+        o.method.name(),
+        o.steps,
+        m.episodes,
+        m.labeled_episodes,
+        m.goal_rows,
+        m.language_rows,
+        m.train_s,
+        losses.join(", ")
+    ));
+    output::note(&format!(
+        "evaluate it in closed loop: grifdata rollout {}",
+        out.display()
+    ));
+    Ok(Outcome::Clean)
+}
+
+/// Options of a rollout from its flags.
+pub fn rollout_options(args: &RolloutArgs) -> anyhow::Result<RolloutOptions> {
+    let (cw, ch) = parse_wxh("--camera-size", &args.camera_size)?;
+    let (sw, sh) = parse_wxh("--stored-size", &args.stored_size)?;
+    Ok(RolloutOptions {
+        episodes: args.episodes,
+        seed: args.seed,
+        horizon: args.horizon,
+        scenes: args.scenes.clone(),
+        skills: args.skills.clone(),
+        camera: (cw as usize, ch as usize, 90),
+        stored: (sw, sh, 90),
+        videos: if args.video.is_some() { args.videos } else { 0 },
+        video_dir: args.video.clone(),
+    })
+}
+
+/// Runs the rollout of `run_dir` (`expert`, `random` or a policy run) and writes
+/// `rollouts.json` into `out`.
+pub fn run_rollout(
+    run_dir: &Path,
+    o: &RolloutOptions,
+    out: &Path,
+    quiet: bool,
+) -> anyhow::Result<RolloutReport> {
+    let loaded;
+    let agent = match run_dir.to_str() {
+        Some("expert") => Agent::Expert,
+        Some("random") => Agent::Random,
+        _ => {
+            loaded = PolicyModel::load(run_dir)?;
+            Agent::Policy(&loaded)
+        }
+    };
+    let bar = progress::Bar::new("", quiet);
+    let report = grifdata_rollout::rollout(&agent, o, &bar)?;
+    bar.finish();
+    std::fs::create_dir_all(out)?;
+    grifdata_rollout::write_report(&out.join("rollouts.json"), &report)?;
+    Ok(report)
+}
+
+pub fn rollout(args: &RolloutArgs, quiet: bool) -> anyhow::Result<Outcome> {
+    set_threads(args.threads);
+    let o = rollout_options(args)?;
+    let out = args.out.clone().unwrap_or_else(|| match args.run_dir.to_str() {
+        Some(name @ ("expert" | "random")) => PathBuf::from("rollouts").join(name),
+        _ => args.run_dir.clone(),
+    });
+    let report = run_rollout(&args.run_dir, &o, &out, quiet)?;
+    if args.json {
+        output::json(&serde_json::json!({
+            "agent": report.agent, "overall": report.overall, "per_skill": report.per_skill,
+        }))?;
+    } else {
+        output::data_line(report.table().trim_end());
+    }
+    output::note(&format!(
+        "{} episodes, horizon {} ticks: {}",
+        o.episodes,
+        o.horizon,
+        out.join("rollouts.json").display()
+    ));
+    Ok(Outcome::Clean)
+}
