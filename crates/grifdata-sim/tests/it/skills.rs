@@ -119,3 +119,26 @@ fn goal_images_alone_are_ambiguous() {
         "only {ambiguous} of {placements} placement goals show another placed object"
     );
 }
+
+#[test]
+fn evaluation_episodes_repeat_differ_and_come_from_their_own_stream() {
+    use grifdata_sim::{EVAL_STREAM, EvalFilter};
+    let all = EvalFilter::default();
+    let (a, _) = Env::evaluation(0, 7, &all, 64, 48);
+    let (b, _) = Env::evaluation(0, 7, &all, 64, 48);
+    let (c, _) = Env::evaluation(0, 8, &all, 64, 48);
+    assert_eq!(a.world, b.world);
+    assert_eq!(a.instruction(), b.instruction());
+    assert_ne!(a.world, c.world);
+    // Generated episode i draws from stream i (an index far below 2^32).
+    const { assert!(EVAL_STREAM > u32::MAX as u64) };
+    // The expert's actions achieve every accepted task.
+    for k in 0..20 {
+        let (mut env, _) = Env::evaluation(3, k, &all, 64, 48);
+        assert!(env.instruction().is_some());
+        for a in env.expert_actions() {
+            env.step(&a);
+        }
+        assert!(env.success(), "episode {k}: {:?}", env.instruction());
+    }
+}

@@ -23,8 +23,13 @@ pub const COLORS: [(&str, [u8; 3]); 8] = [
 ];
 
 /// 240 episodes of 3 frames at 16x16: grey, then a block in one of 8 colours; "paint the block
-/// {colour}", 3 scenes; 40 held out, budget 160.
+/// {colour}", 3 scenes; 40 held out, budget 160. Actions are zero.
 pub fn colour_dataset(root: &Path) {
+    colour_dataset_with(root, 160, |_| [0.0; 7]);
+}
+
+/// [`colour_dataset`] with budget `budget` and every frame's action `action(colour)`.
+pub fn colour_dataset_with(root: &Path, budget: u64, action: impl Fn(usize) -> [f32; 7]) {
     let camera = CameraSpec {
         name: "cam0".into(),
         width_px: 16,
@@ -78,7 +83,7 @@ pub fn colour_dataset(root: &Path) {
                 instruction_variants: Vec::new(),
             },
             states: vec![0.0; 7 * 3],
-            actions: vec![0.0; 7 * 3],
+            actions: (0..3).flat_map(|_| action((e % 8) as usize)).collect(),
             images: vec![(0..3).map(frame).collect()],
         })
         .unwrap();
@@ -89,7 +94,7 @@ pub fn colour_dataset(root: &Path) {
         &manifest,
         &SplitOptions {
             holdout: HoldoutSize::Count(40),
-            budgets: Some(vec![160]),
+            budgets: Some(vec![budget]),
             seed: 0,
             by: HoldoutBy::Episode,
         },

@@ -4,5 +4,6 @@
 mod clip;
 mod common;
 mod gradients;
+mod policy;
 mod pretrain;
 mod run;

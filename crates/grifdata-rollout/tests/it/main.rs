@@ -1,0 +1,109 @@
+//! The closed-loop harness: the scripted expert succeeds through it, random actions almost
+//! never do, the intervals are Wilson's, and the GIFs are written.
+
+#![allow(clippy::unwrap_used, reason = "tests fail loudly on unexpected errors")]
+
+use grifdata_rollout::{Agent, Rate, RolloutOptions, rollout};
+
+fn options(episodes: u64) -> RolloutOptions {
+    RolloutOptions {
+        episodes,
+        camera: (96, 72, 90),
+        ..RolloutOptions::default()
+    }
+}
+
+#[test]
+fn the_expert_succeeds_through_the_harness_and_random_actions_do_not() {
+    let o = options(120);
+    let expert = rollout(&Agent::Expert, &o, &()).unwrap();
+    assert!(
+        expert.overall.rate >= 0.95,
+        "the scripted expert succeeds in {:.1}% through the harness:\n{}",
+        100.0 * expert.overall.rate,
+        expert.table()
+    );
+    let random = rollout(&Agent::Random, &o, &()).unwrap();
+    assert!(
+        random.overall.rate <= 0.2,
+        "random actions succeed in {:.1}%",
+        100.0 * random.overall.rate
+    );
+    // Both saw the same tasks: the evaluation stream depends on the seed only.
+    let tasks = |r: &grifdata_rollout::RolloutReport| {
+        r.episodes
+            .iter()
+            .map(|e| (e.scene.clone(), e.instruction.clone()))
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(tasks(&expert), tasks(&random));
+    // Per-skill and per-scene tallies add up to the whole.
+    for split in [&expert.per_skill, &expert.per_scene] {
+        let (s, n) = split
+            .values()
+            .fold((0, 0), |(s, n), r| (s + r.successes, n + r.episodes));
+        assert_eq!((s, n), (expert.overall.successes, 120));
+    }
+    // Skills are drawn uniformly: most of the 14 appear in 120 episodes.
+    assert!(expert.per_skill.len() >= 12, "{:?}", expert.per_skill.keys());
+    // Another seed, other tasks.
+    let other = rollout(&Agent::Random, &RolloutOptions { seed: 1, ..o }, &()).unwrap();
+    assert_ne!(tasks(&other), tasks(&random));
+}
+
+#[test]
+fn skills_and_scenes_filter_the_tasks_and_bad_names_are_refused() {
+    let o = RolloutOptions {
+        skills: vec!["open_drawer".into(), "put_in".into()],
+        scenes: vec![0, 1, 2],
+        ..options(20)
+    };
+    let r = rollout(&Agent::Expert, &o, &()).unwrap();
+    assert!(r.episodes.iter().all(|e| e.skill == "open_drawer" || e.skill == "put_in"));
+    let scenes: std::collections::BTreeSet<&str> =
+        r.episodes.iter().map(|e| e.scene.as_str()).collect();
+    assert!(scenes.len() <= 3, "{scenes:?}");
+    let err = rollout(
+        &Agent::Expert,
+        &RolloutOptions {
+            skills: vec!["juggle".into()],
+            ..options(2)
+        },
+        &(),
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("put_in"), "{err}");
+}
+
+#[test]
+fn wilson_intervals() {
+    let r = Rate::new(0, 10);
+    assert!(r.low == 0.0 && (r.high - 0.2775).abs() < 1e-3, "{r:?}");
+    let r = Rate::new(10, 10);
+    assert!(r.high == 1.0 && (r.low - 0.7225).abs() < 1e-3, "{r:?}");
+    let r = Rate::new(100, 200);
+    // Half-width of about 1.96 * sqrt(0.25 / 200) = 6.9 points.
+    assert!(((r.high - r.low) / 2.0 - 0.0689).abs() < 1e-3, "{r:?}");
+}
+
+#[test]
+fn videos_show_the_rollouts() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = RolloutOptions {
+        videos: 2,
+        video_dir: Some(dir.path().to_path_buf()),
+        ..options(3)
+    };
+    let r = rollout(&Agent::Expert, &o, &()).unwrap();
+    for e in &r.episodes[..2] {
+        let path = dir.path().join(format!("expert-episode-{:03}.gif", e.episode));
+        let file = std::fs::File::open(&path).unwrap();
+        let decoder = image::codecs::gif::GifDecoder::new(std::io::BufReader::new(file)).unwrap();
+        let frames = image::AnimationDecoder::into_frames(decoder)
+            .collect_frames()
+            .unwrap();
+        // One frame per tick taken, plus the last observation.
+        assert_eq!(frames.len() as u64, e.ticks + 1, "{}", path.display());
+    }
+    assert!(!dir.path().join("expert-episode-002.gif").exists());
+}

@@ -1,0 +1,127 @@
+//! Behaviour cloning of the policy: each method learns what its task input tells it, a run
+//! repeats bit for bit, and a killed run resumes to the same weights.
+
+use std::path::Path;
+
+use crate::common::colour_dataset_with;
+use crate::run::CrashAfter;
+use grifdata_train::bc::{PolicyMethod, PolicyModel, PolicyOptions, train_policy};
+
+/// Every frame of a colour-`c` episode has action x = c / 7 - 0.5 and gripper open: the
+/// action can only be told from the instruction (or the goal image's colour).
+fn action(c: usize) -> [f32; 7] {
+    [c as f32 / 7.0 - 0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]
+}
+
+fn options(method: PolicyMethod) -> PolicyOptions {
+    let mut o = PolicyOptions::new(method, 160);
+    o.steps = 60;
+    o.batch_size = 32;
+    o.lr = 3e-3;
+    o.checkpoint_every = 20;
+    o.augment = false;
+    o
+}
+
+/// The policy's tensors as bits, policy and towers.
+fn weights(run: &Path) -> Vec<(String, Vec<u32>)> {
+    let m = PolicyModel::load(run).unwrap();
+    m.policy
+        .params
+        .iter()
+        .chain(&m.towers.params)
+        .map(|t| (t.name.clone(), t.data.iter().map(|x| x.to_bits()).collect()))
+        .collect()
+}
+
+/// Predicted x-action for each colour's instruction, on that colour's last frame.
+fn predicted_x(run: &Path) -> Vec<f64> {
+    let m = PolicyModel::load(run).unwrap();
+    let names: Vec<String> = crate::common::COLORS
+        .iter()
+        .map(|(n, _)| format!("paint the block {n}"))
+        .collect();
+    let texts: Vec<&str> = names.iter().map(String::as_str).collect();
+    let z = m.instruction_embeddings(&texts).unwrap();
+    let frames: Vec<Vec<u8>> = crate::common::COLORS
+        .iter()
+        .map(|_| vec![128u8; 16 * 16 * 3])
+        .collect();
+    let refs: Vec<&[u8]> = frames.iter().map(Vec::as_slice).collect();
+    m.act(&refs, 16, 16, &z).iter().map(|a| a[0]).collect()
+}
+
+#[test]
+fn language_conditioned_policies_follow_the_instruction() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("ds");
+    colour_dataset_with(&root, 160, action);
+    for method in [PolicyMethod::Lcbc, PolicyMethod::Grif] {
+        let mut o = options(method);
+        o.steps = 150;
+        let run = dir.path().join(method.name());
+        let m = train_policy(&root, &run, &o, false, &()).unwrap();
+        assert_eq!(m.labeled_episodes, 160);
+        if method == PolicyMethod::Grif {
+            // Goal rows on every training frame but the last of each episode, language rows
+            // on the labeled ones, and the alignment loss.
+            assert_eq!(m.goal_rows, 2 * m.episodes);
+            assert!(m.final_goal_loss.is_some() && m.final_align_loss.is_some());
+        } else {
+            assert!(m.final_goal_loss.is_none() && m.final_align_loss.is_none());
+        }
+        // The same grey frame, eight instructions: the predicted x-action follows the
+        // colour named (its true value is c / 7 - 0.5, a spread of 1).
+        let x = predicted_x(&run);
+        let spread = x.iter().cloned().fold(f64::MIN, f64::max)
+            - x.iter().cloned().fold(f64::MAX, f64::min);
+        let err: f64 = x
+            .iter()
+            .enumerate()
+            .map(|(c, v)| (v - f64::from(action(c)[0])).abs())
+            .sum::<f64>()
+            / 8.0;
+        assert!(
+            spread > 0.5 && err < 0.15,
+            "{}: predicted {x:?} (mean error {err:.3})",
+            method.name()
+        );
+    }
+}
+
+#[test]
+fn a_policy_run_repeats_and_resumes_to_the_same_weights() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("ds");
+    colour_dataset_with(&root, 160, action);
+    let o = options(PolicyMethod::Grif);
+    train_policy(&root, &dir.path().join("a"), &o, false, &()).unwrap();
+    train_policy(&root, &dir.path().join("b"), &o, false, &()).unwrap();
+    assert_eq!(weights(&dir.path().join("a")), weights(&dir.path().join("b")));
+    let err = train_policy(&root, &dir.path().join("a"), &o, false, &()).unwrap_err();
+    assert!(
+        matches!(err, grifdata_train::TrainError::RunExists { .. }),
+        "{err}"
+    );
+    // Killed after step 45 (last checkpoint 40): resuming ends on the same weights and log.
+    let crashed = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        train_policy(&root, &dir.path().join("c"), &o, false, &CrashAfter::new(45))
+    }));
+    assert!(crashed.is_err(), "the simulated crash did not happen");
+    train_policy(&root, &dir.path().join("c"), &o, true, &()).unwrap();
+    assert_eq!(weights(&dir.path().join("c")), weights(&dir.path().join("a")));
+    let log = |run: &str| std::fs::read_to_string(dir.path().join(run).join("log.jsonl")).unwrap();
+    assert_eq!(log("c").lines().count(), 60);
+    assert_eq!(log("c"), log("a"));
+}
+
+#[test]
+fn frozen_towers_need_an_alignment_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("ds");
+    colour_dataset_with(&root, 160, action);
+    let mut o = options(PolicyMethod::Grif);
+    o.freeze_towers = true;
+    let err = train_policy(&root, &dir.path().join("f"), &o, false, &()).unwrap_err();
+    assert!(err.to_string().contains("alignment run"), "{err}");
+}
