@@ -146,7 +146,7 @@ pub enum Command {
     /// baseline). --method gcbc: goal-conditioned BC on every frame, told the task by a goal
     /// image at evaluation (a reference, not an instruction follower).
     ///
-    /// Writes to RUN_DIR: config.json, tokenizer.json, checkpoint.safetensors (with optimizer
+    /// Writes to `RUN_DIR`: config.json, tokenizer.json, checkpoint.safetensors (with optimizer
     /// state; --resume continues), log.jsonl (one line per step: each part's loss),
     /// policy.safetensors and policy.json. `grifdata rollout RUN_DIR` evaluates it.
     TrainPolicy(TrainPolicyArgs),
@@ -156,10 +156,10 @@ pub enum Command {
     /// stream no generated episode uses; the policy sees every tick's camera image through
     /// the preprocessing of the training frames (render at --camera-size, its JPEG, ingest's
     /// resize to --stored-size and JPEG, the trainer's decode), acts at 5 Hz, and succeeds the
-    /// first tick the task's own test holds (it fails at --horizon). RUN_DIR may also be
+    /// first tick the task's own test holds (it fails at --horizon). `RUN_DIR` may also be
     /// `expert` (the scripted plans: the harness's check, at least 95%) or `random` (the
     /// floor). Writes rollouts.json (overall, per skill, per scene, every episode, 95%
-    /// Wilson intervals) into RUN_DIR or --out and prints the table; --video DIR writes the
+    /// Wilson intervals) into `RUN_DIR` or --out and prints the table; --video DIR writes the
     /// first --videos episodes as GIFs (green frame: success, red: failure).
     Rollout(RolloutArgs),
     /// Re-evaluate a training run's checkpoint on a dataset's held-out set.
@@ -732,13 +732,13 @@ pub struct RolloutArgs {
     /// Only these scene numbers (0-23).
     #[arg(long, value_delimiter = ',')]
     pub scenes: Vec<usize>,
-    /// Only these skills (put_in, sweep, open_drawer, ...).
+    /// Only these skills (`put_in`, `sweep`, `open_drawer`, ...).
     #[arg(long, value_delimiter = ',')]
     pub skills: Vec<String>,
-    /// The source camera the dataset was made from, WxH (`grifdata synth --image-size`).
+    /// The source camera the dataset was made from, `WxH` (`grifdata synth --image-size`).
     #[arg(long, default_value = "160x120")]
     pub camera_size: String,
-    /// The stored frame size, WxH (`grifdata ingest --image-size`).
+    /// The stored frame size, `WxH` (`grifdata ingest --image-size`).
     #[arg(long, default_value = "64x64")]
     pub stored_size: String,
     /// Write the first --videos episodes as animated GIFs here.
@@ -747,7 +747,7 @@ pub struct RolloutArgs {
     /// Episodes written by --video.
     #[arg(long, default_value_t = 4)]
     pub videos: usize,
-    /// Where rollouts.json goes [default: RUN_DIR, or rollouts/{expert,random}].
+    /// Where rollouts.json goes [default: `RUN_DIR`, or rollouts/{expert,random}].
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Print rollouts.json's summary as JSON on stdout.

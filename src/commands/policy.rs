@@ -47,10 +47,9 @@ pub fn train(args: &TrainPolicyArgs, quiet: bool) -> anyhow::Result<Outcome> {
     let bar = progress::Bar::new("", quiet);
     let m = grifdata_train::bc::train_policy(&args.dataset, &out, &o, args.resume, &bar).map_err(
         |e| match e {
-            grifdata_train::TrainError::RunExists { .. } => crate::flags::with_fix(
-                e,
-                "pass --resume to continue it, or choose another --out",
-            ),
+            grifdata_train::TrainError::RunExists { .. } => {
+                crate::flags::with_fix(e, "pass --resume to continue it, or choose another --out")
+            }
             other => other.into(),
         },
     )?;
@@ -127,10 +126,13 @@ pub fn run_rollout(
 pub fn rollout(args: &RolloutArgs, quiet: bool) -> anyhow::Result<Outcome> {
     set_threads(args.threads);
     let o = rollout_options(args)?;
-    let out = args.out.clone().unwrap_or_else(|| match args.run_dir.to_str() {
-        Some(name @ ("expert" | "random")) => PathBuf::from("rollouts").join(name),
-        _ => args.run_dir.clone(),
-    });
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| match args.run_dir.to_str() {
+            Some(name @ ("expert" | "random")) => PathBuf::from("rollouts").join(name),
+            _ => args.run_dir.clone(),
+        });
     let report = run_rollout(&args.run_dir, &o, &out, quiet)?;
     if args.json {
         output::json(&serde_json::json!({

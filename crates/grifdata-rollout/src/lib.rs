@@ -20,6 +20,7 @@
 mod video;
 
 use std::collections::BTreeMap;
+use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use grifdata_format::progress::Counter;
@@ -269,7 +270,7 @@ impl RolloutReport {
         };
         let mut out = format!("{:<16} {}\n", self.agent, pct(&self.overall));
         for (skill, r) in &self.per_skill {
-            out.push_str(&format!("  {skill:<14} {}\n", pct(r)));
+            let _ = writeln!(out, "  {skill:<14} {}", pct(r));
         }
         out
     }
@@ -346,6 +347,10 @@ fn random_action(rng: &mut Rng, gripper: &mut f64) -> [f64; 7] {
 
 /// Runs `o.episodes` episodes of `agent`, all in lockstep (one batched policy call per
 /// tick), and reports their success.
+#[allow(
+    clippy::too_many_lines,
+    reason = "the episode loop in order: reset, task embeddings, ticks, videos, report"
+)]
 pub fn rollout(
     agent: &Agent,
     o: &RolloutOptions,
@@ -480,21 +485,15 @@ pub fn rollout(
             }
         }
         let horizon = o.horizon;
-        active
-            .iter()
-            .zip(&actions)
-            .map(|(&i, a)| (i, *a))
-            .collect::<Vec<_>>()
-            .into_iter()
-            .for_each(|(i, a)| {
-                let e = &mut episodes[i];
-                e.env.step(&a);
-                if e.env.success() {
-                    e.done = Some((true, tick + 1));
-                } else if tick + 1 == horizon {
-                    e.done = Some((false, horizon));
-                }
-            });
+        for (&i, a) in active.iter().zip(&actions) {
+            let e = &mut episodes[i];
+            e.env.step(a);
+            if e.env.success() {
+                e.done = Some((true, tick + 1));
+            } else if tick + 1 == horizon {
+                e.done = Some((false, horizon));
+            }
+        }
         counter.add(1);
     }
     if keep_frames && let Some(dir) = &o.video_dir {

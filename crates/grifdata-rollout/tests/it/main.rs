@@ -1,7 +1,11 @@
 //! The closed-loop harness: the scripted expert succeeds through it, random actions almost
 //! never do, the intervals are Wilson's, and the GIFs are written.
 
-#![allow(clippy::unwrap_used, reason = "tests fail loudly on unexpected errors")]
+#![allow(
+    clippy::unwrap_used,
+    clippy::float_cmp,
+    reason = "tests fail loudly on unexpected errors; the interval ends at 0 and 1 are exact"
+)]
 
 use grifdata_rollout::{Agent, Rate, RolloutOptions, rollout};
 
@@ -45,7 +49,11 @@ fn the_expert_succeeds_through_the_harness_and_random_actions_do_not() {
         assert_eq!((s, n), (expert.overall.successes, 120));
     }
     // Skills are drawn uniformly: most of the 14 appear in 120 episodes.
-    assert!(expert.per_skill.len() >= 12, "{:?}", expert.per_skill.keys());
+    assert!(
+        expert.per_skill.len() >= 12,
+        "{:?}",
+        expert.per_skill.keys()
+    );
     // Another seed, other tasks.
     let other = rollout(&Agent::Random, &RolloutOptions { seed: 1, ..o }, &()).unwrap();
     assert_ne!(tasks(&other), tasks(&random));
@@ -59,7 +67,11 @@ fn skills_and_scenes_filter_the_tasks_and_bad_names_are_refused() {
         ..options(20)
     };
     let r = rollout(&Agent::Expert, &o, &()).unwrap();
-    assert!(r.episodes.iter().all(|e| e.skill == "open_drawer" || e.skill == "put_in"));
+    assert!(
+        r.episodes
+            .iter()
+            .all(|e| e.skill == "open_drawer" || e.skill == "put_in")
+    );
     let scenes: std::collections::BTreeSet<&str> =
         r.episodes.iter().map(|e| e.scene.as_str()).collect();
     assert!(scenes.len() <= 3, "{scenes:?}");
@@ -96,7 +108,9 @@ fn videos_show_the_rollouts() {
     };
     let r = rollout(&Agent::Expert, &o, &()).unwrap();
     for e in &r.episodes[..2] {
-        let path = dir.path().join(format!("expert-episode-{:03}.gif", e.episode));
+        let path = dir
+            .path()
+            .join(format!("expert-episode-{:03}.gif", e.episode));
         let file = std::fs::File::open(&path).unwrap();
         let decoder = image::codecs::gif::GifDecoder::new(std::io::BufReader::new(file)).unwrap();
         let frames = image::AnimationDecoder::into_frames(decoder)

@@ -73,8 +73,8 @@ fn language_conditioned_policies_follow_the_instruction() {
         // The same grey frame, eight instructions: the predicted x-action follows the
         // colour named (its true value is c / 7 - 0.5, a spread of 1).
         let x = predicted_x(&run);
-        let spread = x.iter().cloned().fold(f64::MIN, f64::max)
-            - x.iter().cloned().fold(f64::MAX, f64::min);
+        let spread =
+            x.iter().copied().fold(f64::MIN, f64::max) - x.iter().copied().fold(f64::MAX, f64::min);
         let err: f64 = x
             .iter()
             .enumerate()
@@ -97,7 +97,10 @@ fn a_policy_run_repeats_and_resumes_to_the_same_weights() {
     let o = options(PolicyMethod::Grif);
     train_policy(&root, &dir.path().join("a"), &o, false, &()).unwrap();
     train_policy(&root, &dir.path().join("b"), &o, false, &()).unwrap();
-    assert_eq!(weights(&dir.path().join("a")), weights(&dir.path().join("b")));
+    assert_eq!(
+        weights(&dir.path().join("a")),
+        weights(&dir.path().join("b"))
+    );
     let err = train_policy(&root, &dir.path().join("a"), &o, false, &()).unwrap_err();
     assert!(
         matches!(err, grifdata_train::TrainError::RunExists { .. }),
@@ -105,11 +108,20 @@ fn a_policy_run_repeats_and_resumes_to_the_same_weights() {
     );
     // Killed after step 45 (last checkpoint 40): resuming ends on the same weights and log.
     let crashed = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-        train_policy(&root, &dir.path().join("c"), &o, false, &CrashAfter::new(45))
+        train_policy(
+            &root,
+            &dir.path().join("c"),
+            &o,
+            false,
+            &CrashAfter::new(45),
+        )
     }));
     assert!(crashed.is_err(), "the simulated crash did not happen");
     train_policy(&root, &dir.path().join("c"), &o, true, &()).unwrap();
-    assert_eq!(weights(&dir.path().join("c")), weights(&dir.path().join("a")));
+    assert_eq!(
+        weights(&dir.path().join("c")),
+        weights(&dir.path().join("a"))
+    );
     let log = |run: &str| std::fs::read_to_string(dir.path().join(run).join("log.jsonl")).unwrap();
     assert_eq!(log("c").lines().count(), 60);
     assert_eq!(log("c"), log("a"));
