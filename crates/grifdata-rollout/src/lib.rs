@@ -456,7 +456,11 @@ pub fn rollout(
                     .collect::<Result<_>>()?;
                 let z: Vec<f32> = active.iter().flat_map(|&i| episodes[i].z.clone()).collect();
                 let refs: Vec<&[u8]> = frames.iter().map(Vec::as_slice).collect();
-                let acts = p.act(&refs, sw, sh, &z);
+                let states: Vec<Vec<f64>> = active
+                    .iter()
+                    .map(|&i| episodes[i].env.state().to_vec())
+                    .collect();
+                let acts = p.act(&refs, sw, sh, &z, &states);
                 if keep_frames {
                     for (&i, f) in active.iter().zip(frames) {
                         if (episodes[i].number as usize) < o.videos {

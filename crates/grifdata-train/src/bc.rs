@@ -26,7 +26,7 @@ use grifdata_format::{BadOption, Dataset, Progress};
 use serde::{Deserialize, Serialize};
 
 use crate::checkpoint::{Stored, save_tensors};
-use crate::data::{Augment, FrameCache, feature_norm, first_camera, load_actions, load_frames};
+use crate::data::{Augment, FrameCache, feature_norm, first_camera, load_frames, load_vectors};
 use crate::error::{Result, TrainError, io};
 use crate::loss::{info_nce, normalize_backward, normalize_rows};
 use crate::model::{Model, ModelConfig, Tensor};
@@ -101,6 +101,10 @@ pub struct PolicyOptions {
     pub augment: bool,
     /// Language rows show paraphrases as often as the original.
     pub paraphrases: bool,
+    /// Give the policy the proprioceptive state (`observation.state`, normalized) beside
+    /// the image.
+    #[serde(default)]
+    pub proprio: bool,
     /// Checkpoint every this many steps (and at the end).
     pub checkpoint_every: u64,
     /// Tokenizer vocabulary when no alignment run gives one.
@@ -124,6 +128,7 @@ impl PolicyOptions {
             align_weight: 1.0,
             augment: true,
             paraphrases: true,
+            proprio: true,
             checkpoint_every: 500,
             vocab: 2000,
         }
@@ -201,6 +206,10 @@ struct Stamp {
     policy: PolicyConfig,
     action_mean: Vec<f32>,
     action_std: Vec<f32>,
+    #[serde(default)]
+    state_mean: Vec<f32>,
+    #[serde(default)]
+    state_std: Vec<f32>,
 }
 
 /// A trained policy with its task encoders: what a rollout runs.
@@ -217,6 +226,10 @@ pub struct PolicyModel {
     pub action_mean: Vec<f32>,
     /// Per-component action standard deviation.
     pub action_std: Vec<f32>,
+    /// Per-component state mean (empty: the policy sees no state).
+    pub state_mean: Vec<f32>,
+    /// Per-component state standard deviation.
+    pub state_std: Vec<f32>,
 }
 
 impl PolicyModel {
@@ -277,10 +290,18 @@ impl PolicyModel {
         e
     }
 
-    /// Actions (in the dataset's units) for `n` RGB8 observations `w x h` and task
-    /// embeddings `z` (`n x embed`).
+    /// Actions (in the dataset's units) for `n` RGB8 observations `w x h`, task
+    /// embeddings `z` (`n x embed`) and states (the dataset's `observation.state` units;
+    /// ignored when the policy takes none).
     #[must_use]
-    pub fn act(&self, observations: &[&[u8]], w: usize, h: usize, z: &[f32]) -> Vec<Vec<f64>> {
+    pub fn act(
+        &self,
+        observations: &[&[u8]],
+        w: usize,
+        h: usize,
+        z: &[f32],
+        states: &[Vec<f64>],
+    ) -> Vec<Vec<f64>> {
         let size = self.image_size();
         let per = 3 * size * size;
         let mut images = vec![0.0; observations.len() * per];
@@ -295,7 +316,18 @@ impl PolicyModel {
                 &mut images[k * per..(k + 1) * per],
             );
         }
-        let (out, _) = self.policy.forward(&images, z, observations.len(), false);
+        let sd = self.policy.config.state_dim;
+        let state: Vec<f32> = states
+            .iter()
+            .flat_map(|s| {
+                (0..sd).map(|i| {
+                    (s.get(i).copied().unwrap_or(0.0) as f32 - self.state_mean[i]) / self.state_std[i]
+                })
+            })
+            .collect();
+        let (out, _) = self
+            .policy
+            .forward(&images, z, &state, observations.len(), false);
         let d = self.policy.config.action_dim;
         out.chunks(d)
             .map(|row| {
@@ -321,6 +353,8 @@ impl PolicyModel {
             policy: self.policy.config.clone(),
             action_mean: self.action_mean.clone(),
             action_std: self.action_std.clone(),
+            state_mean: self.state_mean.clone(),
+            state_std: self.state_std.clone(),
         }
     }
 }
@@ -371,6 +405,8 @@ fn load_policy(path: &Path) -> Result<(PolicyModel, Option<AdamW>, u64)> {
             tokenizer,
             action_mean: stamp.action_mean,
             action_std: stamp.action_std,
+            state_mean: stamp.state_mean,
+            state_std: stamp.state_std,
         },
         optim,
         stored.step(),
@@ -393,11 +429,13 @@ struct PolicyBatch {
     /// Goal rows: `(s0, g)` images for h, observations, actions.
     goal_pairs: Vec<f32>,
     goal_obs: Vec<f32>,
+    goal_states: Vec<f32>,
     goal_actions: Vec<f32>,
     /// Language rows: tokens for f, observations, actions.
     tokens: Vec<u32>,
     lens: Vec<usize>,
     lang_obs: Vec<f32>,
+    lang_states: Vec<f32>,
     lang_actions: Vec<f32>,
     /// Alignment pairs: `(s0, g)` images, tokens, positive classes.
     align_pairs: Vec<f32>,
@@ -416,20 +454,28 @@ struct Data<'a> {
     actions: HashMap<(u64, u32), Vec<f32>>,
     action_mean: Vec<f32>,
     action_std: Vec<f32>,
+    /// Empty when the policy takes no state.
+    states: HashMap<(u64, u32), Vec<f32>>,
+    state_mean: Vec<f32>,
+    state_std: Vec<f32>,
     tasks: &'a [String],
     variants: HashMap<u64, Vec<String>>,
 }
 
 impl Data<'_> {
-    fn action(&self, episode: u64, frame: u32, out: &mut Vec<f32>) -> Result<()> {
-        let a = self.actions.get(&(episode, frame)).ok_or_else(|| {
-            TrainError::Data(format!("episode {episode} frame {frame} has no action"))
-        })?;
-        out.extend(
-            a.iter()
-                .zip(self.action_mean.iter().zip(&self.action_std))
-                .map(|(v, (m, s))| (v - m) / s),
-        );
+    /// Appends the frame's normalized action and (when the policy takes one) state.
+    fn targets(&self, episode: u64, frame: u32, actions: &mut Vec<f32>, states: &mut Vec<f32>) -> Result<()> {
+        let normalized = |map: &HashMap<(u64, u32), Vec<f32>>, mean: &[f32], std: &[f32], what: &str, out: &mut Vec<f32>| -> Result<()> {
+            let v = map.get(&(episode, frame)).ok_or_else(|| {
+                TrainError::Data(format!("episode {episode} frame {frame} has no {what}"))
+            })?;
+            out.extend(v.iter().zip(mean.iter().zip(std)).map(|(v, (m, s))| (v - m) / s));
+            Ok(())
+        };
+        normalized(&self.actions, &self.action_mean, &self.action_std, "action", actions)?;
+        if !self.state_mean.is_empty() {
+            normalized(&self.states, &self.state_mean, &self.state_std, "state", states)?;
+        }
         Ok(())
     }
 }
@@ -512,7 +558,7 @@ fn build_batch(
                 &mut b.goal_pairs[at..],
             )?;
             observe(&mut rng, &mut aug, r.episode, r.frame, &mut b.goal_obs)?;
-            data.action(r.episode, r.frame, &mut b.goal_actions)?;
+            data.targets(r.episode, r.frame, &mut b.goal_actions, &mut b.goal_states)?;
         }
     }
     let text = |rng: &mut Rng, task: u64| -> Result<(Vec<u32>, usize)> {
@@ -533,7 +579,7 @@ fn build_batch(
             b.tokens.extend(ids);
             b.lens.push(len);
             observe(&mut rng, &mut aug, r.episode, r.frame, &mut b.lang_obs)?;
-            data.action(r.episode, r.frame, &mut b.lang_actions)?;
+            data.targets(r.episode, r.frame, &mut b.lang_actions, &mut b.lang_states)?;
         }
         trim_tokens(&mut b.tokens, &b.lens, shape.tokenizer.max_len);
     }
@@ -624,8 +670,10 @@ fn policy_step(
     let norms = normalize_rows(&mut z, embed);
     let mut obs = b.goal_obs.clone();
     obs.extend_from_slice(&b.lang_obs);
+    let mut state = b.goal_states.clone();
+    state.extend_from_slice(&b.lang_states);
     let n = ng + nl;
-    let (pred, pcache) = policy.forward(&obs, &z, n, true);
+    let (pred, pcache) = policy.forward(&obs, &z, &state, n, true);
     let d = policy.config.action_dim;
     let mut losses = StepLosses::default();
     let mut d_pred = Vec::with_capacity(n * d);
@@ -789,9 +837,15 @@ pub fn train_policy(
     let frames = load_frames(&dataset, &first_camera(&dataset)?, &wanted, &|done, _| {
         progress.set_done(done);
     })?;
-    progress.stage("reading actions", 0);
-    let actions = load_actions(&dataset, &episodes)?;
+    progress.stage("reading actions and states", 0);
+    let actions = load_vectors(&dataset, &episodes, "action")?;
     let (action_mean, action_std) = feature_norm(&dataset, "action")?;
+    let (states, state_mean, state_std) = if o.proprio {
+        let (m, s) = feature_norm(&dataset, "observation.state")?;
+        (load_vectors(&dataset, &episodes, "observation.state")?, m, s)
+    } else {
+        (HashMap::new(), Vec::new(), Vec::new())
+    };
     let data = Data {
         rows,
         labeled,
@@ -800,6 +854,9 @@ pub fn train_policy(
         actions,
         action_mean: action_mean.clone(),
         action_std: action_std.clone(),
+        states,
+        state_mean: state_mean.clone(),
+        state_std: state_std.clone(),
         tasks,
         variants,
     };
@@ -821,7 +878,7 @@ pub fn train_policy(
             None => Model::new(ModelConfig::grif_small(tokenizer.vocab_size(), 6), o.seed),
         };
         let policy = Policy::new(
-            PolicyConfig::small(towers.config.embed, action_mean.len()),
+            PolicyConfig::small(towers.config.embed, action_mean.len(), state_mean.len()),
             o.seed,
         );
         let m = PolicyModel {
@@ -831,6 +888,8 @@ pub fn train_policy(
             tokenizer,
             action_mean,
             action_std,
+            state_mean,
+            state_std,
         };
         let sizes = optimized_sizes(&m, o);
         (m, AdamW::new(optim_config, &sizes), 0)

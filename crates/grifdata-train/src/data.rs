@@ -147,10 +147,12 @@ pub fn load_frames(
     Ok(cache)
 }
 
-/// The `action` vectors of every frame of `episodes`, keyed by (episode row, frame index).
-pub fn load_actions(
+/// The vectors of `column` (`action`, `observation.state`) of every frame of `episodes`,
+/// keyed by (episode row, frame index).
+pub fn load_vectors(
     dataset: &Dataset,
     episodes: &HashSet<u64>,
+    column: &str,
 ) -> Result<HashMap<(u64, u32), Vec<f32>>> {
     let mut out = HashMap::new();
     for file in dataset.data_files()? {
@@ -166,11 +168,11 @@ pub fn load_actions(
                 )));
             };
             let actions = batch
-                .column_by_name("action")
+                .column_by_name(column)
                 .and_then(|c| c.as_fixed_size_list_opt())
                 .ok_or_else(|| {
                     TrainError::Data(format!(
-                        "{}: no action column (a fixed-size list); behaviour cloning needs actions",
+                        "{}: no {column} column (a fixed-size list); behaviour cloning needs it",
                         file.display()
                     ))
                 })?;
@@ -178,7 +180,10 @@ pub fn load_actions(
                 .values()
                 .as_primitive_opt::<arrow_array::types::Float32Type>()
                 .ok_or_else(|| {
-                    TrainError::Data(format!("{}: action values are not float32", file.display()))
+                    TrainError::Data(format!(
+                        "{}: {column} values are not float32",
+                        file.display()
+                    ))
                 })?;
             let width = actions.value_length() as usize;
             for r in 0..batch.num_rows() {

@@ -5,9 +5,12 @@
 //! language tower's f(l), L2-normalized (the space the alignment shapes).
 //!
 //! Encoder: 4 x [3x3 conv stride 2, GroupNorm(8), FiLM, ReLU], channels 16/32/64/128 as
-//! grif-small's image tower, global average pool. FiLM scales and shifts each channel by
-//! `(1 + γ(z), β(z))`, one linear map of z per block, so a fresh network starts close to
-//! unconditioned. Head: `[pool, z]` -> 256 -> 256 -> 7 with ReLUs.
+//! grif-small's image tower. FiLM scales and shifts each channel by `(1 + γ(z), β(z))`, one
+//! linear map of z per block, so a fresh network starts close to unconditioned. The last
+//! block's 4x4 map is kept whole (flattened), not pooled: where things are is what an
+//! action depends on, and a global average pool of so small a network throws it away.
+//! Head: `[features, z, state]` -> 256 -> 256 -> 7 with ReLUs; `state` is the normalized
+//! proprioceptive state (the end effector's pose and gripper), or nothing.
 //!
 //! Every parameter's gradient is checked against finite differences in
 //! `tests/it/gradients.rs`.
@@ -36,12 +39,15 @@ pub struct PolicyConfig {
     pub hidden: usize,
     /// Action size.
     pub action_dim: usize,
+    /// Proprioceptive state size given to the head (0: images only).
+    #[serde(default)]
+    pub state_dim: usize,
 }
 
 impl PolicyConfig {
     /// The default policy for 64x64 observations, 128-d task embeddings and 7-D actions.
     #[must_use]
-    pub fn small(task_dim: usize, action_dim: usize) -> Self {
+    pub fn small(task_dim: usize, action_dim: usize, state_dim: usize) -> Self {
         PolicyConfig {
             image_size: 64,
             channels: vec![16, 32, 64, 128],
@@ -49,6 +55,7 @@ impl PolicyConfig {
             task_dim,
             hidden: 256,
             action_dim,
+            state_dim,
         }
     }
 }
@@ -104,7 +111,7 @@ pub struct PolicyCache<'a> {
     /// Per sample, every block's `[γ, β]`, blocks in order.
     film: Vec<f32>,
     samples: Vec<Sample>,
-    /// Head inputs: `[pool, z]`, then each hidden layer after its ReLU.
+    /// Head inputs: `[features, z, state]`, then each hidden layer after its ReLU.
     head_in: Vec<Vec<f32>>,
     n: usize,
 }
@@ -134,7 +141,9 @@ impl Policy {
             cin = cout;
         }
         let mut head = Vec::new();
-        let mut width = cin + config.task_dim;
+        let last = config.channels.len();
+        let side = (0..last).fold(config.image_size, |s, _| conv_out(s));
+        let mut width = cin * side * side + config.task_dim + config.state_dim;
         for i in 0..2 {
             head.push(
                 b.linear(&format!("policy.head{i}"), width, config.hidden)
@@ -183,13 +192,20 @@ impl Policy {
         2 * self.config.channels.iter().sum::<usize>()
     }
 
+    /// Width of the encoder's output: the last block's whole map.
+    fn features(&self) -> usize {
+        let sides = self.sides();
+        self.config.channels.last().unwrap_or(&0) * sides[self.config.channels.len()].pow(2)
+    }
+
     /// Predicted normalized actions (`n x action_dim`) for `n` observations (`n x 3 x
-    /// size x size`, values about in [-1, 1]) and task embeddings `z` (`n x task_dim`).
-    /// With `keep`, also what [`Policy::backward`] needs.
+    /// size x size`, values about in [-1, 1]), task embeddings `z` (`n x task_dim`) and
+    /// states (`n x state_dim`). With `keep`, also what [`Policy::backward`] needs.
     pub fn forward<'a>(
         &self,
         images: &'a [f32],
         z: &[f32],
+        state: &[f32],
         n: usize,
         keep: bool,
     ) -> (Vec<f32>, PolicyCache<'a>) {
@@ -206,7 +222,8 @@ impl Policy {
             }
             offset += 2 * cout;
         }
-        let feat = *c.channels.last().unwrap_or(&0);
+        let feat = self.features();
+        let sd = c.state_dim;
         let mut pooled = vec![0.0; n * feat];
         let per_chunk = n.div_ceil(CHUNKS).max(1);
         let samples: Vec<Sample> = pooled
@@ -226,13 +243,14 @@ impl Policy {
             .into_iter()
             .flatten()
             .collect();
-        let mut x = Vec::with_capacity(n * (feat + t));
-        for (p, zr) in pooled.chunks(feat).zip(z.chunks(t)) {
-            x.extend_from_slice(p);
-            x.extend_from_slice(zr);
+        let mut x = Vec::with_capacity(n * (feat + t + sd));
+        for s in 0..n {
+            x.extend_from_slice(&pooled[s * feat..(s + 1) * feat]);
+            x.extend_from_slice(&z[s * t..(s + 1) * t]);
+            x.extend_from_slice(&state[s * sd..(s + 1) * sd]);
         }
         let mut head_in = vec![x];
-        let mut width = feat + t;
+        let mut width = feat + t + sd;
         let last = self.head.len() - 1;
         let mut out = Vec::new();
         for (i, lin) in self.head.iter().enumerate() {
@@ -270,7 +288,7 @@ impl Policy {
         (out, cache)
     }
 
-    /// The encoder of sample `s`: writes its pooled features into `pool`.
+    /// The encoder of sample `s`: writes its last map, flattened, into `pool`.
     fn encode(
         &self,
         images: &[f32],
@@ -325,10 +343,7 @@ impl Policy {
             input = y;
             cin = cout;
         }
-        let hw = sides[c.channels.len()].pow(2);
-        for (ch, p) in pool.iter_mut().enumerate() {
-            *p = input[ch * hw..(ch + 1) * hw].iter().sum::<f32>() / hw as f32;
-        }
+        pool.copy_from_slice(&input[..pool.len()]);
         sample
     }
 
@@ -337,7 +352,8 @@ impl Policy {
     pub fn backward(&self, cache: &PolicyCache, d_out: &[f32], grads: &mut [Vec<f32>]) -> Vec<f32> {
         let c = &self.config;
         let (n, t) = (cache.n, c.task_dim);
-        let feat = *c.channels.last().unwrap_or(&0);
+        let feat = self.features();
+        let sd = c.state_dim;
         // Head, last layer first.
         let mut d = d_out.to_vec();
         let mut d_x = Vec::new();
@@ -377,9 +393,9 @@ impl Policy {
         let mut d_z = vec![0.0; n * t];
         let mut d_pooled = vec![0.0; n * feat];
         for s in 0..n {
-            let row = &d_x[s * (feat + t)..(s + 1) * (feat + t)];
+            let row = &d_x[s * (feat + t + sd)..(s + 1) * (feat + t + sd)];
             d_pooled[s * feat..(s + 1) * feat].copy_from_slice(&row[..feat]);
-            d_z[s * t..(s + 1) * t].copy_from_slice(&row[feat..]);
+            d_z[s * t..(s + 1) * t].copy_from_slice(&row[feat..feat + t]);
         }
         // Encoder, in fixed chunks summed in order.
         let fw = self.film_width();
@@ -467,11 +483,7 @@ impl Policy {
         let sample = &cache.samples[s];
         let fw = self.film_width();
         let film = &cache.film[s * fw..(s + 1) * fw];
-        let last_hw = sides[blocks].pow(2);
-        let mut d_act: Vec<f32> = d_pool
-            .iter()
-            .flat_map(|g| std::iter::repeat_n(g / last_hw as f32, last_hw))
-            .collect();
+        let mut d_act: Vec<f32> = d_pool.to_vec();
         let offsets: Vec<usize> = c
             .channels
             .iter()

@@ -267,6 +267,7 @@ mod policy {
                 task_dim: 6,
                 hidden: 10,
                 action_dim: 7,
+                state_dim: 3,
             },
             3,
         )
@@ -275,6 +276,7 @@ mod policy {
     struct Inputs {
         images: Vec<f32>,
         z: Vec<f32>,
+        state: Vec<f32>,
         target: Vec<f32>,
         n: usize,
     }
@@ -289,6 +291,7 @@ mod policy {
             z: (0..n * p.config.task_dim)
                 .map(|i| ((i * 131 % 97) as f32 / 48.0) - 1.0)
                 .collect(),
+            state: (0..n * 3).map(|i| (i as f32 / 7.0) - 1.0).collect(),
             target: (0..n * p.config.action_dim)
                 .map(|i| ((i * 37 % 23) as f32 / 11.0) - 1.0)
                 .collect(),
@@ -298,7 +301,7 @@ mod policy {
 
     /// Mean squared error against the target, in f64.
     fn loss(p: &Policy, x: &Inputs) -> f64 {
-        let (out, _) = p.forward(&x.images, &x.z, x.n, false);
+        let (out, _) = p.forward(&x.images, &x.z, &x.state, x.n, false);
         out.iter()
             .zip(&x.target)
             .map(|(a, b)| f64::from(a - b).powi(2))
@@ -320,7 +323,7 @@ mod policy {
     fn policy_gradients_match_finite_differences_for_every_tensor_and_the_task_embedding() {
         let mut p = tiny();
         let x = inputs(&p);
-        let (out, cache) = p.forward(&x.images, &x.z, x.n, true);
+        let (out, cache) = p.forward(&x.images, &x.z, &x.state, x.n, true);
         let d_out: Vec<f32> = out
             .iter()
             .zip(&x.target)
@@ -371,9 +374,9 @@ mod policy {
     fn the_task_embedding_changes_the_action() {
         let p = tiny();
         let x = inputs(&p);
-        let (a, _) = p.forward(&x.images, &x.z, x.n, false);
+        let (a, _) = p.forward(&x.images, &x.z, &x.state, x.n, false);
         let z: Vec<f32> = x.z.iter().map(|v| -v).collect();
-        let (b, _) = p.forward(&x.images, &z, x.n, false);
+        let (b, _) = p.forward(&x.images, &z, &x.state, x.n, false);
         assert!(a.iter().zip(&b).any(|(u, v)| (u - v).abs() > 1e-4));
     }
 }

@@ -48,7 +48,11 @@ fn predicted_x(run: &Path) -> Vec<f64> {
         .map(|_| vec![128u8; 16 * 16 * 3])
         .collect();
     let refs: Vec<&[u8]> = frames.iter().map(Vec::as_slice).collect();
-    m.act(&refs, 16, 16, &z).iter().map(|a| a[0]).collect()
+    let states = vec![vec![0.0; 7]; refs.len()];
+    m.act(&refs, 16, 16, &z, &states)
+        .iter()
+        .map(|a| a[0])
+        .collect()
 }
 
 #[test]
