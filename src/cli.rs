@@ -825,6 +825,30 @@ pub struct SweepArgs {
     /// With --ablations pretrained: the pretraining's peak learning rate.
     #[arg(long, value_name = "LR", default_value_t = 2e-3)]
     pub pretrain_lr: f32,
+    /// Measure closed-loop success instead of retrieval: per cell, `grifdata train-policy`
+    /// of each --methods entry, then --rollouts episodes of `grifdata rollout`; GCBC once at
+    /// the largest budget, the scripted expert and random actions as references. Writes
+    /// policy_results.json, policy_report.md and policy.png.
+    #[arg(long)]
+    pub policy: bool,
+    /// Policy methods per budget (with --policy).
+    #[arg(long, value_enum, value_delimiter = ',', default_value = "grif,lcbc")]
+    pub methods: Vec<PolicyMethodArg>,
+    /// Rollout episodes per policy cell (200 gives a 95% interval of at most 7 points).
+    #[arg(long, value_name = "N", default_value_t = 200)]
+    pub rollouts: u64,
+    /// Optimizer steps per policy cell.
+    #[arg(long, value_name = "N", default_value_t = 2000)]
+    pub policy_steps: u64,
+    /// Peak learning rate of the policy cells.
+    #[arg(long, value_name = "LR", default_value_t = 1e-3)]
+    pub policy_lr: f32,
+    /// Leave out the GCBC reference cell.
+    #[arg(long)]
+    pub no_gcbc: bool,
+    /// The source camera the dataset was made from, `WxH` (for the rollouts).
+    #[arg(long, default_value = "160x120")]
+    pub camera_size: String,
     /// Compute threads (default: all cores).
     #[arg(long)]
     pub threads: Option<usize>,

@@ -12,7 +12,7 @@ use crate::exit::Outcome;
 use crate::{output, progress};
 
 /// `WxH` for `flag`.
-fn parse_wxh(flag: &str, text: &str) -> anyhow::Result<(u32, u32)> {
+pub fn parse_wxh(flag: &str, text: &str) -> anyhow::Result<(u32, u32)> {
     let bad = || format!("{flag} {text:?}: expected WxH, e.g. 160x120");
     let (w, h) = text.split_once(['x', 'X']).with_context(bad)?;
     let w: u32 = w.trim().parse().with_context(bad)?;

@@ -3,6 +3,7 @@
 use std::path::{Path, PathBuf};
 
 use grifdata_sweep::{SweepOptions, Variant, summarize, table_lines};
+use grifdata_train::bc::{PolicyMethod, PolicyOptions};
 use grifdata_train::{PretrainOptions, TrainOptions};
 
 use crate::cli::{AblationArg, LrScalingArg, SweepArgs};
@@ -25,6 +26,78 @@ pub fn run_sweep(dataset: &Path, options: &SweepOptions, quiet: bool) -> anyhow:
         options.out.join("results.csv").display()
     ));
     Ok(())
+}
+
+/// Runs a policy sweep and prints its table; shared with `grifdata demo --policy`.
+pub fn run_policy_sweep(
+    dataset: &Path,
+    options: &grifdata_sweep::policy::PolicySweepOptions,
+    quiet: bool,
+) -> anyhow::Result<grifdata_sweep::policy::PolicySweep> {
+    let bar = progress::Bar::new("cells", quiet);
+    let result = grifdata_sweep::policy::policy_sweep(dataset, options, &bar)?;
+    bar.finish();
+    for line in grifdata_sweep::policy::policy_table(&result) {
+        output::data_line(&line);
+    }
+    output::note(&format!(
+        "policy sweep: {} cells; report {}, plot {}, results {}",
+        result.cells.len(),
+        options.out.join("policy_report.md").display(),
+        options.out.join("policy.png").display(),
+        options.out.join("policy_results.json").display()
+    ));
+    Ok(result)
+}
+
+fn policy(
+    args: &SweepArgs,
+    out: PathBuf,
+    command: String,
+    quiet: bool,
+) -> anyhow::Result<Outcome> {
+    let budgets = match &args.budgets {
+        Some(b) => b.clone(),
+        None => {
+            grifdata_format::splits::read_splits(&args.dataset)?
+                .ok_or_else(|| {
+                    anyhow::anyhow!(
+                        "{} has no split to take the budgets from; run `grifdata split` first or pass --budgets",
+                        args.dataset.display()
+                    )
+                })?
+                .params
+                .budgets
+        }
+    };
+    let mut methods: Vec<PolicyMethod> = Vec::new();
+    for m in &args.methods {
+        let m = super::policy::method(*m);
+        if m != PolicyMethod::Gcbc && !methods.contains(&m) {
+            methods.push(m);
+        }
+    }
+    let mut train = PolicyOptions::new(PolicyMethod::Grif, 0);
+    train.steps = args.policy_steps;
+    train.lr = args.policy_lr;
+    let (cw, ch) = super::policy::parse_wxh("--camera-size", &args.camera_size)?;
+    let rollout = grifdata_rollout::RolloutOptions {
+        episodes: args.rollouts,
+        camera: (cw as usize, ch as usize, 90),
+        ..grifdata_rollout::RolloutOptions::default()
+    };
+    let options = grifdata_sweep::policy::PolicySweepOptions {
+        budgets,
+        seeds: args.seeds,
+        methods,
+        gcbc_reference: !args.no_gcbc,
+        train,
+        rollout,
+        out,
+        command,
+    };
+    run_policy_sweep(&args.dataset, &options, quiet)?;
+    Ok(Outcome::Clean)
 }
 
 pub fn run(args: &SweepArgs, quiet: bool) -> anyhow::Result<Outcome> {
@@ -65,6 +138,9 @@ pub fn run(args: &SweepArgs, quiet: bool) -> anyhow::Result<Outcome> {
         .map(|a| if a.contains(' ') { format!("'{a}'") } else { a })
         .collect::<Vec<_>>()
         .join(" ");
+    if args.policy {
+        return policy(args, out, command, quiet);
+    }
     let options = SweepOptions {
         budgets,
         seeds: args.seeds,

@@ -6,6 +6,7 @@
 //! `results.json`, `report.md` and `sweep.png` in the sweep folder.
 
 mod plot;
+pub mod policy;
 mod report;
 
 use std::fmt::Write;
@@ -46,6 +47,9 @@ pub enum SweepError {
     /// Bad options.
     #[error("{0}")]
     Options(String),
+    /// A rollout failed.
+    #[error(transparent)]
+    Rollout(#[from] grifdata_rollout::RolloutError),
     /// The dataset could not be read.
     #[error(transparent)]
     Format(#[from] grifdata_format::FormatError),

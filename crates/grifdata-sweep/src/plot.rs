@@ -151,6 +151,139 @@ pub fn plot(s: &Summary, path: &Path) -> Result<()> {
     Ok(())
 }
 
+/// Draws `policy.png`: closed-loop success against annotations, one line per
+/// instruction-following method with its 95% interval as a band, and the GCBC, expert and
+/// random levels as horizontal reference lines.
+#[allow(clippy::too_many_lines, reason = "one chart, drawn series by series")]
+pub fn plot_policy(s: &crate::policy::PolicySweep, path: &Path) -> Result<()> {
+    use grifdata_train::bc::PolicyMethod;
+    REGISTER.call_once(|| {
+        let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, FONT);
+    });
+    let err = |e: String| SweepError::Plot {
+        path: path.to_path_buf(),
+        message: e,
+    };
+    let root = BitMapBackend::new(path, (960, 640)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
+    let budgets: Vec<u64> = s.cells.iter().map(|c| c.budget).collect();
+    let lo = nice_below(budgets.iter().copied().min().unwrap_or(1).max(1) as f64 * 0.9);
+    let hi = nice_above(budgets.iter().copied().max().unwrap_or(10) as f64 * 1.1);
+    let mut chart = ChartBuilder::on(&root)
+        .caption(
+            "Closed-loop success vs. number of annotations",
+            ("sans-serif", 26),
+        )
+        .margin(20)
+        .x_label_area_size(50)
+        .y_label_area_size(70)
+        .build_cartesian_2d(
+            (lo..hi).log_scale().with_key_points(log_ticks(lo, hi)),
+            0.0f64..100.0,
+        )
+        .map_err(|e| err(e.to_string()))?;
+    chart
+        .configure_mesh()
+        .x_desc("labeled training episodes (annotations, log scale)")
+        .y_desc(format!("task success, {} rollouts per point (%)", s.episodes))
+        .axis_desc_style(("sans-serif", 18))
+        .label_style(("sans-serif", 15))
+        .x_label_formatter(&|x| format!("{x:.0}"))
+        .draw()
+        .map_err(|e| err(e.to_string()))?;
+    let colors = [RGBColor(31, 119, 180), RGBColor(214, 39, 40)];
+    let mut methods: Vec<PolicyMethod> = s
+        .cells
+        .iter()
+        .map(|c| c.method)
+        .filter(|m| m.follows_language())
+        .collect();
+    methods.dedup();
+    for (i, m) in methods.iter().enumerate() {
+        let color = colors[i % colors.len()];
+        let mut points: Vec<(f64, f64, f64, f64)> = Vec::new();
+        let mut bs: Vec<u64> = s
+            .cells
+            .iter()
+            .filter(|c| c.method == *m)
+            .map(|c| c.budget)
+            .collect();
+        bs.sort_unstable();
+        bs.dedup();
+        for b in bs {
+            let cells: Vec<_> = s
+                .cells
+                .iter()
+                .filter(|c| c.method == *m && c.budget == b)
+                .collect();
+            let k = cells.iter().map(|c| c.success.successes).sum();
+            let n = cells.iter().map(|c| c.success.episodes).sum();
+            let r = grifdata_rollout::Rate::new(k, n);
+            points.push((b as f64, 100.0 * r.rate, 100.0 * r.low, 100.0 * r.high));
+        }
+        let band: Vec<(f64, f64)> = points
+            .iter()
+            .map(|p| (p.0, p.3))
+            .chain(points.iter().rev().map(|p| (p.0, p.2)))
+            .collect();
+        chart
+            .draw_series(std::iter::once(Polygon::new(band, color.mix(0.15).filled())))
+            .map_err(|e| err(e.to_string()))?;
+        chart
+            .draw_series(LineSeries::new(
+                points.iter().map(|p| (p.0, p.1)),
+                color.stroke_width(3),
+            ))
+            .map_err(|e| err(e.to_string()))?
+            .label(format!("{} (95% interval shaded)", m.name().to_uppercase()))
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 24, y)], color.stroke_width(3))
+            });
+        chart
+            .draw_series(
+                points
+                    .iter()
+                    .map(|p| Circle::new((p.0, p.1), 5, color.filled())),
+            )
+            .map_err(|e| err(e.to_string()))?;
+    }
+    let gcbc = s.cells.iter().find(|c| c.method == PolicyMethod::Gcbc);
+    let levels = [
+        (
+            "scripted expert",
+            Some(s.expert.rate),
+            RGBColor(0, 0, 0),
+        ),
+        (
+            "GCBC (told the goal by image)",
+            gcbc.map(|c| c.success.rate),
+            RGBColor(44, 160, 44),
+        ),
+        ("random actions", Some(s.random.rate), RGBColor(120, 120, 120)),
+    ];
+    for (name, level, color) in levels {
+        let Some(v) = level else { continue };
+        chart
+            .draw_series(LineSeries::new(
+                [(lo, 100.0 * v), (hi, 100.0 * v)],
+                color.stroke_width(2),
+            ))
+            .map_err(|e| err(e.to_string()))?
+            .label(format!("{name}: {:.1}%", 100.0 * v))
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], color.stroke_width(2)));
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
+        .background_style(WHITE.mix(0.9))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 15))
+        .draw()
+        .map_err(|e| err(e.to_string()))?;
+    root.present().map_err(|e| err(e.to_string()))?;
+    Ok(())
+}
+
 /// The 1-2-5 values from `lo` to `hi`: the labelled ticks of the log axis.
 fn log_ticks(lo: f64, hi: f64) -> Vec<f64> {
     let mut ticks = Vec::new();

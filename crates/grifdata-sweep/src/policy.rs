@@ -1,0 +1,286 @@
+//! `grifdata sweep --policy`: closed-loop success against the number of annotations. Each
+//! cell trains a policy (`grifdata train-policy`) for one method, budget and seed in
+//! `SWEEP_DIR/policy/{method}/budget-{B}-seed-{S}/` and rolls it out there; GCBC does not
+//! read instructions, so it is trained once, at the largest budget, as the goal-image
+//! reference. The scripted expert and random actions go through the same harness as the
+//! reference levels. A cell with `cell.json` is finished and skipped on rerun; any other
+//! cell directory is cleared and run again. Writes `policy_results.json`,
+//! `policy_report.md` and `policy.png`.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use grifdata_format::Progress;
+use grifdata_rollout::{Agent, Rate, RolloutOptions, RolloutReport};
+use grifdata_train::bc::{PolicyMethod, PolicyModel, PolicyOptions};
+use serde::{Deserialize, Serialize};
+
+use crate::{CellProgress, Result, SweepError, io};
+
+/// What a policy sweep runs.
+#[derive(Debug, Clone)]
+pub struct PolicySweepOptions {
+    /// Budgets (largest first is the usual order).
+    pub budgets: Vec<u64>,
+    /// Seeds 0..seeds.
+    pub seeds: u64,
+    /// Instruction-following methods (GRIF, LCBC); GCBC is added once as the reference.
+    pub methods: Vec<PolicyMethod>,
+    /// Also train and roll out GCBC at the largest budget.
+    pub gcbc_reference: bool,
+    /// Policy training template (method, budget and seed are set per cell).
+    pub train: PolicyOptions,
+    /// Rollout options (episodes, horizon, camera).
+    pub rollout: RolloutOptions,
+    /// Output folder.
+    pub out: PathBuf,
+    /// The command that reproduces the sweep, for the report.
+    pub command: String,
+}
+
+/// One finished policy cell.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PolicyCell {
+    /// Method.
+    pub method: PolicyMethod,
+    /// Budget.
+    pub budget: u64,
+    /// Seed.
+    pub seed: u64,
+    /// Closed-loop success.
+    pub success: Rate,
+    /// Goal-row loss at the end of training.
+    pub final_goal_loss: Option<f32>,
+    /// Language-row loss at the end of training.
+    pub final_language_loss: Option<f32>,
+    /// Seconds training and rolling out.
+    pub wall_s: f64,
+}
+
+/// `policy_results.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PolicySweep {
+    /// Every cell.
+    pub cells: Vec<PolicyCell>,
+    /// The scripted expert through the harness.
+    pub expert: Rate,
+    /// Random actions through the harness.
+    pub random: Rate,
+    /// Rollout episodes per cell.
+    pub episodes: u64,
+}
+
+fn cell_dir(out: &Path, method: PolicyMethod, budget: u64, seed: u64) -> PathBuf {
+    out.join("policy")
+        .join(method.name())
+        .join(format!("budget-{budget}-seed-{seed}"))
+}
+
+/// A reference rollout (expert or random), reused when its `rollouts.json` exists.
+fn reference(out: &Path, agent: &Agent, o: &RolloutOptions) -> Result<Rate> {
+    let dir = out.join("policy").join("reference").join(agent.name());
+    let path = dir.join("rollouts.json");
+    if let Ok(text) = std::fs::read_to_string(&path)
+        && let Ok(r) = serde_json::from_str::<RolloutReport>(&text)
+        && r.options == *o
+    {
+        return Ok(r.overall);
+    }
+    std::fs::create_dir_all(&dir).map_err(io("create", &dir))?;
+    let r = grifdata_rollout::rollout(agent, o, &())?;
+    grifdata_rollout::write_report(&path, &r)?;
+    Ok(r.overall)
+}
+
+/// Runs (or resumes) the policy sweep on the dataset at `root` and writes its outputs.
+pub fn policy_sweep(
+    root: &Path,
+    o: &PolicySweepOptions,
+    progress: &dyn Progress,
+) -> Result<PolicySweep> {
+    if o.budgets.is_empty() || o.seeds == 0 || o.methods.is_empty() {
+        return Err(SweepError::Options(
+            "a policy sweep needs at least one budget, one seed and one method".into(),
+        ));
+    }
+    std::fs::create_dir_all(&o.out).map_err(io("create", &o.out))?;
+    let top = o.budgets.iter().copied().max().unwrap_or(0);
+    let mut list: Vec<(PolicyMethod, u64, u64)> = Vec::new();
+    for &b in &o.budgets {
+        for s in 0..o.seeds {
+            for &m in &o.methods {
+                list.push((m, b, s));
+            }
+        }
+    }
+    if o.gcbc_reference {
+        list.extend((0..o.seeds).map(|s| (PolicyMethod::Gcbc, top, s)));
+    }
+    progress.stage("policy cells", list.len() as u64 + 2);
+    progress.status("expert and random references");
+    let expert = reference(&o.out, &Agent::Expert, &o.rollout)?;
+    let random = reference(&o.out, &Agent::Random, &o.rollout)?;
+    progress.set_done(2);
+    let mut cells = Vec::new();
+    for (i, &(method, budget, seed)) in list.iter().enumerate() {
+        let dir = cell_dir(&o.out, method, budget, seed);
+        let done = dir.join("cell.json");
+        let label = format!("{} budget {budget} seed {seed}", method.name());
+        if let Ok(text) = std::fs::read_to_string(&done)
+            && let Ok(c) = serde_json::from_str::<PolicyCell>(&text)
+        {
+            progress.line(&format!(
+                "policy cell {}/{} {label}: finished earlier, skipped",
+                i + 1,
+                list.len()
+            ));
+            cells.push(c);
+            progress.set_done(i as u64 + 3);
+            continue;
+        }
+        progress.status(&label);
+        if dir.exists() {
+            std::fs::remove_dir_all(&dir).map_err(io("clear the interrupted cell", &dir))?;
+        }
+        let started = Instant::now();
+        let mut t = o.train.clone();
+        t.method = method;
+        t.budget = budget;
+        t.seed = seed;
+        let cell_progress = CellProgress {
+            sweep: progress,
+            label: &label,
+        };
+        let m = grifdata_train::bc::train_policy(root, &dir, &t, false, &cell_progress)?;
+        let model = PolicyModel::load(&dir)?;
+        let r = grifdata_rollout::rollout(&Agent::Policy(&model), &o.rollout, &cell_progress)?;
+        grifdata_rollout::write_report(&dir.join("rollouts.json"), &r)?;
+        let cell = PolicyCell {
+            method,
+            budget,
+            seed,
+            success: r.overall,
+            final_goal_loss: m.final_goal_loss,
+            final_language_loss: m.final_language_loss,
+            wall_s: started.elapsed().as_secs_f64(),
+        };
+        grifdata_train::run::write_json(&done, &cell)?;
+        progress.line(&format!(
+            "policy cell {}/{} {label}: {:.1}% success [{:.1}, {:.1}] in {:.0} s",
+            i + 1,
+            list.len(),
+            100.0 * cell.success.rate,
+            100.0 * cell.success.low,
+            100.0 * cell.success.high,
+            cell.wall_s
+        ));
+        cells.push(cell);
+        progress.set_done(i as u64 + 3);
+    }
+    let sweep = PolicySweep {
+        cells,
+        expert,
+        random,
+        episodes: o.rollout.episodes,
+    };
+    grifdata_train::run::write_json(&o.out.join("policy_results.json"), &sweep)?;
+    let report = policy_report(&sweep, o);
+    let path = o.out.join("policy_report.md");
+    std::fs::write(&path, report).map_err(io("write", &path))?;
+    crate::plot::plot_policy(&sweep, &o.out.join("policy.png"))?;
+    Ok(sweep)
+}
+
+/// Success of `method` at `budget`, pooled over seeds.
+fn pooled(s: &PolicySweep, method: PolicyMethod, budget: u64) -> Option<Rate> {
+    let cells: Vec<&PolicyCell> = s
+        .cells
+        .iter()
+        .filter(|c| c.method == method && c.budget == budget)
+        .collect();
+    if cells.is_empty() {
+        return None;
+    }
+    let k = cells.iter().map(|c| c.success.successes).sum();
+    let n = cells.iter().map(|c| c.success.episodes).sum();
+    Some(Rate::new(k, n))
+}
+
+/// The table: one row per budget, a column per method; the references below.
+#[must_use]
+pub fn policy_table(s: &PolicySweep) -> Vec<String> {
+    let mut methods: Vec<PolicyMethod> = s
+        .cells
+        .iter()
+        .map(|c| c.method)
+        .filter(|m| m.follows_language())
+        .collect();
+    methods.dedup();
+    let mut budgets: Vec<u64> = s.cells.iter().map(|c| c.budget).collect();
+    budgets.sort_unstable_by(|a, b| b.cmp(a));
+    budgets.dedup();
+    let cell = |r: Option<Rate>| {
+        r.map_or_else(
+            || format!("{:>22}", "-"),
+            |r| {
+                format!(
+                    "{:>6.1}% [{:>4.1}, {:>4.1}]",
+                    100.0 * r.rate,
+                    100.0 * r.low,
+                    100.0 * r.high
+                )
+            },
+        )
+    };
+    let mut head = format!("{:>8}", "budget");
+    for m in &methods {
+        let _ = write!(head, "  {:>22}", format!("{} success", m.name()));
+    }
+    let mut lines = vec![head];
+    for b in budgets {
+        let mut line = format!("{b:>8}");
+        for m in &methods {
+            let _ = write!(line, "  {}", cell(pooled(s, *m, b)));
+        }
+        lines.push(line);
+    }
+    let gcbc: Vec<&PolicyCell> = s
+        .cells
+        .iter()
+        .filter(|c| c.method == PolicyMethod::Gcbc)
+        .collect();
+    if let Some(c) = gcbc.first() {
+        lines.push(format!(
+            "gcbc (goal images, all frames): {}",
+            cell(pooled(s, PolicyMethod::Gcbc, c.budget)).trim_start()
+        ));
+    }
+    lines.push(format!(
+        "scripted expert: {}   random actions: {}   ({} rollouts per cell, 95% Wilson intervals)",
+        cell(Some(s.expert)).trim_start(),
+        cell(Some(s.random)).trim_start(),
+        s.episodes
+    ));
+    lines
+}
+
+fn policy_report(s: &PolicySweep, o: &PolicySweepOptions) -> String {
+    let mut md = String::from("# Closed-loop success against the number of annotations\n\n");
+    let _ = writeln!(
+        md,
+        "Each cell trains a policy for {} steps (batch {} per part, lr {}) and rolls it out \
+         {} times in the synthetic world (horizon {} ticks, tasks from the world's own \
+         sampler on a seed stream no training episode uses).\n",
+        o.train.steps, o.train.batch_size, o.train.lr, o.rollout.episodes, o.rollout.horizon
+    );
+    md.push_str("```\n");
+    for l in policy_table(s) {
+        md.push_str(&l);
+        md.push('\n');
+    }
+    md.push_str("```\n\n![success vs annotations](policy.png)\n\nReproduce:\n\n```\n");
+    md.push_str(&o.command);
+    md.push_str("\n```\n");
+    md
+}
