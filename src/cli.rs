@@ -320,6 +320,12 @@ pub struct DemoArgs {
     /// A smaller run (seconds), as CI runs it.
     #[arg(long)]
     pub quick: bool,
+    /// Policies instead of retrieval: a mostly unlabeled dataset (13% labeled, as
+    /// BridgeData), GRIF and LCBC policies at budgets 300/100/30, each rolled out 200 times
+    /// in closed loop, beside GCBC (told the goal by image), the scripted expert and random
+    /// actions; the table, DIR/policy-sweep/policy_report.md and policy.png.
+    #[arg(long)]
+    pub policy: bool,
 }
 
 /// Where paraphrases come from.

@@ -14,35 +14,29 @@ use crate::cli::DemoArgs;
 use crate::exit::Outcome;
 use crate::{output, progress};
 
+/// The demo's data: how many episodes, their camera, the labeled share, the split.
+struct Recipe {
+    episodes: usize,
+    size: (usize, usize),
+    labeled_fraction: f64,
+    holdout: u64,
+    budgets: Vec<u64>,
+}
+
+/// synth -> ingest -> validate -> augment -> split into `args.out`; returns the dataset's
+/// path and how many episodes or messages ingest skipped, or `None` when validation failed.
 #[allow(
     clippy::too_many_lines,
     reason = "the pipeline's stages in order, each printing its line"
 )]
-pub fn run(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
-    let started = Instant::now();
-    // Sized for the 2-core reference machine: the full demo under 10 minutes after the
-    // build, --quick in about a minute (CI runs it).
-    // Each cell trains `epochs` epochs over its own pairs (so the top budget gets the most
-    // steps), keeps its best checkpoint on a validation share of its labeled episodes and
-    // stops early when that stops improving.
-    let (episodes, (width, height), holdout, budgets, epochs, min_steps, batch) = if args.quick {
-        (300, (96, 72), 48, vec![150, 75], 5, 0, 64)
-    } else {
-        (
-            4000,
-            (160, 120),
-            256,
-            vec![3200, 1600, 800, 400],
-            50,
-            300,
-            256,
-        )
-    };
-    // The learning rate the trials on this dataset picked (bench/results/
-    // 2026-12-18-train-protocol-trials.md): 4e-3 lifts the top budget from 36.7% to 51.6%;
-    // smaller budgets do better with less, so a budget B gets 4e-3 x sqrt(B / 3200).
-    let (val_share, patience, lr) = (0.1, 5, 4e-3);
-    let sweep_dir = args.out.join("sweep");
+fn prepare(
+    args: &DemoArgs,
+    recipe: &Recipe,
+    started: Instant,
+    quiet: bool,
+) -> anyhow::Result<Option<(std::path::PathBuf, u64)>> {
+    let (episodes, (width, height), holdout) = (recipe.episodes, recipe.size, recipe.holdout);
+    let budgets = recipe.budgets.clone();
     let sources = args.out.join("sources");
     let dataset_path = args.out.join("dataset");
     if (dataset_path.exists() || sources.exists()) && !args.force {
@@ -51,7 +45,12 @@ pub fn run(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
             args.out.display()
         );
     }
-    for old in [&sources, &dataset_path, &sweep_dir] {
+    for old in [
+        &sources,
+        &dataset_path,
+        &args.out.join("sweep"),
+        &args.out.join("policy-sweep"),
+    ] {
         if old.exists() {
             std::fs::remove_dir_all(old)?;
         }
@@ -63,7 +62,7 @@ pub fn run(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
     synth.height = height;
     // Mostly labeled: the trainer aligns labeled pairs only, so the budgets, not the
     // unlabeled share, decide what the sweep shows; 10% unlabeled still exercise their path.
-    synth.labeled_fraction = if args.quick { 0.75 } else { 0.9 };
+    synth.labeled_fraction = recipe.labeled_fraction;
     synth.camera_hz = 5;
     let bar = progress::Bar::new("episodes", quiet);
     let facts = grifdata_sim::synth(&synth, &bar)?;
@@ -113,7 +112,7 @@ pub fn run(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
         output::data_line(&format!("problem: {problem}"));
     }
     if !validation.is_valid() {
-        return Ok(Outcome::Failed);
+        return Ok(None);
     }
     output::note(&format!(
         "validate: valid ({} frames, {} images decoded), {:.1} s",
@@ -150,6 +149,53 @@ pub fn run(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
     for line in super::info::text_lines(&summary) {
         output::data_line(&line);
     }
+    Ok(Some((
+        dataset_path,
+        report.skipped_episodes + report.skipped_messages,
+    )))
+}
+
+pub fn run(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
+    if args.policy {
+        return policy(args, quiet);
+    }
+    let started = Instant::now();
+    // Sized for the 2-core reference machine: the full demo under 10 minutes after the
+    // build, --quick in about a minute (CI runs it).
+    // Each cell trains `epochs` epochs over its own pairs (so the top budget gets the most
+    // steps), keeps its best checkpoint on a validation share of its labeled episodes and
+    // stops early when that stops improving.
+    let (episodes, (width, height), holdout, budgets, epochs, min_steps, batch) = if args.quick {
+        (300, (96, 72), 48, vec![150, 75], 5, 0, 64)
+    } else {
+        (
+            4000,
+            (160, 120),
+            256,
+            vec![3200, 1600, 800, 400],
+            50,
+            300,
+            256,
+        )
+    };
+    // The learning rate the trials on this dataset picked (bench/results/
+    // 2026-12-18-train-protocol-trials.md): 4e-3 lifts the top budget from 36.7% to 51.6%;
+    // smaller budgets do better with less, so a budget B gets 4e-3 x sqrt(B / 3200).
+    let (val_share, patience, lr) = (0.1, 5, 4e-3);
+    let recipe = Recipe {
+        episodes,
+        size: (width, height),
+        // Mostly labeled: the trainer aligns labeled pairs only, so the budgets, not the
+        // unlabeled share, decide what the sweep shows; 10% unlabeled still exercise their
+        // path.
+        labeled_fraction: if args.quick { 0.75 } else { 0.9 },
+        holdout,
+        budgets: budgets.clone(),
+    };
+    let Some((dataset_path, skipped)) = prepare(args, &recipe, started, quiet)? else {
+        return Ok(Outcome::Failed);
+    };
+    let sweep_dir = args.out.join("sweep");
     let prepared = started.elapsed().as_secs_f64();
     let mut train = grifdata_train::TrainOptions::new(budgets[0]);
     train.epochs = Some(epochs);
@@ -193,10 +239,94 @@ pub fn run(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
         sweep_dir.join("report.md").display(),
         sweep_dir.join("sweep.png").display()
     ));
-    if report.skipped_episodes + report.skipped_messages > 0 {
-        return Ok(Outcome::Partial {
-            skipped: report.skipped_episodes + report.skipped_messages,
-        });
+    if skipped > 0 {
+        return Ok(Outcome::Partial { skipped });
+    }
+    Ok(Outcome::Clean)
+}
+
+/// `grifdata demo --policy`: the paper's regime (13% labeled, as BridgeData), GRIF and
+/// LCBC policies at three budgets, each rolled out in closed loop, beside the GCBC, expert
+/// and random references.
+fn policy(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
+    let started = Instant::now();
+    // Sized for the 2-core reference machine (the full run under an hour, --quick under two
+    // minutes; CI runs it).
+    let (recipe, steps, batch, rollouts) = if args.quick {
+        (
+            Recipe {
+                episodes: 240,
+                size: (96, 72),
+                labeled_fraction: 0.25,
+                holdout: 8,
+                budgets: vec![30, 15],
+            },
+            30,
+            32,
+            20,
+        )
+    } else {
+        (
+            Recipe {
+                episodes: 3000,
+                size: (160, 120),
+                labeled_fraction: 0.13,
+                holdout: 32,
+                budgets: vec![300, 100, 30],
+            },
+            1000,
+            128,
+            200,
+        )
+    };
+    let Some((dataset_path, skipped)) = prepare(args, &recipe, started, quiet)? else {
+        return Ok(Outcome::Failed);
+    };
+    let prepared = started.elapsed().as_secs_f64();
+    let out = args.out.join("policy-sweep");
+    let mut train =
+        grifdata_train::bc::PolicyOptions::new(grifdata_train::bc::PolicyMethod::Grif, 0);
+    train.steps = steps;
+    train.batch_size = batch;
+    let rollout = grifdata_rollout::RolloutOptions {
+        episodes: rollouts,
+        camera: (recipe.size.0, recipe.size.1, 90),
+        ..grifdata_rollout::RolloutOptions::default()
+    };
+    let budgets: Vec<String> = recipe.budgets.iter().map(u64::to_string).collect();
+    let command = format!(
+        "grifdata demo --policy{} --out {}\n# the policy sweep alone, on the dataset the demo wrote:\ngrifdata sweep {} --policy --budgets {} --seeds 1 --policy-steps {steps} --rollouts {rollouts} --camera-size {}x{} --out {}",
+        if args.quick { " --quick" } else { "" },
+        args.out.display(),
+        dataset_path.display(),
+        budgets.join(","),
+        recipe.size.0,
+        recipe.size.1,
+        out.display()
+    );
+    let options = grifdata_sweep::policy::PolicySweepOptions {
+        budgets: recipe.budgets.clone(),
+        seeds: 1,
+        methods: vec![
+            grifdata_train::bc::PolicyMethod::Grif,
+            grifdata_train::bc::PolicyMethod::Lcbc,
+        ],
+        gcbc_reference: true,
+        train,
+        rollout,
+        out: out.clone(),
+        command,
+    };
+    super::sweep::run_policy_sweep(&dataset_path, &options, quiet)?;
+    output::note(&format!(
+        "demo finished in {:.1} s (data {prepared:.1} s, policies {:.1} s); the report is {}, the plot {}",
+        started.elapsed().as_secs_f64(),
+        started.elapsed().as_secs_f64() - prepared,
+        out.join("policy_report.md").display(),
+        out.join("policy.png").display()
+    ));
+    if skipped > 0 {
+        return Ok(Outcome::Partial { skipped });
     }
     Ok(Outcome::Clean)
 }

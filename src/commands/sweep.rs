@@ -50,12 +50,7 @@ pub fn run_policy_sweep(
     Ok(result)
 }
 
-fn policy(
-    args: &SweepArgs,
-    out: PathBuf,
-    command: String,
-    quiet: bool,
-) -> anyhow::Result<Outcome> {
+fn policy(args: &SweepArgs, out: PathBuf, command: String, quiet: bool) -> anyhow::Result<Outcome> {
     let budgets = match &args.budgets {
         Some(b) => b.clone(),
         None => {

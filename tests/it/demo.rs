@@ -77,3 +77,65 @@ fn the_quick_demo_runs_the_whole_pipeline() {
     assert_eq!(again.status.code(), Some(1));
     assert!(support::texts(&again).1.contains("pass --force"));
 }
+
+#[test]
+fn the_quick_policy_demo_trains_and_rolls_out_every_method() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("demo");
+    let output = support::grifdata(&[
+        "demo",
+        "--policy",
+        "--quick",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let (stdout, stderr) = support::texts(&output);
+    assert!(output.status.success(), "{stdout}{stderr}");
+    assert!(stdout.contains("budgets 30 > 15"), "{stdout}");
+    // The table: a row per budget, the GCBC, expert and random references.
+    assert!(
+        stdout.contains("grif success") && stdout.contains("lcbc success"),
+        "{stdout}"
+    );
+    assert!(
+        stdout.contains("gcbc (goal images, all frames):"),
+        "{stdout}"
+    );
+    assert!(stdout.contains("scripted expert:"), "{stdout}");
+    let sweep = out.join("policy-sweep");
+    let results: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(sweep.join("policy_results.json")).unwrap()).unwrap();
+    let cells = results["cells"].as_array().unwrap();
+    assert_eq!(cells.len(), 5, "2 budgets x (GRIF, LCBC) + GCBC");
+    for cell in cells {
+        assert_eq!(cell["success"]["episodes"], 20, "{cell}");
+    }
+    // The expert goes through the same harness and succeeds almost always.
+    assert!(
+        results["expert"]["rate"].as_f64().unwrap() >= 0.9,
+        "{results}"
+    );
+    // Every cell is a finished policy run with its rollouts.
+    for m in ["grif", "lcbc"] {
+        for b in [30, 15] {
+            let cell = sweep.join(format!("policy/{m}/budget-{b}-seed-0"));
+            assert!(
+                cell.join("policy.safetensors").exists(),
+                "{}",
+                cell.display()
+            );
+            let r: serde_json::Value =
+                serde_json::from_slice(&std::fs::read(cell.join("rollouts.json")).unwrap())
+                    .unwrap();
+            assert_eq!(r["agent"], m);
+            assert_eq!(r["episodes"].as_array().unwrap().len(), 20);
+        }
+    }
+    let png = std::fs::read(sweep.join("policy.png")).unwrap();
+    assert_eq!(&png[1..4], b"PNG");
+    let report = std::fs::read_to_string(sweep.join("policy_report.md")).unwrap();
+    assert!(
+        report.contains("grifdata sweep") && report.contains("--policy"),
+        "{report}"
+    );
+}

@@ -185,7 +185,10 @@ pub fn plot_policy(s: &crate::policy::PolicySweep, path: &Path) -> Result<()> {
     chart
         .configure_mesh()
         .x_desc("labeled training episodes (annotations, log scale)")
-        .y_desc(format!("task success, {} rollouts per point (%)", s.episodes))
+        .y_desc(format!(
+            "task success, {} rollouts per point (%)",
+            s.episodes
+        ))
         .axis_desc_style(("sans-serif", 18))
         .label_style(("sans-serif", 15))
         .x_label_formatter(&|x| format!("{x:.0}"))
@@ -198,7 +201,13 @@ pub fn plot_policy(s: &crate::policy::PolicySweep, path: &Path) -> Result<()> {
         .map(|c| c.method)
         .filter(|m| m.follows_language())
         .collect();
-    methods.dedup();
+    // In the order they first appear.
+    let mut seen = Vec::new();
+    methods.retain(|m| {
+        let new = !seen.contains(m);
+        seen.push(*m);
+        new
+    });
     for (i, m) in methods.iter().enumerate() {
         let color = colors[i % colors.len()];
         let mut points: Vec<(f64, f64, f64, f64)> = Vec::new();
@@ -227,7 +236,10 @@ pub fn plot_policy(s: &crate::policy::PolicySweep, path: &Path) -> Result<()> {
             .chain(points.iter().rev().map(|p| (p.0, p.2)))
             .collect();
         chart
-            .draw_series(std::iter::once(Polygon::new(band, color.mix(0.15).filled())))
+            .draw_series(std::iter::once(Polygon::new(
+                band,
+                color.mix(0.15).filled(),
+            )))
             .map_err(|e| err(e.to_string()))?;
         chart
             .draw_series(LineSeries::new(
@@ -249,17 +261,17 @@ pub fn plot_policy(s: &crate::policy::PolicySweep, path: &Path) -> Result<()> {
     }
     let gcbc = s.cells.iter().find(|c| c.method == PolicyMethod::Gcbc);
     let levels = [
-        (
-            "scripted expert",
-            Some(s.expert.rate),
-            RGBColor(0, 0, 0),
-        ),
+        ("scripted expert", Some(s.expert.rate), RGBColor(0, 0, 0)),
         (
             "GCBC (told the goal by image)",
             gcbc.map(|c| c.success.rate),
             RGBColor(44, 160, 44),
         ),
-        ("random actions", Some(s.random.rate), RGBColor(120, 120, 120)),
+        (
+            "random actions",
+            Some(s.random.rate),
+            RGBColor(120, 120, 120),
+        ),
     ];
     for (name, level, color) in levels {
         let Some(v) = level else { continue };
@@ -270,7 +282,9 @@ pub fn plot_policy(s: &crate::policy::PolicySweep, path: &Path) -> Result<()> {
             ))
             .map_err(|e| err(e.to_string()))?
             .label(format!("{name}: {:.1}%", 100.0 * v))
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], color.stroke_width(2)));
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 24, y)], color.stroke_width(2))
+            });
     }
     chart
         .configure_series_labels()

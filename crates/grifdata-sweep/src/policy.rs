@@ -216,7 +216,13 @@ pub fn policy_table(s: &PolicySweep) -> Vec<String> {
         .map(|c| c.method)
         .filter(|m| m.follows_language())
         .collect();
-    methods.dedup();
+    // In the order they first appear.
+    let mut seen = Vec::new();
+    methods.retain(|m| {
+        let new = !seen.contains(m);
+        seen.push(*m);
+        new
+    });
     let mut budgets: Vec<u64> = s.cells.iter().map(|c| c.budget).collect();
     budgets.sort_unstable_by(|a, b| b.cmp(a));
     budgets.dedup();

@@ -321,7 +321,8 @@ impl PolicyModel {
             .iter()
             .flat_map(|s| {
                 (0..sd).map(|i| {
-                    (s.get(i).copied().unwrap_or(0.0) as f32 - self.state_mean[i]) / self.state_std[i]
+                    (s.get(i).copied().unwrap_or(0.0) as f32 - self.state_mean[i])
+                        / self.state_std[i]
                 })
             })
             .collect();
@@ -464,17 +465,44 @@ struct Data<'a> {
 
 impl Data<'_> {
     /// Appends the frame's normalized action and (when the policy takes one) state.
-    fn targets(&self, episode: u64, frame: u32, actions: &mut Vec<f32>, states: &mut Vec<f32>) -> Result<()> {
-        let normalized = |map: &HashMap<(u64, u32), Vec<f32>>, mean: &[f32], std: &[f32], what: &str, out: &mut Vec<f32>| -> Result<()> {
+    fn targets(
+        &self,
+        episode: u64,
+        frame: u32,
+        actions: &mut Vec<f32>,
+        states: &mut Vec<f32>,
+    ) -> Result<()> {
+        let normalized = |map: &HashMap<(u64, u32), Vec<f32>>,
+                          mean: &[f32],
+                          std: &[f32],
+                          what: &str,
+                          out: &mut Vec<f32>|
+         -> Result<()> {
             let v = map.get(&(episode, frame)).ok_or_else(|| {
                 TrainError::Data(format!("episode {episode} frame {frame} has no {what}"))
             })?;
-            out.extend(v.iter().zip(mean.iter().zip(std)).map(|(v, (m, s))| (v - m) / s));
+            out.extend(
+                v.iter()
+                    .zip(mean.iter().zip(std))
+                    .map(|(v, (m, s))| (v - m) / s),
+            );
             Ok(())
         };
-        normalized(&self.actions, &self.action_mean, &self.action_std, "action", actions)?;
+        normalized(
+            &self.actions,
+            &self.action_mean,
+            &self.action_std,
+            "action",
+            actions,
+        )?;
         if !self.state_mean.is_empty() {
-            normalized(&self.states, &self.state_mean, &self.state_std, "state", states)?;
+            normalized(
+                &self.states,
+                &self.state_mean,
+                &self.state_std,
+                "state",
+                states,
+            )?;
         }
         Ok(())
     }
@@ -842,7 +870,11 @@ pub fn train_policy(
     let (action_mean, action_std) = feature_norm(&dataset, "action")?;
     let (states, state_mean, state_std) = if o.proprio {
         let (m, s) = feature_norm(&dataset, "observation.state")?;
-        (load_vectors(&dataset, &episodes, "observation.state")?, m, s)
+        (
+            load_vectors(&dataset, &episodes, "observation.state")?,
+            m,
+            s,
+        )
     } else {
         (HashMap::new(), Vec::new(), Vec::new())
     };
