@@ -753,6 +753,11 @@ pub struct RolloutArgs {
     /// Episodes written by --video.
     #[arg(long, default_value_t = 4)]
     pub videos: usize,
+    /// Diagnostic: drive the world with the scripted expert and report the policy's
+    /// action error against it per component (normalized units; 1 = predicting the mean),
+    /// to set beside its training loss.
+    #[arg(long)]
+    pub open_loop: bool,
     /// Where rollouts.json goes [default: `RUN_DIR`, or rollouts/{expert,random}].
     #[arg(long)]
     pub out: Option<PathBuf>,

@@ -95,6 +95,7 @@ pub fn rollout_options(args: &RolloutArgs) -> anyhow::Result<RolloutOptions> {
         stored: (sw, sh, 90),
         videos: if args.video.is_some() { args.videos } else { 0 },
         video_dir: args.video.clone(),
+        open_loop: args.open_loop,
     })
 }
 
@@ -140,6 +141,13 @@ pub fn rollout(args: &RolloutArgs, quiet: bool) -> anyhow::Result<Outcome> {
         }))?;
     } else {
         output::data_line(report.table().trim_end());
+        if let Some(err) = &report.open_loop_error {
+            let parts: Vec<String> = err.iter().map(|e| format!("{e:.3}")).collect();
+            output::data_line(&format!(
+                "open loop: the policy's squared error against the expert's actions per component (normalized; 1 = the mean): {}",
+                parts.join(" ")
+            ));
+        }
     }
     output::note(&format!(
         "{} episodes, horizon {} ticks: {}",

@@ -86,6 +86,11 @@ pub struct RolloutOptions {
     pub videos: usize,
     /// Where the GIFs go.
     pub video_dir: Option<PathBuf>,
+    /// Drive the world with the scripted expert's actions and measure the policy's
+    /// predictions against them (a diagnostic: the policy's error on the evaluation
+    /// worlds, seen through the harness, to set beside its training loss).
+    #[serde(default)]
+    pub open_loop: bool,
 }
 
 impl Default for RolloutOptions {
@@ -100,6 +105,7 @@ impl Default for RolloutOptions {
             stored: (64, 64, 90),
             videos: 0,
             video_dir: None,
+            open_loop: false,
         }
     }
 }
@@ -250,6 +256,11 @@ pub struct RolloutReport {
     /// Draws the task sampler turned down because the scripted plan did not achieve the
     /// proposed task (the generator turns the same ones down).
     pub unsolvable_draws: u64,
+    /// With `open_loop`: the policy's mean squared error per action component against
+    /// the expert's actions, in the training data's normalized units (1 is the error of
+    /// always predicting the mean).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub open_loop_error: Option<Vec<f64>>,
     /// Every episode.
     pub episodes: Vec<EpisodeOutcome>,
 }
@@ -374,6 +385,7 @@ pub fn rollout(
             let (env, unsolved) = Env::evaluation(o.seed, k, &filter, camera.width, camera.height);
             let script = match agent {
                 Agent::Expert => env.expert_actions(),
+                Agent::Policy(_) if o.open_loop => env.expert_actions(),
                 _ => Vec::new(),
             };
             Episode {
@@ -423,6 +435,8 @@ pub fn rollout(
         }
     }
     let keep_frames = o.video_dir.is_some() && o.videos > 0;
+    let hold = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0];
+    let mut open_loop: Vec<(f64, u64)> = Vec::new();
     let counter = Counter::start(progress, "rollout ticks", o.horizon);
     for tick in 0..o.horizon {
         let active: Vec<usize> = (0..episodes.len())
@@ -439,7 +453,7 @@ pub fn rollout(
                     e.script
                         .get(tick as usize)
                         .copied()
-                        .unwrap_or([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
+                        .unwrap_or(hold)
                 })
                 .collect(),
             Agent::Random => active
@@ -468,7 +482,8 @@ pub fn rollout(
                         }
                     }
                 }
-                acts.iter()
+                let predicted: Vec<[f64; 7]> = acts
+                    .iter()
                     .map(|a| {
                         let mut out = [0.0; 7];
                         for (o, v) in out.iter_mut().zip(a) {
@@ -477,7 +492,24 @@ pub fn rollout(
                         out[6] = out[6].clamp(0.0, 1.0);
                         out
                     })
-                    .collect()
+                    .collect();
+                if o.open_loop {
+                    open_loop.resize(7, (0.0, 0));
+                    let expert: Vec<[f64; 7]> = active
+                        .iter()
+                        .map(|&i| episodes[i].script.get(tick as usize).copied().unwrap_or(hold))
+                        .collect();
+                    for (a, e) in acts.iter().zip(&expert) {
+                        for (d, slot) in open_loop.iter_mut().enumerate() {
+                            let std = f64::from(p.action_std.get(d).copied().unwrap_or(1.0));
+                            slot.0 += ((a[d] - e[d]) / std).powi(2);
+                            slot.1 += 1;
+                        }
+                    }
+                    expert
+                } else {
+                    predicted
+                }
             }
         };
         if keep_frames && !matches!(agent, Agent::Policy(_)) {
@@ -533,7 +565,22 @@ pub fn rollout(
         })
         .collect();
     let unsolvable = episodes.iter().map(|e| u64::from(e.unsolved)).sum();
-    Ok(report(agent.name(), o, outcomes, unsolvable))
+    // Driven by the expert, the successes are the expert's, and the name says so.
+    let name = if o.open_loop && matches!(agent, Agent::Policy(_)) {
+        format!("{} (expert-driven)", agent.name())
+    } else {
+        agent.name().to_owned()
+    };
+    let mut r = report(&name, o, outcomes, unsolvable);
+    if o.open_loop && !open_loop.is_empty() {
+        r.open_loop_error = Some(
+            open_loop
+                .iter()
+                .map(|(sum, n)| sum / (*n).max(1) as f64)
+                .collect(),
+        );
+    }
+    Ok(r)
 }
 
 fn report(
@@ -562,6 +609,7 @@ fn report(
         per_skill: tally(&|e| e.skill.clone()),
         per_scene: tally(&|e| e.scene.clone()),
         unsolvable_draws,
+        open_loop_error: None,
         episodes,
     }
 }

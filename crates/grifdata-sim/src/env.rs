@@ -187,10 +187,16 @@ impl Env {
         render::render(world, &self.scene, self.width, self.height, self.ticks)
     }
 
-    /// The 7-D end-effector state.
+    /// The 7-D end-effector state as the robot reports it: x, y, z, then roll, pitch and
+    /// yaw in (-π, π] (the range a pose message's orientation converts to, and so the
+    /// range of an ingested teleop log's state), then the gripper.
     #[must_use]
     pub fn state(&self) -> [f64; 7] {
-        self.world.state()
+        let mut s = self.world.state();
+        for a in &mut s[3..6] {
+            *a = wrap_angle(*a);
+        }
+        s
     }
 
     /// True once the task's change is visible and the gripper let go.
@@ -238,4 +244,11 @@ impl Env {
         }
         world
     }
+}
+
+/// `a` in (-π, π].
+fn wrap_angle(a: f64) -> f64 {
+    let t = std::f64::consts::TAU;
+    let w = (a + std::f64::consts::PI).rem_euclid(t) - std::f64::consts::PI;
+    if w <= -std::f64::consts::PI { w + t } else { w }
 }

@@ -121,3 +121,55 @@ fn videos_show_the_rollouts() {
     }
     assert!(!dir.path().join("expert-episode-002.gif").exists());
 }
+
+/// A fresh (untrained) GRIF policy for 7-D actions and states.
+fn untrained(method: grifdata_train::bc::PolicyMethod) -> grifdata_train::bc::PolicyModel {
+    use grifdata_train::model::{Model, ModelConfig};
+    use grifdata_train::policy::{Policy, PolicyConfig};
+    let corpus: Vec<String> = grifdata_sim::skills::SKILLS
+        .iter()
+        .map(|s| s.example().to_owned())
+        .collect();
+    let tokenizer = grifdata_train::tokenize::TextTokenizer::train(&corpus, 200, 16).unwrap();
+    let towers = Model::new(ModelConfig::grif_small(tokenizer.vocab_size(), 6), 1);
+    grifdata_train::bc::PolicyModel {
+        method,
+        policy: Policy::new(PolicyConfig::small(towers.config.embed, 7, 7), 1),
+        towers,
+        tokenizer,
+        action_mean: vec![0.0; 7],
+        action_std: vec![0.02, 0.02, 0.02, 0.05, 1.0, 0.05, 0.5],
+        state_mean: vec![0.0, 0.4, 0.1, 0.0, 0.0, 0.0, 0.5],
+        state_std: vec![0.15, 0.13, 0.06, 2.0, 1.0, 0.13, 0.5],
+    }
+}
+
+#[test]
+fn policies_run_through_the_harness_and_the_open_loop_diagnostic_drives_with_the_expert() {
+    use grifdata_train::bc::PolicyMethod;
+    let o = options(12);
+    for method in [PolicyMethod::Grif, PolicyMethod::Gcbc] {
+        let model = untrained(method);
+        let r = rollout(&Agent::Policy(&model), &o, &()).unwrap();
+        assert_eq!(r.agent, method.name());
+        assert_eq!(r.episodes.len(), 12);
+        assert!(r.open_loop_error.is_none());
+    }
+    let model = untrained(PolicyMethod::Grif);
+    let driven = rollout(
+        &Agent::Policy(&model),
+        &RolloutOptions {
+            open_loop: true,
+            ..o.clone()
+        },
+        &(),
+    )
+    .unwrap();
+    let expert = rollout(&Agent::Expert, &o, &()).unwrap();
+    // The expert's actions were executed, so the outcomes are the expert's.
+    assert_eq!(driven.agent, "grif (expert-driven)");
+    assert_eq!(driven.overall, expert.overall);
+    let err = driven.open_loop_error.unwrap();
+    assert_eq!(err.len(), 7);
+    assert!(err.iter().all(|e| e.is_finite() && *e >= 0.0), "{err:?}");
+}
