@@ -839,7 +839,7 @@ pub struct SweepArgs {
     /// Measure closed-loop success instead of retrieval: per cell, `grifdata train-policy`
     /// of each --methods entry, then --rollouts episodes of `grifdata rollout`; GCBC once at
     /// the largest budget, the scripted expert and random actions as references. Writes
-    /// policy_results.json, policy_report.md and policy.png.
+    /// `policy_results.json`, `policy_report.md` and `policy.png`.
     #[arg(long)]
     pub policy: bool,
     /// Policy methods per budget (with --policy).

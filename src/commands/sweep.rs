@@ -35,7 +35,7 @@ pub fn run_policy_sweep(
     quiet: bool,
 ) -> anyhow::Result<grifdata_sweep::policy::PolicySweep> {
     let bar = progress::Bar::new("cells", quiet);
-    let result = grifdata_sweep::policy::policy_sweep(dataset, options, &bar)?;
+    let result = grifdata_sweep::policy_sweep(dataset, options, &bar)?;
     bar.finish();
     for line in grifdata_sweep::policy::policy_table(&result) {
         output::data_line(&line);

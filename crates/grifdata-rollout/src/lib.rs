@@ -450,10 +450,7 @@ pub fn rollout(
                 .iter()
                 .map(|&i| {
                     let e = &episodes[i];
-                    e.script
-                        .get(tick as usize)
-                        .copied()
-                        .unwrap_or(hold)
+                    e.script.get(tick as usize).copied().unwrap_or(hold)
                 })
                 .collect(),
             Agent::Random => active
@@ -497,7 +494,13 @@ pub fn rollout(
                     open_loop.resize(7, (0.0, 0));
                     let expert: Vec<[f64; 7]> = active
                         .iter()
-                        .map(|&i| episodes[i].script.get(tick as usize).copied().unwrap_or(hold))
+                        .map(|&i| {
+                            episodes[i]
+                                .script
+                                .get(tick as usize)
+                                .copied()
+                                .unwrap_or(hold)
+                        })
                         .collect();
                     for (a, e) in acts.iter().zip(&expert) {
                         for (d, slot) in open_loop.iter_mut().enumerate() {

@@ -288,6 +288,18 @@ pub fn sweep(root: &Path, o: &SweepOptions, progress: &dyn Progress) -> Result<V
     Ok(results)
 }
 
+/// Runs (or resumes) the policy sweep on the dataset at `root` (`policy` module) and writes
+/// its outputs: `policy_results.json`, `policy_report.md` and `policy.png`.
+pub fn policy_sweep(
+    root: &Path,
+    o: &policy::PolicySweepOptions,
+    progress: &dyn Progress,
+) -> Result<policy::PolicySweep> {
+    let sweep = policy::run_cells(root, o, progress)?;
+    plot::plot_policy(&sweep, &o.out.join("policy.png"))?;
+    Ok(sweep)
+}
+
 /// The pretraining folder of `seed`.
 #[must_use]
 pub fn pretrain_dir(out: &Path, seed: u64) -> PathBuf {

@@ -93,8 +93,9 @@ fn reference(out: &Path, agent: &Agent, o: &RolloutOptions) -> Result<Rate> {
     Ok(r.overall)
 }
 
-/// Runs (or resumes) the policy sweep on the dataset at `root` and writes its outputs.
-pub fn policy_sweep(
+/// Runs (or resumes) the policy sweep's cells on the dataset at `root` and writes
+/// `policy_results.json` and `policy_report.md` (`crate::policy_sweep` adds the plot).
+pub(crate) fn run_cells(
     root: &Path,
     o: &PolicySweepOptions,
     progress: &dyn Progress,
@@ -188,7 +189,6 @@ pub fn policy_sweep(
     let report = policy_report(&sweep, o);
     let path = o.out.join("policy_report.md");
     std::fs::write(&path, report).map_err(io("write", &path))?;
-    crate::plot::plot_policy(&sweep, &o.out.join("policy.png"))?;
     Ok(sweep)
 }
 

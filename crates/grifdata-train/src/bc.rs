@@ -75,6 +75,10 @@ impl PolicyMethod {
 
 /// Options of a policy run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[allow(
+    clippy::struct_excessive_bools,
+    reason = "independent switches of a run (frozen towers, augmentation, paraphrases, state)"
+)]
 pub struct PolicyOptions {
     /// Method.
     pub method: PolicyMethod,
