@@ -74,6 +74,17 @@ pub fn train(args: &TrainPolicyArgs, quiet: bool) -> anyhow::Result<Outcome> {
         m.train_s,
         losses.join(", ")
     ));
+    if !m.heldout_action_error.is_empty() {
+        let parts: Vec<String> = m
+            .heldout_action_error
+            .iter()
+            .map(|e| format!("{e:.3}"))
+            .collect();
+        output::note(&format!(
+            "held-out episodes: squared action error per component (normalized; 1 = the mean): {}",
+            parts.join(" ")
+        ));
+    }
     output::note(&format!(
         "evaluate it in closed loop: grifdata rollout {}",
         out.display()

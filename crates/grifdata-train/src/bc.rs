@@ -33,8 +33,8 @@ use crate::model::{Model, ModelConfig, Tensor};
 use crate::optim::{AdamW, OptimConfig, clamp_theta};
 use crate::policy::{Policy, PolicyConfig};
 use crate::run::{
-    TaskInput, TrainOptions, dataset_tokenizer, ensure_plan, pick_text, reopen_log, trim_tokens,
-    write_image_input, write_json,
+    HeldOut, TaskInput, TrainOptions, dataset_tokenizer, ensure_plan, heldout_set, pick_text,
+    reopen_log, trim_tokens, write_image_input, write_json,
 };
 use crate::tokenize::TextTokenizer;
 
@@ -196,6 +196,12 @@ pub struct PolicyMetrics {
     pub final_language_loss: Option<f32>,
     /// Mean alignment loss over the last 50 steps.
     pub final_align_loss: Option<f32>,
+    /// The policy's squared action error per component on every frame of the held-out
+    /// episodes (never trained on), in normalized units (1: the error of predicting the
+    /// mean), told the task as it is in a rollout (instruction, or GCBC's final frame).
+    /// Beside the training losses it separates fitting from generalizing.
+    #[serde(default)]
+    pub heldout_action_error: Vec<f64>,
     /// Parameters of the policy network (towers not counted).
     pub policy_parameters: usize,
     /// Seconds in the step loop (not deterministic).
@@ -859,12 +865,17 @@ pub fn train_policy(
         t.save(&tok_path)?;
         t
     };
-    let episodes: HashSet<u64> = plan.episodes.iter().map(|e| e.episode_index).collect();
-    let wanted: HashSet<(u64, u32)> = plan
+    let heldout = heldout_set(root)?;
+    let mut episodes: HashSet<u64> = plan.episodes.iter().map(|e| e.episode_index).collect();
+    let mut wanted: HashSet<(u64, u32)> = plan
         .episodes
         .iter()
         .flat_map(|e| (0..e.length as u32).map(move |f| (e.episode_index, f)))
         .collect();
+    for &(e, last) in &heldout.episodes {
+        episodes.insert(e);
+        wanted.extend((0..=last).map(|f| (e, f)));
+    }
     progress.stage("decoding frames", wanted.len() as u64);
     let frames = load_frames(&dataset, &first_camera(&dataset)?, &wanted, &|done, _| {
         progress.set_done(done);
@@ -997,6 +1008,8 @@ pub fn train_policy(
     }
     drop(shape);
     save_policy(&out.join("policy.safetensors"), &model, None, o.steps)?;
+    progress.stage("held-out action error", 0);
+    let heldout_action_error = heldout_error(&model, &data, &heldout)?;
     let tail = &recent[recent.len().saturating_sub(50)..];
     let mean = |f: fn(&StepLosses) -> Option<f32>| -> Option<f32> {
         let v: Vec<f32> = tail.iter().filter_map(f).collect();
@@ -1011,6 +1024,7 @@ pub fn train_policy(
         final_goal_loss: mean(|l| l.goal),
         final_language_loss: mean(|l| l.language),
         final_align_loss: mean(|l| l.align),
+        heldout_action_error,
         policy_parameters: model.policy.parameter_count(),
         train_s: started.elapsed().as_secs_f64(),
     };
@@ -1026,4 +1040,50 @@ fn optimized_sizes(m: &PolicyModel, o: &PolicyOptions) -> Vec<usize> {
         sizes.extend(m.towers.params.iter().map(|t| t.data.len()));
     }
     sizes
+}
+
+/// The policy's squared action error per component over every frame but the last of the
+/// held-out episodes, normalized by the action's standard deviation.
+fn heldout_error(model: &PolicyModel, data: &Data<'_>, heldout: &HeldOut) -> Result<Vec<f64>> {
+    let d = model.action_mean.len();
+    let mut sums = vec![0.0f64; d];
+    let mut count = 0u64;
+    let (w, h) = (data.frames.width, data.frames.height);
+    for (k, &(e, last)) in heldout.episodes.iter().enumerate() {
+        let get = |f: u32| {
+            data.frames.get(e, f).ok_or_else(|| {
+                TrainError::Data(format!("frame {f} of held-out episode {e} was not loaded"))
+            })
+        };
+        let z = if model.method.follows_language() {
+            model.instruction_embeddings(&[heldout.instructions[k].as_str()])?
+        } else {
+            model.goal_embeddings(&[(get(0)?, get(last)?)], w, h)
+        };
+        let frames: Vec<&[u8]> = (0..last).map(get).collect::<Result<_>>()?;
+        if frames.is_empty() {
+            continue;
+        }
+        let states: Vec<Vec<f64>> = (0..last)
+            .map(|f| {
+                data.states
+                    .get(&(e, f))
+                    .map(|s| s.iter().map(|v| f64::from(*v)).collect())
+                    .unwrap_or_default()
+            })
+            .collect();
+        let z: Vec<f32> = std::iter::repeat_n(z, frames.len()).flatten().collect();
+        let predicted = model.act(&frames, w, h, &z, &states);
+        for (f, p) in predicted.iter().enumerate() {
+            let truth = data.actions.get(&(e, f as u32)).ok_or_else(|| {
+                TrainError::Data(format!("held-out episode {e} frame {f} has no action"))
+            })?;
+            for i in 0..d {
+                let std = f64::from(model.action_std[i]);
+                sums[i] += ((p[i] - f64::from(truth[i])) / std).powi(2);
+            }
+            count += 1;
+        }
+    }
+    Ok(sums.iter().map(|s| s / count.max(1) as f64).collect())
 }

@@ -74,6 +74,15 @@ fn language_conditioned_policies_follow_the_instruction() {
         } else {
             assert!(m.final_goal_loss.is_none() && m.final_align_loss.is_none());
         }
+        // On the held-out episodes (never trained on), told their instructions, the x-action
+        // error is a fraction of always predicting the mean.
+        assert_eq!(m.heldout_action_error.len(), 7);
+        assert!(
+            m.heldout_action_error[0] < 0.5,
+            "{}: held-out error {:?}",
+            method.name(),
+            m.heldout_action_error
+        );
         // The same grey frame, eight instructions: the predicted x-action follows the
         // colour named (its true value is c / 7 - 0.5, a spread of 1).
         let x = predicted_x(&run);
