@@ -19,6 +19,19 @@
 
 mod video;
 
+/// DejaVu Sans, embedded: the one font of grifdata's pictures (the rollout videos' captions,
+/// the sweep's plots), so no system font is needed.
+pub static FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
+
+/// Registers [`FONT`] with plotters as "sans-serif" (once per process).
+pub fn register_font() {
+    static REGISTER: std::sync::Once = std::sync::Once::new();
+    REGISTER.call_once(|| {
+        let _ =
+            plotters::style::register_font("sans-serif", plotters::style::FontStyle::Normal, FONT);
+    });
+}
+
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -545,7 +558,12 @@ pub fn rollout(
             e.frames.push(last);
             let (success, _) = e.done.unwrap_or((false, o.horizon));
             let path = dir.join(format!("{}-episode-{:03}.gif", agent.name(), e.number));
-            video::write_gif(&path, &e.frames, sw, sh, success).map_err(|message| {
+            let caption = format!(
+                "{}: {}",
+                agent.name(),
+                e.env.instruction().unwrap_or("(no instruction)")
+            );
+            video::write_gif(&path, &e.frames, sw, sh, success, &caption).map_err(|message| {
                 RolloutError::Write {
                     path: path.clone(),
                     message,

@@ -1,14 +1,53 @@
-//! Rollouts as animated GIFs: each observation the agent saw, scaled up 4x, inside a frame
-//! that turns green on success or red on failure at the end, with a progress strip along
-//! the bottom (one tick per frame at 5 Hz, so the GIF plays at the control rate).
+//! Rollouts as animated GIFs: each observation the agent saw, scaled up 4x, under a caption
+//! (the agent and its instruction; at the end, success or failure), inside a frame that
+//! turns green on success or red on failure at the end, with a progress strip along the
+//! bottom (one tick per frame at 5 Hz, so the GIF plays at the control rate).
 
 use std::path::Path;
 
 use image::codecs::gif::{GifEncoder, Repeat};
 use image::{Delay, Frame, RgbaImage};
+use plotters::prelude::*;
 
 const SCALE: usize = 4;
 const BORDER: usize = 6;
+/// Height of the caption band above the picture.
+const CAPTION: usize = 40;
+
+/// Writes `lines` in white on the dark band at the top of the RGB8 image `rgb`.
+fn caption(rgb: &mut [u8], w: usize, h: usize, lines: &[String]) -> Result<(), String> {
+    crate::register_font();
+    let area = BitMapBackend::with_buffer(rgb, (w as u32, h as u32)).into_drawing_area();
+    let style = ("sans-serif", 14).into_font().color(&WHITE);
+    for (k, line) in lines.iter().enumerate() {
+        area.draw(&Text::new(
+            line.clone(),
+            (6, 4 + 17 * k as i32),
+            style.clone(),
+        ))
+        .map_err(|e| e.to_string())?;
+    }
+    area.present().map_err(|e| e.to_string())
+}
+
+/// `text` cut into lines of at most `width` characters at spaces (two lines at most).
+fn wrap(text: &str, width: usize) -> Vec<String> {
+    let mut lines: Vec<String> = vec![String::new()];
+    for word in text.split_whitespace() {
+        let last = lines.last_mut().map_or(0, |l| l.len());
+        if last > 0 && last + 1 + word.len() > width {
+            lines.push(String::new());
+        }
+        if let Some(l) = lines.last_mut() {
+            if !l.is_empty() {
+                l.push(' ');
+            }
+            l.push_str(word);
+        }
+    }
+    lines.truncate(2);
+    lines
+}
 
 /// Writes `frames` (RGB8 `w x h`) to `path`; the last frame's border says `success`.
 pub(crate) fn write_gif(
@@ -17,11 +56,13 @@ pub(crate) fn write_gif(
     w: usize,
     h: usize,
     success: bool,
+    text: &str,
 ) -> Result<(), String> {
     if let Some(dir) = path.parent() {
         std::fs::create_dir_all(dir).map_err(|e| e.to_string())?;
     }
-    let (fw, fh) = (w * SCALE + 2 * BORDER, h * SCALE + 2 * BORDER + 8);
+    let (fw, fh) = (w * SCALE + 2 * BORDER, CAPTION + h * SCALE + 2 * BORDER + 8);
+    let chars = fw / 8;
     let file = std::fs::File::create(path).map_err(|e| e.to_string())?;
     let mut encoder = GifEncoder::new_with_speed(std::io::BufWriter::new(file), 10);
     encoder
@@ -35,13 +76,35 @@ pub(crate) fn write_gif(
             (true, true) => [40, 200, 60, 255],
             (true, false) => [220, 40, 40, 255],
         };
+        // The caption band, drawn on an RGB buffer, then the frame around the picture.
+        let mut band = vec![30u8; fw * CAPTION * 3];
+        let mut lines = wrap(text, chars);
+        if last {
+            lines.truncate(1);
+            lines.push(format!(
+                "{} after {} ticks",
+                if success { "SUCCESS" } else { "FAILURE" },
+                n - 1
+            ));
+        }
+        caption(&mut band, fw, CAPTION, &lines)?;
         let mut img = RgbaImage::from_pixel(fw as u32, fh as u32, image::Rgba(border));
+        for y in 0..CAPTION {
+            for x in 0..fw {
+                let i = (y * fw + x) * 3;
+                img.put_pixel(
+                    x as u32,
+                    y as u32,
+                    image::Rgba([band[i], band[i + 1], band[i + 2], 255]),
+                );
+            }
+        }
         for y in 0..h * SCALE {
             for x in 0..w * SCALE {
                 let i = ((y / SCALE) * w + x / SCALE) * 3;
                 img.put_pixel(
                     (x + BORDER) as u32,
-                    (y + BORDER) as u32,
+                    (y + BORDER + CAPTION) as u32,
                     image::Rgba([rgb[i], rgb[i + 1], rgb[i + 2], 255]),
                 );
             }

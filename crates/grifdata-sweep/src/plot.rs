@@ -2,22 +2,16 @@
 //! over seeds, chance level, and the paper's four points for reference.
 
 use std::path::Path;
-use std::sync::Once;
 
 use plotters::prelude::*;
 
 use crate::report::PAPER;
 use crate::{Result, Summary, SweepError, Variant};
 
-static FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
-static REGISTER: Once = Once::new();
-
 /// Draws the plot.
 #[allow(clippy::too_many_lines, reason = "one chart, drawn series by series")]
 pub fn plot(s: &Summary, path: &Path) -> Result<()> {
-    REGISTER.call_once(|| {
-        let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, FONT);
-    });
+    grifdata_rollout::register_font();
     let err = |e: String| SweepError::Plot {
         path: path.to_path_buf(),
         message: e,
@@ -157,9 +151,7 @@ pub fn plot(s: &Summary, path: &Path) -> Result<()> {
 #[allow(clippy::too_many_lines, reason = "one chart, drawn series by series")]
 pub fn plot_policy(s: &crate::policy::PolicySweep, path: &Path) -> Result<()> {
     use grifdata_train::bc::PolicyMethod;
-    REGISTER.call_once(|| {
-        let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, FONT);
-    });
+    grifdata_rollout::register_font();
     let err = |e: String| SweepError::Plot {
         path: path.to_path_buf(),
         message: e,

@@ -118,6 +118,13 @@ fn videos_show_the_rollouts() {
             .unwrap();
         // One frame per tick taken, plus the last observation.
         assert_eq!(frames.len() as u64, e.ticks + 1, "{}", path.display());
+        // The caption band above the picture carries text: near-white pixels on the dark band.
+        let first = frames[0].buffer();
+        let lit = (0..first.width())
+            .flat_map(|x| (0..40).map(move |y| (x, y)))
+            .filter(|&(x, y)| first.get_pixel(x, y).0[0] > 200)
+            .count();
+        assert!(lit > 100, "{lit} caption pixels in {}", path.display());
     }
     assert!(!dir.path().join("expert-episode-002.gif").exists());
 }
