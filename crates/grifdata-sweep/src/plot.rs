@@ -212,15 +212,9 @@ pub fn plot_policy(s: &crate::policy::PolicySweep, path: &Path) -> Result<()> {
         bs.sort_unstable();
         bs.dedup();
         for b in bs {
-            let cells: Vec<_> = s
-                .cells
-                .iter()
-                .filter(|c| c.method == *m && c.budget == b)
-                .collect();
-            let k = cells.iter().map(|c| c.success.successes).sum();
-            let n = cells.iter().map(|c| c.success.episodes).sum();
-            let r = grifdata_rollout::Rate::new(k, n);
-            points.push((b as f64, 100.0 * r.rate, 100.0 * r.low, 100.0 * r.high));
+            if let Some(r) = crate::policy::pooled(s, *m, b) {
+                points.push((b as f64, 100.0 * r.rate, 100.0 * r.low, 100.0 * r.high));
+            }
         }
         let band: Vec<(f64, f64)> = points
             .iter()

@@ -193,7 +193,7 @@ pub(crate) fn run_cells(
 }
 
 /// Success of `method` at `budget`, pooled over seeds.
-fn pooled(s: &PolicySweep, method: PolicyMethod, budget: u64) -> Option<Rate> {
+pub(crate) fn pooled(s: &PolicySweep, method: PolicyMethod, budget: u64) -> Option<Rate> {
     let cells: Vec<&PolicyCell> = s
         .cells
         .iter()

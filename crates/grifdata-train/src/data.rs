@@ -69,14 +69,17 @@ fn int_column<'a>(batch: &'a RecordBatch, name: &str) -> Option<&'a arrow_array:
         .and_then(|c| c.as_primitive_opt::<Int64Type>())
 }
 
-/// Reads and decodes the `wanted` frames of `camera`, in parallel.
-pub fn load_frames(
+/// Calls `f` with every record batch of the dataset's data files, with the file and the
+/// batch's episode and frame index columns.
+fn each_batch(
     dataset: &Dataset,
-    camera: &str,
-    wanted: &HashSet<(u64, u32)>,
-    progress: &(dyn Fn(u64, u64) + Sync),
-) -> Result<FrameCache> {
-    let mut encoded: Vec<((u64, u32), Vec<u8>)> = Vec::with_capacity(wanted.len());
+    f: &mut dyn FnMut(
+        &std::path::Path,
+        &RecordBatch,
+        &arrow_array::Int64Array,
+        &arrow_array::Int64Array,
+    ) -> Result<()>,
+) -> Result<()> {
     for file in dataset.data_files()? {
         for batch in dataset.frames(&file, 4096)? {
             let batch = batch.map_err(|e| TrainError::Data(format!("{}: {e}", file.display())))?;
@@ -89,23 +92,38 @@ pub fn load_frames(
                     file.display()
                 )));
             };
-            let images = batch
-                .column_by_name(camera)
-                .and_then(|c| grifdata_format::schema::image_bytes(c.as_ref()))
-                .ok_or_else(|| {
-                    TrainError::Data(format!(
-                        "{}: column {camera} is not an image struct",
-                        file.display()
-                    ))
-                })?;
-            for r in 0..batch.num_rows() {
-                let key = (ep.value(r) as u64, fr.value(r) as u32);
-                if wanted.contains(&key) && !images.is_null(r) {
-                    encoded.push((key, images.value(r).to_vec()));
-                }
-            }
+            f(&file, &batch, ep, fr)?;
         }
     }
+    Ok(())
+}
+
+/// Reads and decodes the `wanted` frames of `camera`, in parallel.
+pub fn load_frames(
+    dataset: &Dataset,
+    camera: &str,
+    wanted: &HashSet<(u64, u32)>,
+    progress: &(dyn Fn(u64, u64) + Sync),
+) -> Result<FrameCache> {
+    let mut encoded: Vec<((u64, u32), Vec<u8>)> = Vec::with_capacity(wanted.len());
+    each_batch(dataset, &mut |file, batch, ep, fr| {
+        let images = batch
+            .column_by_name(camera)
+            .and_then(|c| grifdata_format::schema::image_bytes(c.as_ref()))
+            .ok_or_else(|| {
+                TrainError::Data(format!(
+                    "{}: column {camera} is not an image struct",
+                    file.display()
+                ))
+            })?;
+        for r in 0..batch.num_rows() {
+            let key = (ep.value(r) as u64, fr.value(r) as u32);
+            if wanted.contains(&key) && !images.is_null(r) {
+                encoded.push((key, images.value(r).to_vec()));
+            }
+        }
+        Ok(())
+    })?;
     let missing = wanted.len() - encoded.len();
     if missing > 0 {
         return Err(TrainError::Data(format!(
@@ -155,49 +173,38 @@ pub fn load_vectors(
     column: &str,
 ) -> Result<HashMap<(u64, u32), Vec<f32>>> {
     let mut out = HashMap::new();
-    for file in dataset.data_files()? {
-        for batch in dataset.frames(&file, 4096)? {
-            let batch = batch.map_err(|e| TrainError::Data(format!("{}: {e}", file.display())))?;
-            let (Some(ep), Some(fr)) = (
-                int_column(&batch, "episode_index"),
-                int_column(&batch, "frame_index"),
-            ) else {
-                return Err(TrainError::Data(format!(
-                    "{}: no episode_index / frame_index columns",
+    each_batch(dataset, &mut |file, batch, ep, fr| {
+        let actions = batch
+            .column_by_name(column)
+            .and_then(|c| c.as_fixed_size_list_opt())
+            .ok_or_else(|| {
+                TrainError::Data(format!(
+                    "{}: no {column} column (a fixed-size list); behaviour cloning needs it",
                     file.display()
-                )));
-            };
-            let actions = batch
-                .column_by_name(column)
-                .and_then(|c| c.as_fixed_size_list_opt())
-                .ok_or_else(|| {
-                    TrainError::Data(format!(
-                        "{}: no {column} column (a fixed-size list); behaviour cloning needs it",
-                        file.display()
-                    ))
-                })?;
-            let values = actions
-                .values()
-                .as_primitive_opt::<arrow_array::types::Float32Type>()
-                .ok_or_else(|| {
-                    TrainError::Data(format!(
-                        "{}: {column} values are not float32",
-                        file.display()
-                    ))
-                })?;
-            let width = actions.value_length() as usize;
-            for r in 0..batch.num_rows() {
-                let e = ep.value(r) as u64;
-                if episodes.contains(&e) && !actions.is_null(r) {
-                    let start = actions.value_offset_at(r);
-                    out.insert(
-                        (e, fr.value(r) as u32),
-                        values.values()[start..start + width].to_vec(),
-                    );
-                }
+                ))
+            })?;
+        let values = actions
+            .values()
+            .as_primitive_opt::<arrow_array::types::Float32Type>()
+            .ok_or_else(|| {
+                TrainError::Data(format!(
+                    "{}: {column} values are not float32",
+                    file.display()
+                ))
+            })?;
+        let width = actions.value_length() as usize;
+        for r in 0..batch.num_rows() {
+            let e = ep.value(r) as u64;
+            if episodes.contains(&e) && !actions.is_null(r) {
+                let start = actions.value_offset_at(r);
+                out.insert(
+                    (e, fr.value(r) as u32),
+                    values.values()[start..start + width].to_vec(),
+                );
             }
         }
-    }
+        Ok(())
+    })?;
     Ok(out)
 }
 

@@ -113,6 +113,16 @@ pub struct Tensor {
     pub data: Vec<f32>,
 }
 
+/// Number of values in `params`.
+pub(crate) fn parameter_count(params: &[Tensor]) -> usize {
+    params.iter().map(|t| t.data.len()).sum()
+}
+
+/// Zeroed gradients shaped like `params`.
+pub(crate) fn zero_grads(params: &[Tensor]) -> Vec<Vec<f32>> {
+    params.iter().map(|t| vec![0.0; t.data.len()]).collect()
+}
+
 /// Indices of the tensors of one transformer layer.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct LayerIds {
@@ -324,16 +334,13 @@ impl Model {
     /// Number of parameters.
     #[must_use]
     pub fn parameter_count(&self) -> usize {
-        self.params.iter().map(|t| t.data.len()).sum()
+        parameter_count(&self.params)
     }
 
     /// Zeroed gradients shaped like the parameters.
     #[must_use]
     pub fn zero_grads(&self) -> Vec<Vec<f32>> {
-        self.params
-            .iter()
-            .map(|t| vec![0.0; t.data.len()])
-            .collect()
+        zero_grads(&self.params)
     }
 
     pub(crate) fn p(&self, i: usize) -> &[f32] {

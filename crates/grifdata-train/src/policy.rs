@@ -163,16 +163,13 @@ impl Policy {
     /// Number of parameters.
     #[must_use]
     pub fn parameter_count(&self) -> usize {
-        self.params.iter().map(|t| t.data.len()).sum()
+        crate::model::parameter_count(&self.params)
     }
 
     /// Zeroed gradients shaped like the parameters.
     #[must_use]
     pub fn zero_grads(&self) -> Vec<Vec<f32>> {
-        self.params
-            .iter()
-            .map(|t| vec![0.0; t.data.len()])
-            .collect()
+        crate::model::zero_grads(&self.params)
     }
 
     fn p(&self, i: usize) -> &[f32] {
