@@ -16,8 +16,8 @@ fn bytes(v: &[f32]) -> Vec<u8> {
 }
 
 /// Writes `tensors` under their names (and the moments of `optim`, an optimizer over the
-/// same tensors in the same order) with `meta` and the step in the metadata, to a temporary
-/// file renamed into place.
+/// leading tensors in the same order: all of them, or the first few when the rest are
+/// frozen) with `meta` and the step in the metadata, to a temporary file renamed into place.
 pub(crate) fn save_tensors(
     path: &Path,
     tensors: &[&Tensor],
@@ -30,7 +30,7 @@ pub(crate) fn save_tensors(
         .map(|t| (t.name.clone(), t.shape.clone(), bytes(&t.data)))
         .collect();
     if let Some(o) = optim {
-        for (i, t) in tensors.iter().enumerate() {
+        for (i, t) in tensors.iter().enumerate().take(o.m.len()) {
             owned.push((
                 format!("adam.m.{}", t.name),
                 t.shape.clone(),
@@ -137,7 +137,7 @@ impl Stored {
     }
 
     /// Fills every tensor of `tensors` from the file by name and shape; returns the
-    /// optimizer over them (in that order) when the file has its moments.
+    /// optimizer when the file has its moments, over the leading tensors that have them.
     pub(crate) fn fill(&self, tensors: &mut [&mut Tensor]) -> Result<Option<AdamW>> {
         let stored = SafeTensors::deserialize(&self.data).map_err(|e| self.bad(e.to_string()))?;
         for t in tensors.iter_mut() {
@@ -150,9 +150,13 @@ impl Stored {
         else {
             return Ok(None);
         };
-        let sizes: Vec<usize> = tensors.iter().map(|t| t.data.len()).collect();
+        let optimized = tensors
+            .iter()
+            .take_while(|t| stored.tensor(&format!("adam.m.{}", t.name)).is_ok())
+            .count();
+        let sizes: Vec<usize> = tensors[..optimized].iter().map(|t| t.data.len()).collect();
         let mut o = AdamW::new(oc, &sizes);
-        for (i, t) in tensors.iter().enumerate() {
+        for (i, t) in tensors[..optimized].iter().enumerate() {
             o.m[i] = self.read(&stored, &format!("adam.m.{}", t.name), &t.shape)?;
             o.v[i] = self.read(&stored, &format!("adam.v.{}", t.name), &t.shape)?;
         }

@@ -141,7 +141,7 @@ fn a_policy_run_repeats_and_resumes_to_the_same_weights() {
 }
 
 #[test]
-fn frozen_towers_need_an_alignment_run() {
+fn frozen_towers_need_an_alignment_run_keep_its_towers_and_resume() {
     let dir = tempfile::tempdir().unwrap();
     let root = dir.path().join("ds");
     colour_dataset_with(&root, 160, action);
@@ -149,4 +149,40 @@ fn frozen_towers_need_an_alignment_run() {
     o.freeze_towers = true;
     let err = train_policy(&root, &dir.path().join("f"), &o, false, &()).unwrap_err();
     assert!(err.to_string().contains("alignment run"), "{err}");
+    // With one: the towers stay the alignment run's, and a killed run resumes to the same
+    // weights (the optimizer covers the policy only).
+    let mut t = grifdata_train::TrainOptions::new(160);
+    t.steps = 10;
+    t.batch_size = 64;
+    let align = dir.path().join("align");
+    grifdata_train::train(&root, &align, &t, false, &()).unwrap();
+    o.align_run = Some(align.clone());
+    train_policy(&root, &dir.path().join("f"), &o, false, &()).unwrap();
+    let stored = PolicyModel::load(&dir.path().join("f")).unwrap();
+    let before = std::fs::read(align.join("checkpoint.safetensors")).unwrap();
+    let tensors = safetensors::SafeTensors::deserialize(&before).unwrap();
+    for t in &stored.towers.params {
+        let bytes: Vec<u8> = t.data.iter().flat_map(|v| v.to_le_bytes()).collect();
+        assert_eq!(
+            tensors.tensor(&t.name).unwrap().data(),
+            &bytes[..],
+            "{}",
+            t.name
+        );
+    }
+    let crashed = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        train_policy(
+            &root,
+            &dir.path().join("g"),
+            &o,
+            false,
+            &CrashAfter::new(45),
+        )
+    }));
+    assert!(crashed.is_err(), "the simulated crash did not happen");
+    train_policy(&root, &dir.path().join("g"), &o, true, &()).unwrap();
+    assert_eq!(
+        weights(&dir.path().join("g")),
+        weights(&dir.path().join("f"))
+    );
 }
