@@ -187,19 +187,7 @@ pub fn plot_policy(s: &crate::policy::PolicySweep, path: &Path) -> Result<()> {
         .draw()
         .map_err(|e| err(e.to_string()))?;
     let colors = [RGBColor(31, 119, 180), RGBColor(214, 39, 40)];
-    let mut methods: Vec<PolicyMethod> = s
-        .cells
-        .iter()
-        .map(|c| c.method)
-        .filter(|m| m.follows_language())
-        .collect();
-    // In the order they first appear.
-    let mut seen = Vec::new();
-    methods.retain(|m| {
-        let new = !seen.contains(m);
-        seen.push(*m);
-        new
-    });
+    let methods = s.language_methods();
     for (i, m) in methods.iter().enumerate() {
         let color = colors[i % colors.len()];
         let mut points: Vec<(f64, f64, f64, f64)> = Vec::new();

@@ -207,22 +207,24 @@ pub(crate) fn pooled(s: &PolicySweep, method: PolicyMethod, budget: u64) -> Opti
     Some(Rate::new(k, n))
 }
 
+impl PolicySweep {
+    /// The instruction-following methods of the cells, in the order they first appear.
+    #[must_use]
+    pub fn language_methods(&self) -> Vec<PolicyMethod> {
+        let mut methods: Vec<PolicyMethod> = Vec::new();
+        for c in &self.cells {
+            if c.method.follows_language() && !methods.contains(&c.method) {
+                methods.push(c.method);
+            }
+        }
+        methods
+    }
+}
+
 /// The table: one row per budget, a column per method; the references below.
 #[must_use]
 pub fn policy_table(s: &PolicySweep) -> Vec<String> {
-    let mut methods: Vec<PolicyMethod> = s
-        .cells
-        .iter()
-        .map(|c| c.method)
-        .filter(|m| m.follows_language())
-        .collect();
-    // In the order they first appear.
-    let mut seen = Vec::new();
-    methods.retain(|m| {
-        let new = !seen.contains(m);
-        seen.push(*m);
-        new
-    });
+    let methods = s.language_methods();
     let mut budgets: Vec<u64> = s.cells.iter().map(|c| c.budget).collect();
     budgets.sort_unstable_by(|a, b| b.cmp(a));
     budgets.dedup();

@@ -437,17 +437,18 @@ struct Row {
 /// One step's inputs.
 #[derive(Debug, Default)]
 struct PolicyBatch {
-    /// Goal rows: `(s0, g)` images for h, observations, actions.
+    /// Policy rows, goal rows first, then language rows: observations, normalized states
+    /// and actions, in the order the policy sees them in one forward pass.
+    obs: Vec<f32>,
+    states: Vec<f32>,
+    actions: Vec<f32>,
+    /// How many leading rows are goal rows.
+    goal_rows: usize,
+    /// Goal rows' `(s0, g)` images for h.
     goal_pairs: Vec<f32>,
-    goal_obs: Vec<f32>,
-    goal_states: Vec<f32>,
-    goal_actions: Vec<f32>,
-    /// Language rows: tokens for f, observations, actions.
+    /// Language rows' tokens for f.
     tokens: Vec<u32>,
     lens: Vec<usize>,
-    lang_obs: Vec<f32>,
-    lang_states: Vec<f32>,
-    lang_actions: Vec<f32>,
     /// Alignment pairs: `(s0, g)` images, tokens, positive classes.
     align_pairs: Vec<f32>,
     align_tokens: Vec<u32>,
@@ -595,9 +596,10 @@ fn build_batch(
                 &a,
                 &mut b.goal_pairs[at..],
             )?;
-            observe(&mut rng, &mut aug, r.episode, r.frame, &mut b.goal_obs)?;
-            data.targets(r.episode, r.frame, &mut b.goal_actions, &mut b.goal_states)?;
+            observe(&mut rng, &mut aug, r.episode, r.frame, &mut b.obs)?;
+            data.targets(r.episode, r.frame, &mut b.actions, &mut b.states)?;
         }
+        b.goal_rows = o.batch_size;
     }
     let text = |rng: &mut Rng, task: u64| -> Result<(Vec<u32>, usize)> {
         let original = &data.tasks[task as usize];
@@ -616,8 +618,8 @@ fn build_batch(
             let (ids, len) = text(&mut rng, r.task.unwrap_or(0))?;
             b.tokens.extend(ids);
             b.lens.push(len);
-            observe(&mut rng, &mut aug, r.episode, r.frame, &mut b.lang_obs)?;
-            data.targets(r.episode, r.frame, &mut b.lang_actions, &mut b.lang_states)?;
+            observe(&mut rng, &mut aug, r.episode, r.frame, &mut b.obs)?;
+            data.targets(r.episode, r.frame, &mut b.actions, &mut b.states)?;
         }
         trim_tokens(&mut b.tokens, &b.lens, shape.tokenizer.max_len);
     }
@@ -688,7 +690,7 @@ fn policy_step(
     let towers: &Model = tower_model;
     let embed = towers.config.embed;
     let train_towers = !o.freeze_towers;
-    let ng = b.goal_actions.len() / policy.config.action_dim;
+    let ng = b.goal_rows;
     let nl = b.lens.len();
     // Task embeddings.
     let (goal_u, goal_cache) = if ng > 0 {
@@ -703,25 +705,21 @@ fn policy_step(
     } else {
         (Vec::new(), None)
     };
-    let mut z = goal_u.clone();
+    let mut z = goal_u;
     z.extend_from_slice(&lang_u);
     let norms = normalize_rows(&mut z, embed);
-    let mut obs = b.goal_obs.clone();
-    obs.extend_from_slice(&b.lang_obs);
-    let mut state = b.goal_states.clone();
-    state.extend_from_slice(&b.lang_states);
     let n = ng + nl;
-    let (pred, pcache) = policy.forward(&obs, &z, &state, n, true);
+    let (pred, pcache) = policy.forward(&b.obs, &z, &b.states, n, true);
     let d = policy.config.action_dim;
     let mut losses = StepLosses::default();
     let mut d_pred = Vec::with_capacity(n * d);
     if ng > 0 {
-        let (l, g) = mse(&pred[..ng * d], &b.goal_actions, 1.0);
+        let (l, g) = mse(&pred[..ng * d], &b.actions[..ng * d], 1.0);
         losses.goal = Some(l);
         d_pred.extend(g);
     }
     if nl > 0 {
-        let (l, g) = mse(&pred[ng * d..], &b.lang_actions, 1.0);
+        let (l, g) = mse(&pred[ng * d..], &b.actions[ng * d..], 1.0);
         losses.language = Some(l);
         d_pred.extend(g);
     }
