@@ -463,6 +463,13 @@ pub struct SynthArgs {
     /// Replace a non-empty --out.
     #[arg(long)]
     pub force: bool,
+    /// Only episodes in these scenes (numbers, see --list-scenes) [default: every scene].
+    #[arg(long, value_delimiter = ',')]
+    pub scenes: Vec<usize>,
+    /// Only tasks of these skills (see --list-skills) [default: every skill]; play
+    /// episodes wander as always.
+    #[arg(long, value_delimiter = ',')]
+    pub skills: Vec<String>,
     /// Print the skills with an example instruction each, and exit.
     #[arg(long)]
     pub list_skills: bool,
@@ -696,6 +703,17 @@ pub struct TrainPolicyArgs {
     /// No random crop and colour jitter.
     #[arg(long)]
     pub no_augment: bool,
+    /// Predict the next N actions at once (action chunking); a rollout carries out the
+    /// chunk before it looks again (see `rollout --execute`).
+    #[arg(long, default_value_t = 4)]
+    pub chunk: usize,
+    /// How the policy's encoder turns its last feature map into the head's input.
+    #[arg(long, value_enum, default_value_t = ReadoutArg::Keypoints)]
+    pub readout: ReadoutArg,
+    /// The policy encoder's conv channels per block, each block a 3x3 stride-2 conv
+    /// (4 blocks: a 4x4 last map at 64x64; 3 blocks: 8x8).
+    #[arg(long, value_delimiter = ',', default_value = "16,32,64,128")]
+    pub channels: Vec<usize>,
     /// Run directory [default: runs/policy-{method}-budget-{B}-seed-{S}].
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -708,6 +726,19 @@ pub struct TrainPolicyArgs {
     /// Compute threads (default: all cores).
     #[arg(long)]
     pub threads: Option<usize>,
+}
+
+/// How the policy encoder's last map becomes features.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ReadoutArg {
+    /// The whole map, flattened.
+    Flatten,
+    /// A spatial softmax per channel, read as its expected (x, y): where each feature is.
+    Keypoints,
+    /// The keypoints, and 8 more that the task embedding points: each scores every
+    /// position against a query made from z, so the policy reads where the thing the
+    /// instruction (or goal) names is.
+    Attention,
 }
 
 /// Policy training methods.
@@ -758,6 +789,10 @@ pub struct RolloutArgs {
     /// to set beside its training loss.
     #[arg(long)]
     pub open_loop: bool,
+    /// A chunking policy (`train-policy --chunk N`) carries out this many actions of each
+    /// chunk before it looks again [default: the whole chunk].
+    #[arg(long)]
+    pub execute: Option<u64>,
     /// Where rollouts.json goes [default: `RUN_DIR`, or rollouts/{expert,random}].
     #[arg(long)]
     pub out: Option<PathBuf>,

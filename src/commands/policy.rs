@@ -5,9 +5,10 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 use grifdata_rollout::{Agent, RolloutOptions, RolloutReport};
 use grifdata_train::bc::{PolicyMethod, PolicyModel, PolicyOptions};
+use grifdata_train::policy::Readout;
 
 use super::train::set_threads;
-use crate::cli::{PolicyMethodArg, RolloutArgs, TrainPolicyArgs};
+use crate::cli::{PolicyMethodArg, ReadoutArg, RolloutArgs, TrainPolicyArgs};
 use crate::exit::Outcome;
 use crate::{output, progress};
 
@@ -42,6 +43,13 @@ pub fn train(args: &TrainPolicyArgs, quiet: bool) -> anyhow::Result<Outcome> {
     o.freeze_towers = args.freeze_towers;
     o.align_weight = args.align_weight;
     o.augment = !args.no_augment;
+    o.readout = match args.readout {
+        ReadoutArg::Flatten => Readout::Flatten,
+        ReadoutArg::Keypoints => Readout::Keypoints,
+        ReadoutArg::Attention => Readout::Attention,
+    };
+    o.channels.clone_from(&args.channels);
+    o.chunk = args.chunk.max(1);
     o.checkpoint_every = args.checkpoint_every;
     let out = args.out.clone().unwrap_or_else(|| o.default_run_dir());
     let bar = progress::Bar::new("", quiet);
@@ -107,6 +115,7 @@ pub fn rollout_options(args: &RolloutArgs) -> anyhow::Result<RolloutOptions> {
         videos: if args.video.is_some() { args.videos } else { 0 },
         video_dir: args.video.clone(),
         open_loop: args.open_loop,
+        execute: args.execute,
     })
 }
 

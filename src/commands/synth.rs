@@ -68,6 +68,7 @@ pub fn run(args: &SynthArgs, quiet: bool) -> anyhow::Result<Outcome> {
     options.width = width;
     options.height = height;
     options.camera_hz = args.camera_hz;
+    options.filter = grifdata_sim::TaskFilter::from_names(&args.scenes, &args.skills)?;
     // Written into a staging sibling and renamed, so a failed run leaves --out as it was.
     let staging = out.with_file_name(format!(
         ".{}.grif-synth-tmp",

@@ -204,3 +204,52 @@ fn the_lists_show_the_world_counts() {
         "{stdout}"
     );
 }
+
+#[test]
+fn the_skill_and_scene_filters_choose_what_is_generated() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    let mut args = SMALL.to_vec();
+    args.extend(["--skills", "push_to_side,knock_over", "--scenes", "3,17"]);
+    let (code, text) = synth(&out, &args);
+    assert_eq!(code, Some(0), "{text}");
+    let manifest: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("synth_manifest.json")).unwrap()).unwrap();
+    let episodes = manifest["episodes"].as_array().unwrap();
+    let mut scenes = std::collections::BTreeSet::new();
+    let mut skills = std::collections::BTreeSet::new();
+    for e in episodes {
+        scenes.insert(e["scene"].as_str().unwrap().to_owned());
+        if let Some(s) = e["skill"].as_str() {
+            skills.insert(s.to_owned());
+        }
+    }
+    assert_eq!(scenes.len(), 2, "{scenes:?}");
+    assert!(
+        skills
+            .iter()
+            .all(|s| s == "push_to_side" || s == "knock_over")
+            && !skills.is_empty(),
+        "{skills:?}"
+    );
+    // Labeled episodes say the skill's words.
+    for e in episodes.iter().filter(|e| !e["instruction"].is_null()) {
+        let text = e["instruction"].as_str().unwrap();
+        assert!(
+            text.starts_with("push ") || text.starts_with("knock over "),
+            "{text}"
+        );
+    }
+    let (code, text) = synth(&dir.path().join("bad"), &["--skills", "juggle"]);
+    assert_eq!(code, Some(1));
+    assert!(
+        text.contains("--skills") && text.contains("push_to_side"),
+        "{text}"
+    );
+    let (code, text) = synth(&dir.path().join("bad"), &["--scenes", "24"]);
+    assert_eq!(code, Some(1));
+    assert!(
+        text.contains("--scenes") && text.contains("0 to 23"),
+        "{text}"
+    );
+}

@@ -41,8 +41,8 @@ use grifdata_format::rng::Rng;
 use grifdata_format::{BadOption, Progress};
 use grifdata_ingest::frame::{FrameInput, process};
 use grifdata_ingest::{Fit, ImageOptions};
-use grifdata_sim::skills::{SKILLS, Skill};
-use grifdata_sim::{Env, EvalFilter};
+use grifdata_sim::skills::Skill;
+use grifdata_sim::{Env, TaskFilter};
 use grifdata_train::bc::PolicyModel;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -104,6 +104,10 @@ pub struct RolloutOptions {
     /// worlds, seen through the harness, to set beside its training loss).
     #[serde(default)]
     pub open_loop: bool,
+    /// Actions of a chunking policy's chunk carried out before it looks again (default:
+    /// the whole chunk; the open-loop diagnostic always looks every tick).
+    #[serde(default)]
+    pub execute: Option<u64>,
 }
 
 impl Default for RolloutOptions {
@@ -119,43 +123,14 @@ impl Default for RolloutOptions {
             videos: 0,
             video_dir: None,
             open_loop: false,
+            execute: None,
         }
     }
 }
 
 impl RolloutOptions {
-    fn filter(&self) -> Result<EvalFilter> {
-        let mut skills = Vec::new();
-        for name in &self.skills {
-            let s = SKILLS.iter().find(|s| s.name() == name).ok_or_else(|| {
-                let known: Vec<&str> = SKILLS.iter().map(|s| s.name()).collect();
-                BadOption::new(
-                    "skills",
-                    name,
-                    format!("is not a skill; the skills are {}", known.join(", ")),
-                )
-            })?;
-            skills.push(*s);
-        }
-        if let Some(bad) = self
-            .scenes
-            .iter()
-            .find(|s| **s >= grifdata_sim::world::SCENES)
-        {
-            return Err(BadOption::new(
-                "scenes",
-                bad,
-                format!(
-                    "scenes are numbered 0 to {}",
-                    grifdata_sim::world::SCENES - 1
-                ),
-            )
-            .into());
-        }
-        Ok(EvalFilter {
-            scenes: self.scenes.clone(),
-            skills,
-        })
+    fn filter(&self) -> Result<TaskFilter> {
+        Ok(TaskFilter::from_names(&self.scenes, &self.skills)?)
     }
 
     fn check(&self) -> Result<()> {
@@ -251,6 +226,10 @@ pub struct EpisodeOutcome {
     pub success: bool,
     /// Ticks taken (to success, or the horizon).
     pub ticks: u64,
+    /// The proprioceptive state at the end (`x, y, z, roll, pitch, yaw, gripper`): where
+    /// the gripper was left.
+    #[serde(default)]
+    pub final_state: Vec<f64>,
 }
 
 /// `rollouts.json`: what a rollout measured.
@@ -347,6 +326,8 @@ struct Episode {
     gripper: f64,
     /// Task embedding for a policy.
     z: Vec<f32>,
+    /// A policy's actions still to carry out (the rest of its last chunk).
+    pending: std::collections::VecDeque<[f64; 7]>,
     done: Option<(bool, u64)>,
     frames: Vec<Vec<u8>>,
 }
@@ -409,6 +390,7 @@ pub fn rollout(
                 rng: Rng::new(o.seed, 0x5241_4e44_0000_0000 ^ k),
                 gripper: 1.0,
                 z: Vec::new(),
+                pending: std::collections::VecDeque::new(),
                 done: None,
                 frames: Vec::new(),
             }
@@ -474,57 +456,81 @@ pub fn rollout(
                 })
                 .collect(),
             Agent::Policy(p) => {
-                let frames: Vec<Vec<u8>> = active
+                let execute = if o.open_loop {
+                    1
+                } else {
+                    o.execute
+                        .map_or(p.chunk(), |n| n as usize)
+                        .clamp(1, p.chunk())
+                };
+                // Episodes whose last chunk is carried out look again; the filmed ones are
+                // observed every tick.
+                let filmed = |number: u64| keep_frames && (number as usize) < o.videos;
+                let watch: Vec<usize> = active
+                    .iter()
+                    .copied()
+                    .filter(|&i| episodes[i].pending.is_empty() || filmed(episodes[i].number))
+                    .collect();
+                let mut frames: Vec<Vec<u8>> = watch
                     .par_iter()
                     .map(|&i| observe(episodes[i].number, &episodes[i].env.observe()))
                     .collect::<Result<_>>()?;
-                let z: Vec<f32> = active.iter().flat_map(|&i| episodes[i].z.clone()).collect();
-                let refs: Vec<&[u8]> = frames.iter().map(Vec::as_slice).collect();
-                let states: Vec<Vec<f64>> = active
-                    .iter()
-                    .map(|&i| episodes[i].env.state().to_vec())
-                    .collect();
-                let acts = p.act(&refs, sw, sh, &z, &states);
-                if keep_frames {
-                    for (&i, f) in active.iter().zip(frames) {
-                        if (episodes[i].number as usize) < o.videos {
-                            episodes[i].frames.push(f);
-                        }
+                let mut asking = Vec::new();
+                let mut asked = Vec::new();
+                for (&i, f) in watch.iter().zip(&mut frames) {
+                    let wants = episodes[i].pending.is_empty();
+                    if filmed(episodes[i].number) {
+                        episodes[i]
+                            .frames
+                            .push(if wants { f.clone() } else { std::mem::take(f) });
+                    }
+                    if wants {
+                        asking.push(i);
+                        asked.push(std::mem::take(f));
                     }
                 }
-                let predicted: Vec<[f64; 7]> = acts
-                    .iter()
-                    .map(|a| {
-                        let mut out = [0.0; 7];
-                        for (o, v) in out.iter_mut().zip(a) {
-                            *o = *v;
-                        }
-                        out[6] = out[6].clamp(0.0, 1.0);
-                        out
-                    })
-                    .collect();
+                if !asking.is_empty() {
+                    let z: Vec<f32> = asking.iter().flat_map(|&i| episodes[i].z.clone()).collect();
+                    let refs: Vec<&[u8]> = asked.iter().map(Vec::as_slice).collect();
+                    let states: Vec<Vec<f64>> = asking
+                        .iter()
+                        .map(|&i| episodes[i].env.state().to_vec())
+                        .collect();
+                    let acts = p.act(&refs, sw, sh, &z, &states);
+                    for (&i, chunk) in asking.iter().zip(&acts) {
+                        let steps = chunk.chunks(7).take(execute).map(|a| {
+                            let mut out = [0.0; 7];
+                            for (o, v) in out.iter_mut().zip(a) {
+                                *o = *v;
+                            }
+                            out[6] = out[6].clamp(0.0, 1.0);
+                            out
+                        });
+                        episodes[i].pending.extend(steps);
+                    }
+                }
                 if o.open_loop {
                     open_loop.resize(7, (0.0, 0));
                     let expert: Vec<[f64; 7]> = active
                         .iter()
                         .map(|&i| {
-                            episodes[i]
-                                .script
-                                .get(tick as usize)
-                                .copied()
-                                .unwrap_or(hold)
+                            let episode = &mut episodes[i];
+                            let predicted = episode.pending.pop_front().unwrap_or(hold);
+                            let expert = episode.script.get(tick as usize).copied().unwrap_or(hold);
+                            for (d, slot) in open_loop.iter_mut().enumerate() {
+                                let std = f64::from(p.action_std.get(d).copied().unwrap_or(1.0));
+                                slot.0 += ((predicted[d] - expert[d]) / std).powi(2);
+                                slot.1 += 1;
+                            }
+                            expert
                         })
                         .collect();
-                    for (a, e) in acts.iter().zip(&expert) {
-                        for (d, slot) in open_loop.iter_mut().enumerate() {
-                            let std = f64::from(p.action_std.get(d).copied().unwrap_or(1.0));
-                            slot.0 += ((a[d] - e[d]) / std).powi(2);
-                            slot.1 += 1;
-                        }
-                    }
                     expert
                 } else {
-                    predicted
+                    active
+                        .iter()
+                        .map(|&i| episodes[i].pending.pop_front().unwrap_or(hold))
+                        .collect()
                 }
             }
         };
@@ -582,6 +588,7 @@ pub fn rollout(
                 instruction: e.env.instruction().unwrap_or("").to_owned(),
                 success,
                 ticks,
+                final_state: e.env.state().to_vec(),
             }
         })
         .collect();

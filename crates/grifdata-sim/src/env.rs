@@ -3,6 +3,8 @@
 //! task's own test. Evaluation episodes draw from [`EVAL_STREAM`], disjoint from the
 //! streams of generated episodes, so no evaluation world is a training world.
 
+use grifdata_format::BadOption;
+
 use crate::skills::{Controller, Policy, SKILLS, Skill, Task, propose};
 use crate::world::{self, Rng, SCENES, Scene, World};
 use crate::{MAX_TICKS, render};
@@ -11,13 +13,67 @@ use crate::{MAX_TICKS, render};
 /// use their index as the stream (below 2^32), so the two never meet.
 pub const EVAL_STREAM: u64 = 0x4556_414c_0000_0000;
 
-/// Which scenes and skills evaluation episodes are drawn from (all when empty).
+/// Which scenes and skills episodes are drawn from, generated or evaluated (all when
+/// empty).
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
-pub struct EvalFilter {
+pub struct TaskFilter {
     /// Scene numbers (0..SCENES).
     pub scenes: Vec<usize>,
     /// Skills.
     pub skills: Vec<Skill>,
+}
+
+impl TaskFilter {
+    /// The filter of scene numbers and skill names (the options `scenes` and `skills`).
+    ///
+    /// # Errors
+    /// A scene number out of range or an unknown skill name, with the valid ones.
+    pub fn from_names(scenes: &[usize], skills: &[String]) -> Result<Self, BadOption> {
+        if let Some(bad) = scenes.iter().find(|s| **s >= SCENES) {
+            return Err(BadOption::new(
+                "scenes",
+                bad,
+                format!("scenes are numbered 0 to {}", SCENES - 1),
+            ));
+        }
+        let skills = skills
+            .iter()
+            .map(|name| {
+                Skill::from_name(name).ok_or_else(|| {
+                    let known: Vec<&str> = SKILLS.iter().map(|s| s.name()).collect();
+                    BadOption::new(
+                        "skills",
+                        name,
+                        format!("is not a skill; the skills are {}", known.join(", ")),
+                    )
+                })
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(TaskFilter {
+            scenes: scenes.to_vec(),
+            skills,
+        })
+    }
+
+    /// The scenes to draw from: the filter's, or every scene.
+    #[must_use]
+    pub fn scene_list(&self) -> Vec<usize> {
+        if self.scenes.is_empty() {
+            (0..SCENES).collect()
+        } else {
+            self.scenes.iter().map(|s| s % SCENES).collect()
+        }
+    }
+
+    /// The skills to draw from: the filter's, or every skill.
+    #[must_use]
+    pub fn skill_list(&self) -> &[Skill] {
+        if self.skills.is_empty() {
+            &SKILLS
+        } else {
+            &self.skills
+        }
+    }
 }
 
 /// A steppable environment: reset to a task, step 7-D actions, observe images.
@@ -58,25 +114,17 @@ impl Env {
     pub fn evaluation(
         seed: u64,
         episode: u64,
-        filter: &EvalFilter,
+        filter: &TaskFilter,
         width: usize,
         height: usize,
     ) -> (Self, u32) {
         let mut rng = Rng::new(seed, EVAL_STREAM.wrapping_add(episode));
-        let scenes: Vec<usize> = if filter.scenes.is_empty() {
-            (0..SCENES).collect()
-        } else {
-            filter.scenes.clone()
-        };
-        let skills: &[Skill] = if filter.skills.is_empty() {
-            &SKILLS
-        } else {
-            &filter.skills
-        };
+        let scenes = filter.scene_list();
+        let skills = filter.skill_list();
         let mut last = None;
         let mut unsolved = 0;
         for _ in 0..200 {
-            let scene_index = scenes[rng.index(scenes.len())] % SCENES;
+            let scene_index = scenes[rng.index(scenes.len())];
             let skill = skills[rng.index(skills.len())];
             let env = Self::with_task(scene_index, Some(skill), &mut rng, width, height);
             if env.task.is_some() {

@@ -27,9 +27,9 @@ use grifdata_format::progress::Counter;
 use grifdata_format::{BadOption, Progress};
 use rayon::prelude::*;
 
-pub use env::{EVAL_STREAM, Env, EvalFilter};
-use skills::{Controller, Policy, SKILLS, Task};
-use world::{Held, Rng, SCENES, World};
+pub use env::{EVAL_STREAM, Env, TaskFilter};
+use skills::{Controller, Policy, Skill, Task};
+use world::{Held, Rng, World};
 
 /// Control period at 5 Hz, ns.
 pub const PERIOD_NS: i64 = 200_000_000;
@@ -55,6 +55,8 @@ pub struct SynthOptions {
     pub camera_hz: u32,
     /// JPEG quality of the frames.
     pub jpeg_quality: u8,
+    /// The scenes and skills episodes are drawn from (all by default).
+    pub filter: TaskFilter,
 }
 
 impl SynthOptions {
@@ -70,6 +72,7 @@ impl SynthOptions {
             height: 480,
             camera_hz: 10,
             jpeg_quality: 90,
+            filter: TaskFilter::default(),
         }
     }
 }
@@ -143,10 +146,10 @@ pub struct Rollout {
     pub task: Option<Task>,
 }
 
-/// Rolls out one episode with `policy` in `scene`; retries other worlds and skills until a
-/// skill succeeds (play always succeeds).
+/// Rolls out one episode with `policy` in `scene`, a skill drawn from `skills`; retries
+/// other worlds and skills until a skill succeeds (play always succeeds).
 #[must_use]
-pub fn rollout(scene_index: usize, policy: Policy, rng: &mut Rng) -> Rollout {
+pub fn rollout(scene_index: usize, policy: Policy, skills: &[Skill], rng: &mut Rng) -> Rollout {
     let scene = world::scene(scene_index);
     for attempt in 0..40 {
         let mut world = World::random(scene_index, rng);
@@ -171,7 +174,7 @@ pub fn rollout(scene_index: usize, policy: Policy, rng: &mut Rng) -> Rollout {
                 task: None,
             };
         }
-        let skill = SKILLS[rng.index(SKILLS.len())];
+        let skill = skills[rng.index(skills.len())];
         let Some(task) = skills::propose(&start, &scene, skill, rng) else {
             continue;
         };
@@ -192,7 +195,7 @@ pub fn rollout(scene_index: usize, policy: Policy, rng: &mut Rng) -> Rollout {
         }
     }
     // Every attempt failed (a scene without feasible tasks): play instead.
-    rollout(scene_index, Policy::Play, rng)
+    rollout(scene_index, Policy::Play, skills, rng)
 }
 
 /// Is episode `i` labeled, for an exact share `fraction` spread evenly over the indices.
@@ -215,9 +218,10 @@ pub fn write_episode(options: &SynthOptions, index: usize) -> Result<EpisodeFact
     } else {
         Policy::Teleop
     };
-    let scene_index = rng.index(SCENES);
+    let scenes = options.filter.scene_list();
+    let scene_index = scenes[rng.index(scenes.len())];
     let scene = world::scene(scene_index);
-    let roll = rollout(scene_index, policy, &mut rng);
+    let roll = rollout(scene_index, policy, options.filter.skill_list(), &mut rng);
     let instruction = if labeled {
         roll.task.as_ref().map(|t| t.instruction.clone())
     } else {

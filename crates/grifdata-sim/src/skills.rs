@@ -87,6 +87,12 @@ impl Skill {
             Self::MoveNextTo => "move_next_to",
         }
     }
+    /// The skill whose [`Skill::name`] is `name`.
+    #[must_use]
+    pub fn from_name(name: &str) -> Option<Self> {
+        SKILLS.iter().copied().find(|s| s.name() == name)
+    }
+
     /// An example instruction.
     #[must_use]
     pub fn example(self) -> &'static str {

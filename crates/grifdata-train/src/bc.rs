@@ -31,7 +31,7 @@ use crate::error::{Result, TrainError, io};
 use crate::loss::{info_nce, normalize_backward, normalize_rows};
 use crate::model::{Model, ModelConfig, Tensor};
 use crate::optim::{AdamW, OptimConfig, clamp_theta};
-use crate::policy::{Policy, PolicyConfig};
+use crate::policy::{Policy, PolicyConfig, Readout};
 use crate::run::{
     HeldOut, TaskInput, TrainOptions, dataset_tokenizer, ensure_plan, heldout_set, pick_text,
     reopen_log, trim_tokens, write_image_input, write_json,
@@ -109,10 +109,28 @@ pub struct PolicyOptions {
     /// the image.
     #[serde(default)]
     pub proprio: bool,
+    /// How the policy's encoder reads out its last map.
+    #[serde(default)]
+    pub readout: Readout,
+    /// Actions predicted per step (action chunking): the policy's output is the next `chunk`
+    /// actions, and a rollout carries out several of them before it looks again.
+    #[serde(default = "one_action")]
+    pub chunk: usize,
+    /// The policy encoder's channels per block (each block halves the side).
+    #[serde(default = "default_channels")]
+    pub channels: Vec<usize>,
     /// Checkpoint every this many steps (and at the end).
     pub checkpoint_every: u64,
     /// Tokenizer vocabulary when no alignment run gives one.
     pub vocab: usize,
+}
+
+fn one_action() -> usize {
+    1
+}
+
+fn default_channels() -> Vec<usize> {
+    vec![16, 32, 64, 128]
 }
 
 impl PolicyOptions {
@@ -133,6 +151,9 @@ impl PolicyOptions {
             augment: true,
             paraphrases: true,
             proprio: true,
+            readout: Readout::Keypoints,
+            chunk: 4,
+            channels: default_channels(),
             checkpoint_every: 500,
             vocab: 2000,
         }
@@ -220,6 +241,63 @@ struct Stamp {
     state_mean: Vec<f32>,
     #[serde(default)]
     state_std: Vec<f32>,
+    /// Which state components are angles (absent in runs before angles were coded).
+    #[serde(default)]
+    state_angles: Vec<bool>,
+}
+
+/// How a raw proprioceptive state becomes the policy's input: each component standardized
+/// by the dataset's statistics, except angles (components named roll, pitch or yaw), which
+/// enter as their sine and cosine. An end effector pointing down has its roll at ±π, and a
+/// standardized angle makes -π and π opposite inputs for the same pose.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct StateCoding {
+    /// Per-component mean (empty: the policy sees no state).
+    pub mean: Vec<f32>,
+    /// Per-component standard deviation.
+    pub std: Vec<f32>,
+    /// Per component: an angle, coded as (sin, cos).
+    pub angles: Vec<bool>,
+}
+
+impl StateCoding {
+    /// The coding of a state whose components have `names` (none: no angles).
+    #[must_use]
+    pub fn new(mean: Vec<f32>, std: Vec<f32>, names: Option<&[String]>) -> Self {
+        let angles = (0..mean.len())
+            .map(|i| names.and_then(|n| n.get(i)).is_some_and(|n| is_angle(n)))
+            .collect();
+        StateCoding { mean, std, angles }
+    }
+
+    /// Width of the coded state.
+    #[must_use]
+    pub fn width(&self) -> usize {
+        self.mean.len() + self.angles.iter().filter(|a| **a).count()
+    }
+
+    /// Appends the coding of `raw` (missing components read as 0).
+    pub fn encode(&self, raw: &[f32], out: &mut Vec<f32>) {
+        for (i, (m, s)) in self.mean.iter().zip(&self.std).enumerate() {
+            let v = raw.get(i).copied().unwrap_or(0.0);
+            if self.angles.get(i).copied().unwrap_or(false) {
+                out.extend([v.sin(), v.cos()]);
+            } else {
+                out.push((v - m) / s);
+            }
+        }
+    }
+}
+
+/// Whether a state component's name says it is an angle: its last word is roll, pitch or
+/// yaw (`roll`, `eef_yaw`, `wrist.pitch`).
+fn is_angle(name: &str) -> bool {
+    let last = name
+        .rsplit(|c: char| !c.is_ascii_alphanumeric())
+        .next()
+        .unwrap_or("")
+        .to_ascii_lowercase();
+    matches!(last.as_str(), "roll" | "pitch" | "yaw")
 }
 
 /// A trained policy with its task encoders: what a rollout runs.
@@ -236,10 +314,8 @@ pub struct PolicyModel {
     pub action_mean: Vec<f32>,
     /// Per-component action standard deviation.
     pub action_std: Vec<f32>,
-    /// Per-component state mean (empty: the policy sees no state).
-    pub state_mean: Vec<f32>,
-    /// Per-component state standard deviation.
-    pub state_std: Vec<f32>,
+    /// How the proprioceptive state is coded (empty: the policy sees no state).
+    pub state: StateCoding,
 }
 
 impl PolicyModel {
@@ -300,9 +376,16 @@ impl PolicyModel {
         e
     }
 
+    /// Actions predicted per call: the next [`PolicyModel::chunk`] actions, in order.
+    #[must_use]
+    pub fn chunk(&self) -> usize {
+        (self.policy.config.action_dim / self.action_mean.len().max(1)).max(1)
+    }
+
     /// Actions (in the dataset's units) for `n` RGB8 observations `w x h`, task
     /// embeddings `z` (`n x embed`) and states (the dataset's `observation.state` units;
-    /// ignored when the policy takes none).
+    /// ignored when the policy takes none): per observation, the next
+    /// [`PolicyModel::chunk`] actions one after the other.
     #[must_use]
     pub fn act(
         &self,
@@ -326,25 +409,21 @@ impl PolicyModel {
                 &mut images[k * per..(k + 1) * per],
             );
         }
-        let sd = self.policy.config.state_dim;
-        let state: Vec<f32> = states
-            .iter()
-            .flat_map(|s| {
-                (0..sd).map(|i| {
-                    (s.get(i).copied().unwrap_or(0.0) as f32 - self.state_mean[i])
-                        / self.state_std[i]
-                })
-            })
-            .collect();
+        let mut state = Vec::with_capacity(states.len() * self.state.width());
+        for s in states {
+            let raw: Vec<f32> = s.iter().map(|v| *v as f32).collect();
+            self.state.encode(&raw, &mut state);
+        }
         let (out, _) = self
             .policy
             .forward(&images, z, &state, observations.len(), false);
         let d = self.policy.config.action_dim;
+        let a = self.action_mean.len().max(1);
         out.chunks(d)
             .map(|row| {
                 row.iter()
                     .enumerate()
-                    .map(|(i, v)| f64::from(v * self.action_std[i] + self.action_mean[i]))
+                    .map(|(i, v)| f64::from(v * self.action_std[i % a] + self.action_mean[i % a]))
                     .collect()
             })
             .collect()
@@ -364,8 +443,9 @@ impl PolicyModel {
             policy: self.policy.config.clone(),
             action_mean: self.action_mean.clone(),
             action_std: self.action_std.clone(),
-            state_mean: self.state_mean.clone(),
-            state_std: self.state_std.clone(),
+            state_mean: self.state.mean.clone(),
+            state_std: self.state.std.clone(),
+            state_angles: self.state.angles.clone(),
         }
     }
 }
@@ -416,8 +496,11 @@ fn load_policy(path: &Path) -> Result<(PolicyModel, Option<AdamW>, u64)> {
             tokenizer,
             action_mean: stamp.action_mean,
             action_std: stamp.action_std,
-            state_mean: stamp.state_mean,
-            state_std: stamp.state_std,
+            state: StateCoding {
+                mean: stamp.state_mean,
+                std: stamp.state_std,
+                angles: stamp.state_angles,
+            },
         },
         optim,
         stored.step(),
@@ -468,8 +551,9 @@ struct Data<'a> {
     action_std: Vec<f32>,
     /// Empty when the policy takes no state.
     states: HashMap<(u64, u32), Vec<f32>>,
-    state_mean: Vec<f32>,
-    state_std: Vec<f32>,
+    state: StateCoding,
+    /// Actions per target (the frame's and the next ones; past the end, the last).
+    chunk: usize,
     tasks: &'a [String],
     variants: HashMap<u64, Vec<String>>,
 }
@@ -483,37 +567,29 @@ impl Data<'_> {
         actions: &mut Vec<f32>,
         states: &mut Vec<f32>,
     ) -> Result<()> {
-        let normalized = |map: &HashMap<(u64, u32), Vec<f32>>,
-                          mean: &[f32],
-                          std: &[f32],
-                          what: &str,
-                          out: &mut Vec<f32>|
-         -> Result<()> {
-            let v = map.get(&(episode, frame)).ok_or_else(|| {
-                TrainError::Data(format!("episode {episode} frame {frame} has no {what}"))
-            })?;
-            out.extend(
-                v.iter()
-                    .zip(mean.iter().zip(std))
+        let missing =
+            |what: &str| TrainError::Data(format!("episode {episode} frame {frame} has no {what}"));
+        let mut action = self
+            .actions
+            .get(&(episode, frame))
+            .ok_or_else(|| missing("action"))?;
+        for k in 0..self.chunk as u32 {
+            if let Some(next) = self.actions.get(&(episode, frame + k)) {
+                action = next;
+            }
+            actions.extend(
+                action
+                    .iter()
+                    .zip(self.action_mean.iter().zip(&self.action_std))
                     .map(|(v, (m, s))| (v - m) / s),
             );
-            Ok(())
-        };
-        normalized(
-            &self.actions,
-            &self.action_mean,
-            &self.action_std,
-            "action",
-            actions,
-        )?;
-        if !self.state_mean.is_empty() {
-            normalized(
-                &self.states,
-                &self.state_mean,
-                &self.state_std,
-                "state",
-                states,
-            )?;
+        }
+        if !self.state.mean.is_empty() {
+            let state = self
+                .states
+                .get(&(episode, frame))
+                .ok_or_else(|| missing("state"))?;
+            self.state.encode(state, states);
         }
         Ok(())
     }
@@ -881,15 +957,19 @@ pub fn train_policy(
     progress.stage("reading actions and states", 0);
     let actions = load_vectors(&dataset, &episodes, "action")?;
     let (action_mean, action_std) = feature_norm(&dataset, "action")?;
-    let (states, state_mean, state_std) = if o.proprio {
+    let (states, state) = if o.proprio {
         let (m, s) = feature_norm(&dataset, "observation.state")?;
+        let names = dataset
+            .info
+            .features
+            .get("observation.state")
+            .and_then(|f| f.names.as_deref());
         (
             load_vectors(&dataset, &episodes, "observation.state")?,
-            m,
-            s,
+            StateCoding::new(m, s, names),
         )
     } else {
-        (HashMap::new(), Vec::new(), Vec::new())
+        (HashMap::new(), StateCoding::default())
     };
     let data = Data {
         rows,
@@ -900,8 +980,8 @@ pub fn train_policy(
         action_mean: action_mean.clone(),
         action_std: action_std.clone(),
         states,
-        state_mean: state_mean.clone(),
-        state_std: state_std.clone(),
+        state: state.clone(),
+        chunk: o.chunk.max(1),
         tasks,
         variants,
     };
@@ -923,7 +1003,15 @@ pub fn train_policy(
             None => Model::new(ModelConfig::grif_small(tokenizer.vocab_size(), 6), o.seed),
         };
         let policy = Policy::new(
-            PolicyConfig::small(towers.config.embed, action_mean.len(), state_mean.len()),
+            PolicyConfig {
+                channels: o.channels.clone(),
+                readout: o.readout,
+                ..PolicyConfig::small(
+                    towers.config.embed,
+                    action_mean.len() * o.chunk.max(1),
+                    state.width(),
+                )
+            },
             o.seed,
         );
         let m = PolicyModel {
@@ -933,8 +1021,7 @@ pub fn train_policy(
             tokenizer,
             action_mean,
             action_std,
-            state_mean,
-            state_std,
+            state,
         };
         let sizes = optimized_sizes(&m, o);
         (m, AdamW::new(optim_config, &sizes), 0)
@@ -1084,4 +1171,33 @@ fn heldout_error(model: &PolicyModel, data: &Data<'_>, heldout: &HeldOut) -> Res
         }
     }
     Ok(sums.iter().map(|s| s / count.max(1) as f64).collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn angles_are_told_by_their_names_and_coded_so_that_minus_pi_is_pi() {
+        let names: Vec<String> = ["x", "eef_roll", "wrist.Pitch", "yaw", "gripper", "yawn"]
+            .iter()
+            .map(|s| (*s).to_owned())
+            .collect();
+        let c = StateCoding::new(vec![0.0; 6], vec![2.0; 6], Some(&names));
+        assert_eq!(c.angles, [false, true, true, true, false, false]);
+        assert_eq!(c.width(), 9);
+        let code = |roll: f32| {
+            let mut out = Vec::new();
+            c.encode(&[1.0, roll, 0.0, 0.0, 0.5, 4.0], &mut out);
+            out
+        };
+        let (a, b) = (code(std::f32::consts::PI), code(-std::f32::consts::PI));
+        assert!(
+            a.iter().zip(&b).all(|(u, v)| (u - v).abs() < 1e-5),
+            "{a:?} {b:?}"
+        );
+        // Standardized components stay standardized: (1 - 0) / 2, (0.5 - 0) / 2, 4 / 2.
+        assert_eq!((a[0], a[7], a[8]), (0.5, 0.25, 2.0));
+        assert!(StateCoding::new(vec![0.0; 2], vec![1.0; 2], None).angles == [false, false]);
+    }
 }

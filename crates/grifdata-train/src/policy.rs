@@ -25,7 +25,7 @@ use crate::nn::{
 };
 
 /// Shape of the policy network.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PolicyConfig {
     /// Observation side in pixels (RGB, square).
     pub image_size: usize,
@@ -42,10 +42,41 @@ pub struct PolicyConfig {
     /// Proprioceptive state size given to the head (0: images only).
     #[serde(default)]
     pub state_dim: usize,
+    /// How the last map becomes the head's image features.
+    #[serde(default)]
+    pub readout: Readout,
+    /// Factor z is multiplied by on the way in (1 in runs from before it existed).
+    #[serde(default = "unit_scale")]
+    pub task_scale: f32,
 }
+
+fn unit_scale() -> f32 {
+    1.0
+}
+
+/// How the encoder's last map becomes the head's image features.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Readout {
+    /// The whole map, flattened (`channels x side x side` features).
+    #[default]
+    Flatten,
+    /// A spatial softmax per channel and its expected image coordinates (x, y in [-1, 1]):
+    /// two features a channel, the keypoints of Levine et al. 2016 and robomimic.
+    Keypoints,
+    /// The keypoints, and [`ATTENTION_HEADS`] task-driven ones: each head's query, a linear
+    /// map of z, scores every position's feature vector, and the softmax of the scores
+    /// gives the expected coordinates of what z asks for.
+    Attention,
+}
+
+/// Query heads of [`Readout::Attention`].
+pub const ATTENTION_HEADS: usize = 8;
 
 impl PolicyConfig {
     /// The default policy for 64x64 observations, 128-d task embeddings and 7-D actions.
+    /// z, a unit vector, enters scaled by sqrt(task_dim), so its components are about unit
+    /// size like the state's and the image features'.
     #[must_use]
     pub fn small(task_dim: usize, action_dim: usize, state_dim: usize) -> Self {
         PolicyConfig {
@@ -56,6 +87,8 @@ impl PolicyConfig {
             hidden: 256,
             action_dim,
             state_dim,
+            readout: Readout::Flatten,
+            task_scale: (task_dim as f32).sqrt(),
         }
     }
 }
@@ -89,6 +122,8 @@ pub struct Policy {
     /// Parameters, in a fixed order.
     pub params: Vec<Tensor>,
     blocks: Vec<Block>,
+    /// The attention readout's query map (z to one query a head).
+    query: Option<Linear>,
     head: Vec<Linear>,
 }
 
@@ -140,10 +175,19 @@ impl Policy {
             blocks.push(Block { conv, norm, film });
             cin = cout;
         }
+        let query = (config.readout == Readout::Attention).then(|| {
+            b.linear("policy.query", config.task_dim, ATTENTION_HEADS * cin)
+                .into()
+        });
         let mut head = Vec::new();
         let last = config.channels.len();
         let side = (0..last).fold(config.image_size, |s, _| conv_out(s));
-        let mut width = cin * side * side + config.task_dim + config.state_dim;
+        let features = match config.readout {
+            Readout::Flatten => cin * side * side,
+            Readout::Keypoints => 2 * cin,
+            Readout::Attention => 2 * cin + 2 * ATTENTION_HEADS,
+        };
+        let mut width = features + config.task_dim + config.state_dim;
         for i in 0..2 {
             head.push(
                 b.linear(&format!("policy.head{i}"), width, config.hidden)
@@ -156,6 +200,7 @@ impl Policy {
             config,
             params: b.params,
             blocks,
+            query,
             head,
         }
     }
@@ -185,14 +230,29 @@ impl Policy {
         sides
     }
 
+    /// Per sample: every block's `[γ, β]`, then the attention readout's queries.
     fn film_width(&self) -> usize {
-        2 * self.config.channels.iter().sum::<usize>()
+        2 * self.config.channels.iter().sum::<usize>() + self.query_width()
     }
 
-    /// Width of the encoder's output: the last block's whole map.
+    fn query_width(&self) -> usize {
+        if self.query.is_some() {
+            ATTENTION_HEADS * self.config.channels.last().unwrap_or(&0)
+        } else {
+            0
+        }
+    }
+
+    /// Width of the encoder's output: the last block's whole map, or two coordinates a
+    /// channel.
     fn features(&self) -> usize {
         let sides = self.sides();
-        self.config.channels.last().unwrap_or(&0) * sides[self.config.channels.len()].pow(2)
+        let channels = *self.config.channels.last().unwrap_or(&0);
+        match self.config.readout {
+            Readout::Flatten => channels * sides[self.config.channels.len()].pow(2),
+            Readout::Keypoints => 2 * channels,
+            Readout::Attention => 2 * channels + 2 * ATTENTION_HEADS,
+        }
     }
 
     /// Predicted normalized actions (`n x action_dim`) for `n` observations (`n x 3 x
@@ -208,6 +268,13 @@ impl Policy {
     ) -> (Vec<f32>, PolicyCache<'a>) {
         let c = &self.config;
         let t = c.task_dim;
+        let scaled: Vec<f32>;
+        let z = if (c.task_scale - 1.0).abs() > 0.0 {
+            scaled = z.iter().map(|v| v * c.task_scale).collect();
+            &scaled[..]
+        } else {
+            z
+        };
         // FiLM parameters of every block, one product each.
         let fw = self.film_width();
         let mut film = vec![0.0; n * fw];
@@ -218,6 +285,13 @@ impl Policy {
                 row[offset..offset + 2 * cout].copy_from_slice(o);
             }
             offset += 2 * cout;
+        }
+        if let Some(q) = self.query {
+            let qw = self.query_width();
+            let out = linear(z, self.p(q.w), self.p(q.b), n, t, qw);
+            for (row, o) in film.chunks_mut(fw).zip(out.chunks(qw)) {
+                row[offset..offset + qw].copy_from_slice(o);
+            }
         }
         let feat = self.features();
         let sd = c.state_dim;
@@ -340,7 +414,16 @@ impl Policy {
             input = y;
             cin = cout;
         }
-        pool.copy_from_slice(&input[..pool.len()]);
+        let side = *sides.last().unwrap_or(&1);
+        match c.readout {
+            Readout::Flatten => pool.copy_from_slice(&input[..pool.len()]),
+            Readout::Keypoints => keypoints(&input, side, pool),
+            Readout::Attention => {
+                let (kp, att) = pool.split_at_mut(2 * cin);
+                keypoints(&input, side, kp);
+                attention_points(&input, cin, side, &film[offset..], att);
+            }
+        }
         sample
     }
 
@@ -460,6 +543,39 @@ impl Policy {
             }
             offset += 2 * cout;
         }
+        if let Some(q) = self.query {
+            let qw = self.query_width();
+            let dy: Vec<f32> = d_film
+                .chunks(fw)
+                .flat_map(|r| r[offset..offset + qw].iter().copied())
+                .collect();
+            let mut dz = vec![0.0; n * t];
+            let (mut gw, mut gb) = (
+                std::mem::take(&mut grads[q.w]),
+                std::mem::take(&mut grads[q.b]),
+            );
+            linear_backward(
+                &cache.z,
+                self.p(q.w),
+                &dy,
+                n,
+                t,
+                qw,
+                &mut gw,
+                &mut gb,
+                Some(&mut dz),
+            );
+            grads[q.w] = gw;
+            grads[q.b] = gb;
+            for (a, b) in d_z.iter_mut().zip(dz) {
+                *a += b;
+            }
+        }
+        if (c.task_scale - 1.0).abs() > 0.0 {
+            for v in &mut d_z {
+                *v *= c.task_scale;
+            }
+        }
         d_z
     }
 
@@ -480,7 +596,26 @@ impl Policy {
         let sample = &cache.samples[s];
         let fw = self.film_width();
         let film = &cache.film[s * fw..(s + 1) * fw];
-        let mut d_act: Vec<f32> = d_pool.to_vec();
+        let last = sample.acts.last().map_or(&[][..], Vec::as_slice);
+        let top = *c.channels.last().unwrap_or(&0);
+        let mut d_act: Vec<f32> = match c.readout {
+            Readout::Flatten => d_pool.to_vec(),
+            Readout::Keypoints => keypoints_backward(last, sides[blocks], d_pool),
+            Readout::Attention => {
+                let mut d = keypoints_backward(last, sides[blocks], &d_pool[..2 * top]);
+                let at = fw - self.query_width();
+                attention_points_backward(
+                    last,
+                    top,
+                    sides[blocks],
+                    &film[at..],
+                    &d_pool[2 * top..],
+                    &mut d,
+                    &mut d_film[at..],
+                );
+                d
+            }
+        };
         let offsets: Vec<usize> = c
             .channels
             .iter()
@@ -567,5 +702,138 @@ impl Policy {
                 d_act = dx;
             }
         }
+    }
+}
+
+/// Centre of cell `i` of `side` along an axis, in [-1, 1].
+fn coordinate(i: usize, side: usize) -> f32 {
+    -1.0 + (2 * i + 1) as f32 / side as f32
+}
+
+/// Each channel's softmax over the `side x side` positions of `map` (`channels x side x
+/// side`), written as its expected `(x, y)` into `out` (`2 x channels`).
+fn keypoints(map: &[f32], side: usize, out: &mut [f32]) {
+    let hw = side * side;
+    for (row, xy) in map.chunks(hw).zip(out.chunks_mut(2)) {
+        let p = softmax(row);
+        let (mut x, mut y) = (0.0, 0.0);
+        for (i, pi) in p.iter().enumerate() {
+            x += pi * coordinate(i % side, side);
+            y += pi * coordinate(i / side, side);
+        }
+        xy[0] = x;
+        xy[1] = y;
+    }
+}
+
+/// The gradient at `map` of [`keypoints`] given the gradient `d_out` at its output:
+/// `p_i ((x_i - x̄) dx̄ + (y_i - ȳ) dȳ)`.
+fn keypoints_backward(map: &[f32], side: usize, d_out: &[f32]) -> Vec<f32> {
+    let hw = side * side;
+    let mut d = vec![0.0; map.len()];
+    for ((row, dxy), drow) in map.chunks(hw).zip(d_out.chunks(2)).zip(d.chunks_mut(hw)) {
+        let p = softmax(row);
+        let (mut x, mut y) = (0.0, 0.0);
+        for (i, pi) in p.iter().enumerate() {
+            x += pi * coordinate(i % side, side);
+            y += pi * coordinate(i / side, side);
+        }
+        for (i, (g, pi)) in drow.iter_mut().zip(&p).enumerate() {
+            *g = pi
+                * ((coordinate(i % side, side) - x) * dxy[0]
+                    + (coordinate(i / side, side) - y) * dxy[1]);
+        }
+    }
+    d
+}
+
+/// Each head's scores `q_h · F[:, i]` over the positions of `map` (`channels x side x
+/// side`), softmaxed, written as their expected `(x, y)` into `out` (`2 x heads`).
+fn attention_points(map: &[f32], channels: usize, side: usize, queries: &[f32], out: &mut [f32]) {
+    let hw = side * side;
+    for (q, xy) in queries.chunks(channels).zip(out.chunks_mut(2)) {
+        let p = softmax(&scores(map, q, hw));
+        let (mut x, mut y) = (0.0, 0.0);
+        for (i, pi) in p.iter().enumerate() {
+            x += pi * coordinate(i % side, side);
+            y += pi * coordinate(i / side, side);
+        }
+        xy[0] = x;
+        xy[1] = y;
+    }
+}
+
+/// `q · F[:, i]` for every position `i`.
+fn scores(map: &[f32], q: &[f32], hw: usize) -> Vec<f32> {
+    let mut s = vec![0.0; hw];
+    for (row, qc) in map.chunks(hw).zip(q) {
+        for (si, f) in s.iter_mut().zip(row) {
+            *si += qc * f;
+        }
+    }
+    s
+}
+
+/// Backward of [`attention_points`]: adds the gradient at `map` to `d_map` and writes the
+/// queries' gradient into `d_queries`.
+fn attention_points_backward(
+    map: &[f32],
+    channels: usize,
+    side: usize,
+    queries: &[f32],
+    d_out: &[f32],
+    d_map: &mut [f32],
+    d_queries: &mut [f32],
+) {
+    let hw = side * side;
+    for ((q, dxy), dq) in queries
+        .chunks(channels)
+        .zip(d_out.chunks(2))
+        .zip(d_queries.chunks_mut(channels))
+    {
+        let d_scores = keypoints_backward(&scores(map, q, hw), side, dxy);
+        for (c, (row, drow)) in map.chunks(hw).zip(d_map.chunks_mut(hw)).enumerate() {
+            let mut g = 0.0;
+            for ((f, d), ds) in row.iter().zip(drow.iter_mut()).zip(&d_scores) {
+                *d += q[c] * ds;
+                g += f * ds;
+            }
+            dq[c] = g;
+        }
+    }
+}
+
+fn softmax(row: &[f32]) -> Vec<f32> {
+    let max = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let e: Vec<f32> = row.iter().map(|v| (v - max).exp()).collect();
+    let sum: f32 = e.iter().sum();
+    e.into_iter().map(|v| v / sum).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_keypoint_is_where_its_channel_peaks() {
+        // Channel 0 peaks at row 0, column 3 of a 4x4 map; channel 1 is flat.
+        let mut map = vec![0.0; 2 * 16];
+        map[3] = 30.0;
+        let mut out = [0.0; 4];
+        keypoints(&map, 4, &mut out);
+        assert!((out[0] - 0.75).abs() < 1e-4, "x {}", out[0]);
+        assert!((out[1] + 0.75).abs() < 1e-4, "y {}", out[1]);
+        assert!(out[2].abs() < 1e-6 && out[3].abs() < 1e-6, "{out:?}");
+    }
+
+    #[test]
+    fn a_peaked_keypoint_has_no_gradient_and_a_flat_one_moves_toward_the_push() {
+        let mut map = vec![0.0; 2 * 16];
+        map[3] = 30.0;
+        // Asking both keypoints to move right.
+        let d = keypoints_backward(&map, 4, &[1.0, 0.0, 1.0, 0.0]);
+        assert!(d[..16].iter().all(|g| g.abs() < 1e-6));
+        // A flat channel raises its right column and lowers its left one.
+        assert!(d[16 + 3] > 0.0 && d[16] < 0.0);
     }
 }

@@ -129,8 +129,16 @@ fn videos_show_the_rollouts() {
     assert!(!dir.path().join("expert-episode-002.gif").exists());
 }
 
-/// A fresh (untrained) GRIF policy for 7-D actions and states.
+/// A fresh (untrained) policy for 7-D actions and states.
 fn untrained(method: grifdata_train::bc::PolicyMethod) -> grifdata_train::bc::PolicyModel {
+    untrained_chunk(method, 1)
+}
+
+/// A fresh policy predicting `chunk` actions at a time.
+fn untrained_chunk(
+    method: grifdata_train::bc::PolicyMethod,
+    chunk: usize,
+) -> grifdata_train::bc::PolicyModel {
     use grifdata_train::model::{Model, ModelConfig};
     use grifdata_train::policy::{Policy, PolicyConfig};
     let corpus: Vec<String> = grifdata_sim::skills::SKILLS
@@ -141,13 +149,16 @@ fn untrained(method: grifdata_train::bc::PolicyMethod) -> grifdata_train::bc::Po
     let towers = Model::new(ModelConfig::grif_small(tokenizer.vocab_size(), 6), 1);
     grifdata_train::bc::PolicyModel {
         method,
-        policy: Policy::new(PolicyConfig::small(towers.config.embed, 7, 7), 1),
+        policy: Policy::new(PolicyConfig::small(towers.config.embed, 7 * chunk, 7), 1),
         towers,
         tokenizer,
         action_mean: vec![0.0; 7],
         action_std: vec![0.02, 0.02, 0.02, 0.05, 1.0, 0.05, 0.5],
-        state_mean: vec![0.0, 0.4, 0.1, 0.0, 0.0, 0.0, 0.5],
-        state_std: vec![0.15, 0.13, 0.06, 2.0, 1.0, 0.13, 0.5],
+        state: grifdata_train::bc::StateCoding {
+            mean: vec![0.0, 0.4, 0.1, 0.0, 0.0, 0.0, 0.5],
+            std: vec![0.15, 0.13, 0.06, 2.0, 1.0, 0.13, 0.5],
+            angles: vec![false; 7],
+        },
     }
 }
 
@@ -179,4 +190,69 @@ fn policies_run_through_the_harness_and_the_open_loop_diagnostic_drives_with_the
     let err = driven.open_loop_error.unwrap();
     assert_eq!(err.len(), 7);
     assert!(err.iter().all(|e| e.is_finite() && *e >= 0.0), "{err:?}");
+}
+
+#[test]
+fn a_chunking_policy_carries_out_its_chunk_before_it_looks_again() {
+    use grifdata_train::bc::PolicyMethod;
+    // A policy whose chunk is "0.03 m right, then 0.03 m left", whatever it sees: its output
+    // layer is all bias (normalized units; the x std is 0.02, the gripper's mean and std 0.5).
+    let mut model = untrained_chunk(PolicyMethod::Lcbc, 2);
+    assert_eq!(model.chunk(), 2);
+    for t in &mut model.policy.params {
+        if t.name == "policy.out.weight" {
+            t.data.fill(0.0);
+        }
+        if t.name == "policy.out.bias" {
+            t.data.fill(0.0);
+            t.data[0] = 1.5;
+            t.data[7] = -1.5;
+            t.data[6] = 1.0;
+            t.data[13] = 1.0;
+        }
+    }
+    let o = RolloutOptions {
+        horizon: 4,
+        ..options(6)
+    };
+    let start = rollout(
+        &Agent::Expert,
+        &RolloutOptions {
+            horizon: 1,
+            ..o.clone()
+        },
+        &(),
+    )
+    .unwrap();
+    // Starting x: the expert's first action undone (it moves at most 0.06 a tick).
+    let whole = rollout(&Agent::Policy(&model), &o, &()).unwrap();
+    let first = rollout(
+        &Agent::Policy(&model),
+        &RolloutOptions {
+            execute: Some(1),
+            ..o.clone()
+        },
+        &(),
+    )
+    .unwrap();
+    for ((w, f), s) in whole
+        .episodes
+        .iter()
+        .zip(&first.episodes)
+        .zip(&start.episodes)
+    {
+        if w.ticks < 4 || f.ticks < 4 {
+            continue;
+        }
+        // Right, left, right, left: back where it began. Looking every tick: always right.
+        let x0 = f.final_state[0] - 4.0 * 0.03;
+        assert!(
+            (w.final_state[0] - x0).abs() < 1e-6,
+            "episode {}: whole chunks end at x {:.4}, looking every tick at {:.4}",
+            w.episode,
+            w.final_state[0],
+            f.final_state[0]
+        );
+        assert!((s.final_state[0] - x0).abs() <= 0.06 + 1e-9);
+    }
 }

@@ -97,7 +97,7 @@ fn goal_images_alone_are_ambiguous() {
     let mut ambiguous = 0;
     let mut rng = Rng::new(5, 0);
     for i in 0..120 {
-        let roll = grifdata_sim::rollout(i % SCENES, Policy::Scripted, &mut rng);
+        let roll = grifdata_sim::rollout(i % SCENES, Policy::Scripted, &SKILLS, &mut rng);
         let Some(task) = roll.task else { continue };
         let Some(object) = task.object else { continue };
         if !matches!(task.skill, Skill::PutIn | Skill::PutOn) {
@@ -122,8 +122,8 @@ fn goal_images_alone_are_ambiguous() {
 
 #[test]
 fn evaluation_episodes_repeat_differ_and_come_from_their_own_stream() {
-    use grifdata_sim::{EVAL_STREAM, EvalFilter};
-    let all = EvalFilter::default();
+    use grifdata_sim::{EVAL_STREAM, TaskFilter};
+    let all = TaskFilter::default();
     let (a, _) = Env::evaluation(0, 7, &all, 64, 48);
     let (b, _) = Env::evaluation(0, 7, &all, 64, 48);
     let (c, _) = Env::evaluation(0, 8, &all, 64, 48);

@@ -256,9 +256,13 @@ fn chunked_image_batches_equal_samples_one_at_a_time() {
 }
 
 mod policy {
-    use grifdata_train::policy::{Policy, PolicyConfig};
+    use grifdata_train::policy::{Policy, PolicyConfig, Readout};
 
     fn tiny() -> Policy {
+        tiny_with(Readout::Flatten)
+    }
+
+    fn tiny_with(readout: Readout) -> Policy {
         Policy::new(
             PolicyConfig {
                 image_size: 8,
@@ -268,6 +272,8 @@ mod policy {
                 hidden: 10,
                 action_dim: 7,
                 state_dim: 3,
+                readout,
+                task_scale: 1.7,
             },
             3,
         )
@@ -321,7 +327,20 @@ mod policy {
 
     #[test]
     fn policy_gradients_match_finite_differences_for_every_tensor_and_the_task_embedding() {
-        let mut p = tiny();
+        check_every_gradient(tiny());
+    }
+
+    #[test]
+    fn keypoint_readout_gradients_match_finite_differences() {
+        check_every_gradient(tiny_with(Readout::Keypoints));
+    }
+
+    #[test]
+    fn attention_readout_gradients_match_finite_differences() {
+        check_every_gradient(tiny_with(Readout::Attention));
+    }
+
+    fn check_every_gradient(mut p: Policy) {
         let x = inputs(&p);
         let (out, cache) = p.forward(&x.images, &x.z, &x.state, x.n, true);
         let d_out: Vec<f32> = out

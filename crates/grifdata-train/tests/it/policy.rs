@@ -186,3 +186,41 @@ fn frozen_towers_need_an_alignment_run_keep_its_towers_and_resume() {
         weights(&dir.path().join("f"))
     );
 }
+
+#[test]
+fn a_chunking_policy_predicts_the_next_actions_each_following_the_instruction() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("ds");
+    colour_dataset_with(&root, 160, action);
+    let mut o = options(PolicyMethod::Lcbc);
+    o.steps = 150;
+    o.chunk = 3;
+    let run = dir.path().join("chunked");
+    train_policy(&root, &run, &o, false, &()).unwrap();
+    let m = PolicyModel::load(&run).unwrap();
+    assert_eq!(m.chunk(), 3);
+    let names: Vec<String> = crate::common::COLORS
+        .iter()
+        .map(|(n, _)| format!("paint the block {n}"))
+        .collect();
+    let texts: Vec<&str> = names.iter().map(String::as_str).collect();
+    let z = m.instruction_embeddings(&texts).unwrap();
+    let frames: Vec<Vec<u8>> = names.iter().map(|_| vec![128u8; 16 * 16 * 3]).collect();
+    let refs: Vec<&[u8]> = frames.iter().map(Vec::as_slice).collect();
+    let states = vec![vec![0.0; 7]; refs.len()];
+    let chunks = m.act(&refs, 16, 16, &z, &states);
+    for (c, chunk) in chunks.iter().enumerate() {
+        assert_eq!(chunk.len(), 21);
+        // Every action of an episode is its colour's, so each of the three is too (the
+        // third of the last frame's chunk lies past the end: it repeats the last action).
+        for (k, a) in chunk.chunks(7).enumerate() {
+            let want = f64::from(action(c)[0]);
+            assert!(
+                (a[0] - want).abs() < 0.2,
+                "colour {c}, action {k}: x {:.3}, want {want:.3} ({chunk:?})",
+                a[0]
+            );
+            assert!((a[6] - 1.0).abs() < 0.2, "gripper {:.3}", a[6]);
+        }
+    }
+}
