@@ -710,19 +710,23 @@ fn coordinate(i: usize, side: usize) -> f32 {
     -1.0 + (2 * i + 1) as f32 / side as f32
 }
 
+/// The expected `(x, y)` of a distribution `p` over the `side x side` positions.
+fn expected_xy(p: &[f32], side: usize) -> (f32, f32) {
+    let (mut x, mut y) = (0.0, 0.0);
+    for (i, pi) in p.iter().enumerate() {
+        x += pi * coordinate(i % side, side);
+        y += pi * coordinate(i / side, side);
+    }
+    (x, y)
+}
+
 /// Each channel's softmax over the `side x side` positions of `map` (`channels x side x
 /// side`), written as its expected `(x, y)` into `out` (`2 x channels`).
 fn keypoints(map: &[f32], side: usize, out: &mut [f32]) {
     let hw = side * side;
     for (row, xy) in map.chunks(hw).zip(out.chunks_mut(2)) {
         let p = softmax(row);
-        let (mut x, mut y) = (0.0, 0.0);
-        for (i, pi) in p.iter().enumerate() {
-            x += pi * coordinate(i % side, side);
-            y += pi * coordinate(i / side, side);
-        }
-        xy[0] = x;
-        xy[1] = y;
+        (xy[0], xy[1]) = expected_xy(&p, side);
     }
 }
 
@@ -733,11 +737,7 @@ fn keypoints_backward(map: &[f32], side: usize, d_out: &[f32]) -> Vec<f32> {
     let mut d = vec![0.0; map.len()];
     for ((row, dxy), drow) in map.chunks(hw).zip(d_out.chunks(2)).zip(d.chunks_mut(hw)) {
         let p = softmax(row);
-        let (mut x, mut y) = (0.0, 0.0);
-        for (i, pi) in p.iter().enumerate() {
-            x += pi * coordinate(i % side, side);
-            y += pi * coordinate(i / side, side);
-        }
+        let (x, y) = expected_xy(&p, side);
         for (i, (g, pi)) in drow.iter_mut().zip(&p).enumerate() {
             *g = pi
                 * ((coordinate(i % side, side) - x) * dxy[0]
@@ -753,13 +753,7 @@ fn attention_points(map: &[f32], channels: usize, side: usize, queries: &[f32], 
     let hw = side * side;
     for (q, xy) in queries.chunks(channels).zip(out.chunks_mut(2)) {
         let p = softmax(&scores(map, q, hw));
-        let (mut x, mut y) = (0.0, 0.0);
-        for (i, pi) in p.iter().enumerate() {
-            x += pi * coordinate(i % side, side);
-            y += pi * coordinate(i / side, side);
-        }
-        xy[0] = x;
-        xy[1] = y;
+        (xy[0], xy[1]) = expected_xy(&p, side);
     }
 }
 

@@ -34,22 +34,24 @@ fn weights(run: &Path) -> Vec<(String, Vec<u32>)> {
         .collect()
 }
 
-/// Predicted x-action for each colour's instruction, on that colour's last frame.
-fn predicted_x(run: &Path) -> Vec<f64> {
-    let m = PolicyModel::load(run).unwrap();
+/// What the policy predicts for each colour's instruction on the same grey frame (each
+/// row: its chunk of actions).
+fn predicted(m: &PolicyModel) -> Vec<Vec<f64>> {
     let names: Vec<String> = crate::common::COLORS
         .iter()
         .map(|(n, _)| format!("paint the block {n}"))
         .collect();
     let texts: Vec<&str> = names.iter().map(String::as_str).collect();
     let z = m.instruction_embeddings(&texts).unwrap();
-    let frames: Vec<Vec<u8>> = crate::common::COLORS
-        .iter()
-        .map(|_| vec![128u8; 16 * 16 * 3])
-        .collect();
+    let frames: Vec<Vec<u8>> = names.iter().map(|_| vec![128u8; 16 * 16 * 3]).collect();
     let refs: Vec<&[u8]> = frames.iter().map(Vec::as_slice).collect();
     let states = vec![vec![0.0; 7]; refs.len()];
     m.act(&refs, 16, 16, &z, &states)
+}
+
+/// Predicted x-action for each colour's instruction.
+fn predicted_x(run: &Path) -> Vec<f64> {
+    predicted(&PolicyModel::load(run).unwrap())
         .iter()
         .map(|a| a[0])
         .collect()
@@ -199,16 +201,7 @@ fn a_chunking_policy_predicts_the_next_actions_each_following_the_instruction() 
     train_policy(&root, &run, &o, false, &()).unwrap();
     let m = PolicyModel::load(&run).unwrap();
     assert_eq!(m.chunk(), 3);
-    let names: Vec<String> = crate::common::COLORS
-        .iter()
-        .map(|(n, _)| format!("paint the block {n}"))
-        .collect();
-    let texts: Vec<&str> = names.iter().map(String::as_str).collect();
-    let z = m.instruction_embeddings(&texts).unwrap();
-    let frames: Vec<Vec<u8>> = names.iter().map(|_| vec![128u8; 16 * 16 * 3]).collect();
-    let refs: Vec<&[u8]> = frames.iter().map(Vec::as_slice).collect();
-    let states = vec![vec![0.0; 7]; refs.len()];
-    let chunks = m.act(&refs, 16, 16, &z, &states);
+    let chunks = predicted(&m);
     for (c, chunk) in chunks.iter().enumerate() {
         assert_eq!(chunk.len(), 21);
         // Every action of an episode is its colour's, so each of the three is too (the
