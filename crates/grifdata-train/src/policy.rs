@@ -74,6 +74,22 @@ pub enum Readout {
 pub const ATTENTION_HEADS: usize = 8;
 
 impl PolicyConfig {
+    /// Width of the encoder's output: the last block's whole map, or two coordinates a
+    /// channel (and a head).
+    #[must_use]
+    pub fn features(&self) -> usize {
+        let side = self
+            .channels
+            .iter()
+            .fold(self.image_size, |s, _| conv_out(s));
+        let channels = *self.channels.last().unwrap_or(&0);
+        match self.readout {
+            Readout::Flatten => channels * side * side,
+            Readout::Keypoints => 2 * channels,
+            Readout::Attention => 2 * channels + 2 * ATTENTION_HEADS,
+        }
+    }
+
     /// The default policy for 64x64 observations, 128-d task embeddings and 7-D actions.
     /// z, a unit vector, enters scaled by sqrt(task_dim), so its components are about unit
     /// size like the state's and the image features'.
@@ -180,14 +196,7 @@ impl Policy {
                 .into()
         });
         let mut head = Vec::new();
-        let last = config.channels.len();
-        let side = (0..last).fold(config.image_size, |s, _| conv_out(s));
-        let features = match config.readout {
-            Readout::Flatten => cin * side * side,
-            Readout::Keypoints => 2 * cin,
-            Readout::Attention => 2 * cin + 2 * ATTENTION_HEADS,
-        };
-        let mut width = features + config.task_dim + config.state_dim;
+        let mut width = config.features() + config.task_dim + config.state_dim;
         for i in 0..2 {
             head.push(
                 b.linear(&format!("policy.head{i}"), width, config.hidden)
@@ -246,13 +255,7 @@ impl Policy {
     /// Width of the encoder's output: the last block's whole map, or two coordinates a
     /// channel.
     fn features(&self) -> usize {
-        let sides = self.sides();
-        let channels = *self.config.channels.last().unwrap_or(&0);
-        match self.config.readout {
-            Readout::Flatten => channels * sides[self.config.channels.len()].pow(2),
-            Readout::Keypoints => 2 * channels,
-            Readout::Attention => 2 * channels + 2 * ATTENTION_HEADS,
-        }
+        self.config.features()
     }
 
     /// Predicted normalized actions (`n x action_dim`) for `n` observations (`n x 3 x
