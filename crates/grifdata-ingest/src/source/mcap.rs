@@ -5,6 +5,8 @@
 
 use std::collections::{BTreeMap, HashMap};
 use std::io::Read;
+
+use sha2::Digest;
 use std::path::Path;
 
 use grifdata_format::SourceFormat;
@@ -39,16 +41,19 @@ impl Format for Mcap {
             cause,
         })?;
         log::scanned(path, scan, recipe, fps, &mut |on_record| {
-            // The first messages sit in the first chunks: stop as soon as they are seen.
+            // The first messages sit in the first chunks: stop as soon as they are seen. The
+            // chunk is decompressed as far as those messages, not whole: checking its CRC
+            // first (as the read does) would hold a whole chunk, compressed and not, for a
+            // few names; that was most of the memory an ingest touched.
             let mut file = std::fs::File::open(path).map_err(|e| format!("cannot open: {e}"))?;
-            records_of(&mut file, false, &mut |_| {}, on_record)
+            records_of(&mut file, Chunks::Stream, &mut |_| {}, on_record)
         })
     }
 
     fn read(&self, unit: &Unit, scanned: Scanned, cameras: &[usize], sink: &mut dyn Sink) {
         let path = unit.path.as_path();
         log::read(path, scanned, cameras, sink, &mut |on_bytes, on_record| {
-            for_each_record(path, false, on_bytes, on_record)
+            for_each_record(path, Chunks::Validate, on_bytes, on_record)
         });
     }
 }
@@ -56,12 +61,12 @@ impl Format for Mcap {
 /// Feeds every record of `path` to `on_record` (streaming, 1 MiB reads).
 fn for_each_record(
     path: &Path,
-    emit_chunks: bool,
+    chunks: Chunks,
     on_bytes: &mut dyn FnMut(&[u8]),
     on_record: &mut dyn FnMut(Record<'_>) -> bool,
 ) -> Result<PassEnd, String> {
     let mut file = std::fs::File::open(path).map_err(|e| format!("cannot open: {e}"))?;
-    let end = records_of(&mut file, emit_chunks, on_bytes, on_record)?;
+    let end = records_of(&mut file, chunks, on_bytes, on_record)?;
     // Whatever stopped the records, the caller sees every byte (the content hash needs them).
     let mut rest = vec![0; 1 << 20];
     loop {
@@ -75,9 +80,21 @@ fn for_each_record(
     Ok(end)
 }
 
+/// What the linear reader does with a chunk.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Chunks {
+    /// Yield it as one record, compressed.
+    Emit,
+    /// Decompress it whole and check its CRC before yielding its records.
+    Validate,
+    /// Decompress it as far as the records asked for (its CRC is checked only if read to
+    /// its end).
+    Stream,
+}
+
 fn records_of(
     file: &mut std::fs::File,
-    emit_chunks: bool,
+    chunks: Chunks,
     on_bytes: &mut dyn FnMut(&[u8]),
     on_record: &mut dyn FnMut(Record<'_>) -> bool,
 ) -> Result<PassEnd, String> {
@@ -85,8 +102,8 @@ fn records_of(
     // contributes nothing; a file cut short keeps every whole chunk before the cut.
     let options = LinearReaderOptions::default()
         .with_skip_end_magic(true)
-        .with_emit_chunks(emit_chunks)
-        .with_prevalidate_chunk_crcs(!emit_chunks)
+        .with_emit_chunks(chunks == Chunks::Emit)
+        .with_prevalidate_chunk_crcs(chunks == Chunks::Validate)
         .with_record_length_limit(1 << 30);
     let mut reader = LinearReader::new_with_options(options);
     let mut offset = 0_u64;
@@ -141,54 +158,300 @@ fn records_of(
     })
 }
 
-/// Topics, metadata and content hash of a file in one read. Channels come from the summary
-/// section when present (no chunk is decompressed); otherwise a second pass decompresses.
+/// Topics, metadata and content hash of a file. The hash reads every byte once, in a buffer
+/// the thread keeps. Channels and metadata come from the summary section when the file has
+/// a complete one (a few positioned reads; no chunk is touched); otherwise from the records
+/// themselves (see [`records_scan`]).
 pub(crate) fn scan(path: &Path) -> Result<LogScan, String> {
-    use sha2::{Digest, Sha256};
-    let mut schemas: HashMap<u16, String> = HashMap::new();
-    let mut channels: BTreeMap<u16, (String, u16)> = BTreeMap::new();
-    let mut metadata = Vec::new();
-    let mut hasher = Sha256::new();
-    let mut size = 0_u64;
-    for emit_chunks in [true, false] {
-        let mut on_record = |record: Record<'_>| {
-            match record {
-                Record::Schema { header, .. } => {
-                    schemas.insert(header.id, header.name);
-                }
-                Record::Channel(c) => {
-                    channels.insert(c.id, (c.topic, c.schema_id));
-                }
-                Record::Metadata(m) if emit_chunks => {
-                    metadata.push((m.name, m.metadata));
-                }
-                _ => {}
-            }
-            true
-        };
-        let mut on_bytes = |bytes: &[u8]| {
-            if emit_chunks {
-                hasher.update(bytes);
-                size += bytes.len() as u64;
-            }
-        };
-        for_each_record(path, emit_chunks, &mut on_bytes, &mut on_record)?;
-        if !channels.is_empty() {
-            break;
-        }
-    }
+    let mut file = std::fs::File::open(path).map_err(|e| format!("cannot open: {e}"))?;
+    let mut hasher = sha2::Sha256::new();
+    let size = super::hash_into(&mut file, &mut hasher).map_err(|e| format!("read failed: {e}"))?;
     let content_hash = grifdata_format::manifest::hash_string(&hasher.finalize());
-    let topics = channels
+    let found = match summary_scan(&mut file, size) {
+        Some(found) => found,
+        None => records_scan(path)?,
+    };
+    let topics = found
+        .channels
         .values()
         .map(|(topic, schema)| TopicInfo {
             topic: topic.clone(),
-            schema_name: schemas.get(schema).cloned().unwrap_or_default(),
+            schema_name: found.schemas.get(schema).cloned().unwrap_or_default(),
         })
         .collect();
     Ok(LogScan {
         topics,
-        metadata,
+        metadata: found.metadata,
         content_hash,
         size,
     })
+}
+
+/// A log's schemas and channels by id, and its metadata records in file order.
+#[derive(Debug, Default, PartialEq)]
+struct Found {
+    schemas: HashMap<u16, String>,
+    channels: BTreeMap<u16, (String, u16)>,
+    metadata: Vec<log::MetadataRecord>,
+}
+
+impl Found {
+    fn take(&mut self, record: Record<'_>) {
+        match record {
+            Record::Schema { header, .. } => {
+                self.schemas.insert(header.id, header.name);
+            }
+            Record::Channel(c) => {
+                self.channels.insert(c.id, (c.topic, c.schema_id));
+            }
+            Record::Metadata(m) => self.metadata.push((m.name, m.metadata)),
+            _ => {}
+        }
+    }
+}
+
+/// Channels and metadata from the records: every record outside the chunks first (the
+/// summary's repeated channels, every metadata record), then, when no channel was outside
+/// a chunk, a second pass that decompresses them.
+fn records_scan(path: &Path) -> Result<Found, String> {
+    let mut found = Found::default();
+    for chunks in [Chunks::Emit, Chunks::Validate] {
+        let mut on_record = |record: Record<'_>| {
+            // Metadata records are never inside chunks: the first pass has them all.
+            if chunks == Chunks::Emit || !matches!(record, Record::Metadata(_)) {
+                found.take(record);
+            }
+            true
+        };
+        for_each_record(path, chunks, &mut |_| {}, &mut on_record)?;
+        if !found.channels.is_empty() {
+            break;
+        }
+    }
+    Ok(found)
+}
+
+/// Channels and metadata from the summary section, or `None` when the file has no summary
+/// this can trust: no footer (a file cut short), a summary CRC that does not match, no
+/// statistics record, or fewer channels, schemas or metadata indexes than the statistics
+/// count (a writer may leave any of them out of the summary). Then the records decide.
+fn summary_scan(file: &mut std::fs::File, size: u64) -> Option<Found> {
+    use mcap::records::op;
+    const FOOTER_RECORD: u64 = 1 + 8 + 20;
+    let magic = mcap::MAGIC.len() as u64;
+    let footer_at = size.checked_sub(magic + FOOTER_RECORD)?;
+    if footer_at < magic {
+        return None;
+    }
+    let tail = read_at(file, footer_at, FOOTER_RECORD + magic)?;
+    let le64 = |b: &[u8]| u64::from_le_bytes(b.try_into().unwrap_or_default());
+    if tail[0] != op::FOOTER || le64(&tail[1..9]) != 20 || &tail[29..] != mcap::MAGIC {
+        return None;
+    }
+    let (summary_start, offsets_start) = (le64(&tail[9..17]), le64(&tail[17..25]));
+    let crc = u32::from_le_bytes(tail[25..29].try_into().ok()?);
+    if summary_start < magic || summary_start >= footer_at {
+        return None;
+    }
+    let section = read_at(file, summary_start, footer_at - summary_start)?;
+    if crc != 0 {
+        let mut hasher = crc32fast::Hasher::new();
+        hasher.update(&section);
+        hasher.update(&tail[..25]);
+        if hasher.finalize() != crc {
+            return None;
+        }
+    }
+    let records_end = if (summary_start..=footer_at).contains(&offsets_start) {
+        usize::try_from(offsets_start - summary_start).ok()?
+    } else {
+        section.len()
+    };
+    let mut found = Found::default();
+    let (mut statistics, mut indexes) = (None, Vec::new());
+    let mut rest = &section[..records_end];
+    while !rest.is_empty() {
+        let (opcode, body, next) = split_record(rest)?;
+        rest = next;
+        match mcap::parse_record(opcode, body).ok()? {
+            Record::Statistics(s) => statistics = Some(s),
+            Record::MetadataIndex(index) => indexes.push(index),
+            record => found.take(record),
+        }
+    }
+    let statistics = statistics?;
+    if found.channels.is_empty()
+        || found.channels.len() != statistics.channel_count as usize
+        || found.schemas.len() < usize::from(statistics.schema_count)
+        || indexes.len() != statistics.metadata_count as usize
+    {
+        return None;
+    }
+    indexes.sort_by_key(|index| index.offset);
+    for index in indexes {
+        if index.offset.checked_add(index.length)? > summary_start {
+            return None;
+        }
+        let bytes = read_at(file, index.offset, index.length)?;
+        let (opcode, body, _) = split_record(&bytes)?;
+        if opcode != op::METADATA {
+            return None;
+        }
+        found.take(mcap::parse_record(opcode, body).ok()?);
+    }
+    Some(found)
+}
+
+/// The first record of `bytes`: its opcode, its body and what follows it.
+fn split_record(bytes: &[u8]) -> Option<(u8, &[u8], &[u8])> {
+    let (&opcode, rest) = bytes.split_first()?;
+    let length = usize::try_from(u64::from_le_bytes(rest.get(..8)?.try_into().ok()?)).ok()?;
+    let body = rest.get(8..8_usize.checked_add(length)?)?;
+    Some((opcode, body, &rest[8 + length..]))
+}
+
+/// `length` bytes of `file` from `offset`, or `None` when they cannot be read.
+fn read_at(file: &mut std::fs::File, offset: u64, length: u64) -> Option<Vec<u8>> {
+    use std::io::{Seek, SeekFrom};
+    let mut bytes = vec![0; usize::try_from(length).ok()?];
+    file.seek(SeekFrom::Start(offset)).ok()?;
+    file.read_exact(&mut bytes).ok()?;
+    Some(bytes)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn fixtures() -> Vec<std::path::PathBuf> {
+        fn walk(dir: &Path, out: &mut Vec<std::path::PathBuf>) {
+            for entry in std::fs::read_dir(dir).unwrap() {
+                let path = entry.unwrap().path();
+                if path.is_dir() {
+                    walk(&path, out);
+                } else if path.extension().is_some_and(|e| e == "mcap") {
+                    out.push(path);
+                }
+            }
+        }
+        let mut out = Vec::new();
+        walk(&grifdata_testdata::root(), &mut out);
+        out.sort();
+        out
+    }
+
+    fn summary_of(path: &Path) -> Option<Found> {
+        let mut file = std::fs::File::open(path).unwrap();
+        let size = file.metadata().unwrap().len();
+        summary_scan(&mut file, size)
+    }
+
+    #[test]
+    fn the_summary_tells_what_the_records_tell() {
+        let (mut trusted, mut not) = (0, 0);
+        for path in fixtures() {
+            let Ok(records) = records_scan(&path) else {
+                continue;
+            };
+            match summary_of(&path) {
+                Some(summary) => {
+                    assert_eq!(summary, records, "{}", path.display());
+                    trusted += 1;
+                }
+                None => not += 1,
+            }
+        }
+        // Both kinds are in the fixtures: the writers' files with a summary, and files
+        // without one (a crashed recorder's, the nosummary corpus).
+        assert!(trusted >= 10 && not >= 4, "{trusted} trusted, {not} not");
+    }
+
+    /// A log with two metadata records (an instruction among them) and one channel.
+    fn write_log(path: &Path, options: mcap::WriteOptions) {
+        let file = std::io::BufWriter::new(std::fs::File::create(path).unwrap());
+        let mut w = options.create(file).unwrap();
+        let schema = w
+            .add_schema("std_msgs/msg/String", "ros2msg", b"string data")
+            .unwrap();
+        let channel = w
+            .add_channel(schema, "/task/instruction", "cdr", &BTreeMap::new())
+            .unwrap();
+        let header = mcap::records::MessageHeader {
+            channel_id: channel,
+            sequence: 0,
+            log_time: 5,
+            publish_time: 5,
+        };
+        w.write_to_known_channel(&header, &[0, 1, 0, 0, 1, 0, 0, 0, 0])
+            .unwrap();
+        for (name, value) in [("episode", "7"), ("task", "put the cup in the sink")] {
+            let metadata = mcap::records::Metadata {
+                name: name.to_owned(),
+                metadata: BTreeMap::from([(name.to_owned(), value.to_owned())]),
+            };
+            w.write_metadata(&metadata).unwrap();
+        }
+        w.finish().unwrap();
+    }
+
+    #[test]
+    fn a_summary_that_leaves_metadata_out_is_not_trusted() {
+        let dir = tempfile::tempdir().unwrap();
+        let whole = dir.path().join("whole.mcap");
+        write_log(&whole, mcap::WriteOptions::new());
+        let found = summary_of(&whole).expect("a complete summary is used");
+        assert_eq!(found, records_scan(&whole).unwrap());
+        assert_eq!(found.metadata.len(), 2);
+        assert_eq!(found.metadata[1].1["task"], "put the cup in the sink");
+
+        // Without metadata indexes the statistics still count 2 records: the summary is
+        // passed over and the records give the instruction.
+        let no_indexes = dir.path().join("no_indexes.mcap");
+        write_log(
+            &no_indexes,
+            mcap::WriteOptions::new().emit_metadata_indexes(false),
+        );
+        assert!(summary_of(&no_indexes).is_none());
+        let scanned = scan(&no_indexes).unwrap();
+        assert_eq!(scanned.metadata.len(), 2);
+        assert_eq!(scanned.topics[0].topic, "/task/instruction");
+
+        // Without statistics nothing says the summary is complete.
+        let no_statistics = dir.path().join("no_statistics.mcap");
+        write_log(
+            &no_statistics,
+            mcap::WriteOptions::new().emit_statistics(false),
+        );
+        assert!(summary_of(&no_statistics).is_none());
+        assert_eq!(scan(&no_statistics).unwrap().metadata.len(), 2);
+
+        // A summary whose bytes do not match its CRC is not read.
+        let mut bytes = std::fs::read(&whole).unwrap();
+        let summary_start = usize::try_from(u64::from_le_bytes(
+            bytes[bytes.len() - 37 + 9..bytes.len() - 37 + 17]
+                .try_into()
+                .unwrap(),
+        ))
+        .unwrap();
+        bytes[summary_start + 12] ^= 0x40;
+        let flipped = dir.path().join("flipped.mcap");
+        std::fs::write(&flipped, &bytes).unwrap();
+        assert!(summary_of(&flipped).is_none());
+    }
+
+    #[test]
+    fn the_hash_is_of_every_byte_whichever_way_the_topics_were_found() {
+        use sha2::Digest;
+        for path in fixtures().into_iter().take(8) {
+            let Ok(scanned) = scan(&path) else {
+                continue;
+            };
+            let digest = sha2::Sha256::digest(std::fs::read(&path).unwrap());
+            assert_eq!(
+                scanned.content_hash,
+                grifdata_format::manifest::hash_string(&digest)
+            );
+            assert_eq!(scanned.size, std::fs::metadata(&path).unwrap().len());
+        }
+    }
 }

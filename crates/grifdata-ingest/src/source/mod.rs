@@ -338,16 +338,27 @@ pub(crate) fn hash_into(
 ) -> std::io::Result<u64> {
     use sha2::Digest;
     use std::io::Read;
-    let mut buffer = vec![0; 1 << 20];
-    let mut total = 0;
-    loop {
-        let n = file.read(&mut buffer)?;
-        if n == 0 {
-            return Ok(total);
-        }
-        hasher.update(&buffer[..n]);
-        total += n as u64;
+    // One buffer a thread, kept: a fresh 1 MiB a file is a megabyte of page faults and
+    // zeroing each time (a Bridge trajectory hashes every image file).
+    thread_local! {
+        static BUFFER: std::cell::RefCell<Vec<u8>> = const { std::cell::RefCell::new(Vec::new()) };
     }
+    BUFFER.with_borrow_mut(|buffer| {
+        buffer.resize(1 << 20, 0);
+        let mut total = 0;
+        loop {
+            let n = match file.read(buffer) {
+                Ok(n) => n,
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+                Err(e) => return Err(e),
+            };
+            if n == 0 {
+                return Ok(total);
+            }
+            hasher.update(&buffer[..n]);
+            total += n as u64;
+        }
+    })
 }
 
 /// A short name of an episode's range for messages.
