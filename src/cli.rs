@@ -588,6 +588,10 @@ pub struct TrainArgs {
     /// jitter by up to 20%; 2 doubles both.
     #[arg(long, value_name = "S", default_value_t = 1.0)]
     pub augment_strength: f32,
+    /// Dropout in the text tower while training: the chance that a component of a token
+    /// embedding or of the pooled sentence vector is zeroed (0: none).
+    #[arg(long, value_name = "P", default_value_t = 0.0)]
+    pub text_dropout: f32,
     /// Fine-tune CLIP towers instead of grif-small: a Hugging Face CLIP model directory
     /// (config.json, model.safetensors, tokenizer.json; e.g. openai/clip-vit-base-patch32
     /// as transformers saves it). The 6-channel input gets the patch embedding [W/2; W/2],
@@ -865,6 +869,10 @@ pub struct SweepArgs {
     /// jitter by up to 20%; 1.5 (the demo's) 0.7-1 and 30%.
     #[arg(long, value_name = "S", default_value_t = 1.0)]
     pub augment_strength: f32,
+    /// Dropout in the text tower while training (the chance that a component of a token
+    /// embedding or of the pooled sentence vector is zeroed; 0: none).
+    #[arg(long, value_name = "P", default_value_t = 0.0)]
+    pub text_dropout: f32,
     /// With --ablations pretrained: pretraining steps of each seed's image tower.
     #[arg(long, value_name = "N", default_value_t = 600)]
     pub pretrain_steps: u64,

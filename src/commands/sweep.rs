@@ -127,6 +127,7 @@ pub fn run(args: &SweepArgs, quiet: bool) -> anyhow::Result<Outcome> {
     train.validation = args.validation;
     train.patience = args.patience;
     train.augment_strength = args.augment_strength;
+    train.text_dropout = args.text_dropout;
     train.batch_size = args.batch_size;
     train.lr = args.lr;
     let command = std::env::args()

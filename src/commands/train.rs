@@ -34,6 +34,7 @@ pub fn options(args: &TrainArgs) -> TrainOptions {
     o.init_image_tower.clone_from(&args.init_image_tower);
     o.paraphrase_rate = args.paraphrase_rate;
     o.augment_strength = args.augment_strength;
+    o.text_dropout = args.text_dropout;
     o
 }
 

@@ -370,10 +370,15 @@ pub fn protocol(t: &TrainOptions) -> String {
         "no validation set: the held-out numbers are the last step's".to_owned()
     };
     format!(
-        "each cell trains {length} at batch {}, peak learning rate {}, weight decay {}, image augmentation {}; {selection}.",
+        "each cell trains {length} at batch {}, peak learning rate {}, weight decay {}{}, image augmentation {}; {selection}.",
         t.batch_size,
         t.lr,
         t.weight_decay,
+        if t.text_dropout > 0.0 {
+            format!(", text-tower dropout {}", t.text_dropout)
+        } else {
+            String::new()
+        },
         if t.augment {
             let (area, jitter) = t.augment_ranges();
             format!(

@@ -93,6 +93,7 @@ fn main() {
             })
             .collect(),
         classes: (0..batch as u32).map(|i| i / 2).collect(),
+        text_dropout: None,
     };
     println!(
         "grif-small: {} parameters, batch {batch}, {threads} threads",
@@ -266,6 +267,7 @@ fn clip_step(n: usize, threads: usize) {
             .collect(),
         lens: vec![16; n],
         classes: (0..n as u32).collect(),
+        text_dropout: None,
     };
     println!(
         "CLIP ViT-B/32 shape: {} parameters, batch {n}, {threads} threads",

@@ -745,6 +745,39 @@ impl Model {
     }
 }
 
+/// Inverted dropout in the text tower ([`Model::text_forward_with`]): each component of the
+/// token embeddings (token plus position) and of the pooled sentence vector is zeroed with
+/// probability `p` and the others scaled by `1 / (1 - p)`, so the expected input of the next
+/// layer is unchanged and evaluation runs without it. The masks are drawn from `seed`, so a
+/// step is as repeatable as its seed.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Dropout {
+    /// Probability of zeroing a component, in `[0, 1)`.
+    pub p: f32,
+    /// Seed of the masks.
+    pub seed: u64,
+}
+
+impl Dropout {
+    /// `n` factors, each 0 (probability `p`) or `1 / (1 - p)`, from stream `stream`.
+    fn mask(self, n: usize, stream: u64) -> Vec<f32> {
+        let mut rng = grifdata_format::rng::Rng::new(self.seed, stream);
+        let (p, keep) = (f64::from(self.p), 1.0 / (1.0 - self.p));
+        (0..n)
+            .map(|_| if rng.unit() < p { 0.0 } else { keep })
+            .collect()
+    }
+}
+
+/// Multiplies `x` by `mask` component by component (nothing when the mask is empty).
+fn apply_mask(x: &mut [f32], mask: &[f32]) {
+    if !mask.is_empty() {
+        for (v, m) in x.iter_mut().zip(mask) {
+            *v *= m;
+        }
+    }
+}
+
 /// Text tower forward cache.
 #[derive(Debug, Default)]
 pub struct TextCache {
@@ -757,6 +790,9 @@ pub struct TextCache {
     eos: Vec<usize>,
     final_ln: (Vec<f32>, Vec<f32>, Vec<f32>),
     pooled: Vec<f32>,
+    /// Dropout masks of the embeddings and of the pooled vectors (empty without dropout).
+    embed_mask: Vec<f32>,
+    pooled_mask: Vec<f32>,
 }
 
 /// What one transformer layer's backward pass needs.
@@ -1008,6 +1044,22 @@ impl Model {
         batch: usize,
         keep: bool,
     ) -> (Vec<f32>, TextCache) {
+        self.text_forward_with(tokens, lens, batch, keep, None)
+    }
+
+    /// [`Model::text_forward_keep`] with [`Dropout`] (training only; `None` is the plain
+    /// forward pass).
+    ///
+    /// # Panics
+    /// When `L` exceeds the model's `max_len`.
+    pub fn text_forward_with(
+        &self,
+        tokens: &[u32],
+        lens: &[usize],
+        batch: usize,
+        keep: bool,
+        dropout: Option<Dropout>,
+    ) -> (Vec<f32>, TextCache) {
         let c = &self.config;
         // Sequences may be shorter than max_len (a batch is padded to its longest row only).
         let (l, d) = (tokens.len() / batch.max(1), c.d_model);
@@ -1029,6 +1081,8 @@ impl Model {
                 }
             }
         }
+        let embed_mask = dropout.map_or_else(Vec::new, |drop| drop.mask(rows * d, 1));
+        apply_mask(&mut x, &embed_mask);
         let shape = self.text_shape(&offsets);
         let layers = self.stack_forward(&self.layers, &shape, &mut x, keep);
         let mut pooled = vec![0.0; batch * d];
@@ -1052,6 +1106,8 @@ impl Model {
                 }
             }
         }
+        let pooled_mask = dropout.map_or_else(Vec::new, |drop| drop.mask(batch * d, 2));
+        apply_mask(&mut pooled, &pooled_mask);
         let emb = linear(
             &pooled,
             self.p(self.text_proj.0),
@@ -1068,6 +1124,8 @@ impl Model {
             eos,
             final_ln,
             pooled,
+            embed_mask,
+            pooled_mask,
         };
         (emb, cache)
     }
@@ -1151,6 +1209,7 @@ impl Model {
             c.embed,
             Some(&mut d_pooled),
         );
+        apply_mask(&mut d_pooled, &cache.pooled_mask);
         let mut dx = vec![0.0; rows * d];
         if let Some(ln) = self.final_ln {
             let mut d_picked = vec![0.0; batch * d];
@@ -1170,6 +1229,7 @@ impl Model {
         }
         let shape = self.text_shape(offsets);
         self.stack_backward(&self.layers, &cache.layers, &shape, &mut dx, grads);
+        apply_mask(&mut dx, &cache.embed_mask);
         let (gt, gp) = (self.token, self.position);
         for s in 0..batch {
             for (p, r) in (offsets[s]..offsets[s + 1]).enumerate() {

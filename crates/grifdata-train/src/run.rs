@@ -18,7 +18,7 @@ use crate::data::{Augment, FrameCache, first_camera, load_frames, render_input};
 use crate::error::{Result, TrainError, io};
 use crate::eval::{Retrieval, retrieval};
 use crate::loss::normalize_rows;
-use crate::model::{Model, ModelConfig};
+use crate::model::{Dropout, Model, ModelConfig};
 use crate::optim::{AdamW, OptimConfig};
 use crate::step::{StepBatch, train_step};
 use crate::tokenize::TextTokenizer;
@@ -94,6 +94,11 @@ pub struct TrainOptions {
     /// `pretrained.safetensors`) instead of a random initialization.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub init_image_tower: Option<PathBuf>,
+    /// Dropout in the text tower while training: the chance that a component of a token
+    /// embedding or of the pooled sentence vector is zeroed ([`crate::model::Dropout`]).
+    /// 0: none (the steps are then exactly those of a run without the option).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub text_dropout: f32,
 }
 
 impl TrainOptions {
@@ -149,12 +154,21 @@ impl TrainOptions {
             init_image_tower: None,
             paraphrase_rate: None,
             augment_strength: 1.0,
+            text_dropout: 0.0,
         }
     }
 }
 
 fn one() -> f32 {
     1.0
+}
+
+#[allow(
+    clippy::trivially_copy_pass_by_ref,
+    reason = "serde's skip_serializing_if signature"
+)]
+fn is_zero(v: &f32) -> bool {
+    *v <= 0.0
 }
 
 #[allow(
@@ -591,6 +605,14 @@ pub fn train(
         )
         .into());
     }
+    if !(0.0..0.9).contains(&o.text_dropout) {
+        return Err(grifdata_format::BadOption::new(
+            "text_dropout",
+            o.text_dropout,
+            "use a chance in [0, 0.9): 0 is no dropout, 0.1 zeroes one component in ten",
+        )
+        .into());
+    }
     let paths = RunPaths {
         dir: out.to_path_buf(),
     };
@@ -798,6 +820,13 @@ pub fn train(
                     }
                     sb.classes = kept.iter().map(|(_, class)| *class).collect();
                     trim_tokens(&mut sb.tokens, &sb.lens, tokenizer.max_len);
+                    // Drawn last, and only with dropout: a run without it draws as before.
+                    if o.text_dropout > 0.0 {
+                        sb.text_dropout = Some(Dropout {
+                            p: o.text_dropout,
+                            seed: rng.next_u64(),
+                        });
+                    }
                     Ok((step, sb))
                 });
                 if tx.send(built).is_err() {

@@ -1,7 +1,7 @@
 //! One training step of the model on a prepared batch: forward, loss, backward, AdamW.
 
 use crate::loss::info_nce;
-use crate::model::Model;
+use crate::model::{Dropout, Model};
 use crate::optim::{AdamW, clamp_theta};
 
 /// A batch ready for the model.
@@ -15,6 +15,8 @@ pub struct StepBatch {
     pub lens: Vec<usize>,
     /// Positive classes.
     pub classes: Vec<u32>,
+    /// Dropout in the text tower for this step.
+    pub text_dropout: Option<Dropout>,
 }
 
 impl StepBatch {
@@ -55,7 +57,7 @@ pub fn train_step(model: &mut Model, optim: &mut AdamW, batch: &StepBatch) -> St
     let m: &Model = model;
     let ((img, ic), (txt, tc)) = rayon::join(
         || m.image_forward(&batch.images, n, true),
-        || m.text_forward(&batch.tokens, &batch.lens, n),
+        || m.text_forward_with(&batch.tokens, &batch.lens, n, true, batch.text_dropout),
     );
     let theta = model.params[model.logit_scale].data[0];
     let out = info_nce(&txt, &img, n, model.config.embed, &batch.classes, theta);

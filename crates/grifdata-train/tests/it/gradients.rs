@@ -14,7 +14,7 @@
 )]
 
 use grifdata_train::loss::info_nce;
-use grifdata_train::model::{ClipShape, Model, ModelConfig};
+use grifdata_train::model::{ClipShape, Dropout, Model, ModelConfig};
 use grifdata_train::nn::Activation;
 
 fn tiny(in_channels: usize) -> Model {
@@ -42,6 +42,7 @@ struct Batch {
     tokens: Vec<u32>,
     lens: Vec<usize>,
     classes: Vec<u32>,
+    dropout: Option<Dropout>,
 }
 
 fn batch(model: &Model) -> Batch {
@@ -59,13 +60,14 @@ fn batch(model: &Model) -> Batch {
         tokens,
         lens: vec![5, 3, 4, 1, 2],
         classes: vec![0, 1, 0, 2, 3],
+        dropout: None,
     }
 }
 
 fn loss_and_grads(model: &Model, b: &Batch) -> (f32, Vec<Vec<f32>>) {
     let n = b.lens.len();
     let (img, ic) = model.image_forward(&b.images, n, true);
-    let (txt, tc) = model.text_forward(&b.tokens, &b.lens, n);
+    let (txt, tc) = model.text_forward_with(&b.tokens, &b.lens, n, true, b.dropout);
     let theta = model.params[model.logit_scale].data[0];
     let out = info_nce(&txt, &img, n, model.config.embed, &b.classes, theta);
     let mut grads = model.zero_grads();
@@ -78,7 +80,7 @@ fn loss_and_grads(model: &Model, b: &Batch) -> (f32, Vec<Vec<f32>>) {
 fn loss_only(model: &Model, b: &Batch) -> f64 {
     let n = b.lens.len();
     let (img, _) = model.image_forward(&b.images, n, false);
-    let (txt, _) = model.text_forward(&b.tokens, &b.lens, n);
+    let (txt, _) = model.text_forward_with(&b.tokens, &b.lens, n, false, b.dropout);
     let theta = model.params[model.logit_scale].data[0];
     f64::from(info_nce(&txt, &img, n, model.config.embed, &b.classes, theta).loss)
 }
@@ -133,8 +135,15 @@ fn check(in_channels: usize) {
     check_model(tiny(in_channels));
 }
 
-fn check_model(mut model: Model) {
-    let b = batch(&model);
+fn check_model(model: Model) {
+    check_model_with(model, None);
+}
+
+fn check_model_with(mut model: Model, dropout: Option<Dropout>) {
+    let b = Batch {
+        dropout,
+        ..batch(&model)
+    };
     let (_, grads) = loss_and_grads(&model, &b);
     let mut worst = 0.0f64;
     for t in 0..model.params.len() {
@@ -174,6 +183,24 @@ fn check_model(mut model: Model) {
 #[test]
 fn gradients_match_finite_differences() {
     check(6);
+}
+
+#[test]
+fn text_dropout_gradients_match_finite_differences() {
+    let dropout = Dropout { p: 0.3, seed: 11 };
+    // The masks are drawn from the seed: the same seed zeroes the same components (so the
+    // finite differences see the function the gradients are of), and they do change the
+    // embeddings.
+    let model = tiny(6);
+    let b = batch(&model);
+    let n = b.lens.len();
+    let (plain, _) = model.text_forward(&b.tokens, &b.lens, n);
+    let (a, _) = model.text_forward_with(&b.tokens, &b.lens, n, false, Some(dropout));
+    let (again, _) = model.text_forward_with(&b.tokens, &b.lens, n, false, Some(dropout));
+    assert_eq!(a, again);
+    assert_ne!(a, plain);
+    check_model_with(tiny(6), Some(dropout));
+    check_model_with(tiny_clip(6), Some(dropout));
 }
 
 #[test]
