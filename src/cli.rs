@@ -189,9 +189,10 @@ pub enum Command {
     /// synth (4,000 episodes: teleop MCAP logs and scripted BridgeData folders, 90% labeled)
     /// into DIR/sources, ingest at 64x64 into DIR/dataset, validate, offline paraphrases,
     /// split (256 held out; budgets 3200/1600/800/400), then the budget sweep of GRIF and
-    /// the No Start ablation into DIR/sweep (per cell: plan, 50 epochs of its own pairs and
-    /// at least 300 steps, a validation share of its budget picks the best checkpoint, early
-    /// stop, held-out evaluation of that checkpoint): the table on stdout, report.md,
+    /// the No Start ablation into DIR/sweep (per cell: plan, 80 epochs of its own pairs and
+    /// at least 300 steps, augmentation ranges 1.5x, a validation share of its budget picks
+    /// the best checkpoint, early stop, held-out evaluation of that checkpoint): the table
+    /// on stdout, report.md,
     /// sweep.png, results.csv. About 10 minutes on 2 cores; --quick runs 300 episodes and 5
     /// epochs per cell in about a minute.
     Demo(DemoArgs),

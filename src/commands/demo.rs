@@ -173,15 +173,18 @@ pub fn run(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
             (160, 120),
             256,
             vec![3200, 1600, 800, 400],
-            50,
+            80,
             300,
             256,
         )
     };
-    // The learning rate the trials on this dataset picked (bench/results/
-    // 2026-12-18-train-protocol-trials.md): 4e-3 lifts the top budget from 36.7% to 51.6%;
-    // smaller budgets do better with less, so a budget B gets 4e-3 x sqrt(B / 3200).
+    // The settings the trials on this dataset picked (bench/results/
+    // 2026-12-18-train-protocol-trials.md, 2026-12-21-budget-curve.md): 4e-3 lifts the top
+    // budget from 36.7% to 51.6%, and smaller budgets do better with less, so a budget B gets
+    // 4e-3 x sqrt(B / 3200); 80 epochs (not 50) with the augmentation's ranges 1.5x lift it
+    // to 61.7% (validation 70.3% against 61.9% at 1x).
     let (val_share, patience, lr) = (0.1, 5, 4e-3);
+    let augment_strength = if args.quick { 1.0 } else { 1.5 };
     let recipe = Recipe {
         episodes,
         size: (width, height),
@@ -204,8 +207,9 @@ pub fn run(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
     train.validation = val_share;
     train.patience = patience;
     train.batch_size = batch;
+    train.augment_strength = augment_strength;
     let command = format!(
-        "grifdata demo{} --out {}\n# the sweep step alone, on the dataset the demo wrote:\ngrifdata sweep {} --budgets {} --seeds 1 --epochs {epochs} --min-steps {min_steps} --lr {lr}{} --validation {val_share} --patience {patience} --batch-size {batch} --ablations no-start --out {}",
+        "grifdata demo{} --out {}\n# the sweep step alone, on the dataset the demo wrote:\ngrifdata sweep {} --budgets {} --seeds 1 --epochs {epochs} --min-steps {min_steps} --lr {lr}{} --validation {val_share} --patience {patience} --batch-size {batch}{} --ablations no-start --out {}",
         if args.quick { " --quick" } else { "" },
         args.out.display(),
         dataset_path.display(),
@@ -215,6 +219,11 @@ pub fn run(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
             .collect::<Vec<_>>()
             .join(","),
         if args.quick { "" } else { " --lr-scaling sqrt" },
+        if args.quick {
+            String::new()
+        } else {
+            format!(" --augment-strength {augment_strength}")
+        },
         sweep_dir.display()
     );
     let options = grifdata_sweep::SweepOptions {
