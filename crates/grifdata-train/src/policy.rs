@@ -241,7 +241,20 @@ impl Policy {
 
     /// Per sample: every block's `[γ, β]`, then the attention readout's queries.
     fn film_width(&self) -> usize {
-        2 * self.config.channels.iter().sum::<usize>() + self.query_width()
+        self.z_maps().iter().map(|(_, width)| width).sum()
+    }
+
+    /// The linear maps fed by z, in the order their outputs sit in the film vector: each
+    /// block's FiLM map (`2 x` its channels), then the attention readout's query map.
+    fn z_maps(&self) -> Vec<(Linear, usize)> {
+        let films = self
+            .blocks
+            .iter()
+            .zip(&self.config.channels)
+            .map(|(blk, &cout)| (blk.film, 2 * cout));
+        films
+            .chain(self.query.map(|q| (q, self.query_width())))
+            .collect()
     }
 
     fn query_width(&self) -> usize {
@@ -282,19 +295,12 @@ impl Policy {
         let fw = self.film_width();
         let mut film = vec![0.0; n * fw];
         let mut offset = 0;
-        for (blk, &cout) in self.blocks.iter().zip(&c.channels) {
-            let out = linear(z, self.p(blk.film.w), self.p(blk.film.b), n, t, 2 * cout);
-            for (row, o) in film.chunks_mut(fw).zip(out.chunks(2 * cout)) {
-                row[offset..offset + 2 * cout].copy_from_slice(o);
+        for (map, width) in self.z_maps() {
+            let out = linear(z, self.p(map.w), self.p(map.b), n, t, width);
+            for (row, o) in film.chunks_mut(fw).zip(out.chunks(width)) {
+                row[offset..offset + width].copy_from_slice(o);
             }
-            offset += 2 * cout;
-        }
-        if let Some(q) = self.query {
-            let qw = self.query_width();
-            let out = linear(z, self.p(q.w), self.p(q.b), n, t, qw);
-            for (row, o) in film.chunks_mut(fw).zip(out.chunks(qw)) {
-                row[offset..offset + qw].copy_from_slice(o);
-            }
+            offset += width;
         }
         let feat = self.features();
         let sd = c.state_dim;
@@ -516,63 +522,35 @@ impl Policy {
             }
             d_film.extend(df);
         }
-        // FiLM maps: their gradients and their share of d_z.
+        // The z-fed maps (FiLM, queries): their gradients and their share of d_z.
         let mut offset = 0;
-        for (blk, &cout) in self.blocks.iter().zip(&c.channels) {
+        for (map, width) in self.z_maps() {
             let dy: Vec<f32> = d_film
                 .chunks(fw)
-                .flat_map(|r| r[offset..offset + 2 * cout].iter().copied())
+                .flat_map(|r| r[offset..offset + width].iter().copied())
                 .collect();
             let mut dz = vec![0.0; n * t];
             let (mut gw, mut gb) = (
-                std::mem::take(&mut grads[blk.film.w]),
-                std::mem::take(&mut grads[blk.film.b]),
+                std::mem::take(&mut grads[map.w]),
+                std::mem::take(&mut grads[map.b]),
             );
             linear_backward(
                 &cache.z,
-                self.p(blk.film.w),
+                self.p(map.w),
                 &dy,
                 n,
                 t,
-                2 * cout,
+                width,
                 &mut gw,
                 &mut gb,
                 Some(&mut dz),
             );
-            grads[blk.film.w] = gw;
-            grads[blk.film.b] = gb;
+            grads[map.w] = gw;
+            grads[map.b] = gb;
             for (a, b) in d_z.iter_mut().zip(dz) {
                 *a += b;
             }
-            offset += 2 * cout;
-        }
-        if let Some(q) = self.query {
-            let qw = self.query_width();
-            let dy: Vec<f32> = d_film
-                .chunks(fw)
-                .flat_map(|r| r[offset..offset + qw].iter().copied())
-                .collect();
-            let mut dz = vec![0.0; n * t];
-            let (mut gw, mut gb) = (
-                std::mem::take(&mut grads[q.w]),
-                std::mem::take(&mut grads[q.b]),
-            );
-            linear_backward(
-                &cache.z,
-                self.p(q.w),
-                &dy,
-                n,
-                t,
-                qw,
-                &mut gw,
-                &mut gb,
-                Some(&mut dz),
-            );
-            grads[q.w] = gw;
-            grads[q.b] = gb;
-            for (a, b) in d_z.iter_mut().zip(dz) {
-                *a += b;
-            }
+            offset += width;
         }
         if (c.task_scale - 1.0).abs() > 0.0 {
             for v in &mut d_z {

@@ -68,15 +68,7 @@ fn for_each_record(
     let mut file = std::fs::File::open(path).map_err(|e| format!("cannot open: {e}"))?;
     let end = records_of(&mut file, chunks, on_bytes, on_record)?;
     // Whatever stopped the records, the caller sees every byte (the content hash needs them).
-    let mut rest = vec![0; 1 << 20];
-    loop {
-        match file.read(&mut rest) {
-            Ok(0) => break,
-            Ok(n) => on_bytes(&rest[..n]),
-            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
-            Err(e) => return Err(format!("read failed: {e}")),
-        }
-    }
+    super::feed_rest(&mut file, on_bytes).map_err(|e| format!("read failed: {e}"))?;
     Ok(end)
 }
 

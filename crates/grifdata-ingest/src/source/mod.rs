@@ -337,9 +337,18 @@ pub(crate) fn hash_into(
     hasher: &mut sha2::Sha256,
 ) -> std::io::Result<u64> {
     use sha2::Digest;
+    feed_rest(file, &mut |bytes| hasher.update(bytes))
+}
+
+/// Feeds the rest of `file`, from where it stands, to `on_bytes` in 1 MiB reads; returns
+/// how many bytes that was. The buffer is one a thread, kept: a fresh 1 MiB a file is a
+/// megabyte of page faults and zeroing each time (a Bridge trajectory hashes every image
+/// file).
+pub(crate) fn feed_rest(
+    file: &mut std::fs::File,
+    on_bytes: &mut dyn FnMut(&[u8]),
+) -> std::io::Result<u64> {
     use std::io::Read;
-    // One buffer a thread, kept: a fresh 1 MiB a file is a megabyte of page faults and
-    // zeroing each time (a Bridge trajectory hashes every image file).
     thread_local! {
         static BUFFER: std::cell::RefCell<Vec<u8>> = const { std::cell::RefCell::new(Vec::new()) };
     }
@@ -355,7 +364,7 @@ pub(crate) fn hash_into(
             if n == 0 {
                 return Ok(total);
             }
-            hasher.update(&buffer[..n]);
+            on_bytes(&buffer[..n]);
             total += n as u64;
         }
     })
