@@ -169,9 +169,9 @@ pub fn run(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
         (300, (96, 72), 48, vec![150, 75], 5, 0, 64)
     } else {
         (
-            4000,
+            5000,
             (160, 120),
-            256,
+            1024,
             vec![3200, 1600, 800, 400],
             80,
             300,

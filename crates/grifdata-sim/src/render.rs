@@ -41,17 +41,30 @@ impl Canvas {
             })
             .sum();
         let sign = if area >= 0.0 { 1.0 } else { -1.0 };
+        let edges: Vec<([f64; 2], [f64; 2])> = (0..points.len())
+            .map(|i| (points[i], points[(i + 1) % points.len()]))
+            .collect();
+        let inside = |px: f64, py: f64| {
+            edges.iter().all(|(a, b)| {
+                sign * ((b[0] - a[0]) * (py - a[1]) - (b[1] - a[1]) * (px - a[0])) >= 0.0
+            })
+        };
         for y in ys {
             let py = y as f64 + 0.5;
-            for x in xs.clone() {
-                let px = x as f64 + 0.5;
-                let inside = (0..points.len()).all(|i| {
-                    let (a, b) = (points[i], points[(i + 1) % points.len()]);
-                    sign * ((b[0] - a[0]) * (py - a[1]) - (b[1] - a[1]) * (px - a[0])) >= 0.0
-                });
-                if inside {
-                    self.blend(x, y, rgb, alpha);
-                }
+            // Each edge's test is monotone in x (a subtraction and a product by a constant,
+            // both monotone in floating point too), so a row's inside pixels are one run:
+            // find its ends from both sides and fill between them, the same pixels the
+            // test passes one by one.
+            let Some(first) = xs.clone().find(|&x| inside(x as f64 + 0.5, py)) else {
+                continue;
+            };
+            let last = xs
+                .clone()
+                .rev()
+                .find(|&x| inside(x as f64 + 0.5, py))
+                .unwrap_or(first);
+            for x in first..=last {
+                self.blend(x, y, rgb, alpha);
             }
         }
     }
@@ -664,10 +677,12 @@ pub fn render(
     }
     // Sensor noise and quantization.
     let mut rng = Rng::new(noise_seed, 0);
-    let mut out = Vec::with_capacity(width * height * 3);
-    for v in &canvas.pixels {
-        let noise = (rng.next_u64() % 7) as f64 - 3.0;
-        out.push((f64::from(*v) * 255.0 + noise).clamp(0.0, 255.0) as u8);
-    }
-    out
+    canvas
+        .pixels
+        .iter()
+        .map(|v| {
+            let noise = (rng.next_u64() % 7) as f64 - 3.0;
+            (f64::from(*v) * 255.0 + noise).clamp(0.0, 255.0) as u8
+        })
+        .collect()
 }
