@@ -2,7 +2,7 @@
 
 use std::path::{Path, PathBuf};
 
-use grifdata_sweep::{SweepOptions, Variant, summarize, table_lines};
+use grifdata_sweep::{SweepOptions, Variant, lead_lines, summarize, table_lines};
 use grifdata_train::bc::{PolicyMethod, PolicyOptions};
 use grifdata_train::{PretrainOptions, TrainOptions};
 
@@ -15,8 +15,13 @@ pub fn run_sweep(dataset: &Path, options: &SweepOptions, quiet: bool) -> anyhow:
     let bar = progress::Bar::new("cells", quiet);
     let results = grifdata_sweep::sweep(dataset, options, &bar)?;
     bar.finish();
-    for line in table_lines(&summarize(&results)) {
+    let summary = summarize(&results);
+    for line in table_lines(&summary) {
         output::data_line(&line);
+    }
+    let heldout = results.first().map_or(0, |r| r.metrics.heldout_episodes);
+    for line in lead_lines(&summary, heldout) {
+        output::note(&line);
     }
     output::note(&format!(
         "sweep: {} cells; report {}, plot {}, results {}",

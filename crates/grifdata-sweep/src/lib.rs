@@ -18,7 +18,7 @@ use grifdata_train::{Metrics, PretrainMetrics, PretrainOptions, TaskInput, Train
 use serde::{Deserialize, Serialize};
 
 pub use plot::plot;
-pub use report::{Summary, markdown_report, summarize, table_lines};
+pub use report::{Summary, lead_lines, markdown_report, summarize, table_lines};
 
 /// What a sweep can go wrong on.
 #[derive(Debug, thiserror::Error)]

@@ -169,6 +169,66 @@ pub fn table_lines(s: &Summary) -> Vec<String> {
     lines
 }
 
+/// GRIF's lead over each other variant at each budget, against two standard errors of the
+/// GRIF cell from the held-out count (`sqrt(p(1-p)/n)` at GRIF's top-5): one line per
+/// variant, empty without GRIF, another variant or a held-out count.
+#[must_use]
+pub fn lead_lines(s: &Summary, heldout: u64) -> Vec<String> {
+    if heldout == 0 {
+        return Vec::new();
+    }
+    let n = heldout as f64;
+    let mut others: Vec<Variant> = s
+        .cells
+        .keys()
+        .map(|k| k.0)
+        .filter(|v| *v != Variant::Grif)
+        .collect();
+    others.dedup();
+    let mut lines = Vec::new();
+    for v in others {
+        let mut budgets: Vec<u64> = s
+            .cells
+            .keys()
+            .filter(|k| k.0 == v && s.cells.contains_key(&(Variant::Grif, k.1)))
+            .map(|k| k.1)
+            .collect();
+        budgets.sort_unstable_by(|a, b| b.cmp(a));
+        let top5 = |variant: Variant, b: u64| {
+            s.cells
+                .get(&(variant, b))
+                .and_then(|m| m.get("t2v_top5_256"))
+                .map_or(0.0, |m| m.mean)
+        };
+        let mut clear = 0;
+        let parts: Vec<String> = budgets
+            .iter()
+            .map(|&b| {
+                let (g, o) = (top5(Variant::Grif, b), top5(v, b));
+                let two_se = 2.0 * (g * (1.0 - g) / n).sqrt();
+                if g - o > two_se {
+                    clear += 1;
+                }
+                format!(
+                    "{b}: {:+.1} (two standard errors {:.1})",
+                    100.0 * (g - o),
+                    100.0 * two_se
+                )
+            })
+            .collect();
+        if parts.is_empty() {
+            continue;
+        }
+        lines.push(format!(
+            "GRIF - {} in top-5 points, at {}; more than two standard errors at {clear} of {} budgets.",
+            v.label(),
+            parts.join(", "),
+            parts.len()
+        ));
+    }
+    lines
+}
+
 /// `report.md`.
 #[must_use]
 pub fn markdown_report(
@@ -222,6 +282,9 @@ pub fn markdown_report(
             se(0.5),
             se(0.7)
         );
+        for line in lead_lines(s, heldout) {
+            let _ = writeln!(out, "{line}\n");
+        }
     }
     out.push_str("Cells (the held-out numbers are those of the selected checkpoint):\n\n| variant | annotations | seed | training pairs | steps planned | selected step | stopped early | validation top-5 (%) | held-out top-5 t→v @256 (%) | s |\n|---|---:|---:|---:|---:|---:|---|---:|---:|---:|\n");
     for r in results {
@@ -269,5 +332,34 @@ mod tests {
         assert!(!exact && (v - 0.61).abs() < 0.005, "{v}");
         assert_eq!(super::paper_at(800), None);
         assert_eq!(super::paper_at(8000), None);
+    }
+
+    #[test]
+    fn the_lead_is_weighed_against_two_standard_errors_of_the_grif_cell() {
+        use super::{MeanStd, Summary, Variant};
+        let mut s = Summary::default();
+        for (variant, budget, p) in [
+            (Variant::Grif, 800, 0.20),
+            (Variant::NoStart, 800, 0.11),
+            (Variant::Grif, 400, 0.19),
+            (Variant::NoStart, 400, 0.18),
+        ] {
+            s.cells.entry((variant, budget)).or_default().insert(
+                "t2v_top5_256",
+                MeanStd {
+                    mean: p,
+                    std: 0.0,
+                    n: 1,
+                },
+            );
+        }
+        let lines = super::lead_lines(&s, 1000);
+        assert_eq!(lines.len(), 1);
+        // 2 x sqrt(0.2 x 0.8 / 1000) = 2.5 points; 2 x sqrt(0.19 x 0.81 / 1000) = 2.5.
+        assert_eq!(
+            lines[0],
+            "GRIF - No Start in top-5 points, at 800: +9.0 (two standard errors 2.5), 400: +1.0 (two standard errors 2.5); more than two standard errors at 1 of 2 budgets."
+        );
+        assert!(super::lead_lines(&s, 0).is_empty());
     }
 }
