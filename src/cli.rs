@@ -186,14 +186,14 @@ pub enum Command {
     Validate(ValidateArgs),
     /// Run the pipeline end to end on the built-in synthetic world and show the result.
     ///
-    /// synth (4,000 episodes: teleop MCAP logs and scripted BridgeData folders, 90% labeled)
+    /// synth (5,000 episodes: teleop MCAP logs and scripted BridgeData folders, 90% labeled)
     /// into DIR/sources, ingest at 64x64 into DIR/dataset, validate, offline paraphrases,
-    /// split (256 held out; budgets 3200/1600/800/400), then the budget sweep of GRIF and
+    /// split (1,024 held out; budgets 3200/1600/800/400), then the budget sweep of GRIF and
     /// the No Start ablation into DIR/sweep (per cell: plan, 80 epochs of its own pairs and
     /// at least 300 steps, augmentation ranges 1.5x, a validation share of its budget picks
     /// the best checkpoint, early stop, held-out evaluation of that checkpoint): the table
-    /// on stdout, report.md,
-    /// sweep.png, results.csv. About 10 minutes on 2 cores; --quick runs 300 episodes and 5
+    /// and GRIF's lead over No Start on stdout, report.md, sweep.png, results.csv. About 8
+    /// minutes on 2 cores (12 on a slow spell of the VM); --quick runs 300 episodes and 5
     /// epochs per cell in about a minute.
     Demo(DemoArgs),
 }

@@ -165,6 +165,9 @@ pub fn run(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
     // Each cell trains `epochs` epochs over its own pairs (so the top budget gets the most
     // steps), keeps its best checkpoint on a validation share of its labeled episodes and
     // stops early when that stops improving.
+    // 1,024 held out (not 256) halves a cell's standard error, so GRIF's lead over No
+    // Start at the small budgets can be told from noise; 5,000 episodes leave the top
+    // budget its 3,200 labeled training episodes (bench/results/2026-12-21-heldout-1024.md).
     let (episodes, (width, height), holdout, budgets, epochs, min_steps, batch) = if args.quick {
         (300, (96, 72), 48, vec![150, 75], 5, 0, 64)
     } else {
@@ -183,7 +186,10 @@ pub fn run(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
     // budget from 36.7% to 51.6%, and smaller budgets do better with less, so a budget B gets
     // 4e-3 x sqrt(B / 3200); 80 epochs (not 50) with the augmentation's ranges 1.5x lift it
     // to 61.7% (validation 70.3% against 61.9% at 1x).
-    let (val_share, patience, lr) = (0.1, 5, 4e-3);
+    // Patience 4, not the trainer's 5: over 20 cells of this protocol (the demo's and 3
+    // seeds at 800 and 400) no best came after more than 3 evaluations without one, so the
+    // selected checkpoints are the same and each cell stops 25 steps sooner.
+    let (val_share, patience, lr) = (0.1, 4, 4e-3);
     let augment_strength = if args.quick { 1.0 } else { 1.5 };
     let recipe = Recipe {
         episodes,
