@@ -19,8 +19,7 @@ pub fn run_sweep(dataset: &Path, options: &SweepOptions, quiet: bool) -> anyhow:
     for line in table_lines(&summary) {
         output::data_line(&line);
     }
-    let heldout = results.first().map_or(0, |r| r.metrics.heldout_episodes);
-    for line in lead_lines(&summary, heldout) {
+    for line in lead_lines(&summary) {
         output::note(&line);
     }
     output::note(&format!(

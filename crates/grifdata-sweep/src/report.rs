@@ -38,6 +38,23 @@ fn mean_std(v: &[f64]) -> MeanStd {
 pub struct Summary {
     /// `(variant, budget)` -> metric name -> mean/std.
     pub cells: BTreeMap<(Variant, u64), BTreeMap<&'static str, MeanStd>>,
+    /// Held-out episodes every cell was evaluated on (one query each; 0 when unknown).
+    pub heldout: u64,
+}
+
+impl Summary {
+    /// Top-5 text->transition at batch 256 of one cell, over seeds.
+    fn top5(&self, variant: Variant, budget: u64) -> Option<&MeanStd> {
+        self.cells
+            .get(&(variant, budget))
+            .and_then(|m| m.get("t2v_top5_256"))
+    }
+
+    /// The standard error of one cell at accuracy `p` from the held-out count,
+    /// `sqrt(p(1-p)/n)` (a fraction, as `p` is).
+    fn standard_error(&self, p: f64) -> f64 {
+        (p * (1.0 - p) / self.heldout as f64).sqrt()
+    }
 }
 
 /// Metric names, in table order.
@@ -76,7 +93,10 @@ pub fn summarize(results: &[CellResult]) -> Summary {
             .or_default()
             .push(values(r));
     }
-    let mut s = Summary::default();
+    let mut s = Summary {
+        heldout: results.first().map_or(0, |r| r.metrics.heldout_episodes),
+        ..Summary::default()
+    };
     for (k, rows) in groups {
         let mut m = BTreeMap::new();
         for (i, name) in METRICS.iter().enumerate() {
@@ -138,8 +158,7 @@ pub fn table_lines(s: &Summary) -> Vec<String> {
     for b in budgets {
         let mut line = format!("| {b} |");
         for v in &variants {
-            let cell = s.cells.get(&(*v, b)).and_then(|m| m.get("t2v_top5_256"));
-            let _ = write!(line, " {} |", cell.map_or("–".into(), pct));
+            let _ = write!(line, " {} |", s.top5(*v, b).map_or("–".into(), pct));
         }
         let g = s
             .cells
@@ -173,11 +192,10 @@ pub fn table_lines(s: &Summary) -> Vec<String> {
 /// GRIF cell from the held-out count (`sqrt(p(1-p)/n)` at GRIF's top-5): one line per
 /// variant, empty without GRIF, another variant or a held-out count.
 #[must_use]
-pub fn lead_lines(s: &Summary, heldout: u64) -> Vec<String> {
-    if heldout == 0 {
+pub fn lead_lines(s: &Summary) -> Vec<String> {
+    if s.heldout == 0 {
         return Vec::new();
     }
-    let n = heldout as f64;
     let mut others: Vec<Variant> = s
         .cells
         .keys()
@@ -194,18 +212,13 @@ pub fn lead_lines(s: &Summary, heldout: u64) -> Vec<String> {
             .map(|k| k.1)
             .collect();
         budgets.sort_unstable_by(|a, b| b.cmp(a));
-        let top5 = |variant: Variant, b: u64| {
-            s.cells
-                .get(&(variant, b))
-                .and_then(|m| m.get("t2v_top5_256"))
-                .map_or(0.0, |m| m.mean)
-        };
+        let top5 = |variant: Variant, b: u64| s.top5(variant, b).map_or(0.0, |m| m.mean);
         let mut clear = 0;
         let parts: Vec<String> = budgets
             .iter()
             .map(|&b| {
                 let (g, o) = (top5(Variant::Grif, b), top5(v, b));
-                let two_se = 2.0 * (g * (1.0 - g) / n).sqrt();
+                let two_se = 2.0 * s.standard_error(g);
                 if g - o > two_se {
                     clear += 1;
                 }
@@ -239,7 +252,7 @@ pub fn markdown_report(
     command: &str,
 ) -> String {
     let mut out = String::from("# Annotation-budget ablation\n\n");
-    let heldout = results.first().map_or(0, |r| r.metrics.heldout_episodes);
+    let heldout = s.heldout;
     let instructions = results
         .first()
         .map_or(0, |r| r.metrics.heldout_instructions);
@@ -273,8 +286,7 @@ pub fn markdown_report(
     out.push_str(". Absolute numbers are not comparable (different world, model and data size); the trend is.\n\n");
     let _ = writeln!(out, "Protocol: {protocol}\n");
     if heldout > 0 {
-        let n = heldout as f64;
-        let se = |p: f64| 100.0 * (p * (1.0 - p) / n).sqrt();
+        let se = |p: f64| 100.0 * s.standard_error(p);
         let _ = writeln!(
             out,
             "The standard error of one cell from the held-out count ({heldout} episodes, one query each): sqrt(p(1-p)/n), {:.1} points at 30%, {:.1} at 50%, {:.1} at 70%. The ± over seeds is the spread of the training, on top of it.\n",
@@ -282,7 +294,7 @@ pub fn markdown_report(
             se(0.5),
             se(0.7)
         );
-        for line in lead_lines(s, heldout) {
+        for line in lead_lines(s) {
             let _ = writeln!(out, "{line}\n");
         }
     }
@@ -337,7 +349,10 @@ mod tests {
     #[test]
     fn the_lead_is_weighed_against_two_standard_errors_of_the_grif_cell() {
         use super::{MeanStd, Summary, Variant};
-        let mut s = Summary::default();
+        let mut s = Summary {
+            heldout: 1000,
+            ..Summary::default()
+        };
         for (variant, budget, p) in [
             (Variant::Grif, 800, 0.20),
             (Variant::NoStart, 800, 0.11),
@@ -353,13 +368,14 @@ mod tests {
                 },
             );
         }
-        let lines = super::lead_lines(&s, 1000);
+        let lines = super::lead_lines(&s);
         assert_eq!(lines.len(), 1);
         // 2 x sqrt(0.2 x 0.8 / 1000) = 2.5 points; 2 x sqrt(0.19 x 0.81 / 1000) = 2.5.
         assert_eq!(
             lines[0],
             "GRIF - No Start in top-5 points, at 800: +9.0 (two standard errors 2.5), 400: +1.0 (two standard errors 2.5); more than two standard errors at 1 of 2 budgets."
         );
-        assert!(super::lead_lines(&s, 0).is_empty());
+        s.heldout = 0;
+        assert!(super::lead_lines(&s).is_empty());
     }
 }
