@@ -901,6 +901,13 @@ pub struct SweepArgs {
     /// Leave out the GCBC reference cell.
     #[arg(long)]
     pub no_gcbc: bool,
+    /// With --policy: roll out only tasks of these skills (a dataset made with `grifdata
+    /// synth --skills` is judged on those) [default: every skill].
+    #[arg(long, value_delimiter = ',')]
+    pub skills: Vec<String>,
+    /// With --policy: roll out only in these scenes [default: every scene].
+    #[arg(long, value_delimiter = ',')]
+    pub scenes: Vec<usize>,
     /// The source camera the dataset was made from, `WxH` (for the rollouts).
     #[arg(long, default_value = "160x120")]
     pub camera_size: String,

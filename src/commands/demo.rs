@@ -21,6 +21,8 @@ struct Recipe {
     labeled_fraction: f64,
     holdout: u64,
     budgets: Vec<u64>,
+    /// Skills of the generated tasks (every skill when empty).
+    skills: &'static [&'static str],
 }
 
 /// synth -> ingest -> validate -> augment -> split into `args.out`; returns the dataset's
@@ -64,6 +66,8 @@ fn prepare(
     // unlabeled share, decide what the sweep shows; 10% unlabeled still exercise their path.
     synth.labeled_fraction = recipe.labeled_fraction;
     synth.camera_hz = 5;
+    let skills: Vec<String> = recipe.skills.iter().map(|s| (*s).to_owned()).collect();
+    synth.filter = grifdata_sim::TaskFilter::from_names(&[], &skills)?;
     let bar = progress::Bar::new("episodes", quiet);
     let facts = grifdata_sim::synth(&synth, &bar)?;
     bar.finish();
@@ -200,6 +204,7 @@ pub fn run(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
         labeled_fraction: if args.quick { 0.75 } else { 0.9 },
         holdout,
         budgets: budgets.clone(),
+        skills: &[],
     };
     let Some((dataset_path, skipped)) = prepare(args, &recipe, started, quiet)? else {
         return Ok(Outcome::Failed);
@@ -260,6 +265,16 @@ pub fn run(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
     Ok(Outcome::Clean)
 }
 
+/// The one skill of the policy demo's world. On the whole world (14 skills) every learned
+/// policy stays at the random floor at this CPU budget (ARCHITECTURE.md, "Policy demo");
+/// pushing a named object to a named side asks for both halves of instruction following,
+/// which object and which way, and is where closed-loop success is measurable.
+/// The policy cells' peak learning rate: every closed-loop measurement off the floor
+/// (`bench/results/2026-12-21-policy-levers.md`) used it.
+const POLICY_LR: f32 = 3e-3;
+
+const POLICY_SKILLS: &[&str] = &["push_to_side"];
+
 /// `grifdata demo --policy`: the paper's regime (13% labeled, as BridgeData), GRIF and
 /// LCBC policies at three budgets, each rolled out in closed loop, beside the GCBC, expert
 /// and random references.
@@ -275,6 +290,7 @@ fn policy(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
                 labeled_fraction: 0.25,
                 holdout: 8,
                 budgets: vec![30, 15],
+                skills: POLICY_SKILLS,
             },
             30,
             32,
@@ -283,11 +299,12 @@ fn policy(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
     } else {
         (
             Recipe {
-                episodes: 3000,
+                episodes: 1500,
                 size: (160, 120),
                 labeled_fraction: 0.13,
                 holdout: 32,
-                budgets: vec![300, 100, 30],
+                budgets: vec![150, 50, 15],
+                skills: POLICY_SKILLS,
             },
             1000,
             128,
@@ -303,18 +320,22 @@ fn policy(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
         grifdata_train::bc::PolicyOptions::new(grifdata_train::bc::PolicyMethod::Grif, 0);
     train.steps = steps;
     train.batch_size = batch;
+    train.lr = POLICY_LR;
+    let skills: Vec<String> = recipe.skills.iter().map(|s| (*s).to_owned()).collect();
     let rollout = grifdata_rollout::RolloutOptions {
         episodes: rollouts,
         camera: (recipe.size.0, recipe.size.1, 90),
+        skills: skills.clone(),
         ..grifdata_rollout::RolloutOptions::default()
     };
     let budgets: Vec<String> = recipe.budgets.iter().map(u64::to_string).collect();
     let command = format!(
-        "grifdata demo --policy{} --out {}\n# the policy sweep alone, on the dataset the demo wrote:\ngrifdata sweep {} --policy --budgets {} --seeds 1 --policy-steps {steps} --rollouts {rollouts} --camera-size {}x{} --out {}",
+        "grifdata demo --policy{} --out {}\n# the policy sweep alone, on the dataset the demo wrote:\ngrifdata sweep {} --policy --budgets {} --seeds 1 --policy-steps {steps} --policy-lr {POLICY_LR} --rollouts {rollouts} --skills {} --camera-size {}x{} --out {}",
         if args.quick { " --quick" } else { "" },
         args.out.display(),
         dataset_path.display(),
         budgets.join(","),
+        skills.join(","),
         recipe.size.0,
         recipe.size.1,
         out.display()

@@ -83,6 +83,8 @@ fn policy(args: &SweepArgs, out: PathBuf, command: String, quiet: bool) -> anyho
     let rollout = grifdata_rollout::RolloutOptions {
         episodes: args.rollouts,
         camera: (cw as usize, ch as usize, 90),
+        skills: args.skills.clone(),
+        scenes: args.scenes.clone(),
         ..grifdata_rollout::RolloutOptions::default()
     };
     let options = grifdata_sweep::policy::PolicySweepOptions {
