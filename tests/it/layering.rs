@@ -160,10 +160,7 @@ fn the_format_crate_stays_at_the_bottom() {
 
 /// Module cycles known today, each with the issue that removes it. A new cycle fails the
 /// test below; one that disappears must be taken off this list.
-const KNOWN_MODULE_CYCLES: &[(&str, &[&str])] = &[
-    // CLIP hangs off grif-small's model; issue 18 gives each network its own module.
-    ("grifdata-train", &["clip", "model"]),
-];
+const KNOWN_MODULE_CYCLES: &[(&str, &[&str])] = &[];
 
 /// The modules of one level of a crate: `src/x.rs` and `src/x/` are module `x`. For each,
 /// the sibling modules its files name (`crate::y` at the top level; `super::y` or

@@ -192,10 +192,10 @@ pub fn profile(model: &Model, b: &StepBatch) {
         median(v)
     };
     let fi = time(&mut || {
-        model.image_forward(&b.images, n, true);
+        std::hint::black_box(model.image_forward(&b.images, n, true));
     });
     let ft = time(&mut || {
-        model.text_forward(&b.tokens, &b.lens, n);
+        std::hint::black_box(model.text_forward(&b.tokens, &b.lens, n));
     });
     let (img, ic) = model.image_forward(&b.images, n, true);
     let (txt, tc) = model.text_forward(&b.tokens, &b.lens, n);

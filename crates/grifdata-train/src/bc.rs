@@ -2,7 +2,7 @@
 //! GRIF's task representations, and its two baselines.
 //!
 //! One step has up to three parts, each a mean over its rows, weighted 1 as in the paper:
-//! - **goal rows** (GRIF, GCBC): a frame s_t of any training episode, labeled or not, with
+//! - **goal rows** (GRIF, GCBC): a frame `s_t` of any training episode, labeled or not, with
 //!   its hindsight goal g from the plan's `goals.parquet`; z = h(s0, g), s0 the episode's
 //!   first frame; the policy regresses the frame's normalized action;
 //! - **language rows** (GRIF, LCBC): a frame of a labeled episode of the budget; z = f(l),
@@ -92,7 +92,7 @@ pub struct PolicyOptions {
     pub batch_size: usize,
     /// Peak learning rate (linear warmup over the first tenth, cosine decay).
     pub lr: f32,
-    /// AdamW weight decay.
+    /// `AdamW` weight decay.
     pub weight_decay: f32,
     /// A `grifdata train` run whose towers (and tokenizer) the policy's task encoders
     /// start from.
@@ -387,6 +387,10 @@ impl PolicyModel {
     /// ignored when the policy takes none): per observation, the next
     /// [`PolicyModel::chunk`] actions one after the other.
     #[must_use]
+    #[allow(
+        clippy::many_single_char_names,
+        reason = "the names follow the math (n, d, k, w, x, dx)"
+    )]
     pub fn act(
         &self,
         observations: &[&[u8]],
@@ -603,6 +607,11 @@ struct Shape<'a> {
 }
 
 /// Builds step `step`'s batch (deterministic in the seed and the step).
+#[allow(
+    clippy::many_single_char_names,
+    clippy::too_many_lines,
+    reason = "the names follow the math (n, d, k, w, x, dx); one pass, in the order of the math"
+)]
 fn build_batch(
     o: &PolicyOptions,
     data: &Data<'_>,
@@ -756,6 +765,10 @@ fn mse(pred: &[f32], target: &[f32], weight: f32) -> (f32, Vec<f32>) {
 }
 
 /// One optimizer step of every part of the objective.
+#[allow(
+    clippy::many_single_char_names,
+    reason = "the names follow the math (n, d, k, w, x, dx)"
+)]
 fn policy_step(
     tower_model: &mut Model,
     policy: &mut Policy,
@@ -848,6 +861,10 @@ fn policy_step(
 #[allow(
     clippy::too_many_lines,
     reason = "the run in order: prepare, loop, finish"
+)]
+#[allow(
+    clippy::similar_names,
+    reason = "paired names of the math (x and dx, gw and gb)"
 )]
 pub fn train_policy(
     root: &Path,

@@ -1,4 +1,4 @@
-//! Checkpoints as safetensors: the parameters under their names, the AdamW moments under
+//! Checkpoints as safetensors: the parameters under their names, the `AdamW` moments under
 //! `adam.m.<name>` / `adam.v.<name>`, and the step, model config and optimizer config in the
 //! metadata. Written to a temporary file and renamed.
 

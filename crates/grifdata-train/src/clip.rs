@@ -1,8 +1,8 @@
-//! `--clip PATH`: CLIP towers from a Hugging Face checkpoint directory (`config.json`,
-//! `model.safetensors` or a sharded `model.safetensors.index.json`, `tokenizer.json`, and
-//! optionally `preprocessor_config.json`), and the vision transformer's forward and backward
-//! passes. The text tower is [`Model::text_forward`] with CLIP's options (causal attention,
-//! end-of-text pooling, final layer norm).
+//! `--clip PATH`: loading CLIP towers from a Hugging Face checkpoint directory
+//! (`config.json`, `model.safetensors` or a sharded `model.safetensors.index.json`,
+//! `tokenizer.json`, and optionally `preprocessor_config.json`). The networks themselves are
+//! [`crate::vit`] (the image tower) and [`crate::text`] with CLIP's options (causal
+//! attention, end-of-text pooling, final layer norm).
 //!
 //! Loading maps Hugging Face's `CLIPModel` tensor names onto grifdata's layout: linear weights
 //! are transposed (`out x in` to `in x out`), the query, key and value projections are fused
@@ -14,16 +14,15 @@
 use std::collections::{BTreeSet, HashMap};
 use std::path::{Path, PathBuf};
 
-use rayon::prelude::*;
 use safetensors::tensor::{Dtype, SafeTensors};
 use serde::Deserialize;
 
+use crate::config::{ClipShape, ModelConfig};
 use crate::error::{Result, TrainError, io};
-use crate::gemm::linear;
-use crate::model::{
-    ClipShape, LayerCache, LayerIds, Model, ModelConfig, NO_BIAS, StackShape, VitIds,
-};
-use crate::nn::{Activation, NORM_EPS, layer_norm_forward};
+use crate::model::{ImageTower, Model};
+use crate::nn::{Activation, NORM_EPS};
+use crate::params::Linear;
+use crate::stack::Layer;
 
 /// OpenAI CLIP's pixel statistics (what `CLIPImageProcessor` uses by default).
 const CLIP_MEAN: [f32; 3] = [0.481_454_66, 0.457_827_5, 0.408_210_73];
@@ -262,8 +261,14 @@ fn half_to_f32(h: u16) -> f32 {
     f32::from_bits(bits)
 }
 
+/// A checkpoint's tensors by name: shape and values.
+type Tensors = HashMap<String, (Vec<usize>, Vec<f32>)>;
+
+/// Takes the tensor of a name, checking its shape.
+type Take<'a> = dyn FnMut(&str, &[usize]) -> Result<Vec<f32>> + 'a;
+
 /// Every tensor of the checkpoint as f32, by name.
-fn read_tensors(dir: &Path) -> Result<HashMap<String, (Vec<usize>, Vec<f32>)>> {
+fn read_tensors(dir: &Path) -> Result<Tensors> {
     let mut out = HashMap::new();
     for file in weight_files(dir)? {
         let data = std::fs::read(&file).map_err(io("read", &file))?;
@@ -311,6 +316,11 @@ impl Model {
     }
 
     /// [`Model::from_clip`] with the config [`clip_config`] already read from `dir`.
+    #[allow(
+        clippy::many_single_char_names,
+        clippy::too_many_lines,
+        reason = "the names follow the math (n, d, k, w, x, dx); one pass, in the order of the math"
+    )]
     pub fn from_clip_config(dir: &Path, config: ModelConfig) -> Result<Model> {
         let in_channels = config.in_channels;
         let mut tensors = read_tensors(dir)?;
@@ -339,19 +349,24 @@ impl Model {
             .clip
             .clone()
             .unwrap_or_else(|| unreachable!("clip_config sets clip"));
-        let vit = model
-            .vit
-            .clone()
-            .unwrap_or_else(|| unreachable!("a CLIP config has a ViT"));
-        let linear_t = |take: &mut dyn FnMut(&str, &[usize]) -> Result<Vec<f32>>,
-                        name: &str,
-                        i: usize,
-                        o: usize|
-         -> Result<Vec<f32>> { Ok(transpose(&take(name, &[o, i])?, o, i)) };
-        let layer = |take: &mut dyn FnMut(&str, &[usize]) -> Result<Vec<f32>>,
+        let ImageTower::Vit(vit) = model.image.clone() else {
+            unreachable!("a CLIP config has a vision transformer")
+        };
+        // A linear map's weight (Hugging Face's `out x in`, transposed) and its bias when our
+        // layout has one.
+        let put = |fill: &mut Vec<(usize, Vec<f32>)>, l: Linear, w: Vec<f32>, b: Vec<f32>| {
+            fill.push((l.w, w));
+            if let Some(i) = l.b {
+                fill.push((i, b));
+            }
+        };
+        let linear_t = |take: &mut Take, name: &str, i: usize, o: usize| -> Result<Vec<f32>> {
+            Ok(transpose(&take(name, &[o, i])?, o, i))
+        };
+        let layer = |take: &mut Take,
                      fill: &mut Vec<(usize, Vec<f32>)>,
                      p: &str,
-                     ids: &LayerIds,
+                     ids: &Layer,
                      d: usize,
                      ff: usize|
          -> Result<()> {
@@ -368,33 +383,23 @@ impl Model {
                     }
                 }
             }
-            fill.push((ids.qkv.0, qkv));
             let mut bias = take(&format!("{p}.self_attn.q_proj.bias"), &[d])?;
             bias.extend(take(&format!("{p}.self_attn.k_proj.bias"), &[d])?);
             bias.extend(take(&format!("{p}.self_attn.v_proj.bias"), &[d])?);
-            fill.push((ids.qkv.1, bias));
-            fill.push((
-                ids.out.0,
-                linear_t(take, &format!("{p}.self_attn.out_proj.weight"), d, d)?,
-            ));
-            fill.push((
-                ids.out.1,
-                take(&format!("{p}.self_attn.out_proj.bias"), &[d])?,
-            ));
-            fill.push((ids.ln1.0, take(&format!("{p}.layer_norm1.weight"), &[d])?));
-            fill.push((ids.ln1.1, take(&format!("{p}.layer_norm1.bias"), &[d])?));
-            fill.push((ids.ln2.0, take(&format!("{p}.layer_norm2.weight"), &[d])?));
-            fill.push((ids.ln2.1, take(&format!("{p}.layer_norm2.bias"), &[d])?));
-            fill.push((
-                ids.ff1.0,
-                linear_t(take, &format!("{p}.mlp.fc1.weight"), d, ff)?,
-            ));
-            fill.push((ids.ff1.1, take(&format!("{p}.mlp.fc1.bias"), &[ff])?));
-            fill.push((
-                ids.ff2.0,
-                linear_t(take, &format!("{p}.mlp.fc2.weight"), ff, d)?,
-            ));
-            fill.push((ids.ff2.1, take(&format!("{p}.mlp.fc2.bias"), &[d])?));
+            put(fill, ids.qkv, qkv, bias);
+            let out = linear_t(take, &format!("{p}.self_attn.out_proj.weight"), d, d)?;
+            let out_b = take(&format!("{p}.self_attn.out_proj.bias"), &[d])?;
+            put(fill, ids.out, out, out_b);
+            for (norm, hf) in [(ids.ln1, "layer_norm1"), (ids.ln2, "layer_norm2")] {
+                fill.push((norm.weight, take(&format!("{p}.{hf}.weight"), &[d])?));
+                fill.push((norm.bias, take(&format!("{p}.{hf}.bias"), &[d])?));
+            }
+            let fc1 = linear_t(take, &format!("{p}.mlp.fc1.weight"), d, ff)?;
+            let fc1_b = take(&format!("{p}.mlp.fc1.bias"), &[ff])?;
+            put(fill, ids.ff1, fc1, fc1_b);
+            let fc2 = linear_t(take, &format!("{p}.mlp.fc2.weight"), ff, d)?;
+            let fc2_b = take(&format!("{p}.mlp.fc2.bias"), &[d])?;
+            put(fill, ids.ff2, fc2, fc2_b);
             Ok(())
         };
         // Vision tower.
@@ -413,7 +418,7 @@ impl Model {
                 }
             }
         }
-        fill.push((vit.patch, patch));
+        put(&mut fill, vit.patch, patch, Vec::new());
         fill.push((
             vit.class,
             take("vision_model.embeddings.class_embedding", &[w])?,
@@ -426,11 +431,13 @@ impl Model {
                 &[positions, w],
             )?,
         ));
-        fill.push((
-            vit.pre_ln.0,
-            take("vision_model.pre_layrnorm.weight", &[w])?,
-        ));
-        fill.push((vit.pre_ln.1, take("vision_model.pre_layrnorm.bias", &[w])?));
+        for (norm, hf) in [
+            (vit.pre_ln, "vision_model.pre_layrnorm"),
+            (vit.post_ln, "vision_model.post_layernorm"),
+        ] {
+            fill.push((norm.weight, take(&format!("{hf}.weight"), &[w])?));
+            fill.push((norm.bias, take(&format!("{hf}.bias"), &[w])?));
+        }
         for (l, ids) in vit.layers.iter().enumerate() {
             layer(
                 &mut take,
@@ -441,35 +448,26 @@ impl Model {
                 k.vision_ff,
             )?;
         }
-        fill.push((
-            vit.post_ln.0,
-            take("vision_model.post_layernorm.weight", &[w])?,
-        ));
-        fill.push((
-            vit.post_ln.1,
-            take("vision_model.post_layernorm.bias", &[w])?,
-        ));
-        fill.push((
-            vit.proj,
-            linear_t(&mut take, "visual_projection.weight", w, c.embed)?,
-        ));
+        let proj = linear_t(&mut take, "visual_projection.weight", w, c.embed)?;
+        put(&mut fill, vit.proj, proj, Vec::new());
         // Text tower.
         let d = c.d_model;
+        let (token, position) = model.text.embeddings();
         fill.push((
-            model.token,
+            token,
             take(
                 "text_model.embeddings.token_embedding.weight",
                 &[c.vocab, d],
             )?,
         ));
         fill.push((
-            model.position,
+            position,
             take(
                 "text_model.embeddings.position_embedding.weight",
                 &[c.max_len, d],
             )?,
         ));
-        for (l, ids) in model.layers.iter().enumerate() {
+        for (l, ids) in model.text.layers().iter().enumerate() {
             layer(
                 &mut take,
                 &mut fill,
@@ -480,14 +478,13 @@ impl Model {
             )?;
         }
         let ln = model
-            .final_ln
+            .text
+            .final_norm()
             .unwrap_or_else(|| unreachable!("a CLIP text tower has a final norm"));
-        fill.push((ln.0, take("text_model.final_layer_norm.weight", &[d])?));
-        fill.push((ln.1, take("text_model.final_layer_norm.bias", &[d])?));
-        fill.push((
-            model.text_proj.0,
-            linear_t(&mut take, "text_projection.weight", d, c.embed)?,
-        ));
+        fill.push((ln.weight, take("text_model.final_layer_norm.weight", &[d])?));
+        fill.push((ln.bias, take("text_model.final_layer_norm.bias", &[d])?));
+        let proj = linear_t(&mut take, "text_projection.weight", d, c.embed)?;
+        put(&mut fill, model.text.proj(), proj, Vec::new());
         let mut filled = vec![false; model.params.len()];
         for (i, values) in fill {
             debug_assert_eq!(
@@ -507,211 +504,6 @@ impl Model {
             ));
         }
         Ok(model)
-    }
-}
-
-/// The vision transformer's forward cache.
-#[derive(Debug, Default)]
-pub struct VitCache {
-    batch: usize,
-    /// `batch * patches x in_channels * patch * patch`.
-    patches: Vec<f32>,
-    pre_ln: (Vec<f32>, Vec<f32>, Vec<f32>),
-    layers: Vec<LayerCache>,
-    post_ln: (Vec<f32>, Vec<f32>, Vec<f32>),
-    pooled: Vec<f32>,
-    offsets: Vec<usize>,
-}
-
-impl Model {
-    /// The vision transformer's tensors and shape (only called on CLIP models).
-    fn vit_parts(&self) -> (&VitIds, &ClipShape) {
-        match (&self.vit, &self.config.clip) {
-            (Some(ids), Some(k)) => (ids, k),
-            _ => unreachable!("a vision transformer pass on a model without CLIP towers"),
-        }
-    }
-
-    fn vit_shape<'a>(&self, offsets: &'a [usize]) -> StackShape<'a> {
-        let (_, k) = self.vit_parts();
-        StackShape {
-            offsets,
-            d: k.vision_width,
-            heads: k.vision_heads,
-            ff: k.vision_ff,
-            act: k.vision_act,
-            causal: false,
-        }
-    }
-
-    /// CLIP's image tower on `batch` images (`batch x in_channels x size x size`,
-    /// normalized with the checkpoint's pixel statistics).
-    pub(crate) fn vit_forward(
-        &self,
-        images: &[f32],
-        batch: usize,
-        keep: bool,
-    ) -> (Vec<f32>, VitCache) {
-        let (ids, k) = self.vit_parts();
-        let c = &self.config;
-        let (size, p, w) = (c.image_size, k.patch, k.vision_width);
-        let g = size / p;
-        let np = g * g;
-        let cpp = c.in_channels * p * p;
-        let per = c.in_channels * size * size;
-        let mut patches = vec![0.0; batch * np * cpp];
-        patches
-            .par_chunks_mut(np * cpp)
-            .enumerate()
-            .for_each(|(s, out)| {
-                let img = &images[s * per..(s + 1) * per];
-                for py in 0..g {
-                    for px in 0..g {
-                        let row = &mut out[(py * g + px) * cpp..][..cpp];
-                        for ch in 0..c.in_channels {
-                            for ky in 0..p {
-                                let src =
-                                    &img[ch * size * size + (py * p + ky) * size + px * p..][..p];
-                                row[(ch * p + ky) * p..][..p].copy_from_slice(src);
-                            }
-                        }
-                    }
-                }
-            });
-        let embedded = linear(
-            &patches,
-            self.p(ids.patch),
-            self.bias(NO_BIAS, w),
-            batch * np,
-            cpp,
-            w,
-        );
-        let l = np + 1;
-        let (class, pos) = (self.p(ids.class), self.p(ids.position));
-        let mut x = vec![0.0; batch * l * w];
-        for s in 0..batch {
-            for t in 0..l {
-                let src = if t == 0 {
-                    class
-                } else {
-                    &embedded[(s * np + t - 1) * w..][..w]
-                };
-                let dst = &mut x[(s * l + t) * w..][..w];
-                for i in 0..w {
-                    dst[i] = src[i] + pos[t * w + i];
-                }
-            }
-        }
-        let mut stream = vec![0.0; x.len()];
-        let (xhat, rstd) = layer_norm_forward(
-            &x,
-            self.p(ids.pre_ln.0),
-            self.p(ids.pre_ln.1),
-            w,
-            &mut stream,
-        );
-        drop(x);
-        let offsets: Vec<usize> = (0..=batch).map(|s| s * l).collect();
-        let shape = self.vit_shape(&offsets);
-        let layers = self.stack_forward(&ids.layers, &shape, &mut stream, keep);
-        let mut picked = vec![0.0; batch * w];
-        for s in 0..batch {
-            picked[s * w..(s + 1) * w].copy_from_slice(&stream[s * l * w..][..w]);
-        }
-        let mut pooled = vec![0.0; batch * w];
-        let (pxhat, prstd) = layer_norm_forward(
-            &picked,
-            self.p(ids.post_ln.0),
-            self.p(ids.post_ln.1),
-            w,
-            &mut pooled,
-        );
-        let emb = linear(
-            &pooled,
-            self.p(ids.proj),
-            self.bias(NO_BIAS, c.embed),
-            batch,
-            w,
-            c.embed,
-        );
-        let cache = if keep {
-            VitCache {
-                batch,
-                patches,
-                pre_ln: (Vec::new(), xhat, rstd),
-                layers,
-                post_ln: (Vec::new(), pxhat, prstd),
-                pooled,
-                offsets,
-            }
-        } else {
-            VitCache::default()
-        };
-        (emb, cache)
-    }
-
-    /// Adds the vision transformer's gradients for `d_emb` to `grads`.
-    pub(crate) fn vit_backward(&self, cache: &VitCache, d_emb: &[f32], grads: &mut [Vec<f32>]) {
-        let (ids, k) = self.vit_parts();
-        let c = &self.config;
-        let batch = cache.batch;
-        let (w, p) = (k.vision_width, k.patch);
-        let np = (c.image_size / p).pow(2);
-        let (l, cpp) = (np + 1, c.in_channels * p * p);
-        let mut d_pooled = vec![0.0; batch * w];
-        self.linear_grads(
-            grads,
-            (ids.proj, NO_BIAS),
-            &cache.pooled,
-            d_emb,
-            batch,
-            w,
-            c.embed,
-            Some(&mut d_pooled),
-        );
-        let mut d_picked = vec![0.0; batch * w];
-        self.norm_grads(
-            grads,
-            ids.post_ln,
-            &d_pooled,
-            &cache.post_ln,
-            w,
-            &mut d_picked,
-        );
-        let mut dx = vec![0.0; batch * l * w];
-        for s in 0..batch {
-            dx[s * l * w..][..w].copy_from_slice(&d_picked[s * w..(s + 1) * w]);
-        }
-        let shape = self.vit_shape(&cache.offsets);
-        self.stack_backward(&ids.layers, &cache.layers, &shape, &mut dx, grads);
-        let mut d_in = vec![0.0; batch * l * w];
-        self.norm_grads(grads, ids.pre_ln, &dx, &cache.pre_ln, w, &mut d_in);
-        let mut d_embedded = vec![0.0; batch * np * w];
-        for s in 0..batch {
-            for t in 0..l {
-                let g = &d_in[(s * l + t) * w..][..w];
-                for i in 0..w {
-                    grads[ids.position][t * w + i] += g[i];
-                }
-                if t == 0 {
-                    for i in 0..w {
-                        grads[ids.class][i] += g[i];
-                    }
-                } else {
-                    d_embedded[(s * np + t - 1) * w..][..w].copy_from_slice(g);
-                }
-            }
-        }
-        self.linear_grads(
-            grads,
-            (ids.patch, NO_BIAS),
-            &cache.patches,
-            &d_embedded,
-            batch * np,
-            cpp,
-            w,
-            None,
-        );
     }
 }
 

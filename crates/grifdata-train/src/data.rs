@@ -299,6 +299,10 @@ pub fn augment_ranges(strength: f32) -> (f32, f32) {
 /// Writes `rgb` (`w x h`) cropped, resized to `size x size` (bilinear) and jittered into
 /// `out` as 3 planes normalized to about [-1, 1], or with `norm = Some((mean, std))` per
 /// channel as `(v / 255 - mean) / std` (CLIP's preprocessing).
+#[allow(
+    clippy::many_single_char_names,
+    reason = "the names follow the math (n, d, k, w, x, dx)"
+)]
 pub fn render_input(
     rgb: &[u8],
     w: usize,

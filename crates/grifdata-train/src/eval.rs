@@ -67,6 +67,10 @@ fn hit(scores: &[f32], positive: &dyn Fn(usize) -> bool, k: usize) -> bool {
 /// Retrieval accuracies of `text` against `image` embeddings (already L2-normalized,
 /// `n x d`), positives by `classes`, in batches of `batch_size`.
 #[must_use]
+#[allow(
+    clippy::many_single_char_names,
+    reason = "the names follow the math (n, d, k, w, x, dx)"
+)]
 pub fn retrieval(
     text: &[f32],
     image: &[f32],

@@ -66,6 +66,10 @@ const ROW_BLOCK: usize = 1024;
 /// `Y[rows x n] = X[rows x k] · W[k x n] + bias` into a new vector, split over rows across
 /// threads. `Y` starts as the bias rows (one write pass instead of zeroing, then copying).
 #[must_use]
+#[allow(
+    clippy::many_single_char_names,
+    reason = "the names follow the math (n, d, k, w, x, dx)"
+)]
 pub fn linear(x: &[f32], w: &[f32], bias: &[f32], rows: usize, k: usize, n: usize) -> Vec<f32> {
     let mut y = Vec::with_capacity(rows * n);
     for _ in 0..rows {
@@ -84,6 +88,10 @@ pub fn linear(x: &[f32], w: &[f32], bias: &[f32], rows: usize, k: usize, n: usiz
 /// and writes `dX = dY W^T` when asked. The weight gradient is summed over fixed row blocks
 /// in a fixed order, so the result does not depend on thread timing.
 #[allow(clippy::too_many_arguments, reason = "shapes and the three outputs")]
+#[allow(
+    clippy::many_single_char_names,
+    reason = "the names follow the math (n, d, k, w, x, dx)"
+)]
 pub fn linear_backward(
     x: &[f32],
     w: &[f32],
@@ -147,6 +155,10 @@ pub fn linear_backward(
 mod tests {
     use super::*;
 
+    #[allow(
+        clippy::many_single_char_names,
+        reason = "the names follow the math (n, d, k, w, x, dx)"
+    )]
     fn naive(m: usize, k: usize, n: usize, a: &[f32], ta: bool, b: &[f32], tb: bool) -> Vec<f32> {
         let mut c = vec![0.0; m * n];
         for i in 0..m {
@@ -162,6 +174,10 @@ mod tests {
     }
 
     #[test]
+    #[allow(
+        clippy::many_single_char_names,
+        reason = "the names follow the math (n, d, k, w, x, dx)"
+    )]
     fn all_transpose_cases_match_the_definition() {
         let (m, k, n) = (5, 7, 3);
         let a: Vec<f32> = (0..m * k).map(|i| (i as f32 * 0.37).sin()).collect();

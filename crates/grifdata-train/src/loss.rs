@@ -1,4 +1,4 @@
-//! Symmetric multi-positive InfoNCE between text and transition embeddings.
+//! Symmetric multi-positive `InfoNCE` between text and transition embeddings.
 //!
 //! Both embeddings are L2-normalized; `logits[i][j] = s * <t_i, v_j>` with `s = exp(theta)`,
 //! the learnable logit scale (1 / temperature). Pairs sharing an instruction are positives:

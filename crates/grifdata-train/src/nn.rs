@@ -271,6 +271,7 @@ pub fn group_norm_forward(
 
 /// Backward of [`group_norm_forward`]: `dx` from `dy`, adding to `dgamma` and `dbeta`.
 #[allow(clippy::too_many_arguments, reason = "shapes and outputs")]
+#[allow(clippy::needless_range_loop, reason = "one index walks several arrays")]
 pub fn group_norm_backward(
     dy: &[f32],
     cache: &GroupNormCache,
@@ -335,6 +336,11 @@ pub fn layer_norm_forward(
 }
 
 /// Backward of [`layer_norm_forward`]; `dx` is added to (residual streams accumulate).
+#[allow(
+    clippy::needless_range_loop,
+    clippy::too_many_arguments,
+    reason = "one index walks several arrays; shapes and outputs"
+)]
 pub fn layer_norm_backward(
     dy: &[f32],
     xhat: &[f32],
@@ -537,6 +543,10 @@ pub fn erf(x: f32) -> f32 {
 /// text tower); writes `out` (`l x d`) and the attention weights `probs` (`heads x l x l`).
 /// [`attention_backward`] needs no mask: masked weights are zero.
 #[allow(clippy::too_many_arguments, reason = "shapes")]
+#[allow(
+    clippy::many_single_char_names,
+    reason = "the names follow the math (n, d, k, w, x, dx)"
+)]
 pub fn attention_forward(
     qkv: &[f32],
     l: usize,

@@ -1,4 +1,4 @@
-//! AdamW with linear warmup and cosine decay, global-norm gradient clipping, and the clamp
+//! `AdamW` with linear warmup and cosine decay, global-norm gradient clipping, and the clamp
 //! of the logit scale to [0.01, 100] (temperature in [0.01, 100]).
 
 use serde::{Deserialize, Serialize};

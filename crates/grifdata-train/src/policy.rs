@@ -1,15 +1,15 @@
-//! The policy network π(a | s_t, z): a conv encoder of the current observation, FiLM-
+//! The policy network π(a | `s_t`, z): a conv encoder of the current observation, `FiLM`-
 //! conditioned on a task embedding z at every block, and an MLP head that predicts the
 //! mean of a fixed-std Gaussian over the normalized 7-D action (so its loss is a mean
 //! squared error). z is GRIF's task representation: the transition tower's h(s0, g) or the
 //! language tower's f(l), L2-normalized (the space the alignment shapes).
 //!
-//! Encoder: 4 x [3x3 conv stride 2, GroupNorm(8), FiLM, ReLU], channels 16/32/64/128 as
-//! grif-small's image tower. FiLM scales and shifts each channel by `(1 + γ(z), β(z))`, one
+//! Encoder: 4 x [3x3 conv stride 2, GroupNorm(8), `FiLM`, `ReLU`], channels 16/32/64/128 as
+//! grif-small's image tower. `FiLM` scales and shifts each channel by `(1 + γ(z), β(z))`, one
 //! linear map of z per block, so a fresh network starts close to unconditioned. The last
 //! block's 4x4 map is kept whole (flattened), not pooled: where things are is what an
 //! action depends on, and a global average pool of so small a network throws it away.
-//! Head: `[features, z, state]` -> 256 -> 256 -> 7 with ReLUs; `state` is the normalized
+//! Head: `[features, z, state]` -> 256 -> 256 -> 7 with `ReLUs`; `state` is the normalized
 //! proprioceptive state (the end effector's pose and gripper), or nothing.
 //!
 //! Every parameter's gradient is checked against finite differences in
@@ -18,11 +18,11 @@
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::gemm::{gemm, linear, linear_backward};
-use crate::model::{Builder, Init, Tensor};
+use crate::gemm::gemm;
 use crate::nn::{
     GroupNormCache, col2im, conv_forward, conv_out, group_norm_backward, group_norm_forward, im2col,
 };
+use crate::params::{Builder, Conv, Linear, Norm, Tensor};
 
 /// Shape of the policy network.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -91,7 +91,7 @@ impl PolicyConfig {
     }
 
     /// The default policy for 64x64 observations, 128-d task embeddings and 7-D actions.
-    /// z, a unit vector, enters scaled by sqrt(task_dim), so its components are about unit
+    /// z, a unit vector, enters scaled by `sqrt(task_dim)`, so its components are about unit
     /// size like the state's and the image features'.
     #[must_use]
     pub fn small(task_dim: usize, action_dim: usize, state_dim: usize) -> Self {
@@ -109,24 +109,11 @@ impl PolicyConfig {
     }
 }
 
-/// Where a linear map's tensors sit in [`Policy::params`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub(crate) struct Linear {
-    pub(crate) w: usize,
-    pub(crate) b: usize,
-}
-
-impl From<(usize, usize)> for Linear {
-    fn from((w, b): (usize, usize)) -> Self {
-        Linear { w, b }
-    }
-}
-
-/// One encoder block: convolution, its group norm's affine, its FiLM map.
+/// One encoder block: convolution, its group norm's affine, its `FiLM` map.
 #[derive(Debug, Clone, Copy)]
 struct Block {
-    conv: Linear,
-    norm: Linear,
+    conv: Conv,
+    norm: Norm,
     film: Linear,
 }
 
@@ -150,7 +137,7 @@ const CHUNKS: usize = 16;
 #[derive(Debug, Default)]
 struct Sample {
     norms: Vec<GroupNormCache>,
-    /// Each block's output after the ReLU.
+    /// Each block's output after the `ReLU`.
     acts: Vec<Vec<f32>>,
 }
 
@@ -162,7 +149,7 @@ pub struct PolicyCache<'a> {
     /// Per sample, every block's `[γ, β]`, blocks in order.
     film: Vec<f32>,
     samples: Vec<Sample>,
-    /// Head inputs: `[features, z, state]`, then each hidden layer after its ReLU.
+    /// Head inputs: `[features, z, state]`, then each hidden layer after its `ReLU`.
     head_in: Vec<Vec<f32>>,
     n: usize,
 }
@@ -171,40 +158,25 @@ impl Policy {
     /// A freshly initialized policy (He init for convs, Xavier-like for linears).
     #[must_use]
     pub fn new(config: PolicyConfig, seed: u64) -> Self {
-        let mut b = Builder {
-            params: Vec::new(),
-            init: Init(grifdata_format::rng::Rng::new(seed, 0x706f_6c69)),
-        };
+        let mut b = Builder::new(seed, 0x706f_6c69);
         let mut blocks = Vec::new();
         let mut cin = 3;
         for (i, &cout) in config.channels.iter().enumerate() {
-            let std = (2.0 / (cin * 9) as f32).sqrt();
-            let w = b.normal(format!("policy.conv{i}.weight"), vec![cout, cin, 3, 3], std);
-            let conv = Linear {
-                w,
-                b: b.constant(format!("policy.conv{i}.bias"), vec![cout], 0.0),
-            };
-            let norm = b.layer_norm(&format!("policy.norm{i}"), cout).into();
-            let film = b
-                .linear(&format!("policy.film{i}"), config.task_dim, 2 * cout)
-                .into();
+            let conv = b.conv(&format!("policy.conv{i}"), cin, cout);
+            let norm = b.norm(&format!("policy.norm{i}"), cout);
+            let film = b.linear(&format!("policy.film{i}"), config.task_dim, 2 * cout);
             blocks.push(Block { conv, norm, film });
             cin = cout;
         }
-        let query = (config.readout == Readout::Attention).then(|| {
-            b.linear("policy.query", config.task_dim, ATTENTION_HEADS * cin)
-                .into()
-        });
+        let query = (config.readout == Readout::Attention)
+            .then(|| b.linear("policy.query", config.task_dim, ATTENTION_HEADS * cin));
         let mut head = Vec::new();
         let mut width = config.features() + config.task_dim + config.state_dim;
         for i in 0..2 {
-            head.push(
-                b.linear(&format!("policy.head{i}"), width, config.hidden)
-                    .into(),
-            );
+            head.push(b.linear(&format!("policy.head{i}"), width, config.hidden));
             width = config.hidden;
         }
-        head.push(b.linear("policy.out", width, config.action_dim).into());
+        head.push(b.linear("policy.out", width, config.action_dim));
         Policy {
             config,
             params: b.params,
@@ -217,13 +189,13 @@ impl Policy {
     /// Number of parameters.
     #[must_use]
     pub fn parameter_count(&self) -> usize {
-        crate::model::parameter_count(&self.params)
+        crate::params::parameter_count(&self.params)
     }
 
     /// Zeroed gradients shaped like the parameters.
     #[must_use]
     pub fn zero_grads(&self) -> Vec<Vec<f32>> {
-        crate::model::zero_grads(&self.params)
+        crate::params::zero_grads(&self.params)
     }
 
     fn p(&self, i: usize) -> &[f32] {
@@ -245,7 +217,7 @@ impl Policy {
     }
 
     /// The linear maps fed by z, in the order their outputs sit in the film vector: each
-    /// block's FiLM map (`2 x` its channels), then the attention readout's query map.
+    /// block's `FiLM` map (`2 x` its channels), then the attention readout's query map.
     fn z_maps(&self) -> Vec<(Linear, usize)> {
         let films = self
             .blocks
@@ -274,6 +246,10 @@ impl Policy {
     /// Predicted normalized actions (`n x action_dim`) for `n` observations (`n x 3 x
     /// size x size`, values about in [-1, 1]), task embeddings `z` (`n x task_dim`) and
     /// states (`n x state_dim`). With `keep`, also what [`Policy::backward`] needs.
+    #[allow(
+        clippy::many_single_char_names,
+        reason = "the names follow the math (n, d, k, w, x, dx)"
+    )]
     pub fn forward<'a>(
         &self,
         images: &'a [f32],
@@ -296,7 +272,7 @@ impl Policy {
         let mut film = vec![0.0; n * fw];
         let mut offset = 0;
         for (map, width) in self.z_maps() {
-            let out = linear(z, self.p(map.w), self.p(map.b), n, t, width);
+            let out = map.forward(&self.params, z, n, t, width);
             for (row, o) in film.chunks_mut(fw).zip(out.chunks(width)) {
                 row[offset..offset + width].copy_from_slice(o);
             }
@@ -335,10 +311,9 @@ impl Policy {
         let mut out = Vec::new();
         for (i, lin) in self.head.iter().enumerate() {
             let o = if i == last { c.action_dim } else { c.hidden };
-            let mut y = linear(
+            let mut y = lin.forward(
+                &self.params,
                 head_in.last().map_or(&[][..], Vec::as_slice),
-                self.p(lin.w),
-                self.p(lin.b),
                 n,
                 width,
                 o,
@@ -369,6 +344,10 @@ impl Policy {
     }
 
     /// The encoder of sample `s`: writes its last map, flattened, into `pool`.
+    #[allow(
+        clippy::many_single_char_names,
+        reason = "the names follow the math (n, d, k, w, x, dx)"
+    )]
     fn encode(
         &self,
         images: &[f32],
@@ -401,8 +380,8 @@ impl Policy {
             let mut y = vec![0.0; cout * hw];
             let norm = group_norm_forward(
                 &z,
-                self.p(blk.norm.w),
-                self.p(blk.norm.b),
+                self.p(blk.norm.weight),
+                self.p(blk.norm.bias),
                 cout,
                 hw,
                 c.groups,
@@ -438,6 +417,10 @@ impl Policy {
 
     /// Adds the gradients of the loss whose gradient at the output is `d_out` (`n x
     /// action_dim`) to `grads`; returns the gradient with respect to z (`n x task_dim`).
+    #[allow(
+        clippy::many_single_char_names,
+        reason = "the names follow the math (n, d, k, w, x, dx)"
+    )]
     pub fn backward(&self, cache: &PolicyCache, d_out: &[f32], grads: &mut [Vec<f32>]) -> Vec<f32> {
         let c = &self.config;
         let (n, t) = (cache.n, c.task_dim);
@@ -451,23 +434,7 @@ impl Policy {
             let k = x.len() / n;
             let o = d.len() / n;
             let mut dx = vec![0.0; n * k];
-            let (mut gw, mut gb) = (
-                std::mem::take(&mut grads[lin.w]),
-                std::mem::take(&mut grads[lin.b]),
-            );
-            linear_backward(
-                x,
-                self.p(lin.w),
-                &d,
-                n,
-                k,
-                o,
-                &mut gw,
-                &mut gb,
-                Some(&mut dx),
-            );
-            grads[lin.w] = gw;
-            grads[lin.b] = gb;
+            lin.backward(&self.params, grads, x, &d, n, k, o, Some(&mut dx));
             if i > 0 {
                 for (g, v) in dx.iter_mut().zip(x) {
                     if *v <= 0.0 {
@@ -491,7 +458,7 @@ impl Policy {
         let ids: Vec<usize> = self
             .blocks
             .iter()
-            .flat_map(|b| [b.conv.w, b.conv.b, b.norm.w, b.norm.b])
+            .flat_map(|b| [b.conv.w, b.conv.b, b.norm.weight, b.norm.bias])
             .collect();
         let per_chunk = n.div_ceil(CHUNKS).max(1);
         let partials: Vec<(Vec<Vec<f32>>, Vec<f32>)> = (0..n.div_ceil(per_chunk))
@@ -530,23 +497,16 @@ impl Policy {
                 .flat_map(|r| r[offset..offset + width].iter().copied())
                 .collect();
             let mut dz = vec![0.0; n * t];
-            let (mut gw, mut gb) = (
-                std::mem::take(&mut grads[map.w]),
-                std::mem::take(&mut grads[map.b]),
-            );
-            linear_backward(
+            map.backward(
+                &self.params,
+                grads,
                 &cache.z,
-                self.p(map.w),
                 &dy,
                 n,
                 t,
                 width,
-                &mut gw,
-                &mut gb,
                 Some(&mut dz),
             );
-            grads[map.w] = gw;
-            grads[map.b] = gb;
             for (a, b) in d_z.iter_mut().zip(dz) {
                 *a += b;
             }
@@ -561,7 +521,8 @@ impl Policy {
     }
 
     /// Backward of sample `s`'s encoder: adds to `local` (conv weight, conv bias, norm
-    /// weight, norm bias per block) and writes the FiLM gradient `d_film`.
+    /// weight, norm bias per block) and writes the `FiLM` gradient `d_film`.
+    #[allow(clippy::too_many_lines, reason = "one pass, in the order of the math")]
     fn encode_backward(
         &self,
         cache: &PolicyCache,
@@ -614,7 +575,7 @@ impl Policy {
             let (gamma, _) = film[offsets[l]..offsets[l] + 2 * cout].split_at(cout);
             let (dgamma, dbeta) = d_film[offsets[l]..offsets[l] + 2 * cout].split_at_mut(cout);
             let norm = &sample.norms[l];
-            let (ng, nb) = (self.p(blk.norm.w), self.p(blk.norm.b));
+            let (ng, nb) = (self.p(blk.norm.weight), self.p(blk.norm.bias));
             let act = &sample.acts[l];
             let mut dy = vec![0.0; cout * hw];
             for ch in 0..cout {

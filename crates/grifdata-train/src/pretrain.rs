@@ -3,11 +3,11 @@
 //! labeled pairs only).
 //!
 //! The objective is contrastive between two sub-transitions of one episode: each row of a
-//! batch is an episode, and its two views are (s_a, g) and (s_b, g), with g the episode's
+//! batch is an episode, and its two views are (`s_a`, g) and (`s_b`, g), with g the episode's
 //! final frame, a and b drawn independently from its first half, and each view augmented
 //! independently. The other episodes of the batch are the negatives; batches are drawn a
 //! few scenes at a time, so most negatives share the scene, and (by default) every episode
-//! also enters the batch played backwards, (g, s_a) and (g, s_b), as rows of their own, so
+//! also enters the batch played backwards, (g, `s_a`) and (g, `s_b`), as rows of their own, so
 //! the hardest negative of a transition is the same frames in the other order. The held-out
 //! episodes are never seen. A training run then starts its image tower from the result
 //! (`TrainOptions::init_image_tower`) and aligns as before.
@@ -46,13 +46,13 @@ pub struct PretrainOptions {
     pub batch_size: usize,
     /// Peak learning rate.
     pub lr: f32,
-    /// AdamW weight decay.
+    /// `AdamW` weight decay.
     pub weight_decay: f32,
     /// Image tower input (the aligned run must use the same).
     pub task_input: TaskInput,
     /// Checkpoint every this many steps (and at the end).
     pub checkpoint_every: u64,
-    /// Add each episode's time-reversed views (g, s_a), (g, s_b) to the batch as rows of
+    /// Add each episode's time-reversed views (g, `s_a`), (g, `s_b`) to the batch as rows of
     /// their own: the hardest negative of a transition is then itself played backwards,
     /// the same frames in the other order, so the tower must encode the direction of the
     /// change and not only what the scene looks like. Doubles the rows of a step.
@@ -177,6 +177,11 @@ fn draw_batch(scenes: &[Vec<Episode>], batch: usize, rng: &mut Rng) -> Vec<Episo
 /// Pretrains the transition tower on the dataset at `root`; writes `RUN_DIR/{config.json,
 /// checkpoint.safetensors, pretrained.safetensors, log.jsonl, pretrain.json}`.
 /// `pretrained.safetensors` is what `TrainOptions::init_image_tower` reads.
+#[allow(
+    clippy::many_single_char_names,
+    clippy::too_many_lines,
+    reason = "the names follow the math (n, d, k, w, x, dx); one pass, in the order of the math"
+)]
 pub fn pretrain(
     root: &Path,
     out: &Path,
@@ -308,10 +313,14 @@ pub fn pretrain(
     Ok(metrics)
 }
 
-/// One step of the two-view loss: both views through the image tower, symmetric InfoNCE
-/// with each row's positive its own other view, gradients of both summed, AdamW. Returns
+/// One step of the two-view loss: both views through the image tower, symmetric `InfoNCE`
+/// with each row's positive its own other view, gradients of both summed, `AdamW`. Returns
 /// the loss, the share of rows whose nearest other-view row is their own, and the
 /// gradient norm.
+#[allow(
+    clippy::many_single_char_names,
+    reason = "the names follow the math (n, d, k, w, x, dx)"
+)]
 fn contrastive_step(
     model: &mut Model,
     optim: &mut AdamW,

@@ -48,7 +48,7 @@ pub struct TrainOptions {
     pub lr: f32,
     /// Warmup steps (default a tenth of the steps, at most 2,000).
     pub warmup: Option<u64>,
-    /// AdamW weight decay.
+    /// `AdamW` weight decay.
     pub weight_decay: f32,
     /// Image tower input.
     pub task_input: TaskInput,
@@ -327,6 +327,7 @@ pub fn validation_set(
     Ok(h)
 }
 
+#[allow(clippy::too_many_arguments, reason = "shapes and outputs")]
 pub(crate) fn write_image_input(
     frames: &FrameCache,
     episode: u64,
@@ -578,6 +579,10 @@ pub struct RunInfo {
 #[allow(
     clippy::too_many_lines,
     reason = "the run in order: prepare, loop, finish"
+)]
+#[allow(
+    clippy::similar_names,
+    reason = "paired names of the math (x and dx, gw and gb)"
 )]
 pub fn train(
     root: &Path,

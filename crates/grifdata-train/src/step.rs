@@ -1,4 +1,4 @@
-//! One training step of the model on a prepared batch: forward, loss, backward, AdamW.
+//! One training step of the model on a prepared batch: forward, loss, backward, `AdamW`.
 
 use crate::loss::info_nce;
 use crate::model::{Dropout, Model};
@@ -93,7 +93,7 @@ pub(crate) fn add_grads(grads: &mut [Vec<f32>], other: Vec<Vec<f32>>) {
     }
 }
 
-/// One AdamW update of every parameter (weight decay on matrices only), then the logit
+/// One `AdamW` update of every parameter (weight decay on matrices only), then the logit
 /// scale clamped; returns the gradient norm before clipping.
 pub(crate) fn apply_update(model: &mut Model, optim: &mut AdamW, grads: &mut [Vec<f32>]) -> f32 {
     let decay: Vec<bool> = model.params.iter().map(|t| t.shape.len() > 1).collect();

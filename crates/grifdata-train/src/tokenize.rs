@@ -1,4 +1,4 @@
-//! The text tokenizer: a `tokenizers` WordPiece tokenizer (BERT normalizer: lowercase,
+//! The text tokenizer: a `tokenizers` `WordPiece` tokenizer (BERT normalizer: lowercase,
 //! accents stripped; BERT pre-tokenizer: whitespace and punctuation) whose vocabulary is built
 //! from the dataset's instructions and paraphrases: `[PAD]` (id 0), `[UNK]` (1), every
 //! character alone and as a `##` continuation (so an unseen word decomposes into characters
