@@ -161,6 +161,7 @@ pub fn plot_policy(s: &crate::policy::PolicySweep, path: &Path) -> Result<()> {
     let budgets: Vec<u64> = s.cells.iter().map(|c| c.budget).collect();
     let lo = nice_below(budgets.iter().copied().min().unwrap_or(1).max(1) as f64 * 0.9);
     let hi = nice_above(budgets.iter().copied().max().unwrap_or(10) as f64 * 1.1);
+    let y_top = success_axis_top(s);
     let mut chart = ChartBuilder::on(&root)
         .caption(
             "Closed-loop success vs. number of annotations",
@@ -171,7 +172,7 @@ pub fn plot_policy(s: &crate::policy::PolicySweep, path: &Path) -> Result<()> {
         .y_label_area_size(70)
         .build_cartesian_2d(
             (lo..hi).log_scale().with_key_points(log_ticks(lo, hi)),
-            0.0f64..100.0,
+            0.0f64..y_top,
         )
         .map_err(|e| err(e.to_string()))?;
     chart
@@ -249,13 +250,18 @@ pub fn plot_policy(s: &crate::policy::PolicySweep, path: &Path) -> Result<()> {
     ];
     for (name, level, color) in levels {
         let Some(v) = level else { continue };
+        // A level above the axis (the expert's, when learned policies are far below it) is
+        // drawn at the top edge and says so in the legend.
+        let above = 100.0 * v > y_top;
+        let y = (100.0 * v).min(y_top);
         chart
-            .draw_series(LineSeries::new(
-                [(lo, 100.0 * v), (hi, 100.0 * v)],
-                color.stroke_width(2),
-            ))
+            .draw_series(LineSeries::new([(lo, y), (hi, y)], color.stroke_width(2)))
             .map_err(|e| err(e.to_string()))?
-            .label(format!("{name}: {:.1}%", 100.0 * v))
+            .label(format!(
+                "{name}: {:.1}%{}",
+                100.0 * v,
+                if above { " (above the axis)" } else { "" }
+            ))
             .legend(move |(x, y)| {
                 PathElement::new(vec![(x, y), (x + 24, y)], color.stroke_width(2))
             });
@@ -270,6 +276,30 @@ pub fn plot_policy(s: &crate::policy::PolicySweep, path: &Path) -> Result<()> {
         .map_err(|e| err(e.to_string()))?;
     root.present().map_err(|e| err(e.to_string()))?;
     Ok(())
+}
+
+/// The success axis's top, in percent: 100 when any learned policy's interval reaches past
+/// a third of it, else the 1-2-5 value above 1.5 times the highest interval, GCBC or random
+/// level (at least 10), so that policies near the floor are not drawn as one flat line.
+fn success_axis_top(s: &crate::policy::PolicySweep) -> f64 {
+    let highest = s
+        .cells
+        .iter()
+        .map(|c| {
+            if c.method == grifdata_train::bc::PolicyMethod::Gcbc {
+                c.success.rate
+            } else {
+                c.success.high
+            }
+        })
+        .chain([s.random.rate])
+        .fold(0.0f64, f64::max)
+        * 100.0;
+    if highest > 100.0 / 3.0 {
+        100.0
+    } else {
+        nice_above((highest * 1.5).max(10.0)).min(100.0)
+    }
 }
 
 /// The 1-2-5 values from `lo` to `hi`: the labelled ticks of the log axis.
@@ -331,6 +361,35 @@ fn seeds_phrase(s: &Summary, variant: Variant) -> String {
     reason = "1-2-5 values are exact in binary floating point"
 )]
 mod tests {
+    #[test]
+    fn the_success_axis_shows_policies_near_the_floor_and_all_of_a_strong_one() {
+        use grifdata_rollout::Rate;
+        use grifdata_train::bc::PolicyMethod;
+        let cell = |method, successes| crate::policy::PolicyCell {
+            method,
+            budget: 50,
+            seed: 0,
+            success: Rate::new(successes, 200),
+            final_goal_loss: None,
+            final_language_loss: None,
+            wall_s: 0.0,
+        };
+        let mut s = crate::policy::PolicySweep {
+            cells: vec![
+                cell(PolicyMethod::Grif, 8),
+                cell(PolicyMethod::Lcbc, 12),
+                cell(PolicyMethod::Gcbc, 3),
+            ],
+            expert: Rate::new(200, 200),
+            random: Rate::new(1, 200),
+            episodes: 200,
+        };
+        // LCBC's 6% has an upper end of 10.2%: 1.5 times that is 15.3, so the axis ends at 20.
+        assert_eq!(super::success_axis_top(&s), 20.0);
+        s.cells[0].success = Rate::new(90, 200);
+        assert_eq!(super::success_axis_top(&s), 100.0);
+    }
+
     #[test]
     fn axis_ends_are_one_two_five() {
         assert_eq!(super::nice_below(360.0), 200.0);
