@@ -321,10 +321,11 @@ pub struct DemoArgs {
     /// A smaller run (seconds), as CI runs it.
     #[arg(long)]
     pub quick: bool,
-    /// Policies instead of retrieval: a mostly unlabeled dataset (13% labeled, as
-    /// BridgeData), GRIF and LCBC policies at budgets 300/100/30, each rolled out 200 times
-    /// in closed loop, beside GCBC (told the goal by image), the scripted expert and random
-    /// actions; the table, DIR/policy-sweep/policy_report.md and policy.png.
+    /// Policies instead of retrieval: a mostly unlabeled dataset (1,500 episodes of one
+    /// skill, pushing a named object to a named side, 13% labeled as BridgeData), GRIF and
+    /// LCBC policies at budgets 150/50/15, each rolled out 200 times in closed loop, beside
+    /// GCBC (told the goal by image), the scripted expert and random actions; the table,
+    /// DIR/policy-sweep/policy_report.md and policy.png. About 40 minutes on 2 cores.
     #[arg(long)]
     pub policy: bool,
 }
