@@ -264,17 +264,9 @@ impl ConvTower {
     ) {
         let feat = *c.channels.last().unwrap_or(&0);
         let batch = cache.batch;
-        let mut d_pooled = vec![0.0; batch * feat];
-        self.proj.backward(
-            params,
-            grads,
-            &cache.pooled,
-            d_emb,
-            batch,
-            feat,
-            c.embed,
-            Some(&mut d_pooled),
-        );
+        let d_pooled =
+            self.proj
+                .backward_to_input(params, grads, &cache.pooled, d_emb, batch, feat, c.embed);
         let layer_ids: Vec<usize> = self
             .blocks
             .iter()

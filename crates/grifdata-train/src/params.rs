@@ -85,6 +85,24 @@ impl Linear {
             grads[b] = gb;
         }
     }
+
+    /// [`Linear::backward`] returning the input's gradient (`rows x k`): a tower's last step
+    /// back from its embedding to its pooled features.
+    #[allow(clippy::too_many_arguments, reason = "shapes")]
+    pub(crate) fn backward_to_input(
+        self,
+        params: &[Tensor],
+        grads: &mut [Vec<f32>],
+        x: &[f32],
+        dy: &[f32],
+        rows: usize,
+        k: usize,
+        n: usize,
+    ) -> Vec<f32> {
+        let mut dx = vec![0.0; rows * k];
+        self.backward(params, grads, x, dy, rows, k, n, Some(&mut dx));
+        dx
+    }
 }
 
 /// A normalization's affine (layer or group norm): scale and shift per channel.

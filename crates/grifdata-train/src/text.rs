@@ -289,17 +289,9 @@ impl TextTower {
         );
         let offsets = &cache.offsets;
         let rows = offsets[batch];
-        let mut d_pooled = vec![0.0; batch * d];
-        self.proj.backward(
-            params,
-            grads,
-            &cache.pooled,
-            d_emb,
-            batch,
-            d,
-            c.embed,
-            Some(&mut d_pooled),
-        );
+        let mut d_pooled =
+            self.proj
+                .backward_to_input(params, grads, &cache.pooled, d_emb, batch, d, c.embed);
         apply_mask(&mut d_pooled, &cache.pooled_mask);
         let mut dx = vec![0.0; rows * d];
         match self.pool {

@@ -199,17 +199,9 @@ impl Vit {
         let (w, p) = (k.vision_width, k.patch);
         let np = (c.image_size / p).pow(2);
         let (l, cpp) = (np + 1, c.in_channels * p * p);
-        let mut d_pooled = vec![0.0; batch * w];
-        self.proj.backward(
-            params,
-            grads,
-            &cache.pooled,
-            d_emb,
-            batch,
-            w,
-            c.embed,
-            Some(&mut d_pooled),
-        );
+        let d_pooled =
+            self.proj
+                .backward_to_input(params, grads, &cache.pooled, d_emb, batch, w, c.embed);
         let mut d_picked = vec![0.0; batch * w];
         self.post_ln
             .layer_backward(params, grads, &d_pooled, &cache.post_ln, w, &mut d_picked);
