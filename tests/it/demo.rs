@@ -129,7 +129,21 @@ fn the_quick_policy_demo_trains_and_rolls_out_every_method() {
                     .unwrap();
             assert_eq!(r["agent"], m);
             assert_eq!(r["episodes"].as_array().unwrap().len(), 20);
+            // The demo's world is one skill, and its policies are judged on that skill only.
+            for e in r["episodes"].as_array().unwrap() {
+                assert_eq!(e["skill"], "push_to_side", "{e}");
+            }
         }
+    }
+    // Its training episodes are that skill's, or play (no skill, no instruction).
+    let manifest: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("sources/synth_manifest.json")).unwrap())
+            .unwrap();
+    for e in manifest["episodes"].as_array().unwrap() {
+        assert!(
+            e["skill"] == "push_to_side" || (e["skill"].is_null() && e["policy"] == "play"),
+            "{e}"
+        );
     }
     let png = std::fs::read(sweep.join("policy.png")).unwrap();
     assert_eq!(&png[1..4], b"PNG");
