@@ -325,7 +325,7 @@ pub struct DemoArgs {
     /// skill, pushing a named object to a named side, 13% labeled as BridgeData), GRIF and
     /// LCBC policies at budgets 150/50/15, each rolled out 200 times in closed loop, beside
     /// GCBC (told the goal by image), the scripted expert and random actions; the table,
-    /// DIR/policy-sweep/policy_report.md and policy.png. About 40 minutes on 2 cores.
+    /// DIR/policy-sweep/policy_report.md and policy.png. About 20 minutes on 2 cores alone.
     #[arg(long)]
     pub policy: bool,
 }
