@@ -25,6 +25,13 @@ struct Recipe {
     skills: &'static [&'static str],
 }
 
+impl Recipe {
+    /// The skills as the options' names.
+    fn skill_names(&self) -> Vec<String> {
+        self.skills.iter().map(|s| (*s).to_owned()).collect()
+    }
+}
+
 /// synth -> ingest -> validate -> augment -> split into `args.out`; returns the dataset's
 /// path and how many episodes or messages ingest skipped, or `None` when validation failed.
 #[allow(
@@ -66,8 +73,7 @@ fn prepare(
     // unlabeled share, decide what the sweep shows; 10% unlabeled still exercise their path.
     synth.labeled_fraction = recipe.labeled_fraction;
     synth.camera_hz = 5;
-    let skills: Vec<String> = recipe.skills.iter().map(|s| (*s).to_owned()).collect();
-    synth.filter = grifdata_sim::TaskFilter::from_names(&[], &skills)?;
+    synth.filter = grifdata_sim::TaskFilter::from_names(&[], &recipe.skill_names())?;
     let bar = progress::Bar::new("episodes", quiet);
     let facts = grifdata_sim::synth(&synth, &bar)?;
     bar.finish();
@@ -321,7 +327,7 @@ fn policy(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
     train.steps = steps;
     train.batch_size = batch;
     train.lr = POLICY_LR;
-    let skills: Vec<String> = recipe.skills.iter().map(|s| (*s).to_owned()).collect();
+    let skills = recipe.skill_names();
     let rollout = grifdata_rollout::RolloutOptions {
         episodes: rollouts,
         camera: (recipe.size.0, recipe.size.1, 90),

@@ -860,11 +860,8 @@ fn policy_step(
 /// tokenizer.json, checkpoint.safetensors, policy.safetensors, log.jsonl, policy.json}`.
 #[allow(
     clippy::too_many_lines,
-    reason = "the run in order: prepare, loop, finish"
-)]
-#[allow(
     clippy::similar_names,
-    reason = "paired names of the math (x and dx, gw and gb)"
+    reason = "the run in order: prepare, loop, finish; paired names of the math (x and dx, gw and gb)"
 )]
 pub fn train_policy(
     root: &Path,

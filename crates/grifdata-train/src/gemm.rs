@@ -87,10 +87,10 @@ pub fn linear(x: &[f32], w: &[f32], bias: &[f32], rows: usize, k: usize, n: usiz
 /// Backward of [`linear`]: adds `X^T dY` to `dw` and the column sums of `dY` to `db`,
 /// and writes `dX = dY W^T` when asked. The weight gradient is summed over fixed row blocks
 /// in a fixed order, so the result does not depend on thread timing.
-#[allow(clippy::too_many_arguments, reason = "shapes and the three outputs")]
 #[allow(
+    clippy::too_many_arguments,
     clippy::many_single_char_names,
-    reason = "the names follow the math (n, d, k, w, x, dx)"
+    reason = "shapes and the three outputs; the names follow the math (n, d, k, w, x, dx)"
 )]
 pub fn linear_backward(
     x: &[f32],

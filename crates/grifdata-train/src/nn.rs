@@ -270,8 +270,11 @@ pub fn group_norm_forward(
 }
 
 /// Backward of [`group_norm_forward`]: `dx` from `dy`, adding to `dgamma` and `dbeta`.
-#[allow(clippy::too_many_arguments, reason = "shapes and outputs")]
-#[allow(clippy::needless_range_loop, reason = "one index walks several arrays")]
+#[allow(
+    clippy::too_many_arguments,
+    clippy::needless_range_loop,
+    reason = "shapes and outputs; one index walks several arrays"
+)]
 pub fn group_norm_backward(
     dy: &[f32],
     cache: &GroupNormCache,
@@ -542,10 +545,10 @@ pub fn erf(x: f32) -> f32 {
 /// and after `valid` are masked out, and with `causal` also the keys after each query (CLIP's
 /// text tower); writes `out` (`l x d`) and the attention weights `probs` (`heads x l x l`).
 /// [`attention_backward`] needs no mask: masked weights are zero.
-#[allow(clippy::too_many_arguments, reason = "shapes")]
 #[allow(
+    clippy::too_many_arguments,
     clippy::many_single_char_names,
-    reason = "the names follow the math (n, d, k, w, x, dx)"
+    reason = "shapes; the names follow the math (n, d, k, w, x, dx)"
 )]
 pub fn attention_forward(
     qkv: &[f32],

@@ -152,7 +152,7 @@ pub(crate) struct Conv {
 }
 
 /// Deterministic Gaussian initializer (Box-Muller on SplitMix64).
-pub(crate) struct Init(pub(crate) grifdata_format::rng::Rng);
+struct Init(grifdata_format::rng::Rng);
 
 impl Init {
     fn normal(&mut self, std: f32) -> f32 {

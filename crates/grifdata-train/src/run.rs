@@ -578,11 +578,8 @@ pub struct RunInfo {
 /// log.jsonl, evals.jsonl, metrics.json, run.json}`.
 #[allow(
     clippy::too_many_lines,
-    reason = "the run in order: prepare, loop, finish"
-)]
-#[allow(
     clippy::similar_names,
-    reason = "paired names of the math (x and dx, gw and gb)"
+    reason = "the run in order: prepare, loop, finish; paired names of the math (x and dx, gw and gb)"
 )]
 pub fn train(
     root: &Path,

@@ -184,11 +184,8 @@ impl TextTower {
     /// When `L` exceeds the model's `max_len` (there is no position embedding for it).
     #[allow(
         clippy::too_many_arguments,
-        reason = "the tokens, their shape and the options"
-    )]
-    #[allow(
         clippy::many_single_char_names,
-        reason = "the names follow the math (n, d, k, w, x, dx)"
+        reason = "the tokens, their shape and the options; the names follow the math (n, d, k, w, x, dx)"
     )]
     pub(crate) fn forward(
         &self,
