@@ -79,7 +79,7 @@ impl EncodedImage {
         // Statistics describe what readers decode, so a lossy encoding is decoded once more.
         let histogram = match codec {
             ImageCodec::Png => ChannelHistogram::of_rgb(rgb),
-            ImageCodec::Jpeg { .. } => ChannelHistogram::of_rgb(decode_rgb(&bytes)?.as_raw()),
+            ImageCodec::Jpeg { .. } => stored_histogram(&bytes)?.2,
         };
         Ok(Self {
             bytes,
@@ -91,14 +91,71 @@ impl EncodedImage {
 
     /// Wraps already encoded bytes, decoding them once to learn the size and histogram.
     pub fn from_encoded(bytes: Vec<u8>) -> Result<Self> {
-        let decoded = decode_rgb(&bytes)?;
+        let (width_px, height_px, histogram) = stored_histogram(&bytes)?;
         Ok(Self {
-            width_px: decoded.width(),
-            height_px: decoded.height(),
-            histogram: Box::new(ChannelHistogram::of_rgb(decoded.as_raw())),
+            width_px,
+            height_px,
+            histogram: Box::new(histogram),
             bytes,
         })
     }
+}
+
+/// The size and histogram of what a reader decodes from `bytes`, through a pixel buffer this
+/// thread keeps.
+fn stored_histogram(bytes: &[u8]) -> Result<(u32, u32, ChannelHistogram)> {
+    thread_local! {
+        static PIXELS: std::cell::RefCell<Vec<u8>> = const { std::cell::RefCell::new(Vec::new()) };
+    }
+    PIXELS.with_borrow_mut(|pixels| {
+        let (width, height) = decode_rgb_into(bytes, pixels)?;
+        Ok((width, height, ChannelHistogram::of_rgb(pixels)))
+    })
+}
+
+/// [`decode_rgb`] into a buffer the caller keeps (resized to `width * height * 3` and
+/// overwritten): the same pixels, without the `image` crate's copy of the input, its second
+/// header parse (Huffman tables built twice) and a fresh zeroed buffer per frame. A JPEG in
+/// YCbCr or RGB is decoded here by zune-jpeg with the options `image` gives it; anything
+/// else goes through [`decode_rgb`]. The test `the_direct_decode_gives_decode_rgb_pixels`
+/// holds the two equal. Returns the width and height.
+pub fn decode_rgb_into(bytes: &[u8], pixels: &mut Vec<u8>) -> Result<(u32, u32)> {
+    use zune_core::colorspace::ColorSpace;
+    if bytes.starts_with(&[0xFF, 0xD8]) {
+        let options = zune_core::options::DecoderOptions::default()
+            .jpeg_set_out_colorspace(ColorSpace::RGB)
+            .set_strict_mode(false)
+            .set_max_width(usize::MAX)
+            .set_max_height(usize::MAX);
+        let mut decoder = zune_jpeg::JpegDecoder::new_with_options(
+            zune_core::bytestream::ZCursor::new(bytes),
+            options,
+        );
+        let failed = |e: zune_jpeg::errors::DecodeErrors| FormatError::Image {
+            message: format!("cannot decode Jpeg image: {e}"),
+        };
+        decoder.decode_headers().map_err(failed)?;
+        let colour = decoder.input_colorspace();
+        if let (Some((width, height)), Some(ColorSpace::YCbCr | ColorSpace::RGB)) =
+            (decoder.dimensions(), colour)
+        {
+            let size = width * height * 3;
+            if decoder.output_buffer_size() == Some(size) {
+                pixels.resize(size, 0);
+                decoder.decode_into(pixels).map_err(failed)?;
+                #[allow(
+                    clippy::cast_possible_truncation,
+                    reason = "JPEG dimensions are at most 65535"
+                )]
+                return Ok((width as u32, height as u32));
+            }
+        }
+    }
+    let decoded = decode_rgb(bytes)?;
+    let (width, height) = decoded.dimensions();
+    pixels.clear();
+    pixels.extend_from_slice(decoded.as_raw());
+    Ok((width, height))
 }
 
 /// Decodes JPEG or PNG bytes to RGB8.
@@ -138,6 +195,52 @@ mod tests {
         assert_eq!(&image.bytes[..2], &[0xFF, 0xD8]);
         let decoded = decode_rgb(&image.bytes).unwrap();
         assert_eq!(decoded.dimensions(), (16, 8));
+    }
+
+    #[test]
+    fn the_direct_decode_gives_decode_rgb_pixels() {
+        // Smooth and noisy frames, 4:4:4 (jpeg-encoder from quality 90) and 4:2:0, odd sizes,
+        // grey, and a PNG (through the fallback).
+        let mut state = 0x9E37_79B9_u32;
+        let mut buffer = Vec::new();
+        for (width, height, quality, grey) in [
+            (128_u32, 128_u32, 90_u8, false),
+            (128, 128, 75, false),
+            (37, 21, 90, false),
+            (64, 48, 50, true),
+        ] {
+            let rgb: Vec<u8> = (0..width * height * 3)
+                .map(|i| {
+                    state ^= state << 13;
+                    state ^= state >> 17;
+                    state ^= state << 5;
+                    let smooth = (i % (width * 3)) * 255 / (width * 3);
+                    (smooth + state % 23) as u8
+                })
+                .collect();
+            let (bytes, grey_png) = if grey {
+                let luma: Vec<u8> = rgb.iter().step_by(3).copied().collect();
+                let mut jpeg = Vec::new();
+                jpeg_encoder::Encoder::new(&mut jpeg, quality)
+                    .encode(&luma, width as u16, height as u16, jpeg_encoder::ColorType::Luma)
+                    .unwrap();
+                (jpeg, None)
+            } else {
+                let jpeg = EncodedImage::encode_rgb(&rgb, width, height, ImageCodec::Jpeg { quality })
+                    .unwrap()
+                    .bytes;
+                let png = EncodedImage::encode_rgb(&rgb, width, height, ImageCodec::Png).unwrap();
+                (jpeg, Some(png.bytes))
+            };
+            for bytes in std::iter::once(bytes).chain(grey_png) {
+                let reference = decode_rgb(&bytes).unwrap();
+                let size = decode_rgb_into(&bytes, &mut buffer).unwrap();
+                assert_eq!(size, reference.dimensions());
+                assert_eq!(&buffer, reference.as_raw(), "{width}x{height} q{quality}");
+                let wrapped = EncodedImage::from_encoded(bytes.clone()).unwrap();
+                assert_eq!(*wrapped.histogram, ChannelHistogram::of_rgb(reference.as_raw()));
+            }
+        }
     }
 
     #[test]
