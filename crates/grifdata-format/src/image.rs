@@ -222,13 +222,19 @@ mod tests {
                 let luma: Vec<u8> = rgb.iter().step_by(3).copied().collect();
                 let mut jpeg = Vec::new();
                 jpeg_encoder::Encoder::new(&mut jpeg, quality)
-                    .encode(&luma, width as u16, height as u16, jpeg_encoder::ColorType::Luma)
+                    .encode(
+                        &luma,
+                        width as u16,
+                        height as u16,
+                        jpeg_encoder::ColorType::Luma,
+                    )
                     .unwrap();
                 (jpeg, None)
             } else {
-                let jpeg = EncodedImage::encode_rgb(&rgb, width, height, ImageCodec::Jpeg { quality })
-                    .unwrap()
-                    .bytes;
+                let jpeg =
+                    EncodedImage::encode_rgb(&rgb, width, height, ImageCodec::Jpeg { quality })
+                        .unwrap()
+                        .bytes;
                 let png = EncodedImage::encode_rgb(&rgb, width, height, ImageCodec::Png).unwrap();
                 (jpeg, Some(png.bytes))
             };
@@ -238,7 +244,10 @@ mod tests {
                 assert_eq!(size, reference.dimensions());
                 assert_eq!(&buffer, reference.as_raw(), "{width}x{height} q{quality}");
                 let wrapped = EncodedImage::from_encoded(bytes.clone()).unwrap();
-                assert_eq!(*wrapped.histogram, ChannelHistogram::of_rgb(reference.as_raw()));
+                assert_eq!(
+                    *wrapped.histogram,
+                    ChannelHistogram::of_rgb(reference.as_raw())
+                );
             }
         }
     }

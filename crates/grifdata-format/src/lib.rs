@@ -60,8 +60,8 @@ pub use error::{FormatError, Result};
 pub use image::{EncodedImage, ImageCodec, decode_rgb, decode_rgb_into};
 pub use info::{Feature, Info};
 pub use manifest::{
-    EpisodeRecord, Manifest, ShardRecord, SourceFormat, SourceKind, SourceRange, SourceRecord,
-    SplitSummary, content_hash,
+    EpisodeRecord, Manifest, ShardRecord, SourceFormat, SourceHash, SourceHasher, SourceKind,
+    SourceRange, SourceRecord, SplitSummary, content_hash,
 };
 pub use option::BadOption;
 pub use progress::{Progress, Silent};

@@ -299,6 +299,19 @@ fn not_carried_over(inputs: &[Input]) -> Vec<String> {
             }
         }
     }
+    // Sources are matched by content hash; a dataset begun before BLAKE3 names them by
+    // SHA-256, so a source in inputs of both kinds is not recognised as one.
+    let algorithms: std::collections::BTreeSet<&str> = inputs
+        .iter()
+        .flat_map(|input| &input.manifest.sources)
+        .filter_map(|s| crate::manifest::SourceHash::of(&s.content_hash))
+        .map(crate::manifest::SourceHash::name)
+        .collect();
+    if algorithms.len() > 1 {
+        notes.push(
+            "the inputs identify their sources by different hashes (blake3 and sha256): a source held by inputs of both kinds is kept once per kind; re-ingest the older datasets to merge them exactly".to_owned(),
+        );
+    }
     notes
 }
 

@@ -402,13 +402,12 @@ fn check_manifest(c: &mut Collector, manifest: &Manifest, episodes: &[EpisodeRow
         );
     }
     for (i, source) in manifest.sources.iter().enumerate() {
-        let hex = source.content_hash.strip_prefix("sha256:").unwrap_or("");
-        if hex.len() != 64 || !hex.bytes().all(|b| b.is_ascii_hexdigit()) {
+        if crate::manifest::SourceHash::of(&source.content_hash).is_none() {
             c.problem(
                 file,
                 "manifest",
                 format!(
-                    "source {i} ({}) has content_hash {:?}, expected sha256:<64 hex digits>",
+                    "source {i} ({}) has content_hash {:?}, expected blake3:<64 hex digits> (or sha256:<64 hex digits>)",
                     source.path, source.content_hash
                 ),
             );

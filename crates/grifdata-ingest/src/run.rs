@@ -284,7 +284,7 @@ pub fn ingest(options: &IngestOptions, events: &dyn Events) -> Result<IngestRepo
         )
         .into());
     }
-    let (units, positions): (Vec<Unit>, Vec<u64>) = discover(&options.sources)?
+    let (mut units, positions): (Vec<Unit>, Vec<u64>) = discover(&options.sources)?
         .into_iter()
         .enumerate()
         .filter(|(_, unit)| {
@@ -297,6 +297,12 @@ pub fn ingest(options: &IngestOptions, events: &dyn Events) -> Result<IngestRepo
     let total_bytes: u64 = units.iter().map(|u| size_of(&u.path)).sum();
 
     let (known, mut writer) = open_existing(options)?;
+    // A dataset begun with SHA-256 source hashes keeps them, so that its sources are still
+    // recognised when given again.
+    let hash = grifdata_format::SourceHash::for_dataset(known.iter().map(String::as_str));
+    for unit in &mut units {
+        unit.hash = hash;
+    }
     if let Some(w) = &writer
         && w.shard() != shard_record(options).as_ref()
     {

@@ -235,7 +235,7 @@ impl Format for Bridge {
     }
 
     fn scan(&self, unit: &Unit, recipe: Option<&Recipe>, _fps: u32) -> Result<Scanned, Skip> {
-        let (content_hash, size) = folder_hash(&unit.path)?;
+        let (content_hash, size) = folder_hash(&unit.path, unit.hash)?;
         let configured = recipe.map(|r| r.bridge.cameras.clone()).unwrap_or_default();
         let cameras = camera_dirs(&unit.path, &configured);
         let instruction = if unit.path.join("lang.txt").is_file() {
@@ -274,18 +274,20 @@ impl Format for Bridge {
     }
 }
 
-/// `sha256:` of a trajectory folder: the hashes of its files (relative name and bytes) in
-/// name order; and its size.
-fn folder_hash(trajectory: &Path) -> Result<(String, u64), Skip> {
-    use sha2::{Digest, Sha256};
+/// The content hash of a trajectory folder: the hashes of its files (relative name and
+/// bytes) in name order; and its size.
+fn folder_hash(
+    trajectory: &Path,
+    hash: grifdata_format::SourceHash,
+) -> Result<(String, u64), Skip> {
     let mut files = Vec::new();
     collect_files(trajectory, trajectory, &mut files);
     files.sort();
-    let mut hasher = Sha256::new();
+    let mut hasher = hash.hasher();
     let mut total = 0;
     for relative in files {
         let path = trajectory.join(&relative);
-        let mut inner = Sha256::new();
+        let mut inner = hash.hasher();
         total += std::fs::File::open(&path)
             .and_then(|mut f| super::hash_into(&mut f, &mut inner))
             .map_err(|e| Skip::CannotRead {
@@ -293,13 +295,10 @@ fn folder_hash(trajectory: &Path) -> Result<(String, u64), Skip> {
                 cause: e.to_string(),
             })?;
         hasher.update(relative.as_bytes());
-        hasher.update([0]);
-        hasher.update(inner.finalize());
+        hasher.update(&[0]);
+        hasher.update(&inner.digest());
     }
-    Ok((
-        grifdata_format::manifest::hash_string(&hasher.finalize()),
-        total,
-    ))
+    Ok((hasher.finish(), total))
 }
 
 fn collect_files(base: &Path, dir: &Path, out: &mut Vec<String>) {

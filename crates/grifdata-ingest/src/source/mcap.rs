@@ -6,10 +6,9 @@
 use std::collections::{BTreeMap, HashMap};
 use std::io::Read;
 
-use sha2::Digest;
 use std::path::Path;
 
-use grifdata_format::SourceFormat;
+use grifdata_format::{SourceFormat, SourceHash};
 use mcap::records::Record;
 use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 
@@ -36,7 +35,7 @@ impl Format for Mcap {
 
     fn scan(&self, unit: &Unit, recipe: Option<&Recipe>, fps: u32) -> Result<Scanned, Skip> {
         let path = unit.path.as_path();
-        let scan = scan(path).map_err(|cause| Skip::Unreadable {
+        let scan = scan(path, unit.hash).map_err(|cause| Skip::Unreadable {
             format: self.name(),
             cause,
         })?;
@@ -154,11 +153,11 @@ fn records_of(
 /// the thread keeps. Channels and metadata come from the summary section when the file has
 /// a complete one (a few positioned reads; no chunk is touched); otherwise from the records
 /// themselves (see [`records_scan`]).
-pub(crate) fn scan(path: &Path) -> Result<LogScan, String> {
+pub(crate) fn scan(path: &Path, hash: SourceHash) -> Result<LogScan, String> {
     let mut file = std::fs::File::open(path).map_err(|e| format!("cannot open: {e}"))?;
-    let mut hasher = sha2::Sha256::new();
+    let mut hasher = hash.hasher();
     let size = super::hash_into(&mut file, &mut hasher).map_err(|e| format!("read failed: {e}"))?;
-    let content_hash = grifdata_format::manifest::hash_string(&hasher.finalize());
+    let content_hash = hasher.finish();
     let found = match summary_scan(&mut file, size) {
         Some(found) => found,
         None => records_scan(path)?,
@@ -404,7 +403,7 @@ mod tests {
             mcap::WriteOptions::new().emit_metadata_indexes(false),
         );
         assert!(summary_of(&no_indexes).is_none());
-        let scanned = scan(&no_indexes).unwrap();
+        let scanned = scan(&no_indexes, SourceHash::Blake3).unwrap();
         assert_eq!(scanned.metadata.len(), 2);
         assert_eq!(scanned.topics[0].topic, "/task/instruction");
 
@@ -415,7 +414,13 @@ mod tests {
             mcap::WriteOptions::new().emit_statistics(false),
         );
         assert!(summary_of(&no_statistics).is_none());
-        assert_eq!(scan(&no_statistics).unwrap().metadata.len(), 2);
+        assert_eq!(
+            scan(&no_statistics, SourceHash::Blake3)
+                .unwrap()
+                .metadata
+                .len(),
+            2
+        );
 
         // A summary whose bytes do not match its CRC is not read.
         let mut bytes = std::fs::read(&whole).unwrap();
@@ -433,17 +438,18 @@ mod tests {
 
     #[test]
     fn the_hash_is_of_every_byte_whichever_way_the_topics_were_found() {
-        use sha2::Digest;
         for path in fixtures().into_iter().take(8) {
-            let Ok(scanned) = scan(&path) else {
+            let bytes = std::fs::read(&path).unwrap();
+            let Ok(scanned) = scan(&path, SourceHash::Blake3) else {
                 continue;
             };
-            let digest = sha2::Sha256::digest(std::fs::read(&path).unwrap());
             assert_eq!(
                 scanned.content_hash,
-                grifdata_format::manifest::hash_string(&digest)
+                format!("blake3:{}", blake3::hash(&bytes).to_hex())
             );
-            assert_eq!(scanned.size, std::fs::metadata(&path).unwrap().len());
+            assert_eq!(scanned.size, bytes.len() as u64);
+            let old = scan(&path, SourceHash::Sha256).unwrap();
+            assert_eq!(old.content_hash, grifdata_format::content_hash(&bytes));
         }
     }
 }

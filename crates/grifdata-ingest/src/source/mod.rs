@@ -59,6 +59,9 @@ pub struct Unit {
     pub path: PathBuf,
     /// The SOURCE argument it was found under.
     pub root: PathBuf,
+    /// The content hash its scan computes (BLAKE3, or SHA-256 when appending to a dataset
+    /// that identifies its sources so).
+    pub hash: grifdata_format::SourceHash,
 }
 
 impl std::fmt::Debug for Unit {
@@ -225,6 +228,7 @@ pub fn discover(sources: &[PathBuf]) -> Result<Vec<Unit>, IngestError> {
                     format: *format,
                     path: source.clone(),
                     root: source.clone(),
+                    hash: grifdata_format::SourceHash::default(),
                 }),
                 None => {
                     return Err(IngestError::Source {
@@ -252,6 +256,7 @@ fn walk(dir: &Path, root: &Path, units: &mut Vec<Unit>) -> Result<(), IngestErro
             format: *format,
             path: dir.to_path_buf(),
             root: root.to_path_buf(),
+            hash: grifdata_format::SourceHash::default(),
         });
         return Ok(());
     }
@@ -277,6 +282,7 @@ fn walk(dir: &Path, root: &Path, units: &mut Vec<Unit>) -> Result<(), IngestErro
                 format: *format,
                 path: entry,
                 root: root.to_path_buf(),
+                hash: grifdata_format::SourceHash::default(),
             });
         }
     }
@@ -334,9 +340,8 @@ fn trim_zeros(digits: &[u8]) -> &[u8] {
 /// Feeds a file's bytes to `hasher` in 1 MiB reads; returns its size.
 pub(crate) fn hash_into(
     file: &mut std::fs::File,
-    hasher: &mut sha2::Sha256,
+    hasher: &mut grifdata_format::SourceHasher,
 ) -> std::io::Result<u64> {
-    use sha2::Digest;
     feed_rest(file, &mut |bytes| hasher.update(bytes))
 }
 

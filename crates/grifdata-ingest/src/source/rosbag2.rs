@@ -10,7 +10,6 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use mcap::records::{MessageHeader, Record, SchemaHeader};
-use sha2::{Digest, Sha256};
 
 use grifdata_format::SourceFormat;
 
@@ -37,7 +36,7 @@ impl Format for Rosbag2 {
 
     fn scan(&self, unit: &Unit, recipe: Option<&Recipe>, fps: u32) -> Result<Scanned, Skip> {
         let dir = unit.path.as_path();
-        let scan = scan(dir).map_err(|cause| Skip::Unreadable {
+        let scan = scan(dir, unit.hash).map_err(|cause| Skip::Unreadable {
             format: self.name(),
             cause,
         })?;
@@ -121,14 +120,14 @@ fn topics_of(
 
 /// Topics and content hash of a bag folder (`metadata.yaml` and every `.db3`, by relative
 /// name and bytes).
-pub(crate) fn scan(dir: &Path) -> Result<LogScan, String> {
-    let mut hasher = Sha256::new();
+pub(crate) fn scan(dir: &Path, hash: grifdata_format::SourceHash) -> Result<LogScan, String> {
+    let mut hasher = hash.hasher();
     let mut size = 0_u64;
     let mut files = vec![dir.join("metadata.yaml")];
     files.extend(db3_files(dir));
     for file in &files {
         // Streamed: a bag's .db3 files may be gigabytes.
-        let mut inner = Sha256::new();
+        let mut inner = hash.hasher();
         size += std::fs::File::open(file)
             .and_then(|mut f| super::hash_into(&mut f, &mut inner))
             .map_err(|e| format!("{}: {e}", file.display()))?;
@@ -137,8 +136,8 @@ pub(crate) fn scan(dir: &Path) -> Result<LogScan, String> {
             .map(|n| n.to_string_lossy().into_owned())
             .unwrap_or_default();
         hasher.update(name.as_bytes());
-        hasher.update([0]);
-        hasher.update(inner.finalize());
+        hasher.update(&[0]);
+        hasher.update(&inner.digest());
     }
     let mut topics: BTreeMap<String, String> = BTreeMap::new();
     for file in &files[1..] {
@@ -152,7 +151,7 @@ pub(crate) fn scan(dir: &Path) -> Result<LogScan, String> {
             .map(|(topic, schema_name)| TopicInfo { topic, schema_name })
             .collect(),
         metadata: Vec::new(),
-        content_hash: grifdata_format::manifest::hash_string(&hasher.finalize()),
+        content_hash: hasher.finish(),
         size,
     })
 }

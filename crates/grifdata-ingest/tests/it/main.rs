@@ -5,5 +5,6 @@ mod bad_inputs;
 mod bridge_pickles;
 mod corpus;
 mod decoders;
+mod hashes;
 mod mcap_messages;
 mod rosbag2;
