@@ -13,7 +13,8 @@ prints: peer_frames=N peer_secs=S peer_frames_per_sec=F peer_peak_rss_MB=M
 With PEER_FRAMES_ONLY=1 it measures instead the peer's own frame ceiling: the kept frames are
 read first (untimed), then only PIL's draft decode + LANCZOS resize + JPEG encode runs, on
 PROCESSES worker processes (prints peer_frame_ceiling_per_sec=F). No Python ingest can beat
-that rate with PIL, and no decoder here is faster than PIL's libjpeg-turbo.
+that rate with PIL, and no decoder here is faster than PIL's libjpeg-turbo. PEER_NO_DRAFT=1
+decodes at full size instead (Pillow without draft).
 """
 import io
 import math
@@ -52,9 +53,13 @@ def rpy(q):
     return roll, pitch, yaw
 
 
+DRAFT = os.environ.get("PEER_NO_DRAFT") != "1"
+
+
 def process(data):
     im = Image.open(io.BytesIO(data))
-    im.draft("RGB", SIZE)
+    if DRAFT:
+        im.draft("RGB", SIZE)
     im = im.convert("RGB").resize(SIZE, Image.LANCZOS)
     out = io.BytesIO()
     im.save(out, "JPEG", quality=90)

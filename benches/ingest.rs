@@ -1,6 +1,6 @@
 //! Ingest throughput against its peers, side by side in one run.
 //!
-//! `cargo bench --bench ingest` (options: `--files 10 --jobs 2 --scale 5 --repeat 3
+//! `cargo bench --bench ingest` (options: `--files 10 --jobs 2 --scale 5 --repeat 5
 //! --sampling 420`; `--sampling 444` for camera frames without chroma subsampling).
 //!
 //! Input: `--files` one-episode ROS 2 MCAP logs of 20 s, a 15 Hz 640x480 `CompressedImage`
@@ -18,9 +18,11 @@
 //!
 //! `GRIFDATA_BENCH_KEEP=DIR` copies the 1x input to `DIR/x1` (to profile an ingest of it).
 //! Every measurement runs with each JPEG decoder this build has (libjpeg-turbo when linked,
-//! and the pure-Rust fallback). Rounds are interleaved (`--repeat`, 3): each round runs
-//! every measurement once, and the best round of each is kept, since a shared 2-core
-//! machine is noisy; all rounds are printed.
+//! and the pure-Rust fallback). Rounds are interleaved (`--repeat`, 5): each round runs
+//! every measurement once; the best and the median round of each are reported (a shared
+//! 2-core VM's speed drifts by up to 1.5x over minutes), and all rounds are printed.
+//! A second table times the frame pipelines alone (issue 20's table): Pillow with and
+//! without draft, libjpeg-turbo at full size, 1/2 and 1/4 DCT scale, and the pure-Rust path.
 #![allow(
     clippy::print_stdout,
     clippy::unwrap_used,
@@ -36,14 +38,18 @@ use std::time::{Duration, Instant};
 
 use grifdata_format::EncodedImage;
 use grifdata_ingest::ImageOptions;
-use grifdata_ingest::frame::{FrameInput, decode_with, process_with, resize};
-use grifdata_ingest::jpeg::Decoder;
+use grifdata_ingest::frame::{FrameInput, decode_with, process_with, resize, resize_from};
+use grifdata_ingest::jpeg::{Decoder, decode_into, encode, encode_jpeg};
 use rayon::prelude::*;
 
 const T0: i64 = 1_715_000_000_000_000_000;
 const SECONDS: i64 = 20;
 const CAMERA_HZ: i64 = 15;
 const POOL: usize = 300;
+
+/// A frame pipeline of the second table: label, the decode target that picks the DCT
+/// scale, and whether the histogram is made.
+type Row = (String, Option<(u32, u32)>, bool);
 
 fn arg(args: &[String], name: &str, default: usize) -> usize {
     args.iter()
@@ -332,7 +338,7 @@ fn main() {
     let files = arg(&args, "--files", 10);
     let jobs = arg(&args, "--jobs", 2);
     let scale = arg(&args, "--scale", 5);
-    let repeat = arg(&args, "--repeat", 3).max(1);
+    let repeat = arg(&args, "--repeat", 5).max(1);
     let subsampled = arg(&args, "--sampling", 420) != 444;
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let dir = tempfile::tempdir_in(root.join("target")).unwrap();
@@ -378,6 +384,11 @@ fn main() {
         .collect();
     let options = ImageOptions::default();
     let best = |runs: &[f64]| runs.iter().copied().fold(0.0, f64::max);
+    let median = |runs: &[f64]| {
+        let mut sorted = runs.to_vec();
+        sorted.sort_by(f64::total_cmp);
+        sorted.get(sorted.len() / 2).copied().unwrap_or(0.0)
+    };
     let show = |runs: &[f64]| {
         runs.iter()
             .map(|r| format!("{r:.0}"))
@@ -407,7 +418,33 @@ fn main() {
         });
         done as f64 / started.elapsed().as_secs_f64()
     };
-    let run_peer = |frames_only: bool| {
+    // The frame pipelines of issue 20's table, each on exactly the kept frames at `jobs`
+    // threads: decode (DCT-scaled to `target`, which picks the scale by the draft rule),
+    // resize to 128x128, encode; no histogram (ingest's statistics) unless `histogram`.
+    let pipeline_once = |decoder: Decoder, target: Option<(u32, u32)>, histogram: bool| {
+        thread_local! {
+            static BUFFER: std::cell::RefCell<Vec<u8>> = const { std::cell::RefCell::new(Vec::new()) };
+        }
+        let started = Instant::now();
+        let done: usize = threads.install(|| {
+            selected
+                .par_iter()
+                .map(|bytes| {
+                    BUFFER.with_borrow_mut(|buffer| {
+                        let (w, h) = decode_into(bytes, target, decoder, buffer).unwrap();
+                        let small = resize_from(w, h, buffer, &options).unwrap();
+                        if histogram {
+                            encode(&small, options.codec, decoder).unwrap().bytes.len()
+                        } else {
+                            encode_jpeg(&small, 90, decoder).unwrap().len()
+                        }
+                    })
+                })
+                .count()
+        });
+        done as f64 / started.elapsed().as_secs_f64()
+    };
+    let run_peer = |frames_only: bool, no_draft: bool| {
         python(root).and_then(|python| {
             let mut mcaps: Vec<PathBuf> = std::fs::read_dir(&set)
                 .unwrap()
@@ -416,6 +453,7 @@ fn main() {
             mcaps.sort();
             let output = Command::new(python)
                 .env("PEER_FRAMES_ONLY", if frames_only { "1" } else { "0" })
+                .env("PEER_NO_DRAFT", if no_draft { "1" } else { "0" })
                 .arg(root.join("bench/ingest_peer.py"))
                 .arg(dir.path().join("peer-out"))
                 .arg(jobs.to_string())
@@ -454,13 +492,22 @@ fn main() {
             started.elapsed().as_secs_f64() * 1000.0 / frames.len() as f64
         };
         let target = Some((options.width, options.height));
-        let mut decoded = Vec::new();
+        // Into one reused buffer, as ingest decodes (a fresh 230 kB buffer a frame costs
+        // its allocation, zeroing and page faults: 0.2-0.3 ms more than libjpeg-turbo's
+        // decode); then once more into kept buffers for the resize below.
+        let mut buffer = Vec::new();
         let decode_ms = time(&mut || {
-            decoded = frames
-                .iter()
-                .map(|f| decode_with(f, target, decoder).unwrap())
-                .collect();
+            for f in &frames {
+                if let FrameInput::Encoded(bytes) = f {
+                    std::hint::black_box(decode_into(bytes, target, decoder, &mut buffer).unwrap());
+                }
+            }
         });
+        let decoded: Vec<_> = frames
+            .iter()
+            .map(|f| decode_with(f, target, decoder).unwrap())
+            .collect();
+        let mut decoded = decoded;
         let mut resized = Vec::new();
         let resize_ms = time(&mut || {
             resized = decoded
@@ -484,7 +531,11 @@ fn main() {
         // decoding (libjpeg-turbo only; the pure-Rust decoder does not scale).
         let floor_ms = time(&mut || {
             for f in &frames {
-                std::hint::black_box(decode_with(f, Some((1, 1)), decoder).unwrap());
+                if let FrameInput::Encoded(bytes) = f {
+                    std::hint::black_box(
+                        decode_into(bytes, Some((1, 1)), decoder, &mut buffer).unwrap(),
+                    );
+                }
             }
         });
         println!(
@@ -506,7 +557,55 @@ fn main() {
     let mut ours: BTreeMap<&str, Vec<f64>> = BTreeMap::new();
     let mut rss: BTreeMap<&str, f64> = BTreeMap::new();
     let (mut peer_runs, mut peer_ceilings, mut peer_rss) = (Vec::new(), Vec::new(), 0.0_f64);
+    let mut peer_no_draft = Vec::new();
+    let mut pipelines: BTreeMap<String, Vec<f64>> = BTreeMap::new();
     for r in 0..repeat {
+        for &decoder in &decoders {
+            let name = name_of(decoder);
+            let rows: Vec<Row> = if decoder == Decoder::Turbo {
+                vec![
+                    (
+                        format!("{name}, full decode + resize + encode"),
+                        None,
+                        false,
+                    ),
+                    (
+                        format!("{name}, DCT scale 1/2 + resize + encode"),
+                        Some((128, 128)),
+                        false,
+                    ),
+                    (
+                        format!(
+                            "{name}, DCT scale 1/2 + resize + encode + histogram (the ceiling)"
+                        ),
+                        Some((128, 128)),
+                        true,
+                    ),
+                    (
+                        format!(
+                            "{name}, DCT scale 1/4 (160x120: below 128 rows) + resize + encode"
+                        ),
+                        Some((160, 120)),
+                        false,
+                    ),
+                ]
+            } else {
+                vec![(
+                    format!("{name} (zune-jpeg full decode + resize + jpeg-encoder)"),
+                    None,
+                    false,
+                )]
+            };
+            for (label, target, histogram) in rows {
+                pipelines
+                    .entry(label)
+                    .or_default()
+                    .push(pipeline_once(decoder, target, histogram));
+            }
+        }
+        if let Some((fps, _)) = run_peer(true, true) {
+            peer_no_draft.push(fps);
+        }
         for &decoder in &decoders {
             let name = name_of(decoder);
             ceilings
@@ -520,30 +619,58 @@ fn main() {
             *entry = entry.max(peak);
             std::fs::remove_dir_all(&out).unwrap();
         }
-        if let Some((fps, peak)) = run_peer(false) {
+        if let Some((fps, peak)) = run_peer(false, false) {
             peer_runs.push(fps);
             peer_rss = peer_rss.max(peak);
         }
-        if let Some((fps, _)) = run_peer(true) {
+        if let Some((fps, _)) = run_peer(true, false) {
             peer_ceilings.push(fps);
         }
     }
     let peer = best(&peer_runs);
     let peer_ceiling = best(&peer_ceilings);
     println!();
-    println!("| measurement ({jobs} cores each) | frames/s (best) | rounds |");
-    println!("|---|---:|---|");
+    println!(
+        "| frame pipeline on the kept frames ({jobs} threads) | frames/s (best) | median | rounds |"
+    );
+    println!("|---|---:|---:|---|");
+    if !peer_ceilings.is_empty() {
+        println!(
+            "| Pillow: draft (DCT scale 1/2) + LANCZOS + save | {peer_ceiling:.0} | {:.0} | {} |",
+            median(&peer_ceilings),
+            show(&peer_ceilings)
+        );
+        println!(
+            "| Pillow without draft | {:.0} | {:.0} | {} |",
+            best(&peer_no_draft),
+            median(&peer_no_draft),
+            show(&peer_no_draft)
+        );
+    }
+    for (label, runs) in &pipelines {
+        println!(
+            "| {label} | {:.0} | {:.0} | {} |",
+            best(runs),
+            median(runs),
+            show(runs)
+        );
+    }
+    println!();
+    println!("| measurement ({jobs} cores each) | frames/s (best) | median | rounds |");
+    println!("|---|---:|---:|---|");
     for &decoder in &decoders {
         let name = name_of(decoder);
         println!(
-            "| grifdata frame ceiling, {name} (decode + resize + encode of the kept frames) | {:.0} | {} |",
+            "| grifdata frame ceiling, {name} (decode + resize + encode + histogram of the kept frames) | {:.0} | {:.0} | {} |",
             best(&ceilings[name]),
+            median(&ceilings[name]),
             show(&ceilings[name])
         );
         println!(
-            "| grifdata ingest, whole job, {name} (peak RSS {:.0} MB) | {:.0} | {} |",
+            "| grifdata ingest, whole job, {name} (peak RSS {:.0} MB) | {:.0} | {:.0} | {} |",
             rss[name],
             best(&ours[name]),
+            median(&ours[name]),
             show(&ours[name])
         );
     }
@@ -551,11 +678,13 @@ fn main() {
         println!("python peer not run: set GRIFDATA_PYTHON or let the benchmark create its venv");
     } else {
         println!(
-            "| Python peer, whole job, PIL draft (peak RSS {peer_rss:.0} MB) | {peer:.0} | {} |",
+            "| Python peer, whole job, PIL draft (peak RSS {peer_rss:.0} MB) | {peer:.0} | {:.0} | {} |",
+            median(&peer_runs),
             show(&peer_runs)
         );
         println!(
-            "| Python peer's frame ceiling (PIL draft + LANCZOS + save) | {peer_ceiling:.0} | {} |",
+            "| Python peer's frame ceiling (PIL draft + LANCZOS + save) | {peer_ceiling:.0} | {:.0} | {} |",
+            median(&peer_ceilings),
             show(&peer_ceilings)
         );
     }
@@ -563,11 +692,21 @@ fn main() {
     for &decoder in &decoders {
         let name = name_of(decoder);
         let (o, c) = (best(&ours[name]), best(&ceilings[name]));
+        let (om, cm, pm) = (
+            median(&ours[name]),
+            median(&ceilings[name]),
+            median(&peer_runs),
+        );
         println!(
-            "{name}: ratio grifdata/ceiling = {:.2} (target >= 0.85){}",
+            "{name}: ratio grifdata/ceiling = {:.2} best, {:.2} median (target >= 0.85){}",
             o / c,
+            om / cm,
             if peer > 0.0 {
-                format!(", ratio grifdata/python = {:.2} (target >= 2.5)", o / peer)
+                format!(
+                    ", ratio grifdata/python = {:.2} best, {:.2} median (target >= 2.5)",
+                    o / peer,
+                    om / pm
+                )
             } else {
                 String::new()
             }

@@ -33,6 +33,23 @@ fn keep_freed_memory() {
     }
 }
 
+/// Turns transparent huge pages off for this process (Linux; a no-op elsewhere or if the
+/// kernel refuses). An ingest is short and touches its memory once: with THP every first
+/// touch of a 2 MiB region zeroes all of it, and mimalloc commits about 86 MiB for the
+/// ingest benchmark's 1,000 frames where 4 KiB pages touch 27 MiB. On this 2-core VM that
+/// zeroing was 6-7% of an ingest's CPU in a profile (`clear_page_erms`); without THP, 20
+/// interleaved runs each gave a median 8% less wall time and 5% less CPU
+/// (`bench/results/2026-12-22-ingest-pipeline.md`). Training keeps THP (its buffers live
+/// for the whole run).
+pub(crate) fn no_huge_pages() {
+    #[cfg(target_os = "linux")]
+    // SAFETY: prctl(PR_SET_THP_DISABLE, 1, 0, 0, 0) only sets a flag of this process.
+    #[allow(unsafe_code, reason = "prctl is a C function")]
+    unsafe {
+        libc::prctl(libc::PR_SET_THP_DISABLE, 1, 0, 0, 0);
+    }
+}
+
 fn main() -> std::process::ExitCode {
     keep_freed_memory();
     // `--version` names the JPEG decoder of this build, which decides ingest's speed.

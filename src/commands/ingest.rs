@@ -228,6 +228,7 @@ pub fn run(args: &IngestArgs, quiet: bool) -> anyhow::Result<Outcome> {
         return print_config(args, recipe.as_ref());
     }
     let shard = args.shard.as_deref().map(parse_shard).transpose()?;
+    crate::no_huge_pages();
     let Some(out) = &args.out else {
         bail!("--out DATASET is required (the dataset to create or append to)");
     };

@@ -220,7 +220,7 @@ pub fn resize(rgb: Rgb, options: &ImageOptions) -> Result<Rgb, String> {
 
 /// Resizes `pixels` (`width * height` RGB8) to the output size, with this thread's
 /// [`fir::Resizer`] (its scratch buffers are kept from frame to frame).
-fn resize_from(
+pub fn resize_from(
     width: u32,
     height: u32,
     pixels: &[u8],

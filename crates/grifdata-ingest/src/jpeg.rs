@@ -139,6 +139,27 @@ pub fn encode(rgb: &Rgb, codec: ImageCodec, decoder: Decoder) -> Result<EncodedI
     EncodedImage::encode_rgb(&rgb.pixels, rgb.width, rgb.height, codec).map_err(|e| e.to_string())
 }
 
+/// The JPEG bytes [`encode`] stores, without the histogram (for `benches/ingest.rs`, which
+/// times the frame path with and without it).
+pub fn encode_jpeg(rgb: &Rgb, quality: u8, decoder: Decoder) -> Result<Vec<u8>, String> {
+    #[cfg(grifdata_turbojpeg)]
+    if decoder == Decoder::Turbo {
+        return turbo::encode(rgb, quality);
+    }
+    let _ = decoder;
+    let (Ok(w), Ok(h)) = (u16::try_from(rgb.width), u16::try_from(rgb.height)) else {
+        return Err(format!(
+            "a {}x{} frame is too large for JPEG",
+            rgb.width, rgb.height
+        ));
+    };
+    let mut bytes = Vec::new();
+    jpeg_encoder::Encoder::new(&mut bytes, quality.clamp(1, 100))
+        .encode(&rgb.pixels, w, h, jpeg_encoder::ColorType::Rgb)
+        .map_err(|e| e.to_string())?;
+    Ok(bytes)
+}
+
 fn corrupt(bytes: &[u8], e: impl std::fmt::Display) -> String {
     format!("corrupt JPEG ({} bytes): {e}", bytes.len())
 }

@@ -765,9 +765,19 @@ fn write_one(
             if tick < plan.first_tick {
                 continue;
             }
-            let resolved = source_tick.and_then(|t| frames.get(&(camera, t)));
+            // A frame is shown until the next new one: moved out at its last tick, copied
+            // before (an image is 8 kB of bytes and a 6 kB histogram).
+            let last_use = tick + 1 == plan.first_tick + plan.frames
+                || matches!(shown.get(tick + 1), Some(Shown::New { .. }));
+            let resolved = source_tick.and_then(|t| {
+                if last_use {
+                    frames.remove(&(camera, t))
+                } else {
+                    frames.get(&(camera, t)).cloned()
+                }
+            });
             match resolved {
-                Some((Ok(image), _)) => out.push(image.clone()),
+                Some((Ok(image), _)) => out.push(image),
                 Some((Err(e), label)) => {
                     if let Some(previous) = out.last().cloned() {
                         if matches!(s, Shown::New { .. }) {
