@@ -97,6 +97,11 @@ fn records_of(
         .with_prevalidate_chunk_crcs(chunks == Chunks::Validate)
         .with_record_length_limit(1 << 30);
     let mut reader = LinearReader::new_with_options(options);
+    if chunks == Chunks::Validate {
+        reader
+            .add_decompressor(WholeChunkZstd::default())
+            .map_err(|e| format!("cannot set up zstd: {e}"))?;
+    }
     let mut offset = 0_u64;
     while let Some(event) = reader.next_event() {
         match event {
@@ -147,6 +152,93 @@ fn records_of(
         offset,
         error: None,
     })
+}
+
+/// The read pass's zstd chunks, decompressed in one call.
+///
+/// A chunk whose CRC is checked before use is decompressed whole anyway; asking the reader
+/// for all its compressed bytes first lets zstd decode it straight into the reader's buffer
+/// (`ZSTD_decompressDCtx`), where the streaming decoder the `mcap` crate registers decodes
+/// into its own window and copies out: that copy was most of the read thread's `memmove`,
+/// about 1.6% of an ingest's CPU. Anything the one call cannot decode (a chunk it was not
+/// given whole, a damaged frame) goes to the streaming decoder, as before, which reports
+/// the error.
+#[derive(Default)]
+struct WholeChunkZstd {
+    dctx: Option<zstd_safe::DCtx<'static>>,
+    stream: Option<zstd_safe::DStream<'static>>,
+    /// This chunk went to the streaming decoder.
+    streaming: bool,
+    need: usize,
+}
+
+impl WholeChunkZstd {
+    fn stream_error(code: zstd_safe::ErrorCode) -> mcap::McapError {
+        mcap::McapError::DecompressionError(zstd_safe::get_error_name(code).into())
+    }
+}
+
+impl mcap::sans_io::decompressor::Decompressor for WholeChunkZstd {
+    fn next_read_size(&self) -> usize {
+        // The whole chunk (the reader clamps this to what remains of it).
+        if self.streaming {
+            self.need
+        } else {
+            usize::MAX
+        }
+    }
+
+    fn decompress(
+        &mut self,
+        src: &[u8],
+        dst: &mut [u8],
+    ) -> mcap::McapResult<mcap::sans_io::decompressor::DecompressResult> {
+        use mcap::sans_io::decompressor::DecompressResult;
+        if !self.streaming {
+            let dctx = self.dctx.get_or_insert_with(zstd_safe::DCtx::create);
+            if let Ok(wrote) = dctx.decompress(dst, src) {
+                return Ok(DecompressResult {
+                    consumed: src.len(),
+                    wrote,
+                });
+            }
+            self.streaming = true;
+        }
+        let stream = match &mut self.stream {
+            Some(stream) => stream,
+            None => {
+                let mut stream = zstd_safe::DStream::create();
+                stream.init().map_err(Self::stream_error)?;
+                self.stream.insert(stream)
+            }
+        };
+        let mut input = zstd_safe::InBuffer::around(src);
+        let mut output = zstd_safe::OutBuffer::around(dst);
+        self.need = stream
+            .decompress_stream(&mut output, &mut input)
+            .map_err(Self::stream_error)?;
+        Ok(DecompressResult {
+            consumed: input.pos,
+            wrote: output.pos(),
+        })
+    }
+
+    fn reset(&mut self) -> mcap::McapResult<()> {
+        if self.streaming
+            && let Some(stream) = &mut self.stream
+        {
+            stream
+                .reset(zstd_safe::ResetDirective::SessionOnly)
+                .map_err(Self::stream_error)?;
+        }
+        self.streaming = false;
+        self.need = 0;
+        Ok(())
+    }
+
+    fn name(&self) -> &'static str {
+        "zstd"
+    }
 }
 
 /// Topics, metadata and content hash of a file. The hash reads every byte once, in a buffer
@@ -313,6 +405,45 @@ fn read_at(file: &mut std::fs::File, offset: u64, length: u64) -> Option<Vec<u8>
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_whole_zstd_chunk_decodes_in_one_call_and_a_partial_one_streams() {
+        use mcap::sans_io::decompressor::Decompressor;
+        let plain: Vec<u8> = (0..300_000_u32).map(|i| (i * 7 / 5) as u8).collect();
+        let mut packed = vec![0_u8; zstd_safe::compress_bound(plain.len())];
+        let n = zstd_safe::compress(&mut packed[..], &plain, 3).unwrap();
+        packed.truncate(n);
+
+        let mut decoder = WholeChunkZstd::default();
+        assert_eq!(decoder.next_read_size(), usize::MAX);
+        let mut out = vec![0_u8; plain.len()];
+        let done = decoder.decompress(&packed, &mut out).unwrap();
+        assert_eq!((done.consumed, done.wrote), (packed.len(), plain.len()));
+        assert!(out == plain && !decoder.streaming);
+        decoder.reset().unwrap();
+
+        // Half the input: the one call cannot finish, the streaming decoder takes over.
+        let mut out = vec![0_u8; plain.len()];
+        let (mut read, mut wrote) = (0, 0);
+        for part in [&packed[..n / 2], &packed[n / 2..]] {
+            let mut at = 0;
+            while at < part.len() {
+                let step = decoder.decompress(&part[at..], &mut out[wrote..]).unwrap();
+                at += step.consumed;
+                wrote += step.wrote;
+            }
+            read += part.len();
+        }
+        assert!(decoder.streaming);
+        assert_eq!((read, wrote), (n, plain.len()));
+        assert!(out == plain);
+        decoder.reset().unwrap();
+        assert!(!decoder.streaming);
+
+        // Not zstd at all: an error, as the streaming decoder reports it.
+        let mut out = vec![0_u8; 16];
+        assert!(decoder.decompress(b"not a zstd frame", &mut out).is_err());
+    }
 
     fn fixtures() -> Vec<std::path::PathBuf> {
         fn walk(dir: &Path, out: &mut Vec<std::path::PathBuf>) {
