@@ -204,13 +204,13 @@ impl mcap::sans_io::decompressor::Decompressor for WholeChunkZstd {
             }
             self.streaming = true;
         }
-        let stream = match &mut self.stream {
-            Some(stream) => stream,
-            None => {
-                let mut stream = zstd_safe::DStream::create();
-                stream.init().map_err(Self::stream_error)?;
-                self.stream.insert(stream)
-            }
+        if self.stream.is_none() {
+            let mut stream = zstd_safe::DStream::create();
+            stream.init().map_err(Self::stream_error)?;
+            self.stream = Some(stream);
+        }
+        let Some(stream) = &mut self.stream else {
+            unreachable!("made above")
         };
         let mut input = zstd_safe::InBuffer::around(src);
         let mut output = zstd_safe::OutBuffer::around(dst);
