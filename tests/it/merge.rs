@@ -414,3 +414,35 @@ fn python_tools_load_a_merged_dataset() {
     assert_eq!(seen["rows"], frames);
     assert_eq!(seen["hf_rows"], seen["rows"]);
 }
+
+#[test]
+fn inputs_that_name_sources_by_different_hashes_are_merged_with_a_note() {
+    let dir = tempfile::tempdir().unwrap();
+    let new = dir.path().join("new");
+    let source = testdata("mcap/teleop_compressed.mcap");
+    let (code, text) = run(&["ingest", &source, "--out", path(&new), "--image-size", "32"]);
+    assert_eq!(code, Some(0), "{text}");
+    // The same dataset as written before BLAKE3: its source named by SHA-256.
+    let old = dir.path().join("old");
+    let (code, text) = run(&["ingest", &source, "--out", path(&old), "--image-size", "32"]);
+    assert_eq!(code, Some(0), "{text}");
+    let manifest_path = old.join("meta/grif/manifest.json");
+    let manifest = Manifest::read(&old).unwrap().unwrap();
+    let sha = grifdata_format::content_hash(&std::fs::read(&source).unwrap());
+    let text = std::fs::read_to_string(&manifest_path).unwrap();
+    std::fs::write(
+        &manifest_path,
+        text.replace(&manifest.sources[0].content_hash, &sha),
+    )
+    .unwrap();
+
+    let merged = dir.path().join("merged");
+    let (code, text) = run(&["merge", path(&new), path(&old), "--out", path(&merged)]);
+    assert_eq!(code, Some(0), "{text}");
+    assert!(
+        text.contains("identify their sources by different hashes (blake3 and sha256)"),
+        "{text}"
+    );
+    let after = Manifest::read(&merged).unwrap().unwrap();
+    assert_eq!(after.episodes.len(), 2 * manifest.episodes.len());
+}
