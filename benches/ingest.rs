@@ -39,17 +39,13 @@ use std::time::{Duration, Instant};
 use grifdata_format::EncodedImage;
 use grifdata_ingest::ImageOptions;
 use grifdata_ingest::frame::{FrameInput, decode_with, process_with, resize, resize_from};
-use grifdata_ingest::jpeg::{Decoder, decode_into, encode, encode_jpeg};
+use grifdata_ingest::jpeg::{Decoder, decode_into, encode_jpeg};
 use rayon::prelude::*;
 
 const T0: i64 = 1_715_000_000_000_000_000;
 const SECONDS: i64 = 20;
 const CAMERA_HZ: i64 = 15;
 const POOL: usize = 300;
-
-/// A frame pipeline of the second table: label, the decode target that picks the DCT
-/// scale, and whether the histogram is made.
-type Row = (String, Option<(u32, u32)>, bool);
 
 fn arg(args: &[String], name: &str, default: usize) -> usize {
     args.iter()
@@ -420,8 +416,8 @@ fn main() {
     };
     // The frame pipelines of issue 20's table, each on exactly the kept frames at `jobs`
     // threads: decode (DCT-scaled to `target`, which picks the scale by the draft rule),
-    // resize to 128x128, encode; no histogram (ingest's statistics) unless `histogram`.
-    let pipeline_once = |decoder: Decoder, target: Option<(u32, u32)>, histogram: bool| {
+    // resize to 128x128, encode; no histogram (ingest's statistics: the ceiling has it).
+    let pipeline_once = |decoder: Decoder, target: Option<(u32, u32)>| {
         thread_local! {
             static BUFFER: std::cell::RefCell<Vec<u8>> = const { std::cell::RefCell::new(Vec::new()) };
         }
@@ -433,11 +429,7 @@ fn main() {
                     BUFFER.with_borrow_mut(|buffer| {
                         let (w, h) = decode_into(bytes, target, decoder, buffer).unwrap();
                         let small = resize_from(w, h, buffer, &options).unwrap();
-                        if histogram {
-                            encode(&small, options.codec, decoder).unwrap().bytes.len()
-                        } else {
-                            encode_jpeg(&small, 90, decoder).unwrap().len()
-                        }
+                        encode_jpeg(&small, 90, decoder).unwrap().len()
                     })
                 })
                 .count()
@@ -503,11 +495,10 @@ fn main() {
                 }
             }
         });
-        let decoded: Vec<_> = frames
+        let mut decoded: Vec<_> = frames
             .iter()
             .map(|f| decode_with(f, target, decoder).unwrap())
             .collect();
-        let mut decoded = decoded;
         let mut resized = Vec::new();
         let resize_ms = time(&mut || {
             resized = decoded
@@ -562,45 +553,33 @@ fn main() {
     for r in 0..repeat {
         for &decoder in &decoders {
             let name = name_of(decoder);
-            let rows: Vec<Row> = if decoder == Decoder::Turbo {
+            // (label, the decode target that picks the DCT scale); the DCT 1/2 pipeline
+            // with the histogram is the ceiling, measured below.
+            let rows = if decoder == Decoder::Turbo {
                 vec![
-                    (
-                        format!("{name}, full decode + resize + encode"),
-                        None,
-                        false,
-                    ),
+                    (format!("{name}, full decode + resize + encode"), None),
                     (
                         format!("{name}, DCT scale 1/2 + resize + encode"),
                         Some((128, 128)),
-                        false,
-                    ),
-                    (
-                        format!(
-                            "{name}, DCT scale 1/2 + resize + encode + histogram (the ceiling)"
-                        ),
-                        Some((128, 128)),
-                        true,
                     ),
                     (
                         format!(
                             "{name}, DCT scale 1/4 (160x120: below 128 rows) + resize + encode"
                         ),
                         Some((160, 120)),
-                        false,
                     ),
                 ]
             } else {
                 vec![(
                     format!("{name} (zune-jpeg full decode + resize + jpeg-encoder)"),
                     None,
-                    false,
                 )]
             };
-            for (label, target, histogram) in rows {
+            for (label, target) in rows {
                 pipelines
                     .entry(label)
                     .or_default()
-                    .push(pipeline_once(decoder, target, histogram));
+                    .push(pipeline_once(decoder, target));
             }
         }
         if let Some((fps, _)) = run_peer(true, true) {

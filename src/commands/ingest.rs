@@ -175,7 +175,13 @@ fn print_config(args: &IngestArgs, recipe: Option<&Recipe>) -> anyhow::Result<Ou
     let units = discover(&args.sources)?;
     let mut first_log = None;
     for unit in &units {
-        match unit.format.scan(unit, recipe, args.fps) {
+        // The mapping does not depend on the hash: the default one.
+        match unit.format.scan(
+            unit,
+            recipe,
+            args.fps,
+            grifdata_format::SourceHash::default(),
+        ) {
             Ok(scanned) => {
                 output::data_line(&format!("# {}: {}", unit.path.display(), scanned.mapping));
                 if first_log.is_none()

@@ -45,37 +45,17 @@ impl EncodedImage {
         height_px: u32,
         codec: ImageCodec,
     ) -> Result<Self> {
-        let expected = width_px as usize * height_px as usize * 3;
-        if rgb.len() != expected || width_px == 0 || height_px == 0 {
-            return Err(FormatError::Image {
-                message: format!(
-                    "{} bytes of pixels for a {width_px}x{height_px} RGB image, expected {expected}",
-                    rgb.len()
-                ),
-            });
-        }
-        let mut bytes = Vec::with_capacity(expected / 4);
-        let result = match codec {
-            // jpeg-encoder has SIMD paths and is about twice as fast as the `image` encoder.
-            ImageCodec::Jpeg { quality } => {
-                let (Ok(w), Ok(h)) = (u16::try_from(width_px), u16::try_from(height_px)) else {
-                    return Err(FormatError::Image {
-                        message: format!(
-                            "a {width_px}x{height_px} frame is too large for JPEG (65535 at most)"
-                        ),
-                    });
-                };
-                jpeg_encoder::Encoder::new(&mut bytes, quality.clamp(1, 100))
-                    .encode(rgb, w, h, jpeg_encoder::ColorType::Rgb)
-                    .map_err(|e| e.to_string())
+        let bytes = match codec {
+            ImageCodec::Jpeg { quality } => encode_jpeg(rgb, width_px, height_px, quality)?,
+            ImageCodec::Png => {
+                check_pixels(rgb, width_px, height_px)?;
+                let mut bytes = Vec::with_capacity(rgb.len() / 4);
+                image::codecs::png::PngEncoder::new(&mut bytes)
+                    .write_image(rgb, width_px, height_px, ExtendedColorType::Rgb8)
+                    .map_err(|e| encode_failed(width_px, height_px, e))?;
+                bytes
             }
-            ImageCodec::Png => image::codecs::png::PngEncoder::new(&mut bytes)
-                .write_image(rgb, width_px, height_px, ExtendedColorType::Rgb8)
-                .map_err(|e| e.to_string()),
         };
-        result.map_err(|e| FormatError::Image {
-            message: format!("encoding a {width_px}x{height_px} frame failed: {e}"),
-        })?;
         // Statistics describe what readers decode, so a lossy encoding is decoded once more.
         let histogram = match codec {
             ImageCodec::Png => ChannelHistogram::of_rgb(rgb),
@@ -98,6 +78,43 @@ impl EncodedImage {
             histogram: Box::new(histogram),
             bytes,
         })
+    }
+}
+
+/// Encodes interleaved RGB8 pixels as a baseline JPEG with jpeg-encoder (SIMD paths, about
+/// twice as fast as the `image` encoder; 4:4:4 from quality 90, else 4:2:0).
+pub fn encode_jpeg(rgb: &[u8], width_px: u32, height_px: u32, quality: u8) -> Result<Vec<u8>> {
+    check_pixels(rgb, width_px, height_px)?;
+    let (Ok(w), Ok(h)) = (u16::try_from(width_px), u16::try_from(height_px)) else {
+        return Err(FormatError::Image {
+            message: format!(
+                "a {width_px}x{height_px} frame is too large for JPEG (65535 at most)"
+            ),
+        });
+    };
+    let mut bytes = Vec::with_capacity(rgb.len() / 4);
+    jpeg_encoder::Encoder::new(&mut bytes, quality.clamp(1, 100))
+        .encode(rgb, w, h, jpeg_encoder::ColorType::Rgb)
+        .map_err(|e| encode_failed(width_px, height_px, e))?;
+    Ok(bytes)
+}
+
+fn check_pixels(rgb: &[u8], width_px: u32, height_px: u32) -> Result<()> {
+    let expected = width_px as usize * height_px as usize * 3;
+    if rgb.len() != expected || width_px == 0 || height_px == 0 {
+        return Err(FormatError::Image {
+            message: format!(
+                "{} bytes of pixels for a {width_px}x{height_px} RGB image, expected {expected}",
+                rgb.len()
+            ),
+        });
+    }
+    Ok(())
+}
+
+fn encode_failed(width_px: u32, height_px: u32, e: impl std::fmt::Display) -> FormatError {
+    FormatError::Image {
+        message: format!("encoding a {width_px}x{height_px} frame failed: {e}"),
     }
 }
 

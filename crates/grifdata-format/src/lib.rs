@@ -57,7 +57,7 @@ pub mod validate;
 mod writer;
 
 pub use error::{FormatError, Result};
-pub use image::{EncodedImage, ImageCodec, decode_rgb, decode_rgb_into};
+pub use image::{EncodedImage, ImageCodec, decode_rgb, decode_rgb_into, encode_jpeg};
 pub use info::{Feature, Info};
 pub use manifest::{
     EpisodeRecord, Manifest, ShardRecord, SourceFormat, SourceHash, SourceHasher, SourceKind,

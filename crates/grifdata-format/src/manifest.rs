@@ -251,7 +251,7 @@ impl SourceHash {
     /// The algorithm of the hashes a dataset already holds (SHA-256 if any of them is one),
     /// BLAKE3 for a new dataset.
     pub fn for_dataset<'a>(known: impl IntoIterator<Item = &'a str>) -> Self {
-        if known.into_iter().any(|h| h.starts_with("sha256:")) {
+        if known.into_iter().any(|h| Self::of(h) == Some(Self::Sha256)) {
             Self::Sha256
         } else {
             Self::Blake3

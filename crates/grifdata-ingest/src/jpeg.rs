@@ -127,37 +127,28 @@ pub fn decode_into(
 
 /// Encodes a stored frame. With libjpeg-turbo, a JPEG is encoded by it (the same chroma
 /// subsampling as jpeg-encoder: 4:4:4 from quality 90, else 4:2:0); otherwise by
-/// `EncodedImage::encode_rgb`. Either way the histogram is of the stored bytes as
+/// jpeg-encoder. Either way the histogram is of the stored bytes as
 /// `grifdata_format::decode_rgb` reads them, so `validate` can check the statistics exactly.
 pub fn encode(rgb: &Rgb, codec: ImageCodec, decoder: Decoder) -> Result<EncodedImage, String> {
-    #[cfg(grifdata_turbojpeg)]
-    if let (Decoder::Turbo, ImageCodec::Jpeg { quality }) = (decoder, codec) {
-        let bytes = turbo::encode(rgb, quality)?;
-        return EncodedImage::from_encoded(bytes).map_err(|e| e.to_string());
+    match codec {
+        ImageCodec::Jpeg { quality } => {
+            EncodedImage::from_encoded(encode_jpeg(rgb, quality, decoder)?)
+        }
+        ImageCodec::Png => EncodedImage::encode_rgb(&rgb.pixels, rgb.width, rgb.height, codec),
     }
-    let _ = decoder;
-    EncodedImage::encode_rgb(&rgb.pixels, rgb.width, rgb.height, codec).map_err(|e| e.to_string())
+    .map_err(|e| e.to_string())
 }
 
-/// The JPEG bytes [`encode`] stores, without the histogram (for `benches/ingest.rs`, which
-/// times the frame path with and without it).
+/// The JPEG bytes [`encode`] stores, without the histogram (`benches/ingest.rs` times the
+/// frame path with and without it).
 pub fn encode_jpeg(rgb: &Rgb, quality: u8, decoder: Decoder) -> Result<Vec<u8>, String> {
     #[cfg(grifdata_turbojpeg)]
     if decoder == Decoder::Turbo {
         return turbo::encode(rgb, quality);
     }
     let _ = decoder;
-    let (Ok(w), Ok(h)) = (u16::try_from(rgb.width), u16::try_from(rgb.height)) else {
-        return Err(format!(
-            "a {}x{} frame is too large for JPEG",
-            rgb.width, rgb.height
-        ));
-    };
-    let mut bytes = Vec::new();
-    jpeg_encoder::Encoder::new(&mut bytes, quality.clamp(1, 100))
-        .encode(&rgb.pixels, w, h, jpeg_encoder::ColorType::Rgb)
-        .map_err(|e| e.to_string())?;
-    Ok(bytes)
+    grifdata_format::encode_jpeg(&rgb.pixels, rgb.width, rgb.height, quality)
+        .map_err(|e| e.to_string())
 }
 
 fn corrupt(bytes: &[u8], e: impl std::fmt::Display) -> String {

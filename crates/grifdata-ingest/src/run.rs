@@ -284,7 +284,7 @@ pub fn ingest(options: &IngestOptions, events: &dyn Events) -> Result<IngestRepo
         )
         .into());
     }
-    let (mut units, positions): (Vec<Unit>, Vec<u64>) = discover(&options.sources)?
+    let (units, positions): (Vec<Unit>, Vec<u64>) = discover(&options.sources)?
         .into_iter()
         .enumerate()
         .filter(|(_, unit)| {
@@ -297,12 +297,6 @@ pub fn ingest(options: &IngestOptions, events: &dyn Events) -> Result<IngestRepo
     let total_bytes: u64 = units.iter().map(|u| size_of(&u.path)).sum();
 
     let (known, mut writer) = open_existing(options)?;
-    // A dataset begun with SHA-256 source hashes keeps them, so that its sources are still
-    // recognised when given again.
-    let hash = grifdata_format::SourceHash::for_dataset(known.iter().map(String::as_str));
-    for unit in &mut units {
-        unit.hash = hash;
-    }
     if let Some(w) = &writer
         && w.shard() != shard_record(options).as_ref()
     {
@@ -325,7 +319,10 @@ pub fn ingest(options: &IngestOptions, events: &dyn Events) -> Result<IngestRepo
     // Every source is scanned before anything is read: the dataset's cameras and widths are
     // decided once, from all of them.
     events.stage(&format!("scanning {} sources", units.len()), total_bytes);
-    let scans = scan_all(&units, options, &pool, events);
+    // A dataset begun with SHA-256 source hashes keeps them, so that its sources are still
+    // recognised when given again.
+    let hash = grifdata_format::SourceHash::for_dataset(known.iter().map(String::as_str));
+    let scans = scan_all(&units, options, hash, &pool, events);
     let existing_config = writer.as_ref().map(DatasetWriter::config);
     let layout = layout::decide(&units, &scans, &known, existing_config, &options.cameras);
     for line in &layout.notes {
@@ -463,6 +460,7 @@ fn open_existing(
 fn scan_all(
     units: &[Unit],
     options: &IngestOptions,
+    hash: grifdata_format::SourceHash,
     pool: &rayon::ThreadPool,
     events: &dyn Events,
 ) -> Vec<Result<Scanned, Skip>> {
@@ -477,7 +475,9 @@ fn scan_all(
                 units
                     .par_iter()
                     .map(|unit| {
-                        let scan = unit.format.scan(unit, options.recipe.as_ref(), options.fps);
+                        let scan =
+                            unit.format
+                                .scan(unit, options.recipe.as_ref(), options.fps, hash);
                         scanned_bytes.fetch_add(size_of(&unit.path), Ordering::Relaxed);
                         scan
                     })

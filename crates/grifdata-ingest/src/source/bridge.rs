@@ -234,8 +234,14 @@ impl Format for Bridge {
         path.is_dir() && is_trajectory(path)
     }
 
-    fn scan(&self, unit: &Unit, recipe: Option<&Recipe>, _fps: u32) -> Result<Scanned, Skip> {
-        let (content_hash, size) = folder_hash(&unit.path, unit.hash)?;
+    fn scan(
+        &self,
+        unit: &Unit,
+        recipe: Option<&Recipe>,
+        _fps: u32,
+        hash: grifdata_format::SourceHash,
+    ) -> Result<Scanned, Skip> {
+        let (content_hash, size) = folder_hash(&unit.path, hash)?;
         let configured = recipe.map(|r| r.bridge.cameras.clone()).unwrap_or_default();
         let cameras = camera_dirs(&unit.path, &configured);
         let instruction = if unit.path.join("lang.txt").is_file() {

@@ -33,9 +33,15 @@ impl Format for Mcap {
         path.is_file() && super::has_extension(path, "mcap")
     }
 
-    fn scan(&self, unit: &Unit, recipe: Option<&Recipe>, fps: u32) -> Result<Scanned, Skip> {
+    fn scan(
+        &self,
+        unit: &Unit,
+        recipe: Option<&Recipe>,
+        fps: u32,
+        hash: SourceHash,
+    ) -> Result<Scanned, Skip> {
         let path = unit.path.as_path();
-        let scan = scan(path, unit.hash).map_err(|cause| Skip::Unreadable {
+        let scan = scan(path, hash).map_err(|cause| Skip::Unreadable {
             format: self.name(),
             cause,
         })?;

@@ -40,11 +40,18 @@ pub trait Format: Sync {
     fn record_format(&self) -> SourceFormat;
     /// Whether `path` (a file or a folder) is one source of this format.
     fn probe(&self, path: &Path) -> bool;
-    /// Content hash, size, layout and mapping of a source, in one read where possible.
+    /// Content hash (by `hash`: the run's algorithm), size, layout and mapping of a source,
+    /// in one read where possible.
     ///
     /// # Errors
     /// When the source cannot be read as this format; it is skipped by the caller.
-    fn scan(&self, unit: &Unit, recipe: Option<&Recipe>, fps: u32) -> Result<Scanned, Skip>;
+    fn scan(
+        &self,
+        unit: &Unit,
+        recipe: Option<&Recipe>,
+        fps: u32,
+        hash: grifdata_format::SourceHash,
+    ) -> Result<Scanned, Skip>;
     /// Reads the source's episodes into `sink`, keeping the cameras of `cameras` (indices
     /// into the scan's `layout.cameras`, in the dataset's column order).
     fn read(&self, unit: &Unit, scanned: Scanned, cameras: &[usize], sink: &mut dyn Sink);
@@ -59,9 +66,6 @@ pub struct Unit {
     pub path: PathBuf,
     /// The SOURCE argument it was found under.
     pub root: PathBuf,
-    /// The content hash its scan computes (BLAKE3, or SHA-256 when appending to a dataset
-    /// that identifies its sources so).
-    pub hash: grifdata_format::SourceHash,
 }
 
 impl std::fmt::Debug for Unit {
@@ -228,7 +232,6 @@ pub fn discover(sources: &[PathBuf]) -> Result<Vec<Unit>, IngestError> {
                     format: *format,
                     path: source.clone(),
                     root: source.clone(),
-                    hash: grifdata_format::SourceHash::default(),
                 }),
                 None => {
                     return Err(IngestError::Source {
@@ -256,7 +259,6 @@ fn walk(dir: &Path, root: &Path, units: &mut Vec<Unit>) -> Result<(), IngestErro
             format: *format,
             path: dir.to_path_buf(),
             root: root.to_path_buf(),
-            hash: grifdata_format::SourceHash::default(),
         });
         return Ok(());
     }
@@ -282,7 +284,6 @@ fn walk(dir: &Path, root: &Path, units: &mut Vec<Unit>) -> Result<(), IngestErro
                 format: *format,
                 path: entry,
                 root: root.to_path_buf(),
-                hash: grifdata_format::SourceHash::default(),
             });
         }
     }

@@ -34,9 +34,15 @@ impl Format for Rosbag2 {
         path.is_dir() && is_bag(path)
     }
 
-    fn scan(&self, unit: &Unit, recipe: Option<&Recipe>, fps: u32) -> Result<Scanned, Skip> {
+    fn scan(
+        &self,
+        unit: &Unit,
+        recipe: Option<&Recipe>,
+        fps: u32,
+        hash: grifdata_format::SourceHash,
+    ) -> Result<Scanned, Skip> {
         let dir = unit.path.as_path();
-        let scan = scan(dir, unit.hash).map_err(|cause| Skip::Unreadable {
+        let scan = scan(dir, hash).map_err(|cause| Skip::Unreadable {
             format: self.name(),
             cause,
         })?;
