@@ -161,7 +161,7 @@ fn prepare(
     }
     Ok(Some((
         dataset_path,
-        report.skipped_episodes + report.skipped_messages,
+        report.skipped_episodes + report.skipped_messages + report.skipped_files,
     )))
 }
 

@@ -7,7 +7,9 @@ use grifdata_format::ImageCodec;
 use grifdata_format::Progress;
 use grifdata_ingest::shard::Shard;
 use grifdata_ingest::source::discover;
-use grifdata_ingest::{Events, Fit, ImageOptions, IngestOptions, Problem, Recipe, Skip, ingest};
+use grifdata_ingest::{
+    Events, Fit, ImageOptions, IngestOptions, Problem, Recipe, Skip, ingest, plural,
+};
 
 use super::{human_bytes, thousands};
 use crate::cli::{CodecArg, IngestArgs};
@@ -47,6 +49,8 @@ impl Events for CliEvents {
         if *shown <= PROBLEMS_SHOWN {
             let kind = if problem.episode_skipped {
                 "skipped"
+            } else if matches!(problem.reason, Skip::NotASource { .. }) {
+                "not read"
             } else {
                 "dropped message"
             };
@@ -55,6 +59,21 @@ impl Events for CliEvents {
                 None => self.bar.line(&format!("{kind}: {problem}")),
             }
         }
+    }
+}
+
+/// What a run skipped, in words: "2 episodes and 1 message", "1 file".
+fn skipped_words(report: &grifdata_ingest::IngestReport) -> String {
+    let mut parts = Vec::new();
+    if report.skipped_files > 0 {
+        parts.push(plural(report.skipped_files, "file"));
+    }
+    parts.push(plural(report.skipped_episodes, "episode"));
+    parts.push(plural(report.skipped_messages, "message"));
+    match parts.as_slice() {
+        [one, two] => format!("{one} and {two}"),
+        [one, two, three] => format!("{one}, {two} and {three}"),
+        _ => parts.join(", "),
     }
 }
 
@@ -139,7 +158,7 @@ fn plan_shards(args: &IngestArgs, count: u32) -> anyhow::Result<Outcome> {
     if count == 0 {
         bail!("--plan-shards needs at least 1 shard");
     }
-    let units = discover(&args.sources)?;
+    let units = discover(&args.sources)?.units;
     let mut per: Vec<(u64, u64)> = vec![(0, 0); count as usize];
     for unit in &units {
         let shard = grifdata_ingest::shard::shard_of(unit, count) as usize;
@@ -170,11 +189,14 @@ fn plan_shards(args: &IngestArgs, count: u32) -> anyhow::Result<Outcome> {
 
 /// Every source's mapping as `#` lines (what the run would print), then the recipe in use
 /// as TOML: the given one, or the one inferred from the first log. The mapping comes from
-/// each source's scan, the same call the run makes.
+/// each source's scan, the same call the run makes. A log the run would skip shows what was
+/// inferred and what is missing; when no log maps whole, the recipe printed is the first
+/// partial one, with the missing roles to fill in.
 fn print_config(args: &IngestArgs, recipe: Option<&Recipe>) -> anyhow::Result<Outcome> {
-    let units = discover(&args.sources)?;
+    let discovery = discover(&args.sources)?;
     let mut first_log = None;
-    for unit in &units {
+    let mut first_partial = None;
+    for unit in &discovery.units {
         // The mapping does not depend on the hash: the default one.
         match unit.format.scan(
             unit,
@@ -190,25 +212,52 @@ fn print_config(args: &IngestArgs, recipe: Option<&Recipe>) -> anyhow::Result<Ou
                     first_log = Some((unit.path.clone(), mapping));
                 }
             }
-            Err(reason) => output::data_line(&format!(
-                "# {}: skipped: {reason}; {}",
-                unit.path.display(),
-                reason.fix()
-            )),
+            Err(reason) => {
+                output::data_line(&format!(
+                    "# {}: ingest would skip it: {reason}; {}",
+                    unit.path.display(),
+                    reason.fix()
+                ));
+                if let Some((words, partial)) = unit.format.partial_mapping(unit, recipe, args.fps)
+                {
+                    output::data_line(&format!("#   {words}"));
+                    if first_partial.is_none() {
+                        first_partial = Some((unit.path.clone(), partial));
+                    }
+                }
+            }
         }
+    }
+    for (file, reason) in discovery.unreadable_recordings() {
+        output::data_line(&format!(
+            "# {}: not read: {reason}; {}",
+            file.display(),
+            reason.fix()
+        ));
+    }
+    if let Some(line) = discovery.not_read_line() {
+        output::data_line(&format!("# {line}"));
     }
     if let Some(recipe) = recipe.filter(|r| r.maps_mcap_topics()) {
         output::data_line("# the given recipe; edit and pass with --config");
         output::data_line(&recipe.to_toml());
         return Ok(Outcome::Clean);
     }
-    let Some((first, mapping)) = first_log else {
-        bail!(
-            "--print-config needs an MCAP log or a rosbag2 folder to infer topics from (Bridge folders need no mapping)"
-        );
+    let (header, (first, mapping)) = match (first_log, first_partial) {
+        (Some(log), _) => ("inferred from", log),
+        (None, Some(partial)) => (
+            "INCOMPLETE (add the missing roles named above, e.g. [[mcap.cameras]] name and topic): inferred as far as it goes from",
+            partial,
+        ),
+        (None, None) => {
+            output::data_line(
+                "# no source here has topics to map (BridgeData trajectories need no recipe)",
+            );
+            return Ok(Outcome::Clean);
+        }
     };
     output::data_line(&format!(
-        "# inferred from {}; edit and pass with --config",
+        "# {header} {}; edit and pass with --config",
         first.display()
     ));
     output::data_line(
@@ -293,12 +342,11 @@ pub fn run(args: &IngestArgs, quiet: bool) -> anyhow::Result<Outcome> {
             problems - PROBLEMS_SHOWN
         ));
     }
-    let skipped = report.skipped_episodes + report.skipped_messages;
+    let skipped = report.skipped_episodes + report.skipped_messages + report.skipped_files;
     if report.aborted_strict {
         output::error_line(&format!(
-            "--strict: {} episodes and {} messages would be skipped; nothing was written ({} unchanged)",
-            report.skipped_episodes,
-            report.skipped_messages,
+            "--strict: {} would be skipped; nothing was written ({} unchanged)",
+            skipped_words(&report),
             out.display()
         ));
         return Ok(Outcome::Failed);
@@ -309,16 +357,16 @@ pub fn run(args: &IngestArgs, quiet: bool) -> anyhow::Result<Outcome> {
         0.0
     };
     output::note(&format!(
-        "ingested {} episodes ({} labeled, {} unlabeled), {} frames from {} sources in {elapsed:.1} s ({fps:.0} frames/s){}",
-        report.new_episodes,
+        "ingested {} ({} labeled, {} unlabeled), {} frames from {} in {elapsed:.1} s ({fps:.0} frames/s){}",
+        plural(report.new_episodes, "episode"),
         report.labeled,
         report.new_episodes - report.labeled,
         thousands(report.new_frames),
-        report.sources_read,
+        plural(report.sources_read, "source"),
         if report.sources_already_ingested > 0 {
             format!(
-                "; {} sources were already in the dataset",
-                report.sources_already_ingested
+                "; {} already in the dataset",
+                plural(report.sources_already_ingested, "source")
             )
         } else {
             String::new()
@@ -336,8 +384,8 @@ pub fn run(args: &IngestArgs, quiet: bool) -> anyhow::Result<Outcome> {
     }
     if skipped > 0 {
         output::note(&format!(
-            "skipped {} episodes and {} messages (listed above); exit code 3",
-            report.skipped_episodes, report.skipped_messages
+            "skipped {} (listed above); exit code 3",
+            skipped_words(&report)
         ));
         return Ok(Outcome::Partial { skipped });
     }

@@ -89,17 +89,23 @@ INSTRUCTIONS = iter([
     "put the carrot on the cutting board",
     "put the pear on the plate",
     "place the lemon next to the jar",
+    # appended for later rows (earlier rows keep theirs)
+    "put the left cup on the right plate",
+    "hand the sponge from the left gripper to the right",
+    "move the bowl to the back of the table",
+    "push the red block to the left",
 ])
 
 
 def L(name, writer, storage, topic, msg, enc, hz, *, jitter=False, drop=False, dur=2.0,
       chunked=None, compression=None, summary=None, instr="none", action="state_deltas",
-      action_hz=10, layout=True, size=SIZE, extra=()):
+      action_hz=10, layout=True, size=SIZE, extra=(), joints="one_arm", files=1):
     return dict(name=name, writer=writer, storage=storage, topic=topic, msg=msg, enc=enc, hz=hz,
                 jitter=jitter, drop=drop, dur=dur, chunked=chunked, compression=compression,
                 summary=summary, instr_from=instr, instruction=next(INSTRUCTIONS) if instr != "none" else None,
                 action=action, action_hz=action_hz, layout=layout, size=size,
-                extra=[dict(topic=t, msg=m, enc=e, solid=tuple(c)) for t, m, e, c in extra])
+                extra=[dict(topic=t, msg=m, enc=e, solid=tuple(c)) for t, m, e, c in extra],
+                joints=joints, files=files)
 
 
 CC = "/camera/color/image_raw"
@@ -163,6 +169,27 @@ MATRIX = [
       extra=[(WRISTC, "comp", "jpeg", YELLOW)]),
     L("w2_sqlite3_two_cameras", "w2", "sqlite3", CC, "raw", "rgb8", 10, size=SMALL, instr="topic",
       action="array", extra=[(WRIST, "raw", "rgb8", YELLOW)]),
+    # --- shared /joint_states (appended, as above): three publishers on one topic, the left
+    # arm, the right arm (every other message in reversed joint order) and a gripper driver
+    # at 10 Hz; the state is every name, each value under its own name.
+    L("w1_shared_joint_states.mcap", "w1", "mcap", CCC, "comp", "jpeg", 10,
+      chunked=True, compression="zstd", summary=True, instr="topic", joints="bimanual"),
+    L("w2_sqlite3_shared_joint_states", "w2", "sqlite3", CC, "raw", "rgb8", 10, size=SMALL,
+      action="array", joints="bimanual"),
+    # --- a bag split in two files (`ros2 bag record --max-bag-duration`): one recording.
+    L("w2_mcap_split_two_files", "w2", "mcap", CCC, "comp", "jpeg", 10, dur=2.0, instr="topic",
+      action="twist", files=2),
+    L("w2_mcap_split_shared_joint_states", "w2", "mcap", CC, "raw", "rgb8", 10, size=SMALL,
+      instr="topic", joints="bimanual", files=2),
+]
+
+# The publishers of a "bimanual" /joint_states: (names, rate Hz, stamp offset ns, values at t s).
+LEFT = [f"left_joint{i}" for i in range(1, 8)]
+RIGHT = [f"right_joint{i}" for i in range(1, 8)]
+BIMANUAL = [
+    (LEFT, 50, 0, lambda t: q_at(t)),
+    (RIGHT, 50, 3 * MS, lambda t: [-v - 1.0 for v in q_at(t)]),
+    (["left_gripper"], 10, 7 * MS, lambda t: [0.04 + 0.03 * math.sin(2 * math.pi * t)]),
 ]
 
 ACTION_TOPIC = {"array": "/action", "twist": "/cmd_vel", "joint_commands": "/joint_commands",
@@ -271,15 +298,36 @@ def episode(spec, seed):
                       cam["topic"].strip("/").split("/")[0] + "_optical_frame")
         stamps.append(st)
 
-    # /joint_states at 50 Hz, from one tick before T0 to one tick after the episode end
     n_j = int(dur_ns * JOINT_HZ // NS) + 1
-    for k in range(-1, n_j + 1):
-        st = T0 + k * (NS // JOINT_HZ)
-        t = (st - T0) / NS
-        add(st + OTHER_LATENCY, "/joint_states", "sensor_msgs/msg/JointState",
-            {"header": {"stamp": stamp(st), "frame_id": ""}, "name": JOINTS,
-             "position": q_at(t), "velocity": qd_at(t), "effort": []})
-    assert T0 - NS // JOINT_HZ <= min(stamps) and T0 + n_j * (NS // JOINT_HZ) >= max(stamps)
+    state = {}  # name -> [(stamp, value)], for the expected state at tick 0
+    if spec["joints"] == "one_arm":
+        # /joint_states at 50 Hz, from one tick before T0 to one tick after the episode end
+        for k in range(-1, n_j + 1):
+            st = T0 + k * (NS // JOINT_HZ)
+            t = (st - T0) / NS
+            add(st + OTHER_LATENCY, "/joint_states", "sensor_msgs/msg/JointState",
+                {"header": {"stamp": stamp(st), "frame_id": ""}, "name": JOINTS,
+                 "position": q_at(t), "velocity": qd_at(t), "effort": []})
+            for name, v in zip(JOINTS, q_at(t)):
+                state.setdefault(name, []).append((st, v))
+        assert T0 - NS // JOINT_HZ <= min(stamps) and T0 + n_j * (NS // JOINT_HZ) >= max(stamps)
+    else:
+        # several publishers share /joint_states, each from one of its periods before T0 to
+        # one after the episode end; the right arm reverses its joint order every other message
+        for names, hz_j, offset, values in BIMANUAL:
+            period = NS // hz_j
+            for k in range(-1, int(dur_ns * hz_j // NS) + 2):
+                st = T0 + k * period + offset
+                t = (st - T0) / NS
+                v = values(t)
+                n = list(names)
+                if names is RIGHT and k % 2:
+                    n, v = n[::-1], v[::-1]
+                add(st + OTHER_LATENCY, "/joint_states", "sensor_msgs/msg/JointState",
+                    {"header": {"stamp": stamp(st), "frame_id": ""}, "name": n,
+                     "position": v, "velocity": [], "effort": []})
+                for name, x in zip(n, v):
+                    state.setdefault(name, []).append((st, x))
 
     # action source
     action = spec["action"]
@@ -314,7 +362,18 @@ def episode(spec, seed):
     for e in ev:
         counts[e[2]] = counts.get(e[2], 0) + 1
     frames = (max(stamps) - min(stamps)) // TICK + 1
-    return ev, {"counts": counts, "frames": int(frames), "camera_frames": len(stamps)}
+    # The state at tick 0 (the first camera frame): each name's latest sample at or before it;
+    # names in the order their first message was logged.
+    tick0 = min(stamps)
+    first_logged = {}
+    for log_time, _, topic, _, msg in ev:
+        if topic == "/joint_states":
+            for name in msg["name"]:
+                first_logged.setdefault(name, log_time)
+    names = sorted(first_logged, key=lambda n: (first_logged[n], list(first_logged).index(n)))
+    first_row = {n: max((s for s in state[n] if s[0] <= tick0), key=lambda s: s[0])[1] for n in names}
+    return ev, {"counts": counts, "frames": int(frames), "camera_frames": len(stamps),
+                "state_names": names, "state_first_row": first_row}
 
 
 # ---------------------------------------------------------------------------
@@ -386,6 +445,8 @@ def to_rosbags(ros_type, m):
 
 
 def write_w2(path, spec, events):
+    if spec["files"] > 1:
+        return write_w2_split(path, spec, events)
     plugin = StoragePlugin.SQLITE3 if spec["storage"] == "sqlite3" else StoragePlugin.MCAP
     writer = BagWriter(path, version=8, storage_plugin=plugin)
     if spec["name"].endswith("_zstd"):
@@ -397,6 +458,65 @@ def write_w2(path, spec, events):
             if topic not in conns:
                 conns[topic] = writer.add_connection(topic, ros_type, typestore=TS)
             writer.write(conns[topic], log_time, TS.serialize_cdr(to_rosbags(ros_type, msg), ros_type))
+
+
+def write_w2_split(path, spec, events):
+    """A bag split in `files` parts, as `ros2 bag record --max-bag-duration` leaves it: each
+    part is written by rosbags as a bag of its own (messages by log time, cut at equal spans),
+    then the parts' files are put in one folder under one metadata.yaml that lists them in
+    order, as rosbag2's writer does (relative_file_paths, files[] with each starting_time)."""
+    from ruamel.yaml import YAML
+    n = spec["files"]
+    start, end = events[0][0], events[-1][0]
+    bounds = [start + (end - start + 1) * i // n for i in range(n + 1)]
+    parts = []
+    path.mkdir()
+    for i in range(n):
+        part = [e for e in events if bounds[i] <= e[0] < bounds[i + 1] or (i == n - 1 and e[0] == end)]
+        tmp = path.parent / f".{path.name}_{i}"
+        writer = BagWriter(tmp, version=8, storage_plugin=StoragePlugin.MCAP)
+        with writer:
+            conns = {}
+            for log_time, _, topic, ros_type, msg in part:
+                if topic not in conns:
+                    conns[topic] = writer.add_connection(topic, ros_type, typestore=TS)
+                writer.write(conns[topic], log_time, TS.serialize_cdr(to_rosbags(ros_type, msg), ros_type))
+        name = f"{path.name}_{i}.mcap"
+        (tmp / f"{tmp.name}.mcap").rename(path / name)
+        yaml = YAML(typ="safe")
+        info = yaml.load((tmp / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+        shutil.rmtree(tmp)
+        info["files"][0]["path"] = name
+        parts.append(info)
+    topics = {}
+    for info in parts:
+        for t in info["topics_with_message_count"]:
+            key = t["topic_metadata"]["name"]
+            if key in topics:
+                topics[key]["message_count"] += t["message_count"]
+            else:
+                topics[key] = dict(t)
+    first = parts[0]
+    last_end = max(p["starting_time"]["nanoseconds_since_epoch"] + p["duration"]["nanoseconds"] for p in parts)
+    begin = first["starting_time"]["nanoseconds_since_epoch"]
+    merged = {"rosbag2_bagfile_information": {
+        "version": first["version"],
+        "storage_identifier": "mcap",
+        "relative_file_paths": [p["files"][0]["path"] for p in parts],
+        "duration": {"nanoseconds": last_end - begin},
+        "starting_time": {"nanoseconds_since_epoch": begin},
+        "message_count": sum(p["message_count"] for p in parts),
+        "topics_with_message_count": list(topics.values()),
+        "compression_format": "",
+        "compression_mode": "",
+        "files": [p["files"][0] for p in parts],
+        "custom_data": None,
+        "ros_distro": "rosbags",
+    }}
+    yaml = YAML(typ="safe")
+    yaml.default_flow_style = False
+    with open(path / "metadata.yaml", "w") as f:
+        yaml.dump(merged, f)
 
 
 # ---------------------------------------------------------------------------
@@ -448,6 +568,12 @@ def generate(out):
             "extra_cameras": [{"topic": c["topic"], "solid": list(c["solid"])} for c in spec["extra"]],
             # beyond the schema sketch: per-topic message counts, for the read-back check
             "message_counts": facts["counts"],
+            # storage files of a bag folder (a split bag has several); 1 for an MCAP file
+            "files": spec["files"],
+            # the state components in the order their first message was logged, and their
+            # values at tick 0 (each name's latest sample at or before the first frame)
+            "state_names": facts["state_names"],
+            "state_first_row": facts["state_first_row"],
         })
     doc = {"generator": "tests/interop/make_corpus.py", "writers": WRITER_VERSIONS,
            "colour_tolerance": 40, "logs": logs}
@@ -550,11 +676,15 @@ def check(out):
                     types[conn.topic] = conn.msgtype
             if log["storage"] == "mcap":
                 # a second, independent reader for the mcap storage
-                mc = next(path.glob("*.mcap"))
-                decoded = read_mcap(mc, True)
+                files = sorted(path.glob("*.mcap"))
+                if len(files) != log["files"]:
+                    problems.append(f"{len(files)} .mcap files")
+                decoded = [m for mc in files for m in read_mcap(mc, True)]
                 if len(decoded) != len(msgs):
                     problems.append("mcap reader count differs from rosbags")
-                _, _, meta, _ = scan_records(mc)
+                meta = {}
+                for mc in files:
+                    meta.update(scan_records(mc)[2])
                 meta = {k: v for k, v in meta.items() if k != "rosbag2"}
             elif not list(path.glob("*.db3")):
                 problems.append("no .db3")

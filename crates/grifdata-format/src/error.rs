@@ -93,12 +93,103 @@ pub enum FormatError {
         /// What is wrong and what to do.
         message: String,
     },
+    /// The disk filled while a dataset was being written. The dataset is as it was: the
+    /// write went to a temporary location.
+    #[error(
+        "no space left on device while writing {} ({}{}); free space and rerun: the dataset is unchanged",
+        path.display(),
+        free_bytes.map_or_else(|| "free space unknown".to_owned(), |b| format!("{} MB free", megabytes(b))),
+        needed_words(*written_bytes, *needed_bytes)
+    )]
+    NoSpace {
+        /// The dataset being written.
+        path: PathBuf,
+        /// Bytes free on its file system after the failure, where the system tells.
+        free_bytes: Option<u64>,
+        /// Bytes the run had written to the temporary location when the disk filled.
+        written_bytes: u64,
+        /// The whole write's size, where the caller can project it (ingest does, from the
+        /// input read so far).
+        needed_bytes: Option<u64>,
+    },
     /// An image could not be encoded or decoded.
     #[error("image: {message}")]
     Image {
         /// What is wrong.
         message: String,
     },
+}
+
+fn megabytes(bytes: u64) -> String {
+    format!("{:.1}", bytes as f64 / 1e6)
+}
+
+fn needed_words(written: u64, needed: Option<u64>) -> String {
+    match needed {
+        Some(needed) => format!(", about {} MB needed", megabytes(needed)),
+        None => format!(", {} MB written before it filled", megabytes(written)),
+    }
+}
+
+impl FormatError {
+    /// Whether the operating system said the disk is full (`ENOSPC`, or a quota), however
+    /// deep in the cause.
+    #[must_use]
+    pub fn is_no_space(&self) -> bool {
+        fn io_full(e: &std::io::Error) -> bool {
+            e.kind() == std::io::ErrorKind::StorageFull
+                || e.kind() == std::io::ErrorKind::QuotaExceeded
+                || e.raw_os_error() == Some(28)
+        }
+        match self {
+            Self::NoSpace { .. } => true,
+            Self::Io { cause, .. } => io_full(cause),
+            Self::Parquet { cause, .. } => {
+                let mut source: Option<&(dyn std::error::Error + 'static)> = Some(cause);
+                while let Some(e) = source {
+                    if e.downcast_ref::<std::io::Error>().is_some_and(io_full) {
+                        return true;
+                    }
+                    source = e.source();
+                }
+                cause.to_string().contains("No space left on device")
+            }
+            Self::Json { cause, .. } => {
+                cause.is_io() && cause.to_string().contains("No space left on device")
+            }
+            _ => false,
+        }
+    }
+
+    /// This error as [`FormatError::NoSpace`] for the dataset at `target`, whose temporary
+    /// copy is `staging`, when the disk is full; unchanged otherwise.
+    #[must_use]
+    pub(crate) fn or_no_space(self, target: &std::path::Path, staging: &std::path::Path) -> Self {
+        if !self.is_no_space() || matches!(self, Self::NoSpace { .. }) {
+            return self;
+        }
+        Self::NoSpace {
+            path: target.to_path_buf(),
+            free_bytes: free_bytes(staging.parent().unwrap_or(staging)),
+            written_bytes: crate::layout::tree_size(staging),
+            needed_bytes: None,
+        }
+    }
+}
+
+/// Bytes free to an unprivileged writer on the file system that holds `path`.
+#[must_use]
+pub fn free_bytes(path: &std::path::Path) -> Option<u64> {
+    #[cfg(unix)]
+    {
+        let stat = rustix::fs::statvfs(path).ok()?;
+        Some(stat.f_bavail.saturating_mul(stat.f_frsize))
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = path;
+        None
+    }
 }
 
 /// Shorthand for results of this crate.

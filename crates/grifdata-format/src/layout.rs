@@ -74,6 +74,39 @@ pub fn episodes_file(chunk_index: u64, file_index: u64) -> PathBuf {
     ))
 }
 
+/// Bytes of the files under `dir` that this write made: a file hard-linked from the dataset
+/// being appended to (more than one link) is not counted.
+#[must_use]
+pub fn tree_size(dir: &Path) -> u64 {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return 0;
+    };
+    entries
+        .filter_map(Result::ok)
+        .map(|entry| {
+            let path = entry.path();
+            match std::fs::symlink_metadata(&path) {
+                Ok(m) if m.is_dir() => tree_size(&path),
+                Ok(m) if linked_once(&m) => m.len(),
+                _ => 0,
+            }
+        })
+        .sum()
+}
+
+fn linked_once(metadata: &std::fs::Metadata) -> bool {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::MetadataExt;
+        metadata.nlink() == 1
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = metadata;
+        true
+    }
+}
+
 /// The hidden sibling directory a dataset is written into before it is renamed into place.
 #[must_use]
 pub fn temporary_sibling(dataset: &Path, suffix: &str) -> PathBuf {

@@ -49,6 +49,9 @@ pub enum SourceFormat {
     BridgeRaw,
     /// A ROS 2 bag folder in the sqlite3 storage (`metadata.yaml` and `.db3` files).
     Rosbag2Sqlite,
+    /// A ROS 2 bag folder in the mcap storage (`metadata.yaml` and `.mcap` files), read as
+    /// one recording.
+    Rosbag2Mcap,
     /// Made in memory by a program (tests, generators); `path` names the generator.
     Generated,
 }

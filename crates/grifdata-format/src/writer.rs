@@ -572,7 +572,15 @@ impl DatasetWriter {
     }
 
     /// Records an input source and returns the index episodes refer to it by.
+    ///
+    /// # Errors
+    /// A failed write ([`FormatError::NoSpace`] when the disk is full).
     pub fn add_source(&mut self, source: &SourceRecord) -> Result<u64> {
+        self.add_source_line(source)
+            .map_err(|e| e.or_no_space(&self.target, &self.staging))
+    }
+
+    fn add_source_line(&mut self, source: &SourceRecord) -> Result<u64> {
         write_json_line(
             &mut self.sources_part,
             source,
@@ -648,7 +656,15 @@ impl DatasetWriter {
     }
 
     /// Appends one episode.
+    ///
+    /// # Errors
+    /// A bad episode, or a failed write ([`FormatError::NoSpace`] when the disk is full).
     pub fn write_episode(&mut self, episode: &EpisodeData) -> Result<()> {
+        self.write_episode_rows(episode)
+            .map_err(|e| e.or_no_space(&self.target, &self.staging))
+    }
+
+    fn write_episode_rows(&mut self, episode: &EpisodeData) -> Result<()> {
         let length = self
             .check_episode(episode)
             .map_err(|message| FormatError::BadEpisode {
@@ -905,7 +921,16 @@ impl DatasetWriter {
     }
 
     /// Completes the dataset and moves it into place. Until this returns, `target` is untouched.
+    ///
+    /// # Errors
+    /// A failed write ([`FormatError::NoSpace`] when the disk is full); the target is then
+    /// as it was.
     pub fn finish(mut self) -> Result<WriteSummary> {
+        self.complete()
+            .map_err(|e| e.or_no_space(&self.target, &self.staging))
+    }
+
+    fn complete(&mut self) -> Result<WriteSummary> {
         self.roll_data_file()?;
         self.flush_episode_rows()?;
         if let Some(episodes) = self.episodes.take() {

@@ -87,6 +87,7 @@ pub struct CameraSelector<T> {
     held: Option<(i64, usize, Option<T>)>,
     next_tick: usize,
     frames: usize,
+    first_stamp: Option<i64>,
     last_stamp: Option<i64>,
     /// What the camera showed at each tick so far.
     pub shown: Vec<Shown>,
@@ -98,6 +99,7 @@ impl<T> Default for CameraSelector<T> {
             held: None,
             next_tick: 0,
             frames: 0,
+            first_stamp: None,
             last_stamp: None,
             shown: Vec::new(),
         }
@@ -125,6 +127,7 @@ impl<T> CameraSelector<T> {
                 seconds(last - grid.start)
             ));
         }
+        self.first_stamp.get_or_insert(stamp);
         self.last_stamp = Some(stamp);
         while grid.tick(self.next_tick) < stamp {
             self.show_held(emit);
@@ -146,6 +149,12 @@ impl<T> CameraSelector<T> {
     #[must_use]
     pub fn last_stamp(&self) -> Option<i64> {
         self.last_stamp
+    }
+
+    /// Source times of the first and the latest frame offered.
+    #[must_use]
+    pub fn span(&self) -> Option<(i64, i64)> {
+        self.first_stamp.zip(self.last_stamp)
     }
 
     /// Frames offered so far.
@@ -195,6 +204,35 @@ pub struct NumericStream {
     pub width: usize,
 }
 
+/// One camera as the alignment sees it.
+#[derive(Debug, Clone, Copy)]
+pub struct Track<'a> {
+    /// Its topic or folder, for messages.
+    pub topic: &'a str,
+    /// What it showed at each tick.
+    pub shown: &'a [Shown],
+    /// Source times of its first and last frame, where it had any.
+    pub span: Option<(i64, i64)>,
+}
+
+/// Where a stream's samples lie, in seconds from tick 0 (for messages).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Span {
+    /// The camera's or stream's topic.
+    pub topic: String,
+    /// First and last sample; `None` for a stream without any.
+    pub seconds: Option<(f64, f64)>,
+}
+
+impl std::fmt::Display for Span {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self.seconds {
+            Some((first, last)) => write!(f, "{} {first:.3}..{last:.3} s", self.topic),
+            None => write!(f, "{} no sample", self.topic),
+        }
+    }
+}
+
 /// The aligned low-dimensional part of an episode.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Aligned {
@@ -230,7 +268,7 @@ pub enum ActionRule {
 pub fn align(
     grid: &TickGrid,
     ticks: usize,
-    cameras: &[(&str, &[Shown])],
+    cameras: &[Track<'_>],
     state: &[NumericStream],
     action: &[NumericStream],
     rule: &ActionRule,
@@ -253,22 +291,41 @@ pub fn align(
         let t = grid.tick(n);
         cameras
             .iter()
-            .all(|(_, shown)| shown.get(n).and_then(Shown::stamp).is_some())
+            .all(|c| c.shown.get(n).and_then(Shown::stamp).is_some())
             && state.iter().all(|s| latest_at(&s.samples, t).is_some())
     };
     let Some(first) = (0..ticks).find(|&n| ready(n)) else {
-        let silent: Vec<String> = cameras
+        let relative = |(a, b): (i64, i64)| (seconds(a - grid.start), seconds(b - grid.start));
+        let mut streams: Vec<Span> = cameras
             .iter()
-            .filter(|(_, shown)| shown.iter().all(|s| s.stamp().is_none()))
-            .map(|(topic, _)| (*topic).to_owned())
+            .map(|c| Span {
+                topic: c.topic.to_owned(),
+                seconds: c.span.map(relative),
+            })
             .collect();
-        return Err(Skip::NoCompleteTick { silent });
+        streams.extend(state.iter().map(|s| {
+            Span {
+                topic: s.topic.clone(),
+                seconds: s
+                    .samples
+                    .first()
+                    .zip(s.samples.last())
+                    .map(|(a, b)| relative((a.0, b.0))),
+            }
+        }));
+        return Err(Skip::NoCompleteTick {
+            ticks_s: (
+                0.0,
+                seconds(grid.tick(ticks.saturating_sub(1)) - grid.start),
+            ),
+            streams,
+        });
     };
     let frames = ticks - first;
     let mut states = Vec::new();
     for n in first..ticks {
         let t = grid.tick(n);
-        for (topic, shown) in cameras {
+        for Track { topic, shown, .. } in cameras {
             let stamp = shown.get(n).and_then(Shown::stamp);
             match stamp {
                 Some(s) if t - s <= max_staleness => {}
@@ -447,7 +504,11 @@ mod tests {
                 frame: n as usize,
             })
             .collect();
-        let cams = [("/cam", shown.as_slice())];
+        let cams = [Track {
+            topic: "/cam",
+            shown: shown.as_slice(),
+            span: Some((0, 800 * MS)),
+        }];
         let state = [stream("/state", 20, 0, 50)];
         let aligned = align(
             &grid,

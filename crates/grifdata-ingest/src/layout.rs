@@ -203,6 +203,15 @@ impl Cameras {
     }
 }
 
+/// Whether two name lists hold the same names, in any order.
+fn same_names(a: &[String], b: &[String]) -> bool {
+    let mut a: Vec<&String> = a.iter().collect();
+    let mut b: Vec<&String> = b.iter().collect();
+    a.sort();
+    b.sort();
+    a == b
+}
+
 /// The dataset's width of one part (state or action), once decided.
 struct Width {
     what: &'static str,
@@ -236,7 +245,8 @@ impl Width {
             let mut others: Vec<&Vec<String>> = known
                 .iter()
                 .copied()
-                .filter(|n| n.len() == chosen.len() && *n != chosen)
+                // A reordering of the same names is matched by name when written.
+                .filter(|n| n.len() == chosen.len() && !same_names(n, chosen))
                 .collect();
             others.sort();
             others.dedup();

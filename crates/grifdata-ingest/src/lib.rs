@@ -27,9 +27,20 @@ pub mod shard;
 mod skip;
 pub mod source;
 
+pub use align::Span;
 pub use error::{IngestError, Problem};
 pub use frame::{Fit, ImageOptions};
 pub use grifdata_format::Silent;
 pub use recipe::Recipe;
 pub use run::{Events, IngestOptions, IngestReport, ingest};
 pub use skip::Skip;
+
+/// `n` and a noun, plural unless `n` is 1 ("1 episode", "3 episodes").
+#[must_use]
+pub fn plural(n: u64, noun: &str) -> String {
+    if n == 1 {
+        format!("1 {noun}")
+    } else {
+        format!("{n} {noun}s")
+    }
+}

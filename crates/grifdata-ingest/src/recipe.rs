@@ -300,14 +300,36 @@ impl TopicInfo {
 /// (else actions are derived from the state; a twist is scaled by `1/fps` into a per-tick
 /// displacement, BridgeData's unit), and String topics named like an instruction or
 /// an episode boundary are used as such.
-#[allow(
-    clippy::too_many_lines,
-    reason = "one inference rule per role, in order"
-)]
 ///
 /// # Errors
 /// [`Skip::NoCameraTopic`] or [`Skip::NoStateTopic`] when no topic can have that role.
 pub fn infer(topics: &[TopicInfo], base: &McapRecipe, fps: u32) -> Result<McapRecipe, Skip> {
+    let inferred = infer_partial(topics, base, fps);
+    match inferred.missing.into_iter().next() {
+        Some(reason) => Err(reason),
+        None => Ok(inferred.recipe),
+    }
+}
+
+/// A mapping inferred as far as the topics allow, and why it is not complete.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Inferred {
+    /// Every role a topic could take; no cameras or no state where [`Self::missing`] says.
+    pub recipe: McapRecipe,
+    /// The roles no topic can take ([`Skip::NoCameraTopic`], [`Skip::NoStateTopic`]); empty
+    /// when the mapping is complete.
+    pub missing: Vec<Skip>,
+}
+
+/// [`infer`]'s rule, kept going past a missing role: what `--print-config` shows for a log
+/// that ingest would skip.
+#[allow(
+    clippy::too_many_lines,
+    reason = "one inference rule per role, in order"
+)]
+#[must_use]
+pub fn infer_partial(topics: &[TopicInfo], base: &McapRecipe, fps: u32) -> Inferred {
+    let mut missing = Vec::new();
     let of_kind = |kind: &str| -> Vec<&TopicInfo> {
         let mut found: Vec<&TopicInfo> = topics.iter().filter(|t| t.kind() == kind).collect();
         found.sort_by(|a, b| a.topic.cmp(&b.topic));
@@ -328,7 +350,7 @@ pub fn infer(topics: &[TopicInfo], base: &McapRecipe, fps: u32) -> Result<McapRe
             .iter()
             .map(|t| format!("{} ({})", t.topic, t.kind()))
             .collect();
-        return Err(Skip::NoCameraTopic {
+        missing.push(Skip::NoCameraTopic {
             count: topics.len(),
             listing: shorten(&listing, 6),
         });
@@ -389,7 +411,7 @@ pub fn infer(topics: &[TopicInfo], base: &McapRecipe, fps: u32) -> Result<McapRe
     } else if let Some(joints) = pick(joint_states, &["joint_states"]) {
         state.push(StreamTopic::topic(&joints));
     } else {
-        return Err(Skip::NoStateTopic);
+        missing.push(Skip::NoStateTopic);
     }
     // Without a gripper state topic, the last gripper command stands in for it.
     if let Some(g) = gripper_state.clone().or_else(|| gripper_command.clone()) {
@@ -447,7 +469,7 @@ pub fn infer(topics: &[TopicInfo], base: &McapRecipe, fps: u32) -> Result<McapRe
             .collect(),
         &["boundary"],
     );
-    Ok(McapRecipe {
+    let recipe = McapRecipe {
         cameras: camera_topics
             .iter()
             .enumerate()
@@ -472,7 +494,8 @@ pub fn infer(topics: &[TopicInfo], base: &McapRecipe, fps: u32) -> Result<McapRe
             base.episodes.clone()
         },
         ..base.clone()
-    })
+    };
+    Inferred { recipe, missing }
 }
 
 /// A topic named like an action: `/action`, `/actions`, `/robot/command`, `/cmd`.

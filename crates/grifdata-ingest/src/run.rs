@@ -94,6 +94,8 @@ pub struct IngestReport {
     pub skipped_episodes: u64,
     /// Messages dropped inside kept episodes.
     pub skipped_messages: u64,
+    /// Files under the SOURCE folders that hold recordings no format reads where they lie.
+    pub skipped_files: u64,
     /// Every problem, in order.
     pub problems: Vec<Problem>,
     /// True when `--strict` turned problems into writing nothing.
@@ -284,7 +286,11 @@ pub fn ingest(options: &IngestOptions, events: &dyn Events) -> Result<IngestRepo
         )
         .into());
     }
-    let (units, positions): (Vec<Unit>, Vec<u64>) = discover(&options.sources)?
+    let discovery = discover(&options.sources)?;
+    let not_read_line = discovery.not_read_line();
+    let unreadable = discovery.unreadable_recordings();
+    let (units, positions): (Vec<Unit>, Vec<u64>) = discovery
+        .units
         .into_iter()
         .enumerate()
         .filter(|(_, unit)| {
@@ -335,6 +341,20 @@ pub fn ingest(options: &IngestOptions, events: &dyn Events) -> Result<IngestRepo
     let cancelled = AtomicBool::new(false);
     let (tx, rx) = mpsc::channel::<Msg>();
     let mut report = IngestReport::default();
+    if let Some(line) = not_read_line {
+        events.line(&line);
+    }
+    for (file, reason) in unreadable {
+        let problem = Problem {
+            file,
+            record: "the whole file".into(),
+            reason,
+            episode_skipped: false,
+        };
+        report.skipped_files += 1;
+        events.problem(&problem);
+        report.problems.push(problem);
+    }
 
     std::thread::scope(|scope| -> Result<(), IngestError> {
         let reader_tx = tx.clone();
@@ -371,9 +391,10 @@ pub fn ingest(options: &IngestOptions, events: &dyn Events) -> Result<IngestRepo
             }
         }
         result
-    })?;
+    })
+    .map_err(|e| with_projected_need(e, total_bytes, bytes_read.load(Ordering::Relaxed)))?;
 
-    let skipped = report.skipped_episodes + report.skipped_messages;
+    let skipped = report.skipped_episodes + report.skipped_messages + report.skipped_files;
     if options.strict && skipped > 0 {
         report.aborted_strict = true;
         return Ok(report);
@@ -381,9 +402,34 @@ pub fn ingest(options: &IngestOptions, events: &dyn Events) -> Result<IngestRepo
     if let Some(writer) = writer
         && (report.new_episodes > 0 || options.overwrite)
     {
-        report.written = Some(writer.finish()?);
+        let summary = writer
+            .finish()
+            .map_err(|e| with_projected_need(e.into(), total_bytes, total_bytes))?;
+        report.written = Some(summary);
     }
     Ok(report)
+}
+
+/// A full disk's error with the space the whole run needs, projected from what it wrote
+/// for the input it had read (`read` of `total` bytes).
+fn with_projected_need(error: IngestError, total: u64, read: u64) -> IngestError {
+    match error {
+        IngestError::Format(grifdata_format::FormatError::NoSpace {
+            path,
+            free_bytes,
+            written_bytes,
+            needed_bytes: None,
+        }) => {
+            let needed = (written_bytes as f64 * total as f64 / read.max(1) as f64) as u64;
+            IngestError::Format(grifdata_format::FormatError::NoSpace {
+                path,
+                free_bytes,
+                written_bytes,
+                needed_bytes: Some(needed.max(written_bytes)),
+            })
+        }
+        other => other,
+    }
 }
 
 /// Identifies a sharded run: the same in every shard given the same SOURCE arguments and
@@ -737,7 +783,7 @@ fn write_one(
     let Some((_, source, display, outcome)) = entry.end else {
         return Ok(());
     };
-    let plan = match *outcome {
+    let mut plan = match *outcome {
         Ok(plan) => plan,
         Err(problem) => {
             record_problem(report, events, problem);
@@ -843,6 +889,17 @@ fn write_one(
         unreachable!("created above")
     };
     let config = w.config();
+    // Components are matched by name: a source that names the dataset's components in
+    // another order (a driver that publishes its joints in its own order) is reordered.
+    if let Some(states) = reorder_by_name(&plan.state_names, &config.state_names, &plan.states) {
+        plan.states = states;
+        plan.state_names.clone_from(&config.state_names);
+    }
+    if let Some(actions) = reorder_by_name(&plan.action_names, &config.action_names, &plan.actions)
+    {
+        plan.actions = actions;
+        plan.action_names.clone_from(&config.action_names);
+    }
     let cameras: Vec<&str> = config.cameras.iter().map(|c| c.name.as_str()).collect();
     // The run-wide decision made these agree wherever the scan could know them; this
     // catches what it could not (a stream whose first message was not decodable).
@@ -901,6 +958,33 @@ fn write_one(
     Ok(())
 }
 
+/// `values` (rows of `from.len()` components named `from`) with their columns in the order
+/// of `to`, when `to` is a reordering of `from` (the same unique names); `None` when the
+/// order is already the same or the names are not a reordering.
+fn reorder_by_name(from: &[String], to: &[String], values: &[f32]) -> Option<Vec<f32>> {
+    if from == to || from.len() != to.len() || from.is_empty() {
+        return None;
+    }
+    let position: HashMap<&str, usize> = from
+        .iter()
+        .enumerate()
+        .map(|(i, n)| (n.as_str(), i))
+        .collect();
+    if position.len() != from.len() {
+        return None;
+    }
+    let columns: Vec<usize> = to
+        .iter()
+        .map(|n| position.get(n.as_str()).copied())
+        .collect::<Option<_>>()?;
+    Some(
+        values
+            .chunks_exact(from.len())
+            .flat_map(|row| columns.iter().map(move |&c| row[c]))
+            .collect(),
+    )
+}
+
 /// A width mismatch when the sizes differ.
 fn dimension_mismatch(what: &'static str, episode: &[String], dataset: &[String]) -> Option<Skip> {
     (episode.len() != dataset.len()).then(|| Skip::WidthMismatch {
@@ -910,4 +994,34 @@ fn dimension_mismatch(what: &'static str, episode: &[String], dataset: &[String]
         want: dataset.len(),
         want_names: dataset.join(", "),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::reorder_by_name;
+
+    fn names(list: &[&str]) -> Vec<String> {
+        list.iter().map(|s| (*s).to_owned()).collect()
+    }
+
+    #[test]
+    fn components_are_matched_by_name_not_by_position() {
+        let from = names(&["b", "a", "c"]);
+        let to = names(&["a", "b", "c"]);
+        let rows = [2.0, 1.0, 3.0, 20.0, 10.0, 30.0];
+        assert_eq!(
+            reorder_by_name(&from, &to, &rows),
+            Some(vec![1.0, 2.0, 3.0, 10.0, 20.0, 30.0])
+        );
+        // The same order, other names, duplicate names: left to the width check.
+        assert_eq!(reorder_by_name(&to, &to, &rows), None);
+        assert_eq!(
+            reorder_by_name(&from, &names(&["a", "b", "x"]), &rows),
+            None
+        );
+        assert_eq!(
+            reorder_by_name(&names(&["a", "a", "b"]), &names(&["a", "b", "a"]), &rows),
+            None
+        );
+    }
 }

@@ -2,7 +2,9 @@
 //! and its fix ([`Skip::fix`]), made here and nowhere else. Readers and the pipeline build a
 //! [`Skip`]; tests match on the variant, users read the message and the fix.
 
+use crate::align::Span;
 use crate::pickle::PickleError;
+use crate::source::RecordingKind;
 
 /// The reason an episode, a message or a whole source was skipped.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -94,12 +96,16 @@ pub enum Skip {
     },
     /// No control tick has every camera and the state.
     #[error(
-        "no control tick has a frame from every camera and a state sample{}",
-        silent_note(silent)
+        "no control tick has a frame from every camera and a state sample: the ticks span {:.3}..{:.3} s from the first frame of the first camera; {}",
+        ticks_s.0,
+        ticks_s.1,
+        spans_note(streams)
     )]
     NoCompleteTick {
-        /// Cameras that never had a usable frame.
-        silent: Vec<String>,
+        /// The ticks' span, in seconds from tick 0.
+        ticks_s: (f64, f64),
+        /// Each camera's frames and each state stream's samples, in seconds from tick 0.
+        streams: Vec<Span>,
     },
     /// A mapped topic in an encoding other than CDR.
     #[error("mapped topic {topic} is encoded as {encoding:?}; grifdata reads ROS 2 CDR")]
@@ -128,6 +134,16 @@ pub enum Skip {
         from: usize,
         /// The offending message's width.
         to: usize,
+    },
+    /// A topic read by name (its messages name every value) with a message that does not.
+    #[error(
+        "topic {topic} names its values, but one message carries {values} values without one name each, so they cannot be placed by name"
+    )]
+    UnnamedValues {
+        /// The topic.
+        topic: String,
+        /// Values in the offending message.
+        values: usize,
     },
     /// Names in the recipe that do not match the message sizes.
     #[error(
@@ -237,6 +253,12 @@ pub enum Skip {
         /// The source's cameras.
         present: String,
     },
+    /// A file under a SOURCE folder that holds a recording no format reads where it lies.
+    #[error("is {}, which is not read", kind.describe())]
+    NotASource {
+        /// What it holds.
+        kind: RecordingKind,
+    },
     /// A state or action of another width than the dataset's.
     #[error(
         "has a {got}-D {what} [{got_names}] but the dataset's {what} is {want}-D [{want_names}]"
@@ -255,12 +277,9 @@ pub enum Skip {
     },
 }
 
-fn silent_note(silent: &[String]) -> String {
-    if silent.is_empty() {
-        String::new()
-    } else {
-        format!(" (no usable frame on {})", silent.join(", "))
-    }
+fn spans_note(streams: &[Span]) -> String {
+    let spans: Vec<String> = streams.iter().map(ToString::to_string).collect();
+    format!("first and last sample of each stream: {}", spans.join(", "))
 }
 
 impl Skip {
@@ -278,6 +297,7 @@ impl Skip {
             Self::Corrupt { .. } => {
                 "the episode (or the rest of the file) is skipped; re-export the log if the recorder still has it".into()
             }
+            Self::NotASource { kind } => kind.fix().to_owned(),
             Self::NoCameraTopic { .. } | Self::NoStateTopic => {
                 "map the topics in a recipe (examples in datasets/)".into()
             }
@@ -296,7 +316,8 @@ impl Skip {
             | Self::NoCompleteTick { .. }
             | Self::NotCdr { .. }
             | Self::UnmappableType { .. }
-            | Self::WidthChanges { .. } => {
+            | Self::WidthChanges { .. }
+            | Self::UnnamedValues { .. } => {
                 "fix the recipe or the log; the episode is skipped".into()
             }
             Self::NamesMismatch { .. } => {

@@ -9,6 +9,7 @@ use grifdata_format::{SourceKind, SourceRange};
 use mcap::records::Record;
 
 use super::lang::task_and_variants;
+use super::numeric::{self, Census, Part};
 use super::{EpisodeHandle, EpisodePlan, Layout, Scanned, Sink};
 use crate::align::{self, ActionRule, CameraSelector, NumericStream, TickGrid};
 use crate::cdr::{self, RosMessage};
@@ -46,12 +47,6 @@ struct Channel {
     roles: Vec<Role>,
 }
 
-/// One stream's names, decided by its first message.
-#[derive(Default, Clone)]
-struct StreamSlot {
-    names: Option<Vec<String>>,
-}
-
 struct Episode {
     handle: EpisodeHandle,
     start_log: u64,
@@ -59,10 +54,8 @@ struct Episode {
     grid: Option<TickGrid>,
     selectors: Vec<CameraSelector<(FrameInput, String)>>,
     before_grid: Vec<Option<(i64, FrameInput, String)>>,
-    state: Vec<NumericStream>,
-    action: Vec<NumericStream>,
-    state_slots: Vec<StreamSlot>,
-    action_slots: Vec<StreamSlot>,
+    state: Vec<Part>,
+    action: Vec<Part>,
     instruction: Option<String>,
     failure: Option<Skip>,
     messages: u64,
@@ -78,6 +71,10 @@ pub const METADATA_INSTRUCTION_KEYS: &[&str] = &[
     "lang",
     "prompt",
 ];
+
+/// The metadata record in which rosbag2's mcap storage keeps its own `metadata.yaml`
+/// (`serialized_metadata`): a description of the bag, never an instruction.
+const ROSBAG2_METADATA_RECORD: &str = "rosbag2";
 
 /// What a first pass over a log learns.
 #[derive(Debug, Clone)]
@@ -121,6 +118,38 @@ pub fn mapping(
     }
 }
 
+/// The mapping of a log that cannot be mapped whole, inferred as far as its topics allow,
+/// in words (what is there, then what is missing), with the partial mapping; `None` when the
+/// mapping is complete or comes from the recipe.
+pub(crate) fn partial_mapping(
+    topics: &[TopicInfo],
+    metadata: &[MetadataRecord],
+    path: &Path,
+    recipe: Option<&Recipe>,
+    fps: u32,
+) -> Option<(String, McapRecipe)> {
+    if recipe.is_some_and(Recipe::maps_mcap_topics) {
+        return None;
+    }
+    let base = recipe.map(|r| r.mcap.clone()).unwrap_or_default();
+    let inferred = recipe::infer_partial(topics, &base, fps);
+    if inferred.missing.is_empty() {
+        return None;
+    }
+    let missing: Vec<String> = inferred
+        .missing
+        .iter()
+        .map(|m| format!("{m} ({})", m.fix()))
+        .collect();
+    let words = format!(
+        "inferred as far as the topics allow: {}; instruction {}; missing: {}",
+        describe(&inferred.recipe),
+        instruction_origin(&inferred.recipe, metadata, path),
+        missing.join("; ")
+    );
+    Some((words, inferred.recipe))
+}
+
 /// A log's scan for the run: its mapping, its layout (cameras by topic; state and action
 /// names from the first message of each mapped stream) and the mapping in words.
 pub(crate) fn scanned(
@@ -131,24 +160,28 @@ pub(crate) fn scanned(
     peek: &mut Peek<'_>,
 ) -> Result<Scanned, Skip> {
     let map = mapping(&scan.topics, recipe, fps)?;
-    let (state_names, action_names) = first_names(&map, peek);
+    let names = first_names(&map, peek);
     let origin = if recipe.is_some_and(Recipe::maps_mcap_topics) {
         "mapping from the recipe"
     } else {
         "inferred mapping"
     };
-    let words = format!(
+    let mut words = format!(
         "{origin}: {}; instruction {}",
         describe(&map),
         instruction_origin(&map, &scan.metadata, path)
     );
+    for line in &names.sources {
+        words.push_str("; ");
+        words.push_str(line);
+    }
     Ok(Scanned {
         content_hash: scan.content_hash.clone(),
         size: scan.size,
         layout: Layout {
             cameras: map.cameras.iter().map(|c| c.topic.clone()).collect(),
-            state_names,
-            action_names,
+            state_names: names.state,
+            action_names: names.action,
         },
         mapping: words,
         recipe: Some(map),
@@ -156,12 +189,11 @@ pub(crate) fn scanned(
     })
 }
 
-/// State and action component names from the first message of each mapped stream; `None`
-/// for a part whose streams do not all have a decodable first message.
-fn first_names(
-    map: &McapRecipe,
-    peek: &mut Peek<'_>,
-) -> (Option<Vec<String>>, Option<Vec<String>>) {
+/// State and action component names from the start of each mapped stream (its first
+/// message, or for a topic read by name the union over its census window), and for each
+/// topic read by name where its components come from; `None` for a part whose streams do
+/// not all have a decodable message.
+fn first_names(map: &McapRecipe, peek: &mut Peek<'_>) -> FirstNames {
     let specs: Vec<(bool, usize, &StreamTopic)> = map
         .state
         .iter()
@@ -175,11 +207,9 @@ fn first_names(
                 .map(|(i, s)| (false, i, s)),
         )
         .collect();
-    let mut state: Vec<Option<Vec<String>>> = vec![None; map.state.len()];
-    let mut action: Vec<Option<Vec<String>>> = vec![None; map.action.len()];
+    let mut censuses: Vec<Census> = vec![Census::default(); specs.len()];
     let mut schemas: HashMap<u16, String> = HashMap::new();
-    let mut channels: HashMap<u16, (String, String)> = HashMap::new();
-    let mut missing = specs.len();
+    let mut channels: HashMap<u16, (String, String, Option<String>)> = HashMap::new();
     let mut on_record = |record: Record<'_>| -> bool {
         match record {
             Record::Schema { header, .. } => {
@@ -187,35 +217,53 @@ fn first_names(
             }
             Record::Channel(c) => {
                 let schema = schemas.get(&c.schema_id).cloned().unwrap_or_default();
-                channels.insert(c.id, (c.topic, schema));
+                let caller = c.metadata.get("callerid").cloned();
+                channels.insert(c.id, (c.topic, schema, caller));
             }
             Record::Message { header, data } => {
-                let Some((topic, schema)) = channels.get(&header.channel_id) else {
+                let Some((topic, schema, caller)) = channels.get(&header.channel_id) else {
                     return true;
                 };
-                for (is_state, i, spec) in &specs {
-                    let slot = if *is_state {
-                        &mut state[*i]
-                    } else {
-                        &mut action[*i]
-                    };
-                    if slot.is_some() || &spec.topic != topic {
+                let mut decoded = None;
+                for ((_, _, spec), census) in specs.iter().zip(censuses.iter_mut()) {
+                    if &spec.topic != topic || census.complete_at(header.log_time) {
                         continue;
                     }
-                    if let Ok(Some(message)) = cdr::decode(schema, &data)
-                        && let Some((_, names)) = values_of(&message, spec)
+                    if decoded.is_none() {
+                        decoded = Some(cdr::decode(schema, &data));
+                    }
+                    if let Some(Ok(Some(message))) = &decoded
+                        && let Some(reading) = numeric::reading(message, spec)
                     {
-                        *slot = Some(names);
-                        missing -= 1;
+                        census.take(&reading, header.log_time, caller.as_deref());
                     }
                 }
+                return !censuses.iter().all(|c| c.complete_at(header.log_time));
             }
             _ => {}
         }
-        missing > 0
+        true
     };
     if !specs.is_empty() {
         let _ = peek(&mut on_record);
+    }
+    let mut state: Vec<Option<Vec<String>>> = vec![None; map.state.len()];
+    let mut action: Vec<Option<Vec<String>>> = vec![None; map.action.len()];
+    let mut sources = Vec::new();
+    for ((is_state, i, spec), census) in specs.iter().zip(&censuses) {
+        if !census.seen() {
+            continue;
+        }
+        let slot = if *is_state {
+            &mut state[*i]
+        } else {
+            &mut action[*i]
+        };
+        *slot = Some(census.names(spec));
+        if let Some(words) = census.describe(spec) {
+            let part = if *is_state { "state" } else { "action" };
+            sources.push(format!("{part} {} {words}", spec.topic));
+        }
     }
     let join = |parts: Vec<Option<Vec<String>>>| -> Option<Vec<String>> {
         parts.into_iter().try_fold(Vec::new(), |mut all, part| {
@@ -229,7 +277,19 @@ fn first_names(
     } else {
         join(action)
     };
-    (state_names, action_names)
+    FirstNames {
+        state: state_names,
+        action: action_names,
+        sources,
+    }
+}
+
+/// What the scan learns of the numeric parts from the start of a log.
+struct FirstNames {
+    state: Option<Vec<String>>,
+    action: Option<Vec<String>>,
+    /// For each topic read by name: where its components come from, in words.
+    sources: Vec<String>,
 }
 
 /// Reads one log into episodes from its records, after its scan, keeping the cameras
@@ -269,16 +329,25 @@ fn describe(r: &McapRecipe) -> String {
             .collect::<Vec<_>>()
             .join(" + ")
     };
+    let or_none = |text: String| {
+        if text.is_empty() {
+            "none".to_owned()
+        } else {
+            text
+        }
+    };
     let mut parts = vec![
         format!(
             "cameras {}",
-            r.cameras
-                .iter()
-                .map(|c| format!("{}={}", c.name, c.topic))
-                .collect::<Vec<_>>()
-                .join(", ")
+            or_none(
+                r.cameras
+                    .iter()
+                    .map(|c| format!("{}={}", c.name, c.topic))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            )
         ),
-        format!("state {}", list(&r.state)),
+        format!("state {}", or_none(list(&r.state))),
     ];
     if r.action_from_state {
         parts.push("action from state deltas (no recorded command topic)".into());
@@ -531,15 +600,7 @@ impl<'p> FileReader<'p> {
     fn start_episode(&mut self, ctx: &mut dyn Sink, log_time: u64) {
         self.episodes_started += 1;
         let cameras = self.recipe.cameras.len();
-        let streams = |n: &[StreamTopic]| -> Vec<NumericStream> {
-            n.iter()
-                .map(|s| NumericStream {
-                    topic: s.topic.clone(),
-                    samples: Vec::new(),
-                    width: 0,
-                })
-                .collect()
-        };
+        let parts = |specs: &[StreamTopic]| -> Vec<Part> { specs.iter().map(Part::new).collect() };
         self.current = Some(Episode {
             handle: ctx.begin(),
             start_log: log_time,
@@ -547,14 +608,12 @@ impl<'p> FileReader<'p> {
             grid: None,
             selectors: (0..cameras).map(|_| CameraSelector::default()).collect(),
             before_grid: vec![None; cameras],
-            state: streams(&self.recipe.state),
+            state: parts(&self.recipe.state),
             action: if self.recipe.action_from_state {
                 Vec::new()
             } else {
-                streams(&self.recipe.action)
+                parts(&self.recipe.action)
             },
-            state_slots: vec![StreamSlot::default(); self.recipe.state.len()],
-            action_slots: vec![StreamSlot::default(); self.recipe.action.len()],
             instruction: None,
             failure: None,
             messages: 0,
@@ -777,12 +836,10 @@ impl<'p> FileReader<'p> {
                     push_frame(episode, camera, topic, stamp, input, label, ctx);
                 }
                 Role::State(i) => {
-                    let spec = &recipe.state[i];
-                    push_numeric(episode, true, i, spec, &message, stamp);
+                    push_numeric(episode, true, i, &recipe.state[i], &message, stamp);
                 }
                 Role::Action(i) => {
-                    let spec = &recipe.action[i];
-                    push_numeric(episode, false, i, spec, &message, stamp);
+                    push_numeric(episode, false, i, &recipe.action[i], &message, stamp);
                 }
                 Role::Instruction => {
                     if let RosMessage::Text(text) = &message
@@ -837,14 +894,24 @@ impl<'p> FileReader<'p> {
                 ctx.frame(&mut handle, camera, tick, input, label);
             });
         }
-        let cameras: Vec<(&str, &[align::Shown])> = self
+        let cameras: Vec<align::Track<'_>> = self
             .recipe
             .cameras
             .iter()
             .zip(&episode.selectors)
-            .map(|(c, s)| (c.topic.as_str(), s.shown.as_slice()))
+            .map(|(c, s)| align::Track {
+                topic: c.topic.as_str(),
+                shown: s.shown.as_slice(),
+                span: s.span(),
+            })
             .collect();
-        let state_names = names_of(&self.recipe.state, &episode.state_slots);
+        let (state_names, state_streams) =
+            self.finish_parts(&self.recipe.state, std::mem::take(&mut episode.state), ctx);
+        let (command_names, action_streams) = self.finish_parts(
+            &self.recipe.action,
+            std::mem::take(&mut episode.action),
+            ctx,
+        );
         let rule = if self.recipe.action_from_state {
             let absolute = state_names
                 .iter()
@@ -867,8 +934,8 @@ impl<'p> FileReader<'p> {
             &grid,
             ticks,
             &cameras,
-            &episode.state,
-            &episode.action,
+            &state_streams,
+            &action_streams,
             &rule,
             staleness,
         );
@@ -883,7 +950,7 @@ impl<'p> FileReader<'p> {
         let action_names = if self.recipe.action_from_state {
             state_names.clone()
         } else {
-            names_of(&self.recipe.action, &episode.action_slots)
+            command_names
         };
         let state_dim = aligned.states.len() / aligned.frames.max(1);
         let action_dim = aligned.actions.len() / aligned.frames.max(1);
@@ -917,6 +984,34 @@ impl<'p> FileReader<'p> {
             actions: aligned.actions.iter().map(|v| *v as f32).collect(),
         };
         ctx.end(handle, Ok(plan));
+    }
+
+    /// The names and streams of an episode's parts, in the recipe's order; names the
+    /// recipe's `names` leave out are said once per topic.
+    fn finish_parts(
+        &self,
+        specs: &[StreamTopic],
+        parts: Vec<Part>,
+        ctx: &dyn Sink,
+    ) -> (Vec<String>, Vec<NumericStream>) {
+        let (mut names, mut streams) = (Vec::new(), Vec::new());
+        for (spec, part) in specs.iter().zip(parts) {
+            let done = part.finish(spec);
+            if !done.left_out.is_empty() {
+                ctx.note_once(
+                    format!("left-out-names:{}", spec.topic),
+                    format!(
+                        "{}: {} also carries {}, which the recipe's names leave out: not ingested",
+                        self.path.display(),
+                        spec.topic,
+                        done.left_out.join(", ")
+                    ),
+                );
+            }
+            names.extend(done.names);
+            streams.extend(done.streams);
+        }
+        (names, streams)
     }
 
     fn metadata_value(&self, key: &str) -> Option<String> {
@@ -964,11 +1059,13 @@ impl<'p> FileReader<'p> {
             }
             ctx.note(format!("{}: no instruction line in it", sidecar.display()));
         }
-        // Keys with another use (the scene, the source kind) are no candidates.
+        // Keys with another use (the scene, the source kind, rosbag2's own description of
+        // the bag) are no candidates.
         let scene_key = self.recipe.scene.metadata_key.as_deref().unwrap_or("scene");
         let text_keys: Vec<String> = self
             .metadata
             .iter()
+            .filter(|(record, _)| record != ROSBAG2_METADATA_RECORD)
             .flat_map(|(record, entries)| {
                 entries
                     .iter()
@@ -1110,19 +1207,6 @@ fn raw_image_problem(
     })
 }
 
-/// Values and default names of a numeric message, scaled and named as the recipe says.
-fn values_of(message: &RosMessage, spec: &StreamTopic) -> Option<(Vec<f64>, Vec<String>)> {
-    let stem = spec
-        .topic
-        .rsplit('/')
-        .find(|s| !s.is_empty())
-        .unwrap_or("value");
-    let (values, names) = message.values(spec.field.as_deref(), stem)?;
-    let scale = spec.scale.unwrap_or(1.0);
-    let values = values.into_iter().map(|v| v * scale).collect();
-    Some((values, spec.names.clone().unwrap_or(names)))
-}
-
 fn push_numeric(
     episode: &mut Episode,
     state: bool,
@@ -1131,40 +1215,17 @@ fn push_numeric(
     message: &RosMessage,
     stamp: i64,
 ) {
-    let Some((values, names)) = values_of(message, spec) else {
+    let Some(reading) = numeric::reading(message, spec) else {
         return;
     };
-    let (streams, slots) = if state {
-        (&mut episode.state, &mut episode.state_slots)
+    let part = if state {
+        &mut episode.state[i]
     } else {
-        (&mut episode.action, &mut episode.action_slots)
+        &mut episode.action[i]
     };
-    let slot = &mut slots[i];
-    let stream = &mut streams[i];
-    match &slot.names {
-        None => {
-            stream.width = values.len();
-            slot.names = Some(names);
-        }
-        Some(_) if stream.width != values.len() => {
-            if episode.failure.is_none() {
-                episode.failure = Some(Skip::WidthChanges {
-                    topic: spec.topic.clone(),
-                    from: stream.width,
-                    to: values.len(),
-                });
-            }
-            return;
-        }
-        Some(_) => {}
+    if let Err(reason) = part.push(spec, reading, stamp)
+        && episode.failure.is_none()
+    {
+        episode.failure = Some(reason);
     }
-    stream.samples.push((stamp, values));
-}
-
-fn names_of(specs: &[StreamTopic], slots: &[StreamSlot]) -> Vec<String> {
-    specs
-        .iter()
-        .zip(slots)
-        .flat_map(|(_, slot)| slot.names.clone().unwrap_or_default())
-        .collect()
 }

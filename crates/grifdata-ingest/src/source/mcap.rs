@@ -14,7 +14,7 @@ use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 
 use super::log::{self, LogScan, PassEnd};
 use super::{Format, Scanned, Sink, Unit};
-use crate::recipe::{Recipe, TopicInfo};
+use crate::recipe::{McapRecipe, Recipe, TopicInfo};
 use crate::skip::Skip;
 
 /// The MCAP format.
@@ -46,21 +46,49 @@ impl Format for Mcap {
             cause,
         })?;
         log::scanned(path, scan, recipe, fps, &mut |on_record| {
-            // The first messages sit in the first chunks: stop as soon as they are seen. The
-            // chunk is decompressed as far as those messages, not whole: checking its CRC
-            // first (as the read does) would hold a whole chunk, compressed and not, for a
-            // few names; that was most of the memory an ingest touched.
-            let mut file = std::fs::File::open(path).map_err(|e| format!("cannot open: {e}"))?;
-            records_of(&mut file, Chunks::Stream, &mut |_| {}, on_record)
+            peek_records(path, on_record)
         })
     }
 
     fn read(&self, unit: &Unit, scanned: Scanned, cameras: &[usize], sink: &mut dyn Sink) {
         let path = unit.path.as_path();
         log::read(path, scanned, cameras, sink, &mut |on_bytes, on_record| {
-            for_each_record(path, Chunks::Validate, on_bytes, on_record)
+            read_records(path, on_bytes, on_record)
         });
     }
+
+    fn partial_mapping(
+        &self,
+        unit: &Unit,
+        recipe: Option<&Recipe>,
+        fps: u32,
+    ) -> Option<(String, McapRecipe)> {
+        let (topics, metadata) = topics_and_metadata(&unit.path).ok()?;
+        log::partial_mapping(&topics, &metadata, &unit.path, recipe, fps)
+    }
+}
+
+/// Feeds the records of `path` from its start until `on_record` returns false: the scan's
+/// look at the first messages. The first messages sit in the first chunks, so a chunk is
+/// decompressed as far as those messages, not whole: checking its CRC first (as the read
+/// does) would hold a whole chunk, compressed and not, for a few names; that was most of the
+/// memory an ingest touched.
+pub(crate) fn peek_records(
+    path: &Path,
+    on_record: &mut dyn FnMut(Record<'_>) -> bool,
+) -> Result<PassEnd, String> {
+    let mut file = std::fs::File::open(path).map_err(|e| format!("cannot open: {e}"))?;
+    records_of(&mut file, Chunks::Stream, &mut |_| {}, on_record)
+}
+
+/// Feeds every record of `path` to `on_record`, each chunk's CRC checked before its records
+/// are used, and every byte to `on_bytes`.
+pub(crate) fn read_records(
+    path: &Path,
+    on_bytes: &mut dyn FnMut(&[u8]),
+    on_record: &mut dyn FnMut(Record<'_>) -> bool,
+) -> Result<PassEnd, String> {
+    for_each_record(path, Chunks::Validate, on_bytes, on_record)
 }
 
 /// Feeds every record of `path` to `on_record` (streaming, 1 MiB reads).
@@ -256,7 +284,33 @@ pub(crate) fn scan(path: &Path, hash: SourceHash) -> Result<LogScan, String> {
     let mut hasher = hash.hasher();
     let size = super::hash_into(&mut file, &mut hasher).map_err(|e| format!("read failed: {e}"))?;
     let content_hash = hasher.finish();
-    let found = match summary_scan(&mut file, size) {
+    let (topics, metadata) = contents(&mut file, size, path)?;
+    Ok(LogScan {
+        topics,
+        metadata,
+        content_hash,
+        size,
+    })
+}
+
+/// The channels (with their schema names) and metadata records of an MCAP file.
+pub(crate) fn topics_and_metadata(
+    path: &Path,
+) -> Result<(Vec<TopicInfo>, Vec<log::MetadataRecord>), String> {
+    let mut file = std::fs::File::open(path).map_err(|e| format!("cannot open: {e}"))?;
+    let size = file
+        .metadata()
+        .map_err(|e| format!("read failed: {e}"))?
+        .len();
+    contents(&mut file, size, path)
+}
+
+fn contents(
+    file: &mut std::fs::File,
+    size: u64,
+    path: &Path,
+) -> Result<(Vec<TopicInfo>, Vec<log::MetadataRecord>), String> {
+    let found = match summary_scan(file, size) {
         Some(found) => found,
         None => records_scan(path)?,
     };
@@ -268,12 +322,7 @@ pub(crate) fn scan(path: &Path, hash: SourceHash) -> Result<LogScan, String> {
             schema_name: found.schemas.get(schema).cloned().unwrap_or_default(),
         })
         .collect();
-    Ok(LogScan {
-        topics,
-        metadata: found.metadata,
-        content_hash,
-        size,
-    })
+    Ok((topics, found.metadata))
 }
 
 /// A log's schemas and channels by id, and its metadata records in file order.

@@ -7,7 +7,7 @@
 //! Adding a format is one new file implementing [`Format`] plus one line in [`FORMATS`].
 //!
 //! - [`mcap`]: ROS 2 MCAP files (the episode logic shared with rosbag2 is in `log`).
-//! - [`rosbag2`]: ROS 2 bags in the `sqlite3` storage.
+//! - [`rosbag2`]: ROS 2 bag folders, in the `sqlite3` or the `mcap` storage.
 //! - [`bridge`]: BridgeData V2 raw trajectory folders.
 //! - [`lang`]: `lang.txt` / sidecar instruction files.
 
@@ -26,11 +26,17 @@ pub mod bridge;
 pub mod lang;
 pub(crate) mod log;
 pub mod mcap;
+pub(crate) mod numeric;
 pub mod rosbag2;
 
 /// Every format, in probing order: folder formats first (a rosbag2 folder, then a Bridge
 /// trajectory), then file formats.
-pub static FORMATS: &[&dyn Format] = &[&rosbag2::Rosbag2, &bridge::Bridge, &mcap::Mcap];
+pub static FORMATS: &[&dyn Format] = &[
+    &rosbag2::Rosbag2,
+    &rosbag2::Rosbag2Mcap,
+    &bridge::Bridge,
+    &mcap::Mcap,
+];
 
 /// One source format.
 pub trait Format: Sync {
@@ -55,6 +61,17 @@ pub trait Format: Sync {
     /// Reads the source's episodes into `sink`, keeping the cameras of `cameras` (indices
     /// into the scan's `layout.cameras`, in the dataset's column order).
     fn read(&self, unit: &Unit, scanned: Scanned, cameras: &[usize], sink: &mut dyn Sink);
+    /// For a log whose scan cannot map it: the mapping inferred as far as its topics allow
+    /// and what is missing, in words, with the partial mapping (`--print-config` shows it).
+    /// `None` for formats with no topics to map, or a source that cannot be read at all.
+    fn partial_mapping(
+        &self,
+        _unit: &Unit,
+        _recipe: Option<&Recipe>,
+        _fps: u32,
+    ) -> Option<(String, McapRecipe)> {
+        None
+    }
 }
 
 /// One source: a file or a folder of one format, and the SOURCE argument it was found under.
@@ -210,52 +227,208 @@ pub fn camera_name(i: usize) -> String {
     format!("image_{i}")
 }
 
-/// Finds the sources under the SOURCE arguments, in a deterministic (natural) order.
+/// What [`discover`] finds under the SOURCE arguments.
+#[derive(Debug, Default)]
+pub struct Discovery {
+    /// The sources, in a deterministic (natural) order.
+    pub units: Vec<Unit>,
+    /// Files under a SOURCE folder that no format reads and that are no known sidecar, in
+    /// natural order.
+    pub not_read: Vec<PathBuf>,
+}
+
+impl Discovery {
+    /// The files not read that hold recordings in a form grifdata cannot read where they
+    /// lie (a `.db3` without its `metadata.yaml`, a compressed bag file): each one is a
+    /// skip with its fix.
+    #[must_use]
+    pub fn unreadable_recordings(&self) -> Vec<(PathBuf, Skip)> {
+        self.not_read
+            .iter()
+            .filter_map(|p| not_a_source(p).map(|skip| (p.clone(), skip)))
+            .collect()
+    }
+
+    /// One line for the other files not read, grouped by kind ("3 files not read: 2 .txt,
+    /// 1 .json (the first: PATH)"), or `None` when there are none.
+    #[must_use]
+    pub fn not_read_line(&self) -> Option<String> {
+        let others: Vec<&PathBuf> = self
+            .not_read
+            .iter()
+            .filter(|p| not_a_source(p).is_none())
+            .collect();
+        let first = others.first()?;
+        let mut kinds: std::collections::BTreeMap<String, usize> =
+            std::collections::BTreeMap::new();
+        for path in &others {
+            let kind = path.extension().map_or_else(
+                || "without extension".to_owned(),
+                |e| format!(".{}", e.to_string_lossy().to_lowercase()),
+            );
+            *kinds.entry(kind).or_default() += 1;
+        }
+        let mut kinds: Vec<(String, usize)> = kinds.into_iter().collect();
+        kinds.sort_by(|a, b| b.1.cmp(&a.1).then_with(|| a.0.cmp(&b.0)));
+        let listing: Vec<String> = kinds.iter().map(|(k, n)| format!("{n} {k}")).collect();
+        Some(format!(
+            "{} not read (no source format): {} (the first: {})",
+            crate::plural(others.len() as u64, "file"),
+            listing.join(", "),
+            first.display()
+        ))
+    }
+}
+
+/// Files that sit beside the sources as their parts or descriptions: read with them, or
+/// not meant to be.
+const SIDECARS: &[&str] = &[
+    "metadata.yaml",
+    "lang.txt",
+    // A BridgeData collection's description of its robot and session.
+    "collection_metadata.json",
+    "config.json",
+    "readme.md",
+    "readme.txt",
+    "readme",
+    "license",
+];
+
+fn is_sidecar(path: &Path) -> bool {
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().to_lowercase())
+        .unwrap_or_default();
+    SIDECARS.contains(&name.as_str()) || name.ends_with(".lang.txt")
+}
+
+/// The skip for a file that holds a recording grifdata cannot read where it lies.
+fn not_a_source(path: &Path) -> Option<Skip> {
+    let name = path.file_name()?.to_string_lossy().to_lowercase();
+    let kind = if name.ends_with(".db3") {
+        RecordingKind::Db3
+    } else if name.ends_with(".db3.zstd") || name.ends_with(".mcap.zstd") {
+        RecordingKind::CompressedBagFile
+    } else if name.ends_with(".bag") {
+        RecordingKind::Ros1Bag
+    } else if name.contains(".tfrecord") {
+        RecordingKind::TfRecord
+    } else if name.ends_with(".hdf5") || name.ends_with(".h5") {
+        RecordingKind::Hdf5
+    } else {
+        return None;
+    };
+    Some(Skip::NotASource { kind })
+}
+
+/// Recordings grifdata does not read as files of their own.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RecordingKind {
+    /// A rosbag2 sqlite3 storage file outside a bag folder.
+    Db3,
+    /// A rosbag2 storage file compressed whole (`compression_mode: file`).
+    CompressedBagFile,
+    /// A ROS 1 bag.
+    Ros1Bag,
+    /// A TFRecord shard outside a TFDS dataset folder.
+    TfRecord,
+    /// An HDF5 file.
+    Hdf5,
+}
+
+impl RecordingKind {
+    /// What it is, in words.
+    #[must_use]
+    pub fn describe(self) -> &'static str {
+        match self {
+            Self::Db3 => "a rosbag2 sqlite3 storage file with no metadata.yaml beside it",
+            Self::CompressedBagFile => {
+                "a rosbag2 storage file compressed whole (zstd file compression)"
+            }
+            Self::Ros1Bag => "a ROS 1 bag",
+            Self::TfRecord => "a TFRecord shard (RLDS)",
+            Self::Hdf5 => "an HDF5 file",
+        }
+    }
+
+    /// What to do about it.
+    #[must_use]
+    pub fn fix(self) -> &'static str {
+        match self {
+            Self::Db3 => {
+                "pass its bag folder, the one that holds metadata.yaml (`ros2 bag reindex FOLDER` writes a missing one)"
+            }
+            Self::CompressedBagFile => {
+                "decompress the bag first (`ros2 bag decompress`), then pass its folder"
+            }
+            Self::Ros1Bag | Self::TfRecord | Self::Hdf5 => {
+                "this format is not read yet; convert it to MCAP (for a ROS 1 bag, `mcap convert`)"
+            }
+        }
+    }
+}
+
+/// Finds the sources under the SOURCE arguments, in a deterministic (natural) order, and
+/// the files under them that no format reads.
 ///
 /// # Errors
-/// A SOURCE that does not exist, or holds no source of any format.
-pub fn discover(sources: &[PathBuf]) -> Result<Vec<Unit>, IngestError> {
-    let mut units = Vec::new();
+/// A SOURCE that does not exist, a file of no format, or a folder that holds no source of
+/// any format.
+pub fn discover(sources: &[PathBuf]) -> Result<Discovery, IngestError> {
+    let mut found = Discovery::default();
     for source in sources {
-        let before = units.len();
+        let before = found.units.len();
         if !source.exists() {
             return Err(IngestError::Source {
                 path: source.clone(),
-                message:
-                    "does not exist; pass MCAP files, rosbag2 folders, directories of them, or BridgeData raw roots"
-                        .into(),
+                message: format!("does not exist; pass {ACCEPTED}"),
             });
         }
         if source.is_file() {
             match FORMATS.iter().find(|f| f.probe(source)) {
-                Some(format) => units.push(Unit {
+                Some(format) => found.units.push(Unit {
                     format: *format,
                     path: source.clone(),
                     root: source.clone(),
                 }),
                 None => {
+                    let message = match not_a_source(source) {
+                        Some(Skip::NotASource { kind }) => {
+                            format!("is {}; {}", kind.describe(), kind.fix())
+                        }
+                        _ => format!("is no source grifdata reads; pass {ACCEPTED}"),
+                    };
                     return Err(IngestError::Source {
                         path: source.clone(),
-                        message: "is not an .mcap file; pass MCAP files, rosbag2 folders, directories of them, or BridgeData raw roots".into(),
+                        message,
                     });
                 }
             }
         } else {
-            walk(source, source, &mut units)?;
+            walk(source, source, &mut found)?;
         }
-        if units.len() == before {
+        if found.units.len() == before {
             return Err(IngestError::Source {
                 path: source.clone(),
-                message: "holds no .mcap file, no rosbag2 folder (metadata.yaml and .db3 files) and no BridgeData trajectory (a folder with obs_dict.pkl and images0/)".into(),
+                message: format!(
+                    "holds no source grifdata reads ({}); pass {ACCEPTED}",
+                    match found.not_read.len() {
+                        0 => "it holds no file".to_owned(),
+                        n => format!("{} of no source format", crate::plural(n as u64, "file")),
+                    }
+                ),
             });
         }
     }
-    Ok(units)
+    Ok(found)
 }
 
-fn walk(dir: &Path, root: &Path, units: &mut Vec<Unit>) -> Result<(), IngestError> {
+/// The sources a user can pass, in words.
+const ACCEPTED: &str = "MCAP files (.mcap), rosbag2 bag folders (metadata.yaml with .db3 or .mcap files), BridgeData raw trajectories (a folder with obs_dict.pkl and images0/), or folders that hold them";
+
+fn walk(dir: &Path, root: &Path, found: &mut Discovery) -> Result<(), IngestError> {
     if let Some(format) = FORMATS.iter().find(|f| f.probe(dir)) {
-        units.push(Unit {
+        found.units.push(Unit {
             format: *format,
             path: dir.to_path_buf(),
             root: root.to_path_buf(),
@@ -278,13 +451,15 @@ fn walk(dir: &Path, root: &Path, units: &mut Vec<Unit>) -> Result<(), IngestErro
     entries.sort_by(|a, b| natural_cmp(&a.to_string_lossy(), &b.to_string_lossy()));
     for entry in entries {
         if entry.is_dir() {
-            walk(&entry, root, units)?;
+            walk(&entry, root, found)?;
         } else if let Some(format) = FORMATS.iter().find(|f| f.probe(&entry)) {
-            units.push(Unit {
+            found.units.push(Unit {
                 format: *format,
                 path: entry,
                 root: root.to_path_buf(),
             });
+        } else if !is_sidecar(&entry) {
+            found.not_read.push(entry);
         }
     }
     Ok(())

@@ -1,21 +1,30 @@
-//! ROS 2 bags in the `sqlite3` storage (`metadata.yaml` plus one or more `.db3` files), the
-//! default from Foxy to Humble. The `topics` table gives names, types and serialization
-//! formats, `messages` the timestamps and CDR payloads; they are fed to the MCAP reader's
-//! episode logic as schema, channel and message records, so mapping, alignment and the CDR
-//! decoders are the same. A bag folder is one episode (a split bag's files in the order
-//! `metadata.yaml` lists them), like one MCAP file.
+//! ROS 2 bag folders (`ros2 bag record`): `metadata.yaml` plus one or more storage files,
+//! one recording however many files `--max-bag-size` or `--max-bag-duration` split it into.
+//! `metadata.yaml` names the storage (`storage_identifier`) and the files
+//! (`relative_file_paths`, each with its `files[].starting_time`); the files are read in
+//! recording order as one log, so episode boundaries and metadata records apply across
+//! them.
+//!
+//! - [`Rosbag2`]: the `sqlite3` storage, the default from Foxy to Humble. The `topics` table
+//!   gives names, types and serialization formats, `messages` the timestamps and CDR
+//!   payloads; they are fed to the log reader as schema, channel and message records.
+//! - [`Rosbag2Mcap`]: the `mcap` storage, the default since Iron: each file is an MCAP log,
+//!   fed record by record through the MCAP reader.
+//!
+//! Either way the mapping, alignment and CDR decoders are the shared log reader's (`log`).
 
 use std::borrow::Cow;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use mcap::records::{MessageHeader, Record, SchemaHeader};
+use serde::Deserialize;
 
 use grifdata_format::SourceFormat;
 
 use super::log::{self, LogScan, PassEnd};
 use super::{Format, Scanned, Sink, Unit};
-use crate::recipe::{Recipe, TopicInfo};
+use crate::recipe::{McapRecipe, Recipe, TopicInfo};
 use crate::skip::Skip;
 
 /// The rosbag2 `sqlite3` storage.
@@ -31,7 +40,7 @@ impl Format for Rosbag2 {
     }
 
     fn probe(&self, path: &Path) -> bool {
-        path.is_dir() && is_bag(path)
+        path.is_dir() && BagInfo::read(path).is_some_and(|b| b.storage == Storage::Sqlite3)
     }
 
     fn scan(
@@ -42,65 +51,276 @@ impl Format for Rosbag2 {
         hash: grifdata_format::SourceHash,
     ) -> Result<Scanned, Skip> {
         let dir = unit.path.as_path();
-        let scan = scan(dir, hash).map_err(|cause| Skip::Unreadable {
+        let unreadable = |cause| Skip::Unreadable {
             format: self.name(),
             cause,
-        })?;
+        };
+        let bag = BagInfo::read(dir).ok_or_else(|| unreadable("no metadata.yaml".into()))?;
+        let scan = scan(dir, &bag, hash).map_err(unreadable)?;
         log::scanned(dir, scan, recipe, fps, &mut |on_record| {
-            feed(dir, &mut |_| {}, on_record)
+            feed(&bag.files, &mut |_| {}, on_record)
         })
     }
 
     fn read(&self, unit: &Unit, scanned: Scanned, cameras: &[usize], sink: &mut dyn Sink) {
         let dir = unit.path.as_path();
+        let files = BagInfo::read(dir).map(|b| b.files).unwrap_or_default();
         log::read(dir, scanned, cameras, sink, &mut |on_bytes, on_record| {
-            feed(dir, on_bytes, on_record)
+            feed(&files, on_bytes, on_record)
         });
+    }
+
+    fn partial_mapping(
+        &self,
+        unit: &Unit,
+        recipe: Option<&Recipe>,
+        fps: u32,
+    ) -> Option<(String, McapRecipe)> {
+        let bag = BagInfo::read(&unit.path)?;
+        let topics = sqlite_topics(&bag).ok()?;
+        log::partial_mapping(&topics, &[], &unit.path, recipe, fps)
     }
 }
 
-/// Whether `dir` is a rosbag2 folder in the sqlite3 storage.
-#[must_use]
-pub fn is_bag(dir: &Path) -> bool {
-    dir.join("metadata.yaml").is_file() && !db3_files(dir).is_empty()
+/// The rosbag2 `mcap` storage: a folder of MCAP files read as one log.
+pub struct Rosbag2Mcap;
+
+impl Format for Rosbag2Mcap {
+    fn name(&self) -> &'static str {
+        "rosbag2 folder (mcap storage)"
+    }
+
+    fn record_format(&self) -> SourceFormat {
+        SourceFormat::Rosbag2Mcap
+    }
+
+    fn probe(&self, path: &Path) -> bool {
+        path.is_dir() && BagInfo::read(path).is_some_and(|b| b.storage == Storage::Mcap)
+    }
+
+    fn scan(
+        &self,
+        unit: &Unit,
+        recipe: Option<&Recipe>,
+        fps: u32,
+        hash: grifdata_format::SourceHash,
+    ) -> Result<Scanned, Skip> {
+        let dir = unit.path.as_path();
+        let unreadable = |cause| Skip::Unreadable {
+            format: self.name(),
+            cause,
+        };
+        let bag = BagInfo::read(dir).ok_or_else(|| unreadable("no metadata.yaml".into()))?;
+        let mut scan = scan_hash(dir, &bag, hash).map_err(unreadable)?;
+        (scan.topics, scan.metadata) = mcap_contents(&bag).map_err(unreadable)?;
+        log::scanned(dir, scan, recipe, fps, &mut |on_record| {
+            feed_mcap(&bag.files, None, on_record)
+        })
+    }
+
+    fn read(&self, unit: &Unit, scanned: Scanned, cameras: &[usize], sink: &mut dyn Sink) {
+        let dir = unit.path.as_path();
+        let files = BagInfo::read(dir).map(|b| b.files).unwrap_or_default();
+        log::read(dir, scanned, cameras, sink, &mut |on_bytes, on_record| {
+            feed_mcap(&files, Some(on_bytes), on_record)
+        });
+    }
+
+    fn partial_mapping(
+        &self,
+        unit: &Unit,
+        recipe: Option<&Recipe>,
+        fps: u32,
+    ) -> Option<(String, McapRecipe)> {
+        let bag = BagInfo::read(&unit.path)?;
+        let (topics, metadata) = mcap_contents(&bag).ok()?;
+        log::partial_mapping(&topics, &metadata, &unit.path, recipe, fps)
+    }
 }
 
-/// The `.db3` files of a bag, in the order `metadata.yaml` lists them (`relative_file_paths`),
-/// then any others it does not list, by name.
-#[must_use]
-pub fn db3_files(dir: &Path) -> Vec<PathBuf> {
-    let mut listed: Vec<PathBuf> = std::fs::read_to_string(dir.join("metadata.yaml"))
-        .map(|text| {
-            let mut out = Vec::new();
-            let mut inside = false;
-            for line in text.lines() {
-                let trimmed = line.trim();
-                if trimmed.starts_with("relative_file_paths:") {
-                    inside = true;
-                } else if inside {
-                    match trimmed.strip_prefix("- ") {
-                        Some(name) => out.push(dir.join(name.trim().trim_matches(['"', '\'']))),
-                        None => inside = false,
-                    }
-                }
+/// The storage plugin a bag was recorded with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Storage {
+    /// `.db3` files.
+    Sqlite3,
+    /// `.mcap` files.
+    Mcap,
+}
+
+/// What a bag folder's `metadata.yaml` says of its files.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub(crate) struct BagInfo {
+    /// The storage.
+    pub(crate) storage: Storage,
+    /// The storage files, in recording order: by `files[].starting_time` where every file
+    /// has one, else as `relative_file_paths` lists them; then any file of the storage's
+    /// extension the list leaves out, by name.
+    pub(crate) files: Vec<PathBuf>,
+}
+
+#[derive(Deserialize)]
+struct MetadataYaml {
+    rosbag2_bagfile_information: Information,
+}
+
+#[derive(Deserialize)]
+struct Information {
+    #[serde(default)]
+    storage_identifier: String,
+    #[serde(default)]
+    relative_file_paths: Vec<String>,
+    #[serde(default)]
+    files: Vec<FileEntry>,
+}
+
+#[derive(Deserialize)]
+struct FileEntry {
+    path: String,
+    #[serde(default)]
+    starting_time: Option<Time>,
+}
+
+#[derive(Deserialize)]
+struct Time {
+    nanoseconds_since_epoch: i64,
+}
+
+impl BagInfo {
+    /// The bag in `dir`, or `None` when `dir` holds no `metadata.yaml` or no storage file.
+    /// A `metadata.yaml` that does not parse still marks a bag: its files are found by
+    /// extension.
+    #[must_use]
+    pub(crate) fn read(dir: &Path) -> Option<Self> {
+        let text = std::fs::read_to_string(dir.join("metadata.yaml")).ok()?;
+        let info = serde_yaml_ng::from_str::<MetadataYaml>(&text)
+            .ok()
+            .map(|m| m.rosbag2_bagfile_information);
+        let by_extension = |ext: &str| -> Vec<PathBuf> {
+            let mut found: Vec<PathBuf> = std::fs::read_dir(dir)
+                .map(|entries| {
+                    entries
+                        .filter_map(Result::ok)
+                        .map(|e| e.path())
+                        .filter(|p| p.is_file() && super::has_extension(p, ext))
+                        .collect()
+                })
+                .unwrap_or_default();
+            found.sort_by(|a, b| super::natural_cmp(&a.to_string_lossy(), &b.to_string_lossy()));
+            found
+        };
+        let storage = match info.as_ref().map(|i| i.storage_identifier.as_str()) {
+            Some("sqlite3") => Storage::Sqlite3,
+            Some("mcap") => Storage::Mcap,
+            _ if !by_extension("db3").is_empty() => Storage::Sqlite3,
+            _ if !by_extension("mcap").is_empty() => Storage::Mcap,
+            _ => return None,
+        };
+        let ext = match storage {
+            Storage::Sqlite3 => "db3",
+            Storage::Mcap => "mcap",
+        };
+        let mut files: Vec<PathBuf> = Vec::new();
+        if let Some(info) = &info {
+            let mut listed: Vec<(Option<i64>, PathBuf)> = info
+                .relative_file_paths
+                .iter()
+                .map(|name| {
+                    let start = info
+                        .files
+                        .iter()
+                        .find(|f| f.path == *name)
+                        .and_then(|f| f.starting_time.as_ref())
+                        .map(|t| t.nanoseconds_since_epoch);
+                    (start, dir.join(name))
+                })
+                .collect();
+            if listed.iter().all(|(start, _)| start.is_some()) {
+                listed.sort_by_key(|(start, _)| *start);
             }
-            out
-        })
-        .unwrap_or_default();
-    // A bag in the mcap storage lists .mcap files: those are read as MCAP logs.
-    listed.retain(|p| p.is_file() && p.extension().is_some_and(|e| e == "db3"));
-    let mut others: Vec<PathBuf> = std::fs::read_dir(dir)
-        .map(|entries| {
-            entries
-                .filter_map(Result::ok)
-                .map(|e| e.path())
-                .filter(|p| p.extension().is_some_and(|e| e == "db3") && !listed.contains(p))
-                .collect()
-        })
-        .unwrap_or_default();
-    others.sort();
-    listed.extend(others);
-    listed
+            files.extend(
+                listed
+                    .into_iter()
+                    .map(|(_, p)| p)
+                    .filter(|p| p.is_file() && super::has_extension(p, ext)),
+            );
+        }
+        for other in by_extension(ext) {
+            if !files.contains(&other) {
+                files.push(other);
+            }
+        }
+        (!files.is_empty()).then_some(Self { storage, files })
+    }
+}
+
+/// The content hash and size of a bag folder: `metadata.yaml` and every storage file, by
+/// name and bytes, streamed (a bag's files may be gigabytes).
+fn scan_hash(
+    dir: &Path,
+    bag: &BagInfo,
+    hash: grifdata_format::SourceHash,
+) -> Result<LogScan, String> {
+    let mut hasher = hash.hasher();
+    let mut size = 0_u64;
+    let mut files = vec![dir.join("metadata.yaml")];
+    files.extend(bag.files.iter().cloned());
+    for file in &files {
+        let mut inner = hash.hasher();
+        size += std::fs::File::open(file)
+            .and_then(|mut f| super::hash_into(&mut f, &mut inner))
+            .map_err(|e| format!("{}: {e}", file.display()))?;
+        let name = file
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        hasher.update(name.as_bytes());
+        hasher.update(&[0]);
+        hasher.update(&inner.digest());
+    }
+    Ok(LogScan {
+        topics: Vec::new(),
+        metadata: Vec::new(),
+        content_hash: hasher.finish(),
+        size,
+    })
+}
+
+/// Feeds the MCAP files of a bag as one log, in order. Each file declares its own schemas
+/// and channels before its messages, so the ids of one file never reach another's. `on_bytes`
+/// is `None` for the scan's look at the first messages (chunks streamed, not validated).
+fn feed_mcap(
+    files: &[PathBuf],
+    mut on_bytes: Option<&mut dyn FnMut(&[u8])>,
+    on_record: &mut dyn FnMut(Record<'_>) -> bool,
+) -> Result<PassEnd, String> {
+    let mut offset = 0_u64;
+    for file in files {
+        let mut stopped = false;
+        let mut wrapped = |record: Record<'_>| {
+            let go_on = on_record(record);
+            stopped |= !go_on;
+            go_on
+        };
+        let end = match on_bytes.as_deref_mut() {
+            Some(on_bytes) => super::mcap::read_records(file, on_bytes, &mut wrapped),
+            None => super::mcap::peek_records(file, &mut wrapped),
+        }
+        .map_err(|e| format!("{}: {e}", file.display()))?;
+        offset += end.offset;
+        if let Some((message, eof)) = end.error {
+            return Ok(PassEnd {
+                offset,
+                error: Some((format!("{}: {message}", file.display()), eof)),
+            });
+        }
+        if stopped {
+            break;
+        }
+    }
+    Ok(PassEnd {
+        offset,
+        error: None,
+    })
 }
 
 fn open(path: &Path) -> Result<rusqlite::Connection, String> {
@@ -124,58 +344,61 @@ fn topics_of(
         .map_err(|e| format!("{}: topics: {e}", path.display()))
 }
 
-/// Topics and content hash of a bag folder (`metadata.yaml` and every `.db3`, by relative
-/// name and bytes).
-pub(crate) fn scan(dir: &Path, hash: grifdata_format::SourceHash) -> Result<LogScan, String> {
-    let mut hasher = hash.hasher();
-    let mut size = 0_u64;
-    let mut files = vec![dir.join("metadata.yaml")];
-    files.extend(db3_files(dir));
-    for file in &files {
-        // Streamed: a bag's .db3 files may be gigabytes.
-        let mut inner = hash.hasher();
-        size += std::fs::File::open(file)
-            .and_then(|mut f| super::hash_into(&mut f, &mut inner))
-            .map_err(|e| format!("{}: {e}", file.display()))?;
-        let name = file
-            .file_name()
-            .map(|n| n.to_string_lossy().into_owned())
-            .unwrap_or_default();
-        hasher.update(name.as_bytes());
-        hasher.update(&[0]);
-        hasher.update(&inner.digest());
-    }
+/// Topics and content hash of a bag folder in the sqlite3 storage.
+fn scan(dir: &Path, bag: &BagInfo, hash: grifdata_format::SourceHash) -> Result<LogScan, String> {
+    let mut scan = scan_hash(dir, bag, hash)?;
+    scan.topics = sqlite_topics(bag)?;
+    Ok(scan)
+}
+
+/// The topics of a bag in the sqlite3 storage, over all its files, by name.
+fn sqlite_topics(bag: &BagInfo) -> Result<Vec<TopicInfo>, String> {
     let mut topics: BTreeMap<String, String> = BTreeMap::new();
-    for file in &files[1..] {
+    for file in &bag.files {
         for (_, name, kind, _) in topics_of(&open(file)?, file)? {
             topics.entry(name).or_insert(kind);
         }
     }
-    Ok(LogScan {
-        topics: topics
-            .into_iter()
-            .map(|(topic, schema_name)| TopicInfo { topic, schema_name })
-            .collect(),
-        metadata: Vec::new(),
-        content_hash: hasher.finish(),
-        size,
-    })
+    Ok(by_name(topics))
+}
+
+/// The topics (by name, over all its files) and metadata records (in recording order) of a
+/// bag in the mcap storage.
+fn mcap_contents(bag: &BagInfo) -> Result<(Vec<TopicInfo>, Vec<log::MetadataRecord>), String> {
+    let mut topics: BTreeMap<String, String> = BTreeMap::new();
+    let mut metadata = Vec::new();
+    for file in &bag.files {
+        let (file_topics, file_metadata) = super::mcap::topics_and_metadata(file)
+            .map_err(|e| format!("{}: {e}", file.display()))?;
+        for t in file_topics {
+            topics.entry(t.topic).or_insert(t.schema_name);
+        }
+        metadata.extend(file_metadata);
+    }
+    Ok((by_name(topics), metadata))
+}
+
+fn by_name(topics: BTreeMap<String, String>) -> Vec<TopicInfo> {
+    topics
+        .into_iter()
+        .map(|(topic, schema_name)| TopicInfo { topic, schema_name })
+        .collect()
 }
 
 /// Feeds the bag's rows as MCAP records: a schema and a channel per topic name (the same id
 /// in every file of a split bag), then the messages of each file by timestamp.
 fn feed(
-    dir: &Path,
+    files: &[PathBuf],
     on_bytes: &mut dyn FnMut(&[u8]),
     on_record: &mut dyn FnMut(Record<'_>) -> bool,
 ) -> Result<PassEnd, String> {
     let mut channel_of_topic: BTreeMap<String, u16> = BTreeMap::new();
     let mut sequence = 0_u32;
     let mut offset = 0_u64;
-    for file in db3_files(dir) {
-        let db = open(&file)?;
+    for file in files {
+        let db = open(file)?;
         let mut local: BTreeMap<i64, u16> = BTreeMap::new();
-        for (id, name, kind, format) in topics_of(&db, &file)? {
+        for (id, name, kind, format) in topics_of(&db, file)? {
             let next = u16::try_from(channel_of_topic.len() + 1)
                 .map_err(|_| format!("{}: more than 65535 topics", file.display()))?;
             let channel = *channel_of_topic.entry(name.clone()).or_insert_with(|| {

@@ -46,6 +46,24 @@ fn first_frame(out: &Path) -> image::RgbImage {
     image::load_from_memory(bytes.value(0)).unwrap().into_rgb8()
 }
 
+/// The dataset's state names and its first stored state row.
+fn first_state(out: &Path) -> (Vec<String>, Vec<f32>) {
+    let dataset = Dataset::open(out).unwrap();
+    let names = dataset.info.features["observation.state"]
+        .names
+        .clone()
+        .unwrap();
+    let file = &dataset.data_files().unwrap()[0];
+    let batch = dataset.frames(file, 16).unwrap().next().unwrap().unwrap();
+    let state = batch.column_by_name("observation.state").unwrap();
+    let row = state.as_fixed_size_list().value(0);
+    let values = row
+        .as_primitive::<arrow_array::types::Float32Type>()
+        .values()
+        .to_vec();
+    (names, values)
+}
+
 /// Where the mapping line says a log's actions come from.
 fn action_phrase(from: &str, topic: Option<&str>) -> String {
     match from {
@@ -121,6 +139,33 @@ fn every_corpus_log_ingests_right_with_no_recipe() {
         if !lines.contains(&camera) {
             fail(format!("the mapping does not say {camera:?}: {lines}"));
         }
+        // The state, by name: every publisher's names, each value under its own name (the
+        // value of that name's latest message at or before the first tick).
+        let (names, row) = first_state(&out);
+        let want_names: Vec<&str> = log["state_names"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|n| n.as_str().unwrap())
+            .collect();
+        if names != want_names {
+            fail(format!("state names {names:?}, expected {want_names:?}"));
+        }
+        for (name, value) in names.iter().zip(&row) {
+            let want = log["state_first_row"][name.as_str()].as_f64().unwrap();
+            if (f64::from(*value) - want).abs() > 1e-6 {
+                fail(format!(
+                    "state {name} at tick 0 is {value}, expected {want}"
+                ));
+            }
+        }
+        if log["state_names"].as_array().unwrap().len() > 7 {
+            // Which publisher each name came from is part of the mapping.
+            let phrase = "state /joint_states 15 by name: [left_gripper] from publisher 1";
+            if !lines.contains(phrase) {
+                fail(format!("the mapping does not say {phrase:?}: {lines}"));
+            }
+        }
         let frame = first_frame(&out);
         let (w, h) = (frame.width(), frame.height());
         for (quadrant, (x, y)) in [
@@ -164,6 +209,7 @@ fn one_and_two_camera_logs_keep_every_episode_in_any_order() {
             .iter()
             .filter(|l| {
                 l["camera_topic"] == two["camera_topic"]
+                    && l["state_names"] == two["state_names"]
                     && l["action_from"] == "array"
                     && l["encoding"] != "mono8"
                     && l["extra_cameras"].as_array().is_some_and(Vec::is_empty)

@@ -1,5 +1,6 @@
-//! ROS 2 bags in the sqlite3 storage, written by the `rosbags` package
-//! (`grifdata-testdata/data/gen/make_rosbag2.py`).
+//! ROS 2 bag folders: the sqlite3 storage, written by the `rosbags` package
+//! (`grifdata-testdata/data/gen/make_rosbag2.py`), and the mcap storage of a real
+//! `ros2 bag record` folder.
 
 use grifdata_format::reader::read_episodes;
 use grifdata_ingest::source::discover;
@@ -8,7 +9,7 @@ use grifdata_ingest::{Silent, ingest};
 #[test]
 fn sqlite_bags_are_found_and_ingest_like_mcap_logs() {
     let root = grifdata_testdata::path("rosbag2");
-    let units = discover(std::slice::from_ref(&root)).unwrap();
+    let units = discover(std::slice::from_ref(&root)).unwrap().units;
     assert_eq!(units.len(), 2, "{units:?}");
     assert!(
         units.iter().all(|u| u.kind() == "rosbag2 folder"),
@@ -57,11 +58,17 @@ fn sqlite_bags_are_found_and_ingest_like_mcap_logs() {
 }
 
 #[test]
-fn a_bag_in_the_mcap_storage_is_still_an_mcap_log() {
+fn a_bag_in_the_mcap_storage_is_one_bag_folder() {
+    // A real `ros2 bag record` folder (rosbag2's own test data): metadata.yaml names the
+    // mcap storage, so the folder is the source, not its .mcap file alone.
     let root = grifdata_testdata::path("third_party/rosbag2/talker");
-    let units = discover(std::slice::from_ref(&root)).unwrap();
+    let found = discover(std::slice::from_ref(&root)).unwrap();
+    let units = &found.units;
     assert!(
-        units.len() == 1 && units[0].kind() == "MCAP log",
+        units.len() == 1
+            && units[0].kind() == "rosbag2 folder (mcap storage)"
+            && units[0].path == root,
         "{units:?}"
     );
+    assert!(found.not_read.is_empty(), "{:?}", found.not_read);
 }
