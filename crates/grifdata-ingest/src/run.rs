@@ -289,17 +289,7 @@ pub fn ingest(options: &IngestOptions, events: &dyn Events) -> Result<IngestRepo
     let discovery = discover(&options.sources)?;
     let not_read_line = discovery.not_read_line();
     let unreadable = discovery.unreadable_recordings();
-    let (units, positions): (Vec<Unit>, Vec<u64>) = discovery
-        .units
-        .into_iter()
-        .enumerate()
-        .filter(|(_, unit)| {
-            options
-                .shard
-                .is_none_or(|s| crate::shard::shard_of(unit, s.count) == s.index)
-        })
-        .map(|(i, unit)| (unit, i as u64))
-        .unzip();
+    let (units, positions) = shard_units(discovery.units, options);
     let total_bytes: u64 = units.iter().map(|u| size_of(&u.path)).sum();
 
     let (known, mut writer) = open_existing(options)?;
@@ -341,20 +331,7 @@ pub fn ingest(options: &IngestOptions, events: &dyn Events) -> Result<IngestRepo
     let cancelled = AtomicBool::new(false);
     let (tx, rx) = mpsc::channel::<Msg>();
     let mut report = IngestReport::default();
-    if let Some(line) = not_read_line {
-        events.line(&line);
-    }
-    for (file, reason) in unreadable {
-        let problem = Problem {
-            file,
-            record: "the whole file".into(),
-            reason,
-            episode_skipped: false,
-        };
-        report.skipped_files += 1;
-        events.problem(&problem);
-        report.problems.push(problem);
-    }
+    report_not_read(not_read_line, unreadable, &mut report, events);
 
     std::thread::scope(|scope| -> Result<(), IngestError> {
         let reader_tx = tx.clone();
@@ -408,6 +385,43 @@ pub fn ingest(options: &IngestOptions, events: &dyn Events) -> Result<IngestRepo
         report.written = Some(summary);
     }
     Ok(report)
+}
+
+/// This run's sources (the shard's, or all) with their positions among all the sources found.
+fn shard_units(all: Vec<Unit>, options: &IngestOptions) -> (Vec<Unit>, Vec<u64>) {
+    all.into_iter()
+        .enumerate()
+        .filter(|(_, unit)| {
+            options
+                .shard
+                .is_none_or(|s| crate::shard::shard_of(unit, s.count) == s.index)
+        })
+        .map(|(i, unit)| (unit, i as u64))
+        .unzip()
+}
+
+/// Says which files under the SOURCE folders the run does not read: recordings it cannot
+/// read where they lie are problems (the run exits 3), the rest one line.
+fn report_not_read(
+    line: Option<String>,
+    unreadable: Vec<(PathBuf, Skip)>,
+    report: &mut IngestReport,
+    events: &dyn Events,
+) {
+    if let Some(line) = line {
+        events.line(&line);
+    }
+    for (file, reason) in unreadable {
+        let problem = Problem {
+            file,
+            record: "the whole file".into(),
+            reason,
+            episode_skipped: false,
+        };
+        report.skipped_files += 1;
+        events.problem(&problem);
+        report.problems.push(problem);
+    }
 }
 
 /// A full disk's error with the space the whole run needs, projected from what it wrote

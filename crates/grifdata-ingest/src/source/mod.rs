@@ -304,19 +304,20 @@ fn is_sidecar(path: &Path) -> bool {
 
 /// The skip for a file that holds a recording grifdata cannot read where it lies.
 fn not_a_source(path: &Path) -> Option<Skip> {
-    let name = path.file_name()?.to_string_lossy().to_lowercase();
-    let kind = if name.ends_with(".db3") {
-        RecordingKind::Db3
-    } else if name.ends_with(".db3.zstd") || name.ends_with(".mcap.zstd") {
-        RecordingKind::CompressedBagFile
-    } else if name.ends_with(".bag") {
-        RecordingKind::Ros1Bag
-    } else if name.contains(".tfrecord") {
-        RecordingKind::TfRecord
-    } else if name.ends_with(".hdf5") || name.ends_with(".h5") {
-        RecordingKind::Hdf5
-    } else {
-        return None;
+    let ext = path.extension()?.to_string_lossy().to_lowercase();
+    let inner = Path::new(path.file_stem()?)
+        .extension()
+        .map(|e| e.to_string_lossy().to_lowercase());
+    let kind = match ext.as_str() {
+        "db3" => RecordingKind::Db3,
+        "zstd" if matches!(inner.as_deref(), Some("db3" | "mcap")) => {
+            RecordingKind::CompressedBagFile
+        }
+        "bag" => RecordingKind::Ros1Bag,
+        "hdf5" | "h5" => RecordingKind::Hdf5,
+        // TFDS shards: `name-train.tfrecord-00000-of-00004`.
+        e if e.starts_with("tfrecord") => RecordingKind::TfRecord,
+        _ => return None,
     };
     Some(Skip::NotASource { kind })
 }
@@ -330,7 +331,7 @@ pub enum RecordingKind {
     CompressedBagFile,
     /// A ROS 1 bag.
     Ros1Bag,
-    /// A TFRecord shard outside a TFDS dataset folder.
+    /// A `TFRecord` shard outside a TFDS dataset folder.
     TfRecord,
     /// An HDF5 file.
     Hdf5,
@@ -385,25 +386,23 @@ pub fn discover(sources: &[PathBuf]) -> Result<Discovery, IngestError> {
             });
         }
         if source.is_file() {
-            match FORMATS.iter().find(|f| f.probe(source)) {
-                Some(format) => found.units.push(Unit {
-                    format: *format,
+            let Some(format) = FORMATS.iter().find(|f| f.probe(source)) else {
+                let message = match not_a_source(source) {
+                    Some(Skip::NotASource { kind }) => {
+                        format!("is {}; {}", kind.describe(), kind.fix())
+                    }
+                    _ => format!("is no source grifdata reads; pass {ACCEPTED}"),
+                };
+                return Err(IngestError::Source {
                     path: source.clone(),
-                    root: source.clone(),
-                }),
-                None => {
-                    let message = match not_a_source(source) {
-                        Some(Skip::NotASource { kind }) => {
-                            format!("is {}; {}", kind.describe(), kind.fix())
-                        }
-                        _ => format!("is no source grifdata reads; pass {ACCEPTED}"),
-                    };
-                    return Err(IngestError::Source {
-                        path: source.clone(),
-                        message,
-                    });
-                }
-            }
+                    message,
+                });
+            };
+            found.units.push(Unit {
+                format: *format,
+                path: source.clone(),
+                root: source.clone(),
+            });
         } else {
             walk(source, source, &mut found)?;
         }

@@ -16,6 +16,7 @@
 //! `--print-config`.
 
 use std::collections::{BTreeMap, BTreeSet, HashMap};
+use std::fmt::Write as _;
 
 use crate::align::NumericStream;
 use crate::cdr::RosMessage;
@@ -297,19 +298,16 @@ impl Census {
                 (Some(c), Some(pc)) => c == pc,
                 _ => p.names == set,
             });
-        let publisher = match found {
-            Some(i) => {
-                self.publishers[i].names.extend(set);
-                i
-            }
-            None => {
-                self.publishers.push(Publisher {
-                    caller: caller.map(str::to_owned),
-                    names: set,
-                    messages: 0,
-                });
-                self.publishers.len() - 1
-            }
+        let publisher = if let Some(i) = found {
+            self.publishers[i].names.extend(set);
+            i
+        } else {
+            self.publishers.push(Publisher {
+                caller: caller.map(str::to_owned),
+                names: set,
+                messages: 0,
+            });
+            self.publishers.len() - 1
         };
         self.publishers[publisher].messages += 1;
         for name in &reading.names {
@@ -382,14 +380,15 @@ impl Census {
                 .collect();
             tail = format!("; the recipe's names [{}] select them", wanted.join(", "));
             if !missing.is_empty() {
-                tail.push_str(&format!(
+                let _ = write!(
+                    tail,
                     " (not seen in the first {} s: {})",
                     CENSUS_WINDOW_NANOS / 1_000_000_000,
                     missing.join(", ")
-                ));
+                );
             }
             if !left.is_empty() {
-                tail.push_str(&format!(", leaving out {}", left.join(", ")));
+                let _ = write!(tail, ", leaving out {}", left.join(", "));
             }
         }
         if parts.is_empty() {

@@ -285,12 +285,15 @@ fn scan_hash(
     })
 }
 
+/// Where a read's bytes go (the content hash and the progress counter).
+type OnBytes<'a> = &'a mut dyn FnMut(&[u8]);
+
 /// Feeds the MCAP files of a bag as one log, in order. Each file declares its own schemas
 /// and channels before its messages, so the ids of one file never reach another's. `on_bytes`
 /// is `None` for the scan's look at the first messages (chunks streamed, not validated).
 fn feed_mcap(
     files: &[PathBuf],
-    mut on_bytes: Option<&mut dyn FnMut(&[u8])>,
+    mut on_bytes: Option<OnBytes<'_>>,
     on_record: &mut dyn FnMut(Record<'_>) -> bool,
 ) -> Result<PassEnd, String> {
     let mut offset = 0_u64;

@@ -64,6 +64,36 @@ fn first_state(out: &Path) -> (Vec<String>, Vec<f32>) {
     (names, values)
 }
 
+/// What is wrong with the state of a log's dataset: it is read by name, so it holds every
+/// publisher's names, each value under its own name (that name's latest message at or
+/// before the first tick), and the mapping says which publisher each came from.
+fn state_problems(log: &Value, out: &Path, lines: &str) -> Vec<String> {
+    let mut problems = Vec::new();
+    let (names, row) = first_state(out);
+    let want_names: Vec<&str> = log["state_names"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|n| n.as_str().unwrap())
+        .collect();
+    if names != want_names {
+        problems.push(format!("state names {names:?}, expected {want_names:?}"));
+    }
+    for (name, value) in names.iter().zip(&row) {
+        let want = log["state_first_row"][name.as_str()].as_f64().unwrap();
+        if (f64::from(*value) - want).abs() > 1e-6 {
+            problems.push(format!("state {name} at tick 0 is {value}, expected {want}"));
+        }
+    }
+    if want_names.len() > 7 {
+        let phrase = "state /joint_states 15 by name: [left_gripper] from publisher 1";
+        if !lines.contains(phrase) {
+            problems.push(format!("the mapping does not say {phrase:?}: {lines}"));
+        }
+    }
+    problems
+}
+
 /// Where the mapping line says a log's actions come from.
 fn action_phrase(from: &str, topic: Option<&str>) -> String {
     match from {
@@ -139,32 +169,8 @@ fn every_corpus_log_ingests_right_with_no_recipe() {
         if !lines.contains(&camera) {
             fail(format!("the mapping does not say {camera:?}: {lines}"));
         }
-        // The state, by name: every publisher's names, each value under its own name (the
-        // value of that name's latest message at or before the first tick).
-        let (names, row) = first_state(&out);
-        let want_names: Vec<&str> = log["state_names"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|n| n.as_str().unwrap())
-            .collect();
-        if names != want_names {
-            fail(format!("state names {names:?}, expected {want_names:?}"));
-        }
-        for (name, value) in names.iter().zip(&row) {
-            let want = log["state_first_row"][name.as_str()].as_f64().unwrap();
-            if (f64::from(*value) - want).abs() > 1e-6 {
-                fail(format!(
-                    "state {name} at tick 0 is {value}, expected {want}"
-                ));
-            }
-        }
-        if log["state_names"].as_array().unwrap().len() > 7 {
-            // Which publisher each name came from is part of the mapping.
-            let phrase = "state /joint_states 15 by name: [left_gripper] from publisher 1";
-            if !lines.contains(phrase) {
-                fail(format!("the mapping does not say {phrase:?}: {lines}"));
-            }
+        for what in state_problems(log, &out, &lines) {
+            fail(what);
         }
         let frame = first_frame(&out);
         let (w, h) = (frame.width(), frame.height());
