@@ -447,3 +447,90 @@ fn every_example_recipe_parses_and_the_teleop_one_matches_inference() {
     assert_eq!(ingest(&[&source], &inferred, &[]).0, Some(0));
     assert_eq!(files(&out), files(&inferred));
 }
+
+#[test]
+fn print_config_works_on_a_source_ingest_would_skip_and_says_what_is_missing() {
+    // rosbag2's own talker bag: String and Log topics, no camera, no state.
+    let output = support::grifdata(&[
+        "ingest",
+        &testdata("third_party/rosbag2/talker"),
+        "--print-config",
+    ]);
+    let (stdout, stderr) = support::texts(&output);
+    assert!(output.status.success(), "{stderr}");
+    for needle in [
+        "ingest would skip it: no camera topic (sensor_msgs/Image or CompressedImage) among 3 topics",
+        "inferred as far as the topics allow: cameras none; state none",
+        "missing: no camera topic",
+        "no state topic (geometry_msgs/PoseStamped or sensor_msgs/JointState)",
+        "# INCOMPLETE (add the missing roles named above",
+    ] {
+        assert!(stdout.contains(needle), "{needle:?} missing in {stdout}");
+    }
+}
+
+#[test]
+fn counts_are_plural_only_where_they_should_be() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("ds");
+    let (code, text) = ingest(
+        &[&testdata("corpus/w1_raw_rgb8_zstd_chunked.mcap")],
+        &out,
+        &[],
+    );
+    assert_eq!(code, Some(0), "{text}");
+    assert!(
+        text.contains("ingested 1 episode (1 labeled, 0 unlabeled)")
+            && text.contains("from 1 source in"),
+        "{text}"
+    );
+}
+
+/// A tmpfs of `kib` KiB mounted at `path` until dropped.
+struct SmallDisk(PathBuf);
+
+impl SmallDisk {
+    fn mount(path: &Path, kib: u32) -> Self {
+        std::fs::create_dir_all(path).unwrap();
+        let status = std::process::Command::new("mount")
+            .args(["-t", "tmpfs", "-o", &format!("size={kib}k"), "tmpfs"])
+            .arg(path)
+            .status()
+            .unwrap();
+        assert!(
+            status.success(),
+            "mounting a {kib} KiB tmpfs needs root (CI runs as root); run the tests as root"
+        );
+        Self(path.to_path_buf())
+    }
+}
+
+impl Drop for SmallDisk {
+    fn drop(&mut self) {
+        let _ = std::process::Command::new("umount").arg(&self.0).status();
+    }
+}
+
+#[test]
+fn a_full_disk_is_named_as_one_and_the_dataset_is_left_as_it_was() {
+    let dir = tempfile::tempdir().unwrap();
+    let disk = SmallDisk::mount(&dir.path().join("disk"), 256);
+    let out = disk.0.join("ds");
+    // A first dataset that fits, then an append that does not: PNG frames of real photos.
+    let small = testdata("corpus/w1_raw_rgb8_zstd_chunked.mcap");
+    let (code, text) = ingest(&[&small], &out, &["--codec", "png"]);
+    assert_eq!(code, Some(0), "{text}");
+    let before = files(&out);
+    let (code, text) = ingest(&[&testdata("bridge_raw")], &out, &["--codec", "png"]);
+    assert_eq!(code, Some(1), "{text}");
+    assert!(
+        text.contains("no space left on device while writing")
+            && text.contains(&out.display().to_string())
+            && text.contains("MB free, about")
+            && text.contains("MB needed")
+            && !text.contains("truncated or not Parquet"),
+        "{text}"
+    );
+    assert_eq!(files(&out), before, "the dataset changed");
+    drop(disk);
+}

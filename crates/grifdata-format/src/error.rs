@@ -168,10 +168,13 @@ impl FormatError {
         if !self.is_no_space() || matches!(self, Self::NoSpace { .. }) {
             return self;
         }
+        // The temporary copy is removed when the writer is dropped: its bytes count as free.
+        let written_bytes = crate::layout::tree_size(staging);
         Self::NoSpace {
             path: target.to_path_buf(),
-            free_bytes: free_bytes(staging.parent().unwrap_or(staging)),
-            written_bytes: crate::layout::tree_size(staging),
+            free_bytes: free_bytes(staging.parent().unwrap_or(staging))
+                .map(|free| free + written_bytes),
+            written_bytes,
             needed_bytes: None,
         }
     }
@@ -207,5 +210,54 @@ impl<T> IoContext<T> for std::io::Result<T> {
             path: path.into(),
             cause: source,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_full_disk_is_recognised_however_deep_in_the_cause() {
+        let full = || std::io::Error::from_raw_os_error(28);
+        let io = FormatError::Io {
+            action: "write",
+            path: "x".into(),
+            cause: full(),
+        };
+        assert!(io.is_no_space());
+        let parquet = FormatError::Parquet {
+            path: "x".into(),
+            cause: parquet::errors::ParquetError::from(full()),
+        };
+        assert!(parquet.is_no_space());
+        let other = FormatError::Io {
+            action: "write",
+            path: "x".into(),
+            cause: std::io::Error::from_raw_os_error(13),
+        };
+        assert!(!other.is_no_space());
+
+        let dir = std::env::temp_dir().join(format!("grifdata-nospace-{}", std::process::id()));
+        std::fs::create_dir_all(dir.join("staging")).unwrap();
+        std::fs::write(dir.join("staging/part.parquet"), vec![0_u8; 2_000_000]).unwrap();
+        let named = parquet.or_no_space(&dir.join("ds"), &dir.join("staging"));
+        let FormatError::NoSpace {
+            written_bytes,
+            free_bytes,
+            ..
+        } = &named
+        else {
+            panic!("{named}")
+        };
+        assert_eq!(*written_bytes, 2_000_000);
+        assert!(free_bytes.is_some_and(|b| b >= 2_000_000));
+        let text = named.to_string();
+        assert!(
+            text.starts_with("no space left on device while writing")
+                && text.contains("2.0 MB written before it filled"),
+            "{text}"
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

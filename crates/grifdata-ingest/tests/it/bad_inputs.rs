@@ -599,7 +599,7 @@ fn a_trajectory_re_saved_by_numpy_2_with_protocol_5_ingests_to_the_same_data() {
 
 /// Collects the lines a run prints.
 #[derive(Default)]
-struct Lines(std::sync::Mutex<Vec<String>>);
+pub(crate) struct Lines(pub(crate) std::sync::Mutex<Vec<String>>);
 
 impl grifdata_format::Progress for Lines {
     fn line(&self, text: &str) {
@@ -925,3 +925,36 @@ impl grifdata_format::Progress for CollectLines {
 }
 
 impl grifdata_ingest::Events for CollectLines {}
+
+#[test]
+fn no_complete_tick_names_each_streams_span() {
+    // The camera's frames all lie 1.23 s before the first state sample (a recorder that
+    // started the state late): the message gives each stream's first and last stamp and the
+    // span the ticks were taken from, so a log problem shows as one.
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("late_state.mcap");
+    let mut log = Log::new(2);
+    log.pose = (0..100).map(|k| 3130 * MS + k * 20 * MS).collect();
+    log.write(&bad);
+    let report = run_with_bad(dir.path(), &bad);
+    let [Skip::NoCompleteTick { ticks_s, streams }] = reasons(&report).as_slice() else {
+        panic!("{}", problem_text(&report));
+    };
+    assert!((ticks_s.1 - 1.8).abs() < 1e-9, "{ticks_s:?}");
+    let span = |topic: &str| {
+        streams
+            .iter()
+            .find(|s| s.topic == topic)
+            .and_then(|s| s.seconds)
+            .unwrap()
+    };
+    let (first, last) = span("/camera/image/compressed");
+    assert!(first.abs() < 1e-9 && (last - 1.9).abs() < 1e-9);
+    let (first, _) = span("/eef_pose");
+    assert!((first - 3.13).abs() < 1e-9, "{first}");
+    let text = problem_text(&report);
+    assert!(
+        text.contains("the ticks span 0.000..1.800 s") && text.contains("/eef_pose 3.130..5.110 s"),
+        "{text}"
+    );
+}

@@ -82,7 +82,9 @@ fn state_problems(log: &Value, out: &Path, lines: &str) -> Vec<String> {
     for (name, value) in names.iter().zip(&row) {
         let want = log["state_first_row"][name.as_str()].as_f64().unwrap();
         if (f64::from(*value) - want).abs() > 1e-6 {
-            problems.push(format!("state {name} at tick 0 is {value}, expected {want}"));
+            problems.push(format!(
+                "state {name} at tick 0 is {value}, expected {want}"
+            ));
         }
     }
     if want_names.len() > 7 {

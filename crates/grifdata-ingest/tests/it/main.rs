@@ -5,6 +5,7 @@ mod bad_inputs;
 mod bridge_pickles;
 mod corpus;
 mod decoders;
+mod discover;
 mod hashes;
 mod mcap_messages;
 mod rosbag2;
