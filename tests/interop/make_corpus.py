@@ -1,4 +1,4 @@
-"""Writes the ROS 2 "generality corpus": small one-episode logs written by the real writers
+"""Writes the ROS "generality corpus": small one-episode logs written by the real writers
 from PyPI, plus expected.json, what a correct ingest must produce for each log.
 
     python3 -m venv /tmp/corpus-venv
@@ -11,6 +11,9 @@ Writers:
   compression (zstd / lz4 / none) and whether the file has a summary section.
 - W2 `rosbags.rosbag2.Writer` -> `w2_sqlite3_*` and `w2_mcap_*` bag folders
   (metadata.yaml + .db3 / .mcap), messages serialized by the rosbags Humble typestore.
+- W3 `rosbags.rosbag1.Writer` -> `w3_*.bag` ROS 1 bags (rosbag format 2.0), uncompressed,
+  bz2 or lz4 chunks (16 KiB, so 2-4 a bag), messages in ROS 1 serialization by the rosbags
+  Noetic typestore (a Header with seq = the message's index on its topic).
 
 Every camera frame shows four flat quadrants (top-left red, top-right green, bottom-left
 blue, bottom-right white) and a 2x2 grey marker that moves along the horizontal centre line.
@@ -41,6 +44,7 @@ from ros2_msgdefs import full_msgdef  # noqa: E402
 import mcap.writer as mcap_writer_mod  # noqa: E402
 import mcap_ros2.writer as ros2_writer_mod  # noqa: E402
 from mcap.writer import CompressionType, IndexType  # noqa: E402
+from rosbags.rosbag1 import Writer as Bag1Writer  # noqa: E402
 from rosbags.rosbag2 import StoragePlugin, Writer as BagWriter  # noqa: E402
 from rosbags.rosbag2.enums import CompressionFormat, CompressionMode  # noqa: E402
 from rosbags.typesys import Stores, get_typestore  # noqa: E402
@@ -59,8 +63,10 @@ JOINTS = [f"joint{i}" for i in range(1, 8)]
 RED, GREEN, BLUE, WHITE, GREY = (255, 0, 0), (0, 255, 0), (0, 0, 255), (255, 255, 255), (128, 128, 128)
 YELLOW = (255, 255, 0)
 TS = get_typestore(Stores.ROS2_HUMBLE)
+TS1 = get_typestore(Stores.ROS1_NOETIC)
 
 WRITER_VERSIONS = {"mcap-ros2-support": "0.6.0", "rosbags": "0.11.9"}
+WRITER_NAMES = {"w1": "mcap-ros2-support", "w2": "rosbags", "w3": "rosbags.rosbag1"}
 CHANNELS = {"rgb8": 3, "bgr8": 3, "mono8": 1, "rgba8": 4, "bgra8": 4}
 
 # ---------------------------------------------------------------------------
@@ -89,6 +95,10 @@ INSTRUCTIONS = iter([
     "put the carrot on the cutting board",
     "put the pear on the plate",
     "place the lemon next to the jar",
+    # W3 (ROS 1 bags), appended so the logs above keep theirs
+    "put the apple in the bowl",
+    "push the red button",
+    "pick up the sponge",
 ])
 
 
@@ -163,6 +173,15 @@ MATRIX = [
       extra=[(WRISTC, "comp", "jpeg", YELLOW)]),
     L("w2_sqlite3_two_cameras", "w2", "sqlite3", CC, "raw", "rgb8", 10, size=SMALL, instr="topic",
       action="array", extra=[(WRIST, "raw", "rgb8", YELLOW)]),
+    # --- W3: rosbags.rosbag1, ROS 1 bags (appended last, as above). compression = the chunks'.
+    L("w3_raw_rgb8_bz2.bag", "w3", "rosbag1", CC, "raw", "rgb8", 10, size=SMALL,
+      chunked=True, compression="bz2", instr="topic", action="array"),
+    L("w3_jpeg_lz4.bag", "w3", "rosbag1", CCC, "comp", "jpeg", 15, jitter=True,
+      chunked=True, compression="lz4", action="twist"),
+    L("w3_raw_bgr8_uncompressed_drop.bag", "w3", "rosbag1", WRIST, "raw", "bgr8", 10, drop=True, size=SMALL,
+      chunked=True, compression="none", instr="topic", action="joint_commands"),
+    L("w3_two_cameras_raw_lz4.bag", "w3", "rosbag1", CC, "raw", "rgb8", 10, size=SMALL,
+      chunked=True, compression="lz4", instr="topic", action="array", extra=[(WRIST, "raw", "rgb8", YELLOW)]),
 ]
 
 ACTION_TOPIC = {"array": "/action", "twist": "/cmd_vel", "joint_commands": "/joint_commands",
@@ -355,12 +374,15 @@ def write_w1(path, spec, events):
 # ---------------------------------------------------------------------------
 # W2: rosbags
 # ---------------------------------------------------------------------------
-def to_rosbags(ros_type, m):
-    T = TS.types
+def to_rosbags(ros_type, m, ts=TS, seq=0):
+    """The rosbags message of `m` in typestore `ts` (a ROS 1 store's Header takes `seq`)."""
+    T = ts.types
     Header, Time = T["std_msgs/msg/Header"], T["builtin_interfaces/msg/Time"]
 
     def hdr(h):
-        return Header(stamp=Time(sec=h["stamp"]["sec"], nanosec=h["stamp"]["nanosec"]), frame_id=h["frame_id"])
+        extra = {"seq": seq} if "seq" in Header.__dataclass_fields__ else {}
+        return Header(**extra, stamp=Time(sec=h["stamp"]["sec"], nanosec=h["stamp"]["nanosec"]),
+                      frame_id=h["frame_id"])
 
     f64 = partial(np.array, dtype=np.float64)
     if ros_type == "sensor_msgs/msg/Image":
@@ -400,6 +422,47 @@ def write_w2(path, spec, events):
 
 
 # ---------------------------------------------------------------------------
+# W3: rosbags.rosbag1
+# ---------------------------------------------------------------------------
+BAG1_COMPRESSION = {"bz2": Bag1Writer.CompressionFormat.BZ2, "lz4": Bag1Writer.CompressionFormat.LZ4}
+
+
+def write_w3(path, spec, events):
+    writer = Bag1Writer(path)
+    if spec["compression"] != "none":
+        writer.set_compression(BAG1_COMPRESSION[spec["compression"]])
+    writer.chunk_threshold = 16 * 1024  # several chunks, so a bag cut short keeps some
+    with writer:
+        conns, seq = {}, {}
+        for log_time, _, topic, ros_type, msg in events:
+            if topic not in conns:
+                conns[topic] = writer.add_connection(topic, ros_type, typestore=TS1)
+            k = seq[topic] = seq.get(topic, -1) + 1
+            writer.write(conns[topic], log_time, TS1.serialize_ros1(to_rosbags(ros_type, msg, TS1, k), ros_type))
+
+
+def bag1_chunks(path):
+    """(chunk count, set of chunk compressions) of a ROS 1 bag, by walking its records."""
+    data = pathlib.Path(path).read_bytes()
+    assert data.startswith(b"#ROSBAG V2.0\n")
+    pos, chunks, comps = 13, 0, set()
+    while pos < len(data):
+        hlen = int.from_bytes(data[pos:pos + 4], "little")
+        header, pos = data[pos + 4:pos + 4 + hlen], pos + 4 + hlen
+        fields, i = {}, 0
+        while i < len(header):
+            flen = int.from_bytes(header[i:i + 4], "little")
+            name, _, value = header[i + 4:i + 4 + flen].partition(b"=")
+            fields[name], i = value, i + 4 + flen
+        dlen = int.from_bytes(data[pos:pos + 4], "little")
+        pos += 4 + dlen
+        if fields.get(b"op") == b"\x05":
+            chunks += 1
+            comps.add(fields[b"compression"].decode())
+    return chunks, comps
+
+
+# ---------------------------------------------------------------------------
 def expected_quadrants(spec):
     q = {"top_left": RED, "top_right": GREEN, "bottom_left": BLUE, "bottom_right": WHITE}
     if spec["msg"] == "raw" and spec["enc"] == "mono8":
@@ -421,12 +484,14 @@ def generate(out):
         path = out / spec["name"]
         if spec["writer"] == "w1":
             write_w1(path, spec, events)
+        elif spec["writer"] == "w3":
+            write_w3(path, spec, events)
         else:
             write_w2(path, spec, events)
-        w1 = spec["writer"] == "w1"
+        w1 = spec["writer"] in ("w1", "w3")
         logs.append({
             "path": spec["name"],
-            "writer": "mcap-ros2-support" if w1 else "rosbags",
+            "writer": WRITER_NAMES[spec["writer"]],
             "storage": spec["storage"],
             "camera_topic": spec["topic"],
             "camera_message": "Image" if spec["msg"] == "raw" else "CompressedImage",
@@ -531,7 +596,16 @@ def check(out):
         msgs = []  # (topic, log_time, obj) where obj has attribute or dict access
         types = {}  # topic -> ros type name, as the reader reports it
         meta = {}
-        if log["writer"] == "mcap-ros2-support":
+        if log["writer"] == "rosbags.rosbag1":
+            from rosbags.rosbag1 import Reader as Bag1Reader
+            with Bag1Reader(path) as reader:
+                for conn, lt, raw in reader.messages():
+                    msgs.append((conn.topic, lt, TS1.deserialize_ros1(raw, conn.msgtype)))
+                    types[conn.topic] = conn.msgtype
+            chunks, comps = bag1_chunks(path)
+            if chunks < 2 or comps != {log["compression"]}:
+                problems.append(f"chunks={chunks} compression {comps}")
+        elif log["writer"] == "mcap-ros2-support":
             decoded = read_mcap(path, log["summary"])
             msgs = [(t, lt, d) for t, _, lt, d in decoded]
             types = {t: s for t, s, _, _ in decoded}

@@ -49,6 +49,8 @@ pub enum SourceFormat {
     BridgeRaw,
     /// A ROS 2 bag folder in the sqlite3 storage (`metadata.yaml` and `.db3` files).
     Rosbag2Sqlite,
+    /// A ROS 1 bag file (rosbag format 2.0, `.bag`).
+    Rosbag1,
     /// Made in memory by a program (tests, generators); `path` names the generator.
     Generated,
 }

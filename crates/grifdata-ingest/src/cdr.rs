@@ -1,12 +1,17 @@
-//! ROS 2 CDR decoding (XCDR1, little and big endian) of the message types a robot log
-//! carries for ingest. Schema names are accepted as `pkg/msg/Type` and `pkg/Type`.
+//! Decoding of the message types a robot log carries for ingest, in the two wire formats
+//! of the same message definitions: ROS 2 CDR (XCDR1, little and big endian; [`decode`]) and
+//! ROS 1 serialization (little endian, packed, `Header` with a `seq`, `time` as two u32;
+//! [`decode_ros1`]). Both give the same [`RosMessage`]. Schema names are accepted as
+//! `pkg/msg/Type` (ROS 2) and `pkg/Type` (ROS 1), normalised by [`canonical_type`] alone.
 
 /// What can go wrong decoding a message.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum CdrError {
     /// The payload ends inside a field.
-    #[error("CDR payload ends at byte {offset} inside {field}; the message is truncated")]
+    #[error("{wire} payload ends at byte {offset} inside {field}; the message is truncated")]
     Truncated {
+        /// The wire format: "CDR" or "ROS 1".
+        wire: &'static str,
         /// Where it ended.
         offset: usize,
         /// The field being read.
@@ -224,6 +229,31 @@ pub fn quaternion_to_rpy(q: [f64; 4]) -> [f64; 3] {
     [roll, pitch, yaw]
 }
 
+/// The message encoding (an MCAP channel's `message_encoding`) of ROS 2 CDR.
+pub const CDR: &str = "cdr";
+/// The message encoding of ROS 1 serialization.
+pub const ROS1: &str = "ros1";
+
+/// Whether payloads in `message_encoding` can be decoded ([`CDR`] or [`ROS1`]).
+#[must_use]
+pub fn is_decodable(message_encoding: &str) -> bool {
+    message_encoding == CDR || message_encoding == ROS1
+}
+
+/// Decodes a payload of `schema_name` in `message_encoding`: [`ROS1`] by [`decode_ros1`],
+/// anything else as CDR by [`decode`].
+pub fn decode_as(
+    message_encoding: &str,
+    schema_name: &str,
+    payload: &[u8],
+) -> Result<Option<RosMessage>> {
+    if message_encoding == ROS1 {
+        decode_ros1(schema_name, payload)
+    } else {
+        decode(schema_name, payload)
+    }
+}
+
 /// `pkg/msg/Type` or `pkg/Type` as `pkg/Type`.
 #[must_use]
 pub fn canonical_type(schema_name: &str) -> String {
@@ -238,12 +268,17 @@ struct Reader<'a> {
     body: &'a [u8],
     position: usize,
     little_endian: bool,
+    /// ROS 1: no alignment, a `seq` in the header, `time` as two u32.
+    ros1: bool,
+    /// Bytes before `body` (the CDR encapsulation header), for offsets in errors.
+    skipped: usize,
 }
 
 impl<'a> Reader<'a> {
     fn new(payload: &'a [u8]) -> Result<Self> {
         if payload.len() < 4 {
             return Err(CdrError::Truncated {
+                wire: "CDR",
                 offset: payload.len(),
                 field: "encapsulation header",
             });
@@ -258,7 +293,27 @@ impl<'a> Reader<'a> {
             body: &payload[4..],
             position: 0,
             little_endian,
+            ros1: false,
+            skipped: 4,
         })
+    }
+
+    fn ros1(payload: &'a [u8]) -> Self {
+        Self {
+            body: payload,
+            position: 0,
+            little_endian: true,
+            ros1: true,
+            skipped: 0,
+        }
+    }
+
+    fn truncated(&self, field: &'static str) -> CdrError {
+        CdrError::Truncated {
+            wire: if self.ros1 { "ROS 1" } else { "CDR" },
+            offset: self.body.len() + self.skipped,
+            field,
+        }
     }
 
     fn bytes(&mut self, n: usize, field: &'static str) -> Result<&'a [u8]> {
@@ -266,18 +321,18 @@ impl<'a> Reader<'a> {
             .position
             .checked_add(n)
             .filter(|e| *e <= self.body.len())
-            .ok_or(CdrError::Truncated {
-                offset: self.body.len() + 4,
-                field,
-            })?;
+            .ok_or_else(|| self.truncated(field))?;
         let slice = &self.body[self.position..end];
         self.position = end;
         Ok(slice)
     }
 
     fn fixed<const N: usize>(&mut self, field: &'static str) -> Result<[u8; N]> {
-        // Primitives align to their size, counted from the end of the header.
-        self.position = self.position.next_multiple_of(N);
+        // CDR primitives align to their size, counted from the end of the header; ROS 1
+        // packs them.
+        if !self.ros1 {
+            self.position = self.position.next_multiple_of(N);
+        }
         let mut out = [0; N];
         out.copy_from_slice(self.bytes(N, field)?);
         if !self.little_endian {
@@ -322,10 +377,7 @@ impl<'a> Reader<'a> {
     fn sequence_length(&mut self, field: &'static str, element: usize) -> Result<usize> {
         let length = self.u32(field)? as usize;
         if length > self.body.len() / element + 1 {
-            return Err(CdrError::Truncated {
-                offset: self.body.len() + 4,
-                field,
-            });
+            return Err(self.truncated(field));
         }
         Ok(length)
     }
@@ -343,10 +395,16 @@ impl<'a> Reader<'a> {
     }
 
     fn header(&mut self) -> Result<i64> {
-        let seconds = self.i32("header.stamp.sec")?;
+        // ROS 1: `uint32 seq`, then `time stamp` as unsigned seconds and nanoseconds.
+        let seconds = if self.ros1 {
+            self.u32("header.seq")?;
+            i64::from(self.u32("header.stamp.secs")?)
+        } else {
+            i64::from(self.i32("header.stamp.sec")?)
+        };
         let nanos = self.u32("header.stamp.nanosec")?;
         self.string("header.frame_id")?;
-        Ok(i64::from(seconds) * 1_000_000_000 + i64::from(nanos))
+        Ok(seconds * 1_000_000_000 + i64::from(nanos))
     }
 
     fn vector3(&mut self, field: &'static str) -> Result<[f64; 3]> {
@@ -357,8 +415,25 @@ impl<'a> Reader<'a> {
 /// Decodes a CDR payload of `schema_name`; `Ok(None)` for types ingest does not use.
 pub fn decode(schema_name: &str, payload: &[u8]) -> Result<Option<RosMessage>> {
     let kind = canonical_type(schema_name);
-    let known = matches!(
-        kind.as_str(),
+    if !is_known(&kind) {
+        return Ok(None);
+    }
+    decode_fields(&kind, &mut Reader::new(payload)?)
+}
+
+/// Decodes a ROS 1 payload of `schema_name` (`pkg/Type`, as a ROS 1 bag names it, or
+/// `pkg/msg/Type`); `Ok(None)` for types ingest does not use.
+pub fn decode_ros1(schema_name: &str, payload: &[u8]) -> Result<Option<RosMessage>> {
+    let kind = canonical_type(schema_name);
+    if !is_known(&kind) {
+        return Ok(None);
+    }
+    decode_fields(&kind, &mut Reader::ros1(payload))
+}
+
+fn is_known(kind: &str) -> bool {
+    matches!(
+        kind,
         "sensor_msgs/Image"
             | "sensor_msgs/CompressedImage"
             | "sensor_msgs/JointState"
@@ -370,12 +445,13 @@ pub fn decode(schema_name: &str, payload: &[u8]) -> Result<Option<RosMessage>> {
             | "std_msgs/Float64MultiArray"
             | "std_msgs/Float32MultiArray"
             | "std_msgs/String"
-    );
-    if !known {
-        return Ok(None);
-    }
-    let mut r = Reader::new(payload)?;
-    let message = match kind.as_str() {
+    )
+}
+
+/// The fields of a message of a known canonical `kind`, in either wire format: the message
+/// definitions are the same in ROS 1 and ROS 2 for every type read here.
+fn decode_fields(kind: &str, r: &mut Reader<'_>) -> Result<Option<RosMessage>> {
+    let message = match kind {
         "sensor_msgs/Image" => RosMessage::Image {
             stamp_nanos: r.header()?,
             height: r.u32("height")?,
@@ -394,10 +470,7 @@ pub fn decode(schema_name: &str, payload: &[u8]) -> Result<Option<RosMessage>> {
             let stamp_nanos = r.header()?;
             let count = r.u32("name")? as usize;
             if count > r.body.len() {
-                return Err(CdrError::Truncated {
-                    offset: payload.len(),
-                    field: "name",
-                });
+                return Err(r.truncated("name"));
             }
             let names = (0..count)
                 .map(|_| r.string("name"))
@@ -507,6 +580,61 @@ mod tests {
         let mut huge = vec![0, 1, 0, 0];
         huge.extend(u32::MAX.to_le_bytes());
         assert!(decode("std_msgs/Float64MultiArray", &huge).is_err());
+    }
+
+    /// A ROS 1 `sensor_msgs/JointState`: packed little endian, a `seq` before the stamp,
+    /// strings without a terminating NUL.
+    fn ros1_joint_state(names: &[&str], position: &[f64]) -> Vec<u8> {
+        let mut out = Vec::new();
+        out.extend(41_u32.to_le_bytes()); // seq
+        out.extend(1_700_000_000_u32.to_le_bytes());
+        out.extend(250_u32.to_le_bytes());
+        out.extend(0_u32.to_le_bytes()); // frame_id ""
+        out.extend((names.len() as u32).to_le_bytes());
+        for name in names {
+            out.extend((name.len() as u32).to_le_bytes());
+            out.extend(name.as_bytes());
+        }
+        out.extend((position.len() as u32).to_le_bytes());
+        for p in position {
+            out.extend(p.to_le_bytes());
+        }
+        out.extend(0_u32.to_le_bytes()); // velocity []
+        out.extend(0_u32.to_le_bytes()); // effort []
+        out
+    }
+
+    #[test]
+    fn ros1_payloads_decode_to_the_same_messages_under_both_spellings() {
+        // "j1" leaves the doubles unaligned: CDR would pad, ROS 1 does not.
+        let payload = ros1_joint_state(&["j1", "joint_two"], &[0.5, -1.25]);
+        let want = RosMessage::JointState {
+            stamp_nanos: 1_700_000_000_000_000_250,
+            names: vec!["j1".into(), "joint_two".into()],
+            position: vec![0.5, -1.25],
+            velocity: Vec::new(),
+            effort: Vec::new(),
+        };
+        for name in ["sensor_msgs/JointState", "sensor_msgs/msg/JointState"] {
+            assert_eq!(decode_ros1(name, &payload).unwrap(), Some(want.clone()));
+            assert_eq!(decode_as(ROS1, name, &payload).unwrap(), Some(want.clone()));
+        }
+        assert_eq!(
+            want.values(None, "joint_states"),
+            Some((vec![0.5, -1.25], vec!["j1".into(), "joint_two".into()]))
+        );
+        let mut text = 5_u32.to_le_bytes().to_vec();
+        text.extend(b"close");
+        assert_eq!(
+            decode_ros1("std_msgs/String", &text).unwrap(),
+            Some(RosMessage::Text("close".into()))
+        );
+        let err = decode_ros1("sensor_msgs/JointState", &payload[..payload.len() - 10]);
+        assert!(
+            matches!(err, Err(CdrError::Truncated { wire: "ROS 1", .. })),
+            "{err:?}"
+        );
+        assert!(is_decodable("ros1") && is_decodable("cdr") && !is_decodable("json"));
     }
 
     #[test]

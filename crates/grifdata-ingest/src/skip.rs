@@ -101,8 +101,10 @@ pub enum Skip {
         /// Cameras that never had a usable frame.
         silent: Vec<String>,
     },
-    /// A mapped topic in an encoding other than CDR.
-    #[error("mapped topic {topic} is encoded as {encoding:?}; grifdata reads ROS 2 CDR")]
+    /// A mapped topic in an encoding other than CDR or ROS 1 serialization.
+    #[error(
+        "mapped topic {topic} is encoded as {encoding:?}; grifdata reads ROS 2 CDR (\"cdr\") and ROS 1 serialization (\"ros1\")"
+    )]
     NotCdr {
         /// The topic.
         topic: String,

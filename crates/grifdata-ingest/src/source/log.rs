@@ -178,7 +178,7 @@ fn first_names(
     let mut state: Vec<Option<Vec<String>>> = vec![None; map.state.len()];
     let mut action: Vec<Option<Vec<String>>> = vec![None; map.action.len()];
     let mut schemas: HashMap<u16, String> = HashMap::new();
-    let mut channels: HashMap<u16, (String, String)> = HashMap::new();
+    let mut channels: HashMap<u16, (String, String, String)> = HashMap::new();
     let mut missing = specs.len();
     let mut on_record = |record: Record<'_>| -> bool {
         match record {
@@ -187,10 +187,10 @@ fn first_names(
             }
             Record::Channel(c) => {
                 let schema = schemas.get(&c.schema_id).cloned().unwrap_or_default();
-                channels.insert(c.id, (c.topic, schema));
+                channels.insert(c.id, (c.topic, schema, c.message_encoding));
             }
             Record::Message { header, data } => {
-                let Some((topic, schema)) = channels.get(&header.channel_id) else {
+                let Some((topic, schema, encoding)) = channels.get(&header.channel_id) else {
                     return true;
                 };
                 for (is_state, i, spec) in &specs {
@@ -202,7 +202,7 @@ fn first_names(
                     if slot.is_some() || &spec.topic != topic {
                         continue;
                     }
-                    if let Ok(Some(message)) = cdr::decode(schema, &data)
+                    if let Ok(Some(message)) = cdr::decode_as(encoding, schema, &data)
                         && let Some((_, names)) = values_of(&message, spec)
                     {
                         *slot = Some(names);
@@ -591,7 +591,7 @@ impl<'p> FileReader<'p> {
                 if channel.roles.is_empty() {
                     return;
                 }
-                if channel.encoding != "cdr" {
+                if !cdr::is_decodable(&channel.encoding) {
                     let topic = channel.topic.clone();
                     let encoding = channel.encoding.clone();
                     if let Some(e) = self.current.as_mut()
@@ -601,7 +601,7 @@ impl<'p> FileReader<'p> {
                     }
                     return;
                 }
-                let decoded = match cdr::decode(&channel.schema, &data) {
+                let decoded = match cdr::decode_as(&channel.encoding, &channel.schema, &data) {
                     Ok(Some(m)) => m,
                     Ok(None) => {
                         let (topic, schema) = (channel.topic.clone(), channel.schema.clone());

@@ -8,6 +8,7 @@
 //!
 //! - [`mcap`]: ROS 2 MCAP files (the episode logic shared with rosbag2 is in `log`).
 //! - [`rosbag2`]: ROS 2 bags in the `sqlite3` storage.
+//! - [`rosbag1`]: ROS 1 bags (`.bag`, rosbag format 2.0).
 //! - [`bridge`]: BridgeData V2 raw trajectory folders.
 //! - [`lang`]: `lang.txt` / sidecar instruction files.
 
@@ -26,11 +27,17 @@ pub mod bridge;
 pub mod lang;
 pub(crate) mod log;
 pub mod mcap;
+pub mod rosbag1;
 pub mod rosbag2;
 
 /// Every format, in probing order: folder formats first (a rosbag2 folder, then a Bridge
 /// trajectory), then file formats.
-pub static FORMATS: &[&dyn Format] = &[&rosbag2::Rosbag2, &bridge::Bridge, &mcap::Mcap];
+pub static FORMATS: &[&dyn Format] = &[
+    &rosbag2::Rosbag2,
+    &bridge::Bridge,
+    &mcap::Mcap,
+    &rosbag1::Rosbag1,
+];
 
 /// One source format.
 pub trait Format: Sync {
@@ -210,6 +217,9 @@ pub fn camera_name(i: usize) -> String {
     format!("image_{i}")
 }
 
+/// What a SOURCE argument can be, for messages about one that is none of them.
+const ACCEPTED: &str = "pass MCAP files (.mcap), ROS 1 bags (.bag), rosbag2 folders, directories of them, or BridgeData raw roots";
+
 /// Finds the sources under the SOURCE arguments, in a deterministic (natural) order.
 ///
 /// # Errors
@@ -221,9 +231,7 @@ pub fn discover(sources: &[PathBuf]) -> Result<Vec<Unit>, IngestError> {
         if !source.exists() {
             return Err(IngestError::Source {
                 path: source.clone(),
-                message:
-                    "does not exist; pass MCAP files, rosbag2 folders, directories of them, or BridgeData raw roots"
-                        .into(),
+                message: format!("does not exist; {ACCEPTED}"),
             });
         }
         if source.is_file() {
@@ -236,7 +244,9 @@ pub fn discover(sources: &[PathBuf]) -> Result<Vec<Unit>, IngestError> {
                 None => {
                     return Err(IngestError::Source {
                         path: source.clone(),
-                        message: "is not an .mcap file; pass MCAP files, rosbag2 folders, directories of them, or BridgeData raw roots".into(),
+                        message: format!(
+                            "is not a file of a format grifdata reads (an MCAP log .mcap or a ROS 1 bag .bag); {ACCEPTED}"
+                        ),
                     });
                 }
             }
@@ -246,7 +256,7 @@ pub fn discover(sources: &[PathBuf]) -> Result<Vec<Unit>, IngestError> {
         if units.len() == before {
             return Err(IngestError::Source {
                 path: source.clone(),
-                message: "holds no .mcap file, no rosbag2 folder (metadata.yaml and .db3 files) and no BridgeData trajectory (a folder with obs_dict.pkl and images0/)".into(),
+                message: "holds no .mcap file, no .bag file, no rosbag2 folder (metadata.yaml and .db3 files) and no BridgeData trajectory (a folder with obs_dict.pkl and images0/)".into(),
             });
         }
     }

@@ -7,4 +7,5 @@ mod corpus;
 mod decoders;
 mod hashes;
 mod mcap_messages;
+mod rosbag1;
 mod rosbag2;
