@@ -204,7 +204,7 @@ fn print_config(args: &IngestArgs, recipe: Option<&Recipe>) -> anyhow::Result<Ou
     }
     let Some((first, mapping)) = first_log else {
         bail!(
-            "--print-config needs an MCAP log or a rosbag2 folder to infer topics from (Bridge folders need no mapping)"
+            "--print-config needs an MCAP log, a ROS 1 bag or a rosbag2 folder to infer topics from (Bridge folders need no mapping)"
         );
     };
     output::data_line(&format!(

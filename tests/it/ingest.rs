@@ -402,6 +402,67 @@ fn print_config_states_every_sources_mapping() {
 }
 
 #[test]
+fn ros1_bags_state_their_mapping_and_a_bag_cut_short_exits_3() {
+    let output = support::grifdata(&[
+        "ingest",
+        &testdata("corpus/w3_two_cameras_raw_lz4.bag"),
+        &testdata("corpus/w3_jpeg_lz4.bag"),
+        "--print-config",
+    ]);
+    let (stdout, stderr) = support::texts(&output);
+    assert!(output.status.success(), "{stderr}");
+    let comments: Vec<&str> = stdout.lines().filter(|l| l.starts_with("# ")).collect();
+    let of = |needle: &str| *comments.iter().find(|l| l.contains(needle)).unwrap();
+    for (bag, parts) in [
+        (
+            "w3_two_cameras_raw_lz4.bag",
+            [
+                "cameras image_0=/camera/color/image_raw, image_1=/wrist/image_raw",
+                "state /joint_states",
+                "action (recorded commands) /action",
+                "instruction topic /task/instruction",
+            ],
+        ),
+        (
+            "w3_jpeg_lz4.bag",
+            [
+                "cameras image_0=/camera/color/image_raw/compressed",
+                "state /joint_states",
+                "action (recorded commands) /cmd_vel",
+                "instruction none",
+            ],
+        ),
+    ] {
+        let line = of(bag);
+        for part in parts {
+            assert!(line.contains(part), "{part}: {line}");
+        }
+    }
+
+    // Cut inside its chunks: the whole chunks ingest, the cut is named, exit status 3.
+    let dir = tempfile::tempdir().unwrap();
+    let bytes = std::fs::read(testdata("corpus/w3_raw_bgr8_uncompressed_drop.bag")).unwrap();
+    let cut = dir.path().join("cut.bag");
+    std::fs::write(&cut, &bytes[..bytes.len() * 3 / 4]).unwrap();
+    let out = dir.path().join("ds");
+    let (code, text) = ingest(&[cut.to_str().unwrap()], &out, &[]);
+    assert_eq!(code, Some(3), "{text}");
+    assert!(
+        text.contains("cut.bag") && text.contains("ends inside"),
+        "{text}"
+    );
+    let m = manifest(&out);
+    assert_eq!(m.episodes.len(), 1, "{text}");
+    assert!((2..11).contains(&m.episodes[0].length), "{:?}", m.episodes);
+    assert_eq!(m.sources[0].format, grifdata_format::SourceFormat::Rosbag1);
+    assert!(validate(&out).unwrap().is_valid());
+    let strict = dir.path().join("strict");
+    let (code, text) = ingest(&[cut.to_str().unwrap()], &strict, &["--strict"]);
+    assert_eq!(code, Some(1), "{text}");
+    assert!(!strict.exists());
+}
+
+#[test]
 fn bad_arguments_name_the_fix() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("ds");

@@ -638,6 +638,36 @@ mod tests {
     }
 
     #[test]
+    fn ros1_arrays_and_twists_are_packed() {
+        // std_msgs/Float32MultiArray: one dimension labelled "gripper", then 2 floats.
+        let mut array = 1_u32.to_le_bytes().to_vec();
+        array.extend(7_u32.to_le_bytes());
+        array.extend(b"gripper");
+        array.extend(2_u32.to_le_bytes()); // size
+        array.extend(1_u32.to_le_bytes()); // stride
+        array.extend(0_u32.to_le_bytes()); // data_offset
+        array.extend(2_u32.to_le_bytes());
+        array.extend(0.5_f32.to_le_bytes());
+        array.extend(1.5_f32.to_le_bytes());
+        let message = decode_ros1("std_msgs/Float32MultiArray", &array)
+            .unwrap()
+            .unwrap();
+        assert_eq!(
+            message.values(None, "action"),
+            Some((vec![0.5, 1.5], vec!["gripper_0".into(), "gripper_1".into()]))
+        );
+        // geometry_msgs/Twist: six doubles, no header.
+        let twist: Vec<u8> = (1..=6).flat_map(|i| f64::from(i).to_le_bytes()).collect();
+        assert_eq!(
+            decode_ros1("geometry_msgs/Twist", &twist).unwrap(),
+            Some(RosMessage::Velocity {
+                linear: [1.0, 2.0, 3.0],
+                angular: [4.0, 5.0, 6.0]
+            })
+        );
+    }
+
+    #[test]
     fn quaternions_become_rpy() {
         let [r, p, y] = quaternion_to_rpy([1.0, 0.0, 0.0, 0.0]);
         assert!(

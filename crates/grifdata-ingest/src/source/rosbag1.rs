@@ -12,6 +12,11 @@
 //! The records are read in file order, chunk by chunk; a file cut short keeps every whole
 //! chunk before the cut (the log reader names the cut), and a chunk that cannot be
 //! decompressed or parsed is named as corrupt.
+//!
+//! Written here rather than on the `rosbag` crate (0.6.3): that crate memory-maps the file
+//! and slices it from the bag header's `index_pos`, so a bag whose recorder never closed it
+//! (`index_pos` 0) or one cut short panics or fails instead of yielding its whole chunks; it
+//! also pins the older C `bzip2` 0.4. The format is small: this file is its whole reader.
 
 use std::borrow::Cow;
 use std::collections::{BTreeMap, HashMap};

@@ -1,5 +1,5 @@
 //! The generality corpus: logs written by the real writers (`mcap-ros2-support`, `rosbags`
-//! in its sqlite3 and mcap storages) over raw and compressed image encodings, chunking,
+//! in its sqlite3 and mcap storages, `rosbags.rosbag1` ROS 1 bags) over raw and compressed image encodings, chunking,
 //! compression, summaries, camera rates, jitter, a dropped frame, instruction sources and
 //! action sources (`tests/interop/make_corpus.py`, listed in `corpus/expected.json`). Every
 //! log ingests with no recipe; the test checks the counts, the labels, the lengths at 5 Hz,
