@@ -182,6 +182,32 @@ fn a_bag_cut_inside_a_chunk_keeps_its_whole_chunks_and_names_the_cut() {
 }
 
 #[test]
+fn a_bag_its_recorder_never_closed_reads_from_its_chunks() {
+    // What a recorder that stopped before closing leaves: the bag header's index_pos is 0
+    // and there is no index section, so the connections are only inside the chunks.
+    let dir = tempfile::tempdir().unwrap();
+    let mut bytes = std::fs::read(corpus("w3_jpeg_lz4.bag")).unwrap();
+    let field = bytes.windows(10).position(|w| w == b"index_pos=").unwrap() + 10;
+    let index_pos = u64::from_le_bytes(bytes[field..field + 8].try_into().unwrap());
+    bytes[field..field + 8].fill(0);
+    bytes.truncate(usize::try_from(index_pos).unwrap());
+    let open = dir.path().join("unindexed.bag");
+    std::fs::write(&open, &bytes).unwrap();
+    let out = dir.path().join("ds");
+    let report = ingest(&options(vec![open], &out), &Silent).unwrap();
+    assert!(report.problems.is_empty(), "{:?}", report.problems);
+    let reference = dir.path().join("reference");
+    ingest(
+        &options(vec![corpus("w3_jpeg_lz4.bag")], &reference),
+        &Silent,
+    )
+    .unwrap();
+    let length = |out: &Path| Manifest::read(out).unwrap().unwrap().episodes[0].length;
+    assert_eq!(length(&out), length(&reference));
+    assert_eq!(state_rows(&out), state_rows(&reference));
+}
+
+#[test]
 fn a_damaged_compressed_chunk_is_named_corrupt_and_skips_the_episode() {
     let dir = tempfile::tempdir().unwrap();
     for name in ["w3_raw_rgb8_bz2.bag", "w3_jpeg_lz4.bag"] {
