@@ -52,6 +52,8 @@ pub enum SourceFormat {
     /// A ROS 2 bag folder in the mcap storage (`metadata.yaml` and `.mcap` files), read as
     /// one recording.
     Rosbag2Mcap,
+    /// A ROS 1 bag file (rosbag format 2.0, `.bag`).
+    Rosbag1,
     /// Made in memory by a program (tests, generators); `path` names the generator.
     Generated,
 }

@@ -107,8 +107,10 @@ pub enum Skip {
         /// Each camera's frames and each state stream's samples, in seconds from tick 0.
         streams: Vec<Span>,
     },
-    /// A mapped topic in an encoding other than CDR.
-    #[error("mapped topic {topic} is encoded as {encoding:?}; grifdata reads ROS 2 CDR")]
+    /// A mapped topic in an encoding other than CDR or ROS 1 serialization.
+    #[error(
+        "mapped topic {topic} is encoded as {encoding:?}; grifdata reads ROS 2 CDR (\"cdr\") and ROS 1 serialization (\"ros1\")"
+    )]
     NotCdr {
         /// The topic.
         topic: String,

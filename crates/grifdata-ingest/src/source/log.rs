@@ -209,7 +209,7 @@ fn first_names(map: &McapRecipe, peek: &mut Peek<'_>) -> FirstNames {
         .collect();
     let mut censuses: Vec<Census> = vec![Census::default(); specs.len()];
     let mut schemas: HashMap<u16, String> = HashMap::new();
-    let mut channels: HashMap<u16, (String, String, Option<String>)> = HashMap::new();
+    let mut channels: HashMap<u16, (String, String, String, Option<String>)> = HashMap::new();
     let mut on_record = |record: Record<'_>| -> bool {
         match record {
             Record::Schema { header, .. } => {
@@ -218,10 +218,11 @@ fn first_names(map: &McapRecipe, peek: &mut Peek<'_>) -> FirstNames {
             Record::Channel(c) => {
                 let schema = schemas.get(&c.schema_id).cloned().unwrap_or_default();
                 let caller = c.metadata.get("callerid").cloned();
-                channels.insert(c.id, (c.topic, schema, caller));
+                channels.insert(c.id, (c.topic, schema, c.message_encoding, caller));
             }
             Record::Message { header, data } => {
-                let Some((topic, schema, caller)) = channels.get(&header.channel_id) else {
+                let Some((topic, schema, encoding, caller)) = channels.get(&header.channel_id)
+                else {
                     return true;
                 };
                 let mut decoded = None;
@@ -230,7 +231,7 @@ fn first_names(map: &McapRecipe, peek: &mut Peek<'_>) -> FirstNames {
                         continue;
                     }
                     if decoded.is_none() {
-                        decoded = Some(cdr::decode(schema, &data));
+                        decoded = Some(cdr::decode_as(encoding, schema, &data));
                     }
                     if let Some(Ok(Some(message))) = &decoded
                         && let Some(reading) = numeric::reading(message, spec)
@@ -650,7 +651,7 @@ impl<'p> FileReader<'p> {
                 if channel.roles.is_empty() {
                     return;
                 }
-                if channel.encoding != "cdr" {
+                if !cdr::is_decodable(&channel.encoding) {
                     let topic = channel.topic.clone();
                     let encoding = channel.encoding.clone();
                     if let Some(e) = self.current.as_mut()
@@ -660,7 +661,7 @@ impl<'p> FileReader<'p> {
                     }
                     return;
                 }
-                let decoded = match cdr::decode(&channel.schema, &data) {
+                let decoded = match cdr::decode_as(&channel.encoding, &channel.schema, &data) {
                     Ok(Some(m)) => m,
                     Ok(None) => {
                         let (topic, schema) = (channel.topic.clone(), channel.schema.clone());

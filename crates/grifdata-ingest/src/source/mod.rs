@@ -8,6 +8,7 @@
 //!
 //! - [`mcap`]: ROS 2 MCAP files (the episode logic shared with rosbag2 is in `log`).
 //! - [`rosbag2`]: ROS 2 bag folders, in the `sqlite3` or the `mcap` storage.
+//! - [`rosbag1`]: ROS 1 bags (`.bag`, rosbag format 2.0).
 //! - [`bridge`]: BridgeData V2 raw trajectory folders.
 //! - [`lang`]: `lang.txt` / sidecar instruction files.
 
@@ -27,6 +28,7 @@ pub mod lang;
 pub(crate) mod log;
 pub mod mcap;
 pub(crate) mod numeric;
+pub mod rosbag1;
 pub mod rosbag2;
 
 /// Every format, in probing order: folder formats first (a rosbag2 folder, then a Bridge
@@ -36,6 +38,7 @@ pub static FORMATS: &[&dyn Format] = &[
     &rosbag2::Rosbag2Mcap,
     &bridge::Bridge,
     &mcap::Mcap,
+    &rosbag1::Rosbag1,
 ];
 
 /// One source format.
@@ -313,7 +316,6 @@ fn not_a_source(path: &Path) -> Option<Skip> {
         "zstd" if matches!(inner.as_deref(), Some("db3" | "mcap")) => {
             RecordingKind::CompressedBagFile
         }
-        "bag" => RecordingKind::Ros1Bag,
         "hdf5" | "h5" => RecordingKind::Hdf5,
         // TFDS shards: `name-train.tfrecord-00000-of-00004`.
         e if e.starts_with("tfrecord") => RecordingKind::TfRecord,
@@ -329,8 +331,6 @@ pub enum RecordingKind {
     Db3,
     /// A rosbag2 storage file compressed whole (`compression_mode: file`).
     CompressedBagFile,
-    /// A ROS 1 bag.
-    Ros1Bag,
     /// A `TFRecord` shard outside a TFDS dataset folder.
     TfRecord,
     /// An HDF5 file.
@@ -346,7 +346,6 @@ impl RecordingKind {
             Self::CompressedBagFile => {
                 "a rosbag2 storage file compressed whole (zstd file compression)"
             }
-            Self::Ros1Bag => "a ROS 1 bag",
             Self::TfRecord => "a TFRecord shard (RLDS)",
             Self::Hdf5 => "an HDF5 file",
         }
@@ -362,8 +361,8 @@ impl RecordingKind {
             Self::CompressedBagFile => {
                 "decompress the bag first (`ros2 bag decompress`), then pass its folder"
             }
-            Self::Ros1Bag | Self::TfRecord | Self::Hdf5 => {
-                "this format is not read yet; convert it to MCAP (for a ROS 1 bag, `mcap convert`)"
+            Self::TfRecord | Self::Hdf5 => {
+                "this format is not read yet; convert it to MCAP or LeRobot"
             }
         }
     }
@@ -423,7 +422,7 @@ pub fn discover(sources: &[PathBuf]) -> Result<Discovery, IngestError> {
 }
 
 /// The sources a user can pass, in words.
-const ACCEPTED: &str = "MCAP files (.mcap), rosbag2 bag folders (metadata.yaml with .db3 or .mcap files), BridgeData raw trajectories (a folder with obs_dict.pkl and images0/), or folders that hold them";
+const ACCEPTED: &str = "MCAP files (.mcap), ROS 1 bags (.bag), rosbag2 bag folders (metadata.yaml with .db3 or .mcap files), BridgeData raw trajectories (a folder with obs_dict.pkl and images0/), or folders that hold them";
 
 fn walk(dir: &Path, root: &Path, found: &mut Discovery) -> Result<(), IngestError> {
     if let Some(format) = FORMATS.iter().find(|f| f.probe(dir)) {

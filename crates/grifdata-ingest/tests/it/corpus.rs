@@ -1,5 +1,5 @@
 //! The generality corpus: logs written by the real writers (`mcap-ros2-support`, `rosbags`
-//! in its sqlite3 and mcap storages) over raw and compressed image encodings, chunking,
+//! in its sqlite3 and mcap storages, `rosbags.rosbag1` ROS 1 bags) over raw and compressed image encodings, chunking,
 //! compression, summaries, camera rates, jitter, a dropped frame, instruction sources and
 //! action sources (`tests/interop/make_corpus.py`, listed in `corpus/expected.json`). Every
 //! log ingests with no recipe; the test checks the counts, the labels, the lengths at 5 Hz,
@@ -88,7 +88,13 @@ fn state_problems(log: &Value, out: &Path, lines: &str) -> Vec<String> {
         }
     }
     if want_names.len() > 7 {
-        let phrase = "state /joint_states 15 by name: [left_gripper] from publisher 1";
+        // A ROS 1 bag names each publisher's node (its connection's callerid); the other
+        // formats record one channel per topic, so a publisher is the set of names it sends.
+        let phrase = if log["storage"] == "rosbag1" {
+            "state /joint_states 15 by name: [left_gripper] from publisher /gripper_driver; [left_joint1, left_joint2, left_joint3, left_joint4, left_joint5, left_joint6, left_joint7] from publisher /left_arm_driver"
+        } else {
+            "state /joint_states 15 by name: [left_gripper] from publisher 1 (messages naming 1); [left_joint1, left_joint2, left_joint3, left_joint4, left_joint5, left_joint6, left_joint7] from publisher 2 (messages naming 7)"
+        };
         if !lines.contains(phrase) {
             problems.push(format!("the mapping does not say {phrase:?}: {lines}"));
         }

@@ -8,4 +8,5 @@ mod decoders;
 mod discover;
 mod hashes;
 mod mcap_messages;
+mod rosbag1;
 mod rosbag2;
