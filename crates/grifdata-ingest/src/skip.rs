@@ -3,6 +3,7 @@
 //! [`Skip`]; tests match on the variant, users read the message and the fix.
 
 use crate::align::Span;
+use crate::error::LogError;
 use crate::pickle::PickleError;
 use crate::source::RecordingKind;
 
@@ -15,7 +16,7 @@ pub enum Skip {
         /// What kind of source it claimed to be ("MCAP log", "rosbag2 folder").
         format: &'static str,
         /// The reader's error.
-        cause: String,
+        cause: LogError,
     },
     /// The file ends inside a record (a recorder that crashed).
     #[error(
@@ -26,16 +27,16 @@ pub enum Skip {
         offset: u64,
         /// Mapped messages kept from the last episode.
         kept: u64,
-        /// The reader's words.
-        cause: String,
+        /// The reader's error.
+        cause: LogError,
     },
     /// Corrupt data in the middle of a file.
     #[error("corrupt data near byte {offset}: {cause}")]
     Corrupt {
         /// Where reading stopped.
         offset: u64,
-        /// The reader's words.
-        cause: String,
+        /// The reader's error.
+        cause: LogError,
     },
     /// No topic of the log can be a camera.
     #[error(
@@ -164,8 +165,8 @@ pub enum Skip {
     /// A message whose CDR cannot be decoded.
     #[error("cannot be decoded: {cause}")]
     Undecodable {
-        /// The decoder's words.
-        cause: String,
+        /// The decoder's error.
+        cause: crate::cdr::CdrError,
     },
     /// A raw image message that cannot hold the frame it declares.
     #[error("{detail}")]

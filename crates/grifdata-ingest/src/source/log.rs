@@ -13,6 +13,7 @@ use super::numeric::{self, Census, Part};
 use super::{EpisodeHandle, EpisodePlan, Layout, Scanned, Sink};
 use crate::align::{self, ActionRule, CameraSelector, NumericStream, TickGrid};
 use crate::cdr::{self, RosMessage};
+use crate::error::LogError;
 use crate::frame::FrameInput;
 use crate::recipe::{
     self, CameraTopic, InstructionSource, McapRecipe, Recipe, StreamTopic, TimeBase, TopicInfo,
@@ -22,13 +23,56 @@ use crate::skip::Skip;
 /// A metadata record.
 pub type MetadataRecord = (String, BTreeMap<String, String>);
 
-/// What a pass over a file ended with.
+/// What a pass over a log's records ended with.
 #[derive(Debug)]
-pub(crate) struct PassEnd {
+pub(crate) enum PassEnd {
+    /// Every record was read, or the caller stopped the pass; `offset` bytes consumed.
+    Done {
+        /// Bytes consumed.
+        offset: u64,
+    },
+    /// The file ends inside a record (a recorder that crashed): what came before is whole.
+    Cut {
+        /// Bytes consumed: the start of the record cut short.
+        offset: u64,
+        /// The reader's error.
+        cause: LogError,
+    },
+    /// Corrupt data before the end: reading stopped there.
+    Corrupt {
+        /// Where reading stopped.
+        offset: u64,
+        /// The reader's error.
+        cause: LogError,
+    },
+}
+
+impl PassEnd {
     /// Bytes consumed.
-    pub(crate) offset: u64,
-    /// The error that stopped it, if any, and whether it was a clean truncation (EOF).
-    pub(crate) error: Option<(String, bool)>,
+    pub(crate) fn offset(&self) -> u64 {
+        match self {
+            Self::Done { offset } | Self::Cut { offset, .. } | Self::Corrupt { offset, .. } => {
+                *offset
+            }
+        }
+    }
+
+    /// The same end `skipped` bytes further on, its error in `path` (a file of a bag folder).
+    pub(crate) fn after(self, skipped: u64, path: &Path) -> Self {
+        match self {
+            Self::Done { offset } => Self::Done {
+                offset: offset + skipped,
+            },
+            Self::Cut { offset, cause } => Self::Cut {
+                offset: offset + skipped,
+                cause: cause.in_file(path),
+            },
+            Self::Corrupt { offset, cause } => Self::Corrupt {
+                offset: offset + skipped,
+                cause: cause.in_file(path),
+            },
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -91,13 +135,13 @@ pub(crate) struct LogScan {
 
 /// Something that feeds a log's records (schemas, channels, messages, metadata) in log
 /// order, and its bytes: the MCAP file reader, the rosbag2 `SQLite` reader.
-pub(crate) type Feed<'f> = dyn FnMut(&mut dyn FnMut(&[u8]), &mut dyn FnMut(Record<'_>) -> bool) -> Result<PassEnd, String>
+pub(crate) type Feed<'f> = dyn FnMut(&mut dyn FnMut(&[u8]), &mut dyn FnMut(Record<'_>) -> bool) -> Result<PassEnd, LogError>
     + 'f;
 
 /// Feeds a log's records from its start until the callback returns false (the scan's look
 /// at the first messages).
 pub(crate) type Peek<'f> =
-    dyn FnMut(&mut dyn FnMut(Record<'_>) -> bool) -> Result<PassEnd, String> + 'f;
+    dyn FnMut(&mut dyn FnMut(Record<'_>) -> bool) -> Result<PassEnd, LogError> + 'f;
 
 /// The topic mapping of a log: the recipe's when it names topics, else inferred from the
 /// log's topics. The one place a mapping is decided: the run and `--print-config` both get
@@ -524,40 +568,32 @@ impl<'p> FileReader<'p> {
                 }
                 return;
             }
-            Ok(PassEnd {
-                offset,
-                error: Some((message, eof)),
-            }) => {
-                if eof {
-                    // A recorder that crashed: keep what was whole, say so.
-                    let kept = self.current.as_ref().map_or(0, |e| e.messages);
-                    ctx.problem(ctx.problem_at(
-                        &format!("data after byte {offset}"),
-                        Skip::Truncated {
-                            offset,
-                            kept,
-                            cause: message,
-                        },
-                        false,
-                    ));
-                } else if let Some(mut episode) = self.current.take() {
-                    episode.failure = Some(Skip::Corrupt {
+            Ok(PassEnd::Cut { offset, cause }) => {
+                // A recorder that crashed: keep what was whole, say so.
+                let kept = self.current.as_ref().map_or(0, |e| e.messages);
+                ctx.problem(ctx.problem_at(
+                    &format!("data after byte {offset}"),
+                    Skip::Truncated {
                         offset,
-                        cause: message,
-                    });
+                        kept,
+                        cause,
+                    },
+                    false,
+                ));
+            }
+            Ok(PassEnd::Corrupt { offset, cause }) => {
+                if let Some(mut episode) = self.current.take() {
+                    episode.failure = Some(Skip::Corrupt { offset, cause });
                     self.finish_episode(episode, ctx, None);
                 } else {
                     ctx.problem(ctx.problem_at(
                         &format!("data near byte {offset}"),
-                        Skip::Corrupt {
-                            offset,
-                            cause: message,
-                        },
+                        Skip::Corrupt { offset, cause },
                         false,
                     ));
                 }
             }
-            Ok(_) => {}
+            Ok(PassEnd::Done { .. }) => {}
         }
         if let Some(episode) = self.current.take() {
             if by_boundary {
@@ -678,9 +714,7 @@ impl<'p> FileReader<'p> {
                                 "topic {} message {} (log time {} ns)",
                                 channel.topic, header.sequence, header.log_time
                             ),
-                            Skip::Undecodable {
-                                cause: e.to_string(),
-                            },
+                            Skip::Undecodable { cause: e },
                             false,
                         ));
                         return;

@@ -14,6 +14,7 @@ use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 
 use super::log::{self, LogScan, PassEnd};
 use super::{Format, Scanned, Sink, Unit};
+use crate::error::LogError;
 use crate::recipe::{McapRecipe, Recipe, TopicInfo};
 use crate::skip::Skip;
 
@@ -76,9 +77,13 @@ impl Format for Mcap {
 pub(crate) fn peek_records(
     path: &Path,
     on_record: &mut dyn FnMut(Record<'_>) -> bool,
-) -> Result<PassEnd, String> {
-    let mut file = std::fs::File::open(path).map_err(|e| format!("cannot open: {e}"))?;
+) -> Result<PassEnd, LogError> {
+    let mut file = open(path)?;
     records_of(&mut file, Chunks::Stream, &mut |_| {}, on_record)
+}
+
+fn open(path: &Path) -> Result<std::fs::File, LogError> {
+    std::fs::File::open(path).map_err(|e| LogError::io("open", None, &e))
 }
 
 /// Feeds every record of `path` to `on_record`, each chunk's CRC checked before its records
@@ -87,7 +92,7 @@ pub(crate) fn read_records(
     path: &Path,
     on_bytes: &mut dyn FnMut(&[u8]),
     on_record: &mut dyn FnMut(Record<'_>) -> bool,
-) -> Result<PassEnd, String> {
+) -> Result<PassEnd, LogError> {
     for_each_record(path, Chunks::Validate, on_bytes, on_record)
 }
 
@@ -97,11 +102,12 @@ fn for_each_record(
     chunks: Chunks,
     on_bytes: &mut dyn FnMut(&[u8]),
     on_record: &mut dyn FnMut(Record<'_>) -> bool,
-) -> Result<PassEnd, String> {
-    let mut file = std::fs::File::open(path).map_err(|e| format!("cannot open: {e}"))?;
+) -> Result<PassEnd, LogError> {
+    let mut file = open(path)?;
     let end = records_of(&mut file, chunks, on_bytes, on_record)?;
     // Whatever stopped the records, the caller sees every byte (the content hash needs them).
-    super::feed_rest(&mut file, on_bytes).map_err(|e| format!("read failed: {e}"))?;
+    super::feed_rest(&mut file, on_bytes)
+        .map_err(|e| LogError::io("read", Some(end.offset()), &e))?;
     Ok(end)
 }
 
@@ -122,7 +128,7 @@ fn records_of(
     chunks: Chunks,
     on_bytes: &mut dyn FnMut(&[u8]),
     on_record: &mut dyn FnMut(Record<'_>) -> bool,
-) -> Result<PassEnd, String> {
+) -> Result<PassEnd, LogError> {
     // Chunk CRCs are checked before a chunk's messages are used, so a corrupt chunk
     // contributes nothing; a file cut short keeps every whole chunk before the cut.
     let options = LinearReaderOptions::default()
@@ -134,7 +140,9 @@ fn records_of(
     if chunks == Chunks::Validate {
         reader
             .add_decompressor(WholeChunkZstd::default())
-            .map_err(|e| format!("cannot set up zstd: {e}"))?;
+            .map_err(|e| LogError::Mcap {
+                message: format!("cannot set up zstd: {e}"),
+            })?;
     }
     let mut offset = 0_u64;
     while let Some(event) = reader.next_event() {
@@ -145,7 +153,7 @@ fn records_of(
                     match file.read(buffer) {
                         Ok(n) => break n,
                         Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
-                        Err(e) => return Err(format!("read failed at byte {offset}: {e}")),
+                        Err(e) => return Err(LogError::io("read", Some(offset), &e)),
                     }
                 };
                 on_bytes(&buffer[..n]);
@@ -156,36 +164,33 @@ fn records_of(
                 match mcap::parse_record(opcode, data) {
                     Ok(record) => {
                         if !on_record(record) {
-                            return Ok(PassEnd {
-                                offset,
-                                error: None,
-                            });
+                            return Ok(PassEnd::Done { offset });
                         }
                     }
                     Err(e) => {
-                        return Ok(PassEnd {
+                        return Ok(PassEnd::Corrupt {
                             offset,
-                            error: Some((
-                                format!("record with opcode {opcode:#04x} cannot be parsed: {e}"),
-                                false,
-                            )),
+                            cause: LogError::McapRecord {
+                                opcode,
+                                message: e.to_string(),
+                            },
                         });
                     }
                 }
             }
             Err(e) => {
-                let eof = matches!(e, mcap::McapError::UnexpectedEof);
-                return Ok(PassEnd {
-                    offset,
-                    error: Some((e.to_string(), eof)),
+                let cause = LogError::Mcap {
+                    message: e.to_string(),
+                };
+                return Ok(if matches!(e, mcap::McapError::UnexpectedEof) {
+                    PassEnd::Cut { offset, cause }
+                } else {
+                    PassEnd::Corrupt { offset, cause }
                 });
             }
         }
     }
-    Ok(PassEnd {
-        offset,
-        error: None,
-    })
+    Ok(PassEnd::Done { offset })
 }
 
 /// The read pass's zstd chunks, decompressed in one call.
@@ -279,10 +284,11 @@ impl mcap::sans_io::decompressor::Decompressor for WholeChunkZstd {
 /// the thread keeps. Channels and metadata come from the summary section when the file has
 /// a complete one (a few positioned reads; no chunk is touched); otherwise from the records
 /// themselves (see [`records_scan`]).
-pub(crate) fn scan(path: &Path, hash: SourceHash) -> Result<LogScan, String> {
-    let mut file = std::fs::File::open(path).map_err(|e| format!("cannot open: {e}"))?;
+pub(crate) fn scan(path: &Path, hash: SourceHash) -> Result<LogScan, LogError> {
+    let mut file = open(path)?;
     let mut hasher = hash.hasher();
-    let size = super::hash_into(&mut file, &mut hasher).map_err(|e| format!("read failed: {e}"))?;
+    let size =
+        super::hash_into(&mut file, &mut hasher).map_err(|e| LogError::io("read", None, &e))?;
     let content_hash = hasher.finish();
     let (topics, metadata) = contents(&mut file, size, path)?;
     Ok(LogScan {
@@ -296,11 +302,11 @@ pub(crate) fn scan(path: &Path, hash: SourceHash) -> Result<LogScan, String> {
 /// The channels (with their schema names) and metadata records of an MCAP file.
 pub(crate) fn topics_and_metadata(
     path: &Path,
-) -> Result<(Vec<TopicInfo>, Vec<log::MetadataRecord>), String> {
-    let mut file = std::fs::File::open(path).map_err(|e| format!("cannot open: {e}"))?;
+) -> Result<(Vec<TopicInfo>, Vec<log::MetadataRecord>), LogError> {
+    let mut file = open(path)?;
     let size = file
         .metadata()
-        .map_err(|e| format!("read failed: {e}"))?
+        .map_err(|e| LogError::io("read the size of", None, &e))?
         .len();
     contents(&mut file, size, path)
 }
@@ -309,7 +315,7 @@ fn contents(
     file: &mut std::fs::File,
     size: u64,
     path: &Path,
-) -> Result<(Vec<TopicInfo>, Vec<log::MetadataRecord>), String> {
+) -> Result<(Vec<TopicInfo>, Vec<log::MetadataRecord>), LogError> {
     let found = match summary_scan(file, size) {
         Some(found) => found,
         None => records_scan(path)?,
@@ -351,7 +357,7 @@ impl Found {
 /// Channels and metadata from the records: every record outside the chunks first (the
 /// summary's repeated channels, every metadata record), then, when no channel was outside
 /// a chunk, a second pass that decompresses them.
-fn records_scan(path: &Path) -> Result<Found, String> {
+fn records_scan(path: &Path) -> Result<Found, LogError> {
     let mut found = Found::default();
     for chunks in [Chunks::Emit, Chunks::Validate] {
         let mut on_record = |record: Record<'_>| {

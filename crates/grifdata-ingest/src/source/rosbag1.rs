@@ -30,6 +30,7 @@ use grifdata_format::{SourceFormat, SourceHash};
 use super::log::{self, LogScan, PassEnd};
 use super::{Format, Scanned, Sink, Unit};
 use crate::cdr;
+use crate::error::LogError;
 use crate::recipe::{Recipe, TopicInfo};
 use crate::skip::Skip;
 
@@ -120,11 +121,27 @@ impl BagError {
         }
     }
 
-    /// The error as the log reader takes it: its words and whether it is a clean cut.
+    /// The error as the log reader takes it: a clean cut, or corrupt data.
     fn into_pass_end(self) -> PassEnd {
-        PassEnd {
-            offset: self.at(),
-            error: Some((self.to_string(), matches!(self, Self::Cut { .. }))),
+        let offset = self.at();
+        let cut = matches!(self, Self::Cut { .. });
+        let cause = self.into();
+        if cut {
+            PassEnd::Cut { offset, cause }
+        } else {
+            PassEnd::Corrupt { offset, cause }
+        }
+    }
+}
+
+impl From<BagError> for LogError {
+    fn from(error: BagError) -> Self {
+        match error {
+            BagError::Open(e) => LogError::io("open", None, &e),
+            BagError::Read { offset, cause } => LogError::io("read", Some(offset), &cause),
+            other => LogError::Bag {
+                message: other.to_string(),
+            },
         }
     }
 }
@@ -155,7 +172,7 @@ impl Format for Rosbag1 {
         let path = unit.path.as_path();
         let scan = scan(path, hash).map_err(|e| Skip::Unreadable {
             format: self.name(),
-            cause: e.to_string(),
+            cause: e.into(),
         })?;
         log::scanned(path, scan, recipe, fps, &mut |on_record| {
             feed(path, &mut |_| {}, on_record)
@@ -494,8 +511,8 @@ fn feed(
     path: &Path,
     on_bytes: &mut dyn FnMut(&[u8]),
     on_record: &mut dyn FnMut(Record<'_>) -> bool,
-) -> Result<PassEnd, String> {
-    let file = std::fs::File::open(path).map_err(|e| BagError::Open(e).to_string())?;
+) -> Result<PassEnd, LogError> {
+    let file = std::fs::File::open(path).map_err(|e| LogError::io("open", None, &e))?;
     let mut input = Input {
         file: BufReader::with_capacity(1 << 20, file),
         on_bytes,
@@ -507,9 +524,8 @@ fn feed(
         sequence: 0,
     };
     Ok(match records(&mut input, &mut emitter) {
-        Ok(()) => PassEnd {
+        Ok(()) => PassEnd::Done {
             offset: input.offset,
-            error: None,
         },
         Err(e) => e.into_pass_end(),
     })
@@ -758,7 +774,7 @@ mod tests {
     #[test]
     fn an_uncompressed_chunk_yields_its_connection_and_messages() {
         let (messages, end) = messages_of(&small_bag("none"));
-        assert!(end.error.is_none(), "{end:?}");
+        assert!(matches!(end, PassEnd::Done { .. }), "{end:?}");
         assert_eq!(messages.len(), 2);
         assert_eq!(messages[0].0, "/task/instruction");
         assert_eq!(messages[0].1, 10_000_000_250);
@@ -773,12 +789,19 @@ mod tests {
         let bag = small_bag("none");
         let (messages, end) = messages_of(&bag[..bag.len() - 3]);
         assert!(messages.is_empty());
-        let (cause, eof) = end.error.unwrap();
-        assert!(eof && cause.contains("inside the chunk"), "{cause}");
+        let PassEnd::Cut { cause, .. } = end else {
+            panic!("{end:?}")
+        };
+        assert!(cause.to_string().contains("inside the chunk"), "{cause}");
         let (_, end) = messages_of(&small_bag("zstd"));
-        let (cause, eof) = end.error.unwrap();
-        assert!(!eof && cause.contains("\"zstd\""), "{cause}");
+        let PassEnd::Corrupt { cause, .. } = end else {
+            panic!("{end:?}")
+        };
+        assert!(cause.to_string().contains("\"zstd\""), "{cause}");
         let (_, end) = messages_of(b"#ROSBAG V1.2\n");
-        assert!(end.error.unwrap().0.contains("format 2.0"));
+        let PassEnd::Corrupt { cause, .. } = end else {
+            panic!("{end:?}")
+        };
+        assert!(cause.to_string().contains("format 2.0"), "{cause}");
     }
 }

@@ -24,6 +24,7 @@ use grifdata_format::SourceFormat;
 
 use super::log::{self, LogScan, PassEnd};
 use super::{Format, Scanned, Sink, Unit};
+use crate::error::LogError;
 use crate::recipe::{McapRecipe, Recipe, TopicInfo};
 use crate::skip::Skip;
 
@@ -55,7 +56,14 @@ impl Format for Rosbag2 {
             format: self.name(),
             cause,
         };
-        let bag = BagInfo::read(dir).ok_or_else(|| unreadable("no metadata.yaml".into()))?;
+        let bag = BagInfo::read(dir).ok_or_else(|| {
+            unreadable(LogError::Io {
+                action: "read",
+                offset: None,
+                kind: std::io::ErrorKind::NotFound,
+                message: "no metadata.yaml with storage files".into(),
+            })
+        })?;
         let scan = scan(dir, &bag, hash).map_err(unreadable)?;
         log::scanned(dir, scan, recipe, fps, &mut |on_record| {
             feed(&bag.files, &mut |_| {}, on_record)
@@ -110,7 +118,14 @@ impl Format for Rosbag2Mcap {
             format: self.name(),
             cause,
         };
-        let bag = BagInfo::read(dir).ok_or_else(|| unreadable("no metadata.yaml".into()))?;
+        let bag = BagInfo::read(dir).ok_or_else(|| {
+            unreadable(LogError::Io {
+                action: "read",
+                offset: None,
+                kind: std::io::ErrorKind::NotFound,
+                message: "no metadata.yaml with storage files".into(),
+            })
+        })?;
         let mut scan = scan_hash(dir, &bag, hash).map_err(unreadable)?;
         (scan.topics, scan.metadata) = mcap_contents(&bag).map_err(unreadable)?;
         log::scanned(dir, scan, recipe, fps, &mut |on_record| {
@@ -259,7 +274,7 @@ fn scan_hash(
     dir: &Path,
     bag: &BagInfo,
     hash: grifdata_format::SourceHash,
-) -> Result<LogScan, String> {
+) -> Result<LogScan, LogError> {
     let mut hasher = hash.hasher();
     let mut size = 0_u64;
     let mut files = vec![dir.join("metadata.yaml")];
@@ -268,7 +283,7 @@ fn scan_hash(
         let mut inner = hash.hasher();
         size += std::fs::File::open(file)
             .and_then(|mut f| super::hash_into(&mut f, &mut inner))
-            .map_err(|e| format!("{}: {e}", file.display()))?;
+            .map_err(|e| LogError::io("read", None, &e).in_file(file))?;
         let name = file
             .file_name()
             .map(|n| n.to_string_lossy().into_owned())
@@ -295,7 +310,7 @@ fn feed_mcap(
     files: &[PathBuf],
     mut on_bytes: Option<OnBytes<'_>>,
     on_record: &mut dyn FnMut(Record<'_>) -> bool,
-) -> Result<PassEnd, String> {
+) -> Result<PassEnd, LogError> {
     let mut offset = 0_u64;
     for file in files {
         let mut stopped = false;
@@ -308,54 +323,58 @@ fn feed_mcap(
             Some(on_bytes) => super::mcap::read_records(file, on_bytes, &mut wrapped),
             None => super::mcap::peek_records(file, &mut wrapped),
         }
-        .map_err(|e| format!("{}: {e}", file.display()))?;
-        offset += end.offset;
-        if let Some((message, eof)) = end.error {
-            return Ok(PassEnd {
-                offset,
-                error: Some((format!("{}: {message}", file.display()), eof)),
-            });
+        .map_err(|e| e.in_file(file))?;
+        let end = end.after(offset, file);
+        offset = end.offset();
+        if !matches!(end, PassEnd::Done { .. }) {
+            return Ok(end);
         }
         if stopped {
             break;
         }
     }
-    Ok(PassEnd {
-        offset,
-        error: None,
-    })
+    Ok(PassEnd::Done { offset })
 }
 
-fn open(path: &Path) -> Result<rusqlite::Connection, String> {
+fn open(path: &Path) -> Result<rusqlite::Connection, LogError> {
     rusqlite::Connection::open_with_flags(path, rusqlite::OpenFlags::SQLITE_OPEN_READ_ONLY)
-        .map_err(|e| format!("{}: cannot open as SQLite: {e}", path.display()))
+        .map_err(|e| sqlite("cannot open as SQLite", &e, path))
+}
+
+/// A `SQLite` error while doing `what` in `path`.
+fn sqlite(what: &'static str, error: &rusqlite::Error, path: &Path) -> LogError {
+    LogError::Sqlite {
+        what,
+        message: error.to_string(),
+    }
+    .in_file(path)
 }
 
 /// `(id, name, type, serialization_format)` of each topic of one `.db3`.
 fn topics_of(
     db: &rusqlite::Connection,
     path: &Path,
-) -> Result<Vec<(i64, String, String, String)>, String> {
+) -> Result<Vec<(i64, String, String, String)>, LogError> {
     let sql = "SELECT id, name, type, serialization_format FROM topics ORDER BY id";
     let mut statement = db
         .prepare(sql)
-        .map_err(|e| format!("{}: no rosbag2 topics table: {e}", path.display()))?;
+        .map_err(|e| sqlite("no rosbag2 topics table", &e, path))?;
     let rows = statement
         .query_map([], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?)))
-        .map_err(|e| format!("{}: topics: {e}", path.display()))?;
+        .map_err(|e| sqlite("topics", &e, path))?;
     rows.collect::<Result<Vec<_>, _>>()
-        .map_err(|e| format!("{}: topics: {e}", path.display()))
+        .map_err(|e| sqlite("topics", &e, path))
 }
 
 /// Topics and content hash of a bag folder in the sqlite3 storage.
-fn scan(dir: &Path, bag: &BagInfo, hash: grifdata_format::SourceHash) -> Result<LogScan, String> {
+fn scan(dir: &Path, bag: &BagInfo, hash: grifdata_format::SourceHash) -> Result<LogScan, LogError> {
     let mut scan = scan_hash(dir, bag, hash)?;
     scan.topics = sqlite_topics(bag)?;
     Ok(scan)
 }
 
 /// The topics of a bag in the sqlite3 storage, over all its files, by name.
-fn sqlite_topics(bag: &BagInfo) -> Result<Vec<TopicInfo>, String> {
+fn sqlite_topics(bag: &BagInfo) -> Result<Vec<TopicInfo>, LogError> {
     let mut topics: BTreeMap<String, String> = BTreeMap::new();
     for file in &bag.files {
         for (_, name, kind, _) in topics_of(&open(file)?, file)? {
@@ -367,12 +386,12 @@ fn sqlite_topics(bag: &BagInfo) -> Result<Vec<TopicInfo>, String> {
 
 /// The topics (by name, over all its files) and metadata records (in recording order) of a
 /// bag in the mcap storage.
-fn mcap_contents(bag: &BagInfo) -> Result<(Vec<TopicInfo>, Vec<log::MetadataRecord>), String> {
+fn mcap_contents(bag: &BagInfo) -> Result<(Vec<TopicInfo>, Vec<log::MetadataRecord>), LogError> {
     let mut topics: BTreeMap<String, String> = BTreeMap::new();
     let mut metadata = Vec::new();
     for file in &bag.files {
-        let (file_topics, file_metadata) = super::mcap::topics_and_metadata(file)
-            .map_err(|e| format!("{}: {e}", file.display()))?;
+        let (file_topics, file_metadata) =
+            super::mcap::topics_and_metadata(file).map_err(|e| e.in_file(file))?;
         for t in file_topics {
             topics.entry(t.topic).or_insert(t.schema_name);
         }
@@ -394,7 +413,7 @@ fn feed(
     files: &[PathBuf],
     on_bytes: &mut dyn FnMut(&[u8]),
     on_record: &mut dyn FnMut(Record<'_>) -> bool,
-) -> Result<PassEnd, String> {
+) -> Result<PassEnd, LogError> {
     let mut channel_of_topic: BTreeMap<String, u16> = BTreeMap::new();
     let mut sequence = 0_u32;
     let mut offset = 0_u64;
@@ -403,7 +422,7 @@ fn feed(
         let mut local: BTreeMap<i64, u16> = BTreeMap::new();
         for (id, name, kind, format) in topics_of(&db, file)? {
             let next = u16::try_from(channel_of_topic.len() + 1)
-                .map_err(|_| format!("{}: more than 65535 topics", file.display()))?;
+                .map_err(|_| LogError::TooManyTopics.in_file(file))?;
             let channel = *channel_of_topic.entry(name.clone()).or_insert_with(|| {
                 let schema = Record::Schema {
                     header: SchemaHeader {
@@ -427,25 +446,28 @@ fn feed(
         }
         let mut statement = db
             .prepare("SELECT topic_id, timestamp, data FROM messages ORDER BY timestamp, id")
-            .map_err(|e| format!("{}: no rosbag2 messages table: {e}", file.display()))?;
+            .map_err(|e| sqlite("no rosbag2 messages table", &e, file))?;
         let mut rows = statement
             .query([])
-            .map_err(|e| format!("{}: messages: {e}", file.display()))?;
+            .map_err(|e| sqlite("messages", &e, file))?;
         loop {
             let row = match rows.next() {
                 Ok(Some(row)) => row,
                 Ok(None) => break,
                 Err(e) => {
-                    return Ok(PassEnd {
+                    return Ok(PassEnd::Corrupt {
                         offset,
-                        error: Some((format!("{}: {e}", file.display()), false)),
+                        cause: sqlite("a message row", &e, file),
                     });
                 }
             };
             let (topic_id, timestamp, data): (i64, i64, Vec<u8>) = (
-                row.get(0).map_err(|e| e.to_string())?,
-                row.get(1).map_err(|e| e.to_string())?,
-                row.get(2).map_err(|e| e.to_string())?,
+                row.get(0)
+                    .map_err(|e| sqlite("a message's topic", &e, file))?,
+                row.get(1)
+                    .map_err(|e| sqlite("a message's timestamp", &e, file))?,
+                row.get(2)
+                    .map_err(|e| sqlite("a message's data", &e, file))?,
             );
             on_bytes(&data);
             offset += data.len() as u64;
@@ -464,15 +486,9 @@ fn feed(
                 data: Cow::Owned(data),
             });
             if !keep_going {
-                return Ok(PassEnd {
-                    offset,
-                    error: None,
-                });
+                return Ok(PassEnd::Done { offset });
             }
         }
     }
-    Ok(PassEnd {
-        offset,
-        error: None,
-    })
+    Ok(PassEnd::Done { offset })
 }

@@ -86,7 +86,12 @@ fn bags_are_found_by_name_and_in_folders_and_other_files_are_refused_by_format()
         .filter(|u| u.kind() == "ROS 1 bag")
         .map(|u| u.path().file_name().unwrap().to_string_lossy().into_owned())
         .collect();
-    let mut want = BAGS.map(str::to_owned).to_vec();
+    // Every bag of the corpus, the shared-joint-state one (read by name) included.
+    let mut want: Vec<String> = BAGS
+        .iter()
+        .chain(&["w3_shared_joint_states_bz2.bag"])
+        .map(|b| (*b).to_owned())
+        .collect();
     want.sort_by(|a, b| grifdata_ingest::source::natural_cmp(a, b));
     assert_eq!(bags, want);
     // A file no format takes: the message names the formats that are read.
