@@ -18,7 +18,7 @@
 //! next one shows it is the latest before a tick, so only selected frames are ever decoded and
 //! an episode never holds its raw images in memory.
 
-use crate::skip::Skip;
+use crate::skip::{Skip, Span};
 
 /// One stream's samples: (time in ns, values).
 pub type Samples = Vec<(i64, Vec<f64>)>;
@@ -213,24 +213,6 @@ pub struct Track<'a> {
     pub shown: &'a [Shown],
     /// Source times of its first and last frame, where it had any.
     pub span: Option<(i64, i64)>,
-}
-
-/// Where a stream's samples lie, in seconds from tick 0 (for messages).
-#[derive(Debug, Clone, PartialEq)]
-pub struct Span {
-    /// The camera's or stream's topic.
-    pub topic: String,
-    /// First and last sample; `None` for a stream without any.
-    pub seconds: Option<(f64, f64)>,
-}
-
-impl std::fmt::Display for Span {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self.seconds {
-            Some((first, last)) => write!(f, "{} {first:.3}..{last:.3} s", self.topic),
-            None => write!(f, "{} no sample", self.topic),
-        }
-    }
 }
 
 /// The aligned low-dimensional part of an episode.

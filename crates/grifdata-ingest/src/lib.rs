@@ -20,6 +20,7 @@ mod error;
 pub mod frame;
 pub mod jpeg;
 mod layout;
+pub mod log_error;
 pub mod pickle;
 pub mod recipe;
 pub mod run;
@@ -27,13 +28,12 @@ pub mod shard;
 mod skip;
 pub mod source;
 
-pub use align::Span;
 pub use error::{IngestError, Problem};
 pub use frame::{Fit, ImageOptions};
 pub use grifdata_format::Silent;
 pub use recipe::Recipe;
 pub use run::{Events, IngestOptions, IngestReport, ingest};
-pub use skip::Skip;
+pub use skip::{Skip, Span};
 
 /// `n` and a noun, plural unless `n` is 1 ("1 episode", "3 episodes").
 #[must_use]

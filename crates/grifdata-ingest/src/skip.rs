@@ -2,10 +2,8 @@
 //! and its fix ([`Skip::fix`]), made here and nowhere else. Readers and the pipeline build a
 //! [`Skip`]; tests match on the variant, users read the message and the fix.
 
-use crate::align::Span;
-use crate::error::LogError;
+use crate::log_error::LogError;
 use crate::pickle::PickleError;
-use crate::source::RecordingKind;
 
 /// The reason an episode, a message or a whole source was skipped.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -360,6 +358,68 @@ impl Skip {
             }
             Self::WidthMismatch { .. } => {
                 "map the same state/action components for every source (a recipe), or ingest it into another dataset; it is skipped".into()
+            }
+        }
+    }
+}
+
+/// Where a stream's samples lie, in seconds from tick 0 (for messages).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Span {
+    /// The camera's or stream's topic.
+    pub topic: String,
+    /// First and last sample; `None` for a stream without any.
+    pub seconds: Option<(f64, f64)>,
+}
+
+impl std::fmt::Display for Span {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self.seconds {
+            Some((first, last)) => write!(f, "{} {first:.3}..{last:.3} s", self.topic),
+            None => write!(f, "{} no sample", self.topic),
+        }
+    }
+}
+
+/// Recordings grifdata does not read as files of their own.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RecordingKind {
+    /// A rosbag2 sqlite3 storage file outside a bag folder.
+    Db3,
+    /// A rosbag2 storage file compressed whole (`compression_mode: file`).
+    CompressedBagFile,
+    /// A `TFRecord` shard outside a TFDS dataset folder.
+    TfRecord,
+    /// An HDF5 file.
+    Hdf5,
+}
+
+impl RecordingKind {
+    /// What it is, in words.
+    #[must_use]
+    pub fn describe(self) -> &'static str {
+        match self {
+            Self::Db3 => "a rosbag2 sqlite3 storage file with no metadata.yaml beside it",
+            Self::CompressedBagFile => {
+                "a rosbag2 storage file compressed whole (zstd file compression)"
+            }
+            Self::TfRecord => "a TFRecord shard (RLDS)",
+            Self::Hdf5 => "an HDF5 file",
+        }
+    }
+
+    /// What to do about it.
+    #[must_use]
+    pub fn fix(self) -> &'static str {
+        match self {
+            Self::Db3 => {
+                "pass its bag folder, the one that holds metadata.yaml (`ros2 bag reindex FOLDER` writes a missing one)"
+            }
+            Self::CompressedBagFile => {
+                "decompress the bag first (`ros2 bag decompress`), then pass its folder"
+            }
+            Self::TfRecord | Self::Hdf5 => {
+                "this format is not read yet; convert it to MCAP or LeRobot"
             }
         }
     }

@@ -13,8 +13,8 @@ use super::numeric::{self, Census, Part};
 use super::{EpisodeHandle, EpisodePlan, Layout, Scanned, Sink};
 use crate::align::{self, ActionRule, CameraSelector, NumericStream, TickGrid};
 use crate::cdr::{self, RosMessage};
-use crate::error::LogError;
 use crate::frame::FrameInput;
+use crate::log_error::LogError;
 use crate::recipe::{
     self, CameraTopic, InstructionSource, McapRecipe, Recipe, StreamTopic, TimeBase, TopicInfo,
 };

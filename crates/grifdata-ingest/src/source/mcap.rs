@@ -14,7 +14,7 @@ use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 
 use super::log::{self, LogScan, PassEnd};
 use super::{Format, Scanned, Sink, Unit};
-use crate::error::LogError;
+use crate::log_error::LogError;
 use crate::recipe::{McapRecipe, Recipe, TopicInfo};
 use crate::skip::Skip;
 

@@ -21,6 +21,7 @@ use crate::align::Shown;
 use crate::error::{IngestError, Problem};
 use crate::frame::FrameInput;
 use crate::recipe::{McapRecipe, Recipe};
+pub use crate::skip::RecordingKind;
 use crate::skip::Skip;
 
 pub mod bridge;
@@ -322,50 +323,6 @@ fn not_a_source(path: &Path) -> Option<Skip> {
         _ => return None,
     };
     Some(Skip::NotASource { kind })
-}
-
-/// Recordings grifdata does not read as files of their own.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum RecordingKind {
-    /// A rosbag2 sqlite3 storage file outside a bag folder.
-    Db3,
-    /// A rosbag2 storage file compressed whole (`compression_mode: file`).
-    CompressedBagFile,
-    /// A `TFRecord` shard outside a TFDS dataset folder.
-    TfRecord,
-    /// An HDF5 file.
-    Hdf5,
-}
-
-impl RecordingKind {
-    /// What it is, in words.
-    #[must_use]
-    pub fn describe(self) -> &'static str {
-        match self {
-            Self::Db3 => "a rosbag2 sqlite3 storage file with no metadata.yaml beside it",
-            Self::CompressedBagFile => {
-                "a rosbag2 storage file compressed whole (zstd file compression)"
-            }
-            Self::TfRecord => "a TFRecord shard (RLDS)",
-            Self::Hdf5 => "an HDF5 file",
-        }
-    }
-
-    /// What to do about it.
-    #[must_use]
-    pub fn fix(self) -> &'static str {
-        match self {
-            Self::Db3 => {
-                "pass its bag folder, the one that holds metadata.yaml (`ros2 bag reindex FOLDER` writes a missing one)"
-            }
-            Self::CompressedBagFile => {
-                "decompress the bag first (`ros2 bag decompress`), then pass its folder"
-            }
-            Self::TfRecord | Self::Hdf5 => {
-                "this format is not read yet; convert it to MCAP or LeRobot"
-            }
-        }
-    }
 }
 
 /// Finds the sources under the SOURCE arguments, in a deterministic (natural) order, and

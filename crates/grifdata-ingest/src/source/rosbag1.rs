@@ -30,7 +30,7 @@ use grifdata_format::{SourceFormat, SourceHash};
 use super::log::{self, LogScan, PassEnd};
 use super::{Format, Scanned, Sink, Unit};
 use crate::cdr;
-use crate::error::LogError;
+use crate::log_error::LogError;
 use crate::recipe::{Recipe, TopicInfo};
 use crate::skip::Skip;
 

@@ -24,7 +24,7 @@ use grifdata_format::SourceFormat;
 
 use super::log::{self, LogScan, PassEnd};
 use super::{Format, Scanned, Sink, Unit};
-use crate::error::LogError;
+use crate::log_error::LogError;
 use crate::recipe::{McapRecipe, Recipe, TopicInfo};
 use crate::skip::Skip;
 
