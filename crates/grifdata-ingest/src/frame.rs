@@ -6,8 +6,83 @@
 use fast_image_resize as fir;
 use grifdata_format::{EncodedImage, ImageCodec};
 
-use crate::jpeg;
 pub use crate::jpeg::Rgb;
+use crate::jpeg::{self, JpegError};
+
+/// Why a frame could not become a stored image.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum FrameError {
+    /// A JPEG that does not decode completely (see [`jpeg`]: cut short or corrupt).
+    #[error("{0}")]
+    Jpeg(JpegError),
+    /// A PNG that does not decode completely: cut short, a bad checksum, bad compressed data.
+    #[error("corrupt PNG ({len} bytes): {detail}")]
+    Png {
+        /// Bytes of the PNG.
+        len: usize,
+        /// The decoder's words.
+        detail: String,
+    },
+    /// Encoded bytes of no image format ingest reads.
+    #[error("{len} bytes that are neither JPEG nor PNG (starts {})", hex(head))]
+    NotAnImage {
+        /// Bytes held.
+        len: usize,
+        /// The first (up to 4) of them.
+        head: Vec<u8>,
+    },
+    /// A raw image in an encoding ingest does not convert.
+    #[error("unknown image encoding {0:?}; supported: {supported}", supported = RAW_ENCODINGS.join(", "))]
+    UnknownEncoding(String),
+    /// A raw image whose row step is shorter than a row of its pixels.
+    #[error("a {width}-pixel {encoding} row needs {row} bytes but the message's step is {step}")]
+    RawStep {
+        /// Columns.
+        width: u32,
+        /// ROS encoding.
+        encoding: String,
+        /// Bytes per row declared.
+        step: u32,
+        /// Bytes a row of pixels takes.
+        row: u64,
+    },
+    /// A raw image message that carries fewer bytes than the frame it declares.
+    #[error(
+        "claims a {width}x{height} {encoding} image (step {step}, {needed} bytes) but carries {got} bytes"
+    )]
+    RawSize {
+        /// Columns.
+        width: u32,
+        /// Rows.
+        height: u32,
+        /// ROS encoding.
+        encoding: String,
+        /// Bytes per row.
+        step: u32,
+        /// Bytes the declared frame takes.
+        needed: u64,
+        /// Bytes carried.
+        got: usize,
+    },
+    /// The resize to the output size failed.
+    #[error("resizing a {width}x{height} frame failed: {detail}")]
+    Resize {
+        /// Columns of the decoded frame.
+        width: u32,
+        /// Rows of the decoded frame.
+        height: u32,
+        /// `fast_image_resize`'s words.
+        detail: String,
+    },
+    /// The stored frame could not be encoded.
+    #[error("encoding the stored frame failed: {0}")]
+    Encode(JpegError),
+}
+
+fn hex(bytes: &[u8]) -> String {
+    let head: Vec<String> = bytes.iter().map(|b| format!("{b:02x}")).collect();
+    head.join(" ")
+}
 
 /// A frame as the source holds it.
 #[derive(Debug, Clone)]
@@ -83,7 +158,7 @@ impl Default for ImageOptions {
 }
 
 /// Decodes a frame to RGB8 at its full size.
-pub fn decode(input: &FrameInput) -> Result<Rgb, String> {
+pub fn decode(input: &FrameInput) -> Result<Rgb, FrameError> {
     decode_with(input, None, jpeg::Decoder::active())
 }
 
@@ -94,7 +169,7 @@ pub fn decode_with(
     input: &FrameInput,
     target: Option<(u32, u32)>,
     decoder: jpeg::Decoder,
-) -> Result<Rgb, String> {
+) -> Result<Rgb, FrameError> {
     match input {
         FrameInput::Encoded(bytes) => decode_encoded(bytes, target, decoder),
         FrameInput::Raw {
@@ -112,13 +187,16 @@ fn decode_encoded(
     bytes: &[u8],
     target: Option<(u32, u32)>,
     decoder: jpeg::Decoder,
-) -> Result<Rgb, String> {
+) -> Result<Rgb, FrameError> {
     if bytes.starts_with(&[0xFF, 0xD8]) {
-        return jpeg::decode(bytes, target, decoder);
+        return jpeg::decode(bytes, target, decoder).map_err(FrameError::Jpeg);
     }
     if bytes.starts_with(b"\x89PNG") {
         let image = image::load_from_memory_with_format(bytes, image::ImageFormat::Png)
-            .map_err(|e| format!("corrupt PNG ({} bytes): {e}", bytes.len()))?
+            .map_err(|e| FrameError::Png {
+                len: bytes.len(),
+                detail: e.to_string(),
+            })?
             .into_rgb8();
         return Ok(Rgb {
             width: image.width(),
@@ -126,18 +204,62 @@ fn decode_encoded(
             pixels: image.into_raw(),
         });
     }
-    let head: Vec<String> = bytes.iter().take(4).map(|b| format!("{b:02x}")).collect();
-    Err(format!(
-        "{} bytes that are neither JPEG nor PNG (starts {})",
-        bytes.len(),
-        head.join(" ")
-    ))
+    Err(FrameError::NotAnImage {
+        len: bytes.len(),
+        head: bytes.iter().take(4).copied().collect(),
+    })
 }
 
 /// Raw ROS encodings ingest understands.
 pub const RAW_ENCODINGS: &[&str] = &[
     "rgb8", "bgr8", "rgba8", "bgra8", "mono8", "mono16", "8UC1", "8UC3", "8UC4",
 ];
+
+/// Bytes a pixel of a raw ROS encoding takes, `None` for one ingest does not convert.
+fn raw_bytes_per_pixel(encoding: &str) -> Option<u32> {
+    match encoding {
+        "rgb8" | "bgr8" | "8UC3" => Some(3),
+        "rgba8" | "bgra8" | "8UC4" => Some(4),
+        "mono8" | "8UC1" => Some(1),
+        "mono16" | "16UC1" => Some(2),
+        _ => None,
+    }
+}
+
+/// Why a raw image message (`sensor_msgs/Image` of `width` x `height` pixels in `encoding`,
+/// `step` bytes a row, `len` bytes of data) cannot hold the frame it declares, if it cannot:
+/// an unknown encoding, fewer than `step * height` bytes (a row at least), a step shorter
+/// than a row.
+#[must_use]
+pub fn raw_image_problem(
+    width: u32,
+    height: u32,
+    encoding: &str,
+    step: u32,
+    len: usize,
+) -> Option<FrameError> {
+    let Some(bytes_per_pixel) = raw_bytes_per_pixel(encoding) else {
+        return Some(FrameError::UnknownEncoding(encoding.to_owned()));
+    };
+    let row = u64::from(width) * u64::from(bytes_per_pixel);
+    let needed = u64::from(step).max(row) * u64::from(height);
+    if width == 0 || height == 0 || (len as u64) < needed {
+        return Some(FrameError::RawSize {
+            width,
+            height,
+            encoding: encoding.to_owned(),
+            step,
+            needed,
+            got: len,
+        });
+    }
+    (u64::from(step) < row).then(|| FrameError::RawStep {
+        width,
+        encoding: encoding.to_owned(),
+        step,
+        row,
+    })
+}
 
 fn raw_to_rgb(
     width: u32,
@@ -146,29 +268,15 @@ fn raw_to_rgb(
     step: u32,
     is_bigendian: bool,
     data: &[u8],
-) -> Result<Rgb, String> {
-    let channels: usize = match encoding {
-        "rgb8" | "bgr8" | "8UC3" => 3,
-        "rgba8" | "bgra8" | "8UC4" => 4,
-        "mono8" | "8UC1" => 1,
-        "mono16" | "16UC1" => 2,
-        other => {
-            return Err(format!(
-                "unknown image encoding {other:?}; supported: {}",
-                RAW_ENCODINGS.join(", ")
-            ));
-        }
-    };
+) -> Result<Rgb, FrameError> {
+    if let Some(problem) = raw_image_problem(width, height, encoding, step, data.len()) {
+        return Err(problem);
+    }
+    // Known to be an encoding ingest converts: checked above.
+    let channels = raw_bytes_per_pixel(encoding).map_or(3, |b| b as usize);
     let (w, h) = (width as usize, height as usize);
     let row = w * channels;
     let step = step as usize;
-    if w == 0 || h == 0 || step < row || data.len() < step * (h - 1) + row {
-        return Err(format!(
-            "{width}x{height} {encoding} image with step {step} needs {} bytes, the message has {}",
-            (step.max(row)) * h,
-            data.len()
-        ));
-    }
     let mut pixels = Vec::with_capacity(w * h * 3);
     for y in 0..h {
         let line = &data[y * step..y * step + row];
@@ -211,7 +319,7 @@ fn raw_to_rgb(
 }
 
 /// Resizes to the output size (Lanczos3, with antialiasing when downscaling).
-pub fn resize(rgb: Rgb, options: &ImageOptions) -> Result<Rgb, String> {
+pub fn resize(rgb: Rgb, options: &ImageOptions) -> Result<Rgb, FrameError> {
     if rgb.width == options.width && rgb.height == options.height {
         return Ok(rgb);
     }
@@ -225,13 +333,18 @@ pub fn resize_from(
     height: u32,
     pixels: &[u8],
     options: &ImageOptions,
-) -> Result<Rgb, String> {
+) -> Result<Rgb, FrameError> {
     thread_local! {
         static RESIZER: std::cell::RefCell<fir::Resizer> =
             std::cell::RefCell::new(fir::Resizer::new());
     }
+    let failed = |detail: String| FrameError::Resize {
+        width,
+        height,
+        detail,
+    };
     let source = fir::images::ImageRef::new(width, height, pixels, fir::PixelType::U8x3)
-        .map_err(|e| format!("bad pixel buffer: {e}"))?;
+        .map_err(|e| failed(format!("bad pixel buffer: {e}")))?;
     let mut target = fir::images::Image::new(options.width, options.height, fir::PixelType::U8x3);
     let mut resize_options =
         fir::ResizeOptions::new().resize_alg(fir::ResizeAlg::Convolution(lanczos3()));
@@ -240,7 +353,7 @@ pub fn resize_from(
     }
     RESIZER
         .with_borrow_mut(|resizer| resizer.resize(&source, &mut target, &resize_options))
-        .map_err(|e| format!("resize failed: {e}"))?;
+        .map_err(|e| failed(e.to_string()))?;
     Ok(Rgb {
         width: options.width,
         height: options.height,
@@ -302,7 +415,7 @@ fn lanczos3_exact(x: f64) -> f64 {
 }
 
 /// Decode, resize and encode one frame, with this process's JPEG decoder.
-pub fn process(input: &FrameInput, options: &ImageOptions) -> Result<EncodedImage, String> {
+pub fn process(input: &FrameInput, options: &ImageOptions) -> Result<EncodedImage, FrameError> {
     process_with(input, options, jpeg::Decoder::active())
 }
 
@@ -311,7 +424,7 @@ pub fn pixels(
     input: &FrameInput,
     options: &ImageOptions,
     decoder: jpeg::Decoder,
-) -> Result<Rgb, String> {
+) -> Result<Rgb, FrameError> {
     let target = Some((options.width, options.height));
     if let FrameInput::Encoded(bytes) = input
         && bytes.starts_with(&[0xFF, 0xD8])
@@ -322,7 +435,8 @@ pub fn pixels(
             static DECODED: std::cell::RefCell<Vec<u8>> = const { std::cell::RefCell::new(Vec::new()) };
         }
         return DECODED.with_borrow_mut(|buffer| {
-            let (width, height) = jpeg::decode_into(bytes, target, decoder, buffer)?;
+            let (width, height) =
+                jpeg::decode_into(bytes, target, decoder, buffer).map_err(FrameError::Jpeg)?;
             if (width, height) == (options.width, options.height) {
                 return Ok(Rgb {
                     width,
@@ -341,8 +455,9 @@ pub fn process_with(
     input: &FrameInput,
     options: &ImageOptions,
     decoder: jpeg::Decoder,
-) -> Result<EncodedImage, String> {
+) -> Result<EncodedImage, FrameError> {
     jpeg::encode(&pixels(input, options, decoder)?, options.codec, decoder)
+        .map_err(FrameError::Encode)
 }
 
 #[cfg(test)]
@@ -397,7 +512,30 @@ mod tests {
             is_bigendian: false,
             data: vec![0; 30],
         };
-        assert!(decode(&short).unwrap_err().contains("the message has 30"));
+        assert!(matches!(
+            decode(&short),
+            Err(FrameError::RawSize {
+                needed: 921_600,
+                got: 30,
+                ..
+            })
+        ));
+        let narrow = FrameInput::Raw {
+            width: 4,
+            height: 1,
+            encoding: "rgb8".into(),
+            step: 8,
+            is_bigendian: false,
+            data: vec![0; 12],
+        };
+        assert!(matches!(
+            decode(&narrow),
+            Err(FrameError::RawStep {
+                row: 12,
+                step: 8,
+                ..
+            })
+        ));
         let yuv = FrameInput::Raw {
             width: 2,
             height: 2,
@@ -406,19 +544,29 @@ mod tests {
             is_bigendian: false,
             data: vec![0; 8],
         };
-        assert!(
-            decode(&yuv)
-                .unwrap_err()
-                .contains("unknown image encoding \"yuv422\"")
+        assert_eq!(
+            decode(&yuv).unwrap_err(),
+            FrameError::UnknownEncoding("yuv422".into())
         );
         let garbage = FrameInput::Encoded(vec![7; 4096]);
+        let error = decode(&garbage).unwrap_err();
+        assert_eq!(
+            error,
+            FrameError::NotAnImage {
+                len: 4096,
+                head: vec![7; 4]
+            }
+        );
         assert!(
-            decode(&garbage)
-                .unwrap_err()
-                .contains("neither JPEG nor PNG")
+            error
+                .to_string()
+                .contains("neither JPEG nor PNG (starts 07 07 07 07)")
         );
         let cut = FrameInput::Encoded(vec![0xFF, 0xD8, 0xFF, 0xE0, 0, 16]);
-        assert!(decode(&cut).unwrap_err().contains("corrupt JPEG"));
+        assert!(matches!(
+            decode(&cut),
+            Err(FrameError::Jpeg(JpegError::Truncated { len: 6, .. }))
+        ));
     }
 
     #[test]

@@ -20,6 +20,25 @@
 //! The two give slightly different pixels (a different IDCT size and upsampling); the test
 //! `decoders::the_decoders_agree_on_the_fixture_frames` bounds the difference. The codec in
 //! use is printed by `grifdata --version`.
+//!
+//! # A frame decodes completely or it is an error
+//!
+//! Both decoders would rather show something than fail: given a JPEG cut short, libjpeg-turbo
+//! warns and zune-jpeg (in its default mode) logs, and both fill the missing rows with grey.
+//! Here a frame is returned only when every MCU row was decoded from the data; anything else
+//! is a [`JpegError`], the same on both decoders:
+//! - **libjpeg-turbo**: every libjpeg warning is an error (`TJFLAG_STOPONWARNING`: "Premature
+//!   end of data segment", "N extraneous bytes before marker", "bad Huffman code" all mean
+//!   the pixels are not what was encoded). A JPEG whose last two bytes are not the end-of-image
+//!   marker (FF D9) is decoded from a copy with the marker appended: libjpeg gives the same
+//!   "Premature end of JPEG file" for a complete scan without its marker and for a cut one,
+//!   but with the marker in place it warns only when the scan itself is short.
+//! - **zune-jpeg**: strict mode, which turns running out of data, Huffman errors and
+//!   markers inside the scan into errors instead of grey rows.
+//!
+//! An error is [`JpegError::Truncated`] when the bytes do not end with the end-of-image
+//! marker (a file or message cut short), else [`JpegError::Corrupt`]. A complete JPEG with
+//! bytes after its end marker, or without the marker, decodes as usual.
 
 use std::sync::OnceLock;
 
@@ -34,6 +53,109 @@ pub struct Rgb {
     pub height: u32,
     /// `width * height * 3` bytes.
     pub pixels: Vec<u8>,
+}
+
+/// The end-of-image marker.
+const EOI: [u8; 2] = [0xFF, 0xD9];
+
+/// Why a JPEG could not be decoded, or a frame not encoded.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum JpegError {
+    /// The bytes stop before the image does: they do not end with the end-of-image marker,
+    /// and the header or the scan ran out of data (a file or message cut short).
+    #[error(
+        "JPEG cut short: its {len} bytes end before the image does, without an end-of-image marker ({decoder}: {detail})"
+    )]
+    Truncated {
+        /// The decoder that found it.
+        decoder: Decoder,
+        /// Bytes of the JPEG.
+        len: usize,
+        /// The decoder's words.
+        detail: String,
+    },
+    /// Bytes that are not a valid JPEG stream: a bad header, a bad Huffman code, a marker
+    /// or extra bytes inside the scan, a scan that stops before its end marker.
+    #[error("corrupt JPEG ({len} bytes; {decoder}: {detail})")]
+    Corrupt {
+        /// The decoder that found it.
+        decoder: Decoder,
+        /// Bytes of the JPEG.
+        len: usize,
+        /// The decoder's words.
+        detail: String,
+    },
+    /// A header whose image would not decode to `width * height` RGB pixels (a colour
+    /// space zune-jpeg cannot convert).
+    #[error("JPEG of {width}x{height} decodes to {got:?} bytes, not the {needed} of RGB")]
+    OutputSize {
+        /// Columns.
+        width: u32,
+        /// Rows.
+        height: u32,
+        /// Bytes RGB needs.
+        needed: usize,
+        /// Bytes the decoder would write.
+        got: Option<usize>,
+    },
+    /// libjpeg-turbo asked for in a build without it.
+    #[error("this build has no libjpeg-turbo")]
+    NotBuilt,
+    /// libjpeg-turbo could not make a codec handle (out of memory).
+    #[error("libjpeg-turbo could not make a codec handle")]
+    NoHandle,
+    /// A pixel buffer of another size than its image.
+    #[error("{got} bytes of pixels for a {width}x{height} RGB image")]
+    PixelCount {
+        /// Columns.
+        width: u32,
+        /// Rows.
+        height: u32,
+        /// Bytes held.
+        got: usize,
+    },
+    /// Dimensions the codec cannot represent.
+    #[error("a {width}x{height} frame is too large to encode")]
+    TooLarge {
+        /// Columns.
+        width: u32,
+        /// Rows.
+        height: u32,
+    },
+    /// The encoder failed.
+    #[error("encoding a {width}x{height} frame failed: {detail}")]
+    Encode {
+        /// Columns.
+        width: u32,
+        /// Rows.
+        height: u32,
+        /// The encoder's words.
+        detail: String,
+    },
+}
+
+impl JpegError {
+    /// The error for a decode of `bytes` that failed with the decoder's words `detail`:
+    /// [`Self::Truncated`] when the bytes do not end with the end-of-image marker, else
+    /// [`Self::Corrupt`].
+    fn failed(decoder: Decoder, bytes: &[u8], detail: impl std::fmt::Display) -> Self {
+        // zune-jpeg quotes some of its messages and ends others with a newline.
+        let detail = detail.to_string().trim().trim_matches('"').to_owned();
+        let len = bytes.len();
+        if bytes.ends_with(&EOI) {
+            Self::Corrupt {
+                decoder,
+                len,
+                detail,
+            }
+        } else {
+            Self::Truncated {
+                decoder,
+                len,
+                detail,
+            }
+        }
+    }
 }
 
 /// Which JPEG decoder the frame path uses.
@@ -77,6 +199,15 @@ impl Decoder {
     }
 }
 
+impl std::fmt::Display for Decoder {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Self::Turbo => "libjpeg-turbo",
+            Self::Rust => "zune-jpeg",
+        })
+    }
+}
+
 /// The largest DCT scaling denominator (1, 2, 4 or 8) whose output still has at least
 /// `target` pixels in both dimensions; 1 when there is no target or it is larger.
 #[must_use]
@@ -94,7 +225,11 @@ pub fn draft_denominator(width: u32, height: u32, target: Option<(u32, u32)>) ->
 /// Decodes a JPEG to RGB8. libjpeg-turbo decodes at a DCT-reduced size when `target`
 /// allows one (the output is then at least `target` in both dimensions, not exactly it);
 /// the pure-Rust decoder always at full size.
-pub fn decode(bytes: &[u8], target: Option<(u32, u32)>, decoder: Decoder) -> Result<Rgb, String> {
+pub fn decode(
+    bytes: &[u8],
+    target: Option<(u32, u32)>,
+    decoder: Decoder,
+) -> Result<Rgb, JpegError> {
     let mut pixels = Vec::new();
     let (width, height) = decode_into(bytes, target, decoder, &mut pixels)?;
     Ok(Rgb {
@@ -106,20 +241,21 @@ pub fn decode(bytes: &[u8], target: Option<(u32, u32)>, decoder: Decoder) -> Res
 
 /// [`decode`] into a buffer the caller keeps: `pixels` is resized to the decoded image
 /// (`width * height * 3` bytes) and overwritten, so a buffer reused frame after frame costs
-/// neither an allocation nor zeroing. Returns the decoded width and height.
+/// neither an allocation nor zeroing. Returns the decoded width and height; on an error the
+/// buffer's contents are unspecified.
 pub fn decode_into(
     bytes: &[u8],
     target: Option<(u32, u32)>,
     decoder: Decoder,
     pixels: &mut Vec<u8>,
-) -> Result<(u32, u32), String> {
+) -> Result<(u32, u32), JpegError> {
     match decoder {
         #[cfg(grifdata_turbojpeg)]
         Decoder::Turbo => turbo::decode_into(bytes, target, pixels),
         #[cfg(not(grifdata_turbojpeg))]
         Decoder::Turbo => {
             let _ = (target, pixels);
-            Err("this build has no libjpeg-turbo".into())
+            Err(JpegError::NotBuilt)
         }
         Decoder::Rust => zune_decode_into(bytes, pixels),
     }
@@ -129,56 +265,172 @@ pub fn decode_into(
 /// subsampling as jpeg-encoder: 4:4:4 from quality 90, else 4:2:0); otherwise by
 /// jpeg-encoder. Either way the histogram is of the stored bytes as
 /// `grifdata_format::decode_rgb` reads them, so `validate` can check the statistics exactly.
-pub fn encode(rgb: &Rgb, codec: ImageCodec, decoder: Decoder) -> Result<EncodedImage, String> {
+pub fn encode(rgb: &Rgb, codec: ImageCodec, decoder: Decoder) -> Result<EncodedImage, JpegError> {
     match codec {
         ImageCodec::Jpeg { quality } => {
             EncodedImage::from_encoded(encode_jpeg(rgb, quality, decoder)?)
         }
         ImageCodec::Png => EncodedImage::encode_rgb(&rgb.pixels, rgb.width, rgb.height, codec),
     }
-    .map_err(|e| e.to_string())
+    .map_err(|e| encode_failed(rgb, e))
+}
+
+fn encode_failed(rgb: &Rgb, e: impl std::fmt::Display) -> JpegError {
+    JpegError::Encode {
+        width: rgb.width,
+        height: rgb.height,
+        detail: e.to_string(),
+    }
 }
 
 /// The JPEG bytes [`encode`] stores, without the histogram (`benches/ingest.rs` times the
 /// frame path with and without it).
-pub fn encode_jpeg(rgb: &Rgb, quality: u8, decoder: Decoder) -> Result<Vec<u8>, String> {
+pub fn encode_jpeg(rgb: &Rgb, quality: u8, decoder: Decoder) -> Result<Vec<u8>, JpegError> {
     #[cfg(grifdata_turbojpeg)]
     if decoder == Decoder::Turbo {
         return turbo::encode(rgb, quality);
     }
     let _ = decoder;
     grifdata_format::encode_jpeg(&rgb.pixels, rgb.width, rgb.height, quality)
-        .map_err(|e| e.to_string())
+        .map_err(|e| encode_failed(rgb, e))
 }
 
-fn corrupt(bytes: &[u8], e: impl std::fmt::Display) -> String {
-    format!("corrupt JPEG ({} bytes): {e}", bytes.len())
-}
-
-fn zune_decode_into(bytes: &[u8], pixels: &mut Vec<u8>) -> Result<(u32, u32), String> {
+/// zune-jpeg in strict mode: where its default mode logs a premature end of data, a bad
+/// Huffman code or a marker inside the scan and fills the rest with grey, strict mode
+/// returns the error.
+///
+/// A baseline JPEG is read as its scan without the end-of-image marker, followed by
+/// [`ONE_BITS`] ([`Padded`]: no copy). Meeting the marker inside the scan, zune-jpeg would
+/// decode the rest from zero bits without a word, even in strict mode; meeting the end of
+/// the data, it pads with up to 4 zero bytes before it fails, so the loss of the last bytes
+/// would go unseen. One bits instead are no Huffman code (JPEG has no all-ones code), so a
+/// scan that needs a single bit more than it has, cut short or thrown off by a damaged
+/// byte, fails there, as libjpeg-turbo's "premature end of data segment" does; a complete
+/// scan never reads them. A progressive JPEG is read as it is: strict mode requires the
+/// end marker after its last scan, which a JPEG cut short does not have.
+fn zune_decode_into(bytes: &[u8], pixels: &mut Vec<u8>) -> Result<(u32, u32), JpegError> {
+    let failed = |e| JpegError::failed(Decoder::Rust, bytes, e);
+    let input = if is_progressive(bytes) {
+        Padded {
+            data: bytes,
+            pad: &[],
+            position: 0,
+        }
+    } else {
+        Padded {
+            data: bytes.strip_suffix(&EOI).unwrap_or(bytes),
+            pad: &ONE_BITS,
+            position: 0,
+        }
+    };
     let options = zune_core::options::DecoderOptions::new_fast()
+        .set_strict_mode(true)
         .jpeg_set_out_colorspace(zune_core::colorspace::ColorSpace::RGB);
-    let mut decoder = zune_jpeg::JpegDecoder::new_with_options(
-        zune_core::bytestream::ZCursor::new(bytes),
-        options,
-    );
-    decoder.decode_headers().map_err(|e| corrupt(bytes, e))?;
-    let (width, height) = decoder
-        .dimensions()
-        .ok_or_else(|| "JPEG without dimensions".to_owned())?;
+    let mut decoder = zune_jpeg::JpegDecoder::new_with_options(input, options);
+    decoder.decode_headers().map_err(failed)?;
+    let Some((width, height)) = decoder.dimensions() else {
+        return Err(JpegError::failed(
+            Decoder::Rust,
+            bytes,
+            "a header without dimensions",
+        ));
+    };
     let (width, height) = (width as u32, height as u32);
     let size = width as usize * height as usize * 3;
     if decoder.output_buffer_size() != Some(size) {
-        return Err(format!(
-            "JPEG decodes to {:?} bytes for {width}x{height} RGB",
-            decoder.output_buffer_size()
-        ));
+        return Err(JpegError::OutputSize {
+            width,
+            height,
+            needed: size,
+            got: decoder.output_buffer_size(),
+        });
     }
     if pixels.len() != size {
         pixels.resize(size, 0);
     }
-    decoder.decode_into(pixels).map_err(|e| corrupt(bytes, e))?;
+    decoder.decode_into(pixels).map_err(failed)?;
     Ok((width, height))
+}
+
+/// 128 entropy-coded one bits (sixteen 0xFF bytes, each stuffed with a 0x00), read after a
+/// baseline scan: see [`zune_decode_into`].
+const ONE_BITS: [u8; 32] = [
+    0xFF, 0, 0xFF, 0, 0xFF, 0, 0xFF, 0, 0xFF, 0, 0xFF, 0, 0xFF, 0, 0xFF, 0, 0xFF, 0, 0xFF, 0, 0xFF,
+    0, 0xFF, 0, 0xFF, 0, 0xFF, 0, 0xFF, 0, 0xFF, 0,
+];
+
+/// `data` and then `pad`, read as one stream (zune-jpeg reads any `BufRead + Seek`).
+struct Padded<'a> {
+    data: &'a [u8],
+    pad: &'static [u8],
+    position: usize,
+}
+
+impl Padded<'_> {
+    /// The bytes from the position to the end of the part it is in.
+    fn rest(&self) -> &[u8] {
+        match self.position.checked_sub(self.data.len()) {
+            None => &self.data[self.position..],
+            Some(into_pad) => self.pad.get(into_pad..).unwrap_or_default(),
+        }
+    }
+}
+
+impl std::io::Read for Padded<'_> {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        let rest = self.rest();
+        let n = rest.len().min(buf.len());
+        buf[..n].copy_from_slice(&rest[..n]);
+        self.position += n;
+        Ok(n)
+    }
+}
+
+impl std::io::BufRead for Padded<'_> {
+    fn fill_buf(&mut self) -> std::io::Result<&[u8]> {
+        Ok(self.rest())
+    }
+
+    fn consume(&mut self, amount: usize) {
+        self.position += amount;
+    }
+}
+
+impl std::io::Seek for Padded<'_> {
+    fn seek(&mut self, to: std::io::SeekFrom) -> std::io::Result<u64> {
+        let end = self.data.len() + self.pad.len();
+        let (base, offset) = match to {
+            std::io::SeekFrom::Start(n) => (0, i64::try_from(n).unwrap_or(i64::MAX)),
+            std::io::SeekFrom::End(n) => (end, n),
+            std::io::SeekFrom::Current(n) => (self.position, n),
+        };
+        let target = isize::try_from(offset)
+            .ok()
+            .and_then(|offset| base.checked_add_signed(offset))
+            .ok_or_else(|| std::io::Error::other("seek outside the JPEG"))?;
+        self.position = target.min(end);
+        Ok(self.position as u64)
+    }
+}
+
+/// Whether the frame header of a JPEG is progressive (SOF2, SOF6, SOF10 or SOF14), from its
+/// marker segments; false when none is found before the data runs out.
+fn is_progressive(bytes: &[u8]) -> bool {
+    let mut at = 2;
+    while let (Some(&0xFF), Some(&marker), Some(high), Some(low)) = (
+        bytes.get(at),
+        bytes.get(at + 1),
+        bytes.get(at + 2),
+        bytes.get(at + 3),
+    ) {
+        match marker {
+            0xC2 | 0xC6 | 0xCA | 0xCE => return true,
+            0xC0..=0xCF if marker != 0xC4 && marker != 0xC8 && marker != 0xCC => return false,
+            0xDA | 0xD9 => return false,
+            _ => at += 2 + usize::from(u16::from_be_bytes([*high, *low])),
+        }
+    }
+    false
 }
 
 /// The system libjpeg-turbo through its `TurboJPEG` API (2.x, the one Debian 12 ships; 3.x
@@ -189,7 +441,7 @@ mod turbo {
     use std::cell::RefCell;
     use std::ffi::{CStr, c_char, c_int, c_uchar, c_ulong, c_void};
 
-    use super::{Rgb, corrupt, draft_denominator};
+    use super::{Decoder, EOI, JpegError, Rgb, draft_denominator};
 
     type Handle = *mut c_void;
     const TJPF_RGB: c_int = 0;
@@ -260,29 +512,33 @@ mod turbo {
     fn handle(
         cell: &RefCell<Option<Owned>>,
         init: unsafe extern "C" fn() -> Handle,
-    ) -> Result<Handle, String> {
+    ) -> Result<Handle, JpegError> {
         let mut slot = cell.borrow_mut();
         if slot.is_none() {
             // SAFETY: tjInitCompress / tjInitDecompress have no preconditions.
             let made = unsafe { init() };
             if made.is_null() {
-                return Err("libjpeg-turbo could not make a codec handle".to_owned());
+                return Err(JpegError::NoHandle);
             }
             *slot = Some(Owned(made));
         }
         Ok(slot.as_ref().map_or(std::ptr::null_mut(), |h| h.0))
     }
 
-    pub(super) fn encode(rgb: &Rgb, quality: u8) -> Result<Vec<u8>, String> {
+    pub(super) fn encode(rgb: &Rgb, quality: u8) -> Result<Vec<u8>, JpegError> {
         let (w, h) = (rgb.width, rgb.height);
         if rgb.pixels.len() != w as usize * h as usize * 3 || w == 0 || h == 0 {
-            return Err(format!(
-                "{} bytes of pixels for a {w}x{h} RGB image",
-                rgb.pixels.len()
-            ));
+            return Err(JpegError::PixelCount {
+                width: w,
+                height: h,
+                got: rgb.pixels.len(),
+            });
         }
         let (Ok(width), Ok(height)) = (c_int::try_from(w), c_int::try_from(h)) else {
-            return Err(format!("a {w}x{h} frame is too large to encode"));
+            return Err(JpegError::TooLarge {
+                width: w,
+                height: h,
+            });
         };
         let subsampling = if quality >= 90 {
             TJSAMP_444
@@ -311,14 +567,15 @@ mod turbo {
                 )
             };
             let result = if status == 0 && !out.is_null() {
-                let len = usize::try_from(size).map_err(|e| e.to_string())?;
-                // SAFETY: the library wrote `size` bytes at `out`.
-                Ok(unsafe { std::slice::from_raw_parts(out, len) }.to_vec())
+                // SAFETY: the library wrote `size` bytes at `out` (a c_ulong is a usize on
+                // every target libjpeg-turbo supports).
+                Ok(unsafe { std::slice::from_raw_parts(out, size as usize) }.to_vec())
             } else {
-                Err(format!(
-                    "encoding a {w}x{h} frame failed: {}",
-                    error(handle)
-                ))
+                Err(JpegError::Encode {
+                    width: w,
+                    height: h,
+                    detail: error(handle),
+                })
             };
             if !out.is_null() {
                 // SAFETY: `out` was allocated by tjCompress2.
@@ -341,57 +598,105 @@ mod turbo {
         }
     }
 
+    /// Decodes `bytes`, appending the end-of-image marker to a copy when they do not end
+    /// with it (see the module's documentation): then every warning means data missing or
+    /// wrong, and `TJFLAG_STOPONWARNING` makes it an error.
     pub(super) fn decode_into(
         bytes: &[u8],
         target: Option<(u32, u32)>,
         pixels: &mut Vec<u8>,
-    ) -> Result<(u32, u32), String> {
-        let size = c_ulong::try_from(bytes.len()).map_err(|e| corrupt(bytes, e))?;
+    ) -> Result<(u32, u32), JpegError> {
+        if bytes.ends_with(&EOI) {
+            return decode_ended(bytes, bytes, target, pixels);
+        }
+        let mut ended = Vec::with_capacity(bytes.len() + EOI.len());
+        ended.extend_from_slice(bytes);
+        ended.extend_from_slice(&EOI);
+        decode_ended(&ended, bytes, target, pixels)
+    }
+
+    /// Decodes `bytes`, a JPEG that ends with its end-of-image marker; errors are
+    /// described as of `original`, the source's bytes.
+    fn decode_ended(
+        bytes: &[u8],
+        original: &[u8],
+        target: Option<(u32, u32)>,
+        pixels: &mut Vec<u8>,
+    ) -> Result<(u32, u32), JpegError> {
+        let failed = |detail: String| JpegError::failed(Decoder::Turbo, original, detail);
+        let Ok(size) = c_ulong::try_from(bytes.len()) else {
+            return Err(failed(format!(
+                "{} bytes are more than libjpeg-turbo reads",
+                bytes.len()
+            )));
+        };
         DECOMPRESSOR.with(|cell| {
             let handle = handle(cell, tjInitDecompress)?;
-            let (mut width, mut height, mut subsampling, mut colorspace) = (0, 0, 0, 0);
-            // SAFETY: `bytes` is valid for `size` bytes; the out pointers are locals.
-            let status = unsafe {
-                tjDecompressHeader3(
-                    handle,
-                    bytes.as_ptr(),
-                    size,
-                    &raw mut width,
-                    &raw mut height,
-                    &raw mut subsampling,
-                    &raw mut colorspace,
-                )
-            };
-            if status != 0 || width <= 0 || height <= 0 {
-                return Err(corrupt(bytes, error(handle)));
+            let result = decompress(handle, bytes, size, target, pixels).map_err(failed);
+            if result.is_err() {
+                // A failed tjDecompressHeader3 leaves the handle mid-header: the next frame
+                // on this thread would fail too ("a header declaring 0x0 pixels"). A fresh
+                // one is made for it.
+                drop(cell.borrow_mut().take());
             }
-            let (full_w, full_h) = (width.unsigned_abs(), height.unsigned_abs());
-            let denominator = draft_denominator(full_w, full_h, target);
-            let (w, h) = (full_w.div_ceil(denominator), full_h.div_ceil(denominator));
-            let needed = w as usize * h as usize * 3;
-            if pixels.len() != needed {
-                pixels.resize(needed, 0);
-            }
-            // SAFETY: `pixels` holds w * h * 3 bytes, the size libjpeg-turbo writes for a
-            // scaling factor of 1/denominator (TJSCALED rounds up, as div_ceil does).
-            let status = unsafe {
-                tjDecompress2(
-                    handle,
-                    bytes.as_ptr(),
-                    size,
-                    pixels.as_mut_ptr(),
-                    w as c_int,
-                    0,
-                    h as c_int,
-                    TJPF_RGB,
-                    TJFLAG_STOPONWARNING,
-                )
-            };
-            if status != 0 {
-                return Err(corrupt(bytes, error(handle)));
-            }
-            Ok((w, h))
+            result
         })
+    }
+
+    /// Reads the header and decodes: the image's size, or libjpeg-turbo's words.
+    fn decompress(
+        handle: Handle,
+        bytes: &[u8],
+        size: c_ulong,
+        target: Option<(u32, u32)>,
+        pixels: &mut Vec<u8>,
+    ) -> Result<(u32, u32), String> {
+        let (mut width, mut height, mut subsampling, mut colorspace) = (0, 0, 0, 0);
+        // SAFETY: `bytes` is valid for `size` bytes; the out pointers are locals.
+        let status = unsafe {
+            tjDecompressHeader3(
+                handle,
+                bytes.as_ptr(),
+                size,
+                &raw mut width,
+                &raw mut height,
+                &raw mut subsampling,
+                &raw mut colorspace,
+            )
+        };
+        if status != 0 {
+            return Err(error(handle));
+        }
+        if width <= 0 || height <= 0 {
+            return Err(format!("a header declaring {width}x{height} pixels"));
+        }
+        let (full_w, full_h) = (width.unsigned_abs(), height.unsigned_abs());
+        let denominator = draft_denominator(full_w, full_h, target);
+        let (w, h) = (full_w.div_ceil(denominator), full_h.div_ceil(denominator));
+        let needed = w as usize * h as usize * 3;
+        if pixels.len() != needed {
+            pixels.resize(needed, 0);
+        }
+        // SAFETY: `pixels` holds w * h * 3 bytes, the size libjpeg-turbo writes for a
+        // scaling factor of 1/denominator (TJSCALED rounds up, as div_ceil does).
+        let status = unsafe {
+            tjDecompress2(
+                handle,
+                bytes.as_ptr(),
+                size,
+                pixels.as_mut_ptr(),
+                w as c_int,
+                0,
+                h as c_int,
+                TJPF_RGB,
+                TJFLAG_STOPONWARNING,
+            )
+        };
+        // Nonzero on an error and, with TJFLAG_STOPONWARNING, on the first warning.
+        if status != 0 {
+            return Err(error(handle));
+        }
+        Ok((w, h))
     }
 }
 

@@ -29,7 +29,7 @@ use grifdata_format::{
 
 use crate::align::Shown;
 use crate::error::{IngestError, Problem};
-use crate::frame::{FrameInput, ImageOptions};
+use crate::frame::{FrameError, FrameInput, ImageOptions};
 use crate::layout;
 use crate::recipe::Recipe;
 use crate::shard::Shard;
@@ -209,7 +209,7 @@ enum Msg {
         seq: usize,
         camera: usize,
         tick: usize,
-        result: Result<EncodedImage, String>,
+        result: Result<EncodedImage, FrameError>,
         label: String,
     },
     End {
@@ -592,7 +592,7 @@ fn read_all(
 }
 
 /// A decoded frame and its label, by (camera, tick).
-type FrameResults = HashMap<(usize, usize), (Result<EncodedImage, String>, String)>;
+type FrameResults = HashMap<(usize, usize), (Result<EncodedImage, FrameError>, String)>;
 /// The end of an episode: frames spawned, source, display path, outcome.
 type EpisodeEnd = (
     usize,

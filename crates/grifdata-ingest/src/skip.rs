@@ -2,6 +2,7 @@
 //! and its fix ([`Skip::fix`]), made here and nowhere else. Readers and the pipeline build a
 //! [`Skip`]; tests match on the variant, users read the message and the fix.
 
+use crate::frame::FrameError;
 use crate::pickle::PickleError;
 
 /// The reason an episode, a message or a whole source was skipped.
@@ -149,23 +150,22 @@ pub enum Skip {
         /// The decoder's words.
         cause: String,
     },
-    /// A raw image message that cannot hold the frame it declares.
-    #[error("{detail}")]
-    BadImage {
-        /// What it claims and carries.
-        detail: String,
-    },
-    /// A frame that does not decode; the tick reuses the previous frame.
+    /// A raw image message that cannot hold the frame it declares (checked before
+    /// decoding: an unknown encoding, too few bytes).
+    #[error("{0}")]
+    BadImage(FrameError),
+    /// A frame that does not decode completely (cut short, corrupt, not an image); the tick
+    /// reuses the previous frame.
     #[error("undecodable image: {cause}")]
     UndecodableFrame {
-        /// The decoder's words.
-        cause: String,
+        /// What was wrong with it.
+        cause: FrameError,
     },
-    /// A frame that does not decode with no earlier frame to stand in for it.
+    /// A frame that does not decode completely with no earlier frame to stand in for it.
     #[error("undecodable image and no earlier frame to fall back on: {cause}")]
     UndecodableFirstFrame {
-        /// The decoder's words.
-        cause: String,
+        /// What was wrong with it.
+        cause: FrameError,
     },
     /// A camera with no frame at a kept tick.
     #[error("camera {camera} has no frame at tick {tick}")]
@@ -255,6 +255,20 @@ pub enum Skip {
     },
 }
 
+/// The start of the fix for a frame that does not decode, by what was wrong.
+fn frame_advice(cause: &FrameError) -> &'static str {
+    use crate::jpeg::JpegError;
+    match cause {
+        FrameError::Jpeg(JpegError::Truncated { .. }) => {
+            "the frame was cut short (a recorder or a copy that stopped early); re-record or re-copy it if the original is complete; "
+        }
+        FrameError::Jpeg(JpegError::Corrupt { .. }) | FrameError::Png { .. } => {
+            "the frame's bytes are damaged; re-copy it if the original is intact; "
+        }
+        _ => "",
+    }
+}
+
 fn silent_note(silent: &[String]) -> String {
     if silent.is_empty() {
         String::new()
@@ -303,11 +317,20 @@ impl Skip {
                 "make `names` in the recipe match the message sizes; the episode is skipped".into()
             }
             Self::Undecodable { .. } => "the message is skipped".into(),
-            Self::BadImage { .. } => "the frame is dropped".into(),
-            Self::UndecodableFrame { .. } => "the tick reuses the previous frame".into(),
-            Self::UndecodableFirstFrame { .. } => {
-                "check the camera topic's encoding; the episode is skipped".into()
+            Self::BadImage(FrameError::UnknownEncoding(_)) => {
+                "convert the topic to a supported encoding; the frame is dropped".into()
             }
+            Self::BadImage(_) => "the frame is dropped".into(),
+            Self::UndecodableFrame { cause } => {
+                format!("{}the tick reuses the previous frame", frame_advice(cause))
+            }
+            Self::UndecodableFirstFrame { cause } => format!(
+                "{}the episode is skipped",
+                match frame_advice(cause) {
+                    "" => "check the camera topic's encoding; ",
+                    advice => advice,
+                }
+            ),
             Self::FrameMissing { .. } => "the episode is skipped".into(),
             Self::NoEpisode { by_boundary: true } => {
                 "the boundary topic carried no start marker; check mcap.episodes.start".into()

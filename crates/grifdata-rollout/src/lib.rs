@@ -308,7 +308,8 @@ impl Camera {
     /// RGB8 of the stored frame size.
     fn frame(&self, rgb: &[u8]) -> std::result::Result<Vec<u8>, String> {
         let jpeg = grifdata_sim::encode(rgb, self.width, self.height, self.quality)?;
-        let stored = process(&FrameInput::Encoded(jpeg), &self.stored)?;
+        let stored =
+            process(&FrameInput::Encoded(jpeg), &self.stored).map_err(|e| e.to_string())?;
         let decoded = grifdata_format::decode_rgb(&stored.bytes).map_err(|e| e.to_string())?;
         Ok(decoded.into_raw())
     }

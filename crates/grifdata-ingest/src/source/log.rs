@@ -747,12 +747,16 @@ impl<'p> FileReader<'p> {
                             data,
                             ..
                         } => {
-                            if let Some(detail) =
-                                raw_image_problem(*width, *height, encoding, *step, data.len())
-                            {
+                            if let Some(problem) = crate::frame::raw_image_problem(
+                                *width,
+                                *height,
+                                encoding,
+                                *step,
+                                data.len(),
+                            ) {
                                 ctx.problem(ctx.problem_at(
                                     &format!("topic {topic} message {sequence} (stamp {stamp} ns)"),
-                                    Skip::BadImage { detail },
+                                    Skip::BadImage(problem),
                                     false,
                                 ));
                                 continue;
@@ -1081,33 +1085,6 @@ fn push_frame(
         });
     }
     episode.handle = handle;
-}
-
-/// Why a raw image message cannot hold the frame it declares, if it cannot.
-fn raw_image_problem(
-    width: u32,
-    height: u32,
-    encoding: &str,
-    step: u32,
-    len: usize,
-) -> Option<String> {
-    let bytes_per_pixel: u64 = match encoding {
-        "rgb8" | "bgr8" | "8UC3" => 3,
-        "rgba8" | "bgra8" | "8UC4" => 4,
-        "mono8" | "8UC1" => 1,
-        "mono16" | "16UC1" => 2,
-        other => {
-            return Some(format!(
-                "unknown image encoding {other:?}; supported: {}",
-                crate::frame::RAW_ENCODINGS.join(", ")
-            ));
-        }
-    };
-    let row = u64::from(width) * bytes_per_pixel;
-    let needed = u64::from(step).max(row) * u64::from(height);
-    (width == 0 || height == 0 || (len as u64) < needed).then(|| {
-        format!("claims a {width}x{height} {encoding} image (step {step}, {needed} bytes) but carries {len} bytes")
-    })
 }
 
 /// Values and default names of a numeric message, scaled and named as the recipe says.

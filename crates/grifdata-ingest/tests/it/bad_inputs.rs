@@ -7,6 +7,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use grifdata_format::{Dataset, EncodedImage, ImageCodec, Manifest, validate};
+use grifdata_ingest::frame::FrameError;
 use grifdata_ingest::pickle::PickleError;
 use grifdata_ingest::{ImageOptions, IngestOptions, IngestReport, Silent, Skip, ingest};
 
@@ -379,7 +380,7 @@ fn an_unknown_image_encoding_is_named() {
     assert!(
         reasons(&report)
             .iter()
-            .any(|r| matches!(r, Skip::BadImage { detail } if detail.contains("\"yuv422\""))),
+            .any(|r| matches!(r, Skip::BadImage(FrameError::UnknownEncoding(e)) if e == "yuv422")),
         "{text}"
     );
     assert!(
@@ -925,3 +926,97 @@ impl grifdata_format::Progress for CollectLines {
 }
 
 impl grifdata_ingest::Events for CollectLines {}
+
+/// Every stored frame of the first camera, in the order of the data files and rows.
+fn stored_frames(out: &Path) -> Vec<Vec<u8>> {
+    use arrow_array::Array;
+    use arrow_array::cast::AsArray;
+    let dataset = grifdata_format::reader::Dataset::open(out).unwrap();
+    let mut frames = Vec::new();
+    for file in dataset.data_files().unwrap() {
+        for batch in dataset.frames(&file, 64).unwrap() {
+            let batch = batch.unwrap();
+            let schema = batch.schema();
+            let (index, _) = schema
+                .fields()
+                .iter()
+                .enumerate()
+                .find(|(_, f)| f.name().starts_with("observation.images."))
+                .unwrap();
+            let images = batch
+                .column(index)
+                .as_struct()
+                .column(0)
+                .as_binary::<i32>()
+                .clone();
+            frames.extend((0..images.len()).map(|i| images.value(i).to_vec()));
+        }
+    }
+    frames
+}
+
+/// A Bridge frame cut at 60% of its scan goes the way of every undecodable frame, on
+/// whichever decoder this process uses (`GRIFDATA_JPEG_DECODER=rust` for the pure-Rust
+/// one): it is reported with its file, counted as a dropped message (exit 3), and its tick
+/// stores the previous frame, not a half-grey one.
+#[test]
+fn a_frame_cut_short_is_reported_and_its_tick_keeps_the_previous_frame() {
+    use grifdata_ingest::jpeg::{Decoder, JpegError};
+    let dir = tempfile::tempdir().unwrap();
+    let (root, traj1) = bridge_copy(dir.path());
+    let clean = dir.path().join("clean");
+    let report = ingest(&options(vec![root.clone()], &clean), &Silent).unwrap();
+    assert!(report.problems.is_empty(), "{}", problem_text(&report));
+    let victim = traj1.join("images0/im_6.jpg");
+    let bytes = std::fs::read(&victim).unwrap();
+    let (scan, end) = crate::decoders::scan_span(&bytes);
+    std::fs::write(&victim, &bytes[..scan + (end - scan) * 6 / 10]).unwrap();
+    let cut = dir.path().join("cut");
+    let report = ingest(&options(vec![root], &cut), &Silent).unwrap();
+    assert_eq!(report.new_episodes, 2, "{}", problem_text(&report));
+    assert_eq!(
+        (report.skipped_messages, report.skipped_episodes),
+        (1, 0),
+        "{}",
+        problem_text(&report)
+    );
+    let [problem] = report.problems.as_slice() else {
+        panic!("{}", problem_text(&report))
+    };
+    assert!(
+        matches!(
+            &problem.reason,
+            Skip::UndecodableFrame {
+                cause: FrameError::Jpeg(JpegError::Truncated { decoder, len, .. })
+            } if *decoder == Decoder::active() && *len == scan + (end - scan) * 6 / 10
+        ),
+        "{problem}"
+    );
+    assert_eq!(problem.file, traj1);
+    assert_eq!(problem.record, "images0/im_6.jpg");
+    assert!(!problem.episode_skipped);
+    assert!(
+        problem.fix().contains("reuses the previous frame"),
+        "{problem}"
+    );
+    assert!(valid_dataset(&cut));
+    // The stored frames: the same as the clean run's but at one tick, which repeats the
+    // frame before it.
+    let (before, after) = (stored_frames(&clean), stored_frames(&cut));
+    assert_eq!(before.len(), after.len());
+    let changed: Vec<usize> = (0..before.len())
+        .filter(|&i| before[i] != after[i])
+        .collect();
+    let [tick] = changed.as_slice() else {
+        panic!("frames {changed:?} differ from the clean run")
+    };
+    assert!(*tick > 0);
+    assert_eq!(after[*tick], after[tick - 1]);
+    let decoded = |b: &[u8]| image::load_from_memory(b).unwrap().into_rgb8().into_raw();
+    assert_eq!(decoded(&after[*tick]), decoded(&after[tick - 1]));
+    assert_ne!(decoded(&after[*tick]), decoded(&before[*tick]));
+}
+
+fn valid_dataset(out: &Path) -> bool {
+    validate(out).unwrap().is_valid()
+}

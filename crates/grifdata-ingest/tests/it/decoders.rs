@@ -1,8 +1,8 @@
 //! The two JPEG decoders (libjpeg-turbo, pure Rust) give the same frames, within a bound.
 
 use grifdata_ingest::ImageOptions;
-use grifdata_ingest::frame::{FrameInput, decode_with, pixels, process_with};
-use grifdata_ingest::jpeg::Decoder;
+use grifdata_ingest::frame::{FrameError, FrameInput, decode_with, pixels, process_with};
+use grifdata_ingest::jpeg::{Decoder, JpegError};
 
 fn fixture_frames() -> Vec<Vec<u8>> {
     let dir = grifdata_testdata::path(
@@ -21,6 +21,22 @@ fn fixture_frames() -> Vec<Vec<u8>> {
         dir.display()
     );
     files.iter().map(|p| std::fs::read(p).unwrap()).collect()
+}
+
+/// Where the scan of a baseline JPEG starts (the byte after its SOS segment) and where its
+/// end-of-image marker is.
+pub(crate) fn scan_span(bytes: &[u8]) -> (usize, usize) {
+    let mut at = 2;
+    loop {
+        assert_eq!(bytes[at], 0xFF, "a marker at {at}");
+        let marker = bytes[at + 1];
+        at += 2 + usize::from(u16::from_be_bytes([bytes[at + 2], bytes[at + 3]]));
+        if marker == 0xDA {
+            break;
+        }
+    }
+    assert!(bytes.ends_with(&[0xFF, 0xD9]));
+    (at, bytes.len() - 2)
 }
 
 /// How far apart two equal-size pixel buffers are: the mean absolute difference, the
@@ -100,5 +116,192 @@ fn the_decoders_agree_on_the_fixture_frames() {
             "stored frames: mean {mean:.3}, {:.2}% more than 16 apart",
             far * 100.0
         );
+    }
+}
+
+/// The decoders this build has.
+fn decoders() -> Vec<Decoder> {
+    if Decoder::turbo_available() {
+        vec![Decoder::Turbo, Decoder::Rust]
+    } else {
+        vec![Decoder::Rust]
+    }
+}
+
+/// Decodes `bytes` with `decoder` both ways ingest can: at full size, and to the stored
+/// 128x128 frame (DCT-scaled by libjpeg-turbo); the two results' errors.
+fn both_ways(bytes: &[u8], decoder: Decoder) -> [Option<FrameError>; 2] {
+    let frame = FrameInput::Encoded(bytes.to_vec());
+    [
+        decode_with(&frame, None, decoder).err(),
+        process_with(&frame, &ImageOptions::default(), decoder).err(),
+    ]
+}
+
+/// A frame cut short is an error on both decoders, wherever the cut is: inside the header,
+/// early in the scan, at 60% of it, and just before the end marker (the last scan byte and
+/// the marker gone).
+#[test]
+fn a_frame_cut_short_is_truncated_on_every_decoder() {
+    for (index, bytes) in fixture_frames().iter().enumerate() {
+        let (scan, end) = scan_span(bytes);
+        let cuts = [
+            ("inside the header", scan / 2),
+            ("early in the scan", scan + (end - scan) / 50),
+            ("at 60% of the scan", scan + (end - scan) * 6 / 10),
+            ("just before the end marker", end - 1),
+        ];
+        for (place, cut) in cuts {
+            for decoder in decoders() {
+                for error in both_ways(&bytes[..cut], decoder) {
+                    assert!(
+                        matches!(
+                            &error,
+                            Some(FrameError::Jpeg(JpegError::Truncated { decoder: d, len, .. }))
+                                if *d == decoder && *len == cut
+                        ),
+                        "frame {index} cut {place} ({cut} of {} bytes), {decoder}: {error:?}",
+                        bytes.len()
+                    );
+                }
+            }
+        }
+    }
+}
+
+/// Damaged scan bytes that leave the scan needing more data than it has, or that make a
+/// marker inside it, are corrupt on both decoders. (Some damage goes unseen by either: a
+/// Huffman code turned into another valid one resynchronises within a few blocks.)
+#[test]
+fn flipped_scan_bytes_are_corrupt_on_every_decoder() {
+    let bytes = fixture_frames().remove(0);
+    let (scan, end) = scan_span(&bytes);
+    // Measured on im_0.jpg: each of these is caught by both decoders, the 30% one as a
+    // marker inside the scan (a 00 turned into a marker code after an FF).
+    for (percent, mask) in [(5, 0x01), (20, 0x80), (30, 0x01), (75, 0x10), (99, 0x01)] {
+        let at = scan + (end - scan) * percent / 100;
+        let mut damaged = bytes.clone();
+        damaged[at] ^= mask;
+        for decoder in decoders() {
+            for error in both_ways(&damaged, decoder) {
+                assert!(
+                    matches!(
+                        &error,
+                        Some(FrameError::Jpeg(JpegError::Corrupt { decoder: d, len, .. }))
+                            if *d == decoder && *len == bytes.len()
+                    ),
+                    "byte {at} ({percent}% of the scan) ^ {mask:#04x}, {decoder}: {error:?}"
+                );
+            }
+        }
+    }
+}
+
+/// Complete frames are kept whatever follows their scan: no end marker, or bytes after
+/// it. The pixels are those of the untouched file.
+#[test]
+fn complete_frames_without_an_end_marker_or_with_bytes_after_it_decode_the_same() {
+    let options = ImageOptions::default();
+    for (index, bytes) in fixture_frames().iter().enumerate() {
+        let (_, end) = scan_span(bytes);
+        let variants = [
+            ("without its end marker", bytes[..end].to_vec()),
+            ("with zeros after it", [bytes.as_slice(), &[0; 16]].concat()),
+            (
+                "with text after it",
+                [bytes.as_slice(), b"trailer"].concat(),
+            ),
+        ];
+        for decoder in decoders() {
+            let frame = FrameInput::Encoded(bytes.clone());
+            let full = decode_with(&frame, None, decoder).unwrap();
+            let stored = pixels(&frame, &options, decoder).unwrap();
+            for (what, variant) in &variants {
+                let frame = FrameInput::Encoded(variant.clone());
+                let same = decode_with(&frame, None, decoder).is_ok_and(|rgb| rgb == full)
+                    && pixels(&frame, &options, decoder).is_ok_and(|rgb| rgb == stored);
+                assert!(same, "frame {index} {what}, {decoder}");
+            }
+        }
+    }
+}
+
+/// A libjpeg-turbo handle whose header read failed is replaced: the next frame on the
+/// thread decodes (it used to fail with "a header declaring 0x0 pixels").
+#[test]
+fn a_good_frame_after_a_frame_cut_in_its_header_decodes() {
+    let bytes = fixture_frames().remove(0);
+    let (scan, _) = scan_span(&bytes);
+    for decoder in decoders() {
+        let good = FrameInput::Encoded(bytes.clone());
+        let cut = FrameInput::Encoded(bytes[..scan / 2].to_vec());
+        assert!(decode_with(&cut, None, decoder).is_err());
+        let rgb = decode_with(&good, None, decoder);
+        assert!(rgb.is_ok(), "{decoder}: {rgb:?}");
+    }
+}
+
+/// A PNG cut short or damaged is corrupt too (the png decoder checks lengths and CRCs).
+#[test]
+fn a_png_cut_short_or_damaged_is_corrupt() {
+    let frame = FrameInput::Encoded(fixture_frames().remove(0));
+    let rgb = decode_with(&frame, None, Decoder::Rust).unwrap();
+    let png = grifdata_format::EncodedImage::encode_rgb(
+        &rgb.pixels,
+        rgb.width,
+        rgb.height,
+        grifdata_format::ImageCodec::Png,
+    )
+    .unwrap()
+    .bytes;
+    let whole = decode_with(&FrameInput::Encoded(png.clone()), None, Decoder::Rust).unwrap();
+    assert_eq!(whole, rgb, "PNG is lossless");
+    let mut damaged = png.clone();
+    damaged[png.len() * 6 / 10] ^= 0x10;
+    for (what, bytes) in [
+        ("cut in the header", png[..40].to_vec()),
+        ("cut at 60%", png[..png.len() * 6 / 10].to_vec()),
+        (
+            "cut in the last chunk's CRC",
+            png[..png.len() - 14].to_vec(),
+        ),
+        ("a flipped byte", damaged),
+    ] {
+        let len = bytes.len();
+        let error = decode_with(&FrameInput::Encoded(bytes), None, Decoder::Rust);
+        assert!(
+            matches!(&error, Err(FrameError::Png { len: l, .. }) if *l == len),
+            "{what}: {error:?}"
+        );
+    }
+}
+
+/// Every JPEG of the test data (the BridgeData trees) decodes completely on every decoder:
+/// the completeness rules refuse no real frame.
+#[test]
+fn every_fixture_jpeg_decodes_on_every_decoder() {
+    fn walk(dir: &std::path::Path, out: &mut Vec<std::path::PathBuf>) {
+        for entry in std::fs::read_dir(dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.is_dir() {
+                walk(&path, out);
+            } else if path.extension().is_some_and(|e| e == "jpg" || e == "jpeg") {
+                out.push(path);
+            }
+        }
+    }
+    let mut files = Vec::new();
+    walk(&grifdata_testdata::path(""), &mut files);
+    assert!(files.len() >= 100, "{} JPEGs", files.len());
+    for file in files {
+        let bytes = std::fs::read(&file).unwrap();
+        for decoder in decoders() {
+            let errors = both_ways(&bytes, decoder);
+            assert!(
+                errors.iter().all(Option::is_none),
+                "{}, {decoder}: {errors:?}",
+                file.display()
+            );
+        }
     }
 }
