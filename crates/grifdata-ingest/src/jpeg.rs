@@ -34,11 +34,21 @@
 //!   "Premature end of JPEG file" for a complete scan without its marker and for a cut one,
 //!   but with the marker in place it warns only when the scan itself is short.
 //! - **zune-jpeg**: strict mode, which turns running out of data, Huffman errors and
-//!   markers inside the scan into errors instead of grey rows.
+//!   markers inside the scan into errors instead of grey rows; and a baseline scan is read
+//!   followed by one bits instead of its end marker, which no Huffman code matches, so a scan
+//!   that needs more bits than it has fails at the first missing one (see
+//!   `zune_decode_into`).
 //!
 //! An error is [`JpegError::Truncated`] when the bytes do not end with the end-of-image
 //! marker (a file or message cut short), else [`JpegError::Corrupt`]. A complete JPEG with
-//! bytes after its end marker, or without the marker, decodes as usual.
+//! bytes after its end marker, or without the marker, decodes as usual; the one exception
+//! is a progressive JPEG without its end marker, which zune-jpeg's strict mode refuses (it
+//! cannot tell it from one cut in its last scan) and libjpeg-turbo keeps.
+//!
+//! Damage that leaves a valid stream (a Huffman code turned into another that
+//! resynchronises within a few blocks) is seen by neither decoder; zune-jpeg alone refuses
+//! some bad Huffman codes libjpeg-turbo decodes past. The tests in `tests/it/decoders.rs`
+//! list the cuts and flipped bytes both refuse.
 
 use std::sync::OnceLock;
 
@@ -427,6 +437,8 @@ fn is_progressive(bytes: &[u8]) -> bool {
             0xC2 | 0xC6 | 0xCA | 0xCE => return true,
             0xC0..=0xCF if marker != 0xC4 && marker != 0xC8 && marker != 0xCC => return false,
             0xDA | 0xD9 => return false,
+            // A fill byte before a marker.
+            0xFF => at += 1,
             _ => at += 2 + usize::from(u16::from_be_bytes([*high, *low])),
         }
     }
@@ -526,6 +538,17 @@ mod turbo {
     }
 
     pub(super) fn encode(rgb: &Rgb, quality: u8) -> Result<Vec<u8>, JpegError> {
+        encode_with(rgb, quality, 0)
+    }
+
+    /// A progressive JPEG, for the tests (no encoder of the build writes one otherwise).
+    #[cfg(test)]
+    pub(super) fn encode_progressive(rgb: &Rgb, quality: u8) -> Result<Vec<u8>, JpegError> {
+        const TJFLAG_PROGRESSIVE: c_int = 16384;
+        encode_with(rgb, quality, TJFLAG_PROGRESSIVE)
+    }
+
+    fn encode_with(rgb: &Rgb, quality: u8, flags: c_int) -> Result<Vec<u8>, JpegError> {
         let (w, h) = (rgb.width, rgb.height);
         if rgb.pixels.len() != w as usize * h as usize * 3 || w == 0 || h == 0 {
             return Err(JpegError::PixelCount {
@@ -563,7 +586,7 @@ mod turbo {
                     &raw mut size,
                     subsampling,
                     c_int::from(quality.clamp(1, 100)),
-                    0,
+                    flags,
                 )
             };
             let result = if status == 0 && !out.is_null() {
@@ -720,5 +743,57 @@ mod tests {
             let d = draft_denominator(w, h, Some((tw, th)));
             assert!(w.div_ceil(d) >= tw && h.div_ceil(d) >= th, "{w}x{h} / {d}");
         }
+    }
+}
+
+/// Progressive JPEGs (written here by libjpeg-turbo: no fixture is progressive) decode on
+/// both decoders, and one cut short is refused by both; without its end marker, only
+/// libjpeg-turbo keeps it.
+#[cfg(all(test, grifdata_turbojpeg))]
+mod progressive {
+    use super::*;
+
+    #[test]
+    fn progressive_frames_decode_and_cut_ones_are_truncated() {
+        let (width, height) = (96_u32, 64_u32);
+        let pixels = (0..width * height * 3)
+            .map(|i| ((i % 251) ^ (i / 307)) as u8)
+            .collect();
+        let rgb = Rgb {
+            width,
+            height,
+            pixels,
+        };
+        let bytes = turbo::encode_progressive(&rgb, 90).unwrap();
+        assert!(is_progressive(&bytes));
+        assert!(!is_progressive(&turbo::encode(&rgb, 90).unwrap()));
+        let turbo = decode(&bytes, None, Decoder::Turbo).unwrap();
+        let rust = decode(&bytes, None, Decoder::Rust).unwrap();
+        assert_eq!((rust.width, rust.height), (width, height));
+        let worst = turbo
+            .pixels
+            .iter()
+            .zip(&rust.pixels)
+            .map(|(a, b)| a.abs_diff(*b))
+            .max();
+        assert!(worst <= Some(8), "the decoders differ by {worst:?}");
+        let with_trailer = [bytes.as_slice(), b"trailer"].concat();
+        for decoder in [Decoder::Turbo, Decoder::Rust] {
+            assert!(decode(&with_trailer, None, decoder).is_ok(), "{decoder}");
+            for cut in [bytes.len() / 10, bytes.len() * 6 / 10, bytes.len() - 3] {
+                let error = decode(&bytes[..cut], None, decoder);
+                assert!(
+                    matches!(error, Err(JpegError::Truncated { len, .. }) if len == cut),
+                    "{decoder}, cut at {cut} of {}: {error:?}",
+                    bytes.len()
+                );
+            }
+        }
+        let unended = &bytes[..bytes.len() - 2];
+        assert_eq!(decode(unended, None, Decoder::Turbo), Ok(turbo));
+        assert!(matches!(
+            decode(unended, None, Decoder::Rust),
+            Err(JpegError::Truncated { .. })
+        ));
     }
 }
