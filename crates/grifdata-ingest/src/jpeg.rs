@@ -29,8 +29,9 @@
 //! is a [`JpegError`], the same on both decoders:
 //! - **libjpeg-turbo**: every libjpeg warning is an error (`TJFLAG_STOPONWARNING`: "Premature
 //!   end of data segment", "N extraneous bytes before marker", "bad Huffman code" all mean
-//!   the pixels are not what was encoded). A JPEG whose last two bytes are not the end-of-image
-//!   marker (FF D9) is decoded from a copy with the marker appended: libjpeg gives the same
+//!   the pixels are not what was encoded). A JPEG that does not end with the end-of-image
+//!   marker (FF D9, zero padding after it aside) is decoded from a copy with the marker
+//!   appended: libjpeg gives the same
 //!   "Premature end of JPEG file" for a complete scan without its marker and for a cut one,
 //!   but with the marker in place it warns only when the scan itself is short.
 //! - **zune-jpeg**: strict mode, which turns running out of data, Huffman errors and
@@ -40,7 +41,7 @@
 //!   `zune_decode_into`).
 //!
 //! An error is [`JpegError::Truncated`] when the bytes do not end with the end-of-image
-//! marker (a file or message cut short), else [`JpegError::Corrupt`]. A complete JPEG with
+//! marker, zero padding aside (a file or message cut short), else [`JpegError::Corrupt`]. A complete JPEG with
 //! bytes after its end marker, or without the marker, decodes as usual; the one exception
 //! is a progressive JPEG without its end marker, which zune-jpeg's strict mode refuses (it
 //! cannot tell it from one cut in its last scan) and libjpeg-turbo keeps.
@@ -67,6 +68,16 @@ pub struct Rgb {
 
 /// The end-of-image marker.
 const EOI: [u8; 2] = [0xFF, 0xD9];
+
+/// Where the end-of-image marker is when the bytes end with it, or with it and zero bytes
+/// (camera drivers that pad their buffers). Checks the end only: O(1) for most frames.
+fn end_marker(bytes: &[u8]) -> Option<usize> {
+    let end = bytes
+        .iter()
+        .rposition(|&b| b != 0)
+        .map_or(0, |last| last + 1);
+    bytes[..end].ends_with(&EOI).then(|| end - EOI.len())
+}
 
 /// Why a JPEG could not be decoded, or a frame not encoded.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -146,13 +157,13 @@ pub enum JpegError {
 
 impl JpegError {
     /// The error for a decode of `bytes` that failed with the decoder's words `detail`:
-    /// [`Self::Truncated`] when the bytes do not end with the end-of-image marker, else
-    /// [`Self::Corrupt`].
+    /// [`Self::Truncated`] when the bytes do not end with the end-of-image marker (zero
+    /// bytes after it aside), else [`Self::Corrupt`].
     fn failed(decoder: Decoder, bytes: &[u8], detail: impl std::fmt::Display) -> Self {
         // zune-jpeg quotes some of its messages and ends others with a newline.
         let detail = detail.to_string().trim().trim_matches('"').to_owned();
         let len = bytes.len();
-        if bytes.ends_with(&EOI) {
+        if end_marker(bytes).is_some() {
             Self::Corrupt {
                 decoder,
                 len,
@@ -173,7 +184,7 @@ impl JpegError {
 pub enum Decoder {
     /// The system libjpeg-turbo (only when built with it).
     Turbo,
-    /// `jpeg-decoder` (scaled) and `zune-jpeg` (full size): pure Rust.
+    /// `zune-jpeg` (full size) and `jpeg-encoder`: pure Rust.
     Rust,
 }
 
@@ -309,7 +320,8 @@ pub fn encode_jpeg(rgb: &Rgb, quality: u8, decoder: Decoder) -> Result<Vec<u8>, 
 /// Huffman code or a marker inside the scan and fills the rest with grey, strict mode
 /// returns the error.
 ///
-/// A baseline JPEG is read as its scan without the end-of-image marker, followed by
+/// A baseline JPEG is read as its scan without the end-of-image marker (and any zero
+/// padding after it), followed by
 /// [`ONE_BITS`] ([`Padded`]: no copy). Meeting the marker inside the scan, zune-jpeg would
 /// decode the rest from zero bits without a word, even in strict mode; meeting the end of
 /// the data, it pads with up to 4 zero bytes before it fails, so the loss of the last bytes
@@ -328,7 +340,7 @@ fn zune_decode_into(bytes: &[u8], pixels: &mut Vec<u8>) -> Result<(u32, u32), Jp
         }
     } else {
         Padded {
-            data: bytes.strip_suffix(&EOI).unwrap_or(bytes),
+            data: end_marker(bytes).map_or(bytes, |at| &bytes[..at]),
             pad: &ONE_BITS,
             position: 0,
         }
@@ -453,7 +465,7 @@ mod turbo {
     use std::cell::RefCell;
     use std::ffi::{CStr, c_char, c_int, c_uchar, c_ulong, c_void};
 
-    use super::{Decoder, EOI, JpegError, Rgb, draft_denominator};
+    use super::{Decoder, EOI, JpegError, Rgb, draft_denominator, end_marker};
 
     type Handle = *mut c_void;
     const TJPF_RGB: c_int = 0;
@@ -629,7 +641,7 @@ mod turbo {
         target: Option<(u32, u32)>,
         pixels: &mut Vec<u8>,
     ) -> Result<(u32, u32), JpegError> {
-        if bytes.ends_with(&EOI) {
+        if end_marker(bytes).is_some() {
             return decode_ended(bytes, bytes, target, pixels);
         }
         let mut ended = Vec::with_capacity(bytes.len() + EOI.len());

@@ -260,10 +260,10 @@ fn frame_advice(cause: &FrameError) -> &'static str {
     use crate::jpeg::JpegError;
     match cause {
         FrameError::Jpeg(JpegError::Truncated { .. }) => {
-            "the frame was cut short (a recorder or a copy that stopped early); re-record or re-copy it if the original is complete; "
+            "the frame's data stops early (a recorder or a copy cut short); re-copy the source if its original is complete; "
         }
         FrameError::Jpeg(JpegError::Corrupt { .. }) | FrameError::Png { .. } => {
-            "the frame's bytes are damaged; re-copy it if the original is intact; "
+            "the frame's bytes are damaged; re-copy the source if its original is intact; "
         }
         _ => "",
     }

@@ -182,16 +182,21 @@ fn flipped_scan_bytes_are_corrupt_on_every_decoder() {
         let at = scan + (end - scan) * percent / 100;
         let mut damaged = bytes.clone();
         damaged[at] ^= mask;
+        // And the same padded with zeros, as some camera drivers send their buffers.
+        let padded = [damaged.as_slice(), &[0; 64]].concat();
         for decoder in decoders() {
-            for error in both_ways(&damaged, decoder) {
-                assert!(
-                    matches!(
-                        &error,
-                        Some(FrameError::Jpeg(JpegError::Corrupt { decoder: d, len, .. }))
-                            if *d == decoder && *len == bytes.len()
-                    ),
-                    "byte {at} ({percent}% of the scan) ^ {mask:#04x}, {decoder}: {error:?}"
-                );
+            for damaged in [&damaged, &padded] {
+                for error in both_ways(damaged, decoder) {
+                    assert!(
+                        matches!(
+                            &error,
+                            Some(FrameError::Jpeg(JpegError::Corrupt { decoder: d, len, .. }))
+                                if *d == decoder && *len == damaged.len()
+                        ),
+                        "byte {at} ({percent}% of the scan) ^ {mask:#04x} of {} bytes, {decoder}: {error:?}",
+                        damaged.len()
+                    );
+                }
             }
         }
     }
