@@ -195,6 +195,14 @@ pub enum Command {
     /// and GRIF's lead over No Start on stdout, report.md, sweep.png, results.csv. About 8
     /// minutes on 2 cores (12 on a slow spell of the VM); --quick runs 300 episodes and 5
     /// epochs per cell in about a minute.
+    ///
+    /// The table depends on the seed (0), the JPEG codecs of the ingest (the pure-Rust ones
+    /// on every build, so it does not matter whether the build found libjpeg-turbo), the
+    /// matrix-product kernel matrixmultiply picks for the CPU at run time (AVX-512 where the
+    /// CPU has it, else FMA/AVX2: their sums differ in the last bits, and training carries
+    /// that on into other digits) and the number of threads. The demo prints those in a
+    /// fingerprint line beside the table. The policy demo (--policy) ingests with the
+    /// build's fastest codecs, so its table also depends on the build.
     Demo(DemoArgs),
 }
 
@@ -246,6 +254,12 @@ pub struct IngestArgs {
     /// Stored image encoding.
     #[arg(long, value_enum, default_value_t = CodecArg::Jpeg)]
     pub codec: CodecArg,
+    /// Decode and encode JPEG frames with the pure-Rust codecs even when this build links
+    /// libjpeg-turbo: slower, but the stored bytes are the same whatever the build found
+    /// (the demo's data is made so). Without it the fastest codecs are used, which give
+    /// frames about a grey level apart from the pure-Rust ones.
+    #[arg(long)]
+    pub portable_jpeg: bool,
     /// JPEG quality (1-100).
     #[arg(long, default_value_t = 90)]
     pub jpeg_quality: u8,

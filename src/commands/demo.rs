@@ -23,6 +23,8 @@ struct Recipe {
     budgets: Vec<u64>,
     /// Skills of the generated tasks (every skill when empty).
     skills: &'static [&'static str],
+    /// The JPEG codecs of the ingest.
+    jpeg: grifdata_ingest::JpegPath,
 }
 
 impl Recipe {
@@ -97,6 +99,7 @@ fn prepare(
         image: ImageOptions {
             width: 64,
             height: 64,
+            jpeg: recipe.jpeg,
             ..ImageOptions::default()
         },
         jobs: std::thread::available_parallelism().map_or(1, usize::from),
@@ -211,6 +214,10 @@ pub fn run(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
         holdout,
         budgets: budgets.clone(),
         skills: &[],
+        // The pure-Rust codecs on every build, so the table does not depend on whether
+        // the build found libjpeg-turbo (its frames are about a grey level apart, and
+        // training amplifies that).
+        jpeg: grifdata_ingest::JpegPath::Portable,
     };
     let Some((dataset_path, skipped)) = prepare(args, &recipe, started, quiet)? else {
         return Ok(Outcome::Failed);
@@ -257,6 +264,7 @@ pub fn run(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
         pretrain: grifdata_train::PretrainOptions::default(),
     };
     super::sweep::run_sweep(&dataset_path, &options, quiet)?;
+    output::data_line(&fingerprint());
     output::note(&format!(
         "demo finished in {:.1} s (data {:.1} s, sweep {:.1} s); the report is {}, the plot {}",
         started.elapsed().as_secs_f64(),
@@ -269,6 +277,34 @@ pub fn run(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
         return Ok(Outcome::Partial { skipped });
     }
     Ok(Outcome::Clean)
+}
+
+/// What the table depends on besides the code, in one line, so a user whose table differs
+/// from the README's can tell why: the seed, the JPEG codecs of the ingest (the pure-Rust
+/// ones on every build), the matrix-product kernel `matrixmultiply` picks for this CPU at run
+/// time (its AVX-512 and FMA/AVX2 kernels sum in another order, so their last bits differ and
+/// training carries that on), and the threads (the trainer's sums are fixed per thread count).
+fn fingerprint() -> String {
+    format!(
+        "fingerprint: seed 0; frames by the pure-Rust JPEG codecs (the same on every build); matrix kernel {}; {} threads",
+        gemm_kernel(),
+        rayon::current_num_threads()
+    )
+}
+
+/// The `sgemm` kernel `matrixmultiply` 0.3 selects on this CPU (its own order of checks).
+fn gemm_kernel() -> &'static str {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            return "avx512 (this CPU has AVX-512F)";
+        }
+        if std::arch::is_x86_feature_detected!("fma") && std::arch::is_x86_feature_detected!("avx2")
+        {
+            return "fma-avx2 (this CPU has no AVX-512F)";
+        }
+    }
+    "another than avx512 / fma-avx2"
 }
 
 /// The one skill of the policy demo's world. On the whole world (14 skills) every learned
@@ -297,6 +333,9 @@ fn policy(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
                 holdout: 8,
                 budgets: vec![30, 15],
                 skills: POLICY_SKILLS,
+                // The build's fastest codecs, as the README's policy table was made (its
+                // rollouts preprocess observations through the same path).
+                jpeg: grifdata_ingest::JpegPath::Fastest,
             },
             30,
             32,
@@ -311,6 +350,9 @@ fn policy(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
                 holdout: 32,
                 budgets: vec![150, 50, 15],
                 skills: POLICY_SKILLS,
+                // The build's fastest codecs, as the README's policy table was made (its
+                // rollouts preprocess observations through the same path).
+                jpeg: grifdata_ingest::JpegPath::Fastest,
             },
             1000,
             128,

@@ -8,7 +8,7 @@ use grifdata_format::Progress;
 use grifdata_ingest::shard::Shard;
 use grifdata_ingest::source::discover;
 use grifdata_ingest::{
-    Events, Fit, ImageOptions, IngestOptions, Problem, Recipe, Skip, ingest, plural,
+    Events, Fit, ImageOptions, IngestOptions, JpegPath, Problem, Recipe, Skip, ingest, plural,
 };
 
 use super::{human_bytes, thousands};
@@ -309,6 +309,11 @@ pub fn run(args: &IngestArgs, quiet: bool) -> anyhow::Result<Outcome> {
                     quality: args.jpeg_quality,
                 },
                 CodecArg::Png => ImageCodec::Png,
+            },
+            jpeg: if args.portable_jpeg {
+                JpegPath::Portable
+            } else {
+                JpegPath::Fastest
             },
         },
         jobs: args

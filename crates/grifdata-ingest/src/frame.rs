@@ -133,6 +133,30 @@ pub enum Fit {
     CenterCrop,
 }
 
+/// Which JPEG codecs decode the sources' frames and encode the stored ones.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum JpegPath {
+    /// The fastest this build and process have: libjpeg-turbo when the build links it
+    /// (unless `GRIFDATA_JPEG_DECODER=rust`), else pure Rust. The two give frames about a
+    /// grey level apart, so the stored bytes depend on the build.
+    #[default]
+    Fastest,
+    /// Pure Rust (zune-jpeg, jpeg-encoder) on every build: the same stored bytes whatever
+    /// the build found, for results that must not depend on it (the demo's table).
+    Portable,
+}
+
+impl JpegPath {
+    /// The decoder (and encoder) this path uses in this process.
+    #[must_use]
+    pub fn decoder(self) -> jpeg::Decoder {
+        match self {
+            Self::Fastest => jpeg::Decoder::active(),
+            Self::Portable => jpeg::Decoder::Rust,
+        }
+    }
+}
+
 /// Output size, fit and codec of stored frames.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct ImageOptions {
@@ -144,6 +168,8 @@ pub struct ImageOptions {
     pub fit: Fit,
     /// Stored encoding.
     pub codec: ImageCodec,
+    /// The JPEG codecs of the decode and the encode.
+    pub jpeg: JpegPath,
 }
 
 impl Default for ImageOptions {
@@ -153,6 +179,7 @@ impl Default for ImageOptions {
             height: 128,
             fit: Fit::Squash,
             codec: ImageCodec::Jpeg { quality: 90 },
+            jpeg: JpegPath::Fastest,
         }
     }
 }
@@ -414,9 +441,12 @@ fn lanczos3_exact(x: f64) -> f64 {
     (a.sin() / a) * (b.sin() / b)
 }
 
-/// Decode, resize and encode one frame, with this process's JPEG decoder.
+/// Decode, resize and encode one frame, with the JPEG codecs of `options.jpeg`.
+///
+/// # Errors
+/// A frame that does not decode completely, or cannot be resized or encoded.
 pub fn process(input: &FrameInput, options: &ImageOptions) -> Result<EncodedImage, FrameError> {
-    process_with(input, options, jpeg::Decoder::active())
+    process_with(input, options, options.jpeg.decoder())
 }
 
 /// The decoded and resized pixels of one frame, before encoding.
@@ -586,6 +616,7 @@ mod tests {
                 height: 16,
                 fit,
                 codec: ImageCodec::Png,
+                ..ImageOptions::default()
             };
             let out = process(&input, &options).unwrap();
             assert_eq!((out.width_px, out.height_px), (16, 16));

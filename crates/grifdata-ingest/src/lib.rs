@@ -29,7 +29,7 @@ mod skip;
 pub mod source;
 
 pub use error::{IngestError, Problem};
-pub use frame::{Fit, ImageOptions};
+pub use frame::{Fit, ImageOptions, JpegPath};
 pub use grifdata_format::Silent;
 pub use recipe::Recipe;
 pub use run::{Events, IngestOptions, IngestReport, ingest};

@@ -301,6 +301,7 @@ impl Camera {
                 codec: grifdata_format::ImageCodec::Jpeg {
                     quality: o.stored.2,
                 },
+                ..ImageOptions::default()
             },
         }
     }

@@ -961,7 +961,7 @@ fn no_complete_tick_names_each_streams_span() {
 }
 
 /// Every stored frame of the first camera, in the order of the data files and rows.
-fn stored_frames(out: &Path) -> Vec<Vec<u8>> {
+pub(crate) fn stored_frames(out: &Path) -> Vec<Vec<u8>> {
     use arrow_array::Array;
     use arrow_array::cast::AsArray;
     let dataset = grifdata_format::reader::Dataset::open(out).unwrap();

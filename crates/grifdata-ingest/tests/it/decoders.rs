@@ -310,3 +310,59 @@ fn every_fixture_jpeg_decodes_on_every_decoder() {
         }
     }
 }
+
+/// BLAKE3 of every stored frame of [`portable_ingest`], in order. The same on a build with
+/// libjpeg-turbo and one without (CI runs this test in both): what makes the demo's table
+/// independent of the build. A change of zune-jpeg, jpeg-encoder, fast_image_resize or the
+/// frame path changes it; then the demo's table in the README is remade too.
+const PORTABLE_FRAMES_BLAKE3: &str =
+    "c7de4de0c6338e8c234a14b6120313199e386dd2fd10292bf531a2da59f7a953";
+
+/// The stored frames of a BridgeData trajectory (real 640x480 photos) and an MCAP log with
+/// JPEG frames, each ingested at 64x64 with the codecs of `jpeg`.
+fn portable_ingest(jpeg: grifdata_ingest::JpegPath) -> String {
+    let dir = tempfile::tempdir().unwrap();
+    let mut hasher = blake3::Hasher::new();
+    for (i, source) in [
+        "bridge_raw/bridge_data_v2/fixture_toykitchen1/put_cup_in_sink/01/2024-03-05_11-02-48",
+        "corpus/w1_jpeg_zstd_chunked.mcap",
+    ]
+    .iter()
+    .enumerate()
+    {
+        let out = dir.path().join(format!("ds{i}"));
+        let mut options = crate::bad_inputs::options(vec![grifdata_testdata::path(source)], &out);
+        options.image = ImageOptions {
+            width: 64,
+            height: 64,
+            jpeg,
+            ..ImageOptions::default()
+        };
+        let report = grifdata_ingest::ingest(&options, &grifdata_ingest::Silent).unwrap();
+        assert!(report.problems.is_empty(), "{:?}", report.problems);
+        let frames = crate::bad_inputs::stored_frames(&out);
+        assert!(frames.len() > 10, "{source}: {} frames", frames.len());
+        for frame in frames {
+            hasher.update(&(frame.len() as u64).to_le_bytes());
+            hasher.update(&frame);
+        }
+    }
+    hasher.finalize().to_hex().to_string()
+}
+
+#[test]
+fn the_portable_codecs_store_the_same_bytes_on_every_build() {
+    assert_eq!(
+        portable_ingest(grifdata_ingest::JpegPath::Portable),
+        PORTABLE_FRAMES_BLAKE3,
+        "the portable frame path's bytes changed; if that is meant, update the constant and remake the demo's table in the README"
+    );
+    if Decoder::turbo_available() && Decoder::active() == Decoder::Turbo {
+        // The fastest path on this build is libjpeg-turbo's, whose bytes differ: the check
+        // above is not vacuous.
+        assert_ne!(
+            portable_ingest(grifdata_ingest::JpegPath::Fastest),
+            PORTABLE_FRAMES_BLAKE3
+        );
+    }
+}
