@@ -313,7 +313,7 @@ fn every_fixture_jpeg_decodes_on_every_decoder() {
 
 /// BLAKE3 of every stored frame of [`portable_ingest`], in order. The same on a build with
 /// libjpeg-turbo and one without (CI runs this test in both): what makes the demo's table
-/// independent of the build. A change of zune-jpeg, jpeg-encoder, fast_image_resize or the
+/// independent of the build. A change of zune-jpeg, jpeg-encoder, `fast_image_resize` or the
 /// frame path changes it; then the demo's table in the README is remade too.
 const PORTABLE_FRAMES_BLAKE3: &str =
     "c7de4de0c6338e8c234a14b6120313199e386dd2fd10292bf531a2da59f7a953";
