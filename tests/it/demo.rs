@@ -17,6 +17,12 @@ fn the_quick_demo_runs_the_whole_pipeline() {
         "{stdout}"
     );
     assert!(stdout.contains("budgets 150 > 75"), "{stdout}");
+    // What the table depends on, beside it.
+    assert!(
+        stdout.contains("fingerprint: seed 0; frames by the pure-Rust JPEG codecs")
+            && stdout.contains("matrix kernel"),
+        "{stdout}"
+    );
     // The mapping inferred for 150 MCAP logs is printed once per distinct mapping.
     assert!(stderr.matches("inferred mapping").count() <= 2, "{stderr}");
     // The table, the report and the plot.

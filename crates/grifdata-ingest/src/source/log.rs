@@ -307,7 +307,7 @@ fn first_names(map: &McapRecipe, peek: &mut Peek<'_>) -> FirstNames {
         *slot = Some(census.names(spec));
         if let Some(words) = census.describe(spec) {
             let part = if *is_state { "state" } else { "action" };
-            sources.push(format!("{part} {} {words}", spec.topic));
+            sources.push(format!("{part} {}: {words}", spec.topic));
         }
     }
     let join = |parts: Vec<Option<Vec<String>>>| -> Option<Vec<String>> {

@@ -395,7 +395,7 @@ impl Census {
             parts.push("no values named yet".into());
         }
         Some(format!(
-            "{} by name: {}{tail}",
+            "{} components by name: {}{tail}",
             self.names
                 .len()
                 .max(spec.names.as_ref().map_or(0, Vec::len)),

@@ -91,9 +91,9 @@ fn state_problems(log: &Value, out: &Path, lines: &str) -> Vec<String> {
         // A ROS 1 bag names each publisher's node (its connection's callerid); the other
         // formats record one channel per topic, so a publisher is the set of names it sends.
         let phrase = if log["storage"] == "rosbag1" {
-            "state /joint_states 15 by name: [left_gripper] from publisher /gripper_driver; [left_joint1, left_joint2, left_joint3, left_joint4, left_joint5, left_joint6, left_joint7] from publisher /left_arm_driver"
+            "state /joint_states: 15 components by name: [left_gripper] from publisher /gripper_driver; [left_joint1, left_joint2, left_joint3, left_joint4, left_joint5, left_joint6, left_joint7] from publisher /left_arm_driver"
         } else {
-            "state /joint_states 15 by name: [left_gripper] from publisher 1 (messages naming 1); [left_joint1, left_joint2, left_joint3, left_joint4, left_joint5, left_joint6, left_joint7] from publisher 2 (messages naming 7)"
+            "state /joint_states: 15 components by name: [left_gripper] from publisher 1 (messages naming 1); [left_joint1, left_joint2, left_joint3, left_joint4, left_joint5, left_joint6, left_joint7] from publisher 2 (messages naming 7)"
         };
         if !lines.contains(phrase) {
             problems.push(format!("the mapping does not say {phrase:?}: {lines}"));
