@@ -6,7 +6,7 @@ use anyhow::{Context, bail};
 use grifdata_format::ImageCodec;
 use grifdata_format::Progress;
 use grifdata_ingest::shard::Shard;
-use grifdata_ingest::source::discover;
+use grifdata_ingest::source::discover_for;
 use grifdata_ingest::{
     Events, Fit, ImageOptions, IngestOptions, Problem, Recipe, Skip, ingest, plural,
 };
@@ -154,11 +154,11 @@ fn parse_shard(text: &str) -> anyhow::Result<Shard> {
 }
 
 /// `--plan-shards N`: sources and bytes per shard, so a user can size the array.
-fn plan_shards(args: &IngestArgs, count: u32) -> anyhow::Result<Outcome> {
+fn plan_shards(args: &IngestArgs, count: u32, recipe: Option<&Recipe>) -> anyhow::Result<Outcome> {
     if count == 0 {
         bail!("--plan-shards needs at least 1 shard");
     }
-    let units = discover(&args.sources)?.units;
+    let units = discover_for(&args.sources, recipe)?.units;
     let mut per: Vec<(u64, u64)> = vec![(0, 0); count as usize];
     for unit in &units {
         let shard = grifdata_ingest::shard::shard_of(unit, count) as usize;
@@ -193,7 +193,7 @@ fn plan_shards(args: &IngestArgs, count: u32) -> anyhow::Result<Outcome> {
 /// inferred and what is missing; when no log maps whole, the recipe printed is the first
 /// partial one, with the missing roles to fill in.
 fn print_config(args: &IngestArgs, recipe: Option<&Recipe>) -> anyhow::Result<Outcome> {
-    let discovery = discover(&args.sources)?;
+    let discovery = discover_for(&args.sources, recipe)?;
     let mut first_log = None;
     let mut first_partial = None;
     for unit in &discovery.units {
@@ -251,7 +251,7 @@ fn print_config(args: &IngestArgs, recipe: Option<&Recipe>) -> anyhow::Result<Ou
         ),
         (None, None) => {
             output::data_line(
-                "# no source here has topics to map (BridgeData trajectories need no recipe)",
+                "# no source here has topics to map (BridgeData trajectories and RLDS datasets need no recipe)",
             );
             return Ok(Outcome::Clean);
         }
@@ -277,7 +277,7 @@ fn print_config(args: &IngestArgs, recipe: Option<&Recipe>) -> anyhow::Result<Ou
 pub fn run(args: &IngestArgs, quiet: bool) -> anyhow::Result<Outcome> {
     let recipe = args.config.as_deref().map(Recipe::read).transpose()?;
     if let Some(count) = args.plan_shards {
-        return plan_shards(args, count);
+        return plan_shards(args, count, recipe.as_ref());
     }
     if args.print_config {
         return print_config(args, recipe.as_ref());

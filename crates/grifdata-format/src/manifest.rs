@@ -54,6 +54,9 @@ pub enum SourceFormat {
     Rosbag2Mcap,
     /// A ROS 1 bag file (rosbag format 2.0, `.bag`).
     Rosbag1,
+    /// One `TFRecord` shard of an RLDS (TFDS) dataset folder, read with the folder's
+    /// `dataset_info.json` and `features.json`; each record is one episode.
+    Rlds,
     /// Made in memory by a program (tests, generators); `path` names the generator.
     Generated,
 }
@@ -107,6 +110,20 @@ pub enum SourceRange {
         start: u64,
         /// One past the last byte.
         end: u64,
+    },
+    /// One record of a record file (an RLDS shard's `tf.train.Example`, one episode): its
+    /// position and byte span, end exclusive, and the file the dataset's builder made it
+    /// from, when the record names one (RLDS `episode_metadata/file_path`).
+    Record {
+        /// Position of the record in the file, from 0.
+        index: u64,
+        /// First byte of the record's framing.
+        start: u64,
+        /// One past the last byte of its framing.
+        end: u64,
+        /// The original file the episode was converted from.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        file_path: Option<String>,
     },
     /// A trajectory folder inside a source tree, relative to the source root.
     Folder {

@@ -20,6 +20,9 @@ pub struct Recipe {
     /// Overrides for BridgeData raw folders.
     #[serde(default)]
     pub bridge: BridgeRecipe,
+    /// Options and overrides for RLDS (TFDS `TFRecord`) datasets.
+    #[serde(default)]
+    pub rlds: RldsRecipe,
 }
 
 /// Which clock orders and aligns messages.
@@ -219,6 +222,50 @@ pub struct BridgeRecipe {
     pub cameras: Vec<String>,
 }
 
+/// The RLDS part of a recipe: which split is read, the step rate, and the step features
+/// that are the cameras, state, action and instruction (default: inferred from
+/// `features.json`). Keys are step keys without `steps/`: `observation/image_0`, `action`.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RldsRecipe {
+    /// The split read (`train`, `val`, `test`); the other splits' shards are not read.
+    #[serde(default = "default_split")]
+    pub split: String,
+    /// Steps per second. Default: the table of known datasets; a dataset not in it needs
+    /// this (RLDS steps carry no timestamps).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub source_fps: Option<u32>,
+    /// Image features, in column order (`image_0`, `image_1`, ... in the dataset).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub cameras: Vec<String>,
+    /// Numeric features concatenated into the state.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub state: Vec<String>,
+    /// Numeric features concatenated into the action.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub action: Vec<String>,
+    /// The instruction feature: a text per step, or an int array of Unicode code points.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub instruction: Option<String>,
+}
+
+impl Default for RldsRecipe {
+    fn default() -> Self {
+        Self {
+            split: default_split(),
+            source_fps: None,
+            cameras: Vec::new(),
+            state: Vec::new(),
+            action: Vec::new(),
+            instruction: None,
+        }
+    }
+}
+
+fn default_split() -> String {
+    "train".to_owned()
+}
+
 impl Recipe {
     /// Reads a TOML recipe.
     pub fn read(path: &Path) -> Result<Self, IngestError> {
@@ -268,6 +315,12 @@ impl Recipe {
         names.sort_unstable();
         if names.windows(2).any(|w| w[0] == w[1]) {
             return Err("two cameras share a name".into());
+        }
+        if self.rlds.source_fps == Some(0) {
+            return Err("rlds.source_fps must be at least 1".into());
+        }
+        if self.rlds.split.is_empty() {
+            return Err("rlds.split is empty; name a split such as \"train\"".into());
         }
         if !["teleop", "scripted"].contains(&m.source_kind.as_str()) {
             return Err(format!(

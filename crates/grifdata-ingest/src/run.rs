@@ -35,7 +35,7 @@ use crate::recipe::Recipe;
 use crate::shard::Shard;
 use crate::skip::Skip;
 use crate::source::{
-    EpisodeHandle, EpisodePlan, Scanned, Sink, Unit, discover, episode_label, size_of,
+    EpisodeHandle, EpisodePlan, Scanned, Sink, Unit, discover_for, episode_label, size_of,
 };
 
 /// What to ingest and how.
@@ -286,7 +286,7 @@ pub fn ingest(options: &IngestOptions, events: &dyn Events) -> Result<IngestRepo
         )
         .into());
     }
-    let discovery = discover(&options.sources)?;
+    let discovery = discover_for(&options.sources, options.recipe.as_ref())?;
     let not_read_line = discovery.not_read_line();
     let unreadable = discovery.unreadable_recordings();
     let (units, positions) = shard_units(discovery.units, options);

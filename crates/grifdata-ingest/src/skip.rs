@@ -277,6 +277,104 @@ pub enum Skip {
         /// The dataset's names.
         want_names: String,
     },
+    /// A `TFRecord` record whose masked CRC32C does not match its bytes.
+    #[error(
+        "the record at byte {offset} has a broken {part} CRC32C: {saved:#010x} in the shard, {computed:#010x} computed"
+    )]
+    BadRecordCrc {
+        /// `length` (the record's 8-byte length) or `data` (the `tf.train.Example`).
+        part: &'static str,
+        /// Where the record starts.
+        offset: u64,
+        /// The masked CRC the shard holds.
+        saved: u32,
+        /// The masked CRC of the bytes read.
+        computed: u32,
+    },
+    /// A `TFRecord` shard that ends inside a record.
+    #[error(
+        "the shard ends at byte {size}, inside the record that starts at byte {offset}; {read} of the {expected} episodes dataset_info.json lists for it were read"
+    )]
+    TruncatedShard {
+        /// Where the cut record starts.
+        offset: u64,
+        /// The shard's size.
+        size: u64,
+        /// Whole records read before the cut.
+        read: u64,
+        /// Episodes `shardLengths` gives the shard.
+        expected: u64,
+    },
+    /// A shard that holds another number of episodes than `dataset_info.json` says.
+    #[error("holds {found} episodes but dataset_info.json's shardLengths gives it {expected}")]
+    ShardLength {
+        /// Episodes listed.
+        expected: u64,
+        /// Episodes found.
+        found: u64,
+    },
+    /// An RLDS episode whose per-step instruction changes within the episode.
+    #[error("the instruction changes at step {step}, from {from:?} to {to:?}")]
+    InstructionChanges {
+        /// The first step with the new text.
+        step: usize,
+        /// The text before.
+        from: String,
+        /// The text from that step.
+        to: String,
+    },
+    /// An RLDS dataset whose step rate is known neither from the recipe nor the table.
+    #[error(
+        "RLDS steps carry no timestamps, and dataset {dataset:?} is not in grifdata's table of known step rates"
+    )]
+    UnknownRate {
+        /// The dataset's name (`dataset_info.json`).
+        dataset: String,
+    },
+    /// An RLDS dataset stepped at another rate than the run's.
+    #[error("dataset {dataset:?} steps at {source_fps} Hz ({from}), the run is at {fps} fps")]
+    RateDiffers {
+        /// The dataset's name.
+        dataset: String,
+        /// Its step rate.
+        source_fps: u32,
+        /// Where that rate came from.
+        from: String,
+        /// The run's rate.
+        fps: u32,
+    },
+    /// A TFDS folder whose `dataset_info.json` or `features.json` cannot be used.
+    #[error("its TFDS folder's {file} cannot be used: {cause}")]
+    BadTfdsFolder {
+        /// The JSON file.
+        file: &'static str,
+        /// What is wrong.
+        cause: String,
+    },
+    /// A record that is not a `tf.train.Example` of the folder's `features.json`.
+    #[error("{cause}")]
+    BadExample {
+        /// What is wrong.
+        cause: String,
+    },
+    /// An RLDS dataset with no feature to map to a role.
+    #[error("no {role} feature among the step features [{keys}]")]
+    RldsUnmapped {
+        /// `cameras`, `state` or `action`.
+        role: &'static str,
+        /// The step features there are.
+        keys: String,
+    },
+    /// An encoded image that is neither JPEG nor PNG.
+    #[error("frame {step} of {camera} is neither JPEG nor PNG (it begins {magic})")]
+    UnknownImageFormat {
+        /// The feature key.
+        camera: String,
+        /// The step.
+        step: usize,
+        /// Its first bytes, in hex.
+        magic: String,
+    },
 }
 
 fn spans_note(streams: &[Span]) -> String {
@@ -287,6 +385,7 @@ fn spans_note(streams: &[Span]) -> String {
 impl Skip {
     /// What the user can do about it, and what happened to the record.
     #[must_use]
+    #[allow(clippy::too_many_lines, reason = "one arm per reason")]
     pub fn fix(&self) -> String {
         match self {
             Self::Unreadable { format, .. } => {
@@ -357,6 +456,36 @@ impl Skip {
             Self::MissingCamera { .. } => {
                 "name only cameras every source has, map the cameras in a recipe, or ingest it into another dataset; it is skipped".into()
             }
+            Self::BadRecordCrc { part: "length", .. } => {
+                "the rest of the shard cannot be framed and is skipped; re-download the shard".into()
+            }
+            Self::BadRecordCrc { .. } => {
+                "the episode is skipped and the shard's other records are read; re-download the shard".into()
+            }
+            Self::TruncatedShard { .. } => {
+                "the cut episode is skipped; re-download the shard (dataset_info.json's numBytes gives the split's size)".into()
+            }
+            Self::ShardLength { .. } => {
+                "check that the shard is the one its dataset_info.json describes; the episodes found are ingested".into()
+            }
+            Self::InstructionChanges { .. } => {
+                "an episode has one instruction: split the episode at the change, or name another instruction feature in the recipe (rlds.instruction); it is skipped".into()
+            }
+            Self::UnknownRate { .. } => {
+                "set rlds.source_fps in a recipe to the dataset's control rate; it is skipped".into()
+            }
+            Self::RateDiffers { source_fps, .. } => format!(
+                "ingest it at {source_fps} fps (each RLDS step is one frame), or set rlds.source_fps in a recipe if that rate is wrong; it is skipped"
+            ),
+            Self::BadTfdsFolder { .. } => {
+                "a shard is read with the dataset_info.json and features.json TFDS wrote beside it; re-copy the dataset folder; it is skipped".into()
+            }
+            Self::BadExample { .. } | Self::UnknownImageFormat { .. } => {
+                "the episode is skipped".into()
+            }
+            Self::RldsUnmapped { role, .. } => format!(
+                "name the feature in a recipe (rlds.{role}, a step key such as \"observation/state\"); it is skipped"
+            ),
             Self::WidthMismatch { .. } => {
                 "map the same state/action components for every source (a recipe), or ingest it into another dataset; it is skipped".into()
             }

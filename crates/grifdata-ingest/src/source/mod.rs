@@ -10,6 +10,7 @@
 //! - [`rosbag2`]: ROS 2 bag folders, in the `sqlite3` or the `mcap` storage.
 //! - [`rosbag1`]: ROS 1 bags (`.bag`, rosbag format 2.0).
 //! - [`bridge`]: BridgeData V2 raw trajectory folders.
+//! - [`rlds`]: RLDS datasets (TFDS folders of `TFRecord` shards), one shard a source.
 //! - [`lang`]: `lang.txt` / sidecar instruction files.
 
 use std::any::Any;
@@ -28,6 +29,7 @@ pub mod lang;
 pub(crate) mod log;
 pub mod mcap;
 pub(crate) mod numeric;
+pub mod rlds;
 pub mod rosbag1;
 pub mod rosbag2;
 
@@ -39,6 +41,7 @@ pub static FORMATS: &[&dyn Format] = &[
     &bridge::Bridge,
     &mcap::Mcap,
     &rosbag1::Rosbag1,
+    &rlds::Rlds,
 ];
 
 /// One source format.
@@ -49,6 +52,12 @@ pub trait Format: Sync {
     fn record_format(&self) -> SourceFormat;
     /// Whether `path` (a file or a folder) is one source of this format.
     fn probe(&self, path: &Path) -> bool;
+    /// Whether a run with `recipe` reads `path` as a source of this format: [`Format::probe`]
+    /// for most formats; a format whose options choose among its files (an RLDS dataset's
+    /// split) narrows it here.
+    fn probe_for(&self, path: &Path, _recipe: Option<&Recipe>) -> bool {
+        self.probe(path)
+    }
     /// Content hash (by `hash`: the run's algorithm), size, layout and mapping of a source,
     /// in one read where possible.
     ///
@@ -290,6 +299,9 @@ const SIDECARS: &[&str] = &[
     "lang.txt",
     // A BridgeData collection's description of its robot and session.
     "collection_metadata.json",
+    // A TFDS (RLDS) dataset folder's description, read with each of its shards.
+    "dataset_info.json",
+    "features.json",
     "config.json",
     "readme.md",
     "readme.txt",
@@ -317,8 +329,9 @@ fn not_a_source(path: &Path) -> Option<Skip> {
             RecordingKind::CompressedBagFile
         }
         "hdf5" | "h5" => RecordingKind::Hdf5,
-        // TFDS shards: `name-train.tfrecord-00000-of-00004`.
-        e if e.starts_with("tfrecord") => RecordingKind::TfRecord,
+        // TFDS shards: `name-train.tfrecord-00000-of-00004`. A shard in a TFDS folder that
+        // the run does not read is of another split: listed with the files not read.
+        e if e.starts_with("tfrecord") && !rlds::in_tfds_folder(path) => RecordingKind::TfRecord,
         _ => return None,
     };
     Some(Skip::NotASource { kind })
@@ -346,7 +359,9 @@ impl RecordingKind {
             Self::CompressedBagFile => {
                 "a rosbag2 storage file compressed whole (zstd file compression)"
             }
-            Self::TfRecord => "a TFRecord shard (RLDS)",
+            Self::TfRecord => {
+                "a TFRecord shard outside a TFDS dataset folder (no dataset_info.json beside it)"
+            }
             Self::Hdf5 => "an HDF5 file",
         }
     }
@@ -361,9 +376,10 @@ impl RecordingKind {
             Self::CompressedBagFile => {
                 "decompress the bag first (`ros2 bag decompress`), then pass its folder"
             }
-            Self::TfRecord | Self::Hdf5 => {
-                "this format is not read yet; convert it to MCAP or LeRobot"
+            Self::TfRecord => {
+                "pass the TFDS dataset folder that holds it, with the dataset_info.json and features.json TFDS wrote beside its shards"
             }
+            Self::Hdf5 => "this format is not read yet; convert it to MCAP or LeRobot",
         }
     }
 }
@@ -375,6 +391,18 @@ impl RecordingKind {
 /// A SOURCE that does not exist, a file of no format, or a folder that holds no source of
 /// any format.
 pub fn discover(sources: &[PathBuf]) -> Result<Discovery, IngestError> {
+    discover_for(sources, None)
+}
+
+/// [`discover`] for a run with `recipe`, whose options can choose among a format's files
+/// (an RLDS dataset's split).
+///
+/// # Errors
+/// As [`discover`].
+pub fn discover_for(
+    sources: &[PathBuf],
+    recipe: Option<&Recipe>,
+) -> Result<Discovery, IngestError> {
     let mut found = Discovery::default();
     for source in sources {
         let before = found.units.len();
@@ -403,7 +431,7 @@ pub fn discover(sources: &[PathBuf]) -> Result<Discovery, IngestError> {
                 root: source.clone(),
             });
         } else {
-            walk(source, source, &mut found)?;
+            walk(source, source, recipe, &mut found)?;
         }
         if found.units.len() == before {
             return Err(IngestError::Source {
@@ -422,9 +450,14 @@ pub fn discover(sources: &[PathBuf]) -> Result<Discovery, IngestError> {
 }
 
 /// The sources a user can pass, in words.
-const ACCEPTED: &str = "MCAP files (.mcap), ROS 1 bags (.bag), rosbag2 bag folders (metadata.yaml with .db3 or .mcap files), BridgeData raw trajectories (a folder with obs_dict.pkl and images0/), or folders that hold them";
+const ACCEPTED: &str = "MCAP files (.mcap), ROS 1 bags (.bag), rosbag2 bag folders (metadata.yaml with .db3 or .mcap files), BridgeData raw trajectories (a folder with obs_dict.pkl and images0/), RLDS datasets (a TFDS folder with dataset_info.json, features.json and .tfrecord shards), or folders that hold them";
 
-fn walk(dir: &Path, root: &Path, found: &mut Discovery) -> Result<(), IngestError> {
+fn walk(
+    dir: &Path,
+    root: &Path,
+    recipe: Option<&Recipe>,
+    found: &mut Discovery,
+) -> Result<(), IngestError> {
     if let Some(format) = FORMATS.iter().find(|f| f.probe(dir)) {
         found.units.push(Unit {
             format: *format,
@@ -449,8 +482,8 @@ fn walk(dir: &Path, root: &Path, found: &mut Discovery) -> Result<(), IngestErro
     entries.sort_by(|a, b| natural_cmp(&a.to_string_lossy(), &b.to_string_lossy()));
     for entry in entries {
         if entry.is_dir() {
-            walk(&entry, root, found)?;
-        } else if let Some(format) = FORMATS.iter().find(|f| f.probe(&entry)) {
+            walk(&entry, root, recipe, found)?;
+        } else if let Some(format) = FORMATS.iter().find(|f| f.probe_for(&entry, recipe)) {
             found.units.push(Unit {
                 format: *format,
                 path: entry,
@@ -559,6 +592,9 @@ pub fn episode_label(range: &SourceRange) -> String {
             end_nanos,
         } => format!("episode log time {start_nanos}..{end_nanos} ns"),
         SourceRange::Bytes { start, end } => format!("episode bytes {start}..{end}"),
+        SourceRange::Record {
+            index, start, end, ..
+        } => format!("episode record {index} (bytes {start}..{end})"),
         SourceRange::Folder { path } => format!("trajectory {path}"),
     }
 }

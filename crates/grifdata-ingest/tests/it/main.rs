@@ -8,5 +8,6 @@ mod decoders;
 mod discover;
 mod hashes;
 mod mcap_messages;
+mod rlds;
 mod rosbag1;
 mod rosbag2;
