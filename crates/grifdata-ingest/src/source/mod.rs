@@ -274,10 +274,14 @@ impl Discovery {
         let mut kinds: std::collections::BTreeMap<String, usize> =
             std::collections::BTreeMap::new();
         for path in &others {
-            let kind = path.extension().map_or_else(
-                || "without extension".to_owned(),
-                |e| format!(".{}", e.to_string_lossy().to_lowercase()),
-            );
+            let kind = match path.extension().map(|e| e.to_string_lossy().to_lowercase()) {
+                // A shard of a TFDS folder that the run does not read: another split's.
+                Some(e) if e.starts_with("tfrecord") && rlds::in_tfds_folder(path) => {
+                    "shard of an RLDS split not read (rlds.split picks the split)".to_owned()
+                }
+                Some(e) => format!(".{e}"),
+                None => "without extension".to_owned(),
+            };
             *kinds.entry(kind).or_default() += 1;
         }
         let mut kinds: Vec<(String, usize)> = kinds.into_iter().collect();

@@ -87,6 +87,8 @@ fn bags_are_found_by_name_and_in_folders_and_other_files_are_refused_by_format()
         .map(|u| u.path().file_name().unwrap().to_string_lossy().into_owned())
         .collect();
     let mut want = BAGS.map(str::to_owned).to_vec();
+    // The corpus's shared-topic bag, checked by its own test.
+    want.push("w3_shared_joint_states_bz2.bag".to_owned());
     want.sort_by(|a, b| grifdata_ingest::source::natural_cmp(a, b));
     assert_eq!(bags, want);
     // A file no format takes: the message names the formats that are read.
