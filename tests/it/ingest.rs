@@ -463,6 +463,77 @@ fn ros1_bags_state_their_mapping_and_a_bag_cut_short_exits_3() {
 }
 
 #[test]
+fn rlds_folders_state_their_mapping_and_rate_and_broken_shards_exit_3() {
+    let output = support::grifdata(&[
+        "ingest",
+        &testdata("rlds/bridge_dataset/1.0.0"),
+        "--print-config",
+    ]);
+    let (stdout, stderr) = support::texts(&output);
+    assert!(output.status.success(), "{stderr}");
+    let shards: Vec<&str> = stdout
+        .lines()
+        .filter(|l| l.contains("RLDS mapping"))
+        .collect();
+    assert_eq!(shards.len(), 2, "one line per train shard: {stdout}");
+    for part in [
+        "cameras observation/image_0",
+        "state observation/state",
+        "action action",
+        "instruction language_instruction",
+        "rate 5 Hz from the known-datasets table",
+    ] {
+        assert!(shards[0].contains(part), "{part}: {}", shards[0]);
+    }
+    assert!(
+        stdout.contains("shard of an RLDS split not read"),
+        "{stdout}"
+    );
+
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("bad");
+    let (code, text) = ingest(&[&testdata("rlds/bad")], &out, &["--fps", "5"]);
+    assert_eq!(code, Some(3), "{text}");
+    for words in [
+        "broken data CRC32C",
+        "the shard ends at byte",
+        "the instruction changes at step 1",
+    ] {
+        assert!(text.contains(words), "{words}: {text}");
+    }
+    assert_eq!(manifest(&out).episodes.len(), 4, "{text}");
+    assert!(validate(&out).unwrap().is_valid());
+
+    // One shard file per shard: two shards and their merge give the unsharded dataset.
+    let whole = dir.path().join("whole");
+    let source = testdata("rlds/bridge_dataset");
+    assert_eq!(ingest(&[&source], &whole, &[]).0, Some(0));
+    let mut parts = Vec::new();
+    for i in 0..2 {
+        let part = dir.path().join(format!("part{i}"));
+        let (code, text) = ingest(&[&source], &part, &["--shard", &format!("{i}/2")]);
+        assert_eq!(code, Some(0), "{text}");
+        if part.exists() {
+            parts.push(part.to_string_lossy().into_owned());
+        }
+    }
+    let merged = dir.path().join("merged");
+    let mut args = vec!["merge"];
+    args.extend(parts.iter().map(String::as_str));
+    args.extend(["--out", merged.to_str().unwrap()]);
+    let output = support::grifdata(&args);
+    assert!(output.status.success(), "{:?}", support::texts(&output));
+    let ids = |root: &Path| -> Vec<String> {
+        manifest(root)
+            .episodes
+            .iter()
+            .map(|e| e.episode_id.clone())
+            .collect()
+    };
+    assert_eq!(ids(&merged), ids(&whole));
+}
+
+#[test]
 fn bad_arguments_name_the_fix() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("ds");
