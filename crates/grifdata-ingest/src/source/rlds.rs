@@ -172,7 +172,7 @@ enum FramingError {
         saved: u32,
         computed: u32,
     },
-    /// The data's CRC is wrong; the next record starts at `next`.
+    /// The data's CRC is wrong; the next record can still be read.
     #[error("broken data CRC at byte {offset}")]
     DataCrc {
         offset: u64,
@@ -1330,6 +1330,70 @@ mod tests {
         assert_eq!(
             masked_crc(b"123456789"),
             ((crc >> 15) | (crc << 17)).wrapping_add(0xa282_ead8)
+        );
+    }
+
+    /// One framed record of `data`.
+    fn record(data: &[u8]) -> Vec<u8> {
+        let length = (data.len() as u64).to_le_bytes();
+        let mut out = length.to_vec();
+        out.extend_from_slice(&masked_crc(&length).to_le_bytes());
+        out.extend_from_slice(data);
+        out.extend_from_slice(&masked_crc(data).to_le_bytes());
+        out
+    }
+
+    fn read_all(bytes: &[u8]) -> Vec<Result<(u64, u64), String>> {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("shard");
+        std::fs::write(&path, bytes).unwrap();
+        let mut records = Records::open(&path).unwrap();
+        let mut out = Vec::new();
+        loop {
+            match records.next() {
+                Ok(None) => return out,
+                Ok(Some(span)) => out.push(Ok(span)),
+                Err(e @ FramingError::DataCrc { .. }) => out.push(Err(e.to_string())),
+                Err(e) => {
+                    out.push(Err(e.to_string()));
+                    return out;
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn framing_checks_both_crcs_and_finds_a_cut() {
+        let mut bytes = record(b"first");
+        bytes.extend(record(b"second"));
+        bytes.extend(record(b"third"));
+        assert_eq!(read_all(&bytes), [Ok((0, 21)), Ok((21, 43)), Ok((43, 64))]);
+        // A flipped data byte: that record is reported, the next one is read.
+        let mut data = bytes.clone();
+        data[21 + 12] ^= 1;
+        assert_eq!(
+            read_all(&data),
+            [
+                Ok((0, 21)),
+                Err("broken data CRC at byte 21".into()),
+                Ok((43, 64))
+            ]
+        );
+        // A flipped length byte: the records after it cannot be found.
+        let mut length = bytes.clone();
+        length[21] ^= 1;
+        assert_eq!(
+            read_all(&length),
+            [Ok((0, 21)), Err("broken length CRC at byte 21".into())]
+        );
+        // Cut inside the last record.
+        assert_eq!(
+            read_all(&bytes[..60]),
+            [
+                Ok((0, 21)),
+                Ok((21, 43)),
+                Err("the shard ends inside the record at byte 43".into())
+            ]
         );
     }
 
