@@ -1,7 +1,8 @@
 //! Source readers and the ingest pipeline of `grifdata ingest`. Each source format implements
 //! one interface ([`source::Format`]): ROS 2 MCAP logs ([`source::mcap`]) and rosbag2 `SQLite`
 //! bags ([`source::rosbag2`]), decoded by [`cdr`], and BridgeData raw folders
-//! ([`source::bridge`], with the safe numpy-aware [`pickle`] reader). The pipeline ([`run`])
+//! ([`source::bridge`], with the safe numpy-aware [`pickle`] reader), and RLDS (TFDS
+//! `TFRecord`) shards ([`source::rlds`]). The pipeline ([`run`])
 //! scans every source, decides the dataset's cameras and widths once (`layout`), then reads
 //! the episodes, aligned to the control rate (`align`) by a [`recipe`], decoded and resized on
 //! a thread pool ([`frame`]), into a dataset in a deterministic order. A skipped record
