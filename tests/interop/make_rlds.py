@@ -36,7 +36,21 @@ import sys
 
 import numpy as np
 from PIL import Image
-from tfrecord import TFRecordWriter
+from tfrecord import TFRecordWriter, example_pb2
+
+# tfrecord serializes an Example's feature map in the protobuf runtime's hash order, which
+# changes from run to run; re-serialized with sorted keys (deterministic=True), the shards
+# are the same bytes every run. The framing is still tfrecord's own writer.
+_serialize = TFRecordWriter.serialize_tf_example
+
+
+def _deterministic(datum):
+    example = example_pb2.Example()
+    example.ParseFromString(_serialize(datum))
+    return example.SerializeToString(deterministic=True)
+
+
+TFRecordWriter.serialize_tf_example = staticmethod(_deterministic)
 
 W, H = 64, 48
 ROOT = os.path.join(
