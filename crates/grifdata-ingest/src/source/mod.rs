@@ -37,8 +37,8 @@ pub mod rosbag2;
 /// Every format, in probing order: folder formats first (a rosbag2 folder, then a Bridge
 /// trajectory), then file formats.
 pub static FORMATS: &[&dyn Format] = &[
-    &rosbag2::Rosbag2,
-    &rosbag2::Rosbag2Mcap,
+    &rosbag2::SQLITE3,
+    &rosbag2::MCAP,
     &bridge::Bridge,
     &mcap::Mcap,
     &rosbag1::Rosbag1,

@@ -28,82 +28,45 @@ use crate::log_error::LogError;
 use crate::recipe::{McapRecipe, Recipe, TopicInfo};
 use crate::skip::Skip;
 
-/// The rosbag2 `sqlite3` storage.
-pub struct Rosbag2;
+/// A rosbag2 bag folder of one storage; [`SQLITE3`] and [`MCAP`] are the two formats.
+pub struct Rosbag2 {
+    storage: Storage,
+}
 
-impl Format for Rosbag2 {
-    fn name(&self) -> &'static str {
-        "rosbag2 folder"
-    }
+/// The `sqlite3` storage, the default from Foxy to Humble.
+pub static SQLITE3: Rosbag2 = Rosbag2 {
+    storage: Storage::Sqlite3,
+};
 
-    fn record_format(&self) -> SourceFormat {
-        SourceFormat::Rosbag2Sqlite
-    }
+/// The `mcap` storage, the default since Iron.
+pub static MCAP: Rosbag2 = Rosbag2 {
+    storage: Storage::Mcap,
+};
 
-    fn probe(&self, path: &Path) -> bool {
-        path.is_dir() && BagInfo::read(path).is_some_and(|b| b.storage == Storage::Sqlite3)
-    }
-
-    fn scan(
-        &self,
-        unit: &Unit,
-        recipe: Option<&Recipe>,
-        fps: u32,
-        hash: grifdata_format::SourceHash,
-    ) -> Result<Scanned, Skip> {
-        let dir = unit.path.as_path();
-        let unreadable = |cause| Skip::Unreadable {
-            format: self.name(),
-            cause,
-        };
-        let bag = BagInfo::read(dir).ok_or_else(|| {
-            unreadable(LogError::Io {
-                action: "read",
-                offset: None,
-                kind: std::io::ErrorKind::NotFound,
-                message: "no metadata.yaml with storage files".into(),
-            })
-        })?;
-        let scan = scan(dir, &bag, hash).map_err(unreadable)?;
-        log::scanned(dir, scan, recipe, fps, &mut |on_record| {
-            feed(&bag.files, &mut |_| {}, on_record)
-        })
-    }
-
-    fn read(&self, unit: &Unit, scanned: Scanned, cameras: &[usize], sink: &mut dyn Sink) {
-        let dir = unit.path.as_path();
-        let files = BagInfo::read(dir).map(|b| b.files).unwrap_or_default();
-        log::read(dir, scanned, cameras, sink, &mut |on_bytes, on_record| {
-            feed(&files, on_bytes, on_record)
-        });
-    }
-
-    fn partial_mapping(
-        &self,
-        unit: &Unit,
-        recipe: Option<&Recipe>,
-        fps: u32,
-    ) -> Option<(String, McapRecipe)> {
-        let bag = BagInfo::read(&unit.path)?;
-        let topics = sqlite_topics(&bag).ok()?;
-        log::partial_mapping(&topics, &[], &unit.path, recipe, fps)
+impl Rosbag2 {
+    /// The bag in `dir`, when it is one of this storage.
+    fn bag(&self, dir: &Path) -> Option<BagInfo> {
+        BagInfo::read(dir).filter(|b| b.storage == self.storage)
     }
 }
 
-/// The rosbag2 `mcap` storage: a folder of MCAP files read as one log.
-pub struct Rosbag2Mcap;
-
-impl Format for Rosbag2Mcap {
+impl Format for Rosbag2 {
     fn name(&self) -> &'static str {
-        "rosbag2 folder (mcap storage)"
+        match self.storage {
+            Storage::Sqlite3 => "rosbag2 folder",
+            Storage::Mcap => "rosbag2 folder (mcap storage)",
+        }
     }
 
     fn record_format(&self) -> SourceFormat {
-        SourceFormat::Rosbag2Mcap
+        match self.storage {
+            Storage::Sqlite3 => SourceFormat::Rosbag2Sqlite,
+            Storage::Mcap => SourceFormat::Rosbag2Mcap,
+        }
     }
 
     fn probe(&self, path: &Path) -> bool {
-        path.is_dir() && BagInfo::read(path).is_some_and(|b| b.storage == Storage::Mcap)
+        path.is_dir() && self.bag(path).is_some()
     }
 
     fn scan(
@@ -118,7 +81,7 @@ impl Format for Rosbag2Mcap {
             format: self.name(),
             cause,
         };
-        let bag = BagInfo::read(dir).ok_or_else(|| {
+        let bag = self.bag(dir).ok_or_else(|| {
             unreadable(LogError::Io {
                 action: "read",
                 offset: None,
@@ -127,17 +90,19 @@ impl Format for Rosbag2Mcap {
             })
         })?;
         let mut scan = scan_hash(dir, &bag, hash).map_err(unreadable)?;
-        (scan.topics, scan.metadata) = mcap_contents(&bag).map_err(unreadable)?;
+        (scan.topics, scan.metadata) = bag.contents().map_err(unreadable)?;
         log::scanned(dir, scan, recipe, fps, &mut |on_record| {
-            feed_mcap(&bag.files, None, on_record)
+            bag.feed(None, on_record)
         })
     }
 
     fn read(&self, unit: &Unit, scanned: Scanned, cameras: &[usize], sink: &mut dyn Sink) {
         let dir = unit.path.as_path();
-        let files = BagInfo::read(dir).map(|b| b.files).unwrap_or_default();
+        let Some(bag) = self.bag(dir) else {
+            unreachable!("a bag that scanned is still a bag")
+        };
         log::read(dir, scanned, cameras, sink, &mut |on_bytes, on_record| {
-            feed_mcap(&files, Some(on_bytes), on_record)
+            bag.feed(Some(on_bytes), on_record)
         });
     }
 
@@ -147,8 +112,8 @@ impl Format for Rosbag2Mcap {
         recipe: Option<&Recipe>,
         fps: u32,
     ) -> Option<(String, McapRecipe)> {
-        let bag = BagInfo::read(&unit.path)?;
-        let (topics, metadata) = mcap_contents(&bag).ok()?;
+        let bag = self.bag(&unit.path)?;
+        let (topics, metadata) = bag.contents().ok()?;
         log::partial_mapping(&topics, &metadata, &unit.path, recipe, fps)
     }
 }
@@ -268,6 +233,31 @@ impl BagInfo {
     }
 }
 
+impl BagInfo {
+    /// The bag's topics (by name, over all its files) and metadata records (in recording
+    /// order; the sqlite3 storage has none).
+    fn contents(&self) -> Result<(Vec<TopicInfo>, Vec<log::MetadataRecord>), LogError> {
+        match self.storage {
+            Storage::Sqlite3 => Ok((sqlite_topics(self)?, Vec::new())),
+            Storage::Mcap => mcap_contents(self),
+        }
+    }
+
+    /// Feeds the bag's records as one log. `on_bytes` is `None` for the scan's look at the
+    /// first messages.
+    fn feed(
+        &self,
+        on_bytes: Option<OnBytes<'_>>,
+        on_record: &mut dyn FnMut(Record<'_>) -> bool,
+    ) -> Result<PassEnd, LogError> {
+        match (self.storage, on_bytes) {
+            (Storage::Sqlite3, Some(on_bytes)) => feed(&self.files, on_bytes, on_record),
+            (Storage::Sqlite3, None) => feed(&self.files, &mut |_| {}, on_record),
+            (Storage::Mcap, on_bytes) => feed_mcap(&self.files, on_bytes, on_record),
+        }
+    }
+}
+
 /// The content hash and size of a bag folder: `metadata.yaml` and every storage file, by
 /// name and bytes, streamed (a bag's files may be gigabytes).
 fn scan_hash(
@@ -364,13 +354,6 @@ fn topics_of(
         .map_err(|e| sqlite("topics", &e, path))?;
     rows.collect::<Result<Vec<_>, _>>()
         .map_err(|e| sqlite("topics", &e, path))
-}
-
-/// Topics and content hash of a bag folder in the sqlite3 storage.
-fn scan(dir: &Path, bag: &BagInfo, hash: grifdata_format::SourceHash) -> Result<LogScan, LogError> {
-    let mut scan = scan_hash(dir, bag, hash)?;
-    scan.topics = sqlite_topics(bag)?;
-    Ok(scan)
 }
 
 /// The topics of a bag in the sqlite3 storage, over all its files, by name.
