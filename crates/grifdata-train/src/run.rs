@@ -728,7 +728,7 @@ pub fn train(
         .map_or(f32::NAN, |l| l as f32);
     // The validation record before the resume point: the best score and step so far, and
     // how many evaluations since it.
-    let mut select = Selection::default();
+    let mut select = Selection::from_step(o.min_steps);
     for v in std::fs::read_to_string(paths.file("evals.jsonl"))
         .unwrap_or_default()
         .lines()
@@ -1004,9 +1004,12 @@ pub(crate) fn reopen_log(path: &Path, start: u64) -> Result<(std::fs::File, Vec<
 }
 
 /// Checkpoint selection on the validation set: the best score, its step, and how many
-/// evaluations have passed since it.
+/// evaluations have passed since it. Evaluations before the run's floor of steps
+/// (`min_steps`) are logged but neither selected nor counted against the patience, so no
+/// cell selects or stops before its floor.
 #[derive(Debug, Default, Clone, Copy)]
 struct Selection {
+    floor: u64,
     best_score: f64,
     best_step: u64,
     evaluations: u64,
@@ -1014,9 +1017,20 @@ struct Selection {
 }
 
 impl Selection {
+    /// A selection that considers evaluations from `floor` steps on.
+    fn from_step(floor: u64) -> Self {
+        Self {
+            floor,
+            ..Self::default()
+        }
+    }
+
     /// Records an evaluation after `step` steps; true when it is a new best (ties keep the
-    /// earlier, shorter-trained checkpoint).
+    /// earlier, shorter-trained checkpoint). An evaluation before the floor is not one.
     fn record(&mut self, step: u64, score: f64) -> bool {
+        if step < self.floor {
+            return false;
+        }
         self.evaluations += 1;
         if self.evaluations == 1 || score > self.best_score {
             self.best_score = score;
@@ -1059,4 +1073,36 @@ pub fn evaluate_run(run_dir: &Path, root: &Path) -> Result<(Retrieval, Retrieval
     let frames = load_frames(&dataset, &first_camera(&dataset)?, &wanted, &|_, _| {})?;
     let (a, b) = evaluate(&loaded.model, &tokenizer, &frames, &heldout, o.task_input)?;
     Ok((a, b, o))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Selection;
+
+    #[test]
+    fn nothing_before_the_floor_is_selected_or_counted_against_the_patience() {
+        let mut select = Selection::from_step(300);
+        // A high score at step 25, then worse ones: before the floor none of them counts.
+        assert!(!select.record(25, 0.9));
+        for step in [50, 75, 100, 125, 150] {
+            assert!(!select.record(step, 0.1));
+        }
+        assert!(!select.exhausted(4), "stopped before the floor");
+        assert!(
+            select.record(300, 0.2),
+            "the first evaluation at the floor is the best"
+        );
+        assert_eq!(select.best_step, 300);
+        for step in [325, 350, 375] {
+            assert!(!select.record(step, 0.15));
+        }
+        assert!(!select.exhausted(4));
+        assert!(!select.record(400, 0.15));
+        assert!(select.exhausted(4));
+        // Without a floor the early peak wins, as before.
+        let mut select = Selection::from_step(0);
+        assert!(select.record(25, 0.9));
+        assert!(!select.record(300, 0.2));
+        assert_eq!(select.best_step, 25);
+    }
 }
