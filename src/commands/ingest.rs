@@ -251,7 +251,7 @@ fn print_config(args: &IngestArgs, recipe: Option<&Recipe>) -> anyhow::Result<Ou
         ),
         (None, None) => {
             output::data_line(
-                "# no source here has topics to map (BridgeData trajectories need no recipe)",
+                "# no source here has topics to map (BridgeData trajectories and HDF5 files need no recipe)",
             );
             return Ok(Outcome::Clean);
         }

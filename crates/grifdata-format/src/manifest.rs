@@ -54,6 +54,8 @@ pub enum SourceFormat {
     Rosbag2Mcap,
     /// A ROS 1 bag file (rosbag format 2.0, `.bag`).
     Rosbag1,
+    /// An HDF5 file of robot episodes (ALOHA/ACT, robomimic, `MimicGen`, LIBERO).
+    Hdf5,
     /// Made in memory by a program (tests, generators); `path` names the generator.
     Generated,
 }
@@ -111,6 +113,11 @@ pub enum SourceRange {
     /// A trajectory folder inside a source tree, relative to the source root.
     Folder {
         /// Relative folder path.
+        path: String,
+    },
+    /// A named group inside the source file (an HDF5 demo: `data/demo_3`).
+    Group {
+        /// The group's path from the file's root.
         path: String,
     },
 }

@@ -33,7 +33,7 @@ pub use frame::{Fit, ImageOptions};
 pub use grifdata_format::Silent;
 pub use recipe::Recipe;
 pub use run::{Events, IngestOptions, IngestReport, ingest};
-pub use skip::Skip;
+pub use skip::{Hdf5Skip, Skip};
 
 /// `n` and a noun, plural unless `n` is 1 ("1 episode", "3 episodes").
 #[must_use]

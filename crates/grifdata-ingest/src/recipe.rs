@@ -20,6 +20,9 @@ pub struct Recipe {
     /// Overrides for BridgeData raw folders.
     #[serde(default)]
     pub bridge: BridgeRecipe,
+    /// Overrides for HDF5 episode files (ALOHA, robomimic, LIBERO).
+    #[serde(default)]
+    pub hdf5: Hdf5Recipe,
 }
 
 /// Which clock orders and aligns messages.
@@ -217,6 +220,33 @@ pub struct BridgeRecipe {
     /// trajectory of the run has, named `image_0`, `image_1`, ... in that order.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub cameras: Vec<String>,
+}
+
+/// The HDF5 part of a recipe: every field is optional; the layout's defaults apply.
+#[derive(Debug, Clone, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Hdf5Recipe {
+    /// The rate the files were recorded at, in Hz (default: ALOHA 50; robomimic and LIBERO
+    /// the `control_freq` in `env_args`, else robosuite's 20).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub source_fps: Option<u32>,
+    /// Camera keys in column order, from the episode's group (`obs/agentview_rgb`,
+    /// `observations/images/top`); default: every image array.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub cameras: Vec<String>,
+    /// State keys, concatenated in this order (`obs/robot0_eef_pos`, `observations/qpos`).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub state: Vec<String>,
+    /// The action key (`actions`, `action`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub action: Option<String>,
+    /// One instruction for every episode (default: LIBERO's `problem_info`, else unlabeled).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub instruction: Option<String>,
+    /// Turn frames by 180 degrees (default: LIBERO yes, as its images are stored upside
+    /// down; robomimic and ALOHA no).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rotate_180: Option<bool>,
 }
 
 impl Recipe {

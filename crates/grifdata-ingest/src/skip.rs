@@ -261,6 +261,9 @@ pub enum Skip {
         /// What it holds.
         kind: RecordingKind,
     },
+    /// An HDF5 file or demo that cannot be read.
+    #[error("{0}")]
+    Hdf5(Hdf5Skip),
     /// A state or action of another width than the dataset's.
     #[error(
         "has a {got}-D {what} [{got_names}] but the dataset's {what} is {want}-D [{want_names}]"
@@ -279,9 +282,90 @@ pub enum Skip {
     },
 }
 
+/// Why an HDF5 file or one of its demos is not read; a [`Skip::Hdf5`] carries it.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum Hdf5Skip {
+    /// The HDF5 reader cannot open or read the file.
+    #[error("cannot be read as HDF5: {cause}")]
+    Unreadable {
+        /// The reader's words.
+        cause: String,
+    },
+    /// The file is shorter than its superblock says: a copy or a recorder cut short.
+    #[error("the file is cut short: its superblock says {expected} bytes, it holds {size}")]
+    CutShort {
+        /// The end of file address the superblock records.
+        expected: u64,
+        /// The file's size.
+        size: u64,
+    },
+    /// The file holds none of the layouts read with no recipe.
+    #[error(
+        "holds no known episode layout (ALOHA /observations and /action, or robomimic/LIBERO data/demo_N); its root holds [{found}]"
+    )]
+    UnknownLayout {
+        /// The root's groups and datasets.
+        found: String,
+    },
+    /// A demo (or an ALOHA file) without a key its layout needs.
+    #[error("has no {key}")]
+    MissingKey {
+        /// The key, from the demo's group.
+        key: String,
+    },
+    /// The arrays of one demo disagree in length.
+    #[error("its arrays disagree in length: {detail}")]
+    LengthsDisagree {
+        /// Each array and its rows.
+        detail: String,
+    },
+    /// An array of a shape or type the layout does not allow.
+    #[error("{key} has {detail}")]
+    BadArray {
+        /// The array's key.
+        key: String,
+        /// What it has and what was expected.
+        detail: String,
+    },
+    /// A source rate the run's rate does not divide.
+    #[error("is recorded at {rate} Hz ({origin}), which a run at {fps} fps cannot subsample")]
+    Rate {
+        /// The source's rate.
+        rate: u32,
+        /// Where the rate came from.
+        origin: String,
+        /// The run's rate.
+        fps: u32,
+    },
+}
+
 fn spans_note(streams: &[Span]) -> String {
     let spans: Vec<String> = streams.iter().map(ToString::to_string).collect();
     format!("first and last sample of each stream: {}", spans.join(", "))
+}
+
+impl Hdf5Skip {
+    /// What the user can do about it, and what happened to the file or demo.
+    #[must_use]
+    pub fn fix(&self) -> String {
+        match self {
+            Self::Unreadable { .. } => {
+                "check that it is an HDF5 file (h5dump -H FILE); it is skipped".into()
+            }
+            Self::CutShort { .. } => {
+                "the file is skipped; copy it again from the original (a copy or a recording that stopped early)".into()
+            }
+            Self::UnknownLayout { .. } => {
+                "name its camera, state and action keys in the recipe's [hdf5] section; it is skipped".into()
+            }
+            Self::MissingKey { .. } | Self::LengthsDisagree { .. } | Self::BadArray { .. } => {
+                "the demo is skipped; the file's other demos are read".into()
+            }
+            Self::Rate { rate, .. } => format!(
+                "ingest at {rate} fps or a divisor of it, or set hdf5.source_fps in the recipe if the rate is wrong; it is skipped"
+            ),
+        }
+    }
 }
 
 impl Skip {
@@ -357,6 +441,7 @@ impl Skip {
             Self::MissingCamera { .. } => {
                 "name only cameras every source has, map the cameras in a recipe, or ingest it into another dataset; it is skipped".into()
             }
+            Self::Hdf5(skip) => skip.fix(),
             Self::WidthMismatch { .. } => {
                 "map the same state/action components for every source (a recipe), or ingest it into another dataset; it is skipped".into()
             }

@@ -10,6 +10,7 @@
 //! - [`rosbag2`]: ROS 2 bag folders, in the `sqlite3` or the `mcap` storage.
 //! - [`rosbag1`]: ROS 1 bags (`.bag`, rosbag format 2.0).
 //! - [`bridge`]: BridgeData V2 raw trajectory folders.
+//! - [`hdf5`]: HDF5 episode files (ALOHA/ACT, robomimic and `MimicGen`, LIBERO).
 //! - [`lang`]: `lang.txt` / sidecar instruction files.
 
 use std::any::Any;
@@ -24,6 +25,7 @@ use crate::recipe::{McapRecipe, Recipe};
 use crate::skip::Skip;
 
 pub mod bridge;
+pub mod hdf5;
 pub mod lang;
 pub(crate) mod log;
 pub mod mcap;
@@ -39,6 +41,7 @@ pub static FORMATS: &[&dyn Format] = &[
     &bridge::Bridge,
     &mcap::Mcap,
     &rosbag1::Rosbag1,
+    &hdf5::Hdf5,
 ];
 
 /// One source format.
@@ -316,7 +319,6 @@ fn not_a_source(path: &Path) -> Option<Skip> {
         "zstd" if matches!(inner.as_deref(), Some("db3" | "mcap")) => {
             RecordingKind::CompressedBagFile
         }
-        "hdf5" | "h5" => RecordingKind::Hdf5,
         // TFDS shards: `name-train.tfrecord-00000-of-00004`.
         e if e.starts_with("tfrecord") => RecordingKind::TfRecord,
         _ => return None,
@@ -333,8 +335,6 @@ pub enum RecordingKind {
     CompressedBagFile,
     /// A `TFRecord` shard outside a TFDS dataset folder.
     TfRecord,
-    /// An HDF5 file.
-    Hdf5,
 }
 
 impl RecordingKind {
@@ -347,7 +347,6 @@ impl RecordingKind {
                 "a rosbag2 storage file compressed whole (zstd file compression)"
             }
             Self::TfRecord => "a TFRecord shard (RLDS)",
-            Self::Hdf5 => "an HDF5 file",
         }
     }
 
@@ -361,9 +360,7 @@ impl RecordingKind {
             Self::CompressedBagFile => {
                 "decompress the bag first (`ros2 bag decompress`), then pass its folder"
             }
-            Self::TfRecord | Self::Hdf5 => {
-                "this format is not read yet; convert it to MCAP or LeRobot"
-            }
+            Self::TfRecord => "this format is not read yet; convert it to MCAP or LeRobot",
         }
     }
 }
@@ -422,7 +419,7 @@ pub fn discover(sources: &[PathBuf]) -> Result<Discovery, IngestError> {
 }
 
 /// The sources a user can pass, in words.
-const ACCEPTED: &str = "MCAP files (.mcap), ROS 1 bags (.bag), rosbag2 bag folders (metadata.yaml with .db3 or .mcap files), BridgeData raw trajectories (a folder with obs_dict.pkl and images0/), or folders that hold them";
+const ACCEPTED: &str = "MCAP files (.mcap), ROS 1 bags (.bag), rosbag2 bag folders (metadata.yaml with .db3 or .mcap files), BridgeData raw trajectories (a folder with obs_dict.pkl and images0/), HDF5 episode files (.hdf5, .h5: ALOHA, robomimic, MimicGen, LIBERO), or folders that hold them";
 
 fn walk(dir: &Path, root: &Path, found: &mut Discovery) -> Result<(), IngestError> {
     if let Some(format) = FORMATS.iter().find(|f| f.probe(dir)) {
@@ -560,6 +557,7 @@ pub fn episode_label(range: &SourceRange) -> String {
         } => format!("episode log time {start_nanos}..{end_nanos} ns"),
         SourceRange::Bytes { start, end } => format!("episode bytes {start}..{end}"),
         SourceRange::Folder { path } => format!("trajectory {path}"),
+        SourceRange::Group { path } => format!("demo {path}"),
     }
 }
 

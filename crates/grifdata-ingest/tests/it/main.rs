@@ -7,6 +7,7 @@ mod corpus;
 mod decoders;
 mod discover;
 mod hashes;
+mod hdf5;
 mod mcap_messages;
 mod rosbag1;
 mod rosbag2;
