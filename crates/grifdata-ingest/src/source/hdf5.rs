@@ -552,16 +552,14 @@ fn describe(
             if compressed { ", compress = True" } else { "" },
             if sim { ", sim = True (scripted)" } else { "" }
         ),
-        Kind::Robomimic | Kind::Libero => format!(
-            "{} in natural order",
-            crate::plural(plan.episodes.len() as u64, "demo")
-        ),
+        // No count: a suite's files share one mapping line in the run's summary.
+        Kind::Robomimic | Kind::Libero => "an episode per data/demo_N, in natural order".to_owned(),
     };
     let steps = if plan.stride == 1 {
         format!("every step kept at {fps} fps")
     } else {
         format!(
-            "every {}th step kept at {fps} fps (its state, action and frames)",
+            "one step in {} kept at {fps} fps (its state, action and frames)",
             plan.stride
         )
     };

@@ -194,7 +194,7 @@ fn aloha_files_uncompressed_and_jpeg_ingest_with_no_recipe() {
     let out25 = dir.path().join("aloha25");
     let (report, lines) = run(&at_fps(sources, &out25, 25));
     assert!(report.problems.is_empty(), "{:?}", report.problems);
-    assert!(lines.contains("every 2th step kept at 25 fps"), "{lines}");
+    assert!(lines.contains("one step in 2 kept at 25 fps"), "{lines}");
     let manifest = Manifest::read(&out25).unwrap().unwrap();
     let lengths: Vec<u64> = manifest.episodes.iter().map(|e| e.length).collect();
     assert_eq!(lengths, [6, 3, 6]);
@@ -285,7 +285,7 @@ fn libero_file_gives_its_instruction_upright_frames_and_demo_order() {
     assert!(report.problems.is_empty(), "{:?}", report.problems);
     assert_eq!(report.new_episodes, 3);
     assert!(
-        lines.contains("HDF5 LIBERO (data/demo_N with problem_info) layout, 3 demos"),
+        lines.contains("HDF5 LIBERO (data/demo_N with problem_info) layout, an episode per data/demo_N, in natural order"),
         "{lines}"
     );
     assert!(
