@@ -455,3 +455,51 @@ fn hdf5_files_are_sources_in_discovery() {
     assert!(found.units.iter().all(|u| u.kind() == "HDF5 file"));
     assert!(found.unreadable_recordings().is_empty());
 }
+
+#[test]
+fn a_recipe_overrides_the_hdf5_keys_and_the_instruction() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("recipe");
+    let recipe =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../datasets/hdf5-robomimic-overrides.toml");
+    let mut o = at_fps(vec![fixture("robomimic/lift_image.hdf5")], &out, 20);
+    o.recipe = Some(grifdata_ingest::Recipe::read(&recipe).unwrap());
+    let (report, lines) = run(&o);
+    assert!(report.problems.is_empty(), "{:?}", report.problems);
+    assert!(
+        lines.contains("instruction the recipe's hdf5.instruction"),
+        "{lines}"
+    );
+    let manifest = Manifest::read(&out).unwrap().unwrap();
+    assert!(
+        manifest
+            .episodes
+            .iter()
+            .all(|e| e.instruction.as_deref() == Some("lift the cube"))
+    );
+    let dataset = Dataset::open(&out).unwrap();
+    assert!(
+        !dataset
+            .info
+            .features
+            .contains_key("observation.images.image_1")
+    );
+    assert_eq!(
+        names(&out, "observation.state"),
+        [
+            "robot0_eef_pos.x",
+            "robot0_eef_pos.y",
+            "robot0_eef_pos.z",
+            "robot0_gripper_qpos.0",
+            "robot0_gripper_qpos.1"
+        ]
+    );
+    let first = &firsts(&out)[&0];
+    let mut state = row(3, 0.0, 0);
+    state.extend(row(2, 20.0, 0));
+    assert_close(&first.state, &state, "overridden state row 0");
+    // An unknown key in [hdf5] is refused.
+    let bad = dir.path().join("bad.toml");
+    std::fs::write(&bad, "[hdf5]\nstates = [\"obs/x\"]\n").unwrap();
+    assert!(grifdata_ingest::Recipe::read(&bad).is_err());
+}
