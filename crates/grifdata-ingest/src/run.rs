@@ -596,7 +596,7 @@ fn read_all(
             Ok(s) => s,
             Err(reason) => {
                 let record = match reason {
-                    Skip::Unreadable { .. } => "file",
+                    Skip::Unreadable { .. } | Skip::Hdf5(_) => "file",
                     _ => "topics",
                 };
                 problem(record, reason);

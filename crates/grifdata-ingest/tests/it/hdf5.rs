@@ -370,6 +370,7 @@ fn a_file_cut_short_and_a_demo_without_actions_are_named_and_the_rest_ingested()
         matches!(cut.reason, Skip::Hdf5(Hdf5Skip::CutShort { .. })),
         "{cut}"
     );
+    assert_eq!(cut.record, "file");
     let missing = report
         .problems
         .iter()
