@@ -834,12 +834,15 @@ fn read_frames(
             }
             let input = match camera.pixels {
                 Pixels::Raw { height, width } => {
-                    let data = if plan.rotate {
-                        // 180 degrees: the pixels in reverse order.
-                        pixels.chunks_exact(3).rev().flatten().copied().collect()
-                    } else {
-                        pixels.to_vec()
-                    };
+                    let mut data = pixels.to_vec();
+                    if plan.rotate {
+                        // 180 degrees: the pixels in reverse order. Reversing the bytes
+                        // also reverses each pixel's channels; the swap puts them back.
+                        data.reverse();
+                        for px in data.chunks_exact_mut(3) {
+                            px.swap(0, 2);
+                        }
+                    }
                     FrameInput::Raw {
                         width,
                         height,
