@@ -57,6 +57,8 @@ pub enum SourceFormat {
     /// One `TFRecord` shard of an RLDS (TFDS) dataset folder, read with the folder's
     /// `dataset_info.json` and `features.json`; each record is one episode.
     Rlds,
+    /// An HDF5 file of robot episodes (ALOHA/ACT, robomimic, `MimicGen`, LIBERO).
+    Hdf5,
     /// Made in memory by a program (tests, generators); `path` names the generator.
     Generated,
 }
@@ -128,6 +130,11 @@ pub enum SourceRange {
     /// A trajectory folder inside a source tree, relative to the source root.
     Folder {
         /// Relative folder path.
+        path: String,
+    },
+    /// A named group inside the source file (an HDF5 demo: `data/demo_3`).
+    Group {
+        /// The group's path from the file's root.
         path: String,
     },
 }

@@ -11,6 +11,7 @@
 //! - [`rosbag1`]: ROS 1 bags (`.bag`, rosbag format 2.0).
 //! - [`bridge`]: BridgeData V2 raw trajectory folders.
 //! - [`rlds`]: RLDS datasets (TFDS folders of `TFRecord` shards), one shard a source.
+//! - [`hdf5`]: HDF5 episode files (ALOHA/ACT, robomimic and `MimicGen`, LIBERO).
 //! - [`lang`]: `lang.txt` / sidecar instruction files.
 
 use std::any::Any;
@@ -26,6 +27,7 @@ pub use crate::skip::RecordingKind;
 use crate::skip::Skip;
 
 pub mod bridge;
+pub mod hdf5;
 pub mod lang;
 pub(crate) mod log;
 pub mod mcap;
@@ -43,6 +45,7 @@ pub static FORMATS: &[&dyn Format] = &[
     &mcap::Mcap,
     &rosbag1::Rosbag1,
     &rlds::Rlds,
+    &hdf5::Hdf5,
 ];
 
 /// One source format.
@@ -333,7 +336,6 @@ fn not_a_source(path: &Path) -> Option<Skip> {
         "zstd" if matches!(inner.as_deref(), Some("db3" | "mcap")) => {
             RecordingKind::CompressedBagFile
         }
-        "hdf5" | "h5" => RecordingKind::Hdf5,
         // TFDS shards: `name-train.tfrecord-00000-of-00004`. A shard in a TFDS folder that
         // the run does not read is of another split: listed with the files not read.
         e if e.starts_with("tfrecord") && !rlds::in_tfds_folder(path) => RecordingKind::TfRecord,
@@ -408,7 +410,7 @@ pub fn discover_for(
 }
 
 /// The sources a user can pass, in words.
-const ACCEPTED: &str = "MCAP files (.mcap), ROS 1 bags (.bag), rosbag2 bag folders (metadata.yaml with .db3 or .mcap files), BridgeData raw trajectories (a folder with obs_dict.pkl and images0/), RLDS datasets (a TFDS folder with dataset_info.json, features.json and .tfrecord shards), or folders that hold them";
+const ACCEPTED: &str = "MCAP files (.mcap), ROS 1 bags (.bag), rosbag2 bag folders (metadata.yaml with .db3 or .mcap files), BridgeData raw trajectories (a folder with obs_dict.pkl and images0/), HDF5 episode files (.hdf5, .h5: ALOHA, robomimic, MimicGen, LIBERO), RLDS datasets (a TFDS folder with dataset_info.json, features.json and .tfrecord shards), or folders that hold them";
 
 fn walk(
     dir: &Path,
@@ -554,6 +556,7 @@ pub fn episode_label(range: &SourceRange) -> String {
             index, start, end, ..
         } => format!("episode record {index} (bytes {start}..{end})"),
         SourceRange::Folder { path } => format!("trajectory {path}"),
+        SourceRange::Group { path } => format!("demo {path}"),
     }
 }
 
