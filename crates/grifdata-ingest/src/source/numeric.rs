@@ -82,6 +82,15 @@ fn unique(names: &[String]) -> bool {
     set.len() == names.len() && names.iter().all(|n| !n.trim().is_empty())
 }
 
+/// The 1-D stream of one name of a topic read by name.
+fn named_stream(topic: &str, name: &str) -> NumericStream {
+    NumericStream {
+        topic: format!("{topic} [{name}]"),
+        samples: Vec::new(),
+        width: 1,
+    }
+}
+
 /// One mapped numeric topic within one episode.
 pub(crate) struct Part {
     topic: String,
@@ -125,14 +134,6 @@ impl Part {
         }
     }
 
-    fn named_stream(&self, name: &str) -> NumericStream {
-        NumericStream {
-            topic: format!("{} [{name}]", self.topic),
-            samples: Vec::new(),
-            width: 1,
-        }
-    }
-
     /// Takes one message's reading, stamped `stamp` (ns).
     ///
     /// # Errors
@@ -151,7 +152,7 @@ impl Part {
                 if let Some(names) = &spec.names {
                     for name in names {
                         index.insert(name.clone(), streams.len());
-                        streams.push((name.clone(), self.named_stream(name)));
+                        streams.push((name.clone(), named_stream(&self.topic, name)));
                     }
                 }
                 Kind::Named {
@@ -204,11 +205,7 @@ impl Part {
                             continue;
                         }
                         None => {
-                            let stream = NumericStream {
-                                topic: format!("{topic} [{name}]"),
-                                samples: Vec::new(),
-                                width: 1,
-                            };
+                            let stream = named_stream(&topic, &name);
                             index.insert(name.clone(), streams.len());
                             streams.push((name, stream));
                             streams.len() - 1

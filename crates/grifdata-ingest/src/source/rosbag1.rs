@@ -31,7 +31,7 @@ use super::log::{self, LogScan, PassEnd};
 use super::{Format, Scanned, Sink, Unit};
 use crate::cdr;
 use crate::log_error::LogError;
-use crate::recipe::{Recipe, TopicInfo};
+use crate::recipe::{McapRecipe, Recipe, TopicInfo};
 use crate::skip::Skip;
 
 /// What every bag begins with.
@@ -184,6 +184,18 @@ impl Format for Rosbag1 {
         log::read(path, scanned, cameras, sink, &mut |on_bytes, on_record| {
             feed(path, on_bytes, on_record)
         });
+    }
+
+    fn partial_mapping(
+        &self,
+        unit: &Unit,
+        recipe: Option<&Recipe>,
+        fps: u32,
+    ) -> Option<(String, McapRecipe)> {
+        let mut file = std::fs::File::open(&unit.path).ok()?;
+        let size = file.metadata().ok()?.len();
+        let topics = topics(&mut file, size, &unit.path).ok()?;
+        log::partial_mapping(&topics, &[], &unit.path, recipe, fps)
     }
 }
 
@@ -572,7 +584,18 @@ pub(crate) fn scan(path: &Path, hash: SourceHash) -> Result<LogScan, BagError> {
     let size = super::hash_into(&mut file, &mut hasher)
         .map_err(|cause| BagError::Read { offset: 0, cause })?;
     let content_hash = hasher.finish();
-    let connections = match index_connections(&mut file, size) {
+    Ok(LogScan {
+        topics: topics(&mut file, size, path)?,
+        metadata: Vec::new(),
+        content_hash,
+        size,
+    })
+}
+
+/// The bag's topics with their types, from the index section when the recorder closed the
+/// bag, else from the connection records in the chunks.
+fn topics(file: &mut std::fs::File, size: u64, path: &Path) -> Result<Vec<TopicInfo>, BagError> {
+    let connections = match index_connections(file, size) {
         Some(found) => found,
         None => records_connections(path)?,
     };
@@ -586,12 +609,7 @@ pub(crate) fn scan(path: &Path, hash: SourceHash) -> Result<LogScan, BagError> {
             });
         }
     }
-    Ok(LogScan {
-        topics,
-        metadata: Vec::new(),
-        content_hash,
-        size,
-    })
+    Ok(topics)
 }
 
 /// The connections of the index section, or `None` when the bag header points at none (a
@@ -803,5 +821,26 @@ mod tests {
             panic!("{end:?}")
         };
         assert!(cause.to_string().contains("format 2.0"), "{cause}");
+    }
+
+    #[test]
+    fn print_config_sees_what_a_bag_without_a_camera_has() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("instruction_only.bag");
+        std::fs::write(&path, small_bag("none")).unwrap();
+        let unit = Unit {
+            format: &Rosbag1,
+            path: path.clone(),
+            root: path,
+        };
+        let (words, partial) = Rosbag1.partial_mapping(&unit, None, 5).unwrap();
+        assert!(
+            words.contains("cameras none") && words.contains("missing: no camera topic"),
+            "{words}"
+        );
+        assert_eq!(
+            partial.instruction.topic.as_deref(),
+            Some("/task/instruction")
+        );
     }
 }

@@ -81,14 +81,7 @@ impl Format for Rosbag2 {
             format: self.name(),
             cause,
         };
-        let bag = self.bag(dir).ok_or_else(|| {
-            unreadable(LogError::Io {
-                action: "read",
-                offset: None,
-                kind: std::io::ErrorKind::NotFound,
-                message: "no metadata.yaml with storage files".into(),
-            })
-        })?;
+        let bag = self.bag(dir).ok_or_else(|| unreadable(no_bag()))?;
         let mut scan = scan_hash(dir, &bag, hash).map_err(unreadable)?;
         (scan.topics, scan.metadata) = bag.contents().map_err(unreadable)?;
         log::scanned(dir, scan, recipe, fps, &mut |on_record| {
@@ -99,7 +92,13 @@ impl Format for Rosbag2 {
     fn read(&self, unit: &Unit, scanned: Scanned, cameras: &[usize], sink: &mut dyn Sink) {
         let dir = unit.path.as_path();
         let Some(bag) = self.bag(dir) else {
-            unreachable!("a bag that scanned is still a bag")
+            // Changed on disk since its scan.
+            let reason = Skip::Unreadable {
+                format: self.name(),
+                cause: no_bag(),
+            };
+            sink.problem(sink.problem_at("the whole folder", reason, true));
+            return;
         };
         log::read(dir, scanned, cameras, sink, &mut |on_bytes, on_record| {
             bag.feed(Some(on_bytes), on_record)
@@ -115,6 +114,16 @@ impl Format for Rosbag2 {
         let bag = self.bag(&unit.path)?;
         let (topics, metadata) = bag.contents().ok()?;
         log::partial_mapping(&topics, &metadata, &unit.path, recipe, fps)
+    }
+}
+
+/// The error of a folder that is no bag (any more): no `metadata.yaml` with storage files.
+fn no_bag() -> LogError {
+    LogError::Io {
+        action: "read",
+        offset: None,
+        kind: std::io::ErrorKind::NotFound,
+        message: "no metadata.yaml with storage files".into(),
     }
 }
 
