@@ -342,6 +342,30 @@ pub struct DemoArgs {
     /// DIR/policy-sweep/policy_report.md and policy.png. About 20 minutes on 2 cores alone.
     #[arg(long)]
     pub policy: bool,
+    /// With --policy: the world (`grifdata synth --suite`): `full`, or `blocks`
+    /// (Language-Table's scale: 8 objects, 16 push tasks).
+    #[arg(long, value_enum, default_value = "full")]
+    pub suite: SuiteArg,
+}
+
+/// A synthetic world.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum SuiteArg {
+    /// 24 scenes with fixtures, 63 object kinds, 14 skills.
+    Full,
+    /// 4 bare tables, 8 kinds (a block and a ball in red, blue, green, yellow), pushes.
+    Blocks,
+}
+
+impl SuiteArg {
+    /// The simulator's suite.
+    #[must_use]
+    pub fn suite(self) -> grifdata_sim::Suite {
+        match self {
+            SuiteArg::Full => grifdata_sim::Suite::Full,
+            SuiteArg::Blocks => grifdata_sim::Suite::Blocks,
+        }
+    }
 }
 
 /// Where paraphrases come from.
@@ -479,7 +503,13 @@ pub struct SynthArgs {
     /// Replace a non-empty --out.
     #[arg(long)]
     pub force: bool,
-    /// Only episodes in these scenes (numbers, see --list-scenes) [default: every scene].
+    /// The world: `full` (24 scenes with fixtures, 63 object kinds, 14 skills) or `blocks`
+    /// (Language-Table's scale for policies: 4 bare tables, a block and a ball in 4
+    /// colours, pushes to the left or right: 16 tasks).
+    #[arg(long, value_enum, default_value = "full")]
+    pub suite: SuiteArg,
+    /// Only episodes in these scenes (numbers within the suite, see --list-scenes)
+    /// [default: every scene].
     #[arg(long, value_delimiter = ',')]
     pub scenes: Vec<usize>,
     /// Only tasks of these skills (see --list-skills) [default: every skill]; play
@@ -734,6 +764,10 @@ pub struct TrainPolicyArgs {
     /// (4 blocks: a 4x4 last map at 64x64; 3 blocks: 8x8).
     #[arg(long, value_delimiter = ',', default_value = "16,32,64,128")]
     pub channels: Vec<usize>,
+    /// Start the FiLM maps at identity (zero weights: scale 1, shift 0), so the fresh
+    /// network is unconditioned and learns how much z matters.
+    #[arg(long)]
+    pub film_identity: bool,
     /// Run directory [default: runs/policy-{method}-budget-{B}-seed-{S}].
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -786,7 +820,10 @@ pub struct RolloutArgs {
     /// Control ticks (5 Hz) before an episode counts as failed.
     #[arg(long, default_value_t = 60)]
     pub horizon: u64,
-    /// Only these scene numbers (0-23).
+    /// The world to roll out in (`grifdata synth --suite`).
+    #[arg(long, value_enum, default_value = "full")]
+    pub suite: SuiteArg,
+    /// Only these scene numbers (within the suite: 0-23 for full, 0-3 for blocks).
     #[arg(long, value_delimiter = ',')]
     pub scenes: Vec<usize>,
     /// Only these skills (`put_in`, `sweep`, `open_drawer`, ...).
@@ -809,6 +846,11 @@ pub struct RolloutArgs {
     /// to set beside its training loss.
     #[arg(long)]
     pub open_loop: bool,
+    /// Reference: tell a GRIF policy the task by its goal tower, z = h(s0, g) with g the
+    /// expert's final image for the same task, instead of z = f(l). Set beside the plain
+    /// rollout, it separates "cannot reach the goal" from "cannot ground the words".
+    #[arg(long)]
+    pub oracle_goal: bool,
     /// A chunking policy (`train-policy --chunk N`) carries out this many actions of each
     /// chunk before it looks again [default: the whole chunk].
     #[arg(long)]
@@ -923,6 +965,9 @@ pub struct SweepArgs {
     /// With --policy: roll out only in these scenes [default: every scene].
     #[arg(long, value_delimiter = ',')]
     pub scenes: Vec<usize>,
+    /// With --policy: the world the dataset was made in (`grifdata synth --suite`).
+    #[arg(long, value_enum, default_value = "full")]
+    pub suite: SuiteArg,
     /// The source camera the dataset was made from, `WxH` (for the rollouts).
     #[arg(long, default_value = "160x120")]
     pub camera_size: String,

@@ -21,7 +21,9 @@ struct Recipe {
     labeled_fraction: f64,
     holdout: u64,
     budgets: Vec<u64>,
-    /// Skills of the generated tasks (every skill when empty).
+    /// The world.
+    suite: grifdata_sim::Suite,
+    /// Skills of the generated tasks (the suite's every skill when empty).
     skills: &'static [&'static str],
     /// The JPEG codecs of the ingest.
     jpeg: grifdata_ingest::JpegPath,
@@ -75,7 +77,7 @@ fn prepare(
     // unlabeled share, decide what the sweep shows; 10% unlabeled still exercise their path.
     synth.labeled_fraction = recipe.labeled_fraction;
     synth.camera_hz = 5;
-    synth.filter = grifdata_sim::TaskFilter::from_names(&[], &recipe.skill_names())?;
+    synth.filter = grifdata_sim::TaskFilter::from_names(recipe.suite, &[], &recipe.skill_names())?;
     let bar = progress::Bar::new("episodes", quiet);
     let facts = grifdata_sim::synth(&synth, &bar)?;
     bar.finish();
@@ -213,6 +215,7 @@ pub fn run(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
         labeled_fraction: if args.quick { 0.75 } else { 0.9 },
         holdout,
         budgets: budgets.clone(),
+        suite: grifdata_sim::Suite::Full,
         skills: &[],
         // The pure-Rust codecs on every build, so the table does not depend on whether
         // the build found libjpeg-turbo (its frames are about a grey level apart, and
@@ -324,6 +327,7 @@ fn policy(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
     let started = Instant::now();
     // Sized for the 2-core reference machine (the full run under an hour, --quick under two
     // minutes; CI runs it).
+    let suite = args.suite.suite();
     let (recipe, steps, batch, rollouts) = if args.quick {
         (
             Recipe {
@@ -332,6 +336,7 @@ fn policy(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
                 labeled_fraction: 0.25,
                 holdout: 8,
                 budgets: vec![30, 15],
+                suite,
                 skills: POLICY_SKILLS,
                 // The build's fastest codecs, as the README's policy table was made (its
                 // rollouts preprocess observations through the same path).
@@ -349,6 +354,7 @@ fn policy(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
                 labeled_fraction: 0.13,
                 holdout: 32,
                 budgets: vec![150, 50, 15],
+                suite,
                 skills: POLICY_SKILLS,
                 // The build's fastest codecs, as the README's policy table was made (its
                 // rollouts preprocess observations through the same path).
@@ -373,16 +379,19 @@ fn policy(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
     let rollout = grifdata_rollout::RolloutOptions {
         episodes: rollouts,
         camera: (recipe.size.0, recipe.size.1, 90),
+        suite,
         skills: skills.clone(),
         ..grifdata_rollout::RolloutOptions::default()
     };
     let budgets: Vec<String> = recipe.budgets.iter().map(u64::to_string).collect();
     let command = format!(
-        "grifdata demo --policy{} --out {}\n# the policy sweep alone, on the dataset the demo wrote:\ngrifdata sweep {} --policy --budgets {} --seeds 1 --policy-steps {steps} --policy-lr {POLICY_LR} --rollouts {rollouts} --skills {} --camera-size {}x{} --out {}",
+        "grifdata demo --policy --suite {}{} --out {}\n# the policy sweep alone, on the dataset the demo wrote:\ngrifdata sweep {} --policy --budgets {} --seeds 1 --policy-steps {steps} --policy-lr {POLICY_LR} --rollouts {rollouts} --suite {} --skills {} --camera-size {}x{} --out {}",
+        suite.name(),
         if args.quick { " --quick" } else { "" },
         args.out.display(),
         dataset_path.display(),
         budgets.join(","),
+        suite.name(),
         skills.join(","),
         recipe.size.0,
         recipe.size.1,

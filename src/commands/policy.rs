@@ -49,6 +49,7 @@ pub fn train(args: &TrainPolicyArgs, quiet: bool) -> anyhow::Result<Outcome> {
         ReadoutArg::Attention => Readout::Attention,
     };
     o.channels.clone_from(&args.channels);
+    o.film_identity = args.film_identity;
     o.chunk = args.chunk.max(1);
     o.checkpoint_every = args.checkpoint_every;
     let out = args.out.clone().unwrap_or_else(|| o.default_run_dir());
@@ -108,6 +109,7 @@ pub fn rollout_options(args: &RolloutArgs) -> anyhow::Result<RolloutOptions> {
         episodes: args.episodes,
         seed: args.seed,
         horizon: args.horizon,
+        suite: args.suite.suite(),
         scenes: args.scenes.clone(),
         skills: args.skills.clone(),
         camera: (cw as usize, ch as usize, 90),
@@ -123,6 +125,7 @@ pub fn rollout_options(args: &RolloutArgs) -> anyhow::Result<RolloutOptions> {
 /// `rollouts.json` into `out`.
 pub fn run_rollout(
     run_dir: &Path,
+    oracle_goal: bool,
     o: &RolloutOptions,
     out: &Path,
     quiet: bool,
@@ -133,7 +136,18 @@ pub fn run_rollout(
         Some("random") => Agent::Random,
         _ => {
             loaded = PolicyModel::load(run_dir)?;
-            Agent::Policy(&loaded)
+            if oracle_goal {
+                if loaded.method != PolicyMethod::Grif {
+                    anyhow::bail!(
+                        "--oracle-goal needs a GRIF policy (its goal tower h(s0, g) is trained with the policy); {} is a {} run",
+                        run_dir.display(),
+                        loaded.method.name()
+                    );
+                }
+                Agent::OracleGoal(&loaded)
+            } else {
+                Agent::Policy(&loaded)
+            }
         }
     };
     let bar = progress::Bar::new("", quiet);
@@ -154,7 +168,12 @@ pub fn rollout(args: &RolloutArgs, quiet: bool) -> anyhow::Result<Outcome> {
             Some(name @ ("expert" | "random")) => PathBuf::from("rollouts").join(name),
             _ => args.run_dir.clone(),
         });
-    let report = run_rollout(&args.run_dir, &o, &out, quiet)?;
+    let out = if args.oracle_goal && args.out.is_none() {
+        out.join("oracle-goal")
+    } else {
+        out
+    };
+    let report = run_rollout(&args.run_dir, args.oracle_goal, &o, &out, quiet)?;
     if args.json {
         output::json(&serde_json::json!({
             "agent": report.agent, "overall": report.overall, "per_skill": report.per_skill,

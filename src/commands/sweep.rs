@@ -83,6 +83,7 @@ fn policy(args: &SweepArgs, out: PathBuf, command: String, quiet: bool) -> anyho
     let rollout = grifdata_rollout::RolloutOptions {
         episodes: args.rollouts,
         camera: (cw as usize, ch as usize, 90),
+        suite: args.suite.suite(),
         skills: args.skills.clone(),
         scenes: args.scenes.clone(),
         ..grifdata_rollout::RolloutOptions::default()

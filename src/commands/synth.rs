@@ -2,7 +2,7 @@
 
 use anyhow::{Context, bail};
 use grifdata_sim::skills::SKILLS;
-use grifdata_sim::world::{SCENES, object_kinds, scene};
+use grifdata_sim::world::{BLOCKS_SCENES, SCENES, blocks_kinds, object_kinds, scene};
 use grifdata_sim::{SynthOptions, synth};
 
 use super::thousands;
@@ -35,6 +35,18 @@ pub fn run(args: &SynthArgs, quiet: bool) -> anyhow::Result<Outcome> {
         return Ok(Outcome::Clean);
     }
     if args.list_scenes {
+        if args.suite == crate::cli::SuiteArg::Blocks {
+            let kinds: Vec<String> = blocks_kinds().iter().map(|k| k.name()).collect();
+            output::data_line(&format!(
+                "{BLOCKS_SCENES} scenes of the blocks suite (bare tables), {} object kinds: {}",
+                kinds.len(),
+                kinds.join(", ")
+            ));
+            for k in 0..BLOCKS_SCENES {
+                output::data_line(&format!("  {k:>2} {}", scene(SCENES + k).id));
+            }
+            return Ok(Outcome::Clean);
+        }
         output::data_line(&format!(
             "{SCENES} scenes, {} object kinds:",
             object_kinds().len()
@@ -42,7 +54,7 @@ pub fn run(args: &SynthArgs, quiet: bool) -> anyhow::Result<Outcome> {
         for i in 0..SCENES {
             let s = scene(i);
             let fixtures: Vec<&str> = s.fixtures.iter().map(|f| f.kind.noun()).collect();
-            output::data_line(&format!("  {:<12} {}", s.id, fixtures.join(", ")));
+            output::data_line(&format!("  {i:>2} {:<12} {}", s.id, fixtures.join(", ")));
         }
         return Ok(Outcome::Clean);
     }
@@ -68,7 +80,8 @@ pub fn run(args: &SynthArgs, quiet: bool) -> anyhow::Result<Outcome> {
     options.width = width;
     options.height = height;
     options.camera_hz = args.camera_hz;
-    options.filter = grifdata_sim::TaskFilter::from_names(&args.scenes, &args.skills)?;
+    options.filter =
+        grifdata_sim::TaskFilter::from_names(args.suite.suite(), &args.scenes, &args.skills)?;
     // Written into a staging sibling and renamed, so a failed run leaves --out as it was.
     let staging = out.with_file_name(format!(
         ".{}.grif-synth-tmp",

@@ -17,7 +17,10 @@
     reason = "skill and scene names in prose (put_in, kitchen_03) are not code"
 )]
 
+pub mod diagnose;
 mod video;
+
+pub use diagnose::{Diagnosis, Failure};
 
 /// DejaVu Sans, embedded: the one font of grifdata's pictures (the rollout videos' captions,
 /// the sweep's plots), so no system font is needed.
@@ -86,7 +89,10 @@ pub struct RolloutOptions {
     pub seed: u64,
     /// Control ticks before an episode fails.
     pub horizon: u64,
-    /// Scene numbers (all when empty).
+    /// The world.
+    #[serde(default)]
+    pub suite: grifdata_sim::Suite,
+    /// Scene numbers within the suite (all when empty).
     pub scenes: Vec<usize>,
     /// Skill names (all when empty).
     pub skills: Vec<String>,
@@ -116,6 +122,7 @@ impl Default for RolloutOptions {
             episodes: 200,
             seed: 0,
             horizon: 60,
+            suite: grifdata_sim::Suite::Full,
             scenes: Vec::new(),
             skills: Vec::new(),
             camera: (160, 120, 90),
@@ -130,7 +137,11 @@ impl Default for RolloutOptions {
 
 impl RolloutOptions {
     fn filter(&self) -> Result<TaskFilter> {
-        Ok(TaskFilter::from_names(&self.scenes, &self.skills)?)
+        Ok(TaskFilter::from_names(
+            self.suite,
+            &self.scenes,
+            &self.skills,
+        )?)
     }
 
     fn check(&self) -> Result<()> {
@@ -153,6 +164,11 @@ pub enum Agent<'a> {
     /// A trained policy: told the task by its instruction, or (GCBC) by the expert's
     /// final image.
     Policy(&'a PolicyModel),
+    /// A language-conditioned policy (GRIF) told the task by its goal tower instead:
+    /// z = h(s0, g), with g the expert's final image for the same task. Beside the same
+    /// policy's z = f(l) it separates "cannot reach the goal" from "cannot ground the
+    /// words".
+    OracleGoal(&'a PolicyModel),
 }
 
 impl Agent<'_> {
@@ -163,6 +179,27 @@ impl Agent<'_> {
             Agent::Expert => "expert",
             Agent::Random => "random",
             Agent::Policy(p) => p.method.name(),
+            Agent::OracleGoal(p) => match p.method {
+                grifdata_train::bc::PolicyMethod::Grif => "grif-oracle-goal",
+                grifdata_train::bc::PolicyMethod::Lcbc => "lcbc-oracle-goal",
+                grifdata_train::bc::PolicyMethod::Gcbc => "gcbc",
+            },
+        }
+    }
+
+    fn model(&self) -> Option<&PolicyModel> {
+        match self {
+            Agent::Policy(p) | Agent::OracleGoal(p) => Some(p),
+            Agent::Expert | Agent::Random => None,
+        }
+    }
+
+    /// Told the task by a goal image (GCBC, or the oracle-goal reference).
+    fn told_by_goal(&self) -> bool {
+        match self {
+            Agent::Policy(p) => !p.method.follows_language(),
+            Agent::OracleGoal(_) => true,
+            Agent::Expert | Agent::Random => false,
         }
     }
 }
@@ -230,6 +267,9 @@ pub struct EpisodeOutcome {
     /// the gripper was left.
     #[serde(default)]
     pub final_state: Vec<f64>,
+    /// What the episode did to the world, and a failure's class.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub diagnosis: Option<Diagnosis>,
 }
 
 /// `rollouts.json`: what a rollout measured.
@@ -253,6 +293,10 @@ pub struct RolloutReport {
     /// always predicting the mean).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub open_loop_error: Option<Vec<f64>>,
+    /// Failed episodes per class (`diagnose`): wrong object, no contact, wrong direction,
+    /// other.
+    #[serde(default)]
+    pub failures: BTreeMap<Failure, u64>,
     /// Every episode.
     pub episodes: Vec<EpisodeOutcome>,
 }
@@ -274,6 +318,9 @@ impl RolloutReport {
         let mut out = format!("{:<16} {}\n", self.agent, pct(&self.overall));
         for (skill, r) in &self.per_skill {
             let _ = writeln!(out, "  {skill:<14} {}", pct(r));
+        }
+        if self.failures.values().any(|n| *n > 0) {
+            let _ = writeln!(out, "  failures: {}", diagnose::summary(&self.failures));
         }
         out
     }
@@ -332,6 +379,7 @@ struct Episode {
     pending: std::collections::VecDeque<[f64; 7]>,
     done: Option<(bool, u64)>,
     frames: Vec<Vec<u8>>,
+    watch: diagnose::Watch,
 }
 
 /// The random policy's action: translations and rotations uniform in the expert's range,
@@ -381,10 +429,12 @@ pub fn rollout(
             let (env, unsolved) = Env::evaluation(o.seed, k, &filter, camera.width, camera.height);
             let script = match agent {
                 Agent::Expert => env.expert_actions(),
-                Agent::Policy(_) if o.open_loop => env.expert_actions(),
+                Agent::Policy(_) | Agent::OracleGoal(_) if o.open_loop => env.expert_actions(),
                 _ => Vec::new(),
             };
+            let watch = diagnose::Watch::new(&env);
             Episode {
+                watch,
                 env,
                 unsolved,
                 number: k,
@@ -398,8 +448,8 @@ pub fn rollout(
             }
         })
         .collect();
-    if let Agent::Policy(p) = agent {
-        if p.method.follows_language() {
+    if let Some(p) = agent.model() {
+        if !agent.told_by_goal() {
             let texts: Vec<&str> = episodes
                 .iter()
                 .map(|e| e.env.instruction().unwrap_or(""))
@@ -410,8 +460,9 @@ pub fn rollout(
                 e.z = row.to_vec();
             }
         } else {
-            // GCBC is told the goal by picture: the expert's final world, seen through the
-            // same camera, with the episode's first frame as s0.
+            // GCBC (and the oracle-goal reference) is told the goal by picture: the
+            // expert's final world, seen through the same camera, with the episode's first
+            // frame as s0.
             let pairs: Vec<(Vec<u8>, Vec<u8>)> = episodes
                 .par_iter()
                 .map(|e| {
@@ -457,7 +508,7 @@ pub fn rollout(
                     random_action(&mut e.rng, &mut e.gripper)
                 })
                 .collect(),
-            Agent::Policy(p) => {
+            Agent::Policy(p) | Agent::OracleGoal(p) => {
                 let execute = if o.open_loop {
                     1
                 } else {
@@ -536,7 +587,7 @@ pub fn rollout(
                 }
             }
         };
-        if keep_frames && !matches!(agent, Agent::Policy(_)) {
+        if keep_frames && agent.model().is_none() {
             for &i in &active {
                 if (episodes[i].number as usize) < o.videos {
                     let f = observe(episodes[i].number, &episodes[i].env.observe())?;
@@ -547,7 +598,9 @@ pub fn rollout(
         let horizon = o.horizon;
         for (&i, a) in active.iter().zip(&actions) {
             let e = &mut episodes[i];
+            let before = e.env.world.clone();
             e.env.step(a);
+            e.watch.after_step(&before, &e.env);
             if e.env.success() {
                 e.done = Some((true, tick + 1));
             } else if tick + 1 == horizon {
@@ -591,12 +644,13 @@ pub fn rollout(
                 success,
                 ticks,
                 final_state: e.env.state().to_vec(),
+                diagnosis: Some(e.watch.finish(&e.env, success)),
             }
         })
         .collect();
     let unsolvable = episodes.iter().map(|e| u64::from(e.unsolved)).sum();
     // Driven by the expert, the successes are the expert's, and the name says so.
-    let name = if o.open_loop && matches!(agent, Agent::Policy(_)) {
+    let name = if o.open_loop && agent.model().is_some() {
         format!("{} (expert-driven)", agent.name())
     } else {
         agent.name().to_owned()
@@ -640,6 +694,7 @@ fn report(
         per_scene: tally(&|e| e.scene.clone()),
         unsolvable_draws,
         open_loop_error: None,
+        failures: diagnose::tally(episodes.iter().filter_map(|e| e.diagnosis.as_ref())),
         episodes,
     }
 }

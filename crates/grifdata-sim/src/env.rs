@@ -6,34 +6,118 @@
 use grifdata_format::BadOption;
 
 use crate::skills::{Controller, Policy, SKILLS, Skill, Task, propose};
-use crate::world::{self, Rng, SCENES, Scene, World};
+use crate::world::{self, ALL_SCENES, BLOCKS_SCENES, Rng, SCENES, Scene, World};
 use crate::{MAX_TICKS, render};
 
 /// The random stream of evaluation episode `k` is `EVAL_STREAM + k`. Generated episodes
 /// use their index as the stream (below 2^32), so the two never meet.
 pub const EVAL_STREAM: u64 = 0x4556_414c_0000_0000;
 
-/// Which scenes and skills episodes are drawn from, generated or evaluated (all when
-/// empty).
+/// A world to generate and evaluate in.
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "snake_case")]
+pub enum Suite {
+    /// The full world: 24 scenes with fixtures, 63 object kinds, 14 skills (the retrieval
+    /// demo's).
+    #[default]
+    Full,
+    /// Language-Table's scale: 4 bare-table scenes, 8 kinds (a block and a ball in red,
+    /// blue, green and yellow), 4-5 objects a scene, pushes to the left or right: 16 tasks,
+    /// so 15-20 annotations name most objects (the policy demo's).
+    Blocks,
+}
+
+impl Suite {
+    /// Every suite.
+    pub const ALL: [Suite; 2] = [Suite::Full, Suite::Blocks];
+
+    /// `full` or `blocks`.
+    #[must_use]
+    pub fn name(self) -> &'static str {
+        match self {
+            Suite::Full => "full",
+            Suite::Blocks => "blocks",
+        }
+    }
+
+    /// The suite called `name`.
+    ///
+    /// # Errors
+    /// An unknown name, with the known ones.
+    pub fn from_name(name: &str) -> Result<Self, BadOption> {
+        Self::ALL
+            .into_iter()
+            .find(|s| s.name() == name)
+            .ok_or_else(|| {
+                BadOption::new(
+                    "suite",
+                    name,
+                    "is not a suite; the suites are full and blocks",
+                )
+            })
+    }
+
+    /// Scenes in the suite.
+    #[must_use]
+    pub fn scenes(self) -> usize {
+        match self {
+            Suite::Full => SCENES,
+            Suite::Blocks => BLOCKS_SCENES,
+        }
+    }
+
+    /// The world's scene index of the suite's scene `k`.
+    fn scene_index(self, k: usize) -> usize {
+        match self {
+            Suite::Full => k % SCENES,
+            Suite::Blocks => SCENES + k % BLOCKS_SCENES,
+        }
+    }
+
+    /// The skills the suite draws from when none are named.
+    fn skills(self) -> &'static [Skill] {
+        match self {
+            Suite::Full => &SKILLS,
+            Suite::Blocks => &[Skill::PushSide],
+        }
+    }
+}
+
+/// Which suite, scenes and skills episodes are drawn from, generated or evaluated (the
+/// suite's all when empty).
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct TaskFilter {
-    /// Scene numbers (0..SCENES).
+    /// The world.
+    pub suite: Suite,
+    /// Scene numbers within the suite (0..[`Suite::scenes`]).
     pub scenes: Vec<usize>,
     /// Skills.
     pub skills: Vec<Skill>,
 }
 
 impl TaskFilter {
-    /// The filter of scene numbers and skill names (the options `scenes` and `skills`).
+    /// The filter of a suite, scene numbers and skill names (the options `suite`, `scenes`
+    /// and `skills`).
     ///
     /// # Errors
-    /// A scene number out of range or an unknown skill name, with the valid ones.
-    pub fn from_names(scenes: &[usize], skills: &[String]) -> Result<Self, BadOption> {
-        if let Some(bad) = scenes.iter().find(|s| **s >= SCENES) {
+    /// A scene number out of range, an unknown skill name, or a skill the suite cannot
+    /// pose, with the valid ones.
+    pub fn from_names(
+        suite: Suite,
+        scenes: &[usize],
+        skills: &[String],
+    ) -> Result<Self, BadOption> {
+        if let Some(bad) = scenes.iter().find(|s| **s >= suite.scenes()) {
             return Err(BadOption::new(
                 "scenes",
                 bad,
-                format!("scenes are numbered 0 to {}", SCENES - 1),
+                format!(
+                    "the {} suite's scenes are numbered 0 to {}",
+                    suite.name(),
+                    suite.scenes() - 1
+                ),
             ));
         }
         let skills = skills
@@ -49,27 +133,44 @@ impl TaskFilter {
                 })
             })
             .collect::<Result<Vec<_>, _>>()?;
+        if suite == Suite::Blocks
+            && let Some(bad) = skills
+                .iter()
+                .find(|s| !matches!(s, Skill::PushSide | Skill::Sweep))
+        {
+            return Err(BadOption::new(
+                "skills",
+                bad.name(),
+                "the blocks suite has a bare table and only pushable objects: its skills are push_to_side and sweep",
+            ));
+        }
         Ok(TaskFilter {
+            suite,
             scenes: scenes.to_vec(),
             skills,
         })
     }
 
-    /// The scenes to draw from: the filter's, or every scene.
+    /// The world's scene indices to draw from: the filter's, or every scene of the suite.
     #[must_use]
     pub fn scene_list(&self) -> Vec<usize> {
         if self.scenes.is_empty() {
-            (0..SCENES).collect()
+            (0..self.suite.scenes())
+                .map(|k| self.suite.scene_index(k))
+                .collect()
         } else {
-            self.scenes.iter().map(|s| s % SCENES).collect()
+            self.scenes
+                .iter()
+                .map(|&k| self.suite.scene_index(k))
+                .collect()
         }
     }
 
-    /// The skills to draw from: the filter's, or every skill.
+    /// The skills to draw from: the filter's, or every skill of the suite.
     #[must_use]
     pub fn skill_list(&self) -> &[Skill] {
         if self.skills.is_empty() {
-            &SKILLS
+            self.suite.skills()
         } else {
             &self.skills
         }
@@ -99,7 +200,7 @@ impl Env {
         height: usize,
     ) -> (Self, Option<String>) {
         let mut rng = Rng::new(seed, 0);
-        let env = Self::with_task(scene_index % SCENES, skill, &mut rng, width, height);
+        let env = Self::with_task(scene_index % ALL_SCENES, skill, &mut rng, width, height);
         let instruction = env.instruction().map(str::to_owned);
         (env, instruction)
     }
@@ -190,6 +291,12 @@ impl Env {
     #[must_use]
     pub fn instruction(&self) -> Option<&str> {
         self.task.as_ref().map(|t| t.instruction.as_str())
+    }
+
+    /// The task: what should change, and the object it names.
+    #[must_use]
+    pub fn task(&self) -> Option<&Task> {
+        self.task.as_ref()
     }
 
     /// The task's skill.

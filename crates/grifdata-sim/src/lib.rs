@@ -27,7 +27,7 @@ use grifdata_format::progress::Counter;
 use grifdata_format::{BadOption, Progress};
 use rayon::prelude::*;
 
-pub use env::{EVAL_STREAM, Env, TaskFilter};
+pub use env::{EVAL_STREAM, Env, Suite, TaskFilter};
 use skills::{Controller, Policy, Skill, Task};
 use world::{Held, Rng, World};
 

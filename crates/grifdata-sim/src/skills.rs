@@ -419,6 +419,26 @@ pub fn propose(world: &World, scene: &Scene, skill: Skill, rng: &mut Rng) -> Opt
 }
 
 impl Task {
+    /// The way the task moves its object across the table, as a unit vector in x and y,
+    /// for the skills that move one somewhere (push, sweep, put, take out, stack, move next
+    /// to); `None` for the others (flip, fold, knock over, drawers, knobs) and for a target
+    /// on the object's own spot.
+    #[must_use]
+    pub fn direction(&self) -> Option<[f64; 2]> {
+        let i = self.object?;
+        let d = match self.skill {
+            Skill::PushSide => [f64::from(self.side), 0.0],
+            Skill::Sweep => [0.0, f64::from(self.side)],
+            Skill::PutIn | Skill::PutOn | Skill::TakeOut | Skill::Stack | Skill::MoveNextTo => {
+                let from = self.start.objects.get(i)?.pos;
+                [self.target[0] - from[0], self.target[1] - from[1]]
+            }
+            _ => return None,
+        };
+        let n = d[0].hypot(d[1]);
+        (n > 1e-6).then(|| [d[0] / n, d[1] / n])
+    }
+
     /// True when the world shows the intended change.
     #[must_use]
     pub fn succeeded(&self, world: &World) -> bool {

@@ -91,7 +91,12 @@ pub struct BaseKind {
 }
 
 /// The catalog: every base kind times its colours is one object kind.
-pub const BASE_KINDS: [BaseKind; 26] = [
+/// Base kinds of the full world's catalog: the first 26 of [`BASE_KINDS`]; the rest serve
+/// only the blocks suite, so adding them leaves every full-world scene as it was.
+pub const CATALOG_KINDS: usize = 26;
+
+/// The base kinds: the catalog, then the blocks suite's own.
+pub const BASE_KINDS: [BaseKind; 27] = [
     BaseKind {
         noun: "cup",
         category: "container",
@@ -300,6 +305,15 @@ pub const BASE_KINDS: [BaseKind; 26] = [
         height: 0.04,
         colours: &[0],
     },
+    // The blocks suite's second shape, outside the catalog (see `CATALOG_KINDS`).
+    BaseKind {
+        noun: "ball",
+        category: "toy",
+        shape: Shape::Round,
+        size: 0.025,
+        height: 0.045,
+        colours: &[0, 1, 2, 3],
+    },
 ];
 
 /// One object kind (a base kind in one colour).
@@ -324,10 +338,10 @@ impl ObjectKind {
     }
 }
 
-/// Every object kind of the catalog.
+/// Every object kind of the full world's catalog.
 #[must_use]
 pub fn object_kinds() -> Vec<ObjectKind> {
-    BASE_KINDS
+    BASE_KINDS[..CATALOG_KINDS]
         .iter()
         .enumerate()
         .flat_map(|(base, k)| {
@@ -427,15 +441,68 @@ pub struct Scene {
     pub palette: Vec<usize>,
 }
 
-/// The number of built-in scenes.
+/// The number of built-in scenes of the full world (numbered 0 to 23).
 pub const SCENES: usize = 24;
+
+/// Scenes of the blocks suite, numbered after the full world's: [`SCENES`] to
+/// [`ALL_SCENES`]` - 1`.
+pub const BLOCKS_SCENES: usize = 4;
+
+/// Every scene number, both worlds.
+pub const ALL_SCENES: usize = SCENES + BLOCKS_SCENES;
+
+/// The blocks suite's 8 object kinds, Language-Table's size of vocabulary: a block and a
+/// ball in red, blue, green and yellow.
+#[must_use]
+pub fn blocks_kinds() -> [ObjectKind; 8] {
+    let block = BASE_KINDS
+        .iter()
+        .position(|k| k.noun == "block")
+        .unwrap_or(0);
+    let ball = BASE_KINDS.len() - 1;
+    let mut out = [ObjectKind { base: 0, colour: 0 }; 8];
+    for (k, slot) in out.iter_mut().enumerate() {
+        *slot = ObjectKind {
+            base: if k < 4 { block } else { ball },
+            colour: k % 4,
+        };
+    }
+    out
+}
+
+/// A scene of the blocks suite (`index` in [`SCENES`]..[`ALL_SCENES`]): a bare table, no
+/// fixtures, the suite's 8 kinds; scenes differ in table colour, texture and light.
+fn blocks_scene(index: usize) -> Scene {
+    let k = index - SCENES;
+    let mut rng = Rng::new(0xB10C_0000 + k as u64, 0);
+    let surfaces: [[f64; 3]; 4] = [
+        [0.72, 0.60, 0.45],
+        [0.80, 0.80, 0.78],
+        [0.42, 0.48, 0.55],
+        [0.65, 0.70, 0.62],
+    ];
+    Scene {
+        id: format!("blocks_{:02}", k + 1),
+        theme: "blocks",
+        surface: surfaces[k % surfaces.len()],
+        texture: (k % 2) as u8,
+        fixtures: Vec::new(),
+        light: rng.range(0.9, 1.05),
+        light_dir: [rng.range(-0.02, 0.02), rng.range(0.005, 0.02)],
+        palette: Vec::new(),
+    }
+}
 
 /// The workspace: x in [-X, X], y in [Y0, Y1].
 pub const WORKSPACE: [f64; 4] = [-0.36, 0.36, 0.18, 0.78];
 
-/// Builds scene `index` (0..[`SCENES`]).
+/// Builds scene `index`: the full world's (0..[`SCENES`]) or the blocks suite's
+/// ([`SCENES`]..[`ALL_SCENES`]).
 #[must_use]
 pub fn scene(index: usize) -> Scene {
+    if index >= SCENES {
+        return blocks_scene(index);
+    }
     let theme = THEMES[index % 3];
     let mut rng = Rng::new(0x5CE7_E000 + index as u64, 0);
     let surfaces: [[f64; 3]; 8] = [
@@ -652,6 +719,9 @@ impl World {
     /// A random arrangement of `scene` (4 to 6 objects, some already in or on fixtures).
     #[must_use]
     pub fn random(scene_index: usize, rng: &mut Rng) -> Self {
+        if scene_index >= SCENES {
+            return Self::random_blocks(scene_index, rng);
+        }
         let scene = scene(scene_index);
         let kinds = object_kinds();
         let n = 4 + rng.index(3);
@@ -753,6 +823,57 @@ impl World {
             held: Held::Nothing,
             drawer_open,
             knobs,
+            camera: [
+                rng.range(-12.0, 12.0),
+                rng.range(-8.0, 8.0),
+                rng.range(0.96, 1.04),
+            ],
+        }
+    }
+
+    /// A random arrangement of a blocks-suite scene: 4 or 5 of the suite's 8 kinds, each at
+    /// most once, all on the bare table and far enough apart that a push moves one alone.
+    fn random_blocks(scene_index: usize, rng: &mut Rng) -> Self {
+        let mut kinds = blocks_kinds().to_vec();
+        for i in (1..kinds.len()).rev() {
+            kinds.swap(i, rng.index(i + 1));
+        }
+        let n = 4 + rng.index(2);
+        let mut objects: Vec<Object> = Vec::new();
+        for kind in kinds {
+            if objects.len() == n {
+                break;
+            }
+            for _ in 0..100 {
+                // Inside the push targets' bounds with room for a 0.12 m push one way.
+                let pos = [rng.range(-0.2, 0.2), rng.range(0.32, 0.62)];
+                if objects.iter().all(|o| dist(o.pos, pos) > 0.09) {
+                    objects.push(Object {
+                        kind,
+                        pos,
+                        z: 0.0,
+                        yaw: 0.0,
+                        lying: false,
+                        flipped: false,
+                        folded: 0.0,
+                        inside: None,
+                        on: None,
+                    });
+                    break;
+                }
+            }
+        }
+        let mut eef = HOME;
+        eef[0] += rng.range(-0.05, 0.05);
+        eef[1] += rng.range(-0.03, 0.03);
+        Self {
+            scene: scene_index,
+            objects,
+            eef,
+            gripper: 1.0,
+            held: Held::Nothing,
+            drawer_open: Vec::new(),
+            knobs: Vec::new(),
             camera: [
                 rng.range(-12.0, 12.0),
                 rng.range(-8.0, 8.0),

@@ -373,6 +373,9 @@ mod tests {
             final_goal_loss: None,
             final_language_loss: None,
             wall_s: 0.0,
+            failures: std::collections::BTreeMap::new(),
+            oracle_goal: None,
+            oracle_goal_failures: None,
         };
         let mut s = crate::policy::PolicySweep {
             cells: vec![

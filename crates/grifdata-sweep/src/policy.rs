@@ -7,12 +7,13 @@
 //! cell directory is cleared and run again. Writes `policy_results.json`,
 //! `policy_report.md` and `policy.png`.
 
+use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use grifdata_format::Progress;
-use grifdata_rollout::{Agent, Rate, RolloutOptions, RolloutReport};
+use grifdata_rollout::{Agent, Failure, Rate, RolloutOptions, RolloutReport, diagnose};
 use grifdata_train::bc::{PolicyMethod, PolicyModel, PolicyOptions};
 use serde::{Deserialize, Serialize};
 
@@ -56,6 +57,16 @@ pub struct PolicyCell {
     pub final_language_loss: Option<f32>,
     /// Seconds training and rolling out.
     pub wall_s: f64,
+    /// Failed rollouts per class (wrong object, no contact, wrong direction, other).
+    #[serde(default)]
+    pub failures: BTreeMap<Failure, u64>,
+    /// GRIF only: the same policy told the task by its goal tower, z = h(s0, g) with the
+    /// expert's final image, on the same evaluation tasks.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub oracle_goal: Option<Rate>,
+    /// The oracle-goal rollouts' failures per class.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub oracle_goal_failures: Option<BTreeMap<Failure, u64>>,
 }
 
 /// `policy_results.json`.
@@ -157,6 +168,14 @@ pub(crate) fn run_cells(
         let model = PolicyModel::load(&dir)?;
         let r = grifdata_rollout::rollout(&Agent::Policy(&model), &o.rollout, &cell_progress)?;
         grifdata_rollout::write_report(&dir.join("rollouts.json"), &r)?;
+        let oracle = if method == PolicyMethod::Grif {
+            let r =
+                grifdata_rollout::rollout(&Agent::OracleGoal(&model), &o.rollout, &cell_progress)?;
+            grifdata_rollout::write_report(&dir.join("rollouts-oracle-goal.json"), &r)?;
+            Some(r)
+        } else {
+            None
+        };
         let cell = PolicyCell {
             method,
             budget,
@@ -165,16 +184,28 @@ pub(crate) fn run_cells(
             final_goal_loss: m.final_goal_loss,
             final_language_loss: m.final_language_loss,
             wall_s: started.elapsed().as_secs_f64(),
+            failures: r.failures.clone(),
+            oracle_goal: oracle.as_ref().map(|r| r.overall),
+            oracle_goal_failures: oracle.map(|r| r.failures),
         };
         grifdata_train::run::write_json(&done, &cell)?;
+        let oracle = cell.oracle_goal.map_or_else(String::new, |r| {
+            format!(
+                "; told by the goal image {:.1}% [{:.1}, {:.1}]",
+                100.0 * r.rate,
+                100.0 * r.low,
+                100.0 * r.high
+            )
+        });
         progress.line(&format!(
-            "policy cell {}/{} {label}: {:.1}% success [{:.1}, {:.1}] in {:.0} s",
+            "policy cell {}/{} {label}: {:.1}% success [{:.1}, {:.1}]{oracle} in {:.0} s; failures: {}",
             i + 1,
             list.len(),
             100.0 * cell.success.rate,
             100.0 * cell.success.low,
             100.0 * cell.success.high,
-            cell.wall_s
+            cell.wall_s,
+            diagnose::summary(&cell.failures)
         ));
         cells.push(cell);
         progress.set_done(i as u64 + 3);
@@ -190,6 +221,51 @@ pub(crate) fn run_cells(
     let path = o.out.join("policy_report.md");
     std::fs::write(&path, report).map_err(io("write", &path))?;
     Ok(sweep)
+}
+
+/// The oracle-goal reference of `method`'s cells at `budget`, pooled over seeds.
+fn pooled_oracle(s: &PolicySweep, method: PolicyMethod, budget: u64) -> Option<Rate> {
+    let rates: Vec<Rate> = s
+        .cells
+        .iter()
+        .filter(|c| c.method == method && c.budget == budget)
+        .filter_map(|c| c.oracle_goal)
+        .collect();
+    (!rates.is_empty()).then(|| {
+        Rate::new(
+            rates.iter().map(|r| r.successes).sum(),
+            rates.iter().map(|r| r.episodes).sum(),
+        )
+    })
+}
+
+/// Failures per class of `method`'s cells at `budget` (the oracle-goal rollouts' with
+/// `oracle`), summed over seeds.
+fn pooled_failures(
+    s: &PolicySweep,
+    method: PolicyMethod,
+    budget: u64,
+    oracle: bool,
+) -> Option<BTreeMap<Failure, u64>> {
+    let mut total: Option<BTreeMap<Failure, u64>> = None;
+    for c in s
+        .cells
+        .iter()
+        .filter(|c| c.method == method && c.budget == budget)
+    {
+        let counts = if oracle {
+            c.oracle_goal_failures.as_ref()
+        } else {
+            Some(&c.failures)
+        };
+        if let Some(counts) = counts {
+            let t = total.get_or_insert_with(BTreeMap::new);
+            for (f, n) in counts {
+                *t.entry(*f).or_default() += n;
+            }
+        }
+    }
+    total
 }
 
 /// Success of `method` at `budget`, pooled over seeds.
@@ -241,15 +317,22 @@ pub fn policy_table(s: &PolicySweep) -> Vec<String> {
             },
         )
     };
+    let oracle = s.cells.iter().any(|c| c.oracle_goal.is_some());
     let mut head = format!("{:>8}", "budget");
     for m in &methods {
         let _ = write!(head, "  {:>22}", format!("{} success", m.name()));
     }
+    if oracle {
+        let _ = write!(head, "  {:>22}", "grif told by goal image");
+    }
     let mut lines = vec![head];
-    for b in budgets {
+    for &b in &budgets {
         let mut line = format!("{b:>8}");
         for m in &methods {
             let _ = write!(line, "  {}", cell(pooled(s, *m, b)));
+        }
+        if oracle {
+            let _ = write!(line, "  {}", cell(pooled_oracle(s, PolicyMethod::Grif, b)));
         }
         lines.push(line);
     }
@@ -270,6 +353,35 @@ pub fn policy_table(s: &PolicySweep) -> Vec<String> {
         cell(Some(s.random)).trim_start(),
         s.episodes
     ));
+    lines.push("failures (wrong object / no contact / wrong direction / other):".to_owned());
+    let mut rows: Vec<(String, BTreeMap<Failure, u64>)> = Vec::new();
+    for &b in &budgets {
+        for m in &methods {
+            if let Some(f) = pooled_failures(s, *m, b, false) {
+                rows.push((format!("{} {b}", m.name()), f));
+            }
+            if *m == PolicyMethod::Grif
+                && let Some(f) = pooled_failures(s, *m, b, true)
+            {
+                rows.push((format!("grif {b}, goal image"), f));
+            }
+        }
+    }
+    if let Some(c) = gcbc.first()
+        && let Some(f) = pooled_failures(s, PolicyMethod::Gcbc, c.budget, false)
+    {
+        rows.push(("gcbc".to_owned(), f));
+    }
+    for (name, f) in rows {
+        let n = |k: Failure| f.get(&k).copied().unwrap_or(0);
+        lines.push(format!(
+            "  {name:<22} {:>4} / {:>4} / {:>4} / {:>4}",
+            n(Failure::WrongObject),
+            n(Failure::NoContact),
+            n(Failure::WrongDirection),
+            n(Failure::Other)
+        ));
+    }
     lines
 }
 
@@ -287,7 +399,17 @@ fn policy_report(s: &PolicySweep, o: &PolicySweepOptions) -> String {
         md.push_str(&l);
         md.push('\n');
     }
-    md.push_str("```\n\n![success vs annotations](policy.png)\n\nReproduce:\n\n```\n");
+    md.push_str("```\n\n![success vs annotations](policy.png)\n\n");
+    md.push_str(
+        "\"grif told by goal image\" is the same GRIF policy rolled out with z = h(s0, g), \
+         g the expert's final image for the same task, instead of z = f(l): where it is \
+         high and GRIF is low, the policy can reach the goal but the words are not \
+         grounded. A failure is *wrong object* when another object moved more (over 1 cm) \
+         than the one the instruction names, *no contact* when the named object was never \
+         pushed or grasped, *wrong direction* when it moved over 1 cm more than 60 degrees \
+         off the task's way, and *other* otherwise (touched but not far enough, still \
+         held). Every episode's diagnosis is in the cell's `rollouts.json`.\n\nReproduce:\n\n```\n",
+    );
     md.push_str(&o.command);
     md.push_str("\n```\n");
     md

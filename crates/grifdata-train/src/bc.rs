@@ -119,6 +119,9 @@ pub struct PolicyOptions {
     /// The policy encoder's channels per block (each block halves the side).
     #[serde(default = "default_channels")]
     pub channels: Vec<usize>,
+    /// Start the policy's `FiLM` maps at identity (`PolicyConfig::film_identity`).
+    #[serde(default)]
+    pub film_identity: bool,
     /// Checkpoint every this many steps (and at the end).
     pub checkpoint_every: u64,
     /// Tokenizer vocabulary when no alignment run gives one.
@@ -154,6 +157,7 @@ impl PolicyOptions {
             readout: Readout::Keypoints,
             chunk: 4,
             channels: default_channels(),
+            film_identity: false,
             checkpoint_every: 500,
             vocab: 2000,
         }
@@ -1020,6 +1024,7 @@ pub fn train_policy(
             PolicyConfig {
                 channels: o.channels.clone(),
                 readout: o.readout,
+                film_identity: o.film_identity,
                 ..PolicyConfig::small(
                     towers.config.embed,
                     action_mean.len() * o.chunk.max(1),

@@ -48,6 +48,11 @@ pub struct PolicyConfig {
     /// Factor z is multiplied by on the way in (1 in runs from before it existed).
     #[serde(default = "unit_scale")]
     pub task_scale: f32,
+    /// Start every `FiLM` map at zero, so a fresh network is exactly unconditioned (scale
+    /// 1, shift 0) and z's influence is learned; otherwise the maps start random, and with
+    /// z scaled by `sqrt(task_dim)` γ starts about N(0, 1).
+    #[serde(default)]
+    pub film_identity: bool,
 }
 
 fn unit_scale() -> f32 {
@@ -105,6 +110,7 @@ impl PolicyConfig {
             state_dim,
             readout: Readout::Flatten,
             task_scale: (task_dim as f32).sqrt(),
+            film_identity: false,
         }
     }
 }
@@ -165,6 +171,9 @@ impl Policy {
             let conv = b.conv(&format!("policy.conv{i}"), cin, cout);
             let norm = b.norm(&format!("policy.norm{i}"), cout);
             let film = b.linear(&format!("policy.film{i}"), config.task_dim, 2 * cout);
+            if config.film_identity {
+                b.params[film.w].data.fill(0.0);
+            }
             blocks.push(Block { conv, norm, film });
             cin = cout;
         }

@@ -2,3 +2,4 @@
 #![allow(clippy::unwrap_used, reason = "tests fail loudly on unexpected errors")]
 
 mod skills;
+mod suite;
