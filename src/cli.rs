@@ -348,6 +348,15 @@ pub struct DemoArgs {
     pub suite: SuiteArg,
 }
 
+/// What a policy regresses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum TargetArg {
+    /// The recorded per-tick action.
+    Delta,
+    /// The offset to the end of the current straight segment.
+    Waypoint,
+}
+
 /// A synthetic world.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum SuiteArg {
@@ -753,8 +762,8 @@ pub struct TrainPolicyArgs {
     /// No random crop and colour jitter.
     #[arg(long)]
     pub no_augment: bool,
-    /// Predict the next N actions at once (action chunking); a rollout carries out the
-    /// chunk before it looks again (see `rollout --execute`).
+    /// Predict the next N actions at once (action chunking, an auxiliary target); a rollout
+    /// carries out the first and looks again (see `rollout --execute`).
     #[arg(long, default_value_t = 4)]
     pub chunk: usize,
     /// How the policy's encoder turns its last feature map into the head's input.
@@ -768,6 +777,24 @@ pub struct TrainPolicyArgs {
     /// network is unconditioned and learns how much z matters.
     #[arg(long)]
     pub film_identity: bool,
+    /// Show the policy the episode's first frame beside the current one (6 channels), so
+    /// how far the task has come is visible.
+    #[arg(long)]
+    pub with_start: bool,
+    /// Give the policy's first convolution two coordinate planes (CoordConv).
+    #[arg(long)]
+    pub coords: bool,
+    /// Start from a finished train-policy run (GRIF's recipe: a GCBC run on every episode,
+    /// trained once, then per budget the language part and the alignment): its policy whole,
+    /// with its shape, action target and normalization (those flags are then not read), and
+    /// every tower tensor whose name and shape match.
+    #[arg(long, value_name = "RUN_DIR")]
+    pub init_run: Option<PathBuf>,
+    /// What the policy regresses: `delta`, the recorded per-tick action, or `waypoint`,
+    /// the offset to the end of the current straight segment of the trajectory (the
+    /// rollout moves toward it at the data's speed cap and asks again every tick).
+    #[arg(long, value_enum, default_value = "delta")]
+    pub target: TargetArg,
     /// Run directory [default: runs/policy-{method}-budget-{B}-seed-{S}].
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -852,9 +879,10 @@ pub struct RolloutArgs {
     #[arg(long)]
     pub oracle_goal: bool,
     /// A chunking policy (`train-policy --chunk N`) carries out this many actions of each
-    /// chunk before it looks again [default: the whole chunk].
-    #[arg(long)]
-    pub execute: Option<u64>,
+    /// chunk before it looks again (0: the whole chunk). Looking every tick measured 21.5%
+    /// against 12.0% for the whole chunk of 4 (blocks suite, GCBC).
+    #[arg(long, default_value_t = 1)]
+    pub execute: u64,
     /// Where rollouts.json goes [default: `RUN_DIR`, or rollouts/{expert,random}].
     #[arg(long)]
     pub out: Option<PathBuf>,

@@ -50,6 +50,13 @@ pub fn train(args: &TrainPolicyArgs, quiet: bool) -> anyhow::Result<Outcome> {
     };
     o.channels.clone_from(&args.channels);
     o.film_identity = args.film_identity;
+    o.with_start = args.with_start;
+    o.coords = args.coords;
+    o.init_run.clone_from(&args.init_run);
+    o.target = match args.target {
+        crate::cli::TargetArg::Delta => grifdata_train::target::ActionTarget::Delta,
+        crate::cli::TargetArg::Waypoint => grifdata_train::target::ActionTarget::Waypoint,
+    };
     o.chunk = args.chunk.max(1);
     o.checkpoint_every = args.checkpoint_every;
     let out = args.out.clone().unwrap_or_else(|| o.default_run_dir());
@@ -117,7 +124,7 @@ pub fn rollout_options(args: &RolloutArgs) -> anyhow::Result<RolloutOptions> {
         videos: if args.video.is_some() { args.videos } else { 0 },
         video_dir: args.video.clone(),
         open_loop: args.open_loop,
-        execute: args.execute,
+        execute: (args.execute > 0).then_some(args.execute),
     })
 }
 

@@ -74,6 +74,14 @@ pub struct Diagnosis {
     /// The way the named object went (`left`, `right`, `front`, `back`), when it moved more
     /// than [`MOVED_M`].
     pub direction: Option<String>,
+    /// How close the gripper came to the named object across the table (metres between
+    /// the gripper's and the object's centres, at the tick they were closest).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub closest_m: Option<f64>,
+    /// The gripper's height at that tick, over the object's top (metres; a push needs it
+    /// below the top by 5 mm, so 0 or more means it passed over).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub above_top_at_closest_m: Option<f64>,
     /// A failed episode's class (`None` for a success).
     pub failure: Option<Failure>,
 }
@@ -85,6 +93,9 @@ pub struct Watch {
     start: World,
     named: Option<usize>,
     touched: bool,
+    /// Closest lateral approach to the named object so far, and the height over its top
+    /// then.
+    closest: Option<(f64, f64)>,
 }
 
 fn pose(o: &Object) -> ([f64; 2], f64, bool, bool, f64, Option<usize>, Option<usize>) {
@@ -99,6 +110,7 @@ impl Watch {
             start: env.world.clone(),
             named: env.task().and_then(|t| t.object),
             touched: false,
+            closest: None,
         }
     }
 
@@ -112,6 +124,12 @@ impl Watch {
             _ => false,
         };
         self.touched |= held || changed;
+        if let Some(o) = now.objects.get(i) {
+            let d = grifdata_sim::world::dist([now.eef[0], now.eef[1]], o.pos);
+            if self.closest.is_none_or(|(best, _)| d < best) {
+                self.closest = Some((d, now.eef[2] - o.top()));
+            }
+        }
     }
 
     /// The diagnosis at the episode's end.
@@ -170,6 +188,8 @@ impl Watch {
             touched_named: self.touched,
             named_moved,
             direction,
+            closest_m: self.closest.map(|c| c.0),
+            above_top_at_closest_m: self.closest.map(|c| c.1),
             failure,
         }
     }

@@ -110,8 +110,10 @@ pub struct RolloutOptions {
     /// worlds, seen through the harness, to set beside its training loss).
     #[serde(default)]
     pub open_loop: bool,
-    /// Actions of a chunking policy's chunk carried out before it looks again (default:
-    /// the whole chunk; the open-loop diagnostic always looks every tick).
+    /// Actions of a chunking policy's chunk carried out before it looks again (`None`: the
+    /// whole chunk; the default is 1, looking every tick, which measured 21.5% against
+    /// 12.0% for the whole chunk of 4 on the blocks suite's GCBC; the open-loop diagnostic
+    /// always looks every tick).
     #[serde(default)]
     pub execute: Option<u64>,
 }
@@ -130,7 +132,7 @@ impl Default for RolloutOptions {
             videos: 0,
             video_dir: None,
             open_loop: false,
-            execute: None,
+            execute: Some(1),
         }
     }
 }
@@ -380,6 +382,8 @@ struct Episode {
     done: Option<(bool, u64)>,
     frames: Vec<Vec<u8>>,
     watch: diagnose::Watch,
+    /// The first observation (a policy that takes it sees it beside the current one).
+    start: Vec<u8>,
 }
 
 /// The random policy's action: translations and rotations uniform in the expert's range,
@@ -433,7 +437,12 @@ pub fn rollout(
                 _ => Vec::new(),
             };
             let watch = diagnose::Watch::new(&env);
-            Episode {
+            let start = match agent.model() {
+                Some(p) if p.policy.config.with_start => observe(k, &env.observe())?,
+                _ => Vec::new(),
+            };
+            Ok(Episode {
+                start,
                 watch,
                 env,
                 unsolved,
@@ -445,9 +454,9 @@ pub fn rollout(
                 pending: std::collections::VecDeque::new(),
                 done: None,
                 frames: Vec::new(),
-            }
+            })
         })
-        .collect();
+        .collect::<Result<_>>()?;
     if let Some(p) = agent.model() {
         if !agent.told_by_goal() {
             let texts: Vec<&str> = episodes
@@ -549,7 +558,11 @@ pub fn rollout(
                         .iter()
                         .map(|&i| episodes[i].env.state().to_vec())
                         .collect();
-                    let acts = p.act(&refs, sw, sh, &z, &states);
+                    let starts: Vec<&[u8]> = asking
+                        .iter()
+                        .map(|&i| episodes[i].start.as_slice())
+                        .collect();
+                    let acts = p.act(&refs, &starts, sw, sh, &z, &states);
                     for (&i, chunk) in asking.iter().zip(&acts) {
                         let steps = chunk.chunks(7).take(execute).map(|a| {
                             let mut out = [0.0; 7];

@@ -36,6 +36,7 @@ use crate::run::{
     HeldOut, TaskInput, TrainOptions, dataset_tokenizer, ensure_plan, heldout_set, pick_text,
     reopen_log, trim_tokens, write_image_input, write_json,
 };
+use crate::target::ActionTarget;
 use crate::tokenize::TextTokenizer;
 
 /// Which policy is trained.
@@ -99,6 +100,12 @@ pub struct PolicyOptions {
     pub align_run: Option<PathBuf>,
     /// Keep the towers as they are: only the policy is trained.
     pub freeze_towers: bool,
+    /// A finished `train-policy` run to start from (GRIF's recipe: GCBC on every episode,
+    /// trained once, then per budget the language part and the alignment): its policy whole
+    /// (shape, action target and normalization included) and every tower tensor whose name
+    /// and shape match.
+    #[serde(default)]
+    pub init_run: Option<PathBuf>,
     /// Weight of the alignment loss (GRIF with trained towers; 0 turns it off).
     pub align_weight: f32,
     /// Random crop and colour jitter of the observations and goal pairs.
@@ -122,6 +129,17 @@ pub struct PolicyOptions {
     /// Start the policy's `FiLM` maps at identity (`PolicyConfig::film_identity`).
     #[serde(default)]
     pub film_identity: bool,
+    /// Show the policy the episode's first frame beside the current one
+    /// (`PolicyConfig::with_start`).
+    #[serde(default)]
+    pub with_start: bool,
+    /// CoordConv planes at the policy's first convolution (`PolicyConfig::coords`).
+    #[serde(default)]
+    pub coords: bool,
+    /// What the policy regresses: the recorded action, or the next waypoint
+    /// (`crate::target`).
+    #[serde(default)]
+    pub target: ActionTarget,
     /// Checkpoint every this many steps (and at the end).
     pub checkpoint_every: u64,
     /// Tokenizer vocabulary when no alignment run gives one.
@@ -150,6 +168,7 @@ impl PolicyOptions {
             weight_decay: 0.01,
             align_run: None,
             freeze_towers: false,
+            init_run: None,
             align_weight: 1.0,
             augment: true,
             paraphrases: true,
@@ -158,6 +177,9 @@ impl PolicyOptions {
             chunk: 4,
             channels: default_channels(),
             film_identity: false,
+            with_start: false,
+            coords: false,
+            target: ActionTarget::Delta,
             checkpoint_every: 500,
             vocab: 2000,
         }
@@ -248,6 +270,10 @@ struct Stamp {
     /// Which state components are angles (absent in runs before angles were coded).
     #[serde(default)]
     state_angles: Vec<bool>,
+    #[serde(default)]
+    target: ActionTarget,
+    #[serde(default)]
+    step_limit: f32,
 }
 
 /// How a raw proprioceptive state becomes the policy's input: each component standardized
@@ -320,6 +346,11 @@ pub struct PolicyModel {
     pub action_std: Vec<f32>,
     /// How the proprioceptive state is coded (empty: the policy sees no state).
     pub state: StateCoding,
+    /// What the policy regresses (a waypoint's offset is turned into a move by [`PolicyModel::act`]).
+    pub target: ActionTarget,
+    /// The longest translation of one tick in the training data: how far a rollout moves
+    /// toward a predicted waypoint per tick.
+    pub step_limit: f32,
 }
 
 impl PolicyModel {
@@ -386,10 +417,11 @@ impl PolicyModel {
         (self.policy.config.action_dim / self.action_mean.len().max(1)).max(1)
     }
 
-    /// Actions (in the dataset's units) for `n` RGB8 observations `w x h`, task
-    /// embeddings `z` (`n x embed`) and states (the dataset's `observation.state` units;
-    /// ignored when the policy takes none): per observation, the next
-    /// [`PolicyModel::chunk`] actions one after the other.
+    /// Actions (in the dataset's units) for `n` RGB8 observations `w x h`, their
+    /// episodes' first frames `starts` (read only by a policy that takes them,
+    /// `PolicyConfig::with_start`), task embeddings `z` (`n x embed`) and states (the
+    /// dataset's `observation.state` units; ignored when the policy takes none): per
+    /// observation, the next [`PolicyModel::chunk`] actions one after the other.
     #[must_use]
     #[allow(
         clippy::many_single_char_names,
@@ -398,24 +430,50 @@ impl PolicyModel {
     pub fn act(
         &self,
         observations: &[&[u8]],
+        starts: &[&[u8]],
+        w: usize,
+        h: usize,
+        z: &[f32],
+        states: &[Vec<f64>],
+    ) -> Vec<Vec<f64>> {
+        let mut out = self.predict(observations, starts, w, h, z, states);
+        if self.target == ActionTarget::Waypoint {
+            let a = self.action_mean.len().max(1);
+            for row in &mut out {
+                for step in row.chunks_mut(a) {
+                    crate::target::toward(step, f64::from(self.step_limit));
+                }
+            }
+        }
+        out
+    }
+
+    /// What the policy regresses, in the dataset's units: [`PolicyModel::act`]'s actions
+    /// before a waypoint's offset is turned into a move.
+    #[must_use]
+    pub fn predict(
+        &self,
+        observations: &[&[u8]],
+        starts: &[&[u8]],
         w: usize,
         h: usize,
         z: &[f32],
         states: &[Vec<f64>],
     ) -> Vec<Vec<f64>> {
         let size = self.image_size();
-        let per = 3 * size * size;
+        let plane = 3 * size * size;
+        let per = self.policy.config.image_channels() * size * size;
         let mut images = vec![0.0; observations.len() * per];
         for (k, obs) in observations.iter().enumerate() {
-            crate::data::render_input(
-                obs,
-                w,
-                h,
-                size,
-                &Augment::NONE,
-                None,
-                &mut images[k * per..(k + 1) * per],
-            );
+            let row = &mut images[k * per..(k + 1) * per];
+            let frames: Vec<&[u8]> = if self.policy.config.with_start {
+                vec![starts.get(k).copied().unwrap_or(obs), obs]
+            } else {
+                vec![obs]
+            };
+            for (frame, out) in frames.iter().zip(row.chunks_mut(plane)) {
+                crate::data::render_input(frame, w, h, size, &Augment::NONE, None, out);
+            }
         }
         let mut state = Vec::with_capacity(states.len() * self.state.width());
         for s in states {
@@ -454,6 +512,8 @@ impl PolicyModel {
             state_mean: self.state.mean.clone(),
             state_std: self.state.std.clone(),
             state_angles: self.state.angles.clone(),
+            target: self.target,
+            step_limit: self.step_limit,
         }
     }
 }
@@ -509,6 +569,8 @@ fn load_policy(path: &Path) -> Result<(PolicyModel, Option<AdamW>, u64)> {
                 std: stamp.state_std,
                 angles: stamp.state_angles,
             },
+            target: stamp.target,
+            step_limit: stamp.step_limit,
         },
         optim,
         stored.step(),
@@ -607,6 +669,8 @@ impl Data<'_> {
 struct Shape<'a> {
     towers: ModelConfig,
     image_size: usize,
+    /// The policy sees the episode's first frame beside the current one.
+    with_start: bool,
     tokenizer: &'a TextTokenizer,
 }
 
@@ -626,9 +690,10 @@ fn build_batch(
     let mut rng = Rng::new(o.seed, 0x504f_4c49_0000_0000 ^ step);
     let towers = &shape.towers;
     let size = shape.image_size;
+    let obs_channels = if shape.with_start { 6 } else { 3 };
     let (pair_per, obs_per) = (
         towers.in_channels * towers.image_size.pow(2),
-        3 * size * size,
+        obs_channels * size * size,
     );
     let input = if towers.in_channels == 6 {
         TaskInput::S0g
@@ -643,7 +708,7 @@ fn build_batch(
         }
     };
     let obs_config = ModelConfig {
-        in_channels: 3,
+        in_channels: obs_channels,
         image_size: size,
         clip: None,
         ..towers.clone()
@@ -658,12 +723,18 @@ fn build_batch(
         let at = out.len();
         out.resize(at + obs_per, 0.0);
         let a = aug(rng);
+        // With the start frame: `s0` then `s_t`, under the same crop and jitter.
+        let (start, input) = if shape.with_start {
+            (0, TaskInput::S0g)
+        } else {
+            (f, TaskInput::G)
+        };
         write_image_input(
             &data.frames,
             e,
+            start,
             f,
-            f,
-            TaskInput::G,
+            input,
             &obs_config,
             &a,
             &mut out[at..],
@@ -973,8 +1044,42 @@ pub fn train_policy(
         progress.set_done(done);
     })?;
     progress.stage("reading actions and states", 0);
-    let actions = load_vectors(&dataset, &episodes, "action")?;
-    let (action_mean, action_std) = feature_norm(&dataset, "action")?;
+    let init = if resume && ckpt.exists() {
+        None
+    } else {
+        o.init_run
+            .as_ref()
+            .map(|dir| load_policy(&dir.join("policy.safetensors")))
+            .transpose()?
+            .map(|(m, _, _)| m)
+    };
+    let target = init.as_ref().map_or(o.target, |m| m.target);
+    let mut actions = load_vectors(&dataset, &episodes, "action")?;
+    let step_limit = crate::target::step_limit(&actions);
+    let (action_mean, action_std) = if let Some(m) = &init {
+        if target == ActionTarget::Waypoint {
+            let positions = load_vectors(&dataset, &episodes, "observation.state")?;
+            let width = m.action_mean.len();
+            crate::target::to_waypoints(&mut actions, &positions, width.saturating_sub(1));
+        }
+        (m.action_mean.clone(), m.action_std.clone())
+    } else if target == ActionTarget::Waypoint {
+        let positions = load_vectors(&dataset, &episodes, "observation.state")?;
+        let names = dataset
+            .info
+            .features
+            .get("action")
+            .and_then(|f| f.names.as_deref());
+        // The gripper command: the component named so, else the last.
+        let width = actions.values().next().map_or(7, Vec::len);
+        let gripper = names
+            .and_then(|n| n.iter().position(|s| s.to_lowercase().contains("gripper")))
+            .unwrap_or(width.saturating_sub(1));
+        crate::target::to_waypoints(&mut actions, &positions, gripper);
+        crate::target::moments(&actions)
+    } else {
+        feature_norm(&dataset, "action")?
+    };
     let (states, state) = if o.proprio {
         let (m, s) = feature_norm(&dataset, "observation.state")?;
         let names = dataset
@@ -989,6 +1094,7 @@ pub fn train_policy(
     } else {
         (HashMap::new(), StateCoding::default())
     };
+    let state = init.as_ref().map_or(state, |m| m.state.clone());
     let data = Data {
         rows,
         labeled,
@@ -999,7 +1105,7 @@ pub fn train_policy(
         action_std: action_std.clone(),
         states,
         state: state.clone(),
-        chunk: o.chunk.max(1),
+        chunk: init.as_ref().map_or(o.chunk.max(1), PolicyModel::chunk),
         tasks,
         variants,
     };
@@ -1016,22 +1122,41 @@ pub fn train_policy(
         let optim = optim.unwrap_or_else(|| AdamW::new(optim_config, &sizes));
         (m, optim, step)
     } else {
-        let towers = match aligned {
+        let mut towers = match aligned {
             Some(a) => a.model,
             None => Model::new(ModelConfig::grif_small(tokenizer.vocab_size(), 6), o.seed),
         };
-        let policy = Policy::new(
-            PolicyConfig {
-                channels: o.channels.clone(),
-                readout: o.readout,
-                film_identity: o.film_identity,
-                ..PolicyConfig::small(
-                    towers.config.embed,
-                    action_mean.len() * o.chunk.max(1),
-                    state.width(),
+        if let Some(m) = &init {
+            for t in &mut towers.params {
+                if let Some(from) = m
+                    .towers
+                    .params
+                    .iter()
+                    .find(|f| f.name == t.name && f.shape == t.shape)
+                {
+                    t.data.clone_from(&from.data);
+                }
+            }
+        }
+        let policy = init.as_ref().map_or_else(
+            || {
+                Policy::new(
+                    PolicyConfig {
+                        channels: o.channels.clone(),
+                        readout: o.readout,
+                        film_identity: o.film_identity,
+                        with_start: o.with_start,
+                        coords: o.coords,
+                        ..PolicyConfig::small(
+                            towers.config.embed,
+                            action_mean.len() * o.chunk.max(1),
+                            state.width(),
+                        )
+                    },
+                    o.seed,
                 )
             },
-            o.seed,
+            |m| m.policy.clone(),
         );
         let m = PolicyModel {
             method: o.method,
@@ -1041,6 +1166,8 @@ pub fn train_policy(
             action_mean,
             action_std,
             state,
+            target,
+            step_limit: init.as_ref().map_or(step_limit, |m| m.step_limit),
         };
         let sizes = optimized_sizes(&m, o);
         (m, AdamW::new(optim_config, &sizes), 0)
@@ -1072,6 +1199,7 @@ pub fn train_policy(
     let shape = Shape {
         towers: towers.config.clone(),
         image_size: policy.config.image_size,
+        with_start: policy.config.with_start,
         tokenizer,
     };
     let mut next = if start < o.steps {
@@ -1177,7 +1305,8 @@ fn heldout_error(model: &PolicyModel, data: &Data<'_>, heldout: &HeldOut) -> Res
             })
             .collect();
         let z: Vec<f32> = std::iter::repeat_n(z, frames.len()).flatten().collect();
-        let predicted = model.act(&frames, w, h, &z, &states);
+        let starts = vec![get(0)?; frames.len()];
+        let predicted = model.predict(&frames, &starts, w, h, &z, &states);
         for (f, p) in predicted.iter().enumerate() {
             let truth = data.actions.get(&(e, f as u32)).ok_or_else(|| {
                 TrainError::Data(format!("held-out episode {e} frame {f} has no action"))

@@ -25,6 +25,7 @@ pub mod pretrain;
 pub mod run;
 mod stack;
 pub mod step;
+pub mod target;
 mod text;
 pub mod tokenize;
 mod vit;

@@ -53,6 +53,14 @@ pub struct PolicyConfig {
     /// z scaled by `sqrt(task_dim)` γ starts about N(0, 1).
     #[serde(default)]
     pub film_identity: bool,
+    /// The observation is the current frame and the episode's first, stacked (6 channels:
+    /// `s0`, then `s_t`), so how far the task has come is visible.
+    #[serde(default)]
+    pub with_start: bool,
+    /// Two coordinate planes (x and y in [-1, 1]) join the image at the first convolution
+    /// (CoordConv), so where a feature is can be told from what it is.
+    #[serde(default)]
+    pub coords: bool,
 }
 
 fn unit_scale() -> f32 {
@@ -111,8 +119,36 @@ impl PolicyConfig {
             readout: Readout::Flatten,
             task_scale: (task_dim as f32).sqrt(),
             film_identity: false,
+            with_start: false,
+            coords: false,
         }
     }
+
+    /// Channels of one observation as the caller gives it: 3 per frame (`s_t`, and `s0`
+    /// before it with [`PolicyConfig::with_start`]).
+    #[must_use]
+    pub fn image_channels(&self) -> usize {
+        3 * (1 + usize::from(self.with_start))
+    }
+
+    /// Channels into the first convolution: the image's, then the coordinate planes.
+    #[must_use]
+    pub fn in_channels(&self) -> usize {
+        self.image_channels() + 2 * usize::from(self.coords)
+    }
+}
+
+/// The two CoordConv planes of a `side x side` map: x, then y, each in [-1, 1].
+fn coord_planes(side: usize) -> Vec<f32> {
+    let at = |i: usize| -1.0 + 2.0 * (i as f32 + 0.5) / side as f32;
+    let mut out = Vec::with_capacity(2 * side * side);
+    for _ in 0..side {
+        out.extend((0..side).map(at));
+    }
+    for y in 0..side {
+        out.extend(std::iter::repeat_n(at(y), side));
+    }
+    out
 }
 
 /// One encoder block: convolution, its group norm's affine, its `FiLM` map.
@@ -166,7 +202,7 @@ impl Policy {
     pub fn new(config: PolicyConfig, seed: u64) -> Self {
         let mut b = Builder::new(seed, 0x706f_6c69);
         let mut blocks = Vec::new();
-        let mut cin = 3;
+        let mut cin = config.in_channels();
         for (i, &cout) in config.channels.iter().enumerate() {
             let conv = b.conv(&format!("policy.conv{i}"), cin, cout);
             let norm = b.norm(&format!("policy.norm{i}"), cout);
@@ -357,6 +393,18 @@ impl Policy {
         clippy::many_single_char_names,
         reason = "the names follow the math (n, d, k, w, x, dx)"
     )]
+    /// Sample `s`'s input to the first convolution: its image channels, then the
+    /// coordinate planes.
+    fn first_input(&self, images: &[f32], s: usize) -> Vec<f32> {
+        let c = &self.config;
+        let per = c.image_channels() * c.image_size * c.image_size;
+        let mut input = images[s * per..(s + 1) * per].to_vec();
+        if c.coords {
+            input.extend(coord_planes(c.image_size));
+        }
+        input
+    }
+
     fn encode(
         &self,
         images: &[f32],
@@ -367,10 +415,9 @@ impl Policy {
     ) -> Sample {
         let c = &self.config;
         let sides = self.sides();
-        let per = 3 * c.image_size * c.image_size;
         let mut sample = Sample::default();
-        let mut input: Vec<f32> = images[s * per..(s + 1) * per].to_vec();
-        let mut cin = 3;
+        let mut input = self.first_input(images, s);
+        let mut cin = c.in_channels();
         let mut offset = 0;
         for (l, (blk, &cout)) in self.blocks.iter().zip(&c.channels).enumerate() {
             let (side, hw) = (sides[l], sides[l + 1] * sides[l + 1]);
@@ -543,7 +590,7 @@ impl Policy {
         let c = &self.config;
         let sides = self.sides();
         let blocks = c.channels.len();
-        let per = 3 * c.image_size * c.image_size;
+        let first = self.first_input(cache.images, s);
         let sample = &cache.samples[s];
         let fw = self.film_width();
         let film = &cache.film[s * fw..(s + 1) * fw];
@@ -579,7 +626,11 @@ impl Policy {
         for l in (0..blocks).rev() {
             let blk = self.blocks[l];
             let cout = c.channels[l];
-            let cin = if l == 0 { 3 } else { c.channels[l - 1] };
+            let cin = if l == 0 {
+                c.in_channels()
+            } else {
+                c.channels[l - 1]
+            };
             let (side, hw) = (sides[l], sides[l + 1] * sides[l + 1]);
             let (gamma, _) = film[offsets[l]..offsets[l] + 2 * cout].split_at(cout);
             let (dgamma, dbeta) = d_film[offsets[l]..offsets[l] + 2 * cout].split_at_mut(cout);
@@ -618,11 +669,7 @@ impl Policy {
             for (co, row) in dz.chunks(hw).enumerate() {
                 conv_grads[1][co] += row.iter().sum::<f32>();
             }
-            let input: &[f32] = if l == 0 {
-                &cache.images[s * per..(s + 1) * per]
-            } else {
-                &sample.acts[l - 1]
-            };
+            let input: &[f32] = if l == 0 { &first } else { &sample.acts[l - 1] };
             let mut col = vec![0.0; cin * 9 * hw];
             im2col(input, cin, side, side, &mut col);
             gemm(

@@ -159,6 +159,8 @@ fn untrained_chunk(
             std: vec![0.15, 0.13, 0.06, 2.0, 1.0, 0.13, 0.5],
             angles: vec![false; 7],
         },
+        target: grifdata_train::target::ActionTarget::Delta,
+        step_limit: 0.035,
     }
 }
 
@@ -213,6 +215,7 @@ fn a_chunking_policy_carries_out_its_chunk_before_it_looks_again() {
     }
     let o = RolloutOptions {
         horizon: 4,
+        execute: None,
         ..options(6)
     };
     let start = rollout(
@@ -255,4 +258,45 @@ fn a_chunking_policy_carries_out_its_chunk_before_it_looks_again() {
         );
         assert!((s.final_state[0] - x0).abs() <= 0.06 + 1e-9);
     }
+}
+
+#[test]
+fn the_oracle_goal_reference_tells_grif_the_goal_by_image_and_every_episode_is_diagnosed() {
+    use grifdata_rollout::Failure;
+    use grifdata_train::bc::PolicyMethod;
+    let o = RolloutOptions {
+        suite: grifdata_sim::Suite::Blocks,
+        horizon: 8,
+        ..options(8)
+    };
+    let model = untrained_chunk(PolicyMethod::Grif, 1);
+    let by_words = rollout(&Agent::Policy(&model), &o, &()).unwrap();
+    let by_image = rollout(&Agent::OracleGoal(&model), &o, &()).unwrap();
+    assert_eq!(by_words.agent, "grif");
+    assert_eq!(by_image.agent, "grif-oracle-goal");
+    // The same tasks, told two ways: z differs, so the arm ends elsewhere.
+    for (a, b) in by_words.episodes.iter().zip(&by_image.episodes) {
+        assert_eq!(a.instruction, b.instruction);
+        assert_ne!(a.final_state, b.final_state, "episode {}", a.episode);
+    }
+    for r in [&by_words, &by_image] {
+        let failed = r.episodes.iter().filter(|e| !e.success).count() as u64;
+        assert_eq!(r.failures.values().sum::<u64>(), failed);
+        for e in &r.episodes {
+            let d = e.diagnosis.as_ref().expect("every episode is diagnosed");
+            assert_eq!(d.failure.is_none(), e.success);
+            let named = d.named.as_deref().expect("a push names its object");
+            assert!(
+                e.instruction.contains(named.rsplit(' ').next().unwrap()),
+                "{named}"
+            );
+            assert!(d.closest_m.is_some());
+        }
+        assert!(r.table().contains("failures:") || r.failures.values().all(|n| *n == 0));
+    }
+    // The expert never fails, so it has no failure classes.
+    let expert = rollout(&Agent::Expert, &RolloutOptions { horizon: 60, ..o }, &()).unwrap();
+    assert_eq!(expert.overall.successes, 8, "{}", expert.table());
+    assert!(expert.failures.values().all(|n| *n == 0));
+    assert_eq!(expert.failures.len(), Failure::ALL.len());
 }

@@ -290,20 +290,24 @@ mod policy {
     }
 
     fn tiny_with(readout: Readout) -> Policy {
-        Policy::new(
-            PolicyConfig {
-                image_size: 8,
-                channels: vec![4, 8],
-                groups: 2,
-                task_dim: 6,
-                hidden: 10,
-                action_dim: 7,
-                state_dim: 3,
-                readout,
-                task_scale: 1.7,
-            },
-            3,
-        )
+        Policy::new(tiny_config(readout), 3)
+    }
+
+    fn tiny_config(readout: Readout) -> PolicyConfig {
+        PolicyConfig {
+            image_size: 8,
+            channels: vec![4, 8],
+            groups: 2,
+            task_dim: 6,
+            hidden: 10,
+            action_dim: 7,
+            state_dim: 3,
+            readout,
+            task_scale: 1.7,
+            film_identity: false,
+            with_start: false,
+            coords: false,
+        }
     }
 
     struct Inputs {
@@ -316,7 +320,7 @@ mod policy {
 
     fn inputs(p: &Policy) -> Inputs {
         let n = 5;
-        let per = 3 * p.config.image_size.pow(2);
+        let per = p.config.image_channels() * p.config.image_size.pow(2);
         Inputs {
             images: (0..n * per)
                 .map(|i| ((i * 7919 % 1000) as f32 / 500.0) - 1.0)
@@ -365,6 +369,69 @@ mod policy {
     #[test]
     fn attention_readout_gradients_match_finite_differences() {
         check_every_gradient(tiny_with(Readout::Attention));
+    }
+
+    /// The start frame's channels and the coordinate planes enter the first convolution,
+    /// whose every weight (those reading the start frame and the planes included) is
+    /// checked; after one step away from identity the `FiLM` maps are checked too.
+    #[test]
+    fn start_frame_and_coordinate_plane_gradients_match_finite_differences() {
+        let p = Policy::new(
+            PolicyConfig {
+                with_start: true,
+                coords: true,
+                ..tiny_config(Readout::Keypoints)
+            },
+            3,
+        );
+        assert_eq!(p.config.in_channels(), 8);
+        let conv0 = p
+            .params
+            .iter()
+            .find(|t| t.name == "policy.conv0.weight")
+            .unwrap();
+        assert_eq!(conv0.shape, vec![4, 8, 3, 3]);
+        check_every_gradient(p);
+    }
+
+    #[test]
+    fn film_at_identity_starts_unconditioned_and_its_gradients_match() {
+        let mut p = Policy::new(
+            PolicyConfig {
+                film_identity: true,
+                ..tiny_config(Readout::Keypoints)
+            },
+            3,
+        );
+        assert!(
+            p.params
+                .iter()
+                .filter(|t| t.name.starts_with("policy.film"))
+                .all(|t| t.data.iter().all(|v| *v == 0.0))
+        );
+        // Zero maps still learn: their weights get a gradient at the start.
+        let x = inputs(&p);
+        let (out, cache) = p.forward(&x.images, &x.z, &x.state, x.n, true);
+        let d_out: Vec<f32> = out.iter().zip(&x.target).map(|(a, b)| a - b).collect();
+        let mut grads = p.zero_grads();
+        p.backward(&cache, &d_out, &mut grads);
+        drop(cache);
+        for (t, g) in p.params.iter().zip(&grads) {
+            if t.name.starts_with("policy.film") && t.name.ends_with("weight") {
+                assert!(g.iter().any(|v| *v != 0.0), "{} gets no gradient", t.name);
+            }
+        }
+        // A nudge away from zero, so the check also covers z's path through FiLM.
+        for t in p
+            .params
+            .iter_mut()
+            .filter(|t| t.name.starts_with("policy.film"))
+        {
+            for (i, v) in t.data.iter_mut().enumerate() {
+                *v = ((i * 31 % 17) as f32 / 17.0 - 0.5) * 0.2;
+            }
+        }
+        check_every_gradient(p);
     }
 
     fn check_every_gradient(mut p: Policy) {

@@ -46,7 +46,7 @@ fn predicted(m: &PolicyModel) -> Vec<Vec<f64>> {
     let frames: Vec<Vec<u8>> = names.iter().map(|_| vec![128u8; 16 * 16 * 3]).collect();
     let refs: Vec<&[u8]> = frames.iter().map(Vec::as_slice).collect();
     let states = vec![vec![0.0; 7]; refs.len()];
-    m.act(&refs, 16, 16, &z, &states)
+    m.act(&refs, &refs, 16, 16, &z, &states)
 }
 
 /// Predicted x-action for each colour's instruction.
