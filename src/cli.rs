@@ -728,6 +728,10 @@ pub struct PretrainArgs {
 
 /// `grifdata train-policy`.
 #[derive(Debug, Args)]
+#[allow(
+    clippy::struct_excessive_bools,
+    reason = "independent command-line switches"
+)]
 pub struct TrainPolicyArgs {
     /// Dataset root (split already).
     pub dataset: PathBuf,
@@ -773,7 +777,7 @@ pub struct TrainPolicyArgs {
     /// (4 blocks: a 4x4 last map at 64x64; 3 blocks: 8x8).
     #[arg(long, value_delimiter = ',', default_value = "16,32,64,128")]
     pub channels: Vec<usize>,
-    /// Start the FiLM maps at identity (zero weights: scale 1, shift 0), so the fresh
+    /// Start the `FiLM` maps at identity (zero weights: scale 1, shift 0), so the fresh
     /// network is unconditioned and learns how much z matters.
     #[arg(long)]
     pub film_identity: bool,
@@ -781,7 +785,7 @@ pub struct TrainPolicyArgs {
     /// how far the task has come is visible.
     #[arg(long)]
     pub with_start: bool,
-    /// Give the policy's first convolution two coordinate planes (CoordConv).
+    /// Give the policy's first convolution two coordinate planes (`CoordConv`).
     #[arg(long)]
     pub coords: bool,
     /// Start from a finished train-policy run (GRIF's recipe: a GCBC run on every episode,

@@ -22,6 +22,34 @@ fn parse_size(text: &str) -> anyhow::Result<(usize, usize)> {
     Ok((parse(w)?, parse(h)?))
 }
 
+/// `--list-scenes`: the suite's scenes (numbered within the suite) and what they hold.
+fn list_scenes(suite: crate::cli::SuiteArg) {
+    if suite == crate::cli::SuiteArg::Blocks {
+        let kinds: Vec<String> = blocks_kinds()
+            .iter()
+            .map(grifdata_sim::world::ObjectKind::name)
+            .collect();
+        output::data_line(&format!(
+            "{BLOCKS_SCENES} scenes of the blocks suite (bare tables), {} object kinds: {}",
+            kinds.len(),
+            kinds.join(", ")
+        ));
+        for k in 0..BLOCKS_SCENES {
+            output::data_line(&format!("  {k:>2} {}", scene(SCENES + k).id));
+        }
+        return;
+    }
+    output::data_line(&format!(
+        "{SCENES} scenes, {} object kinds:",
+        object_kinds().len()
+    ));
+    for i in 0..SCENES {
+        let s = scene(i);
+        let fixtures: Vec<&str> = s.fixtures.iter().map(|f| f.kind.noun()).collect();
+        output::data_line(&format!("  {i:>2} {:<12} {}", s.id, fixtures.join(", ")));
+    }
+}
+
 pub fn run(args: &SynthArgs, quiet: bool) -> anyhow::Result<Outcome> {
     if args.list_skills {
         output::data_line(&format!("{} skills:", SKILLS.len()));
@@ -35,27 +63,7 @@ pub fn run(args: &SynthArgs, quiet: bool) -> anyhow::Result<Outcome> {
         return Ok(Outcome::Clean);
     }
     if args.list_scenes {
-        if args.suite == crate::cli::SuiteArg::Blocks {
-            let kinds: Vec<String> = blocks_kinds().iter().map(|k| k.name()).collect();
-            output::data_line(&format!(
-                "{BLOCKS_SCENES} scenes of the blocks suite (bare tables), {} object kinds: {}",
-                kinds.len(),
-                kinds.join(", ")
-            ));
-            for k in 0..BLOCKS_SCENES {
-                output::data_line(&format!("  {k:>2} {}", scene(SCENES + k).id));
-            }
-            return Ok(Outcome::Clean);
-        }
-        output::data_line(&format!(
-            "{SCENES} scenes, {} object kinds:",
-            object_kinds().len()
-        ));
-        for i in 0..SCENES {
-            let s = scene(i);
-            let fixtures: Vec<&str> = s.fixtures.iter().map(|f| f.kind.noun()).collect();
-            output::data_line(&format!("  {i:>2} {:<12} {}", s.id, fixtures.join(", ")));
-        }
+        list_scenes(args.suite);
         return Ok(Outcome::Clean);
     }
     let Some(out) = &args.out else {

@@ -458,17 +458,7 @@ pub fn rollout(
         })
         .collect::<Result<_>>()?;
     if let Some(p) = agent.model() {
-        if !agent.told_by_goal() {
-            let texts: Vec<&str> = episodes
-                .iter()
-                .map(|e| e.env.instruction().unwrap_or(""))
-                .collect();
-            let z = p.instruction_embeddings(&texts)?;
-            let d = z.len() / episodes.len().max(1);
-            for (e, row) in episodes.iter_mut().zip(z.chunks(d)) {
-                e.z = row.to_vec();
-            }
-        } else {
+        if agent.told_by_goal() {
             // GCBC (and the oracle-goal reference) is told the goal by picture: the
             // expert's final world, seen through the same camera, with the episode's first
             // frame as s0.
@@ -485,6 +475,16 @@ pub fn rollout(
                 .map(|(a, b)| (a.as_slice(), b.as_slice()))
                 .collect();
             let z = p.goal_embeddings(&refs, sw, sh);
+            let d = z.len() / episodes.len().max(1);
+            for (e, row) in episodes.iter_mut().zip(z.chunks(d)) {
+                e.z = row.to_vec();
+            }
+        } else {
+            let texts: Vec<&str> = episodes
+                .iter()
+                .map(|e| e.env.instruction().unwrap_or(""))
+                .collect();
+            let z = p.instruction_embeddings(&texts)?;
             let d = z.len() / episodes.len().max(1);
             for (e, row) in episodes.iter_mut().zip(z.chunks(d)) {
                 e.z = row.to_vec();

@@ -155,39 +155,16 @@ pub(crate) fn run_cells(
         if dir.exists() {
             std::fs::remove_dir_all(&dir).map_err(io("clear the interrupted cell", &dir))?;
         }
-        let started = Instant::now();
-        let mut t = o.train.clone();
-        t.method = method;
-        t.budget = budget;
-        t.seed = seed;
-        let cell_progress = CellProgress {
-            sweep: progress,
-            label: &label,
-        };
-        let m = grifdata_train::bc::train_policy(root, &dir, &t, false, &cell_progress)?;
-        let model = PolicyModel::load(&dir)?;
-        let r = grifdata_rollout::rollout(&Agent::Policy(&model), &o.rollout, &cell_progress)?;
-        grifdata_rollout::write_report(&dir.join("rollouts.json"), &r)?;
-        let oracle = if method == PolicyMethod::Grif {
-            let r =
-                grifdata_rollout::rollout(&Agent::OracleGoal(&model), &o.rollout, &cell_progress)?;
-            grifdata_rollout::write_report(&dir.join("rollouts-oracle-goal.json"), &r)?;
-            Some(r)
-        } else {
-            None
-        };
-        let cell = PolicyCell {
-            method,
-            budget,
-            seed,
-            success: r.overall,
-            final_goal_loss: m.final_goal_loss,
-            final_language_loss: m.final_language_loss,
-            wall_s: started.elapsed().as_secs_f64(),
-            failures: r.failures.clone(),
-            oracle_goal: oracle.as_ref().map(|r| r.overall),
-            oracle_goal_failures: oracle.map(|r| r.failures),
-        };
+        let cell = run_cell(
+            root,
+            o,
+            (method, budget, seed),
+            &dir,
+            &CellProgress {
+                sweep: progress,
+                label: &label,
+            },
+        )?;
         grifdata_train::run::write_json(&done, &cell)?;
         let oracle = cell.oracle_goal.map_or_else(String::new, |r| {
             format!(
@@ -221,6 +198,44 @@ pub(crate) fn run_cells(
     let path = o.out.join("policy_report.md");
     std::fs::write(&path, report).map_err(io("write", &path))?;
     Ok(sweep)
+}
+
+/// Trains one cell's policy in `dir` and rolls it out (GRIF also with the oracle goal).
+fn run_cell(
+    root: &Path,
+    o: &PolicySweepOptions,
+    (method, budget, seed): (PolicyMethod, u64, u64),
+    dir: &Path,
+    progress: &dyn Progress,
+) -> Result<PolicyCell> {
+    let started = Instant::now();
+    let mut t = o.train.clone();
+    t.method = method;
+    t.budget = budget;
+    t.seed = seed;
+    let m = grifdata_train::bc::train_policy(root, dir, &t, false, progress)?;
+    let model = PolicyModel::load(dir)?;
+    let r = grifdata_rollout::rollout(&Agent::Policy(&model), &o.rollout, progress)?;
+    grifdata_rollout::write_report(&dir.join("rollouts.json"), &r)?;
+    let oracle = if method == PolicyMethod::Grif {
+        let r = grifdata_rollout::rollout(&Agent::OracleGoal(&model), &o.rollout, progress)?;
+        grifdata_rollout::write_report(&dir.join("rollouts-oracle-goal.json"), &r)?;
+        Some(r)
+    } else {
+        None
+    };
+    Ok(PolicyCell {
+        method,
+        budget,
+        seed,
+        success: r.overall,
+        final_goal_loss: m.final_goal_loss,
+        final_language_loss: m.final_language_loss,
+        wall_s: started.elapsed().as_secs_f64(),
+        failures: r.failures.clone(),
+        oracle_goal: oracle.as_ref().map(|r| r.overall),
+        oracle_goal_failures: oracle.map(|r| r.failures),
+    })
 }
 
 /// The oracle-goal reference of `method`'s cells at `budget`, pooled over seeds.

@@ -133,7 +133,7 @@ pub struct PolicyOptions {
     /// (`PolicyConfig::with_start`).
     #[serde(default)]
     pub with_start: bool,
-    /// CoordConv planes at the policy's first convolution (`PolicyConfig::coords`).
+    /// `CoordConv` planes at the policy's first convolution (`PolicyConfig::coords`).
     #[serde(default)]
     pub coords: bool,
     /// What the policy regresses: the recorded action, or the next waypoint
@@ -451,6 +451,10 @@ impl PolicyModel {
     /// What the policy regresses, in the dataset's units: [`PolicyModel::act`]'s actions
     /// before a waypoint's offset is turned into a move.
     #[must_use]
+    #[allow(
+        clippy::many_single_char_names,
+        reason = "the names follow the math (n, d, k, w, x, dx)"
+    )]
     pub fn predict(
         &self,
         observations: &[&[u8]],

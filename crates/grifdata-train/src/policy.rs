@@ -58,7 +58,7 @@ pub struct PolicyConfig {
     #[serde(default)]
     pub with_start: bool,
     /// Two coordinate planes (x and y in [-1, 1]) join the image at the first convolution
-    /// (CoordConv), so where a feature is can be told from what it is.
+    /// (`CoordConv`), so where a feature is can be told from what it is.
     #[serde(default)]
     pub coords: bool,
 }
@@ -138,7 +138,7 @@ impl PolicyConfig {
     }
 }
 
-/// The two CoordConv planes of a `side x side` map: x, then y, each in [-1, 1].
+/// The two `CoordConv` planes of a `side x side` map: x, then y, each in [-1, 1].
 fn coord_planes(side: usize) -> Vec<f32> {
     let at = |i: usize| -1.0 + 2.0 * (i as f32 + 0.5) / side as f32;
     let mut out = Vec::with_capacity(2 * side * side);
@@ -405,6 +405,10 @@ impl Policy {
         input
     }
 
+    #[allow(
+        clippy::many_single_char_names,
+        reason = "the names follow the math (s, c, z, y, g, b)"
+    )]
     fn encode(
         &self,
         images: &[f32],

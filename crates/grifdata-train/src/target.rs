@@ -40,7 +40,7 @@ fn norm3(v: &[f32]) -> f32 {
 /// The translation cap of the recorded actions: the longest per-tick translation (the
 /// rollout moves at most this far toward a predicted waypoint).
 #[must_use]
-pub fn step_limit(actions: &HashMap<(u64, u32), Vec<f32>>) -> f32 {
+pub(crate) fn step_limit(actions: &HashMap<(u64, u32), Vec<f32>>) -> f32 {
     actions
         .values()
         .filter(|a| a.len() >= 3)
@@ -54,7 +54,7 @@ pub fn step_limit(actions: &HashMap<(u64, u32), Vec<f32>>) -> f32 {
 /// command's component; a change of command ends a segment.
 ///
 /// Frames without a state keep their action.
-pub fn to_waypoints(
+pub(crate) fn to_waypoints(
     actions: &mut HashMap<(u64, u32), Vec<f32>>,
     states: &HashMap<(u64, u32), Vec<f32>>,
     gripper: usize,
@@ -123,7 +123,7 @@ pub fn to_waypoints(
 /// Per-component mean and standard deviation of `actions` (a floor of 1e-6 on the
 /// deviation).
 #[must_use]
-pub fn moments(actions: &HashMap<(u64, u32), Vec<f32>>) -> (Vec<f32>, Vec<f32>) {
+pub(crate) fn moments(actions: &HashMap<(u64, u32), Vec<f32>>) -> (Vec<f32>, Vec<f32>) {
     let d = actions.values().map(Vec::len).max().unwrap_or(0);
     let mut sum = vec![0.0f64; d];
     let mut sq = vec![0.0f64; d];
@@ -154,7 +154,7 @@ pub fn moments(actions: &HashMap<(u64, u32), Vec<f32>>) -> (Vec<f32>, Vec<f32>) 
 
 /// A predicted waypoint offset turned into the move of one tick: the offset itself when
 /// shorter than `limit`, else `limit` along it.
-pub fn toward(offset: &mut [f64], limit: f64) {
+pub(crate) fn toward(offset: &mut [f64], limit: f64) {
     let n = (offset[0] * offset[0] + offset[1] * offset[1] + offset[2] * offset[2]).sqrt();
     if n > limit && n > 0.0 {
         for v in &mut offset[..3] {

@@ -15,7 +15,10 @@ fn blocks() -> TaskFilter {
 
 #[test]
 fn the_blocks_suite_draws_16_push_tasks_the_expert_solves() {
-    let kinds: BTreeSet<String> = blocks_kinds().iter().map(|k| k.name()).collect();
+    let kinds: BTreeSet<String> = blocks_kinds()
+        .iter()
+        .map(grifdata_sim::world::ObjectKind::name)
+        .collect();
     assert_eq!(kinds.len(), 8, "{kinds:?}");
     let mut tasks = BTreeSet::new();
     let mut unsolved = 0;
