@@ -127,7 +127,7 @@ pub(crate) struct LogScan {
     pub(crate) topics: Vec<TopicInfo>,
     /// Metadata records.
     pub(crate) metadata: Vec<MetadataRecord>,
-    /// `sha256:` of the log's bytes.
+    /// `blake3:` hash of the log's bytes.
     pub(crate) content_hash: String,
     /// Size in bytes.
     pub(crate) size: u64,

@@ -123,7 +123,7 @@ impl Unit {
 
 /// What a source's scan tells the run before anything is read.
 pub struct Scanned {
-    /// `sha256:` content hash.
+    /// `blake3:` content hash.
     pub content_hash: String,
     /// Bytes.
     pub size: u64,
