@@ -63,7 +63,8 @@ pub struct ClipShape {
 }
 
 impl ModelConfig {
-    /// grif-small, the compact from-scratch model (its shape below), for a vocabulary of `vocab` tokens.
+    /// grif-small, the compact from-scratch model (its shape below), for a vocabulary of
+    /// `vocab` tokens.
     #[must_use]
     pub fn grif_small(vocab: usize, in_channels: usize) -> Self {
         ModelConfig {
