@@ -360,7 +360,7 @@ pub enum TargetArg {
 /// A synthetic world.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum SuiteArg {
-    /// 24 scenes with fixtures, 63 object kinds, 14 skills.
+    /// 24 scenes with fixtures, 61 object kinds, 14 skills.
     Full,
     /// 4 bare tables, 8 kinds (a block and a ball in red, blue, green, yellow), pushes.
     Blocks,
@@ -512,7 +512,7 @@ pub struct SynthArgs {
     /// Replace a non-empty --out.
     #[arg(long)]
     pub force: bool,
-    /// The world: `full` (24 scenes with fixtures, 63 object kinds, 14 skills) or `blocks`
+    /// The world: `full` (24 scenes with fixtures, 61 object kinds, 14 skills) or `blocks`
     /// (Language-Table's scale for policies: 4 bare tables, a block and a ball in 4
     /// colours, pushes to the left or right: 16 tasks).
     #[arg(long, value_enum, default_value = "full")]

@@ -19,7 +19,7 @@ pub const EVAL_STREAM: u64 = 0x4556_414c_0000_0000;
 )]
 #[serde(rename_all = "snake_case")]
 pub enum Suite {
-    /// The full world: 24 scenes with fixtures, 63 object kinds, 14 skills (the retrieval
+    /// The full world: 24 scenes with fixtures, 61 object kinds, 14 skills (the retrieval
     /// demo's).
     #[default]
     Full,
