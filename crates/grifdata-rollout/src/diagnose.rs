@@ -96,9 +96,14 @@ pub struct Watch {
     /// Closest lateral approach to the named object so far, and the height over its top
     /// then.
     closest: Option<(f64, f64)>,
+    /// The named object's pose after the last step.
+    last: Option<Pose>,
 }
 
-fn pose(o: &Object) -> ([f64; 2], f64, bool, bool, f64, Option<usize>, Option<usize>) {
+/// What of an object a touch changes.
+type Pose = ([f64; 2], f64, bool, bool, f64, Option<usize>, Option<usize>);
+
+fn pose(o: &Object) -> Pose {
     (o.pos, o.z, o.lying, o.flipped, o.folded, o.inside, o.on)
 }
 
@@ -106,23 +111,24 @@ impl Watch {
     /// Starts watching `env` at its reset.
     #[must_use]
     pub fn new(env: &Env) -> Self {
+        let named = env.task().and_then(|t| t.object);
         Watch {
             start: env.world.clone(),
-            named: env.task().and_then(|t| t.object),
+            named,
             touched: false,
             closest: None,
+            last: named.and_then(|i| env.world.objects.get(i)).map(pose),
         }
     }
 
-    /// Call after every step: `before` is the world before it.
-    pub fn after_step(&mut self, before: &World, env: &Env) {
+    /// Call after every step.
+    pub fn after_step(&mut self, env: &Env) {
         let Some(i) = self.named else { return };
         let now = &env.world;
         let held = matches!(now.held, Held::Object { index, .. } if index == i);
-        let changed = match (before.objects.get(i), now.objects.get(i)) {
-            (Some(a), Some(b)) => pose(a) != pose(b),
-            _ => false,
-        };
+        let pose_now = now.objects.get(i).map(pose);
+        let changed = pose_now.is_some() && self.last.is_some() && pose_now != self.last;
+        self.last = pose_now;
         self.touched |= held || changed;
         if let Some(o) = now.objects.get(i) {
             let d = grifdata_sim::world::dist([now.eef[0], now.eef[1]], o.pos);
@@ -237,9 +243,8 @@ mod tests {
 
     /// Moves object `i` by `dx` in x as a step would, and tells the watch.
     fn nudge(env: &mut Env, watch: &mut Watch, i: usize, dx: f64) {
-        let before = env.world.clone();
         env.world.objects[i].pos[0] += dx;
-        watch.after_step(&before, env);
+        watch.after_step(env);
     }
 
     #[test]

@@ -611,9 +611,8 @@ pub fn rollout(
         let horizon = o.horizon;
         for (&i, a) in active.iter().zip(&actions) {
             let e = &mut episodes[i];
-            let before = e.env.world.clone();
             e.env.step(a);
-            e.watch.after_step(&before, &e.env);
+            e.watch.after_step(&e.env);
             if e.env.success() {
                 e.done = Some((true, tick + 1));
             } else if tick + 1 == horizon {

@@ -812,6 +812,18 @@ impl World {
                 }
             })
             .collect();
+        Self::arranged(scene_index, objects, drawer_open, knobs, rng)
+    }
+
+    /// A world of these objects and fixture states with the gripper open near its home
+    /// pose and the camera jittered (in that order from `rng`).
+    fn arranged(
+        scene_index: usize,
+        objects: Vec<Object>,
+        drawer_open: Vec<f64>,
+        knobs: Vec<[f64; 2]>,
+        rng: &mut Rng,
+    ) -> Self {
         let mut eef = HOME;
         eef[0] += rng.range(-0.05, 0.05);
         eef[1] += rng.range(-0.03, 0.03);
@@ -863,23 +875,7 @@ impl World {
                 }
             }
         }
-        let mut eef = HOME;
-        eef[0] += rng.range(-0.05, 0.05);
-        eef[1] += rng.range(-0.03, 0.03);
-        Self {
-            scene: scene_index,
-            objects,
-            eef,
-            gripper: 1.0,
-            held: Held::Nothing,
-            drawer_open: Vec::new(),
-            knobs: Vec::new(),
-            camera: [
-                rng.range(-12.0, 12.0),
-                rng.range(-8.0, 8.0),
-                rng.range(0.96, 1.04),
-            ],
-        }
+        Self::arranged(scene_index, objects, Vec::new(), Vec::new(), rng)
     }
 
     /// The scene.

@@ -238,20 +238,23 @@ fn run_cell(
     })
 }
 
+/// `rates` as one rate (their successes over their episodes), `None` when there are none.
+fn pool(rates: impl IntoIterator<Item = Rate>) -> Option<Rate> {
+    let (mut k, mut n, mut any) = (0, 0, false);
+    for r in rates {
+        (k, n, any) = (k + r.successes, n + r.episodes, true);
+    }
+    any.then(|| Rate::new(k, n))
+}
+
 /// The oracle-goal reference of `method`'s cells at `budget`, pooled over seeds.
 fn pooled_oracle(s: &PolicySweep, method: PolicyMethod, budget: u64) -> Option<Rate> {
-    let rates: Vec<Rate> = s
-        .cells
-        .iter()
-        .filter(|c| c.method == method && c.budget == budget)
-        .filter_map(|c| c.oracle_goal)
-        .collect();
-    (!rates.is_empty()).then(|| {
-        Rate::new(
-            rates.iter().map(|r| r.successes).sum(),
-            rates.iter().map(|r| r.episodes).sum(),
-        )
-    })
+    pool(
+        s.cells
+            .iter()
+            .filter(|c| c.method == method && c.budget == budget)
+            .filter_map(|c| c.oracle_goal),
+    )
 }
 
 /// Failures per class of `method`'s cells at `budget` (the oracle-goal rollouts' with
@@ -285,17 +288,12 @@ fn pooled_failures(
 
 /// Success of `method` at `budget`, pooled over seeds.
 pub(crate) fn pooled(s: &PolicySweep, method: PolicyMethod, budget: u64) -> Option<Rate> {
-    let cells: Vec<&PolicyCell> = s
-        .cells
-        .iter()
-        .filter(|c| c.method == method && c.budget == budget)
-        .collect();
-    if cells.is_empty() {
-        return None;
-    }
-    let k = cells.iter().map(|c| c.success.successes).sum();
-    let n = cells.iter().map(|c| c.success.episodes).sum();
-    Some(Rate::new(k, n))
+    pool(
+        s.cells
+            .iter()
+            .filter(|c| c.method == method && c.budget == budget)
+            .map(|c| c.success),
+    )
 }
 
 impl PolicySweep {

@@ -1060,43 +1060,40 @@ pub fn train_policy(
     let target = init.as_ref().map_or(o.target, |m| m.target);
     let mut actions = load_vectors(&dataset, &episodes, "action")?;
     let step_limit = crate::target::step_limit(&actions);
-    let (action_mean, action_std) = if let Some(m) = &init {
-        if target == ActionTarget::Waypoint {
-            let positions = load_vectors(&dataset, &episodes, "observation.state")?;
-            let width = m.action_mean.len();
-            crate::target::to_waypoints(&mut actions, &positions, width.saturating_sub(1));
-        }
-        (m.action_mean.clone(), m.action_std.clone())
-    } else if target == ActionTarget::Waypoint {
-        let positions = load_vectors(&dataset, &episodes, "observation.state")?;
-        let names = dataset
+    // The states, read once: the policy's input, and the waypoints' positions.
+    let mut states = if o.proprio || target == ActionTarget::Waypoint {
+        load_vectors(&dataset, &episodes, "observation.state")?
+    } else {
+        HashMap::new()
+    };
+    if target == ActionTarget::Waypoint {
+        // The gripper command: the component named so, else the last.
+        let width = actions.values().next().map_or(7, Vec::len);
+        let gripper = dataset
             .info
             .features
             .get("action")
-            .and_then(|f| f.names.as_deref());
-        // The gripper command: the component named so, else the last.
-        let width = actions.values().next().map_or(7, Vec::len);
-        let gripper = names
+            .and_then(|f| f.names.as_deref())
             .and_then(|n| n.iter().position(|s| s.to_lowercase().contains("gripper")))
             .unwrap_or(width.saturating_sub(1));
-        crate::target::to_waypoints(&mut actions, &positions, gripper);
-        crate::target::moments(&actions)
-    } else {
-        feature_norm(&dataset, "action")?
+        crate::target::to_waypoints(&mut actions, &states, gripper);
+    }
+    let (action_mean, action_std) = match (&init, target) {
+        (Some(m), _) => (m.action_mean.clone(), m.action_std.clone()),
+        (None, ActionTarget::Waypoint) => crate::target::moments(&actions),
+        (None, ActionTarget::Delta) => feature_norm(&dataset, "action")?,
     };
-    let (states, state) = if o.proprio {
+    let state = if o.proprio {
         let (m, s) = feature_norm(&dataset, "observation.state")?;
         let names = dataset
             .info
             .features
             .get("observation.state")
             .and_then(|f| f.names.as_deref());
-        (
-            load_vectors(&dataset, &episodes, "observation.state")?,
-            StateCoding::new(m, s, names),
-        )
+        StateCoding::new(m, s, names)
     } else {
-        (HashMap::new(), StateCoding::default())
+        states.clear();
+        StateCoding::default()
     };
     let state = init.as_ref().map_or(state, |m| m.state.clone());
     let data = Data {
