@@ -135,6 +135,10 @@ impl Sink for SourceContext<'_> {
         self.fps
     }
 
+    fn workers(&self) -> &rayon::ThreadPool {
+        self.pool
+    }
+
     fn recipe(&self) -> Option<&Recipe> {
         self.recipe
     }

@@ -659,7 +659,16 @@ impl Format for Hdf5 {
             };
             let label = super::episode_label(&range);
             let mut handle = sink.begin();
-            match read_episode(&file, &plan, group, &chosen, range, sink, &mut handle) {
+            match read_episode(
+                &file,
+                &unit.path,
+                &plan,
+                group,
+                &chosen,
+                range,
+                sink,
+                &mut handle,
+            ) {
                 Ok(episode) => sink.end(handle, Ok(episode)),
                 Err(reason) => {
                     let p = sink.problem_at(&label, reason, true);
@@ -707,6 +716,7 @@ fn rows_of(file: &File, group: &str, key: &str) -> Result<usize, Skip> {
 #[allow(clippy::too_many_arguments, reason = "one episode's context")]
 fn read_episode(
     file: &File,
+    path: &Path,
     plan: &Plan,
     group: &str,
     cameras: &[Camera],
@@ -751,7 +761,7 @@ fn read_episode(
         actions.extend_from_slice(&actions_all[step * action_width..(step + 1) * action_width]);
     }
     for (index, camera) in cameras.iter().enumerate() {
-        read_frames(file, plan, group, camera, index, t, sink, handle)?;
+        read_frames(file, path, plan, group, camera, index, t, sink, handle)?;
     }
     Ok(EpisodePlan {
         range,
@@ -787,6 +797,7 @@ const WINDOW_BYTES: u64 = 16 << 20;
 #[allow(clippy::too_many_arguments, reason = "one camera's context")]
 fn read_frames(
     file: &File,
+    path: &Path,
     plan: &Plan,
     group: &str,
     camera: &Camera,
@@ -809,6 +820,8 @@ fn read_frames(
     // Whole chunks, as many as fit the window (at least one).
     let window = (WINDOW_BYTES / row_bytes / chunk_rows).max(1) * chunk_rows;
     let stride = plan.stride;
+    // gzip chunks are inflated on the frame workers; other arrays by the library, here.
+    let mut parallel = super::hdf5_chunks::ChunkedRows::new(path, &ds).map_err(unreadable)?;
     let mut start = 0u64;
     let total = t as u64;
     while start < total {
@@ -816,9 +829,11 @@ fn read_frames(
             return Ok(());
         }
         let count = window.min(total - start);
-        let bytes = ds
-            .read_u8_rows(start, count)
-            .map_err(|e| unreadable(format!("{key}: {e}")))?;
+        let bytes = match &mut parallel {
+            Some(rows) => rows.read(start, count, sink.workers()),
+            None => ds.read_u8_rows(start, count).map_err(|e| e.to_string()),
+        }
+        .map_err(|e| unreadable(format!("{key}: {e}")))?;
         sink.add_bytes(bytes.len() as u64);
         let row = usize::try_from(row_bytes).map_err(unreadable)?;
         if bytes.len() != row * usize::try_from(count).map_err(unreadable)? {

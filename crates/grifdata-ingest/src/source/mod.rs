@@ -28,6 +28,7 @@ use crate::skip::Skip;
 
 pub mod bridge;
 pub mod hdf5;
+mod hdf5_chunks;
 pub mod lang;
 pub(crate) mod log;
 pub mod mcap;
@@ -177,6 +178,8 @@ pub trait Sink {
     fn add_bytes(&self, bytes: u64);
     /// True when the run is being abandoned.
     fn cancelled(&self) -> bool;
+    /// The frame workers, for a reader with work that parallelises (inflating chunks).
+    fn workers(&self) -> &rayon::ThreadPool;
     /// The source being read, as messages name it.
     fn display(&self) -> &Path;
     /// A problem about `record` of the current source.
