@@ -190,17 +190,18 @@ pub enum Command {
     /// into DIR/sources, ingest at 64x64 into DIR/dataset, validate, offline paraphrases,
     /// split (1,024 held out; budgets 3200/1600/800/400), then the budget sweep of GRIF and
     /// the No Start ablation into DIR/sweep (per cell: plan, 80 epochs of its own pairs and
-    /// at least 300 steps, augmentation ranges 1.5x, a validation share of its budget picks
-    /// the best checkpoint, early stop, held-out evaluation of that checkpoint): the table
-    /// and GRIF's lead over No Start on stdout, report.md, sweep.png, results.csv. About 8
-    /// minutes on 2 cores (12 on a slow spell of the VM); --quick runs 300 episodes and 5
-    /// epochs per cell in about a minute.
+    /// at least 300 steps, augmentation ranges 1.5x, the whole cosine schedule with no early
+    /// stop, a validation share of its budget picking the best checkpoint, held-out
+    /// evaluation of that checkpoint): the table and GRIF's lead over No Start on stdout,
+    /// report.md, sweep.png, results.csv. About 8 minutes on 2 cores (495 s measured);
+    /// --quick runs 300 episodes and 5 epochs per cell in about a minute.
     ///
     /// The table depends on the seed (0), the JPEG codecs of the ingest (the pure-Rust ones
     /// on every build, so it does not matter whether the build found libjpeg-turbo), the
     /// matrix-product kernel matrixmultiply picks for the CPU at run time (AVX-512 where the
-    /// CPU has it, else FMA/AVX2: their sums differ in the last bits, and training carries
-    /// that on into other digits) and the number of threads. The demo prints those in a
+    /// CPU has it, else FMA/AVX2: their sums differ in the last bits, so the checkpoints
+    /// differ; forced to FMA/AVX2 on an AVX-512 CPU the demo printed the same table) and
+    /// the number of threads. The demo prints those in a
     /// fingerprint line beside the table. The policy demo (--policy) ingests with the
     /// build's fastest codecs, so its table also depends on the build.
     Demo(DemoArgs),
@@ -606,23 +607,9 @@ pub struct TrainArgs {
     /// Seed of the plan, initialization, augmentation and paraphrase draws.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Optimizer steps.
-    #[arg(long, default_value_t = 600)]
-    pub steps: u64,
-    /// Train for N epochs over the budget's own pairs instead of --steps.
-    #[arg(long, value_name = "N", conflicts_with = "steps")]
-    pub epochs: Option<u32>,
-    /// With --epochs: at least this many steps (a small budget's epoch is a batch or two).
-    #[arg(long, value_name = "N", default_value_t = 0, requires = "epochs")]
-    pub min_steps: u64,
-    /// Share of the budget's labeled episodes held back for validation (never the held-out
-    /// set): the run evaluates on it, keeps the best checkpoint and reports the held-out
-    /// numbers of that one. Default 0.1 with --epochs, else 0 (none).
-    #[arg(long, value_name = "SHARE")]
-    pub validation: Option<f64>,
-    /// Stop after N validation evaluations without a new best (0: never stop early).
-    #[arg(long, value_name = "N", default_value_t = 5)]
-    pub patience: u64,
+    /// The training flags `train` shares with `sweep`.
+    #[command(flatten)]
+    pub training: TrainingFlags,
     /// Run directory (default: runs/budget-{B}-seed-{S}[-no-start][-no-paraphrases]).
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -639,14 +626,6 @@ pub struct TrainArgs {
     /// (default: uniform over the original and its paraphrases, 5 in 6 with five).
     #[arg(long, value_name = "P")]
     pub paraphrase_rate: Option<f64>,
-    /// Scale of the augmentation's ranges: 1 is a crop of 0.8-1 of the area and colour
-    /// jitter by up to 20%; 2 doubles both.
-    #[arg(long, value_name = "S", default_value_t = 1.0)]
-    pub augment_strength: f32,
-    /// Dropout in the text tower while training: the chance that a component of a token
-    /// embedding or of the pooled sentence vector is zeroed (0: none).
-    #[arg(long, value_name = "P", default_value_t = 0.0)]
-    pub text_dropout: f32,
     /// Fine-tune CLIP towers instead of grif-small: a Hugging Face CLIP model directory
     /// (config.json, model.safetensors, tokenizer.json; e.g. openai/clip-vit-base-patch32
     /// as transformers saves it). The 6-channel input gets the patch embedding [W/2; W/2],
@@ -654,12 +633,6 @@ pub struct TrainArgs {
     /// image: on a 2-core CPU use a small --batch-size.
     #[arg(long, value_name = "PATH")]
     pub clip: Option<PathBuf>,
-    /// Pairs per batch (smaller budgets get at most their pair count).
-    #[arg(long, default_value_t = 256)]
-    pub batch_size: usize,
-    /// Peak learning rate.
-    #[arg(long, default_value_t = 1e-3)]
-    pub lr: f32,
     /// Warmup steps (default: a tenth of --steps, at most 2,000).
     #[arg(long)]
     pub warmup: Option<u64>,
@@ -679,9 +652,6 @@ pub struct TrainArgs {
     /// `RUN_DIR/pretrained.safetensors`, the same --task-input) instead of a random one.
     #[arg(long, value_name = "PATH", conflicts_with = "clip")]
     pub init_image_tower: Option<PathBuf>,
-    /// Compute threads (default: all cores).
-    #[arg(long)]
-    pub threads: Option<usize>,
 }
 
 /// `grifdata pretrain`.
@@ -907,6 +877,80 @@ pub enum TaskInputArg {
     G,
 }
 
+/// The training flags of `train` and `sweep`, declared once and flattened into both. Where
+/// the two commands' defaults differ (the run's length, its floor and its validation share),
+/// the flag is optional here: each command first puts its own default into the
+/// `TrainOptions`, and [`TrainingFlags::apply`] puts in what the command line gave.
+#[derive(Debug, Args)]
+pub struct TrainingFlags {
+    /// Optimizer steps of a run, instead of --epochs (the fixed-length protocol) [train's
+    /// default: 600].
+    #[arg(long, value_name = "N", conflicts_with = "epochs")]
+    pub steps: Option<u64>,
+    /// Epochs over the budget's own pairs, so each budget gets the steps its pair count
+    /// needs; with a validation share each run reports its best checkpoint [sweep's default:
+    /// 50; train's: --steps].
+    #[arg(long, value_name = "N")]
+    pub epochs: Option<u32>,
+    /// With --epochs: at least this many steps (a small budget's epoch is a batch or two);
+    /// validation evaluations before it are neither selected nor counted against the
+    /// patience [default: 300 in sweep, 0 in train].
+    #[arg(long, value_name = "N", requires = "epochs")]
+    pub min_steps: Option<u64>,
+    /// Share of the budget's labeled episodes held back for validation (never the held-out
+    /// set): the run evaluates on it, keeps the best checkpoint and reports the held-out
+    /// numbers of that one; 0: none, the last step is reported [default: 0.1 in sweep and
+    /// with train --epochs, else 0].
+    #[arg(long, value_name = "SHARE")]
+    pub validation: Option<f64>,
+    /// Stop after N validation evaluations without a new best (0: never stop early; the
+    /// demo's choice, so every run ends its cosine schedule).
+    #[arg(long, value_name = "N", default_value_t = 5)]
+    pub patience: u64,
+    /// Pairs per batch (smaller budgets get at most their pair count).
+    #[arg(long, default_value_t = 256)]
+    pub batch_size: usize,
+    /// Peak learning rate.
+    #[arg(long, default_value_t = 1e-3)]
+    pub lr: f32,
+    /// Scale of the augmentation's ranges: 1 is a crop of 0.8-1 of the area and colour
+    /// jitter by up to 20%; 1.5 (the demo's) 0.7-1 and 30%; 2 doubles both.
+    #[arg(long, value_name = "S", default_value_t = 1.0)]
+    pub augment_strength: f32,
+    /// Dropout in the text tower while training: the chance that a component of a token
+    /// embedding or of the pooled sentence vector is zeroed (0: none).
+    #[arg(long, value_name = "P", default_value_t = 0.0)]
+    pub text_dropout: f32,
+    /// Compute threads (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+}
+
+impl TrainingFlags {
+    /// Puts the flags into `o`, over the command's own defaults already there: a flag left
+    /// out keeps the command's length, floor and validation share.
+    pub fn apply(&self, o: &mut grifdata_train::TrainOptions) {
+        if let Some(steps) = self.steps {
+            o.steps = steps;
+            o.epochs = None;
+        }
+        if let Some(epochs) = self.epochs {
+            o.epochs = Some(epochs);
+        }
+        if let Some(n) = self.min_steps {
+            o.min_steps = n;
+        }
+        if let Some(share) = self.validation {
+            o.validation = share;
+        }
+        o.patience = self.patience;
+        o.batch_size = self.batch_size;
+        o.lr = self.lr;
+        o.augment_strength = self.augment_strength;
+        o.text_dropout = self.text_dropout;
+    }
+}
+
 /// `grifdata sweep`.
 #[derive(Debug, Args)]
 pub struct SweepArgs {
@@ -918,51 +962,20 @@ pub struct SweepArgs {
     /// Seeds per budget (0, 1, ...).
     #[arg(long, default_value_t = 3)]
     pub seeds: u64,
-    /// Epochs per cell over the cell's own pairs, so each budget gets the steps its pair
-    /// count needs; with a validation set and early stopping (--validation, --patience),
-    /// each cell reports its best checkpoint.
-    #[arg(long, value_name = "N", default_value_t = 50)]
-    pub epochs: u32,
-    /// With --epochs: at least this many steps per cell (a small budget's epoch is a batch
-    /// or two; early stopping and the best checkpoint keep the extra steps from
-    /// overfitting it).
-    #[arg(long, value_name = "N", default_value_t = 300)]
-    pub min_steps: u64,
+    /// The training flags `sweep` shares with `train` (each cell is a `train` run).
+    #[command(flatten)]
+    pub training: TrainingFlags,
     /// How the peak learning rate (--lr, the largest budget's) changes with the budget:
     /// `sqrt` gives budget B the rate times sqrt(B / largest budget), `none` the same rate
     /// to every cell.
     #[arg(long, value_enum, default_value_t = LrScalingArg::None)]
     pub lr_scaling: LrScalingArg,
-    /// A fixed number of steps per cell instead of --epochs (the old protocol).
-    #[arg(long, value_name = "N")]
-    pub steps: Option<u64>,
-    /// Share of each cell's labeled episodes held back for checkpoint selection (never the
-    /// held-out set; 0: none, the last step is reported).
-    #[arg(long, value_name = "SHARE", default_value_t = 0.1)]
-    pub validation: f64,
-    /// Stop a cell after N validation evaluations without a new best (0: never).
-    #[arg(long, value_name = "N", default_value_t = 5)]
-    pub patience: u64,
     /// Ablations besides GRIF: no-start, no-paraphrases, pretrained (empty: GRIF only).
     #[arg(long, value_delimiter = ',', default_value = "no-start")]
     pub ablations: Vec<AblationArg>,
     /// Output folder (default: sweeps/<dataset folder name>).
     #[arg(long)]
     pub out: Option<PathBuf>,
-    /// Pairs per batch.
-    #[arg(long, default_value_t = 256)]
-    pub batch_size: usize,
-    /// Peak learning rate.
-    #[arg(long, default_value_t = 1e-3)]
-    pub lr: f32,
-    /// Scale of the augmentation's ranges: 1 is a crop of 0.8-1 of the area and colour
-    /// jitter by up to 20%; 1.5 (the demo's) 0.7-1 and 30%.
-    #[arg(long, value_name = "S", default_value_t = 1.0)]
-    pub augment_strength: f32,
-    /// Dropout in the text tower while training (the chance that a component of a token
-    /// embedding or of the pooled sentence vector is zeroed; 0: none).
-    #[arg(long, value_name = "P", default_value_t = 0.0)]
-    pub text_dropout: f32,
     /// With --ablations pretrained: pretraining steps of each seed's image tower.
     #[arg(long, value_name = "N", default_value_t = 600)]
     pub pretrain_steps: u64,
@@ -1003,9 +1016,6 @@ pub struct SweepArgs {
     /// The source camera the dataset was made from, `WxH` (for the rollouts).
     #[arg(long, default_value = "160x120")]
     pub camera_size: String,
-    /// Compute threads (default: all cores).
-    #[arg(long)]
-    pub threads: Option<usize>,
 }
 
 /// Learning rate against the budget.

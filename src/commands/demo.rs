@@ -201,10 +201,12 @@ pub fn run(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
     // budget from 36.7% to 51.6%, and smaller budgets do better with less, so a budget B gets
     // 4e-3 x sqrt(B / 3200); 80 epochs (not 50) with the augmentation's ranges 1.5x lift it
     // to 61.7% (validation 70.3% against 61.9% at 1x).
-    // Patience 4, not the trainer's 5: over 20 cells of this protocol (the demo's and 3
-    // seeds at 800 and 400) no best came after more than 3 evaluations without one, so the
-    // selected checkpoints are the same and each cell stops 25 steps sooner.
-    let (val_share, patience, lr) = (0.1, 4, 4e-3);
+    // No early stopping (patience 0): every cell runs its whole cosine schedule and the
+    // validation share picks the checkpoint. With patience 4 the top budget stopped at step
+    // 650 of 1,040 (seed 0: 53.6% held out) while the held-out accuracy went on rising to
+    // 60-61% at the schedule's end (bench/results/2026-12-25-demo-seeds.md); it costs the
+    // demo about 100 s.
+    let (val_share, patience, lr) = (0.1, 0, 4e-3);
     let augment_strength = if args.quick { 1.0 } else { 1.5 };
     let recipe = Recipe {
         episodes,

@@ -102,8 +102,22 @@ fn policy(args: &SweepArgs, out: PathBuf, command: String, quiet: bool) -> anyho
     Ok(Outcome::Clean)
 }
 
+/// The options of every cell before its budget and seed: the sweep's own defaults (50 epochs
+/// a cell with a floor of 300 steps, unless --steps asks for the fixed-length protocol; a
+/// validation share of 0.1), then the shared training flags over them.
+pub fn train_options(args: &SweepArgs, budget: u64) -> TrainOptions {
+    let mut train = TrainOptions::new(budget);
+    if args.training.steps.is_none() {
+        train.epochs = Some(50);
+        train.min_steps = 300;
+    }
+    train.validation = 0.1;
+    args.training.apply(&mut train);
+    train
+}
+
 pub fn run(args: &SweepArgs, quiet: bool) -> anyhow::Result<Outcome> {
-    super::train::set_threads(args.threads);
+    super::train::set_threads(args.training.threads);
     let budgets = args.budgets.clone().unwrap_or_default();
     let mut variants = vec![Variant::Grif];
     for a in &args.ablations {
@@ -124,19 +138,7 @@ pub fn run(args: &SweepArgs, quiet: bool) -> anyhow::Result<Outcome> {
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from("sweeps").join(name));
-    let mut train = TrainOptions::new(budgets.first().copied().unwrap_or(0));
-    if let Some(steps) = args.steps {
-        train.steps = steps;
-    } else {
-        train.epochs = Some(args.epochs);
-        train.min_steps = args.min_steps;
-    }
-    train.validation = args.validation;
-    train.patience = args.patience;
-    train.augment_strength = args.augment_strength;
-    train.text_dropout = args.text_dropout;
-    train.batch_size = args.batch_size;
-    train.lr = args.lr;
+    let train = train_options(args, budgets.first().copied().unwrap_or(0));
     let command = std::env::args()
         .map(|a| if a.contains(' ') { format!("'{a}'") } else { a })
         .collect::<Vec<_>>()
@@ -160,4 +162,94 @@ pub fn run(args: &SweepArgs, quiet: bool) -> anyhow::Result<Outcome> {
     };
     run_sweep(&args.dataset, &options, quiet)?;
     Ok(Outcome::Clean)
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+
+    use crate::cli::{Cli, Command};
+
+    fn parse(line: &str) -> Command {
+        Cli::try_parse_from(line.split_whitespace())
+            .unwrap_or_else(|e| panic!("{line}: {e}"))
+            .command
+    }
+
+    /// (steps, epochs, `min_steps`, validation, patience, batch, lr, augmentation, dropout).
+    type Seen = (u64, Option<u32>, u64, f64, u64, usize, f32, f32, f32);
+
+    fn seen(o: &grifdata_train::TrainOptions) -> Seen {
+        (
+            o.steps,
+            o.epochs,
+            o.min_steps,
+            o.validation,
+            o.patience,
+            o.batch_size,
+            o.lr,
+            o.augment_strength,
+            o.text_dropout,
+        )
+    }
+
+    fn train(line: &str) -> Seen {
+        let Command::Train(args) = parse(line) else {
+            panic!("{line} is not train")
+        };
+        seen(&super::super::train::options(&args))
+    }
+
+    fn sweep(line: &str) -> Seen {
+        let Command::Sweep(args) = parse(line) else {
+            panic!("{line} is not sweep")
+        };
+        seen(&super::train_options(&args, 3200))
+    }
+
+    #[test]
+    fn the_shared_training_flags_keep_each_commands_defaults() {
+        // train: 600 fixed steps, no floor, no validation; with --epochs a 0.1 share.
+        assert_eq!(
+            train("grifdata train d --budget 100"),
+            (600, None, 0, 0.0, 5, 256, 1e-3, 1.0, 0.0)
+        );
+        assert_eq!(
+            train("grifdata train d --budget 100 --epochs 80"),
+            (600, Some(80), 0, 0.1, 5, 256, 1e-3, 1.0, 0.0)
+        );
+        // sweep: 50 epochs, a floor of 300, a 0.1 share; --steps is the fixed-length
+        // protocol, with no floor.
+        assert_eq!(
+            sweep("grifdata sweep d"),
+            (600, Some(50), 300, 0.1, 5, 256, 1e-3, 1.0, 0.0)
+        );
+        assert_eq!(
+            sweep("grifdata sweep d --steps 400"),
+            (400, None, 0, 0.1, 5, 256, 1e-3, 1.0, 0.0)
+        );
+        // A flag given is the same flag in both commands.
+        let given = "--epochs 80 --min-steps 300 --lr 0.004 --validation 0.2 --patience 0 --batch-size 128 --augment-strength 1.5 --text-dropout 0.1";
+        let want = (600, Some(80), 300, 0.2, 0, 128, 4e-3, 1.5, 0.1);
+        assert_eq!(
+            train(&format!("grifdata train d --budget 100 {given}")),
+            want
+        );
+        assert_eq!(sweep(&format!("grifdata sweep d {given}")), want);
+    }
+
+    #[test]
+    fn the_floor_needs_epochs_and_steps_exclude_epochs() {
+        for line in [
+            "grifdata train d --budget 100 --min-steps 300",
+            "grifdata sweep d --min-steps 300",
+            "grifdata train d --budget 100 --steps 10 --epochs 5",
+            "grifdata sweep d --steps 10 --epochs 5",
+        ] {
+            assert!(
+                Cli::try_parse_from(line.split_whitespace()).is_err(),
+                "{line} parsed"
+            );
+        }
+    }
 }

@@ -11,16 +11,15 @@ use crate::{output, progress};
 pub fn options(args: &TrainArgs) -> TrainOptions {
     let mut o = TrainOptions::new(args.budget);
     o.seed = args.seed;
-    o.steps = args.steps;
-    o.epochs = args.epochs;
-    o.min_steps = args.min_steps;
-    o.validation = args
-        .validation
-        .unwrap_or(if args.epochs.is_some() { 0.1 } else { 0.0 });
-    o.patience = args.patience;
+    // train's own defaults (600 steps, no floor), then the shared flags over them: an
+    // epochs run holds back a validation share unless told otherwise.
+    o.validation = if args.training.epochs.is_some() {
+        0.1
+    } else {
+        0.0
+    };
+    args.training.apply(&mut o);
     o.weight_decay = args.weight_decay;
-    o.batch_size = args.batch_size;
-    o.lr = args.lr;
     o.warmup = args.warmup;
     o.task_input = match args.task_input {
         TaskInputArg::S0g => TaskInput::S0g,
@@ -33,8 +32,6 @@ pub fn options(args: &TrainArgs) -> TrainOptions {
     o.checkpoint_every = args.checkpoint_every;
     o.init_image_tower.clone_from(&args.init_image_tower);
     o.paraphrase_rate = args.paraphrase_rate;
-    o.augment_strength = args.augment_strength;
-    o.text_dropout = args.text_dropout;
     o
 }
 
@@ -65,7 +62,7 @@ pub fn set_threads(threads: Option<usize>) {
 }
 
 pub fn run(args: &TrainArgs, quiet: bool) -> anyhow::Result<Outcome> {
-    set_threads(args.threads);
+    set_threads(args.training.threads);
     let o = options(args);
     let out = args.out.clone().unwrap_or_else(|| o.default_run_dir());
     let bar = progress::Bar::new("", quiet);

@@ -188,9 +188,12 @@ pub fn table_lines(s: &Summary) -> Vec<String> {
     lines
 }
 
-/// GRIF's lead over each other variant at each budget, against two standard errors of the
-/// GRIF cell from the held-out count (`sqrt(p(1-p)/n)` at GRIF's top-5): one line per
-/// variant, empty without GRIF, another variant or a held-out count.
+/// GRIF's lead over each other variant at each budget, against two standard errors: with one
+/// seed those of the GRIF cell from the held-out count (`sqrt(p(1-p)/n)` at GRIF's top-5);
+/// with several, those of the difference of the two means from the seeds' spread
+/// (`sqrt(s_g^2/n_g + s_o^2/n_o)`) where that is larger, since seeds on one held-out set
+/// share its sampling noise and add the training's. One line per variant, empty without
+/// GRIF, another variant or a held-out count.
 #[must_use]
 pub fn lead_lines(s: &Summary) -> Vec<String> {
     if s.heldout == 0 {
@@ -212,13 +215,14 @@ pub fn lead_lines(s: &Summary) -> Vec<String> {
             .map(|k| k.1)
             .collect();
         budgets.sort_unstable_by(|a, b| b.cmp(a));
-        let top5 = |variant: Variant, b: u64| s.top5(variant, b).map_or(0.0, |m| m.mean);
+        let top5 = |variant: Variant, b: u64| s.top5(variant, b).copied().unwrap_or_default();
         let mut clear = 0;
         let parts: Vec<String> = budgets
             .iter()
             .map(|&b| {
-                let (g, o) = (top5(Variant::Grif, b), top5(v, b));
-                let two_se = 2.0 * s.standard_error(g);
+                let (gs, os) = (top5(Variant::Grif, b), top5(v, b));
+                let (g, o) = (gs.mean, os.mean);
+                let two_se = 2.0 * s.standard_error(g).max(seed_error(&gs, &os));
                 if g - o > two_se {
                     clear += 1;
                 }
@@ -240,6 +244,15 @@ pub fn lead_lines(s: &Summary) -> Vec<String> {
         ));
     }
     lines
+}
+
+/// The standard error of the difference of two means over seeds from their spread (0 when
+/// either has one seed: one seed has no spread to measure).
+fn seed_error(a: &MeanStd, b: &MeanStd) -> f64 {
+    if a.n < 2 || b.n < 2 {
+        return 0.0;
+    }
+    (a.std.powi(2) / a.n as f64 + b.std.powi(2) / b.n as f64).sqrt()
 }
 
 /// `report.md`.
@@ -377,5 +390,31 @@ mod tests {
         );
         s.heldout = 0;
         assert!(super::lead_lines(&s).is_empty());
+    }
+
+    #[test]
+    fn over_seeds_the_lead_is_weighed_against_the_spread_of_the_means_when_larger() {
+        use super::{MeanStd, Summary, Variant};
+        let mut s = Summary {
+            heldout: 1000,
+            ..Summary::default()
+        };
+        // At 800 the seeds agree (spread below the held-out count's error); at 400 they
+        // scatter by 5 points: sqrt(0.05^2/3 + 0.04^2/3) = 3.7 points, two of them 7.4.
+        for (variant, budget, mean, std) in [
+            (Variant::Grif, 800, 0.20, 0.005),
+            (Variant::NoStart, 800, 0.11, 0.005),
+            (Variant::Grif, 400, 0.19, 0.05),
+            (Variant::NoStart, 400, 0.13, 0.04),
+        ] {
+            s.cells
+                .entry((variant, budget))
+                .or_default()
+                .insert("t2v_top5_256", MeanStd { mean, std, n: 3 });
+        }
+        assert_eq!(
+            super::lead_lines(&s)[0],
+            "GRIF - No Start in top-5 points, at 800: +9.0 (two standard errors 2.5), 400: +6.0 (two standard errors 7.4); more than two standard errors at 1 of 2 budgets."
+        );
     }
 }
