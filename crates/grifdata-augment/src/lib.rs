@@ -24,7 +24,7 @@ mod prompt;
 mod run;
 
 pub use error::{AugmentError, Result};
-pub use meaning::{Category, MeaningCheck, Rejection, Vocabulary};
+pub use meaning::{Category, MeaningCheck, Rejection, Vocabulary, VocabularyError};
 pub use openai::{ApiKey, OpenAiSettings, Usage};
 pub use prompt::PromptTemplate;
 pub use run::{
