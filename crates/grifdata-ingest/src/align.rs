@@ -18,7 +18,7 @@
 //! next one shows it is the latest before a tick, so only selected frames are ever decoded and
 //! an episode never holds its raw images in memory.
 
-use crate::skip::{Skip, Span};
+use crate::skip::{Backwards, Skip, Span};
 
 /// One stream's samples: (time in ns, values).
 pub type Samples = Vec<(i64, Vec<f64>)>;
@@ -109,23 +109,22 @@ impl<T> Default for CameraSelector<T> {
 impl<T> CameraSelector<T> {
     /// Offers the next frame. Frames that become the selection of a tick are passed to `emit`
     /// with the tick index; frames replaced before any tick are dropped undecoded. Errors on a
-    /// stamp older than the previous frame's.
+    /// stamp older than the previous frame's ([`Backwards::Frame`]).
     pub fn push(
         &mut self,
         grid: &TickGrid,
         stamp: i64,
         frame: T,
         emit: &mut impl FnMut(usize, T),
-    ) -> Result<(), String> {
+    ) -> Result<(), Backwards> {
         if let Some(last) = self.last_stamp
             && stamp < last
         {
-            return Err(format!(
-                "frame {} is stamped {:.3} s, before the previous frame ({:.3} s)",
-                self.frames,
-                seconds(stamp - grid.start),
-                seconds(last - grid.start)
-            ));
+            return Err(Backwards::Frame {
+                frame: self.frames,
+                at_s: seconds(stamp - grid.start),
+                previous_s: seconds(last - grid.start),
+            });
         }
         self.first_stamp.get_or_insert(stamp);
         self.last_stamp = Some(stamp);
@@ -260,7 +259,10 @@ pub fn align(
         if let Some(w) = stream.samples.windows(2).position(|w| w[1].0 < w[0].0) {
             return Err(Skip::NotMonotonic {
                 topic: stream.topic.clone(),
-                detail: format!("message {} is stamped before message {w}", w + 1),
+                detail: Backwards::Message {
+                    message: w + 1,
+                    previous: w,
+                },
             });
         }
         if stream.samples.is_empty() {
@@ -461,7 +463,14 @@ mod tests {
         let error = selector
             .push(&grid, 50 * MS, (), &mut |_, ()| {})
             .unwrap_err();
-        assert!(error.contains("before the previous frame"), "{error}");
+        assert!(
+            matches!(error, Backwards::Frame { frame: 1, .. }),
+            "{error:?}"
+        );
+        assert!(
+            error.to_string().contains("before the previous frame"),
+            "{error}"
+        );
     }
 
     fn stream(topic: &str, period_ms: i64, start_ms: i64, count: i64) -> NumericStream {

@@ -3,6 +3,7 @@
 use std::fmt;
 use std::path::PathBuf;
 
+use crate::recipe::RecipeError;
 use crate::skip::Skip;
 
 /// An error that ends the run (nothing is written).
@@ -19,13 +20,21 @@ pub enum IngestError {
         #[source]
         cause: std::io::Error,
     },
-    /// A recipe that cannot be used.
+    /// A recipe that does not parse: not TOML, or fields a recipe does not have.
     #[error("recipe {}: {message}", path.display())]
     Recipe {
         /// The recipe file.
         path: PathBuf,
-        /// What is wrong and how to fix it.
+        /// The TOML parser's words, free text: where in the file and what is wrong.
         message: String,
+    },
+    /// A recipe that parses but cannot be used.
+    #[error("recipe {}: {reason}", path.display())]
+    InvalidRecipe {
+        /// The recipe file.
+        path: PathBuf,
+        /// What is wrong and how to fix it.
+        reason: RecipeError,
     },
     /// A source path that is neither an MCAP file, a directory of them, nor a Bridge tree.
     #[error("{}: {message}", path.display())]

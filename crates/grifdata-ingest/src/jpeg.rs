@@ -679,6 +679,8 @@ mod turbo {
     }
 
     /// Reads the header and decodes: the image's size, or libjpeg-turbo's words.
+    // Free text: libjpeg-turbo's own message (`tjGetErrorStr2`), which becomes the `detail`
+    // of a `JpegError::Truncated` or `Corrupt` (`JpegError::failed` picks which).
     fn decompress(
         handle: Handle,
         bytes: &[u8],

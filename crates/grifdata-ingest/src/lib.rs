@@ -34,7 +34,7 @@ pub use frame::{Fit, ImageOptions, JpegPath};
 pub use grifdata_format::Silent;
 pub use recipe::Recipe;
 pub use run::{Events, IngestOptions, IngestReport, ingest};
-pub use skip::{Hdf5Skip, Skip, Span};
+pub use skip::{Backwards, Hdf5Skip, Skip, Span};
 
 /// `n` and a noun, plural unless `n` is 1 ("1 episode", "3 episodes").
 #[must_use]

@@ -308,10 +308,12 @@ impl Recipe {
             path: path.to_path_buf(),
             message: e.to_string(),
         })?;
-        recipe.check().map_err(|message| IngestError::Recipe {
-            path: path.to_path_buf(),
-            message,
-        })?;
+        recipe
+            .check()
+            .map_err(|reason| IngestError::InvalidRecipe {
+                path: path.to_path_buf(),
+                reason,
+            })?;
         Ok(recipe)
     }
 
@@ -327,39 +329,64 @@ impl Recipe {
         !self.mcap.cameras.is_empty()
     }
 
-    fn check(&self) -> Result<(), String> {
+    fn check(&self) -> Result<(), RecipeError> {
         let m = &self.mcap;
         if m.max_staleness_s.is_nan() || m.max_staleness_s <= 0.0 {
-            return Err("mcap.max_staleness_s must be positive".into());
+            return Err(RecipeError::StalenessNotPositive);
         }
         if !m.cameras.is_empty() && m.state.is_empty() {
-            return Err(
-                "[[mcap.cameras]] is set but [[mcap.state]] is empty: map at least one state topic"
-                    .into(),
-            );
+            return Err(RecipeError::NoState);
         }
         if !m.cameras.is_empty() && m.action.is_empty() && !m.action_from_state {
-            return Err("map [[mcap.action]] topics or set mcap.action_from_state = true".into());
+            return Err(RecipeError::NoAction);
         }
         let mut names: Vec<&str> = m.cameras.iter().map(|c| c.name.as_str()).collect();
         names.sort_unstable();
         if names.windows(2).any(|w| w[0] == w[1]) {
-            return Err("two cameras share a name".into());
+            return Err(RecipeError::SharedCameraName);
         }
         if self.rlds.source_fps == Some(0) {
-            return Err("rlds.source_fps must be at least 1".into());
+            return Err(RecipeError::ZeroSourceFps);
         }
         if self.rlds.split.is_empty() {
-            return Err("rlds.split is empty; name a split such as \"train\"".into());
+            return Err(RecipeError::EmptySplit);
         }
         if !["teleop", "scripted"].contains(&m.source_kind.as_str()) {
-            return Err(format!(
-                "mcap.source_kind is {:?}; use \"teleop\" or \"scripted\"",
-                m.source_kind
-            ));
+            return Err(RecipeError::SourceKind {
+                kind: m.source_kind.clone(),
+            });
         }
         Ok(())
     }
+}
+
+/// Why a recipe that parses cannot be used.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum RecipeError {
+    /// `mcap.max_staleness_s` is zero, negative or NaN.
+    #[error("mcap.max_staleness_s must be positive")]
+    StalenessNotPositive,
+    /// Cameras mapped but no state topic.
+    #[error("[[mcap.cameras]] is set but [[mcap.state]] is empty: map at least one state topic")]
+    NoState,
+    /// Cameras mapped but neither action topics nor actions from the state.
+    #[error("map [[mcap.action]] topics or set mcap.action_from_state = true")]
+    NoAction,
+    /// Two mapped cameras with one name.
+    #[error("two cameras share a name")]
+    SharedCameraName,
+    /// `rlds.source_fps = 0`.
+    #[error("rlds.source_fps must be at least 1")]
+    ZeroSourceFps,
+    /// `rlds.split = ""`.
+    #[error("rlds.split is empty; name a split such as \"train\"")]
+    EmptySplit,
+    /// A `mcap.source_kind` other than `teleop` and `scripted`.
+    #[error("mcap.source_kind is {kind:?}; use \"teleop\" or \"scripted\"")]
+    SourceKind {
+        /// The value given.
+        kind: String,
+    },
 }
 
 /// A channel as ingest sees it: topic and message type.
@@ -728,6 +755,8 @@ mod tests {
         assert!(bad.is_err());
         let recipe: Recipe =
             toml::from_str("[mcap]\n[[mcap.cameras]]\nname = \"a\"\ntopic = \"/a\"\n").unwrap();
-        assert!(recipe.check().unwrap_err().contains("state"));
+        let error = recipe.check().unwrap_err();
+        assert_eq!(error, RecipeError::NoState);
+        assert!(error.to_string().contains("state"), "{error}");
     }
 }

@@ -16,19 +16,40 @@ pub struct Shard {
     pub count: u32,
 }
 
+/// Why numbers or a text do not name a shard.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ShardError {
+    /// A shard count of 0.
+    #[error("a run has at least 1 shard")]
+    NoShards,
+    /// An index at or past the count.
+    #[error("shard index {index} is not below the shard count {count} (indices are 0-based)")]
+    IndexPastCount {
+        /// The index given.
+        index: u32,
+        /// The count given.
+        count: u32,
+    },
+    /// A text that is not two numbers with a `/` between them.
+    #[error("{text:?} is not I/N (for example 0/4)")]
+    NotIndexOfCount {
+        /// The text given.
+        text: String,
+    },
+}
+
 impl Shard {
     /// A shard, checked: `count` at least 1, `index` below it.
     ///
     /// # Errors
-    /// When the numbers cannot name a shard.
-    pub fn new(index: u32, count: u32) -> Result<Self, String> {
+    /// [`ShardError::NoShards`] or [`ShardError::IndexPastCount`] when the numbers cannot
+    /// name a shard.
+    pub fn new(index: u32, count: u32) -> Result<Self, ShardError> {
         if count == 0 {
-            return Err("a run has at least 1 shard".into());
+            return Err(ShardError::NoShards);
         }
         if index >= count {
-            return Err(format!(
-                "shard index {index} is not below the shard count {count} (indices are 0-based)"
-            ));
+            return Err(ShardError::IndexPastCount { index, count });
         }
         Ok(Self { index, count })
     }
@@ -36,16 +57,14 @@ impl Shard {
     /// Parses `I/N`.
     ///
     /// # Errors
-    /// When the text is not two numbers naming a shard.
-    pub fn parse(text: &str) -> Result<Self, String> {
-        let (i, n) = text
-            .split_once('/')
-            .ok_or_else(|| format!("{text:?} is not I/N (for example 0/4)"))?;
-        let number = |s: &str| {
-            s.trim()
-                .parse::<u32>()
-                .map_err(|_| format!("{text:?} is not I/N (for example 0/4)"))
+    /// [`ShardError::NotIndexOfCount`] when the text is not two numbers, else as
+    /// [`Shard::new`].
+    pub fn parse(text: &str) -> Result<Self, ShardError> {
+        let not_shard = || ShardError::NotIndexOfCount {
+            text: text.to_owned(),
         };
+        let (i, n) = text.split_once('/').ok_or_else(not_shard)?;
+        let number = |s: &str| s.trim().parse::<u32>().map_err(|_| not_shard());
         Self::new(number(i)?, number(n)?)
     }
 }
@@ -70,4 +89,30 @@ pub fn shard_of(unit: &Unit, count: u32) -> u32 {
     let mut head = [0_u8; 8];
     head.copy_from_slice(&digest[..8]);
     (u64::from_le_bytes(head) % u64::from(count.max(1))) as u32
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shards_are_checked_and_parsed() {
+        assert_eq!(Shard::parse(" 1 / 4"), Ok(Shard { index: 1, count: 4 }));
+        assert_eq!(Shard::new(0, 0), Err(ShardError::NoShards));
+        assert_eq!(Shard::parse("1/0"), Err(ShardError::NoShards));
+        assert_eq!(
+            Shard::parse("4/4"),
+            Err(ShardError::IndexPastCount { index: 4, count: 4 })
+        );
+        for text in ["4", "a/4", "1/-2", "1/4/8"] {
+            assert!(
+                matches!(Shard::parse(text), Err(ShardError::NotIndexOfCount { text: t }) if t == text),
+                "{text}"
+            );
+        }
+        assert_eq!(
+            ShardError::IndexPastCount { index: 4, count: 4 }.to_string(),
+            "shard index 4 is not below the shard count 4 (indices are 0-based)"
+        );
+    }
 }

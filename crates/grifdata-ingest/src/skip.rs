@@ -86,7 +86,7 @@ pub enum Skip {
         /// The topic.
         topic: String,
         /// Which messages.
-        detail: String,
+        detail: Backwards,
     },
     /// A mapped stream with no message in the episode.
     #[error("mapped topic {topic} has no messages in this episode")]
@@ -616,6 +616,29 @@ impl std::fmt::Display for Span {
             None => write!(f, "{} no sample", self.topic),
         }
     }
+}
+
+/// Which samples of one stream go back in time; a [`Skip::NotMonotonic`] carries it.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum Backwards {
+    /// A camera frame stamped before the frame offered before it.
+    #[error("frame {frame} is stamped {at_s:.3} s, before the previous frame ({previous_s:.3} s)")]
+    Frame {
+        /// The frame's index in its camera stream.
+        frame: usize,
+        /// Its stamp, in seconds from tick 0.
+        at_s: f64,
+        /// The previous frame's stamp, in seconds from tick 0.
+        previous_s: f64,
+    },
+    /// A state or command message stamped before the one before it.
+    #[error("message {message} is stamped before message {previous}")]
+    Message {
+        /// The message's index in its stream.
+        message: usize,
+        /// The index of the message before it.
+        previous: usize,
+    },
 }
 
 /// Recordings grifdata does not read as files of their own.

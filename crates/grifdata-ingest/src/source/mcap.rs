@@ -1,7 +1,7 @@
 //! ROS 2 MCAP logs: read linearly with the `mcap` crate's sans-io reader (chunked or not, zstd
 //! or lz4, with or without a summary, so a file from a crashed recorder still ingests up to its
 //! last whole message). The episodes are cut, mapped and aligned by the log reader that
-//! rosbag2 shares (`log`).
+//! rosbag2 and ROS 1 bags share (`log`).
 
 use std::collections::{BTreeMap, HashMap};
 use std::io::Read;

@@ -6,7 +6,8 @@
 //!
 //! Adding a format is one new file implementing [`Format`] plus one line in [`FORMATS`].
 //!
-//! - [`mcap`]: ROS 2 MCAP files (the episode logic shared with rosbag2 is in `log`).
+//! - [`mcap`]: ROS 2 MCAP files (the log reader shared with rosbag2 and ROS 1 bags, its
+//!   mapping, episode cutting and conversion, is in `log`).
 //! - [`rosbag2`]: ROS 2 bag folders, in the `sqlite3` or the `mcap` storage.
 //! - [`rosbag1`]: ROS 1 bags (`.bag`, rosbag format 2.0).
 //! - [`bridge`]: BridgeData V2 raw trajectory folders.
@@ -124,7 +125,8 @@ impl Unit {
 
 /// What a source's scan tells the run before anything is read.
 pub struct Scanned {
-    /// `blake3:` content hash.
+    /// Content hash, by the run's algorithm: `blake3:<hex>`, or `sha256:<hex>` for a
+    /// dataset begun before BLAKE3 (see [`grifdata_format::SourceHash`]).
     pub content_hash: String,
     /// Bytes.
     pub size: u64,

@@ -86,7 +86,7 @@ pub enum BagError {
         /// Where it begins.
         at: u64,
         /// What is wrong.
-        detail: String,
+        detail: RecordError,
     },
     /// A chunk in a compression other than none, bz2 and lz4.
     #[error("chunk at byte {at} is compressed as {compression:?}; none, bz2 and lz4 are read")]
@@ -106,6 +106,62 @@ pub enum BagError {
         /// The decompressor's words, or the sizes that differ.
         cause: String,
     },
+}
+
+/// What is wrong inside a record: its header's `name=value` fields (or those of a
+/// connection record's data), or the records of a chunk. The detail of
+/// [`BagError::Malformed`].
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum RecordError {
+    /// A record header longer than any real one (over `HEADER_LIMIT`): taken as corrupt.
+    #[error("a header of {length} bytes")]
+    HeaderTooLong {
+        /// The header's declared length.
+        length: u32,
+    },
+    /// The bytes end inside a field's 4-byte length.
+    #[error("a field length is cut short")]
+    FieldLengthCut,
+    /// A field longer than what is left of the header.
+    #[error("a field of {length} bytes runs past the header")]
+    FieldPastEnd {
+        /// The field's declared length.
+        length: u32,
+    },
+    /// A field without the `=` between its name and its value.
+    #[error("a field has no '='")]
+    NoEquals,
+    /// A field the record needs is not there.
+    #[error("no {field} field")]
+    MissingField {
+        /// The field's name.
+        field: &'static str,
+    },
+    /// A number field of another size than its type's.
+    #[error("field {field} has {found} bytes, not {expected}")]
+    BadLength {
+        /// The field's name.
+        field: &'static str,
+        /// Bytes of its type: 4 for a `u32`, 8 for a `u64`.
+        expected: usize,
+        /// Bytes it has.
+        found: usize,
+    },
+    /// A text field that is not UTF-8.
+    #[error("field {field} is not UTF-8")]
+    NotUtf8 {
+        /// The field's name.
+        field: &'static str,
+    },
+    /// A record header without its `op` field.
+    #[error("no op field")]
+    NoOp,
+    /// A record inside a chunk that runs past the chunk's end.
+    #[error("a record runs past the chunk's end")]
+    PastChunk,
+    /// More connections than the log's channel ids (`u16`) can number.
+    #[error("more than 65535 connections")]
+    TooManyConnections,
 }
 
 impl BagError {
@@ -214,17 +270,17 @@ struct Connection {
 struct Fields<'a>(Vec<(&'a [u8], &'a [u8])>);
 
 impl<'a> Fields<'a> {
-    fn parse(mut bytes: &'a [u8]) -> Result<Self, String> {
+    fn parse(mut bytes: &'a [u8]) -> Result<Self, RecordError> {
         let mut fields = Vec::new();
         while !bytes.is_empty() {
-            let (length, rest) = split_u32(bytes).ok_or("a field length is cut short")?;
+            let (length, rest) = split_u32(bytes).ok_or(RecordError::FieldLengthCut)?;
             let field = rest
                 .get(..length as usize)
-                .ok_or_else(|| format!("a field of {length} bytes runs past the header"))?;
+                .ok_or(RecordError::FieldPastEnd { length })?;
             let equals = field
                 .iter()
                 .position(|b| *b == b'=')
-                .ok_or("a field has no '='")?;
+                .ok_or(RecordError::NoEquals)?;
             fields.push((&field[..equals], &field[equals + 1..]));
             bytes = &rest[length as usize..];
         }
@@ -245,23 +301,33 @@ impl<'a> Fields<'a> {
         }
     }
 
-    fn u32(&self, name: &'static str) -> Result<u32, String> {
+    /// The value of field `name`, which the record needs.
+    fn required(&self, name: &'static str) -> Result<&'a [u8], RecordError> {
         self.get(name)
-            .and_then(|v| <[u8; 4]>::try_from(v).ok())
-            .map(u32::from_le_bytes)
-            .ok_or_else(|| format!("no 4-byte {name} field"))
+            .ok_or(RecordError::MissingField { field: name })
     }
 
-    fn u64(&self, name: &'static str) -> Result<u64, String> {
-        self.get(name)
-            .and_then(|v| <[u8; 8]>::try_from(v).ok())
-            .map(u64::from_le_bytes)
-            .ok_or_else(|| format!("no 8-byte {name} field"))
+    /// The value of field `name` as `N` bytes.
+    fn bytes<const N: usize>(&self, name: &'static str) -> Result<[u8; N], RecordError> {
+        let value = self.required(name)?;
+        <[u8; N]>::try_from(value).map_err(|_| RecordError::BadLength {
+            field: name,
+            expected: N,
+            found: value.len(),
+        })
     }
 
-    fn text(&self, name: &'static str) -> Result<String, String> {
-        let value = self.get(name).ok_or_else(|| format!("no {name} field"))?;
-        String::from_utf8(value.to_vec()).map_err(|_| format!("field {name} is not UTF-8"))
+    fn u32(&self, name: &'static str) -> Result<u32, RecordError> {
+        self.bytes(name).map(u32::from_le_bytes)
+    }
+
+    fn u64(&self, name: &'static str) -> Result<u64, RecordError> {
+        self.bytes(name).map(u64::from_le_bytes)
+    }
+
+    fn text(&self, name: &'static str) -> Result<String, RecordError> {
+        let value = self.required(name)?;
+        String::from_utf8(value.to_vec()).map_err(|_| RecordError::NotUtf8 { field: name })
     }
 }
 
@@ -281,7 +347,7 @@ fn split_record(bytes: &[u8]) -> Option<(&[u8], &[u8], &[u8])> {
 
 /// A connection record: `conn` and `topic` in its header, the connection header (`topic`,
 /// `type`, `md5sum`, `message_definition`, ...) in its data.
-fn connection(header: &Fields<'_>, data: &[u8]) -> Result<Connection, String> {
+fn connection(header: &Fields<'_>, data: &[u8]) -> Result<Connection, RecordError> {
     let id = header.u32("conn")?;
     let inner = Fields::parse(data)?;
     let topic = inner.text("topic").or_else(|_| header.text("topic"))?;
@@ -352,7 +418,9 @@ impl Input<'_> {
             return Err(BagError::Malformed {
                 what: "record",
                 at,
-                detail: format!("a header of {header_length} bytes"),
+                detail: RecordError::HeaderTooLong {
+                    length: header_length,
+                },
             });
         }
         let header = self.take(u64::from(header_length))?;
@@ -391,7 +459,7 @@ impl Emitter<'_> {
         let id = u16::try_from(self.channel_of.len() + 1).map_err(|_| BagError::Malformed {
             what: "connection",
             at,
-            detail: "more than 65535 connections".into(),
+            detail: RecordError::TooManyConnections,
         })?;
         self.channel_of.insert(connection.id, id);
         let schema = Record::Schema {
@@ -421,7 +489,7 @@ impl Emitter<'_> {
 
     /// Emits a message of a known connection (one of an unknown connection is dropped).
     fn message(&mut self, header: &Fields<'_>, data: &[u8], at: u64) -> Result<bool, BagError> {
-        let malformed = |detail: String| BagError::Malformed {
+        let malformed = |detail: RecordError| BagError::Malformed {
             what: "message record",
             at,
             detail,
@@ -447,14 +515,14 @@ impl Emitter<'_> {
 
     /// The records of one chunk's (decompressed) data.
     fn chunk(&mut self, mut bytes: &[u8], at: u64) -> Result<bool, BagError> {
-        let malformed = |detail: String| BagError::Malformed {
+        let malformed = |detail: RecordError| BagError::Malformed {
             what: "chunk",
             at,
             detail,
         };
         while !bytes.is_empty() {
-            let (header, data, rest) = split_record(bytes)
-                .ok_or_else(|| malformed("a record runs past the chunk's end".into()))?;
+            let (header, data, rest) =
+                split_record(bytes).ok_or_else(|| malformed(RecordError::PastChunk))?;
             bytes = rest;
             let fields = Fields::parse(header).map_err(malformed)?;
             let keep_going = match fields.op() {
@@ -549,7 +617,7 @@ fn records(input: &mut Input<'_>, emitter: &mut Emitter<'_>) -> Result<(), BagEr
     }
     while let Some(record) = input.record()? {
         let at = record.at;
-        let malformed = |detail: String| BagError::Malformed {
+        let malformed = |detail: RecordError| BagError::Malformed {
             what: "record",
             at,
             detail,
@@ -566,7 +634,7 @@ fn records(input: &mut Input<'_>, emitter: &mut Emitter<'_>) -> Result<(), BagEr
             Some(op::MESSAGE_DATA) => emitter.message(&fields, &record.data, at)?,
             // The bag header, index data and chunk info records hold nothing the log needs.
             Some(_) => true,
-            None => return Err(malformed("no op field".into())),
+            None => return Err(malformed(RecordError::NoOp)),
         };
         if !keep_going {
             return Ok(());
@@ -821,6 +889,41 @@ mod tests {
             panic!("{end:?}")
         };
         assert!(cause.to_string().contains("format 2.0"), "{cause}");
+    }
+
+    #[test]
+    fn header_fields_name_what_is_wrong() {
+        let header = [field("conn", &7_u32.to_le_bytes()), field("topic", &[0xff])].concat();
+        let fields = Fields::parse(&header).unwrap();
+        assert_eq!(fields.u32("conn"), Ok(7));
+        assert_eq!(
+            fields.u64("conn"),
+            Err(RecordError::BadLength {
+                field: "conn",
+                expected: 8,
+                found: 4
+            })
+        );
+        assert_eq!(
+            fields.text("topic"),
+            Err(RecordError::NotUtf8 { field: "topic" })
+        );
+        assert_eq!(
+            fields.u32("time"),
+            Err(RecordError::MissingField { field: "time" })
+        );
+        assert!(matches!(
+            Fields::parse(&header[..header.len() - 1]),
+            Err(RecordError::FieldPastEnd { length: 7 })
+        ));
+        assert!(matches!(
+            Fields::parse(&header[..2]),
+            Err(RecordError::FieldLengthCut)
+        ));
+        assert!(matches!(
+            Fields::parse(&[1, 0, 0, 0, b'x']),
+            Err(RecordError::NoEquals)
+        ));
     }
 
     #[test]
