@@ -21,6 +21,7 @@ pub mod diagnose;
 mod video;
 
 pub use diagnose::{Diagnosis, Failure};
+pub use video::VideoError;
 
 /// DejaVu Sans, embedded: the one font of grifdata's pictures (the rollout videos' captions,
 /// the sweep's plots), so no system font is needed.
@@ -67,6 +68,9 @@ pub enum RolloutError {
         /// What failed.
         message: String,
     },
+    /// A GIF could not be written.
+    #[error(transparent)]
+    Video(#[from] VideoError),
     /// A file could not be written.
     #[error("cannot write {}: {message}", path.display())]
     Write {
@@ -356,8 +360,11 @@ impl Camera {
     }
 
     /// RGB8 of the stored frame size.
+    // A String: it only becomes `RolloutError::Observation`'s message, whichever of the three
+    // crates (sim, ingest, format) failed.
     fn frame(&self, rgb: &[u8]) -> std::result::Result<Vec<u8>, String> {
-        let jpeg = grifdata_sim::encode(rgb, self.width, self.height, self.quality)?;
+        let jpeg = grifdata_sim::encode(rgb, self.width, self.height, self.quality)
+            .map_err(|e| e.to_string())?;
         let stored =
             process(&FrameInput::Encoded(jpeg), &self.stored).map_err(|e| e.to_string())?;
         let decoded = grifdata_format::decode_rgb(&stored.bytes).map_err(|e| e.to_string())?;
@@ -636,12 +643,7 @@ pub fn rollout(
                 agent.name(),
                 e.env.instruction().unwrap_or("(no instruction)")
             );
-            video::write_gif(&path, &e.frames, sw, sh, success, &caption).map_err(|message| {
-                RolloutError::Write {
-                    path: path.clone(),
-                    message,
-                }
-            })?;
+            video::write_gif(&path, &e.frames, sw, sh, success, &caption)?;
         }
     }
     let outcomes: Vec<EpisodeOutcome> = episodes

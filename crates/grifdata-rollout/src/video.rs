@@ -1,9 +1,10 @@
 //! Rollouts as animated GIFs: each observation the agent saw, scaled up 4x, under a caption
 //! (the agent and its instruction; at the end, success or failure), inside a frame that
 //! turns green on success or red on failure at the end, with a progress strip along the
-//! bottom (one tick per frame at 5 Hz, so the GIF plays at the control rate).
+//! bottom (one tick per frame at 5 Hz, so the GIF plays at the control rate); and
+//! [`VideoError`], why one could not be written.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use image::codecs::gif::{GifEncoder, Repeat};
 use image::{Delay, Frame, RgbaImage};
@@ -14,8 +15,41 @@ const BORDER: usize = 6;
 /// Height of the caption band above the picture.
 const CAPTION: usize = 40;
 
+/// What plotters says when it cannot draw on a bitmap.
+type DrawError = DrawingAreaErrorKind<<BitMapBackend<'static> as DrawingBackend>::ErrorType>;
+
+/// Why a GIF could not be written. Each cause is part of the message, so it is not chained
+/// again.
+#[derive(Debug, thiserror::Error)]
+pub enum VideoError {
+    /// Its folder or file could not be created.
+    #[error("cannot create {}: {cause}", path.display())]
+    Io {
+        /// The folder or file.
+        path: PathBuf,
+        /// The OS error.
+        cause: std::io::Error,
+    },
+    /// A caption could not be drawn.
+    #[error("cannot draw the caption of {}: {cause}", path.display())]
+    Caption {
+        /// The GIF.
+        path: PathBuf,
+        /// The drawing error.
+        cause: DrawError,
+    },
+    /// The GIF encoder failed.
+    #[error("cannot encode {}: {cause}", path.display())]
+    Encode {
+        /// The GIF.
+        path: PathBuf,
+        /// The encoder's error.
+        cause: image::ImageError,
+    },
+}
+
 /// Writes `lines` in white on the dark band at the top of the RGB8 image `rgb`.
-fn caption(rgb: &mut [u8], w: usize, h: usize, lines: &[String]) -> Result<(), String> {
+fn caption(rgb: &mut [u8], w: usize, h: usize, lines: &[String]) -> Result<(), DrawError> {
     crate::register_font();
     let area = BitMapBackend::with_buffer(rgb, (w as u32, h as u32)).into_drawing_area();
     let style = ("sans-serif", 14).into_font().color(&WHITE);
@@ -24,10 +58,9 @@ fn caption(rgb: &mut [u8], w: usize, h: usize, lines: &[String]) -> Result<(), S
             line.clone(),
             (6, 4 + 17 * k as i32),
             style.clone(),
-        ))
-        .map_err(|e| e.to_string())?;
+        ))?;
     }
-    area.present().map_err(|e| e.to_string())
+    area.present()
 }
 
 /// `text` cut into lines of at most `width` characters at spaces (two lines at most).
@@ -57,17 +90,25 @@ pub(crate) fn write_gif(
     h: usize,
     success: bool,
     text: &str,
-) -> Result<(), String> {
+) -> Result<(), VideoError> {
+    let encode = |cause| VideoError::Encode {
+        path: path.to_path_buf(),
+        cause,
+    };
     if let Some(dir) = path.parent() {
-        std::fs::create_dir_all(dir).map_err(|e| e.to_string())?;
+        std::fs::create_dir_all(dir).map_err(|cause| VideoError::Io {
+            path: dir.to_path_buf(),
+            cause,
+        })?;
     }
     let (fw, fh) = (w * SCALE + 2 * BORDER, CAPTION + h * SCALE + 2 * BORDER + 8);
     let chars = fw / 8;
-    let file = std::fs::File::create(path).map_err(|e| e.to_string())?;
+    let file = std::fs::File::create(path).map_err(|cause| VideoError::Io {
+        path: path.to_path_buf(),
+        cause,
+    })?;
     let mut encoder = GifEncoder::new_with_speed(std::io::BufWriter::new(file), 10);
-    encoder
-        .set_repeat(Repeat::Infinite)
-        .map_err(|e| e.to_string())?;
+    encoder.set_repeat(Repeat::Infinite).map_err(encode)?;
     let n = frames.len();
     for (k, rgb) in frames.iter().enumerate() {
         let last = k + 1 == n;
@@ -87,7 +128,10 @@ pub(crate) fn write_gif(
                 n - 1
             ));
         }
-        caption(&mut band, fw, CAPTION, &lines)?;
+        caption(&mut band, fw, CAPTION, &lines).map_err(|cause| VideoError::Caption {
+            path: path.to_path_buf(),
+            cause,
+        })?;
         let mut img = RgbaImage::from_pixel(fw as u32, fh as u32, image::Rgba(border));
         for y in 0..CAPTION {
             for x in 0..fw {
@@ -124,7 +168,7 @@ pub(crate) fn write_gif(
                 0,
                 Delay::from_numer_denom_ms(delay, 1),
             ))
-            .map_err(|e| e.to_string())?;
+            .map_err(encode)?;
     }
     Ok(())
 }

@@ -30,6 +30,7 @@ use rayon::prelude::*;
 pub use env::{EVAL_STREAM, Env, Suite, TaskFilter};
 use skills::{Controller, Policy, Skill, Task};
 use world::{Held, Rng, World};
+pub use write::WriteError;
 
 /// Control period at 5 Hz, ns.
 pub const PERIOD_NS: i64 = 200_000_000;
@@ -104,7 +105,7 @@ pub struct EpisodeFacts {
 ///
 /// # Errors
 /// When the encoder refuses the size.
-pub fn encode(rgb: &[u8], width: usize, height: usize, quality: u8) -> Result<Vec<u8>, String> {
+pub fn encode(rgb: &[u8], width: usize, height: usize, quality: u8) -> Result<Vec<u8>, WriteError> {
     let mut out = Vec::new();
     jpeg_encoder::Encoder::new(&mut out, quality)
         .encode(
@@ -113,7 +114,11 @@ pub fn encode(rgb: &[u8], width: usize, height: usize, quality: u8) -> Result<Ve
             height as u16,
             jpeg_encoder::ColorType::Rgb,
         )
-        .map_err(|e| e.to_string())?;
+        .map_err(|cause| WriteError::Encode {
+            width,
+            height,
+            cause,
+        })?;
     Ok(out)
 }
 
@@ -205,7 +210,7 @@ pub fn is_labeled(i: usize, fraction: f64) -> bool {
 }
 
 /// Generates episode `index` and writes its source files.
-pub fn write_episode(options: &SynthOptions, index: usize) -> Result<EpisodeFacts, String> {
+pub fn write_episode(options: &SynthOptions, index: usize) -> Result<EpisodeFacts, WriteError> {
     let mut rng = Rng::new(options.seed, index as u64);
     let labeled = is_labeled(index, options.labeled_fraction);
     // Odd episodes are scripted BridgeData folders, even ones teleop MCAP logs; half of the
@@ -230,7 +235,7 @@ pub fn write_episode(options: &SynthOptions, index: usize) -> Result<EpisodeFact
     let skill = roll.task.as_ref().map(|t| t.skill.name());
     let ticks = roll.worlds.len();
     let (w, h) = (options.width, options.height);
-    let frame = |world: &World, k: usize| -> Result<Vec<u8>, String> {
+    let frame = |world: &World, k: usize| -> Result<Vec<u8>, WriteError> {
         let rgb = render::render(world, &scene, w, h, (index as u64) << 20 | k as u64);
         encode(&rgb, w, h, options.jpeg_quality)
     };
@@ -277,18 +282,17 @@ pub fn write_episode(options: &SynthOptions, index: usize) -> Result<EpisodeFact
             1_735_689_600.0 + index as f64 * 60.0,
         )?;
         let meta = serde_json::json!({"collection": "synth_scripted", "scene": scene.id, "robot": "synthetic 7-dof arm", "camera_names": ["images0"]});
-        std::fs::write(
-            dated.join("collection_metadata.json"),
-            serde_json::to_vec_pretty(&meta).unwrap_or_default(),
-        )
-        .map_err(|e| e.to_string())?;
+        let path = dated.join("collection_metadata.json");
+        std::fs::write(&path, serde_json::to_vec_pretty(&meta).unwrap_or_default())
+            .map_err(write::io("write", &path))?;
         let config =
             serde_json::json!({"policy": "ScriptedPolicy", "control_hz": 5, "image_size": [w, h]});
+        let path = dated.join("config.json");
         std::fs::write(
-            dated.join("config.json"),
+            &path,
             serde_json::to_vec_pretty(&config).unwrap_or_default(),
         )
-        .map_err(|e| e.to_string())?;
+        .map_err(write::io("write", &path))?;
         return Ok(EpisodeFacts {
             index,
             path: relative,
@@ -353,8 +357,7 @@ pub fn write_episode(options: &SynthOptions, index: usize) -> Result<EpisodeFact
     let relative = format!("mcap/{}/episode_{index:05}.mcap", scene.id);
     let path = options.out.join(&relative);
     if let Some(parent) = path.parent() {
-        std::fs::create_dir_all(parent)
-            .map_err(|e| format!("cannot create {}: {e}", parent.display()))?;
+        std::fs::create_dir_all(parent).map_err(write::io("create", parent))?;
     }
     write::write_mcap(
         &path,
@@ -392,9 +395,9 @@ pub enum SynthError {
     /// An option whose value cannot work.
     #[error("{0}")]
     Option(#[from] BadOption),
-    /// An episode could not be written.
-    #[error("{0}")]
-    Write(String),
+    /// A source file could not be written.
+    #[error(transparent)]
+    Write(#[from] WriteError),
 }
 
 /// Writes every episode (in parallel; each is its own file, so the bytes do not depend on the
@@ -438,8 +441,7 @@ pub fn synth(
             counter.add(1);
             Ok(f)
         })
-        .collect::<Result<_, String>>()
-        .map_err(SynthError::Write)?;
+        .collect::<Result<_, WriteError>>()?;
     let manifest = serde_json::json!({
         "generator": format!("grifdata-sim {}", env!("CARGO_PKG_VERSION")),
         "seed": options.seed,
@@ -447,10 +449,11 @@ pub fn synth(
         "camera_hz": options.camera_hz,
         "episodes": facts,
     });
+    let path = options.out.join("synth_manifest.json");
     std::fs::write(
-        options.out.join("synth_manifest.json"),
+        &path,
         serde_json::to_vec_pretty(&manifest).unwrap_or_default(),
     )
-    .map_err(|e| SynthError::Write(format!("cannot write synth_manifest.json: {e}")))?;
+    .map_err(write::io("write", &path))?;
     Ok(facts)
 }

@@ -1,9 +1,54 @@
 //! Source files as real clients write them: ROS 2 MCAP (CDR, full ros2msg schemas, zstd
-//! chunks) and BridgeData raw folders (Python pickles with numpy arrays, JPEG frames).
+//! chunks) and BridgeData raw folders (Python pickles with numpy arrays, JPEG frames); and
+//! [`WriteError`], why one could not be written.
 
 use std::collections::BTreeMap;
 use std::io::Write;
-use std::path::Path;
+use std::path::{Path, PathBuf};
+
+/// Why a source file could not be written. Each cause is part of the message, so it is not
+/// chained again.
+#[derive(Debug, thiserror::Error)]
+pub enum WriteError {
+    /// A file or folder could not be created or written.
+    #[error("cannot {action} {}: {cause}", path.display())]
+    Io {
+        /// What was attempted (`create`, `write`).
+        action: &'static str,
+        /// The file or folder.
+        path: PathBuf,
+        /// The OS error.
+        cause: std::io::Error,
+    },
+    /// The MCAP writer failed.
+    #[error("cannot write the MCAP log {}: {cause}", path.display())]
+    Mcap {
+        /// The log.
+        path: PathBuf,
+        /// The writer's error.
+        cause: mcap::McapError,
+    },
+    /// A camera frame could not be encoded.
+    #[error("cannot encode a {width}x{height} frame as JPEG: {cause}")]
+    Encode {
+        /// Frame width.
+        width: usize,
+        /// Frame height.
+        height: usize,
+        /// The encoder's error.
+        cause: jpeg_encoder::EncodingError,
+    },
+}
+
+/// A closure that makes an I/O error on `path` a [`WriteError::Io`] doing `action`.
+pub(crate) fn io(action: &'static str, path: &Path) -> impl FnOnce(std::io::Error) -> WriteError {
+    let path = path.to_path_buf();
+    move |cause| WriteError::Io {
+        action,
+        path,
+        cause,
+    }
+}
 
 /// ROS 2 message definitions, concatenated the way rosbag2 stores them.
 mod msgdefs {
@@ -149,16 +194,18 @@ fn quaternion(roll: f64, pitch: f64, yaw: f64) -> [f64; 4] {
 }
 
 /// Writes one episode as a ROS 2 MCAP file.
-pub fn write_mcap(path: &Path, episode: &McapEpisode<'_>) -> Result<(), String> {
-    let file = std::fs::File::create(path)
-        .map_err(|e| format!("cannot create {}: {e}", path.display()))?;
+pub fn write_mcap(path: &Path, episode: &McapEpisode<'_>) -> Result<(), WriteError> {
+    let file = std::fs::File::create(path).map_err(io("create", path))?;
+    let e = |cause: mcap::McapError| WriteError::Mcap {
+        path: path.to_path_buf(),
+        cause,
+    };
     let mut w = mcap::WriteOptions::new()
         .compression(Some(mcap::Compression::Zstd))
         .chunk_size(Some(1 << 20))
         .profile("ros2")
         .create(std::io::BufWriter::new(file))
-        .map_err(|e| e.to_string())?;
-    let e = |e: mcap::McapError| e.to_string();
+        .map_err(e)?;
     let none = BTreeMap::new();
     let image = w
         .add_schema(
@@ -416,11 +463,9 @@ pub struct BridgeTrajectory<'a> {
     pub instruction: Option<&'a str>,
 }
 
-fn write_file(path: &Path, bytes: &[u8]) -> Result<(), String> {
-    let mut f = std::fs::File::create(path)
-        .map_err(|e| format!("cannot create {}: {e}", path.display()))?;
-    f.write_all(bytes)
-        .map_err(|e| format!("cannot write {}: {e}", path.display()))
+fn write_file(path: &Path, bytes: &[u8]) -> Result<(), WriteError> {
+    let mut f = std::fs::File::create(path).map_err(io("create", path))?;
+    f.write_all(bytes).map_err(io("write", path))
 }
 
 fn eef_transform(s: &[f64; 7]) -> Vec<f64> {
@@ -450,10 +495,9 @@ pub fn write_bridge_trajectory(
     dir: &Path,
     t: &BridgeTrajectory<'_>,
     start_time: f64,
-) -> Result<(), String> {
+) -> Result<(), WriteError> {
     let images = dir.join("images0");
-    std::fs::create_dir_all(&images)
-        .map_err(|e| format!("cannot create {}: {e}", images.display()))?;
+    std::fs::create_dir_all(&images).map_err(io("create", &images))?;
     for (k, jpeg) in t.images.iter().enumerate() {
         write_file(&images.join(format!("im_{k}.jpg")), jpeg)?;
     }

@@ -5,6 +5,7 @@
 //! trained again, so an interrupted sweep resumes cleanly. Outputs `results.csv`,
 //! `results.json`, `report.md` and `sweep.png` in the sweep folder.
 
+mod chart;
 mod plot;
 pub mod policy;
 mod report;

@@ -1,55 +1,21 @@
-//! `sweep.png`: retrieval accuracy against annotations, one line per variant with error bars
-//! over seeds, chance level, and the paper's four points for reference.
+//! The sweep's two plots, each as the series it draws on the shared chart (`chart.rs`):
+//! `sweep.png`, retrieval accuracy against annotations, one line per variant with error
+//! bars over seeds, chance level, and the paper's four points for reference; and
+//! `policy.png`, closed-loop success against annotations, one line per
+//! instruction-following method with its 95% interval as a band, and the GCBC, expert and
+//! random levels.
 
 use std::path::Path;
 
-use plotters::prelude::*;
+use plotters::style::RGBColor;
 
+use crate::chart::{Chart, Reference, Series, Spread, draw_chart, log_axis, nice_above};
 use crate::report::PAPER;
-use crate::{Result, Summary, SweepError, Variant};
+use crate::{Result, Summary, Variant};
 
-/// Draws the plot.
-#[allow(clippy::too_many_lines, reason = "one chart, drawn series by series")]
+/// Draws `sweep.png`.
 pub fn plot(s: &Summary, path: &Path) -> Result<()> {
-    grifdata_rollout::register_font();
-    let err = |e: String| SweepError::Plot {
-        path: path.to_path_buf(),
-        message: e,
-    };
-    let root = BitMapBackend::new(path, (960, 640)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
-    let budgets: Vec<u64> = s
-        .cells
-        .keys()
-        .map(|k| k.1)
-        .chain(PAPER.iter().map(|p| p.0))
-        .collect();
-    // Axis ends on 1-2-5 values, so that the labelled ticks fall inside the range.
-    let lo = nice_below(budgets.iter().copied().min().unwrap_or(1).max(1) as f64 * 0.9);
-    let hi = nice_above(budgets.iter().copied().max().unwrap_or(10) as f64 * 1.1);
-    let mut chart = ChartBuilder::on(&root)
-        .caption(
-            "Held-out retrieval vs. number of annotations",
-            ("sans-serif", 26),
-        )
-        .margin(20)
-        .x_label_area_size(50)
-        .y_label_area_size(70)
-        .build_cartesian_2d(
-            (lo..hi).log_scale().with_key_points(log_ticks(lo, hi)),
-            0.0f64..100.0,
-        )
-        .map_err(|e| err(e.to_string()))?;
-    chart
-        .configure_mesh()
-        .x_desc("labeled training episodes (annotations, log scale)")
-        .y_desc("top-5 text→transition retrieval, batch 256 (%)")
-        .axis_desc_style(("sans-serif", 18))
-        .label_style(("sans-serif", 15))
-        .x_label_formatter(&|x| format!("{x:.0}"))
-        .draw()
-        .map_err(|e| err(e.to_string()))?;
-    let colors = [
+    let colours = [
         RGBColor(31, 119, 180),
         RGBColor(214, 39, 40),
         RGBColor(44, 160, 44),
@@ -59,183 +25,107 @@ pub fn plot(s: &Summary, path: &Path) -> Result<()> {
         v.dedup();
         v
     };
-    for (i, v) in variants.iter().enumerate() {
-        let color = colors[i % colors.len()];
-        let points: Vec<(f64, f64, f64)> = s
-            .cells
-            .iter()
-            .filter(|(k, _)| k.0 == *v)
-            .filter_map(|(k, m)| {
-                m.get("t2v_top5_256")
-                    .map(|x| (k.1 as f64, 100.0 * x.mean, 100.0 * x.std))
-            })
-            .collect();
-        chart
-            .draw_series(LineSeries::new(
-                points.iter().map(|p| (p.0, p.1)),
-                color.stroke_width(3),
-            ))
-            .map_err(|e| err(e.to_string()))?
-            .label(format!("{} (this run, {})", v.label(), seeds_phrase(s, *v)))
-            .legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 24, y)], color.stroke_width(3))
-            });
-        chart
-            .draw_series(
-                points
-                    .iter()
-                    .map(|p| Circle::new((p.0, p.1), 5, color.filled())),
-            )
-            .map_err(|e| err(e.to_string()))?;
-        chart
-            .draw_series(points.iter().map(|p| {
-                ErrorBar::new_vertical(
-                    p.0,
-                    (p.1 - p.2).max(0.0),
-                    p.1,
-                    (p.1 + p.2).min(100.0),
-                    color.stroke_width(2),
-                    10,
-                )
-            }))
-            .map_err(|e| err(e.to_string()))?;
-    }
-    let chance: Vec<(f64, f64)> = s
-        .cells
+    let series: Vec<Series> = variants
         .iter()
-        .filter(|(k, _)| k.0 == variants[0])
-        .filter_map(|(k, m)| {
-            m.get("chance_top5_256")
-                .map(|x| (k.1 as f64, 100.0 * x.mean))
+        .enumerate()
+        .map(|(i, v)| Series {
+            label: format!("{} (this run, {})", v.label(), seeds_phrase(s, *v)),
+            colour: colours[i % colours.len()],
+            points: s
+                .cells
+                .iter()
+                .filter(|(k, _)| k.0 == *v)
+                .filter_map(|(k, m)| {
+                    m.get("t2v_top5_256").map(|x| {
+                        let (mean, std) = (100.0 * x.mean, 100.0 * x.std);
+                        (
+                            k.1 as f64,
+                            mean,
+                            (mean - std).max(0.0),
+                            (mean + std).min(100.0),
+                        )
+                    })
+                })
+                .collect(),
+            spread: Spread::Bars,
         })
         .collect();
-    let gray = RGBColor(120, 120, 120);
-    chart
-        .draw_series(LineSeries::new(chance, gray.stroke_width(2)))
-        .map_err(|e| err(e.to_string()))?
-        .label("chance")
-        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], gray.stroke_width(2)));
-    let paper: Vec<(f64, f64)> = PAPER
-        .iter()
-        .rev()
-        .map(|(b, v)| (*b as f64, 100.0 * v))
-        .collect();
-    let black = RGBColor(0, 0, 0);
-    chart
-        .draw_series(
-            paper
-                .iter()
-                .map(|p| TriangleMarker::new(*p, 8, black.filled())),
-        )
-        .map_err(|e| err(e.to_string()))?
-        .label("paper (GRIF + CLIP, BridgeData, 54k trajectories)")
-        .legend(move |(x, y)| TriangleMarker::new((x + 12, y), 6, black.filled()));
-    chart
-        .draw_series(LineSeries::new(paper, black.stroke_width(1)))
-        .map_err(|e| err(e.to_string()))?;
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperLeft)
-        .background_style(WHITE.mix(0.9))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 15))
-        .draw()
-        .map_err(|e| err(e.to_string()))?;
-    root.present().map_err(|e| err(e.to_string()))?;
-    Ok(())
-}
-
-/// Draws `policy.png`: closed-loop success against annotations, one line per
-/// instruction-following method with its 95% interval as a band, and the GCBC, expert and
-/// random levels as horizontal reference lines.
-#[allow(clippy::too_many_lines, reason = "one chart, drawn series by series")]
-pub fn plot_policy(s: &crate::policy::PolicySweep, path: &Path) -> Result<()> {
-    use grifdata_train::bc::PolicyMethod;
-    grifdata_rollout::register_font();
-    let err = |e: String| SweepError::Plot {
-        path: path.to_path_buf(),
-        message: e,
-    };
-    let root = BitMapBackend::new(path, (960, 640)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
-    let budgets: Vec<u64> = s.cells.iter().map(|c| c.budget).collect();
-    let lo = nice_below(budgets.iter().copied().min().unwrap_or(1).max(1) as f64 * 0.9);
-    let hi = nice_above(budgets.iter().copied().max().unwrap_or(10) as f64 * 1.1);
-    let y_top = success_axis_top(s);
-    let mut chart = ChartBuilder::on(&root)
-        .caption(
-            "Closed-loop success vs. number of annotations",
-            ("sans-serif", 26),
-        )
-        .margin(20)
-        .x_label_area_size(50)
-        .y_label_area_size(70)
-        .build_cartesian_2d(
-            (lo..hi).log_scale().with_key_points(log_ticks(lo, hi)),
-            0.0f64..y_top,
-        )
-        .map_err(|e| err(e.to_string()))?;
-    chart
-        .configure_mesh()
-        .x_desc("labeled training episodes (annotations, log scale)")
-        .y_desc(format!(
-            "task success, {} rollouts per point (%)",
-            s.episodes
-        ))
-        .axis_desc_style(("sans-serif", 18))
-        .label_style(("sans-serif", 15))
-        .x_label_formatter(&|x| format!("{x:.0}"))
-        .draw()
-        .map_err(|e| err(e.to_string()))?;
-    let colors = [RGBColor(31, 119, 180), RGBColor(214, 39, 40)];
-    let methods = s.language_methods();
-    for (i, m) in methods.iter().enumerate() {
-        let color = colors[i % colors.len()];
-        let mut points: Vec<(f64, f64, f64, f64)> = Vec::new();
-        let mut bs: Vec<u64> = s
+    let chance = Reference {
+        label: "chance".to_owned(),
+        colour: RGBColor(120, 120, 120),
+        points: s
             .cells
             .iter()
-            .filter(|c| c.method == *m)
-            .map(|c| c.budget)
-            .collect();
-        bs.sort_unstable();
-        bs.dedup();
-        for b in bs {
-            if let Some(r) = crate::policy::pooled(s, *m, b) {
-                points.push((b as f64, 100.0 * r.rate, 100.0 * r.low, 100.0 * r.high));
-            }
-        }
-        let band: Vec<(f64, f64)> = points
+            .filter(|(k, _)| k.0 == variants[0])
+            .filter_map(|(k, m)| {
+                m.get("chance_top5_256")
+                    .map(|x| (k.1 as f64, 100.0 * x.mean))
+            })
+            .collect(),
+        width: 2,
+        marked: false,
+    };
+    let paper = Reference {
+        label: "paper (GRIF + CLIP, BridgeData, 54k trajectories)".to_owned(),
+        colour: RGBColor(0, 0, 0),
+        points: PAPER
             .iter()
-            .map(|p| (p.0, p.3))
-            .chain(points.iter().rev().map(|p| (p.0, p.2)))
-            .collect();
-        chart
-            .draw_series(std::iter::once(Polygon::new(
-                band,
-                color.mix(0.15).filled(),
-            )))
-            .map_err(|e| err(e.to_string()))?;
-        chart
-            .draw_series(LineSeries::new(
-                points.iter().map(|p| (p.0, p.1)),
-                color.stroke_width(3),
-            ))
-            .map_err(|e| err(e.to_string()))?
-            .label(format!("{} (95% interval shaded)", m.name().to_uppercase()))
-            .legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 24, y)], color.stroke_width(3))
-            });
-        chart
-            .draw_series(
-                points
-                    .iter()
-                    .map(|p| Circle::new((p.0, p.1), 5, color.filled())),
-            )
-            .map_err(|e| err(e.to_string()))?;
-    }
+            .rev()
+            .map(|(b, v)| (*b as f64, 100.0 * v))
+            .collect(),
+        width: 1,
+        marked: true,
+    };
+    let chart = Chart {
+        caption: "Held-out retrieval vs. number of annotations",
+        x: log_axis(s.cells.keys().map(|k| k.1).chain(PAPER.iter().map(|p| p.0))),
+        y_top: 100.0,
+        y_desc: "top-5 text→transition retrieval, batch 256 (%)".to_owned(),
+    };
+    draw_chart(path, &chart, &series, &[chance, paper])
+}
+
+/// Draws `policy.png`. A level above the axis (the expert's, when learned policies are far
+/// below it) is drawn at the top edge and says so in the legend.
+pub fn plot_policy(s: &crate::policy::PolicySweep, path: &Path) -> Result<()> {
+    use grifdata_train::bc::PolicyMethod;
+    let colours = [RGBColor(31, 119, 180), RGBColor(214, 39, 40)];
+    let series: Vec<Series> = s
+        .language_methods()
+        .iter()
+        .enumerate()
+        .map(|(i, m)| {
+            let mut budgets: Vec<u64> = s
+                .cells
+                .iter()
+                .filter(|c| c.method == *m)
+                .map(|c| c.budget)
+                .collect();
+            budgets.sort_unstable();
+            budgets.dedup();
+            Series {
+                label: format!("{} (95% interval shaded)", m.name().to_uppercase()),
+                colour: colours[i % colours.len()],
+                points: budgets
+                    .into_iter()
+                    .filter_map(|b| {
+                        crate::policy::pooled(s, *m, b)
+                            .map(|r| (b as f64, 100.0 * r.rate, 100.0 * r.low, 100.0 * r.high))
+                    })
+                    .collect(),
+                spread: Spread::Band,
+            }
+        })
+        .collect();
+    let chart = Chart {
+        caption: "Closed-loop success vs. number of annotations",
+        x: log_axis(s.cells.iter().map(|c| c.budget)),
+        y_top: success_axis_top(s),
+        y_desc: format!("task success, {} rollouts per point (%)", s.episodes),
+    };
+    let (lo, hi) = chart.x;
     let gcbc = s.cells.iter().find(|c| c.method == PolicyMethod::Gcbc);
-    let levels = [
+    let levels: Vec<Reference> = [
         ("scripted expert", Some(s.expert.rate), RGBColor(0, 0, 0)),
         (
             "GCBC (told the goal by image)",
@@ -247,35 +137,26 @@ pub fn plot_policy(s: &crate::policy::PolicySweep, path: &Path) -> Result<()> {
             Some(s.random.rate),
             RGBColor(120, 120, 120),
         ),
-    ];
-    for (name, level, color) in levels {
-        let Some(v) = level else { continue };
-        // A level above the axis (the expert's, when learned policies are far below it) is
-        // drawn at the top edge and says so in the legend.
-        let above = 100.0 * v > y_top;
-        let y = (100.0 * v).min(y_top);
-        chart
-            .draw_series(LineSeries::new([(lo, y), (hi, y)], color.stroke_width(2)))
-            .map_err(|e| err(e.to_string()))?
-            .label(format!(
+    ]
+    .into_iter()
+    .filter_map(|(name, level, colour)| {
+        let v = level?;
+        let above = 100.0 * v > chart.y_top;
+        let y = (100.0 * v).min(chart.y_top);
+        Some(Reference {
+            label: format!(
                 "{name}: {:.1}%{}",
                 100.0 * v,
                 if above { " (above the axis)" } else { "" }
-            ))
-            .legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 24, y)], color.stroke_width(2))
-            });
-    }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperLeft)
-        .background_style(WHITE.mix(0.9))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 15))
-        .draw()
-        .map_err(|e| err(e.to_string()))?;
-    root.present().map_err(|e| err(e.to_string()))?;
-    Ok(())
+            ),
+            colour,
+            points: vec![(lo, y), (hi, y)],
+            width: 2,
+            marked: false,
+        })
+    })
+    .collect();
+    draw_chart(path, &chart, &series, &levels)
 }
 
 /// The success axis's top, in percent: 100 when any learned policy's interval reaches past
@@ -302,42 +183,6 @@ fn success_axis_top(s: &crate::policy::PolicySweep) -> f64 {
     }
 }
 
-/// The 1-2-5 values from `lo` to `hi`: the labelled ticks of the log axis.
-fn log_ticks(lo: f64, hi: f64) -> Vec<f64> {
-    let mut ticks = Vec::new();
-    let mut p = 10f64.powf(lo.log10().floor());
-    while p <= hi {
-        for m in [1.0, 2.0, 5.0] {
-            let v = m * p;
-            if v >= lo * 0.999 && v <= hi * 1.001 {
-                ticks.push(v);
-            }
-        }
-        p *= 10.0;
-    }
-    ticks
-}
-
-/// The largest 1, 2 or 5 times a power of ten at or below `x`.
-fn nice_below(x: f64) -> f64 {
-    let p = 10f64.powf(x.log10().floor());
-    [5.0, 2.0, 1.0]
-        .iter()
-        .map(|m| m * p)
-        .find(|v| *v <= x)
-        .unwrap_or(p)
-}
-
-/// The smallest 1, 2 or 5 times a power of ten at or above `x`.
-fn nice_above(x: f64) -> f64 {
-    let p = 10f64.powf(x.log10().floor());
-    [1.0, 2.0, 5.0, 10.0]
-        .iter()
-        .map(|m| m * p)
-        .find(|v| *v >= x)
-        .unwrap_or(10.0 * p)
-}
-
 /// What a variant's points are: "1 seed" (no spread to show) or "mean ± std over N seeds"
 /// (the fewest seeds any of its cells has).
 fn seeds_phrase(s: &Summary, variant: Variant) -> String {
@@ -361,22 +206,33 @@ fn seeds_phrase(s: &Summary, variant: Variant) -> String {
     reason = "1-2-5 values are exact in binary floating point"
 )]
 mod tests {
-    #[test]
-    fn the_success_axis_shows_policies_near_the_floor_and_all_of_a_strong_one() {
-        use grifdata_rollout::Rate;
-        use grifdata_train::bc::PolicyMethod;
-        let cell = |method, successes| crate::policy::PolicyCell {
+    use grifdata_rollout::Rate;
+    use grifdata_train::bc::PolicyMethod;
+
+    /// A finished policy cell with `success` and nothing else measured.
+    fn policy_cell(
+        method: PolicyMethod,
+        budget: u64,
+        seed: u64,
+        success: Rate,
+    ) -> crate::policy::PolicyCell {
+        crate::policy::PolicyCell {
             method,
-            budget: 50,
-            seed: 0,
-            success: Rate::new(successes, 200),
+            budget,
+            seed,
+            success,
             final_goal_loss: None,
             final_language_loss: None,
             wall_s: 0.0,
             failures: std::collections::BTreeMap::new(),
             oracle_goal: None,
             oracle_goal_failures: None,
-        };
+        }
+    }
+
+    #[test]
+    fn the_success_axis_shows_policies_near_the_floor_and_all_of_a_strong_one() {
+        let cell = |method, successes| policy_cell(method, 50, 0, Rate::new(successes, 200));
         let mut s = crate::policy::PolicySweep {
             cells: vec![
                 cell(PolicyMethod::Grif, 8),
@@ -391,22 +247,6 @@ mod tests {
         assert_eq!(super::success_axis_top(&s), 20.0);
         s.cells[0].success = Rate::new(90, 200);
         assert_eq!(super::success_axis_top(&s), 100.0);
-    }
-
-    #[test]
-    fn axis_ends_are_one_two_five() {
-        assert_eq!(super::nice_below(360.0), 200.0);
-        assert_eq!(super::nice_below(90.0), 50.0);
-        assert_eq!(super::nice_above(7700.0), 10000.0);
-        assert_eq!(super::nice_above(1100.0), 2000.0);
-    }
-
-    #[test]
-    fn log_ticks_are_one_two_five_inside_the_range() {
-        assert_eq!(
-            super::log_ticks(200.0, 10000.0),
-            [200.0, 500.0, 1000.0, 2000.0, 5000.0, 10000.0]
-        );
     }
 
     #[test]
@@ -435,5 +275,74 @@ mod tests {
             super::seeds_phrase(&s, Variant::Grif),
             "mean ± std over 3 seeds"
         );
+    }
+
+    /// A retrieval summary with two variants (three seeds and one) over three budgets, and
+    /// two policy sweeps: one near the floor (the expert above the axis, GCBC drawn as a
+    /// level) and one strong (a full axis, no GCBC).
+    fn fixtures() -> (
+        crate::Summary,
+        crate::policy::PolicySweep,
+        crate::policy::PolicySweep,
+    ) {
+        use crate::Variant;
+        use crate::report::MeanStd;
+        let metrics = |top5: f64, std: f64, n| {
+            std::collections::BTreeMap::from([
+                ("t2v_top5_256", MeanStd { mean: top5, std, n }),
+                (
+                    "chance_top5_256",
+                    MeanStd {
+                        mean: 0.02,
+                        std: 0.0,
+                        n,
+                    },
+                ),
+            ])
+        };
+        let mut s = crate::Summary::default();
+        for (b, top5) in [(400, 0.3), (800, 0.45), (3200, 0.7)] {
+            s.cells.insert((Variant::Grif, b), metrics(top5, 0.05, 3));
+            s.cells
+                .insert((Variant::NoStart, b), metrics(top5 * 0.8, 0.0, 1));
+        }
+        let cell = |method, budget, seed, successes| {
+            policy_cell(method, budget, seed, Rate::new(successes, 100))
+        };
+        let mut cells = Vec::new();
+        for (b, k) in [(200, 2), (800, 5), (1600, 8)] {
+            for seed in 0..2 {
+                cells.push(cell(PolicyMethod::Grif, b, seed, k + seed));
+                cells.push(cell(PolicyMethod::Lcbc, b, seed, k / 2 + seed));
+            }
+        }
+        cells.push(cell(PolicyMethod::Gcbc, 1600, 0, 11));
+        let weak = crate::policy::PolicySweep {
+            cells,
+            expert: Rate::new(100, 100),
+            random: Rate::new(1, 100),
+            episodes: 100,
+        };
+        let mut strong = weak.clone();
+        strong.cells.retain(|c| c.method != PolicyMethod::Gcbc);
+        for c in &mut strong.cells {
+            c.success = Rate::new(c.success.successes * 9, 100);
+        }
+        (s, weak, strong)
+    }
+
+    #[test]
+    fn both_plots_draw_a_png() {
+        let (s, weak, strong) = fixtures();
+        let dir = tempfile::tempdir().unwrap();
+        let path = |name: &str| dir.path().join(name);
+        super::plot(&s, &path("sweep.png")).unwrap();
+        super::plot_policy(&weak, &path("policy-weak.png")).unwrap();
+        super::plot_policy(&strong, &path("policy-strong.png")).unwrap();
+        for name in ["sweep.png", "policy-weak.png", "policy-strong.png"] {
+            let png = std::fs::read(path(name)).unwrap();
+            assert_eq!(&png[1..4], b"PNG", "{name}");
+            assert!(png.len() > 10_000, "{name} is {} bytes", png.len());
+        }
     }
 }

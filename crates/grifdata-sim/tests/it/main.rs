@@ -3,3 +3,4 @@
 
 mod skills;
 mod suite;
+mod write;
