@@ -94,7 +94,7 @@ fn mcap_fixtures_give_the_expected_episodes() {
     let instructions: Vec<Option<&str>> = m
         .episodes
         .iter()
-        .map(|e| e.instruction.as_deref())
+        .map(|e| e.provenance.instruction.as_deref())
         .collect();
     assert_eq!(
         instructions,
@@ -108,7 +108,7 @@ fn mcap_fixtures_give_the_expected_episodes() {
     // The two episodes of one file keep their log-time ranges.
     for (episode, expected) in m.episodes[2..].iter().zip(per.as_array().unwrap()) {
         assert_eq!(
-            episode.range,
+            episode.provenance.range,
             grifdata_format::SourceRange::Time {
                 start_nanos: expected["start_ns"].as_u64().unwrap(),
                 end_nanos: expected["end_ns"].as_u64().unwrap(),
@@ -118,7 +118,7 @@ fn mcap_fixtures_give_the_expected_episodes() {
     assert!(
         m.episodes
             .iter()
-            .all(|e| e.source_kind == SourceKind::Teleop)
+            .all(|e| e.provenance.source_kind == SourceKind::Teleop)
     );
     // 40 distinct images, 38 for the episode with the camera gap, one per tick elsewhere.
     assert_eq!(distinct_images(&out), [40, 38, 20, 20]);
@@ -149,16 +149,22 @@ fn bridge_fixtures_give_the_expected_trajectories() {
         .zip(bridge["per_trajectory"].as_array().unwrap())
     {
         assert_eq!(episode.length, want["T"].as_u64().unwrap());
-        assert_eq!(episode.instruction.as_deref(), want["instruction"].as_str());
+        assert_eq!(
+            episode.provenance.instruction.as_deref(),
+            want["instruction"].as_str()
+        );
         let scripted = want["policy_type"] == "ScriptedPolicy";
-        assert_eq!(episode.source_kind == SourceKind::Scripted, scripted);
+        assert_eq!(
+            episode.provenance.source_kind == SourceKind::Scripted,
+            scripted
+        );
         let path = want["path"].as_str().unwrap();
-        assert!(path.ends_with(match &episode.range {
+        assert!(path.ends_with(match &episode.provenance.range {
             grifdata_format::SourceRange::Folder { path } => path.as_str(),
             other => panic!("{other:?}"),
         }));
         let scene = path.split('/').nth(2).unwrap();
-        assert_eq!(episode.scene_id.as_deref(), Some(scene));
+        assert_eq!(episode.provenance.scene_id.as_deref(), Some(scene));
     }
     assert_valid(&out);
 }
@@ -231,7 +237,11 @@ fn reruns_do_no_work_and_new_sources_append() {
     let m = manifest(&out);
     assert_eq!(m.episodes.len(), 9);
     assert_eq!(m.sources.len(), 3 + 5);
-    let ids: HashSet<&str> = m.episodes.iter().map(|e| e.episode_id.as_str()).collect();
+    let ids: HashSet<&str> = m
+        .episodes
+        .iter()
+        .map(|e| e.provenance.episode_id.as_str())
+        .collect();
     assert_eq!(ids.len(), 9, "episode ids are distinct");
     assert_valid(&out);
     // The old data file is kept as it was.
@@ -527,7 +537,7 @@ fn rlds_folders_state_their_mapping_and_rate_and_broken_shards_exit_3() {
         manifest(root)
             .episodes
             .iter()
-            .map(|e| e.episode_id.clone())
+            .map(|e| e.provenance.episode_id.clone())
             .collect()
     };
     assert_eq!(ids(&merged), ids(&whole));

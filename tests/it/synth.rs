@@ -119,14 +119,14 @@ fn python_clients_read_every_file_and_ingest_takes_them() {
     assert_eq!(
         m.episodes
             .iter()
-            .filter(|e| e.instruction.is_some())
+            .filter(|e| e.provenance.instruction.is_some())
             .count(),
         labeled_mcap + labeled_bridge
     );
     let scenes: std::collections::BTreeSet<_> = m
         .episodes
         .iter()
-        .filter_map(|e| e.scene_id.clone())
+        .filter_map(|e| e.provenance.scene_id.clone())
         .collect();
     assert!(scenes.len() > 4, "{scenes:?}");
     let report = grifdata_format::validate(&dataset).unwrap();

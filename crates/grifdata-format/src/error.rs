@@ -2,6 +2,8 @@
 
 use std::path::PathBuf;
 
+use crate::writer::{ConfigError, EpisodeError, LayoutMismatch};
+
 /// Everything that can go wrong while writing or reading a dataset.
 #[derive(Debug, thiserror::Error)]
 pub enum FormatError {
@@ -85,13 +87,32 @@ pub enum FormatError {
         /// The offending file.
         path: PathBuf,
     },
+    /// A dataset config that cannot be written.
+    #[error("invalid dataset config: {problem} ({path})")]
+    BadConfig {
+        /// What is wrong.
+        problem: ConfigError,
+        /// The dataset that was to be written.
+        path: PathBuf,
+    },
+    /// An existing dataset whose layout grifdata does not write, so it cannot be appended to
+    /// or merged.
+    #[error("cannot be {purpose}: {problem} ({path})")]
+    ForeignLayout {
+        /// What was asked of it: "appended to" or "merged".
+        purpose: &'static str,
+        /// How its layout differs.
+        problem: LayoutMismatch,
+        /// The dataset.
+        path: PathBuf,
+    },
     /// An episode handed to the writer is inconsistent.
-    #[error("episode {episode_id}: {message}")]
+    #[error("episode {episode_id}: {problem}")]
     BadEpisode {
         /// The stable id of the episode.
         episode_id: String,
-        /// What is wrong and what to do.
-        message: String,
+        /// What is wrong.
+        problem: EpisodeError,
     },
     /// The disk filled while a dataset was being written. The dataset is as it was: the
     /// write went to a temporary location.

@@ -60,8 +60,8 @@ pub use error::{FormatError, Result};
 pub use image::{EncodedImage, ImageCodec, decode_rgb, decode_rgb_into, encode_jpeg};
 pub use info::{Feature, Info};
 pub use manifest::{
-    EpisodeRecord, Manifest, ShardRecord, SourceFormat, SourceHash, SourceHasher, SourceKind,
-    SourceRange, SourceRecord, SplitSummary, content_hash,
+    EpisodeProvenance, EpisodeRecord, Manifest, ShardRecord, SourceFormat, SourceHash,
+    SourceHasher, SourceKind, SourceRange, SourceRecord, SplitSummary, content_hash,
 };
 pub use option::BadOption;
 pub use progress::{Progress, Silent};
@@ -70,6 +70,6 @@ pub use stats::StatsSummary;
 pub use summary::DatasetSummary;
 pub use validate::{Problem, ValidationReport, validate, validate_with_progress};
 pub use writer::{
-    CameraSpec, DatasetConfig, DatasetWriter, EpisodeData, EpisodeMeta, ExistingOutput,
-    WriteSummary, end_effector_axis_names,
+    CameraSpec, ConfigError, DatasetConfig, DatasetWriter, EpisodeData, EpisodeError, EpisodeMeta,
+    ExistingOutput, LayoutMismatch, WriteSummary, end_effector_axis_names,
 };

@@ -139,11 +139,11 @@ pub enum SourceRange {
     },
 }
 
-/// Provenance of one episode.
+/// Where an episode came from and what it shows: its manifest record ([`EpisodeRecord`]) less
+/// the index and length the writer assigns. The writer is handed it as
+/// [`EpisodeMeta`](crate::EpisodeMeta).
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
-pub struct EpisodeRecord {
-    /// Row of the LeRobot episode table.
-    pub episode_index: u64,
+pub struct EpisodeProvenance {
     /// Stable id: derived from the source's content hash and the range, so it survives
     /// re-ingesting, appending and reordering.
     pub episode_id: String,
@@ -161,6 +161,16 @@ pub struct EpisodeRecord {
     /// first); the first phrasing is `instruction`, the LeRobot task.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub instruction_variants: Vec<String>,
+}
+
+/// Provenance of one episode.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+pub struct EpisodeRecord {
+    /// Row of the LeRobot episode table.
+    pub episode_index: u64,
+    /// Where the episode came from; in JSON its fields sit beside `episode_index`.
+    #[serde(flatten)]
+    pub provenance: EpisodeProvenance,
     /// Number of frames.
     pub length: u64,
 }
@@ -186,7 +196,7 @@ impl EpisodeRecord {
     /// True when the episode has an instruction.
     #[must_use]
     pub fn is_labeled(&self) -> bool {
-        self.instruction.is_some()
+        self.provenance.instruction.is_some()
     }
 }
 
@@ -399,6 +409,39 @@ mod tests {
             },
         );
         assert_ne!(a, b);
+    }
+
+    #[test]
+    fn episode_records_keep_provenance_at_their_top_level() {
+        let record = EpisodeRecord {
+            episode_index: 3,
+            provenance: EpisodeProvenance {
+                episode_id: "00ff".into(),
+                source: 1,
+                range: SourceRange::Folder {
+                    path: "traj0".into(),
+                },
+                source_kind: SourceKind::Scripted,
+                scene_id: None,
+                instruction: Some("open it".into()),
+                instruction_variants: vec!["pull it".into()],
+            },
+            length: 9,
+        };
+        let text = serde_json::to_string(&record).unwrap();
+        assert_eq!(
+            text,
+            r#"{"episode_index":3,"episode_id":"00ff","source":1,"range":{"kind":"folder","path":"traj0"},"source_kind":"scripted","scene_id":null,"instruction":"open it","instruction_variants":["pull it"],"length":9}"#
+        );
+        assert_eq!(
+            serde_json::from_str::<EpisodeRecord>(&text).unwrap(),
+            record
+        );
+        let mut bare = record.clone();
+        bare.provenance.instruction_variants.clear();
+        let text = serde_json::to_string(&bare).unwrap();
+        assert!(!text.contains("instruction_variants"), "{text}");
+        assert_eq!(serde_json::from_str::<EpisodeRecord>(&text).unwrap(), bare);
     }
 
     #[test]

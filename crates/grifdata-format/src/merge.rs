@@ -187,7 +187,7 @@ fn merge_order(inputs: &[Input]) -> (Vec<(usize, usize)>, Option<ShardRecord>) {
     let order_of = |&(i, e): &(usize, usize)| -> (u64, usize, usize) {
         let input = &inputs[i];
         let record = &input.manifest.episodes[e];
-        let source = &input.manifest.sources[record.source as usize];
+        let source = &input.manifest.sources[record.provenance.source as usize];
         (source.order.unwrap_or(u64::MAX), i, e)
     };
     let mut ordered = all;
@@ -257,9 +257,10 @@ fn open_inputs(paths: &[PathBuf]) -> Result<(Vec<Input>, DatasetConfig)> {
     let configs: Vec<DatasetConfig> = inputs
         .iter()
         .map(|i| {
-            DatasetConfig::from_info(&i.info).map_err(|message| FormatError::Invalid {
+            DatasetConfig::from_info(&i.info).map_err(|problem| FormatError::ForeignLayout {
+                purpose: "merged",
+                problem,
                 path: i.root.clone(),
-                message: format!("cannot be merged: {message}"),
             })
         })
         .collect::<Result<_>>()?;
@@ -324,7 +325,7 @@ fn keep_sources_once(
 ) -> Vec<(usize, usize)> {
     let source_of = |i: usize, e: usize| -> &SourceRecord {
         let record = &inputs[i].manifest.episodes[e];
-        &inputs[i].manifest.sources[record.source as usize]
+        &inputs[i].manifest.sources[record.provenance.source as usize]
     };
     let mut first_input_of: HashMap<&str, usize> = HashMap::new();
     for &(i, e) in &order {
@@ -392,15 +393,16 @@ fn write_merged(
     for &(i, e) in order {
         let input = &inputs[i];
         let record = &input.manifest.episodes[e];
-        let source = if let Some(index) = source_index.get(&(i, record.source)) {
+        let source = if let Some(index) = source_index.get(&(i, record.provenance.source)) {
             *index
         } else {
-            let mut kept: SourceRecord = input.manifest.sources[record.source as usize].clone();
+            let mut kept: SourceRecord =
+                input.manifest.sources[record.provenance.source as usize].clone();
             if complete || !report.shard_order {
                 kept.order = None;
             }
             let index = writer.add_source(&kept)?;
-            source_index.insert((i, record.source), index);
+            source_index.insert((i, record.provenance.source), index);
             index
         };
         let batch = read_episode(input, e, &mut metadata, i)?;
@@ -529,13 +531,8 @@ fn episode_data(
     }
     Ok(EpisodeData {
         meta: EpisodeMeta {
-            episode_id: record.episode_id.clone(),
             source,
-            range: record.range.clone(),
-            source_kind: record.source_kind,
-            scene_id: record.scene_id.clone(),
-            instruction: record.instruction.clone(),
-            instruction_variants: record.instruction_variants.clone(),
+            ..record.provenance.clone()
         },
         states,
         actions,

@@ -188,7 +188,7 @@ pub fn check_splits(table: &SplitTable, manifest: &Manifest) -> Vec<String> {
     let missing = manifest
         .episodes
         .iter()
-        .filter(|e| !ids.contains(e.episode_id.as_str()))
+        .filter(|e| !ids.contains(e.provenance.episode_id.as_str()))
         .count();
     if missing > 0 || table.rows.len() != manifest.episodes.len() {
         problems.push(format!(
@@ -204,7 +204,12 @@ pub fn check_splits(table: &SplitTable, manifest: &Manifest) -> Vec<String> {
     let labeled: HashMap<&str, bool> = manifest
         .episodes
         .iter()
-        .map(|e| (e.episode_id.as_str(), e.instruction.is_some()))
+        .map(|e| {
+            (
+                e.provenance.episode_id.as_str(),
+                e.provenance.instruction.is_some(),
+            )
+        })
         .collect();
     let pool = table
         .rows

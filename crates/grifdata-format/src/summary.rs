@@ -114,10 +114,14 @@ impl DatasetSummary {
         let mut source_kinds = BTreeMap::new();
         let (labeled, sources) = if let Some(manifest) = &dataset.manifest {
             for episode in &manifest.episodes {
-                let scene = episode.scene_id.clone().unwrap_or_else(|| "unknown".into());
+                let scene = episode
+                    .provenance
+                    .scene_id
+                    .clone()
+                    .unwrap_or_else(|| "unknown".into());
                 *scenes.entry(scene).or_insert(0) += 1;
                 *source_kinds
-                    .entry(episode.source_kind.as_str().to_owned())
+                    .entry(episode.provenance.source_kind.as_str().to_owned())
                     .or_insert(0) += 1;
             }
             (
@@ -169,8 +173,11 @@ impl DatasetSummary {
                     .iter()
                     .map(|e| {
                         (
-                            e.episode_id.as_str(),
-                            e.scene_id.clone().unwrap_or_else(|| "unknown".into()),
+                            e.provenance.episode_id.as_str(),
+                            e.provenance
+                                .scene_id
+                                .clone()
+                                .unwrap_or_else(|| "unknown".into()),
                         )
                     })
                     .collect();

@@ -422,28 +422,28 @@ fn check_manifest(c: &mut Collector, manifest: &Manifest, episodes: &[EpisodeRow
                 format!("record {i} has episode_index {}", record.episode_index),
             );
         }
-        if !ids.insert(record.episode_id.as_str()) {
+        if !ids.insert(record.provenance.episode_id.as_str()) {
             c.problem(
                 file,
                 "manifest",
                 format!(
                     "episode id {} appears twice (episode {i})",
-                    record.episode_id
+                    record.provenance.episode_id
                 ),
             );
         }
-        if record.source >= manifest.sources.len() as u64 {
+        if record.provenance.source >= manifest.sources.len() as u64 {
             c.problem(
                 file,
                 "manifest",
                 format!(
                     "episode {i} refers to source {}, but there are {} sources",
-                    record.source,
+                    record.provenance.source,
                     manifest.sources.len()
                 ),
             );
         }
-        if record.instruction.as_deref() == Some(layout::UNLABELED_TASK) {
+        if record.provenance.instruction.as_deref() == Some(layout::UNLABELED_TASK) {
             c.problem(
                 file,
                 "manifest",
@@ -462,6 +462,7 @@ fn check_manifest(c: &mut Collector, manifest: &Manifest, episodes: &[EpisodeRow
                 );
             }
             let task = record
+                .provenance
                 .instruction
                 .as_deref()
                 .unwrap_or(layout::UNLABELED_TASK);
@@ -471,7 +472,7 @@ fn check_manifest(c: &mut Collector, manifest: &Manifest, episodes: &[EpisodeRow
                     "manifest",
                     format!(
                         "episode {i} has instruction {:?} here but tasks {:?} in the episode table",
-                        record.instruction, row.tasks
+                        record.provenance.instruction, row.tasks
                     ),
                 );
             }
@@ -829,20 +830,25 @@ fn check_images(
         return;
     };
     let (height, width) = (feature.shape[0], feature.shape[1]);
-    let results: Vec<std::result::Result<ChannelHistogram, String>> = (0..bytes.len())
+    let results: Vec<std::result::Result<ChannelHistogram, ImageProblem>> = (0..bytes.len())
         .into_par_iter()
         .map(|row| {
             if bytes.is_null(row) {
-                return Err("image bytes are null".to_owned());
+                return Err(ImageProblem::Null);
             }
             let data = bytes.value(row);
-            let decoded = image::load_from_memory(data).map_err(|e| format!("image does not decode: {e}"))?;
-            let channels = decoded.color().channel_count();
-            if channels != 3 {
-                return Err(format!("image has {channels} channels ({:?}); the feature declares RGB, and lerobot would return a wrong tensor shape", decoded.color()));
+            let decoded = image::load_from_memory(data).map_err(ImageProblem::Undecodable)?;
+            let color = decoded.color();
+            if color.channel_count() != 3 {
+                return Err(ImageProblem::NotRgb { color });
             }
             if u64::from(decoded.width()) != width || u64::from(decoded.height()) != height {
-                return Err(format!("image is {}x{}, info.json declares {width}x{height}", decoded.width(), decoded.height()));
+                return Err(ImageProblem::Size {
+                    width_px: decoded.width(),
+                    height_px: decoded.height(),
+                    declared_width_px: width,
+                    declared_height_px: height,
+                });
             }
             Ok(ChannelHistogram::of_rgb(decoded.into_rgb8().as_raw()))
         })
@@ -851,17 +857,40 @@ fn check_images(
         c.report.images += 1;
         match result {
             Ok(h) => histogram.merge(&h),
-            Err(message) => c.problem(
+            Err(problem) => c.problem(
                 file,
                 "image",
                 format!(
-                    "row {} column {}: {message}",
+                    "row {} column {}: {problem}",
                     first_row + row as u64,
                     column_label(feature)
                 ),
             ),
         }
     }
+}
+
+/// What is wrong with one stored frame.
+#[derive(Debug, thiserror::Error)]
+enum ImageProblem {
+    #[error("image bytes are null")]
+    Null,
+    #[error("image does not decode: {0}")]
+    Undecodable(image::ImageError),
+    #[error(
+        "image has {} channels ({color:?}); the feature declares RGB, and lerobot would return a wrong tensor shape",
+        .color.channel_count()
+    )]
+    NotRgb { color: image::ColorType },
+    #[error(
+        "image is {width_px}x{height_px}, info.json declares {declared_width_px}x{declared_height_px}"
+    )]
+    Size {
+        width_px: u32,
+        height_px: u32,
+        declared_width_px: u64,
+        declared_height_px: u64,
+    },
 }
 
 fn column_label(feature: &Feature) -> String {

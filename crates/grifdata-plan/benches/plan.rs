@@ -8,7 +8,7 @@
 use std::time::Instant;
 
 use grifdata_format::rng::Rng;
-use grifdata_format::{EpisodeRecord, Manifest, SourceKind, SourceRange};
+use grifdata_format::{EpisodeProvenance, EpisodeRecord, Manifest, SourceKind, SourceRange};
 use grifdata_plan::{PlanOptions, make_plan_from};
 use grifdata_split::{HoldoutBy, HoldoutSize, SplitOptions, split};
 
@@ -29,14 +29,16 @@ fn run(episodes: u64, frames: u64) {
     let records: Vec<EpisodeRecord> = (0..episodes)
         .map(|i| EpisodeRecord {
             episode_index: i,
-            episode_id: format!("{:016x}", rng.next_u64()),
-            source: 0,
-            range: SourceRange::Whole,
-            source_kind: SourceKind::Teleop,
-            scene_id: Some(format!("scene_{:02}", rng.below(24))),
-            // The paper's share: 7k of 54k labeled.
-            instruction: (rng.below(54) < 7).then(|| tasks[rng.below(2000) as usize].clone()),
-            instruction_variants: Vec::new(),
+            provenance: EpisodeProvenance {
+                episode_id: format!("{:016x}", rng.next_u64()),
+                source: 0,
+                range: SourceRange::Whole,
+                source_kind: SourceKind::Teleop,
+                scene_id: Some(format!("scene_{:02}", rng.below(24))),
+                // The paper's share: 7k of 54k labeled.
+                instruction: (rng.below(54) < 7).then(|| tasks[rng.below(2000) as usize].clone()),
+                instruction_variants: Vec::new(),
+            },
             length: mean / 2 + rng.below(mean + 1),
         })
         .collect();

@@ -313,7 +313,7 @@ pub fn training_episodes(
     let by_id: HashMap<&str, &grifdata_format::EpisodeRecord> = manifest
         .episodes
         .iter()
-        .map(|e| (e.episode_id.as_str(), e))
+        .map(|e| (e.provenance.episode_id.as_str(), e))
         .collect();
     let mut out = Vec::new();
     for row in &split.rows {
@@ -328,21 +328,21 @@ pub fn training_episodes(
         };
         let labeled = row.in_budget.get(k).copied().unwrap_or(false);
         let task_index = if labeled {
-            let instruction = record.instruction.as_deref().unwrap_or_default();
+            let instruction = record.provenance.instruction.as_deref().unwrap_or_default();
             Some(*task_of.get(instruction).ok_or_else(|| {
                 PlanError::SplitStale(format!(
                     "episode {}'s instruction {instruction:?} is not in meta/tasks.parquet",
-                    record.episode_id
+                    record.provenance.episode_id
                 ))
             })?)
         } else {
             None
         };
         out.push(PlanEpisode {
-            episode_id: record.episode_id.clone(),
+            episode_id: record.provenance.episode_id.clone(),
             episode_index: record.episode_index,
             length: record.length,
-            scene_id: record.scene_id.clone().unwrap_or_default(),
+            scene_id: record.provenance.scene_id.clone().unwrap_or_default(),
             labeled,
             task_index,
         });

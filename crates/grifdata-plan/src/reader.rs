@@ -271,11 +271,11 @@ fn check_fresh(root: &Path, dir: &Path, info: &PlanInfo, episodes: &[PlanEpisode
         Manifest::read(root)?.ok_or_else(|| PlanError::NoManifest(root.to_path_buf()))?;
     for e in episodes {
         match manifest.episodes.get(e.episode_index as usize) {
-            Some(m) if m.episode_id == e.episode_id && m.length == e.length => {}
+            Some(m) if m.provenance.episode_id == e.episode_id && m.length == e.length => {}
             Some(m) => {
                 return Err(stale(format!(
                     "episode {} was row {} with {} frames; that row now holds episode {} with {} frames",
-                    e.episode_id, e.episode_index, e.length, m.episode_id, m.length
+                    e.episode_id, e.episode_index, e.length, m.provenance.episode_id, m.length
                 )));
             }
             None => {

@@ -163,7 +163,10 @@ pub fn split(
     options: &SplitOptions,
 ) -> Result<(SplitTable, SplitReport), SplitError> {
     let episodes = &manifest.episodes;
-    let labeled_count = episodes.iter().filter(|e| e.instruction.is_some()).count() as u64;
+    let labeled_count = episodes
+        .iter()
+        .filter(|e| e.provenance.instruction.is_some())
+        .count() as u64;
     if labeled_count == 0 {
         return Err(SplitError::Invalid(format!(
             "the dataset has no labeled episodes ({} episodes, all unlabeled): a split needs annotations; ingest labeled data",
@@ -173,13 +176,13 @@ pub fn split(
     let unit_of = |i: usize| -> String {
         let e = &episodes[i];
         match options.by {
-            HoldoutBy::Episode => e.episode_id.clone(),
-            HoldoutBy::Scene => e.scene_id.clone().unwrap_or_else(|| "-".into()),
-            HoldoutBy::Instruction => e.instruction.clone().unwrap_or_default(),
+            HoldoutBy::Episode => e.provenance.episode_id.clone(),
+            HoldoutBy::Scene => e.provenance.scene_id.clone().unwrap_or_else(|| "-".into()),
+            HoldoutBy::Instruction => e.provenance.instruction.clone().unwrap_or_default(),
         }
     };
     let labeled: Vec<usize> = (0..episodes.len())
-        .filter(|&i| episodes[i].instruction.is_some())
+        .filter(|&i| episodes[i].provenance.instruction.is_some())
         .collect();
     let units: BTreeSet<String> = labeled.iter().map(|&i| unit_of(i)).collect();
     let fraction = match options.holdout {
@@ -214,7 +217,13 @@ pub fn split(
         let mut by_scene: BTreeMap<String, Vec<usize>> = BTreeMap::new();
         for &i in &labeled {
             by_scene
-                .entry(episodes[i].scene_id.clone().unwrap_or_else(|| "-".into()))
+                .entry(
+                    episodes[i]
+                        .provenance
+                        .scene_id
+                        .clone()
+                        .unwrap_or_else(|| "-".into()),
+                )
                 .or_default()
                 .push(i);
         }
@@ -234,7 +243,8 @@ pub fn split(
             }
         }
     }
-    let heldout = |i: usize| episodes[i].instruction.is_some() && held_units.contains(&unit_of(i));
+    let heldout =
+        |i: usize| episodes[i].provenance.instruction.is_some() && held_units.contains(&unit_of(i));
     let mut pool: Vec<usize> = labeled.iter().copied().filter(|&i| !heldout(i)).collect();
     if pool.is_empty() {
         let problem = format!(
@@ -249,9 +259,18 @@ pub fn split(
         .into());
     }
     pool.sort_by(|&a, &b| {
-        unit_hash(options.seed, "budget", &episodes[a].episode_id)
-            .total_cmp(&unit_hash(options.seed, "budget", &episodes[b].episode_id))
-            .then(episodes[a].episode_id.cmp(&episodes[b].episode_id))
+        unit_hash(options.seed, "budget", &episodes[a].provenance.episode_id)
+            .total_cmp(&unit_hash(
+                options.seed,
+                "budget",
+                &episodes[b].provenance.episode_id,
+            ))
+            .then(
+                episodes[a]
+                    .provenance
+                    .episode_id
+                    .cmp(&episodes[b].provenance.episode_id),
+            )
     });
     let n_pool = pool.len() as u64;
     let n_held = labeled.iter().filter(|&&i| heldout(i)).count() as u64;
@@ -297,8 +316,8 @@ pub fn split(
             let e = &episodes[i];
             SplitRow {
                 episode_index: e.episode_index,
-                episode_id: e.episode_id.clone(),
-                labeled: e.instruction.is_some(),
+                episode_id: e.provenance.episode_id.clone(),
+                labeled: e.provenance.instruction.is_some(),
                 heldout: heldout(i),
                 in_budget: budgets
                     .iter()
@@ -309,17 +328,23 @@ pub fn split(
         .collect();
     let train_instructions: BTreeSet<&str> = pool
         .iter()
-        .filter_map(|&i| episodes[i].instruction.as_deref())
+        .filter_map(|&i| episodes[i].provenance.instruction.as_deref())
         .collect();
     let held_instructions: BTreeSet<&str> = labeled
         .iter()
         .filter(|&&i| heldout(i))
-        .filter_map(|&i| episodes[i].instruction.as_deref())
+        .filter_map(|&i| episodes[i].provenance.instruction.as_deref())
         .collect();
     let mut per_scene = BTreeMap::new();
     for &i in labeled.iter().filter(|&&i| heldout(i)) {
         *per_scene
-            .entry(episodes[i].scene_id.clone().unwrap_or_else(|| "-".into()))
+            .entry(
+                episodes[i]
+                    .provenance
+                    .scene_id
+                    .clone()
+                    .unwrap_or_else(|| "-".into()),
+            )
             .or_insert(0) += 1;
     }
     let report = SplitReport {

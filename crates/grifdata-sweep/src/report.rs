@@ -272,7 +272,7 @@ pub fn markdown_report(
     let labeled = dataset.manifest.as_ref().map_or(0, |m| {
         m.episodes
             .iter()
-            .filter(|e| e.instruction.is_some())
+            .filter(|e| e.provenance.instruction.is_some())
             .count()
     });
     let _ = writeln!(

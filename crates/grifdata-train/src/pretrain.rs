@@ -125,9 +125,9 @@ fn pretrain_episodes(root: &Path, manifest: &Manifest) -> Result<(Vec<Vec<Episod
             continue;
         }
         let last = u32::try_from(e.length - 1).unwrap_or(u32::MAX);
-        unlabeled += u64::from(e.instruction.is_none());
+        unlabeled += u64::from(e.provenance.instruction.is_none());
         scenes
-            .entry(e.scene_id.clone().unwrap_or_default())
+            .entry(e.provenance.scene_id.clone().unwrap_or_default())
             .or_default()
             .push(Episode {
                 index: e.episode_index,

@@ -257,14 +257,14 @@ pub fn heldout_set(root: &Path) -> Result<HeldOut> {
         let e = manifest
             .episodes
             .get(row.episode_index as usize)
-            .filter(|e| e.episode_id == row.episode_id)
+            .filter(|e| e.provenance.episode_id == row.episode_id)
             .ok_or_else(|| {
                 TrainError::Data(
                     "the split does not match the dataset (it changed since); split it again"
                         .into(),
                 )
             })?;
-        let Some(instruction) = &e.instruction else {
+        let Some(instruction) = &e.provenance.instruction else {
             continue;
         };
         if e.length < 2 {
@@ -272,7 +272,8 @@ pub fn heldout_set(root: &Path) -> Result<HeldOut> {
         }
         h.episodes.push((e.episode_index, (e.length - 1) as u32));
         h.instructions.push(instruction.clone());
-        h.scenes.push(e.scene_id.clone().unwrap_or_default());
+        h.scenes
+            .push(e.provenance.scene_id.clone().unwrap_or_default());
     }
     if h.episodes.len() < 2 {
         return Err(TrainError::Data(format!(
@@ -322,7 +323,8 @@ pub fn validation_set(
         };
         h.episodes.push((e, (record.length - 1) as u32));
         h.instructions.push(tasks[task_of[&e] as usize].clone());
-        h.scenes.push(record.scene_id.clone().unwrap_or_default());
+        h.scenes
+            .push(record.provenance.scene_id.clone().unwrap_or_default());
     }
     Ok(h)
 }

@@ -65,7 +65,7 @@ fn round_trip_keeps_everything() {
     assert_eq!(dataset.episodes[3].tasks, vec![String::new()]);
     let manifest = dataset.manifest.as_ref().unwrap();
     assert_eq!(manifest.episodes.len(), 5);
-    assert_eq!(manifest.episodes[1].instruction, None);
+    assert_eq!(manifest.episodes[1].provenance.instruction, None);
     assert_eq!(
         manifest.sources[0].content_hash,
         content_hash(b"grifdata sample")
@@ -312,7 +312,7 @@ fn append_extends_a_dataset_and_keeps_it_valid() {
     let manifest = after.manifest.unwrap();
     assert_eq!(manifest.sources.len(), 2);
     assert_eq!(manifest.episodes.len(), 5);
-    assert_eq!(manifest.episodes[4].source, 1);
+    assert_eq!(manifest.episodes[4].provenance.source, 1);
     let report = validate(&path).unwrap();
     assert!(report.is_valid(), "{report:?}");
 }

@@ -320,7 +320,7 @@ fn a_good_log_ingests_with_the_expected_frames() {
     // Camera 0..3.9 s at 10 Hz: ticks 0, 0.2, ... 3.8 s.
     assert_eq!(m.episodes[0].length, 20);
     assert_eq!(
-        m.episodes[0].instruction.as_deref(),
+        m.episodes[0].provenance.instruction.as_deref(),
         Some("push the block left")
     );
     let dataset = Dataset::open(&out).unwrap();

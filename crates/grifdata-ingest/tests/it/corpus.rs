@@ -156,10 +156,10 @@ fn every_corpus_log_ingests_right_with_no_recipe() {
             ));
         }
         let instruction = log["instruction"].as_str();
-        if episode.instruction.as_deref() != instruction {
+        if episode.provenance.instruction.as_deref() != instruction {
             fail(format!(
                 "instruction {:?}, expected {instruction:?}",
-                episode.instruction
+                episode.provenance.instruction
             ));
         }
         let action = action_phrase(

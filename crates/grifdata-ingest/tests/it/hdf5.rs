@@ -174,9 +174,9 @@ fn aloha_files_uncompressed_and_jpeg_ingest_with_no_recipe() {
             .all(|s| s.format == SourceFormat::Hdf5)
     );
     for e in &manifest.episodes {
-        assert_eq!(e.range, SourceRange::Whole);
-        assert_eq!(e.instruction, None);
-        assert_eq!(e.source_kind, SourceKind::Scripted, "sim = True");
+        assert_eq!(e.provenance.range, SourceRange::Whole);
+        assert_eq!(e.provenance.instruction, None);
+        assert_eq!(e.provenance.source_kind, SourceKind::Scripted, "sim = True");
     }
     let state_names = names(&out, "observation.state");
     assert_eq!(state_names.len(), 14);
@@ -224,7 +224,7 @@ fn robomimic_demos_ingest_in_natural_order_with_named_components() {
     let got: Vec<(SourceRange, u64)> = manifest
         .episodes
         .iter()
-        .map(|e| (e.range.clone(), e.length))
+        .map(|e| (e.provenance.range.clone(), e.length))
         .collect();
     let want: Vec<(SourceRange, u64)> = [
         ("data/demo_0", 12),
@@ -235,8 +235,16 @@ fn robomimic_demos_ingest_in_natural_order_with_named_components() {
     .map(|(p, n)| (SourceRange::Group { path: (*p).into() }, *n))
     .collect();
     assert_eq!(got, want);
-    assert!(manifest.episodes.iter().all(|e| e.instruction.is_none()));
-    assert_eq!(manifest.episodes[0].scene_id.as_deref(), Some("Lift"));
+    assert!(
+        manifest
+            .episodes
+            .iter()
+            .all(|e| e.provenance.instruction.is_none())
+    );
+    assert_eq!(
+        manifest.episodes[0].provenance.scene_id.as_deref(),
+        Some("Lift")
+    );
     assert_eq!(
         names(&out, "observation.state"),
         [
@@ -300,7 +308,7 @@ fn libero_file_gives_its_instruction_upright_frames_and_demo_order() {
     let got: Vec<(SourceRange, u64)> = manifest
         .episodes
         .iter()
-        .map(|e| (e.range.clone(), e.length))
+        .map(|e| (e.provenance.range.clone(), e.length))
         .collect();
     // Natural order: demo_2 before demo_10.
     let want: Vec<(SourceRange, u64)> = [
@@ -314,7 +322,7 @@ fn libero_file_gives_its_instruction_upright_frames_and_demo_order() {
     assert_eq!(got, want);
     for e in &manifest.episodes {
         assert_eq!(
-            e.instruction.as_deref(),
+            e.provenance.instruction.as_deref(),
             Some("put the black bowl on the plate"),
             "from problem_info, not the file name"
         );
@@ -476,7 +484,7 @@ fn a_recipe_overrides_the_hdf5_keys_and_the_instruction() {
         manifest
             .episodes
             .iter()
-            .all(|e| e.instruction.as_deref() == Some("lift the cube"))
+            .all(|e| e.provenance.instruction.as_deref() == Some("lift the cube"))
     );
     let dataset = Dataset::open(&out).unwrap();
     assert!(

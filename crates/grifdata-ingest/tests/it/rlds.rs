@@ -126,7 +126,7 @@ fn bridge_layout_ingests_with_no_recipe() {
     let instructions: Vec<_> = manifest
         .episodes
         .iter()
-        .map(|e| e.instruction.clone().unwrap())
+        .map(|e| e.provenance.instruction.clone().unwrap())
         .collect();
     assert_eq!(
         instructions,
@@ -138,11 +138,11 @@ fn bridge_layout_ingests_with_no_recipe() {
     );
     let SourceRange::Record {
         index, file_path, ..
-    } = &manifest.episodes[1].range
+    } = &manifest.episodes[1].provenance.range
     else {
         panic!(
             "an RLDS episode's range is its record: {:?}",
-            manifest.episodes[1].range
+            manifest.episodes[1].provenance.range
         )
     };
     assert_eq!(*index, 1);
@@ -191,7 +191,7 @@ fn fractal_layout_concatenates_the_action_dict_and_sniffs_png() {
     let lengths: Vec<u64> = manifest.episodes.iter().map(|e| e.length).collect();
     assert_eq!(lengths, [3, 4]);
     assert_eq!(
-        manifest.episodes[0].instruction.as_deref(),
+        manifest.episodes[0].provenance.instruction.as_deref(),
         Some("pick coke can 0")
     );
     for (i, frame) in first_frames(&out).iter().enumerate() {
@@ -243,7 +243,7 @@ fn language_table_reads_code_point_instructions_and_shards_without_of() {
     let lengths: Vec<u64> = manifest.episodes.iter().map(|e| e.length).collect();
     assert_eq!(lengths, [3, 2]);
     assert_eq!(
-        manifest.episodes[1].instruction.as_deref(),
+        manifest.episodes[1].provenance.instruction.as_deref(),
         Some("push the red star to the blue cube 1")
     );
     for frame in first_frames(&out) {
@@ -324,7 +324,7 @@ fn broken_shards_are_named_skips_with_the_rest_ingested() {
     let kept: Vec<String> = manifest
         .episodes
         .iter()
-        .map(|e| e.instruction.clone().unwrap())
+        .map(|e| e.provenance.instruction.clone().unwrap())
         .collect();
     assert_eq!(
         kept,
@@ -392,7 +392,7 @@ fn the_split_and_the_keys_come_from_the_recipe() {
     assert_eq!(report.new_episodes, 1);
     let manifest = Manifest::read(&out).unwrap().unwrap();
     assert_eq!(
-        manifest.episodes[0].instruction.as_deref(),
+        manifest.episodes[0].provenance.instruction.as_deref(),
         Some("put the cup in the sink 3")
     );
     // A key the features do not describe is named, and unknown recipe fields are refused.
@@ -451,7 +451,7 @@ fn sharded_ingest_and_merge_give_the_unsharded_dataset() {
             .unwrap()
             .episodes
             .iter()
-            .map(|e| e.episode_id.clone())
+            .map(|e| e.provenance.episode_id.clone())
             .collect()
     };
     assert_eq!(ids(&merged), ids(&whole));

@@ -146,7 +146,7 @@ fn a_bag_decodes_to_its_joint_positions_under_the_joint_names() {
     let manifest = Manifest::read(&out).unwrap().unwrap();
     assert_eq!(manifest.sources[0].format, SourceFormat::Rosbag1);
     assert_eq!(
-        manifest.episodes[0].instruction.as_deref(),
+        manifest.episodes[0].provenance.instruction.as_deref(),
         Some("put the apple in the bowl")
     );
 }

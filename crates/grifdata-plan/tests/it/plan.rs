@@ -18,7 +18,9 @@ use std::path::Path;
 
 use grifdata_format::rng::Rng;
 use grifdata_format::splits::{SplitTable, write_splits};
-use grifdata_format::{EpisodeRecord, ImageCodec, Manifest, SourceKind, SourceRange, sample};
+use grifdata_format::{
+    EpisodeProvenance, EpisodeRecord, ImageCodec, Manifest, SourceKind, SourceRange, sample,
+};
 use grifdata_plan::{
     GoalStrategy, Plan, PlanError, PlanOptions, build_epoch, make_pairs, make_plan, plan_dir,
     positive_classes, training_episodes,
@@ -40,14 +42,16 @@ fn random_manifest(
     let episodes = (0..n)
         .map(|i| EpisodeRecord {
             episode_index: i,
-            episode_id: format!("{i:016x}"),
-            source: 0,
-            range: SourceRange::Whole,
-            source_kind: SourceKind::Teleop,
-            scene_id: Some(format!("scene_{}", rng.below(scenes))),
-            instruction: (rng.unit() < labeled)
-                .then(|| tasks[rng.below(instructions) as usize].clone()),
-            instruction_variants: Vec::new(),
+            provenance: EpisodeProvenance {
+                episode_id: format!("{i:016x}"),
+                source: 0,
+                range: SourceRange::Whole,
+                source_kind: SourceKind::Teleop,
+                scene_id: Some(format!("scene_{}", rng.below(scenes))),
+                instruction: (rng.unit() < labeled)
+                    .then(|| tasks[rng.below(instructions) as usize].clone()),
+                instruction_variants: Vec::new(),
+            },
             length: 2 + rng.below(39),
         })
         .collect();

@@ -4,7 +4,7 @@
 #![allow(clippy::unwrap_used, reason = "tests fail loudly on unexpected errors")]
 
 use grifdata_format::splits::check_splits;
-use grifdata_format::{EpisodeRecord, Manifest, SourceKind, SourceRange};
+use grifdata_format::{EpisodeProvenance, EpisodeRecord, Manifest, SourceKind, SourceRange};
 use grifdata_split::{HoldoutBy, HoldoutSize, SplitError, SplitOptions, split};
 
 struct Lcg(u64);
@@ -25,13 +25,15 @@ fn episode(i: u64, rng: &mut Lcg, labeled_per_mille: u64) -> EpisodeRecord {
     let labeled = rng.below(1000) < labeled_per_mille;
     EpisodeRecord {
         episode_index: i,
-        episode_id: format!("{:016x}", i.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ 0xABCD),
-        source: 0,
-        range: SourceRange::Whole,
-        source_kind: SourceKind::Teleop,
-        scene_id: Some(format!("scene_{}", rng.below(9))),
-        instruction: labeled.then(|| format!("task {}", rng.below(40))),
-        instruction_variants: Vec::new(),
+        provenance: EpisodeProvenance {
+            episode_id: format!("{:016x}", i.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ 0xABCD),
+            source: 0,
+            range: SourceRange::Whole,
+            source_kind: SourceKind::Teleop,
+            scene_id: Some(format!("scene_{}", rng.below(9))),
+            instruction: labeled.then(|| format!("task {}", rng.below(40))),
+            instruction_variants: Vec::new(),
+        },
         length: 10,
     }
 }
@@ -66,7 +68,7 @@ fn random_datasets_always_give_nested_disjoint_exact_stratified_splits() {
         let labeled = m
             .episodes
             .iter()
-            .filter(|e| e.instruction.is_some())
+            .filter(|e| e.provenance.instruction.is_some())
             .count();
         if labeled < 2 {
             continue;
@@ -91,8 +93,10 @@ fn random_datasets_always_give_nested_disjoint_exact_stratified_splits() {
             // Every scene with at least two labeled episodes has one held out.
             let mut scenes = std::collections::BTreeMap::<String, (u64, u64)>::new();
             for (e, r) in m.episodes.iter().zip(&table.rows) {
-                if e.instruction.is_some() {
-                    let entry = scenes.entry(e.scene_id.clone().unwrap()).or_default();
+                if e.provenance.instruction.is_some() {
+                    let entry = scenes
+                        .entry(e.provenance.scene_id.clone().unwrap())
+                        .or_default();
                     entry.0 += 1;
                     entry.1 += u64::from(r.heldout);
                 }
@@ -111,8 +115,8 @@ fn random_datasets_always_give_nested_disjoint_exact_stratified_splits() {
                     .episodes
                     .iter()
                     .zip(&table.rows)
-                    .any(|(x, y)| x.scene_id == e.scene_id && y.heldout);
-                if e.instruction.is_some() {
+                    .any(|(x, y)| x.provenance.scene_id == e.provenance.scene_id && y.heldout);
+                if e.provenance.instruction.is_some() {
                     assert_eq!(r.heldout, scene_held, "case {case}");
                 }
             }
