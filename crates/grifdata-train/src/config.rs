@@ -1,4 +1,5 @@
-//! The shape of the two-tower model: grif-small's, or a CLIP checkpoint's ([`ClipShape`]).
+//! The shape of the two-tower model: grif-small's, or a CLIP checkpoint's ([`ClipShape`]);
+//! and what its image tower is shown ([`TaskInput`]).
 
 use serde::{Deserialize, Serialize};
 
@@ -89,4 +90,14 @@ impl ModelConfig {
     pub fn pixel_norm(&self) -> Option<([f32; 3], [f32; 3])> {
         self.clip.as_ref().map(|c| (c.pixel_mean, c.pixel_std))
     }
+}
+
+/// What the image tower sees.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TaskInput {
+    /// Start and goal images stacked (GRIF).
+    S0g,
+    /// The goal image only (the paper's No Start ablation).
+    G,
 }

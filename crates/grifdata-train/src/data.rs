@@ -11,7 +11,9 @@ use grifdata_format::Dataset;
 use grifdata_format::rng::Rng;
 use rayon::prelude::*;
 
+use crate::config::TaskInput;
 use crate::error::{Result, TrainError};
+use crate::model::ModelConfig;
 
 /// Decoded RGB frames keyed by (episode row, frame index).
 #[derive(Debug, Default)]
@@ -376,6 +378,60 @@ pub fn render_input(
             }
         }
     }
+}
+
+/// Renders the task input of a pair of `episode` (start frame `start`, goal frame `goal`) as
+/// the image tower of `config` takes it (`input`), under augmentation `aug`, into `out`.
+#[allow(clippy::too_many_arguments, reason = "shapes and outputs")]
+pub(crate) fn write_image_input(
+    frames: &FrameCache,
+    episode: u64,
+    start: u32,
+    goal: u32,
+    input: TaskInput,
+    config: &ModelConfig,
+    aug: &Augment,
+    out: &mut [f32],
+) -> Result<()> {
+    let (size, norm) = (config.image_size, config.pixel_norm());
+    let plane = 3 * size * size;
+    let get = |f: u32| {
+        frames.get(episode, f).ok_or_else(|| {
+            TrainError::Data(format!("frame {f} of episode {episode} was not loaded"))
+        })
+    };
+    match input {
+        TaskInput::S0g => {
+            render_input(
+                get(start)?,
+                frames.width,
+                frames.height,
+                size,
+                aug,
+                norm,
+                &mut out[..plane],
+            );
+            render_input(
+                get(goal)?,
+                frames.width,
+                frames.height,
+                size,
+                aug,
+                norm,
+                &mut out[plane..2 * plane],
+            );
+        }
+        TaskInput::G => render_input(
+            get(goal)?,
+            frames.width,
+            frames.height,
+            size,
+            aug,
+            norm,
+            &mut out[..plane],
+        ),
+    }
+    Ok(())
 }
 
 #[cfg(test)]

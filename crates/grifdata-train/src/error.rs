@@ -18,6 +18,18 @@ pub enum TrainError {
         /// The run directory.
         path: std::path::PathBuf,
     },
+    /// The run directory holds a run whose options (its `config.json`) differ from those it
+    /// is continued with.
+    #[error(
+        "{} holds a run with other options (differing: {fields}); continue it with the options of its config.json, or choose another run directory",
+        path.display()
+    )]
+    RunChanged {
+        /// The run directory.
+        path: std::path::PathBuf,
+        /// The options that differ, by name.
+        fields: String,
+    },
     /// An option value that cannot work.
     #[error("{0}")]
     Option(#[from] grifdata_format::BadOption),

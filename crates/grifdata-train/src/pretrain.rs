@@ -24,12 +24,13 @@ use serde::{Deserialize, Serialize};
 
 use crate::checkpoint;
 pub use crate::checkpoint::load_image_tower;
-use crate::data::{Augment, first_camera, load_frames};
+use crate::config::TaskInput;
+use crate::data::{Augment, first_camera, load_frames, write_image_input};
 use crate::error::{Result, TrainError, io};
 use crate::loss::info_nce;
 use crate::model::{Model, ModelConfig};
 use crate::optim::{AdamW, OptimConfig};
-use crate::run::{TaskInput, reopen_log, start_or_resume, write_image_input, write_json};
+use crate::run_dir::{RunDir, write_json};
 use crate::step::{add_grads, apply_update};
 
 /// Episodes per scene group of a pretraining batch.
@@ -58,6 +59,18 @@ pub struct PretrainOptions {
     /// change and not only what the scene looks like. Doubles the rows of a step.
     #[serde(default)]
     pub reversed_negatives: bool,
+}
+
+impl PretrainOptions {
+    /// Refuses options that cannot work (before anything is read or written).
+    pub(crate) fn check(&self) -> Result<()> {
+        if self.batch_size < 2 {
+            return Err(TrainError::Data(
+                "a contrastive batch needs at least 2 episodes".into(),
+            ));
+        }
+        Ok(())
+    }
 }
 
 impl Default for PretrainOptions {
@@ -189,18 +202,10 @@ pub fn pretrain(
     resume: bool,
     progress: &dyn Progress,
 ) -> Result<PretrainMetrics> {
-    if o.batch_size < 2 {
-        return Err(TrainError::Data(
-            "a contrastive batch needs at least 2 episodes".into(),
-        ));
-    }
-    std::fs::create_dir_all(out).map_err(io("create", out))?;
-    let ckpt = out.join("checkpoint.safetensors");
-    if ckpt.exists() && !resume {
-        return Err(TrainError::RunExists {
-            path: out.to_path_buf(),
-        });
-    }
+    o.check()?;
+    let run = RunDir::open(out, resume)?;
+    run.check_config(o)?;
+    let ckpt = run.checkpoint();
     let dataset = Dataset::open(root)?;
     let manifest = dataset
         .manifest
@@ -234,12 +239,11 @@ pub fn pretrain(
         weight_decay: o.weight_decay,
         clip_norm: 1.0,
     };
-    let (mut model, mut optim, start) = start_or_resume(&ckpt, resume, optim_config, || {
-        Ok(Model::new(config, o.seed))
-    })?;
-    write_json(&out.join("config.json"), o)?;
-    let log_path = out.join("log.jsonl");
-    let (mut log, kept) = reopen_log(&log_path, start)?;
+    let (mut model, mut optim, start) =
+        run.start_or_resume(optim_config, || Ok(Model::new(config, o.seed)))?;
+    run.write_config(o)?;
+    let log_path = run.file("log.jsonl");
+    let (mut log, kept) = run.reopen_log("log.jsonl", start)?;
     let mut recent: Vec<(f32, f64)> = kept
         .iter()
         .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
@@ -298,7 +302,7 @@ pub fn pretrain(
             checkpoint::save(&ckpt, &model, Some(&optim), done)?;
         }
     }
-    checkpoint::save(&out.join("pretrained.safetensors"), &model, None, o.steps)?;
+    checkpoint::save(&run.file("pretrained.safetensors"), &model, None, o.steps)?;
     let tail = &recent[recent.len().saturating_sub(20)..];
     let metrics = PretrainMetrics {
         options: o.clone(),
@@ -309,7 +313,7 @@ pub fn pretrain(
         final_view_top1: tail.iter().map(|t| t.1).sum::<f64>() / tail.len().max(1) as f64,
         train_s: started.elapsed().as_secs_f64(),
     };
-    write_json(&out.join("pretrain.json"), &metrics)?;
+    write_json(&run.file("pretrain.json"), &metrics)?;
     Ok(metrics)
 }
 

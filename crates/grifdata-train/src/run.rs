@@ -1,6 +1,8 @@
-//! `grifdata train` and `grifdata eval`: plan, tokenizer, frame cache, prefetching batch
-//! builder, the step loop with logging, checkpoints and periodic evaluation, and the
-//! held-out retrieval evaluation.
+//! `grifdata train` and `grifdata eval`: the options ([`TrainOptions`]), plan, tokenizer,
+//! frame cache, prefetching batch builder, the step loop with logging, checkpoints,
+//! periodic evaluation and validation, and re-evaluating a finished run ([`evaluate_run`]).
+//! The run directory is a `RunDir` (`run_dir`); the held-out evaluation is
+//! [`crate::heldout`]'s.
 
 use std::collections::{HashMap, HashSet};
 use std::io::Write;
@@ -8,30 +10,22 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use grifdata_format::rng::Rng;
-use grifdata_format::splits::read_splits;
-use grifdata_format::{Dataset, Manifest, Progress};
+use grifdata_format::{BadOption, Dataset, Progress};
 use grifdata_plan::{Plan, PlanError, PlanOptions, make_plan};
 use serde::{Deserialize, Serialize};
 
 use crate::checkpoint;
-use crate::data::{Augment, FrameCache, first_camera, load_frames, render_input};
+pub use crate::config::TaskInput;
+use crate::data::{Augment, first_camera, load_frames, write_image_input};
 use crate::error::{Result, TrainError, io};
-use crate::eval::{Retrieval, retrieval};
-use crate::loss::normalize_rows;
+use crate::eval::Retrieval;
+use crate::heldout::{HeldOut, evaluate, heldout_set, validation_set};
 use crate::model::{Dropout, Model, ModelConfig};
-use crate::optim::{AdamW, OptimConfig};
+use crate::optim::OptimConfig;
+pub use crate::run_dir::write_json;
+use crate::run_dir::{RunDir, read_config};
 use crate::step::{StepBatch, train_step};
-use crate::tokenize::TextTokenizer;
-
-/// What the image tower sees.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum TaskInput {
-    /// Start and goal images stacked (GRIF).
-    S0g,
-    /// The goal image only (the paper's No Start ablation).
-    G,
-}
+use crate::tokenize::{TextTokenizer, dataset_tokenizer, pick_text, trim_tokens};
 
 /// Options of a training run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -129,6 +123,37 @@ impl TrainOptions {
         crate::data::augment_ranges(self.augment_strength)
     }
 
+    /// Refuses options that cannot work (before anything is read or written).
+    pub(crate) fn check(&self) -> Result<()> {
+        if let Some(rate) = self.paraphrase_rate
+            && !(0.0..=1.0).contains(&rate)
+        {
+            return Err(BadOption::new(
+                "paraphrase_rate",
+                rate,
+                "outside [0, 1]: it is the chance that a sample shows a paraphrase",
+            )
+            .into());
+        }
+        if !(self.augment_strength > 0.0 && self.augment_strength <= 4.0) {
+            return Err(BadOption::new(
+                "augment_strength",
+                self.augment_strength,
+                "use a scale in (0, 4]: 1 is the default ranges, 4 already crops to a quarter of the area",
+            )
+            .into());
+        }
+        if !(0.0..0.9).contains(&self.text_dropout) {
+            return Err(BadOption::new(
+                "text_dropout",
+                self.text_dropout,
+                "use a chance in [0, 0.9): 0 is no dropout, 0.1 zeroes one component in ten",
+            )
+            .into());
+        }
+        Ok(())
+    }
+
     /// Defaults for `budget`.
     #[must_use]
     pub fn new(budget: u64) -> Self {
@@ -222,281 +247,6 @@ pub struct Metrics {
     pub stopped_early: bool,
 }
 
-/// The held-out evaluation set: one (first frame, final frame, instruction) per episode.
-#[derive(Debug, Clone, Default)]
-pub struct HeldOut {
-    /// (episode row, final frame index).
-    pub episodes: Vec<(u64, u32)>,
-    /// Instruction per episode.
-    pub instructions: Vec<String>,
-    /// Scene per episode.
-    pub scenes: Vec<String>,
-}
-
-impl HeldOut {
-    /// The (episode row, frame) keys evaluation needs: first and final frames.
-    pub fn frames(&self) -> impl Iterator<Item = (u64, u32)> + '_ {
-        self.episodes
-            .iter()
-            .flat_map(|(e, last)| [(*e, 0), (*e, *last)])
-    }
-}
-
-/// Reads the held-out set of the dataset's split.
-pub fn heldout_set(root: &Path) -> Result<HeldOut> {
-    let manifest = Manifest::read(root)?
-        .ok_or_else(|| TrainError::Data(format!("{} has no grifdata manifest", root.display())))?;
-    let split = read_splits(root)?.ok_or_else(|| {
-        TrainError::Data(format!(
-            "{} has no split; run `grifdata split` first",
-            root.display()
-        ))
-    })?;
-    let mut h = HeldOut::default();
-    for row in split.rows.iter().filter(|r| r.heldout) {
-        let e = manifest
-            .episodes
-            .get(row.episode_index as usize)
-            .filter(|e| e.provenance.episode_id == row.episode_id)
-            .ok_or_else(|| {
-                TrainError::Data(
-                    "the split does not match the dataset (it changed since); split it again"
-                        .into(),
-                )
-            })?;
-        let Some(instruction) = &e.provenance.instruction else {
-            continue;
-        };
-        if e.length < 2 {
-            continue;
-        }
-        h.episodes.push((e.episode_index, (e.length - 1) as u32));
-        h.instructions.push(instruction.clone());
-        h.scenes
-            .push(e.provenance.scene_id.clone().unwrap_or_default());
-    }
-    if h.episodes.len() < 2 {
-        return Err(TrainError::Data(format!(
-            "the held-out set has {} usable episodes; retrieval needs at least 2: split again holding out more",
-            h.episodes.len()
-        )));
-    }
-    Ok(h)
-}
-
-/// The validation set of a run: a seeded `share` of the episodes its training pairs come
-/// from (at least 2 when there are 4 or more), one (first frame, final frame,
-/// instruction) per episode, as the held-out set is built. The pairs of these episodes are
-/// not trained on.
-pub fn validation_set(
-    manifest: &Manifest,
-    plan: &Plan,
-    tasks: &[String],
-    share: f64,
-    seed: u64,
-) -> Result<HeldOut> {
-    let mut h = HeldOut::default();
-    if share <= 0.0 {
-        return Ok(h);
-    }
-    let mut task_of: std::collections::BTreeMap<u64, u64> = std::collections::BTreeMap::new();
-    for p in &plan.pairs {
-        task_of.entry(p.episode_index).or_insert(p.task_index);
-    }
-    let mut episodes: Vec<u64> = task_of.keys().copied().collect();
-    if episodes.len() < 4 {
-        return Ok(h);
-    }
-    #[allow(
-        clippy::cast_possible_truncation,
-        clippy::cast_sign_loss,
-        clippy::cast_precision_loss,
-        reason = "a share of an episode count"
-    )]
-    let take = ((episodes.len() as f64 * share.min(0.5)).round() as usize).max(2);
-    Rng::new(seed, 0x5641_4C49_4441_5445).shuffle(&mut episodes);
-    episodes.truncate(take);
-    episodes.sort_unstable();
-    for e in episodes {
-        let Some(record) = manifest.episodes.get(e as usize).filter(|r| r.length >= 2) else {
-            continue;
-        };
-        h.episodes.push((e, (record.length - 1) as u32));
-        h.instructions.push(tasks[task_of[&e] as usize].clone());
-        h.scenes
-            .push(record.provenance.scene_id.clone().unwrap_or_default());
-    }
-    Ok(h)
-}
-
-#[allow(clippy::too_many_arguments, reason = "shapes and outputs")]
-pub(crate) fn write_image_input(
-    frames: &FrameCache,
-    episode: u64,
-    start: u32,
-    goal: u32,
-    input: TaskInput,
-    config: &ModelConfig,
-    aug: &Augment,
-    out: &mut [f32],
-) -> Result<()> {
-    let (size, norm) = (config.image_size, config.pixel_norm());
-    let plane = 3 * size * size;
-    let get = |f: u32| {
-        frames.get(episode, f).ok_or_else(|| {
-            TrainError::Data(format!("frame {f} of episode {episode} was not loaded"))
-        })
-    };
-    match input {
-        TaskInput::S0g => {
-            render_input(
-                get(start)?,
-                frames.width,
-                frames.height,
-                size,
-                aug,
-                norm,
-                &mut out[..plane],
-            );
-            render_input(
-                get(goal)?,
-                frames.width,
-                frames.height,
-                size,
-                aug,
-                norm,
-                &mut out[plane..2 * plane],
-            );
-        }
-        TaskInput::G => render_input(
-            get(goal)?,
-            frames.width,
-            frames.height,
-            size,
-            aug,
-            norm,
-            &mut out[..plane],
-        ),
-    }
-    Ok(())
-}
-
-/// grif-small's tokenizer, trained on the training tasks' instructions and their
-/// paraphrases, in task order.
-pub(crate) fn dataset_tokenizer(
-    tasks: &[String],
-    train_tasks: &HashSet<u64>,
-    variants: &HashMap<u64, Vec<String>>,
-    vocab: usize,
-) -> Result<TextTokenizer> {
-    let mut corpus: Vec<String> = Vec::new();
-    let mut sorted: Vec<u64> = train_tasks.iter().copied().collect();
-    sorted.sort_unstable();
-    for t in &sorted {
-        corpus.push(tasks[*t as usize].clone());
-        corpus.extend(variants.get(t).cloned().unwrap_or_default());
-    }
-    TextTokenizer::train(&corpus, vocab, 16)
-}
-
-/// The text a sample shows: the original or one of its paraphrases, uniformly over all of
-/// them when `rate` is `None`, else a paraphrase with chance `rate`.
-pub(crate) fn pick_text<'a>(
-    original: &'a str,
-    variants: &'a [String],
-    rate: Option<f64>,
-    rng: &mut Rng,
-) -> &'a str {
-    if variants.is_empty() {
-        return original;
-    }
-    match rate {
-        None => {
-            let pick = rng.below(variants.len() as u64 + 1) as usize;
-            if pick == 0 {
-                original
-            } else {
-                &variants[pick - 1]
-            }
-        }
-        Some(rate) if rng.unit() < rate => &variants[rng.below(variants.len() as u64) as usize],
-        Some(_) => original,
-    }
-}
-
-/// Cuts `batch x max_len` token rows to the longest real length in the batch (padding
-/// columns only: results are unchanged, the text tower does less work).
-pub(crate) fn trim_tokens(tokens: &mut Vec<u32>, lens: &[usize], max_len: usize) {
-    let l = lens.iter().copied().max().unwrap_or(1).clamp(1, max_len);
-    if l == max_len {
-        return;
-    }
-    let rows = lens.len();
-    let mut out = Vec::with_capacity(rows * l);
-    for r in 0..rows {
-        out.extend_from_slice(&tokens[r * max_len..r * max_len + l]);
-    }
-    *tokens = out;
-}
-
-/// Embeds the held-out set and scores retrieval in batches of 256 and 64.
-pub fn evaluate(
-    model: &Model,
-    tokenizer: &TextTokenizer,
-    frames: &FrameCache,
-    heldout: &HeldOut,
-    input: TaskInput,
-) -> Result<(Retrieval, Retrieval)> {
-    let c = &model.config;
-    let per = c.in_channels * c.image_size * c.image_size;
-    let n = heldout.episodes.len();
-    let mut image = Vec::with_capacity(n * c.embed);
-    let mut text = Vec::with_capacity(n * c.embed);
-    for chunk in (0..n).collect::<Vec<_>>().chunks(256) {
-        let mut images = vec![0.0; chunk.len() * per];
-        let mut tokens = Vec::new();
-        let mut lens = Vec::new();
-        for (k, &i) in chunk.iter().enumerate() {
-            let (e, last) = heldout.episodes[i];
-            write_image_input(
-                frames,
-                e,
-                0,
-                last,
-                input,
-                c,
-                &Augment::NONE,
-                &mut images[k * per..(k + 1) * per],
-            )?;
-            let (ids, len) = tokenizer.encode(&heldout.instructions[i])?;
-            tokens.extend(ids);
-            lens.push(len);
-        }
-        trim_tokens(&mut tokens, &lens, c.max_len);
-        image.extend(model.image_forward(&images, chunk.len(), false).0);
-        text.extend(
-            model
-                .text_forward_keep(&tokens, &lens, chunk.len(), false)
-                .0,
-        );
-    }
-    normalize_rows(&mut image, c.embed);
-    normalize_rows(&mut text, c.embed);
-    let mut ids: HashMap<&str, u32> = HashMap::new();
-    let classes: Vec<u32> = heldout
-        .instructions
-        .iter()
-        .map(|s| {
-            let next = ids.len() as u32;
-            *ids.entry(s.as_str()).or_insert(next)
-        })
-        .collect();
-    Ok((
-        retrieval(&text, &image, c.embed, &classes, &heldout.scenes, 256),
-        retrieval(&text, &image, c.embed, &classes, &heldout.scenes, 64),
-    ))
-}
-
 /// Makes or reuses the plan for the run; returns it with the run's step count (from
 /// `epochs` when given) and the plan's batches per epoch.
 pub(crate) fn ensure_plan(
@@ -542,19 +292,6 @@ pub(crate) fn ensure_plan(
     Ok((Plan::open(root, o.budget, o.seed)?, steps, per_epoch))
 }
 
-/// Where a run's files are.
-#[derive(Debug, Clone)]
-pub struct RunPaths {
-    /// The directory.
-    pub dir: PathBuf,
-}
-
-impl RunPaths {
-    fn file(&self, name: &str) -> PathBuf {
-        self.dir.join(name)
-    }
-}
-
 /// `run.json`: what the run cost (not deterministic, so kept out of `metrics.json`).
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct RunInfo {
@@ -591,46 +328,14 @@ pub fn train(
     progress: &dyn Progress,
 ) -> Result<Metrics> {
     let started = Instant::now();
-    if let Some(rate) = o.paraphrase_rate
-        && !(0.0..=1.0).contains(&rate)
-    {
-        return Err(grifdata_format::BadOption::new(
-            "paraphrase_rate",
-            rate,
-            "outside [0, 1]: it is the chance that a sample shows a paraphrase",
-        )
-        .into());
-    }
-    if !(o.augment_strength > 0.0 && o.augment_strength <= 4.0) {
-        return Err(grifdata_format::BadOption::new(
-            "augment_strength",
-            o.augment_strength,
-            "use a scale in (0, 4]: 1 is the default ranges, 4 already crops to a quarter of the area",
-        )
-        .into());
-    }
-    if !(0.0..0.9).contains(&o.text_dropout) {
-        return Err(grifdata_format::BadOption::new(
-            "text_dropout",
-            o.text_dropout,
-            "use a chance in [0, 0.9): 0 is no dropout, 0.1 zeroes one component in ten",
-        )
-        .into());
-    }
-    let paths = RunPaths {
-        dir: out.to_path_buf(),
-    };
-    std::fs::create_dir_all(out).map_err(io("create", out))?;
-    let ckpt = paths.file("checkpoint.safetensors");
-    if ckpt.exists() && !resume {
-        return Err(TrainError::RunExists {
-            path: out.to_path_buf(),
-        });
-    }
+    o.check()?;
+    let run = RunDir::open(out, resume)?;
+    let ckpt = run.checkpoint();
     let dataset = Dataset::open(root)?;
     let (plan, steps, per_epoch) = ensure_plan(root, o, progress)?;
     let resolved = TrainOptions { steps, ..o.clone() };
     let o = &resolved;
+    run.check_config(o)?;
     let heldout = heldout_set(root)?;
     let tasks = &dataset.tasks;
     let validation = match &dataset.manifest {
@@ -659,7 +364,7 @@ pub fn train(
     }
     let train_tasks: HashSet<u64> = plan.pairs.iter().map(|p| p.task_index).collect();
     progress.stage("training the tokenizer", 0);
-    let tok_path = paths.file("tokenizer.json");
+    let tok_path = run.file("tokenizer.json");
     let in_channels = if o.task_input == TaskInput::S0g { 6 } else { 3 };
     let clip_config = o
         .clip
@@ -667,7 +372,7 @@ pub fn train(
         .map(|dir| crate::clip::clip_config(dir, in_channels))
         .transpose()?;
     let max_len = clip_config.as_ref().map_or(16, |c| c.max_len);
-    let tokenizer = if resume && tok_path.exists() {
+    let tokenizer = if run.resume() && tok_path.exists() {
         TextTokenizer::load(&tok_path, max_len)?
     } else if let Some(dir) = &o.clip {
         let t = TextTokenizer::load(&crate::clip::clip_tokenizer(dir)?, max_len)?;
@@ -704,7 +409,7 @@ pub fn train(
         weight_decay: o.weight_decay,
         clip_norm: 1.0,
     };
-    let (mut model, mut optim, start) = start_or_resume(&ckpt, resume, optim_config, || {
+    let (mut model, mut optim, start) = run.start_or_resume(optim_config, || {
         let mut m = match &o.clip {
             Some(dir) => Model::from_clip_config(dir, config)?,
             None => Model::new(config, o.seed),
@@ -715,13 +420,13 @@ pub fn train(
         Ok(m)
     })?;
     let cfg_text = serde_json::to_string_pretty(o).unwrap_or_default();
-    std::fs::write(paths.file("config.json"), cfg_text)
-        .map_err(io("write", &paths.file("config.json")))?;
+    std::fs::write(run.file("config.json"), cfg_text)
+        .map_err(io("write", &run.file("config.json")))?;
     // Logs keep only the steps before the resume point.
-    let keep_before = |name: &str| reopen_log(&paths.file(name), start).map(|(f, _)| f);
+    let keep_before = |name: &str| run.reopen_log(name, start).map(|(f, _)| f);
     // The loss of the last step before the resume point: the final loss of a finished run
     // that is resumed (and trains nothing more) stays what it was.
-    let resumed_loss = std::fs::read_to_string(paths.file("log.jsonl"))
+    let resumed_loss = std::fs::read_to_string(run.file("log.jsonl"))
         .unwrap_or_default()
         .lines()
         .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
@@ -731,7 +436,7 @@ pub fn train(
     // The validation record before the resume point: the best score and step so far, and
     // how many evaluations since it.
     let mut select = Selection::from_step(o.min_steps);
-    for v in std::fs::read_to_string(paths.file("evals.jsonl"))
+    for v in std::fs::read_to_string(run.file("evals.jsonl"))
         .unwrap_or_default()
         .lines()
         .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
@@ -743,7 +448,7 @@ pub fn train(
     }
     let mut log = keep_before("log.jsonl")?;
     let mut evals = keep_before("evals.jsonl")?;
-    let best_path = paths.file("best.safetensors");
+    let best_path = run.file("best.safetensors");
     let prepare_s = started.elapsed().as_secs_f64();
     let stopped_before = !validation.episodes.is_empty() && select.exhausted(o.patience);
 
@@ -862,7 +567,7 @@ pub fn train(
                 "step": step, "loss": s.loss, "temperature": temperature, "lr": crate::optim::learning_rate(&optim.config, step),
                 "grad_norm": s.grad_norm, "batch": batch.len(), "step_ms": ms, "data_wait_ms": waited,
             });
-            writeln!(log, "{line}").map_err(io("write", &paths.file("log.jsonl")))?;
+            writeln!(log, "{line}").map_err(io("write", &run.file("log.jsonl")))?;
             progress.set_done(step + 1);
             progress.status(&format!(
                 "loss {:.3} temp {temperature:.3} {sps:.0} samples/s",
@@ -872,7 +577,7 @@ pub fn train(
             if o.eval_every > 0 && done % o.eval_every == 0 && done < o.steps {
                 let (r256, _) = evaluate(&model, tokenizer, frames, &heldout, o.task_input)?;
                 let line = serde_json::json!({"step": step, "text_to_transition_top5": r256.text_to_transition_top5, "text_to_transition_top1": r256.text_to_transition_top1});
-                writeln!(evals, "{line}").map_err(io("write", &paths.file("evals.jsonl")))?;
+                writeln!(evals, "{line}").map_err(io("write", &run.file("evals.jsonl")))?;
                 progress.line(&format!(
                     "step {done}: held-out top-5 text->transition {:.1}%",
                     100.0 * r256.text_to_transition_top5
@@ -886,7 +591,7 @@ pub fn train(
                     checkpoint::save(&best_path, &model, None, done)?;
                 }
                 let line = serde_json::json!({"step": step, "validation_top5": score, "validation_top1": v.text_to_transition_top1, "best_step": select.best_step});
-                writeln!(evals, "{line}").map_err(io("write", &paths.file("evals.jsonl")))?;
+                writeln!(evals, "{line}").map_err(io("write", &run.file("evals.jsonl")))?;
                 stop = select.exhausted(o.patience);
                 if stop {
                     progress.line(&format!(
@@ -943,10 +648,10 @@ pub fn train(
         validation_top5: (!validation.episodes.is_empty()).then_some(select.best_score),
         stopped_early,
     };
-    write_json(&paths.file("metrics.json"), &metrics)?;
+    write_json(&run.file("metrics.json"), &metrics)?;
     let trained = (o.steps - start).max(1) as f64;
     write_json(
-        &paths.file("run.json"),
+        &run.file("run.json"),
         &RunInfo {
             options: o.clone(),
             threads: rayon::current_num_threads(),
@@ -959,50 +664,6 @@ pub fn train(
         },
     )?;
     Ok(metrics)
-}
-
-/// The model, optimizer and first step of a run: the checkpoint's when resuming one that
-/// exists (with its optimizer state, or a fresh optimizer when it has none), else
-/// `fresh()` with a fresh optimizer at step 0.
-pub(crate) fn start_or_resume(
-    ckpt: &Path,
-    resume: bool,
-    optim_config: OptimConfig,
-    fresh: impl FnOnce() -> Result<Model>,
-) -> Result<(Model, AdamW, u64)> {
-    let sizes = |m: &Model| m.params.iter().map(|t| t.data.len()).collect::<Vec<_>>();
-    if resume && ckpt.exists() {
-        let l = checkpoint::load(ckpt)?;
-        let optim = l
-            .optim
-            .unwrap_or_else(|| AdamW::new(optim_config, &sizes(&l.model)));
-        return Ok((l.model, optim, l.step));
-    }
-    let m = fresh()?;
-    let optim = AdamW::new(optim_config, &sizes(&m));
-    Ok((m, optim, 0))
-}
-
-/// Opens a run's JSON-lines log for writing with only its lines of steps before `start`
-/// (a resumed run writes again what came after its checkpoint); returns the file and the
-/// kept lines.
-pub(crate) fn reopen_log(path: &Path, start: u64) -> Result<(std::fs::File, Vec<String>)> {
-    let kept: Vec<String> = std::fs::read_to_string(path)
-        .unwrap_or_default()
-        .lines()
-        .filter(|l| {
-            serde_json::from_str::<serde_json::Value>(l)
-                .ok()
-                .and_then(|v| v["step"].as_u64())
-                .is_some_and(|s| s < start)
-        })
-        .map(str::to_owned)
-        .collect();
-    let mut f = std::fs::File::create(path).map_err(io("create", path))?;
-    for l in &kept {
-        writeln!(f, "{l}").map_err(io("write", path))?;
-    }
-    Ok((f, kept))
 }
 
 /// Checkpoint selection on the validation set: the best score, its step, and how many
@@ -1051,21 +712,9 @@ impl Selection {
     }
 }
 
-/// Writes pretty JSON atomically.
-pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
-    let mut text = serde_json::to_string_pretty(value).unwrap_or_default();
-    text.push('\n');
-    let tmp = path.with_extension("json.tmp");
-    std::fs::write(&tmp, text).map_err(io("write", &tmp))?;
-    std::fs::rename(&tmp, path).map_err(io("rename", &tmp))
-}
-
 /// Re-evaluates the checkpoint in `run_dir` on the held-out set of the dataset at `root`.
 pub fn evaluate_run(run_dir: &Path, root: &Path) -> Result<(Retrieval, Retrieval, TrainOptions)> {
-    let cfg_path = run_dir.join("config.json");
-    let text = std::fs::read_to_string(&cfg_path).map_err(io("read", &cfg_path))?;
-    let o: TrainOptions = serde_json::from_str(&text)
-        .map_err(|e| TrainError::Data(format!("{}: {e}", cfg_path.display())))?;
+    let o: TrainOptions = read_config(run_dir)?;
     let loaded = checkpoint::load(&run_dir.join("checkpoint.safetensors"))?;
     let tokenizer =
         TextTokenizer::load(&run_dir.join("tokenizer.json"), loaded.model.config.max_len)?;

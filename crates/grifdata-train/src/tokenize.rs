@@ -5,8 +5,15 @@
 //! instead of `[UNK]`), then whole words by frequency, ties by spelling. The crate's own
 //! trainer assigns ids to equally frequent tokens in hash order, which made two runs with the
 //! same seed differ; this construction is deterministic.
+//!
+//! Beside it, what the trainers do with text: a run's tokenizer from its training tasks
+//! (`dataset_tokenizer`), the text a sample shows (`pick_text`: the instruction or one of
+//! its paraphrases), and a batch's token rows cut to its longest (`trim_tokens`).
 
+use std::collections::{HashMap, HashSet};
 use std::path::Path;
+
+use grifdata_format::rng::Rng;
 
 use tokenizers::models::wordpiece::WordPiece;
 use tokenizers::normalizers::bert::BertNormalizer;
@@ -152,6 +159,64 @@ fn words(text: &str) -> Vec<String> {
         out.push(word);
     }
     out
+}
+
+/// grif-small's tokenizer, trained on the training tasks' instructions and their
+/// paraphrases, in task order.
+pub(crate) fn dataset_tokenizer(
+    tasks: &[String],
+    train_tasks: &HashSet<u64>,
+    variants: &HashMap<u64, Vec<String>>,
+    vocab: usize,
+) -> Result<TextTokenizer> {
+    let mut corpus: Vec<String> = Vec::new();
+    let mut sorted: Vec<u64> = train_tasks.iter().copied().collect();
+    sorted.sort_unstable();
+    for t in &sorted {
+        corpus.push(tasks[*t as usize].clone());
+        corpus.extend(variants.get(t).cloned().unwrap_or_default());
+    }
+    TextTokenizer::train(&corpus, vocab, 16)
+}
+
+/// The text a sample shows: the original or one of its paraphrases, uniformly over all of
+/// them when `rate` is `None`, else a paraphrase with chance `rate`.
+pub(crate) fn pick_text<'a>(
+    original: &'a str,
+    variants: &'a [String],
+    rate: Option<f64>,
+    rng: &mut Rng,
+) -> &'a str {
+    if variants.is_empty() {
+        return original;
+    }
+    match rate {
+        None => {
+            let pick = rng.below(variants.len() as u64 + 1) as usize;
+            if pick == 0 {
+                original
+            } else {
+                &variants[pick - 1]
+            }
+        }
+        Some(rate) if rng.unit() < rate => &variants[rng.below(variants.len() as u64) as usize],
+        Some(_) => original,
+    }
+}
+
+/// Cuts `batch x max_len` token rows to the longest real length in the batch (padding
+/// columns only: results are unchanged, the text tower does less work).
+pub(crate) fn trim_tokens(tokens: &mut Vec<u32>, lens: &[usize], max_len: usize) {
+    let l = lens.iter().copied().max().unwrap_or(1).clamp(1, max_len);
+    if l == max_len {
+        return;
+    }
+    let rows = lens.len();
+    let mut out = Vec::with_capacity(rows * l);
+    for r in 0..rows {
+        out.extend_from_slice(&tokens[r * max_len..r * max_len + l]);
+    }
+    *tokens = out;
 }
 
 #[cfg(test)]

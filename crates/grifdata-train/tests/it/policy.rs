@@ -121,6 +121,14 @@ fn a_policy_run_repeats_and_resumes_to_the_same_weights() {
         matches!(err, grifdata_train::TrainError::RunExists { .. }),
         "{err}"
     );
+    // Continuing it with other options is refused, naming them.
+    let mut other = o.clone();
+    other.lr = 1e-2;
+    let err = train_policy(&root, &dir.path().join("a"), &other, true, &()).unwrap_err();
+    assert!(
+        matches!(&err, grifdata_train::TrainError::RunChanged { fields, .. } if fields == "lr"),
+        "{err}"
+    );
     // Killed after step 45 (last checkpoint 40): resuming ends on the same weights and log.
     let crashed = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
         train_policy(

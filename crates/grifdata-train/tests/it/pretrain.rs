@@ -67,6 +67,16 @@ fn pretraining_tells_episodes_apart_repeats_resumes_and_starts_an_alignment() {
         matches!(err, grifdata_train::TrainError::RunExists { .. }),
         "{err}"
     );
+    // Continuing it with other options is refused, naming them.
+    let other = PretrainOptions {
+        lr: 1e-2,
+        ..o.clone()
+    };
+    let err = pretrain(&root, &dir.path().join("a"), &other, true, &()).unwrap_err();
+    assert!(
+        matches!(&err, grifdata_train::TrainError::RunChanged { fields, .. } if fields == "lr"),
+        "{err}"
+    );
 
     // Killed after step 30 (last checkpoint 20): resuming ends on the same weights.
     let crashed = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {

@@ -103,6 +103,16 @@ fn a_short_run_beats_chance_repeats_exactly_and_resumes() {
         matches!(err, grifdata_train::TrainError::RunExists { .. }),
         "{err}"
     );
+    // Continuing it with other options is refused, naming them.
+    let other = TrainOptions {
+        lr: 1e-2,
+        ..o.clone()
+    };
+    let err = train(&root, &dir.path().join("a"), &other, true, &()).unwrap_err();
+    assert!(
+        matches!(&err, grifdata_train::TrainError::RunChanged { fields, .. } if fields == "lr"),
+        "{err}"
+    );
     let again = train(&root, &dir.path().join("a"), &o, true, &()).unwrap();
     assert_eq!(again.retrieval_256, a.retrieval_256);
     assert_eq!(
