@@ -718,6 +718,12 @@ pub struct TrainPolicyArgs {
     /// Keep the towers from --align-run fixed; train the policy alone (no alignment loss).
     #[arg(long)]
     pub freeze_towers: bool,
+    /// Keep the policy and the image tower of --init-run fixed; train the text tower alone,
+    /// by language BC through the fixed policy and by the alignment to the fixed h(s0, g).
+    /// GRIF's transfer step on a goal policy trained once (GCBC): f learns to say what the
+    /// policy already follows.
+    #[arg(long, requires = "init_run")]
+    pub freeze_policy: bool,
     /// Weight of the alignment loss in the GRIF objective (0 turns it off).
     #[arg(long, default_value_t = 1.0)]
     pub align_weight: f32,

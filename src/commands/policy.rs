@@ -41,6 +41,7 @@ pub fn train(args: &TrainPolicyArgs, quiet: bool) -> anyhow::Result<Outcome> {
     o.lr = args.lr;
     o.align_run.clone_from(&args.align_run);
     o.freeze_towers = args.freeze_towers;
+    o.freeze_policy = args.freeze_policy;
     o.align_weight = args.align_weight;
     o.augment = !args.no_augment;
     o.readout = match args.readout {

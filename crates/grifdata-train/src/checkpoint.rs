@@ -15,13 +15,14 @@ fn bytes(v: &[f32]) -> Vec<u8> {
     v.iter().flat_map(|x| x.to_le_bytes()).collect()
 }
 
-/// Writes `tensors` under their names (and the moments of `optim`, an optimizer over the
-/// leading tensors in the same order: all of them, or the first few when the rest are
-/// frozen) with `meta` and the step in the metadata, to a temporary file renamed into place.
+/// Writes `tensors` under their names (and, with `optim`, the optimizer's moments of the
+/// tensors it updates, in its order: all of them, or those not frozen, which
+/// [`Stored::fill`] finds again by their stored moments) with `meta` and the step in the
+/// metadata, to a temporary file renamed into place.
 pub(crate) fn save_tensors(
     path: &Path,
     tensors: &[&Tensor],
-    optim: Option<&AdamW>,
+    optim: Option<(&AdamW, &[&Tensor])>,
     step: u64,
     mut meta: HashMap<String, String>,
 ) -> Result<()> {
@@ -29,8 +30,16 @@ pub(crate) fn save_tensors(
         .iter()
         .map(|t| (t.name.clone(), t.shape.clone(), bytes(&t.data)))
         .collect();
-    if let Some(o) = optim {
-        for (i, t) in tensors.iter().enumerate().take(o.m.len()) {
+    let optim = optim.map(|(o, optimized)| {
+        debug_assert_eq!(
+            o.m.len(),
+            optimized.len(),
+            "one moment pair per optimized tensor"
+        );
+        (o, optimized)
+    });
+    if let Some((o, optimized)) = optim {
+        for (i, t) in optimized.iter().enumerate() {
             owned.push((
                 format!("adam.m.{}", t.name),
                 t.shape.clone(),
@@ -56,7 +65,7 @@ pub(crate) fn save_tensors(
         })
         .collect::<Result<_>>()?;
     meta.insert("step".to_owned(), step.to_string());
-    if let Some(o) = optim {
+    if let Some((o, _)) = optim {
         meta.insert(
             "optim_config".to_owned(),
             serde_json::to_string(&o.config).unwrap_or_default(),
@@ -150,13 +159,15 @@ impl Stored {
         else {
             return Ok(None);
         };
-        let optimized = tensors
+        // The optimized tensors are those stored with moments, in the list's order.
+        let optimized: Vec<&Tensor> = tensors
             .iter()
-            .take_while(|t| stored.tensor(&format!("adam.m.{}", t.name)).is_ok())
-            .count();
-        let sizes: Vec<usize> = tensors[..optimized].iter().map(|t| t.data.len()).collect();
+            .filter(|t| stored.tensor(&format!("adam.m.{}", t.name)).is_ok())
+            .map(|t| &**t)
+            .collect();
+        let sizes: Vec<usize> = optimized.iter().map(|t| t.data.len()).collect();
         let mut o = AdamW::new(oc, &sizes);
-        for (i, t) in tensors[..optimized].iter().enumerate() {
+        for (i, t) in optimized.iter().enumerate() {
             o.m[i] = self.read(&stored, &format!("adam.m.{}", t.name), &t.shape)?;
             o.v[i] = self.read(&stored, &format!("adam.v.{}", t.name), &t.shape)?;
         }
@@ -176,7 +187,7 @@ pub fn save(path: &Path, model: &Model, optim: Option<&AdamW>, step: u64) -> Res
         serde_json::to_string(&model.config).unwrap_or_default(),
     )]);
     let tensors: Vec<&Tensor> = model.params.iter().collect();
-    save_tensors(path, &tensors, optim, step, meta)
+    save_tensors(path, &tensors, optim.map(|o| (o, &tensors[..])), step, meta)
 }
 
 /// A loaded checkpoint.

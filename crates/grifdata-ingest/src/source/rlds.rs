@@ -1344,7 +1344,7 @@ mod tests {
         out
     }
 
-    fn read_all(bytes: &[u8]) -> Vec<Result<(u64, u64), String>> {
+    fn read_all(bytes: &[u8]) -> Vec<Result<(u64, u64), FramingError>> {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("shard");
         std::fs::write(&path, bytes).unwrap();
@@ -1354,9 +1354,9 @@ mod tests {
             match records.next() {
                 Ok(None) => return out,
                 Ok(Some(span)) => out.push(Ok(span)),
-                Err(e @ FramingError::DataCrc { .. }) => out.push(Err(e.to_string())),
+                Err(e @ FramingError::DataCrc { .. }) => out.push(Err(e)),
                 Err(e) => {
-                    out.push(Err(e.to_string()));
+                    out.push(Err(e));
                     return out;
                 }
             }
@@ -1368,33 +1368,46 @@ mod tests {
         let mut bytes = record(b"first");
         bytes.extend(record(b"second"));
         bytes.extend(record(b"third"));
-        assert_eq!(read_all(&bytes), [Ok((0, 21)), Ok((21, 43)), Ok((43, 64))]);
+        let spans = |v: &[Result<(u64, u64), FramingError>]| -> Vec<Option<(u64, u64)>> {
+            v.iter().map(|r| r.as_ref().ok().copied()).collect()
+        };
+        let whole = read_all(&bytes);
+        assert_eq!(
+            spans(&whole),
+            [Some((0, 21)), Some((21, 43)), Some((43, 64))]
+        );
         // A flipped data byte: that record is reported, the next one is read.
         let mut data = bytes.clone();
         data[21 + 12] ^= 1;
+        let read = read_all(&data);
+        assert_eq!(spans(&read), [Some((0, 21)), None, Some((43, 64))]);
+        assert!(
+            matches!(read[1], Err(FramingError::DataCrc { offset: 21, saved, computed }) if saved != computed),
+            "{read:?}"
+        );
         assert_eq!(
-            read_all(&data),
-            [
-                Ok((0, 21)),
-                Err("broken data CRC at byte 21".into()),
-                Ok((43, 64))
-            ]
+            read[1].as_ref().unwrap_err().to_string(),
+            "broken data CRC at byte 21"
         );
         // A flipped length byte: the records after it cannot be found.
         let mut length = bytes.clone();
         length[21] ^= 1;
-        assert_eq!(
-            read_all(&length),
-            [Ok((0, 21)), Err("broken length CRC at byte 21".into())]
+        let read = read_all(&length);
+        assert_eq!(spans(&read), [Some((0, 21)), None]);
+        assert!(
+            matches!(read[1], Err(FramingError::LengthCrc { offset: 21, saved, computed }) if saved != computed),
+            "{read:?}"
         );
         // Cut inside the last record.
+        let read = read_all(&bytes[..60]);
+        assert_eq!(spans(&read), [Some((0, 21)), Some((21, 43)), None]);
+        assert!(
+            matches!(read[2], Err(FramingError::Cut { offset: 43 })),
+            "{read:?}"
+        );
         assert_eq!(
-            read_all(&bytes[..60]),
-            [
-                Ok((0, 21)),
-                Ok((21, 43)),
-                Err("the shard ends inside the record at byte 43".into())
-            ]
+            read[2].as_ref().unwrap_err().to_string(),
+            "the shard ends inside the record at byte 43"
         );
     }
 

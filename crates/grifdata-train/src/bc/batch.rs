@@ -177,7 +177,8 @@ pub(super) fn build_batch(
             &mut out[at..],
         )
     };
-    if o.method.goal_rows() {
+    // Goal rows train the policy and h: none when both are kept fixed.
+    if o.method.goal_rows() && o.trains_policy() {
         for _ in 0..o.batch_size {
             let r = data.rows[rng.below(data.rows.len() as u64) as usize];
             let at = b.goal_pairs.len();

@@ -7,7 +7,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use super::options::PolicyMethod;
+use super::options::{PolicyMethod, PolicyOptions};
 use super::state::StateCoding;
 use crate::checkpoint::{Stored, save_tensors};
 use crate::data::Augment;
@@ -215,6 +215,21 @@ fn all_tensors<'a>(towers: &'a Model, policy: &'a Policy) -> Vec<&'a Tensor> {
     policy.params.iter().chain(&towers.params).collect()
 }
 
+/// The tensors the optimizer updates under `o`, in its order: the policy's unless it is
+/// fixed, then the tower tensors the options train.
+pub(super) fn optimized_tensors<'a>(
+    towers: &'a Model,
+    policy: &'a Policy,
+    o: &PolicyOptions,
+) -> Vec<&'a Tensor> {
+    let policy = policy.params.iter().filter(|_| o.trains_policy());
+    let towers = towers
+        .params
+        .iter()
+        .filter(|t| o.trains_tower_tensor(&t.name));
+    policy.chain(towers).collect()
+}
+
 impl PolicyModel {
     /// The stored form of the model (its tensors aside).
     pub(super) fn stamp(&self) -> Stamp {
@@ -234,19 +249,22 @@ impl PolicyModel {
 }
 
 /// Writes a policy checkpoint from its parts: the towers, the policy, what
-/// [`load_policy`] needs of the rest, the optimizer when given, and the step.
+/// [`load_policy`] needs of the rest, the optimizer when given (over the tensors `o`
+/// trains), and the step.
 pub(super) fn save_parts(
     path: &Path,
     towers: &Model,
     policy: &Policy,
     stamp: &Stamp,
-    optim: Option<&AdamW>,
+    optim: Option<(&AdamW, &PolicyOptions)>,
     step: u64,
 ) -> Result<()> {
     let meta = HashMap::from([(
         "policy_run".to_owned(),
         serde_json::to_string(stamp).unwrap_or_default(),
     )]);
+    let optimized = optim.map(|(a, o)| (a, optimized_tensors(towers, policy, o)));
+    let optim = optimized.as_ref().map(|(a, t)| (*a, &t[..]));
     save_tensors(path, &all_tensors(towers, policy), optim, step, meta)
 }
 
@@ -254,7 +272,7 @@ pub(super) fn save_parts(
 pub(super) fn save_policy(
     path: &Path,
     model: &PolicyModel,
-    optim: Option<&AdamW>,
+    optim: Option<(&AdamW, &PolicyOptions)>,
     step: u64,
 ) -> Result<()> {
     save_parts(

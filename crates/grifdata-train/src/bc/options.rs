@@ -72,6 +72,13 @@ pub struct PolicyOptions {
     pub align_run: Option<PathBuf>,
     /// Keep the towers as they are: only the policy is trained.
     pub freeze_towers: bool,
+    /// Keep the policy and the image tower h as they are (from `init_run`): only the text
+    /// tower f is trained, by language BC through the fixed policy and by the alignment to
+    /// the fixed h(s0, g). GRIF's transfer step on a goal policy trained once: f learns to
+    /// say what the policy already follows, and the policy cannot be pulled away by
+    /// language rows whose z it has not seen.
+    #[serde(default)]
+    pub freeze_policy: bool,
     /// A finished `train-policy` run to start from (GRIF's recipe: GCBC on every episode,
     /// trained once, then per budget the language part and the alignment): its policy whole
     /// (shape, action target and normalization included) and every tower tensor whose name
@@ -140,6 +147,7 @@ impl PolicyOptions {
             weight_decay: 0.01,
             align_run: None,
             freeze_towers: false,
+            freeze_policy: false,
             init_run: None,
             align_weight: 1.0,
             augment: true,
@@ -169,6 +177,9 @@ impl PolicyOptions {
         if self.freeze_towers {
             name.push_str("-frozen");
         }
+        if self.freeze_policy {
+            name.push_str("-frozen-policy");
+        }
         PathBuf::from("runs").join(name)
     }
 
@@ -193,6 +204,43 @@ impl PolicyOptions {
             )
             .into());
         }
+        if self.freeze_policy {
+            let problem = if self.freeze_towers {
+                Some("cannot be set with frozen towers: nothing would be trained")
+            } else if self.init_run.is_none() {
+                Some("a fixed policy must come from a finished policy run (name one to start from)")
+            } else if !self.method.follows_language() {
+                Some("trains the text tower, which only a language-following method has")
+            } else {
+                None
+            };
+            if let Some(problem) = problem {
+                return Err(BadOption::new("freeze_policy", true, problem).into());
+            }
+        }
         Ok(())
+    }
+
+    /// Whether the step updates the policy network.
+    #[must_use]
+    pub fn trains_policy(&self) -> bool {
+        !self.freeze_policy
+    }
+
+    /// Whether the step updates the image tower h.
+    #[must_use]
+    pub fn trains_image_tower(&self) -> bool {
+        !self.freeze_towers && !self.freeze_policy
+    }
+
+    /// Whether the step updates the tower tensor `name`: the text tower's (`text.*`) and the
+    /// logit scale unless the towers are frozen, the image tower's with it.
+    #[must_use]
+    pub fn trains_tower_tensor(&self, name: &str) -> bool {
+        if name.starts_with("text.") || name == "logit_scale" {
+            !self.freeze_towers
+        } else {
+            self.trains_image_tower()
+        }
     }
 }

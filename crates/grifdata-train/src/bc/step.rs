@@ -49,11 +49,12 @@ pub(super) fn policy_step(
     let towers: &Model = tower_model;
     let embed = towers.config.embed;
     let train_towers = !o.freeze_towers;
+    let train_image = o.trains_image_tower();
     let ng = b.goal_rows;
     let nl = b.lens.len();
     // Task embeddings.
     let (goal_u, goal_cache) = if ng > 0 {
-        let (u, c) = towers.image_forward(&b.goal_pairs, ng, train_towers);
+        let (u, c) = towers.image_forward(&b.goal_pairs, ng, train_image);
         (u, Some(c))
     } else {
         (Vec::new(), None)
@@ -97,28 +98,36 @@ pub(super) fn policy_step(
         }
         let na = b.align_lens.len();
         if na >= 2 && o.align_weight > 0.0 {
-            let (img, ic) = towers.image_forward(&b.align_pairs, na, true);
+            let (img, ic) = towers.image_forward(&b.align_pairs, na, train_image);
             let (txt, tc) = towers.text_forward(&b.align_tokens, &b.align_lens, na);
             let theta = towers.params[towers.logit_scale].data[0];
             let mut out = info_nce(&txt, &img, na, embed, &b.align_classes, theta);
             for v in out.d_image.iter_mut().chain(out.d_text.iter_mut()) {
                 *v *= o.align_weight;
             }
-            towers.image_backward(&ic, &out.d_image, &mut tower_grads);
+            if train_image {
+                towers.image_backward(&ic, &out.d_image, &mut tower_grads);
+            }
             towers.text_backward(&tc, &out.d_text, &mut tower_grads);
             tower_grads[towers.logit_scale][0] += out.d_theta * o.align_weight;
             losses.align = Some(out.loss);
         }
     }
     drop((goal_cache, lang_cache));
-    // One update of everything trained: the policy, then the towers unless frozen.
-    let mut grads = policy_grads;
-    let mut decay: Vec<bool> = policy.params.iter().map(|t| t.shape.len() > 1).collect();
-    let mut params: Vec<&mut Vec<f32>> = policy.params.iter_mut().map(|t| &mut t.data).collect();
-    if train_towers {
-        grads.extend(tower_grads);
-        decay.extend(tower_model.params.iter().map(|t| t.shape.len() > 1));
-        params.extend(tower_model.params.iter_mut().map(|t| &mut t.data));
+    // One update of everything trained, in the order of `optimized_sizes`: the policy unless
+    // fixed, then the tower tensors the options train.
+    let (mut grads, mut decay, mut params) = (Vec::new(), Vec::new(), Vec::new());
+    if o.trains_policy() {
+        grads = policy_grads;
+        decay.extend(policy.params.iter().map(|t| t.shape.len() > 1));
+        params.extend(policy.params.iter_mut().map(|t| &mut t.data));
+    }
+    for (t, g) in tower_model.params.iter_mut().zip(tower_grads) {
+        if o.trains_tower_tensor(&t.name) {
+            grads.push(g);
+            decay.push(t.shape.len() > 1);
+            params.push(&mut t.data);
+        }
     }
     losses.grad_norm = optim.step(&mut params, &mut grads, &decay);
     let ls = tower_model.logit_scale;

@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 
 use super::batch::{Data, Row, Shape, build_batch};
 use super::heldout::action_error;
-use super::model::{PolicyModel, load_policy, save_parts, save_policy};
+use super::model::{PolicyModel, load_policy, optimized_tensors, save_parts, save_policy};
 use super::options::{PolicyMethod, PolicyOptions};
 use super::state::StateCoding;
 use super::step::{StepLosses, policy_step};
@@ -452,14 +452,13 @@ fn start_or_resume(
     })
 }
 
-/// Sizes of the tensors the optimizer updates: the policy's, then the towers' unless
-/// frozen.
+/// Sizes of the tensors the optimizer updates: the policy's unless it is fixed, then the
+/// tower tensors the options train (`policy_step` updates them in this order).
 fn optimized_sizes(m: &PolicyModel, o: &PolicyOptions) -> Vec<usize> {
-    let mut sizes: Vec<usize> = m.policy.params.iter().map(|t| t.data.len()).collect();
-    if !o.freeze_towers {
-        sizes.extend(m.towers.params.iter().map(|t| t.data.len()));
-    }
-    sizes
+    optimized_tensors(&m.towers, &m.policy, o)
+        .iter()
+        .map(|t| t.data.len())
+        .collect()
 }
 
 /// The run's `log.jsonl`, open for writing, and the losses of every step logged so far.
@@ -563,7 +562,7 @@ fn step_loop(
         progress.status(&status.join(", "));
         let done = step + 1;
         if done % o.checkpoint_every.max(1) == 0 || done == o.steps {
-            save_parts(&ckpt, towers, policy, &stamp, Some(&*optim), done)?;
+            save_parts(&ckpt, towers, policy, &stamp, Some((&*optim, o)), done)?;
         }
     }
     Ok(())

@@ -198,6 +198,68 @@ fn frozen_towers_need_an_alignment_run_keep_its_towers_and_resume() {
 }
 
 #[test]
+fn a_frozen_policy_run_teaches_the_text_tower_alone_what_the_goal_policy_follows() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("ds");
+    colour_dataset_with(&root, 160, action);
+    let mut o = options(PolicyMethod::Grif);
+    o.steps = 150;
+    o.freeze_policy = true;
+    let err = train_policy(&root, &dir.path().join("f"), &o, false, &()).unwrap_err();
+    assert!(err.to_string().contains("finished policy run"), "{err}");
+    // The goal policy, trained once on goal images alone: its text tower is untrained.
+    let base = dir.path().join("base");
+    let mut g = options(PolicyMethod::Gcbc);
+    g.steps = 150;
+    train_policy(&root, &base, &g, false, &()).unwrap();
+    let error = |x: &[f64]| -> f64 {
+        x.iter()
+            .enumerate()
+            .map(|(c, v)| (v - f64::from(action(c)[0])).abs())
+            .sum::<f64>()
+            / 8.0
+    };
+    let before = error(&predicted_x(&base));
+    o.init_run = Some(base.clone());
+    let m = train_policy(&root, &dir.path().join("f"), &o, false, &()).unwrap();
+    // No goal rows (they would train the fixed parts); language rows and the alignment.
+    assert!(m.final_goal_loss.is_none(), "{m:?}");
+    assert!(m.final_language_loss.is_some() && m.final_align_loss.is_some());
+    // The policy and h are the base's, bit for bit; the text tower is not.
+    let (was, now) = (weights(&base), weights(&dir.path().join("f")));
+    assert_eq!(was.len(), now.len());
+    let mut text_changed = 0;
+    for ((name, a), (name2, b)) in was.iter().zip(&now) {
+        assert_eq!(name, name2);
+        if name.starts_with("text.") || name == "logit_scale" {
+            text_changed += usize::from(a != b);
+        } else {
+            assert!(a == b, "{name} changed in a frozen-policy run");
+        }
+    }
+    assert!(text_changed > 0, "the text tower did not train");
+    // Told by words, the fixed goal policy now acts on the colour named.
+    let after = error(&predicted_x(&dir.path().join("f")));
+    assert!(
+        after < 0.15 && after < before / 2.0,
+        "mean x error by words {before:.3} before, {after:.3} after"
+    );
+    // A killed run resumes to the same weights (the optimizer covers the text tower only).
+    let crashed = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        train_policy(
+            &root,
+            &dir.path().join("r"),
+            &o,
+            false,
+            &CrashAfter::new(100),
+        )
+    }));
+    assert!(crashed.is_err(), "the simulated crash did not happen");
+    train_policy(&root, &dir.path().join("r"), &o, true, &()).unwrap();
+    assert_eq!(weights(&dir.path().join("r")), now);
+}
+
+#[test]
 fn a_chunking_policy_predicts_the_next_actions_each_following_the_instruction() {
     let dir = tempfile::tempdir().unwrap();
     let root = dir.path().join("ds");
