@@ -62,14 +62,8 @@ pub fn train(args: &TrainPolicyArgs, quiet: bool) -> anyhow::Result<Outcome> {
     o.checkpoint_every = args.checkpoint_every;
     let out = args.out.clone().unwrap_or_else(|| o.default_run_dir());
     let bar = progress::Bar::new("", quiet);
-    let m = grifdata_train::bc::train_policy(&args.dataset, &out, &o, args.resume, &bar).map_err(
-        |e| match e {
-            grifdata_train::TrainError::RunExists { .. } => {
-                crate::flags::with_fix(e, "pass --resume to continue it, or choose another --out")
-            }
-            other => other.into(),
-        },
-    )?;
+    let m = grifdata_train::bc::train_policy(&args.dataset, &out, &o, args.resume, &bar)
+        .map_err(super::train::run_fix)?;
     bar.finish();
     let part = |name: &str, v: Option<f32>| v.map(|l| format!("{name} {l:.3}"));
     let losses: Vec<String> = [

@@ -61,19 +61,27 @@ pub fn set_threads(threads: Option<usize>) {
     }
 }
 
+/// A run directory's refusal with the flags that fix it (train, pretrain and train-policy).
+pub fn run_fix(e: grifdata_train::TrainError) -> anyhow::Error {
+    match e {
+        grifdata_train::TrainError::RunExists { .. } => {
+            crate::flags::with_fix(e, "pass --resume to continue it, or choose another --out")
+        }
+        grifdata_train::TrainError::RunChanged { .. } => crate::flags::with_fix(
+            e,
+            "resume with the flags it was started with, or choose another --out",
+        ),
+        other => other.into(),
+    }
+}
+
 pub fn run(args: &TrainArgs, quiet: bool) -> anyhow::Result<Outcome> {
     set_threads(args.training.threads);
     let o = options(args);
     let out = args.out.clone().unwrap_or_else(|| o.default_run_dir());
     let bar = progress::Bar::new("", quiet);
     let started = std::time::Instant::now();
-    let m =
-        grifdata_train::train(&args.dataset, &out, &o, args.resume, &bar).map_err(|e| match e {
-            grifdata_train::TrainError::RunExists { .. } => {
-                crate::flags::with_fix(e, "pass --resume to continue it, or choose another --out")
-            }
-            other => other.into(),
-        })?;
+    let m = grifdata_train::train(&args.dataset, &out, &o, args.resume, &bar).map_err(run_fix)?;
     bar.finish();
     output::note(&format!(
         "trained {} steps on {} pairs (budget {}, {}) in {:.0} s; final loss {:.3}, temperature {:.3}; held-out: {} episodes, {} instructions",
@@ -137,16 +145,8 @@ pub fn pretrain(args: &PretrainArgs, quiet: bool) -> anyhow::Result<Outcome> {
         reversed_negatives: !args.no_reversed_negatives,
     };
     let bar = progress::Bar::new("", quiet);
-    let m =
-        grifdata_train::pretrain(&args.dataset, &args.out, &o, args.resume, &bar).map_err(|e| {
-            match e {
-                grifdata_train::TrainError::RunExists { .. } => crate::flags::with_fix(
-                    e,
-                    "pass --resume to continue it, or choose another --out",
-                ),
-                other => other.into(),
-            }
-        })?;
+    let m = grifdata_train::pretrain(&args.dataset, &args.out, &o, args.resume, &bar)
+        .map_err(run_fix)?;
     bar.finish();
     output::note(&format!(
         "pretrained {} steps on {} episodes ({} unlabeled, {} frames) in {:.0} s; final loss {:.3}, the other view is the nearest for {:.0}% of rows",
