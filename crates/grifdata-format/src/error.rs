@@ -2,8 +2,6 @@
 
 use std::path::PathBuf;
 
-use crate::writer::{ConfigError, EpisodeError, LayoutMismatch};
-
 /// Everything that can go wrong while writing or reading a dataset.
 #[derive(Debug, thiserror::Error)]
 pub enum FormatError {
@@ -281,4 +279,132 @@ mod tests {
         );
         std::fs::remove_dir_all(&dir).unwrap();
     }
+}
+
+/// Why a [`DatasetConfig`] cannot be written.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ConfigError {
+    /// `fps` is 0.
+    #[error("fps must be at least 1")]
+    ZeroFps,
+    /// State or action has no components.
+    #[error("state and action need at least one component each")]
+    NoComponents,
+    /// A camera name that cannot be part of a column name.
+    #[error("camera name {name:?} must be non-empty without '/', '.' or spaces")]
+    BadCameraName {
+        /// The name given.
+        name: String,
+    },
+    /// A camera with a zero width or height.
+    #[error("camera {camera} has a zero image size")]
+    ZeroImageSize {
+        /// The camera's name.
+        camera: String,
+    },
+    /// `chunks_size` or `data_file_size_mb` is 0.
+    #[error("chunks_size and data_file_size_mb must be at least 1")]
+    ZeroFileLayout,
+}
+
+/// Why an existing dataset's `info.json` describes a layout grifdata does not write (so it
+/// cannot be appended to or merged).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum LayoutMismatch {
+    /// A camera stored as something else than encoded images (video, say).
+    #[error("camera {camera} is stored as {dtype}, grifdata appends only to image columns")]
+    CameraNotImage {
+        /// The camera's name.
+        camera: String,
+        /// Its feature's `dtype`.
+        dtype: String,
+    },
+    /// A camera whose shape has no height and width.
+    #[error("camera {camera} has shape {shape:?}")]
+    CameraShape {
+        /// The camera's name.
+        camera: String,
+        /// Its feature's `shape`.
+        shape: Vec<u64>,
+    },
+    /// State or action without component names.
+    #[error("feature {column} is missing or has no component names")]
+    NoComponentNames {
+        /// The feature's column.
+        column: String,
+    },
+    /// The features differ from the ones the config rebuilt from them makes.
+    #[error("its features differ from the ones grifdata writes (another tool wrote it)")]
+    ForeignFeatures,
+}
+
+/// Why the writer refused an episode.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum EpisodeError {
+    /// The episode has no frames.
+    #[error("the episode has no frames; drop it instead of writing it")]
+    NoFrames,
+    /// The state values do not divide into whole states.
+    #[error("{values} state values are not a whole number of {state_dim}-D states")]
+    PartialState {
+        /// State values handed over.
+        values: usize,
+        /// Components of one state.
+        state_dim: usize,
+    },
+    /// Not one action per frame.
+    #[error("{values} action values for {length} frames of {action_dim}-D actions")]
+    ActionCount {
+        /// Action values handed over.
+        values: usize,
+        /// Frames, counted by the state.
+        length: usize,
+        /// Components of one action.
+        action_dim: usize,
+    },
+    /// Not one image stream per camera.
+    #[error("{streams} camera streams, the dataset has {cameras}")]
+    CameraCount {
+        /// Streams handed over.
+        streams: usize,
+        /// Cameras of the dataset.
+        cameras: usize,
+    },
+    /// A camera without one frame per state.
+    #[error("camera {camera} has {frames} frames, the state has {length}")]
+    CameraFrames {
+        /// The camera's name.
+        camera: String,
+        /// Its frames.
+        frames: usize,
+        /// Frames, counted by the state.
+        length: usize,
+    },
+    /// A frame of another size than its camera's.
+    #[error(
+        "camera {camera} frame {frame} is {width_px}x{height_px}, the dataset declares {declared_width_px}x{declared_height_px}"
+    )]
+    FrameSize {
+        /// The camera's name.
+        camera: String,
+        /// The first frame of the wrong size.
+        frame: usize,
+        /// Its width.
+        width_px: u32,
+        /// Its height.
+        height_px: u32,
+        /// The camera's width.
+        declared_width_px: u32,
+        /// The camera's height.
+        declared_height_px: u32,
+    },
+    /// A state or action value that is NaN or infinite.
+    #[error("state or action holds NaN or infinity")]
+    NotFinite,
+    /// The episode names a source index that [`DatasetWriter::add_source`] never returned.
+    #[error("source {index} was never added (add_source first)")]
+    UnknownSource {
+        /// The index the episode names.
+        index: u64,
+    },
 }

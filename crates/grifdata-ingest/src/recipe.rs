@@ -7,7 +7,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use crate::cdr::canonical_type;
-use crate::error::IngestError;
+use crate::error::{IngestError, RecipeError};
 use crate::skip::Skip;
 
 /// A whole recipe file.
@@ -358,35 +358,6 @@ impl Recipe {
         }
         Ok(())
     }
-}
-
-/// Why a recipe that parses cannot be used.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-pub enum RecipeError {
-    /// `mcap.max_staleness_s` is zero, negative or NaN.
-    #[error("mcap.max_staleness_s must be positive")]
-    StalenessNotPositive,
-    /// Cameras mapped but no state topic.
-    #[error("[[mcap.cameras]] is set but [[mcap.state]] is empty: map at least one state topic")]
-    NoState,
-    /// Cameras mapped but neither action topics nor actions from the state.
-    #[error("map [[mcap.action]] topics or set mcap.action_from_state = true")]
-    NoAction,
-    /// Two mapped cameras with one name.
-    #[error("two cameras share a name")]
-    SharedCameraName,
-    /// `rlds.source_fps = 0`.
-    #[error("rlds.source_fps must be at least 1")]
-    ZeroSourceFps,
-    /// `rlds.split = ""`.
-    #[error("rlds.split is empty; name a split such as \"train\"")]
-    EmptySplit,
-    /// A `mcap.source_kind` other than `teleop` and `scripted`.
-    #[error("mcap.source_kind is {kind:?}; use \"teleop\" or \"scripted\"")]
-    SourceKind {
-        /// The value given.
-        kind: String,
-    },
 }
 
 /// A channel as ingest sees it: topic and message type.

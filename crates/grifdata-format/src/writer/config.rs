@@ -4,6 +4,7 @@
 
 use indexmap::IndexMap;
 
+use crate::error::{ConfigError, LayoutMismatch};
 use crate::info::{Feature, Info};
 use crate::layout::{self, columns};
 
@@ -44,63 +45,6 @@ pub struct DatasetConfig {
     pub data_file_size_mb: u64,
     /// Files per chunk directory.
     pub chunks_size: u64,
-}
-
-/// Why a [`DatasetConfig`] cannot be written.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-pub enum ConfigError {
-    /// `fps` is 0.
-    #[error("fps must be at least 1")]
-    ZeroFps,
-    /// State or action has no components.
-    #[error("state and action need at least one component each")]
-    NoComponents,
-    /// A camera name that cannot be part of a column name.
-    #[error("camera name {name:?} must be non-empty without '/', '.' or spaces")]
-    BadCameraName {
-        /// The name given.
-        name: String,
-    },
-    /// A camera with a zero width or height.
-    #[error("camera {camera} has a zero image size")]
-    ZeroImageSize {
-        /// The camera's name.
-        camera: String,
-    },
-    /// `chunks_size` or `data_file_size_mb` is 0.
-    #[error("chunks_size and data_file_size_mb must be at least 1")]
-    ZeroFileLayout,
-}
-
-/// Why an existing dataset's `info.json` describes a layout grifdata does not write (so it
-/// cannot be appended to or merged).
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-pub enum LayoutMismatch {
-    /// A camera stored as something else than encoded images (video, say).
-    #[error("camera {camera} is stored as {dtype}, grifdata appends only to image columns")]
-    CameraNotImage {
-        /// The camera's name.
-        camera: String,
-        /// Its feature's `dtype`.
-        dtype: String,
-    },
-    /// A camera whose shape has no height and width.
-    #[error("camera {camera} has shape {shape:?}")]
-    CameraShape {
-        /// The camera's name.
-        camera: String,
-        /// Its feature's `shape`.
-        shape: Vec<u64>,
-    },
-    /// State or action without component names.
-    #[error("feature {column} is missing or has no component names")]
-    NoComponentNames {
-        /// The feature's column.
-        column: String,
-    },
-    /// The features differ from the ones the config rebuilt from them makes.
-    #[error("its features differ from the ones grifdata writes (another tool wrote it)")]
-    ForeignFeatures,
 }
 
 impl DatasetConfig {

@@ -15,7 +15,7 @@ use parquet::file::properties::{EnabledStatistics, WriterProperties};
 use parquet::schema::types::ColumnPath;
 
 use super::{DatasetWriter, EPISODES_PART, EpisodeData, OpenParquet, write_json_line};
-use crate::error::{FormatError, Result};
+use crate::error::{EpisodeError, FormatError, Result};
 use crate::info::Feature;
 use crate::layout::{self, columns};
 use crate::manifest::{EpisodeProvenance, EpisodeRecord};
@@ -26,77 +26,6 @@ use crate::stats::{FeatureStats, STAT_NAMES, StatsSummary};
 /// ([`EpisodeRecord`]) without the index and length, which the writer assigns. Its `source`
 /// is an index [`DatasetWriter::add_source`] returned.
 pub type EpisodeMeta = EpisodeProvenance;
-
-/// Why the writer refused an episode.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-pub enum EpisodeError {
-    /// The episode has no frames.
-    #[error("the episode has no frames; drop it instead of writing it")]
-    NoFrames,
-    /// The state values do not divide into whole states.
-    #[error("{values} state values are not a whole number of {state_dim}-D states")]
-    PartialState {
-        /// State values handed over.
-        values: usize,
-        /// Components of one state.
-        state_dim: usize,
-    },
-    /// Not one action per frame.
-    #[error("{values} action values for {length} frames of {action_dim}-D actions")]
-    ActionCount {
-        /// Action values handed over.
-        values: usize,
-        /// Frames, counted by the state.
-        length: usize,
-        /// Components of one action.
-        action_dim: usize,
-    },
-    /// Not one image stream per camera.
-    #[error("{streams} camera streams, the dataset has {cameras}")]
-    CameraCount {
-        /// Streams handed over.
-        streams: usize,
-        /// Cameras of the dataset.
-        cameras: usize,
-    },
-    /// A camera without one frame per state.
-    #[error("camera {camera} has {frames} frames, the state has {length}")]
-    CameraFrames {
-        /// The camera's name.
-        camera: String,
-        /// Its frames.
-        frames: usize,
-        /// Frames, counted by the state.
-        length: usize,
-    },
-    /// A frame of another size than its camera's.
-    #[error(
-        "camera {camera} frame {frame} is {width_px}x{height_px}, the dataset declares {declared_width_px}x{declared_height_px}"
-    )]
-    FrameSize {
-        /// The camera's name.
-        camera: String,
-        /// The first frame of the wrong size.
-        frame: usize,
-        /// Its width.
-        width_px: u32,
-        /// Its height.
-        height_px: u32,
-        /// The camera's width.
-        declared_width_px: u32,
-        /// The camera's height.
-        declared_height_px: u32,
-    },
-    /// A state or action value that is NaN or infinite.
-    #[error("state or action holds NaN or infinity")]
-    NotFinite,
-    /// The episode names a source index that [`DatasetWriter::add_source`] never returned.
-    #[error("source {index} was never added (add_source first)")]
-    UnknownSource {
-        /// The index the episode names.
-        index: u64,
-    },
-}
 
 /// An episode's row of the episode table, kept until its row group is written.
 pub(super) struct EpisodeRow {

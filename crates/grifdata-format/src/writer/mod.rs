@@ -41,8 +41,9 @@ use crate::info::Feature;
 use crate::manifest::{ShardRecord, SourceRecord};
 use crate::stats::FeatureStats;
 
-pub use config::{CameraSpec, ConfigError, DatasetConfig, LayoutMismatch, end_effector_axis_names};
-pub use episode::{EpisodeError, EpisodeMeta};
+pub use crate::error::{ConfigError, EpisodeError, LayoutMismatch};
+pub use config::{CameraSpec, DatasetConfig, end_effector_axis_names};
+pub use episode::EpisodeMeta;
 
 use episode::EpisodeRow;
 use staging::OpenParquet;
