@@ -153,6 +153,11 @@ pub struct SplitReport {
     pub heldout_per_scene: BTreeMap<String, u64>,
 }
 
+/// The scene an episode is counted under: its scene id, or "-" when it has none.
+fn scene_key(e: &grifdata_format::EpisodeRecord) -> String {
+    e.provenance.scene_id.clone().unwrap_or_else(|| "-".into())
+}
+
 /// Makes the split of the dataset described by `manifest`.
 #[allow(
     clippy::too_many_lines,
@@ -177,7 +182,7 @@ pub fn split(
         let e = &episodes[i];
         match options.by {
             HoldoutBy::Episode => e.provenance.episode_id.clone(),
-            HoldoutBy::Scene => e.provenance.scene_id.clone().unwrap_or_else(|| "-".into()),
+            HoldoutBy::Scene => scene_key(e),
             HoldoutBy::Instruction => e.provenance.instruction.clone().unwrap_or_default(),
         }
     };
@@ -216,16 +221,7 @@ pub fn split(
         // Every scene with labels is represented.
         let mut by_scene: BTreeMap<String, Vec<usize>> = BTreeMap::new();
         for &i in &labeled {
-            by_scene
-                .entry(
-                    episodes[i]
-                        .provenance
-                        .scene_id
-                        .clone()
-                        .unwrap_or_else(|| "-".into()),
-                )
-                .or_default()
-                .push(i);
+            by_scene.entry(scene_key(&episodes[i])).or_default().push(i);
         }
         for members in by_scene.values() {
             let has = members.iter().any(|&i| held_units.contains(&unit_of(i)));
@@ -337,15 +333,7 @@ pub fn split(
         .collect();
     let mut per_scene = BTreeMap::new();
     for &i in labeled.iter().filter(|&&i| heldout(i)) {
-        *per_scene
-            .entry(
-                episodes[i]
-                    .provenance
-                    .scene_id
-                    .clone()
-                    .unwrap_or_else(|| "-".into()),
-            )
-            .or_insert(0) += 1;
+        *per_scene.entry(scene_key(&episodes[i])).or_insert(0) += 1;
     }
     let report = SplitReport {
         labeled: labeled_count,

@@ -30,15 +30,12 @@ pub(crate) fn save_tensors(
         .iter()
         .map(|t| (t.name.clone(), t.shape.clone(), bytes(&t.data)))
         .collect();
-    let optim = optim.map(|(o, optimized)| {
+    if let Some((o, optimized)) = optim {
         debug_assert_eq!(
             o.m.len(),
             optimized.len(),
             "one moment pair per optimized tensor"
         );
-        (o, optimized)
-    });
-    if let Some((o, optimized)) = optim {
         for (i, t) in optimized.iter().enumerate() {
             owned.push((
                 format!("adam.m.{}", t.name),
