@@ -775,6 +775,11 @@ pub struct TrainPolicyArgs {
     /// rollout moves toward it at the data's speed cap and asks again every tick).
     #[arg(long, value_enum, default_value = "delta")]
     pub target: TargetArg,
+    /// Keep a moving average of the trained weights with this decay, and make it the
+    /// finished policy (0.999: about the last 1,000 steps; 0: the last step's weights).
+    /// The checkpoint holds both, so a resumed run averages on.
+    #[arg(long, default_value_t = 0.0, value_name = "DECAY")]
+    pub ema: f32,
     /// Run directory [default: runs/policy-{method}-budget-{B}-seed-{S}].
     #[arg(long)]
     pub out: Option<PathBuf>,

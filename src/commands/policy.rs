@@ -59,6 +59,7 @@ pub fn train(args: &TrainPolicyArgs, quiet: bool) -> anyhow::Result<Outcome> {
         crate::cli::TargetArg::Waypoint => grifdata_train::target::ActionTarget::Waypoint,
     };
     o.chunk = args.chunk.max(1);
+    o.ema = args.ema;
     o.checkpoint_every = args.checkpoint_every;
     let out = args.out.clone().unwrap_or_else(|| o.default_run_dir());
     let bar = progress::Bar::new("", quiet);

@@ -142,6 +142,15 @@ impl Stored {
             .collect())
     }
 
+    /// The tensor `name` when the file has it (checked to be F32 of `shape`).
+    pub(crate) fn optional(&self, name: &str, shape: &[usize]) -> Result<Option<Vec<f32>>> {
+        let stored = SafeTensors::deserialize(&self.data).map_err(|e| self.bad(e.to_string()))?;
+        if stored.tensor(name).is_err() {
+            return Ok(None);
+        }
+        self.read(&stored, name, shape).map(Some)
+    }
+
     /// Fills every tensor of `tensors` from the file by name and shape; returns the
     /// optimizer when the file has its moments, over the leading tensors that have them.
     pub(crate) fn fill(&self, tensors: &mut [&mut Tensor]) -> Result<Option<AdamW>> {

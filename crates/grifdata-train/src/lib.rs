@@ -12,6 +12,7 @@ mod clip;
 mod config;
 mod conv_tower;
 mod data;
+pub mod ema;
 mod error;
 pub mod eval;
 mod gemm;

@@ -11,6 +11,7 @@ use super::options::{PolicyMethod, PolicyOptions};
 use super::state::StateCoding;
 use crate::checkpoint::{Stored, save_tensors};
 use crate::data::Augment;
+use crate::ema::Ema;
 use crate::error::{Result, TrainError};
 use crate::loss::normalize_rows;
 use crate::model::{Model, ModelConfig, Tensor};
@@ -250,29 +251,94 @@ impl PolicyModel {
 
 /// Writes a policy checkpoint from its parts: the towers, the policy, what
 /// [`load_policy`] needs of the rest, the optimizer when given (over the tensors `o`
-/// trains), and the step.
+/// trains) with the moving average of those tensors when the run keeps one (as
+/// `ema.<name>`), and the step.
 pub(super) fn save_parts(
     path: &Path,
     towers: &Model,
     policy: &Policy,
     stamp: &Stamp,
-    optim: Option<(&AdamW, &PolicyOptions)>,
+    optim: Option<(&AdamW, &PolicyOptions, Option<&Ema>)>,
     step: u64,
 ) -> Result<()> {
-    let meta = HashMap::from([(
+    let mut meta = HashMap::from([(
         "policy_run".to_owned(),
         serde_json::to_string(stamp).unwrap_or_default(),
     )]);
-    let optimized = optim.map(|(a, o)| (a, optimized_tensors(towers, policy, o)));
+    let optimized = optim.map(|(a, o, _)| (a, optimized_tensors(towers, policy, o)));
+    let averaged: Vec<Tensor> = match (optim.and_then(|(_, _, e)| e), &optimized) {
+        (Some(e), Some((_, trained))) => {
+            meta.insert("ema_updates".to_owned(), e.updates.to_string());
+            trained
+                .iter()
+                .zip(&e.shadow)
+                .map(|(t, s)| Tensor {
+                    name: format!("ema.{}", t.name),
+                    shape: t.shape.clone(),
+                    data: s.clone(),
+                })
+                .collect()
+        }
+        _ => Vec::new(),
+    };
+    let mut tensors = all_tensors(towers, policy);
+    tensors.extend(&averaged);
     let optim = optimized.as_ref().map(|(a, t)| (*a, &t[..]));
-    save_tensors(path, &all_tensors(towers, policy), optim, step, meta)
+    save_tensors(path, &tensors, optim, step, meta)
+}
+
+/// The moving average a checkpoint of an averaging run stores for `trained` (the tensors
+/// the run's options train, in the optimizer's order), with `decay`.
+pub(super) fn load_ema(path: &Path, trained: &[&Tensor], decay: f32) -> Result<Ema> {
+    let stored = Stored::open(path)?;
+    let shadow = trained
+        .iter()
+        .map(|t| {
+            let name = format!("ema.{}", t.name);
+            stored.optional(&name, &t.shape)?.ok_or_else(|| {
+                stored.bad(format!(
+                    "tensor {name} is missing: the run averages its weights (--ema) and its checkpoint has no average"
+                ))
+            })
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let updates = stored
+        .meta
+        .get("ema_updates")
+        .and_then(|u| u.parse().ok())
+        .unwrap_or_else(|| stored.step());
+    Ok(Ema {
+        decay,
+        shadow,
+        updates,
+    })
+}
+
+/// Puts the average `e` of the tensors `o` trains into `model`, in their place.
+pub(super) fn apply_ema(model: &mut PolicyModel, o: &PolicyOptions, e: &Ema) {
+    let names: Vec<String> = optimized_tensors(&model.towers, &model.policy, o)
+        .iter()
+        .map(|t| t.name.clone())
+        .collect();
+    let by_name: HashMap<&str, &Vec<f32>> =
+        names.iter().map(String::as_str).zip(&e.shadow).collect();
+    for t in model
+        .policy
+        .params
+        .iter_mut()
+        .chain(model.towers.params.iter_mut())
+    {
+        if let Some(s) = by_name.get(t.name.as_str()) {
+            t.data.clone_from(s);
+        }
+    }
 }
 
 /// Writes `model`'s checkpoint (see [`save_parts`]).
 pub(super) fn save_policy(
     path: &Path,
     model: &PolicyModel,
-    optim: Option<(&AdamW, &PolicyOptions)>,
+    optim: Option<(&AdamW, &PolicyOptions, Option<&Ema>)>,
     step: u64,
 ) -> Result<()> {
     save_parts(

@@ -119,6 +119,10 @@ pub struct PolicyOptions {
     /// (`crate::target`).
     #[serde(default)]
     pub target: ActionTarget,
+    /// Decay of the moving average of the trained weights that the finished run keeps
+    /// (`crate::ema`; 0: keep the last step's weights).
+    #[serde(default)]
+    pub ema: f32,
     /// Checkpoint every this many steps (and at the end).
     pub checkpoint_every: u64,
     /// Tokenizer vocabulary when no alignment run gives one.
@@ -160,6 +164,7 @@ impl PolicyOptions {
             with_start: false,
             coords: false,
             target: ActionTarget::Delta,
+            ema: 0.0,
             checkpoint_every: 500,
             vocab: 2000,
         }
@@ -195,6 +200,14 @@ impl PolicyOptions {
             return Err(
                 BadOption::new("align_weight", self.align_weight, "must be 0 or more").into(),
             );
+        }
+        if !(0.0..1.0).contains(&self.ema) {
+            return Err(BadOption::new(
+                "ema",
+                self.ema,
+                "must be in [0, 1): 0 keeps the last weights, 0.999 averages about the last 1,000 steps",
+            )
+            .into());
         }
         if self.freeze_towers && self.align_run.is_none() {
             return Err(BadOption::new(

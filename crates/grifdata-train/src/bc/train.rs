@@ -13,11 +13,14 @@ use serde::{Deserialize, Serialize};
 
 use super::batch::{Data, Row, Shape, build_batch};
 use super::heldout::action_error;
-use super::model::{PolicyModel, load_policy, optimized_tensors, save_parts, save_policy};
+use super::model::{
+    PolicyModel, apply_ema, load_ema, load_policy, optimized_tensors, save_parts, save_policy,
+};
 use super::options::{PolicyMethod, PolicyOptions};
 use super::state::StateCoding;
 use super::step::{StepLosses, policy_step};
 use crate::data::{FrameCache, feature_norm, first_camera, load_frames, load_vectors};
+use crate::ema::Ema;
 use crate::error::{Result, TrainError, io};
 use crate::heldout::{HeldOut, heldout_set};
 use crate::model::{Model, ModelConfig};
@@ -122,7 +125,10 @@ pub fn train_policy(
     progress.set_done(learner.start);
     let started = Instant::now();
     step_loop(o, &data, &mut learner, &run, &mut log, progress)?;
-    // The end-of-run writes.
+    // The end-of-run writes: the averaged weights when the run keeps them.
+    if let Some(e) = &learner.ema {
+        apply_ema(&mut learner.model, o, e);
+    }
     let model = &learner.model;
     save_policy(&run.file("policy.safetensors"), model, None, o.steps)?;
     progress.stage("held-out action error", 0);
@@ -356,11 +362,31 @@ struct Fresh {
     step_limit: f32,
 }
 
-/// The model a run trains, its optimizer, and the step it starts at.
+/// The model a run trains, its optimizer, the moving average of its trained weights (when
+/// the run keeps one), and the step it starts at.
 struct Learner {
     model: PolicyModel,
     optim: AdamW,
+    ema: Option<Ema>,
     start: u64,
+}
+
+/// The run's average of `model`'s trained tensors: none without `--ema`, the checkpoint's
+/// when resuming one, else a fresh one at the current weights.
+fn start_ema(
+    model: &PolicyModel,
+    o: &PolicyOptions,
+    checkpoint: Option<&Path>,
+) -> Result<Option<Ema>> {
+    if o.ema <= 0.0 {
+        return Ok(None);
+    }
+    let trained = optimized_tensors(&model.towers, &model.policy, o);
+    if let Some(path) = checkpoint {
+        return load_ema(path, &trained, o.ema).map(Some);
+    }
+    let values: Vec<&[f32]> = trained.iter().map(|t| &t.data[..]).collect();
+    Ok(Some(Ema::new(o.ema, &values)))
 }
 
 /// The checkpoint's model and optimizer when resuming one that exists (a fresh optimizer
@@ -384,9 +410,11 @@ fn start_or_resume(
         let (model, optim, start) = load_policy(&run.checkpoint())?;
         let sizes = optimized_sizes(&model, o);
         let optim = optim.unwrap_or_else(|| AdamW::new(optim_config, &sizes));
+        let ema = start_ema(&model, o, Some(&run.checkpoint()))?;
         return Ok(Learner {
             model,
             optim,
+            ema,
             start,
         });
     }
@@ -445,9 +473,11 @@ fn start_or_resume(
         step_limit,
     };
     let sizes = optimized_sizes(&model, o);
+    let ema = start_ema(&model, o, None)?;
     Ok(Learner {
         model,
         optim: AdamW::new(optim_config, &sizes),
+        ema,
         start: 0,
     })
 }
@@ -516,6 +546,7 @@ fn step_loop(
     let Learner {
         model,
         optim,
+        ema,
         start,
     } = learner;
     let start = *start;
@@ -544,6 +575,11 @@ fn step_loop(
             || (step + 1 < o.steps).then(|| build_batch(o, data, &shape, step + 1, align)),
         );
         next = built.transpose()?;
+        if let Some(e) = ema.as_mut() {
+            let trained = optimized_tensors(towers, policy, o);
+            let values: Vec<&[f32]> = trained.iter().map(|t| &t.data[..]).collect();
+            e.update(&values);
+        }
         log.push(
             step,
             losses,
@@ -562,7 +598,14 @@ fn step_loop(
         progress.status(&status.join(", "));
         let done = step + 1;
         if done % o.checkpoint_every.max(1) == 0 || done == o.steps {
-            save_parts(&ckpt, towers, policy, &stamp, Some((&*optim, o)), done)?;
+            save_parts(
+                &ckpt,
+                towers,
+                policy,
+                &stamp,
+                Some((&*optim, o, ema.as_ref())),
+                done,
+            )?;
         }
     }
     Ok(())

@@ -150,6 +150,71 @@ fn a_policy_run_repeats_and_resumes_to_the_same_weights() {
     assert_eq!(log("c"), log("a"));
 }
 
+/// The last step's weights of a finished run (its checkpoint), loaded as a policy.
+fn last_weights(run: &Path, scratch: &Path) -> Vec<(String, Vec<u32>)> {
+    std::fs::create_dir_all(scratch).unwrap();
+    std::fs::copy(
+        run.join("checkpoint.safetensors"),
+        scratch.join("policy.safetensors"),
+    )
+    .unwrap();
+    std::fs::copy(run.join("tokenizer.json"), scratch.join("tokenizer.json")).unwrap();
+    weights(scratch)
+}
+
+#[test]
+fn an_averaging_run_keeps_the_average_repeats_and_resumes() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("ds");
+    colour_dataset_with(&root, 160, action);
+    let mut o = options(PolicyMethod::Grif);
+    o.ema = 1.0;
+    let err = train_policy(&root, &dir.path().join("bad"), &o, false, &()).unwrap_err();
+    assert!(err.to_string().contains("ema"), "{err}");
+    o.ema = 0.9;
+    let a = dir.path().join("a");
+    train_policy(&root, &a, &o, false, &()).unwrap();
+    // The average does not change training: the last weights are those of the same run
+    // without it, and the finished policy is not them.
+    let mut plain = o.clone();
+    plain.ema = 0.0;
+    train_policy(&root, &dir.path().join("plain"), &plain, false, &()).unwrap();
+    let last = last_weights(&a, &dir.path().join("last"));
+    assert_eq!(last, weights(&dir.path().join("plain")));
+    let kept = weights(&a);
+    let differ = kept.iter().zip(&last).filter(|(k, l)| k.1 != l.1).count();
+    assert!(
+        differ * 2 > kept.len(),
+        "only {differ} of {} tensors differ from the last step's",
+        kept.len()
+    );
+    // Each averaged value lies within the span of the run: near the last weights, not at
+    // the start (a decay of 0.9 remembers about 10 steps).
+    let bits = |v: &[u32]| v.iter().map(|b| f32::from_bits(*b)).collect::<Vec<_>>();
+    let (k, l) = (bits(&kept[0].1), bits(&last[0].1));
+    let gap: f32 = k.iter().zip(&l).map(|(x, y)| (x - y).abs()).sum::<f32>() / k.len() as f32;
+    let size: f32 = l.iter().map(|y| y.abs()).sum::<f32>() / l.len() as f32;
+    assert!(
+        gap > 0.0 && gap < 0.1 * size,
+        "mean gap {gap} against mean size {size}"
+    );
+    // It repeats bit for bit, and a killed run resumes to the same average.
+    train_policy(&root, &dir.path().join("b"), &o, false, &()).unwrap();
+    assert_eq!(weights(&dir.path().join("b")), kept);
+    let crashed = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        train_policy(
+            &root,
+            &dir.path().join("c"),
+            &o,
+            false,
+            &CrashAfter::new(45),
+        )
+    }));
+    assert!(crashed.is_err(), "the simulated crash did not happen");
+    train_policy(&root, &dir.path().join("c"), &o, true, &()).unwrap();
+    assert_eq!(weights(&dir.path().join("c")), kept);
+}
+
 #[test]
 fn frozen_towers_need_an_alignment_run_keep_its_towers_and_resume() {
     let dir = tempfile::tempdir().unwrap();
