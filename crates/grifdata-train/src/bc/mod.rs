@@ -28,7 +28,8 @@ mod state;
 mod step;
 mod train;
 
-pub use model::PolicyModel;
+pub use model::{PolicyModel, optimized_sizes};
 pub use options::{PolicyMethod, PolicyOptions};
 pub use state::StateCoding;
+pub use step::{GoalRows, goal_step};
 pub use train::{PolicyMetrics, train_policy};

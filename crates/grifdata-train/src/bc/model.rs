@@ -231,6 +231,17 @@ pub(super) fn optimized_tensors<'a>(
     policy.chain(towers).collect()
 }
 
+/// Sizes of the tensors the optimizer updates under `o`, in its order (that of
+/// [`optimized_tensors`], which the step updates them in): what an `AdamW` for a policy run
+/// is made with.
+#[must_use]
+pub fn optimized_sizes(towers: &Model, policy: &Policy, o: &PolicyOptions) -> Vec<usize> {
+    optimized_tensors(towers, policy, o)
+        .iter()
+        .map(|t| t.data.len())
+        .collect()
+}
+
 impl PolicyModel {
     /// The stored form of the model (its tensors aside).
     pub(super) fn stamp(&self) -> Stamp {

@@ -7,7 +7,7 @@ use grifdata_format::BadOption;
 use serde::{Deserialize, Serialize};
 
 use crate::error::Result;
-use crate::policy::Readout;
+use crate::policy::{PolicyConfig, Readout};
 use crate::target::ActionTarget;
 
 /// Which policy is trained.
@@ -167,6 +167,26 @@ impl PolicyOptions {
             ema: 0.0,
             checkpoint_every: 500,
             vocab: 2000,
+        }
+    }
+
+    /// The policy network a fresh run of these options builds, for task embeddings of
+    /// `task_dim`, `action_width` components per action (the head predicts `chunk` of them)
+    /// and a coded state of `state_width` (0: no state).
+    #[must_use]
+    pub fn policy_config(
+        &self,
+        task_dim: usize,
+        action_width: usize,
+        state_width: usize,
+    ) -> PolicyConfig {
+        PolicyConfig {
+            channels: self.channels.clone(),
+            readout: self.readout,
+            film_identity: self.film_identity,
+            with_start: self.with_start,
+            coords: self.coords,
+            ..PolicyConfig::small(task_dim, action_width * self.chunk.max(1), state_width)
         }
     }
 

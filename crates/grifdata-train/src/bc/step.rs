@@ -134,3 +134,55 @@ pub(super) fn policy_step(
     tower_model.params[ls].data[0] = clamp_theta(tower_model.params[ls].data[0]);
     losses
 }
+
+/// A step's goal rows, GCBC's whole batch, as [`goal_step`] takes them.
+#[derive(Debug)]
+pub struct GoalRows(PolicyBatch);
+
+impl GoalRows {
+    /// `rows` goal rows: observations `s_t` (`rows x image_channels x size x size`, values
+    /// about in [-1, 1]), coded states (`rows x state_dim`; empty without state),
+    /// normalized action targets (`rows x action_dim`) and the `(s0, g)` pairs h embeds
+    /// (`rows x 6 x size x size`).
+    #[must_use]
+    pub fn new(
+        obs: Vec<f32>,
+        states: Vec<f32>,
+        actions: Vec<f32>,
+        goal_pairs: Vec<f32>,
+        rows: usize,
+    ) -> Self {
+        GoalRows(PolicyBatch {
+            obs,
+            states,
+            actions,
+            goal_rows: rows,
+            goal_pairs,
+            ..PolicyBatch::default()
+        })
+    }
+
+    /// The observations, states, action targets and `(s0, g)` pairs, as given to
+    /// [`GoalRows::new`].
+    #[must_use]
+    pub fn parts(&self) -> (&[f32], &[f32], &[f32], &[f32]) {
+        let b = &self.0;
+        (&b.obs, &b.states, &b.actions, &b.goal_pairs)
+    }
+}
+
+/// One `train-policy` optimizer step on goal rows alone: the run's own step with no
+/// language rows and no alignment pairs, which is a GCBC run's step (h(s0, g), the policy's
+/// regression, one `AdamW` update of what `o` trains; `optim` made with
+/// [`super::model::optimized_sizes`]). Returns the goal loss and the gradient norm before
+/// clipping. For benchmarks (`benches/policy_step.rs`); a run builds its batches itself.
+pub fn goal_step(
+    towers: &mut Model,
+    policy: &mut Policy,
+    optim: &mut AdamW,
+    rows: &GoalRows,
+    o: &PolicyOptions,
+) -> (f32, f32) {
+    let l = policy_step(towers, policy, optim, &rows.0, o);
+    (l.goal.unwrap_or(0.0), l.grad_norm)
+}

@@ -14,7 +14,8 @@ use serde::{Deserialize, Serialize};
 use super::batch::{Data, Row, Shape, build_batch};
 use super::heldout::action_error;
 use super::model::{
-    PolicyModel, apply_ema, load_ema, load_policy, optimized_tensors, save_parts, save_policy,
+    PolicyModel, apply_ema, load_ema, load_policy, optimized_sizes, optimized_tensors, save_parts,
+    save_policy,
 };
 use super::options::{PolicyMethod, PolicyOptions};
 use super::state::StateCoding;
@@ -25,7 +26,7 @@ use crate::error::{Result, TrainError, io};
 use crate::heldout::{HeldOut, heldout_set};
 use crate::model::{Model, ModelConfig};
 use crate::optim::{AdamW, OptimConfig};
-use crate::policy::{Policy, PolicyConfig};
+use crate::policy::Policy;
 use crate::run::{TrainOptions, ensure_plan};
 use crate::run_dir::{RunDir, write_json};
 use crate::target::ActionTarget;
@@ -408,7 +409,7 @@ fn start_or_resume(
     };
     if run.resumes_checkpoint() {
         let (model, optim, start) = load_policy(&run.checkpoint())?;
-        let sizes = optimized_sizes(&model, o);
+        let sizes = optimized_sizes(&model.towers, &model.policy, o);
         let optim = optim.unwrap_or_else(|| AdamW::new(optim_config, &sizes));
         let ema = start_ema(&model, o, Some(&run.checkpoint()))?;
         return Ok(Learner {
@@ -444,18 +445,11 @@ fn start_or_resume(
     let policy = init.as_ref().map_or_else(
         || {
             Policy::new(
-                PolicyConfig {
-                    channels: o.channels.clone(),
-                    readout: o.readout,
-                    film_identity: o.film_identity,
-                    with_start: o.with_start,
-                    coords: o.coords,
-                    ..PolicyConfig::small(
-                        towers.config.embed,
-                        data.action_mean.len() * o.chunk.max(1),
-                        data.state.width(),
-                    )
-                },
+                o.policy_config(
+                    towers.config.embed,
+                    data.action_mean.len(),
+                    data.state.width(),
+                ),
                 o.seed,
             )
         },
@@ -472,7 +466,7 @@ fn start_or_resume(
         target,
         step_limit,
     };
-    let sizes = optimized_sizes(&model, o);
+    let sizes = optimized_sizes(&model.towers, &model.policy, o);
     let ema = start_ema(&model, o, None)?;
     Ok(Learner {
         model,
@@ -480,15 +474,6 @@ fn start_or_resume(
         ema,
         start: 0,
     })
-}
-
-/// Sizes of the tensors the optimizer updates: the policy's unless it is fixed, then the
-/// tower tensors the options train (`policy_step` updates them in this order).
-fn optimized_sizes(m: &PolicyModel, o: &PolicyOptions) -> Vec<usize> {
-    optimized_tensors(&m.towers, &m.policy, o)
-        .iter()
-        .map(|t| t.data.len())
-        .collect()
 }
 
 /// The run's `log.jsonl`, open for writing, and the losses of every step logged so far.
