@@ -742,6 +742,10 @@ pub struct TrainPolicyArgs {
     /// No random crop and colour jitter.
     #[arg(long)]
     pub no_augment: bool,
+    /// Scale the augmentation's ranges: 1 crops 0.8-1 of the area and jitters brightness,
+    /// contrast and saturation by up to 20%; 2 crops 0.6-1 and jitters by up to 40%.
+    #[arg(long, default_value_t = 1.0, value_name = "S")]
+    pub augment_strength: f32,
     /// Predict the next N actions at once (action chunking, an auxiliary target); a rollout
     /// carries out the first and looks again (see `rollout --execute`).
     #[arg(long, default_value_t = 4)]

@@ -44,6 +44,7 @@ pub fn train(args: &TrainPolicyArgs, quiet: bool) -> anyhow::Result<Outcome> {
     o.freeze_policy = args.freeze_policy;
     o.align_weight = args.align_weight;
     o.augment = !args.no_augment;
+    o.augment_strength = args.augment_strength;
     o.readout = match args.readout {
         ReadoutArg::Flatten => Readout::Flatten,
         ReadoutArg::Keypoints => Readout::Keypoints,

@@ -139,7 +139,7 @@ pub(super) fn build_batch(
     };
     let mut aug = |rng: &mut Rng| {
         if o.augment {
-            Augment::random(rng)
+            Augment::random_scaled(rng, o.augment_strength)
         } else {
             Augment::NONE
         }

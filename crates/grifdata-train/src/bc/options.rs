@@ -89,6 +89,10 @@ pub struct PolicyOptions {
     pub align_weight: f32,
     /// Random crop and colour jitter of the observations and goal pairs.
     pub augment: bool,
+    /// Scale of the augmentation's ranges (`crate::data::augment_ranges`; 1: crop area
+    /// 0.8-1 and jitter by up to 20%).
+    #[serde(default = "unit_strength")]
+    pub augment_strength: f32,
     /// Language rows show paraphrases as often as the original.
     pub paraphrases: bool,
     /// Give the policy the proprioceptive state (`observation.state`, normalized) beside
@@ -129,6 +133,10 @@ pub struct PolicyOptions {
     pub vocab: usize,
 }
 
+fn unit_strength() -> f32 {
+    1.0
+}
+
 fn one_action() -> usize {
     1
 }
@@ -155,6 +163,7 @@ impl PolicyOptions {
             init_run: None,
             align_weight: 1.0,
             augment: true,
+            augment_strength: 1.0,
             paraphrases: true,
             proprio: true,
             readout: Readout::Keypoints,
@@ -220,6 +229,14 @@ impl PolicyOptions {
             return Err(
                 BadOption::new("align_weight", self.align_weight, "must be 0 or more").into(),
             );
+        }
+        if !(self.augment_strength > 0.0 && self.augment_strength <= 4.0) {
+            return Err(BadOption::new(
+                "augment_strength",
+                self.augment_strength,
+                "must be in (0, 4]: 1 is a crop of 0.8-1 of the area and jitter by up to 20%",
+            )
+            .into());
         }
         if !(0.0..1.0).contains(&self.ema) {
             return Err(BadOption::new(

@@ -150,6 +150,29 @@ fn a_policy_run_repeats_and_resumes_to_the_same_weights() {
     assert_eq!(log("c"), log("a"));
 }
 
+#[test]
+fn out_of_range_policy_options_are_refused_before_anything_is_written() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    let with = |ema: f32, strength: f32| {
+        let mut o = options(PolicyMethod::Grif);
+        o.ema = ema;
+        o.augment_strength = strength;
+        o
+    };
+    let bad = [
+        ("ema", with(1.0, 1.0)),
+        ("ema", with(-0.1, 1.0)),
+        ("augment_strength", with(0.0, 0.0)),
+        ("augment_strength", with(0.0, 5.0)),
+    ];
+    for (field, o) in bad {
+        let err = train_policy(&dir.path().join("no-dataset"), &run, &o, false, &()).unwrap_err();
+        assert!(err.to_string().contains(field), "{field}: {err}");
+        assert!(!run.exists(), "{field}: the run directory was made");
+    }
+}
+
 /// The last step's weights of a finished run (its checkpoint), loaded as a policy.
 fn last_weights(run: &Path, scratch: &Path) -> Vec<(String, Vec<u32>)> {
     std::fs::create_dir_all(scratch).unwrap();
@@ -168,9 +191,6 @@ fn an_averaging_run_keeps_the_average_repeats_and_resumes() {
     let root = dir.path().join("ds");
     colour_dataset_with(&root, 160, action);
     let mut o = options(PolicyMethod::Grif);
-    o.ema = 1.0;
-    let err = train_policy(&root, &dir.path().join("bad"), &o, false, &()).unwrap_err();
-    assert!(err.to_string().contains("ema"), "{err}");
     o.ema = 0.9;
     let a = dir.path().join("a");
     train_policy(&root, &a, &o, false, &()).unwrap();
