@@ -37,10 +37,9 @@ use grifdata_train::model::{Model, ModelConfig};
 use grifdata_train::optim::{AdamW, OptimConfig};
 use grifdata_train::policy::Policy;
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
-}
+mod twin;
+
+use twin::{median, print_ratio, twin_round};
 
 /// `mi_option_purge_delay` in mimalloc v3's `mi_option_t`.
 const MI_OPTION_PURGE_DELAY: libmimalloc_sys::mi_option_t = 15;
@@ -172,28 +171,9 @@ fn main() {
         if std::env::var_os("GRIFDATA_BENCH_PROFILE").is_some() && round == 1 {
             cmd.arg("--profile");
         }
-        let out = cmd.output().unwrap();
-        let text = String::from_utf8_lossy(&out.stdout);
-        for line in text.lines().filter(|l| !l.starts_with("STEP_MS")) {
-            println!("round {round}: {line}");
-        }
-        print!("{}", String::from_utf8_lossy(&out.stderr));
-        if let Some(ms) = text
-            .lines()
-            .find_map(|l| l.strip_prefix("STEP_MS "))
-            .and_then(|v| v.trim().parse::<f64>().ok())
-        {
-            println!("round {round}: ratio {:.2}", ours / ms);
-            ratios.push(ours / ms);
-        }
+        ratios.extend(twin_round(&mut cmd, round, ours));
     }
-    if !ratios.is_empty() {
-        println!(
-            "ratio grifdata / PyTorch policy step time: {:.2} (median of {} rounds; <= 1.0 means grifdata is at least as fast)",
-            median(ratios.clone()),
-            ratios.len()
-        );
-    }
+    print_ratio("policy step", &ratios);
 }
 
 /// Parameters of the image tower h (`image.*`).

@@ -25,10 +25,9 @@ use grifdata_train::nn::Activation;
 use grifdata_train::optim::{AdamW, OptimConfig};
 use grifdata_train::step::{StepBatch, train_step};
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
-}
+mod twin;
+
+use twin::{median, print_ratio, twin_round};
 
 /// `mi_option_purge_delay` in mimalloc v3's `mi_option_t`.
 const MI_OPTION_PURGE_DELAY: libmimalloc_sys::mi_option_t = 15;
@@ -145,37 +144,16 @@ fn main() {
         if !python.exists() {
             continue;
         }
-        let out = std::process::Command::new(&python)
-            .arg(root.join("bench/grif_small_torch.py"))
-            .args([
-                "--threads",
-                &threads.to_string(),
-                "--batch",
-                &batch.to_string(),
-            ])
-            .output()
-            .unwrap();
-        let text = String::from_utf8_lossy(&out.stdout);
-        for line in text.lines().filter(|l| !l.starts_with("STEP_MS")) {
-            println!("round {round}: {line}");
-        }
-        print!("{}", String::from_utf8_lossy(&out.stderr));
-        if let Some(ms) = text
-            .lines()
-            .find_map(|l| l.strip_prefix("STEP_MS "))
-            .and_then(|v| v.trim().parse::<f64>().ok())
-        {
-            println!("round {round}: ratio {:.2}", ours / ms);
-            ratios.push(ours / ms);
-        }
+        let mut cmd = std::process::Command::new(&python);
+        cmd.arg(root.join("bench/grif_small_torch.py")).args([
+            "--threads",
+            &threads.to_string(),
+            "--batch",
+            &batch.to_string(),
+        ]);
+        ratios.extend(twin_round(&mut cmd, round, ours));
     }
-    if !ratios.is_empty() {
-        println!(
-            "ratio grifdata / PyTorch step time: {:.2} (median of {} rounds; <= 1.0 means grifdata is at least as fast)",
-            median(ratios.clone()),
-            ratios.len()
-        );
-    }
+    print_ratio("step", &ratios);
 }
 
 /// Per-tower timings (`GRIFDATA_BENCH_PROFILE=1`).
