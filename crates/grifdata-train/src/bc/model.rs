@@ -308,7 +308,7 @@ pub(super) fn load_ema(path: &Path, trained: &[&Tensor], decay: f32) -> Result<E
             let name = format!("ema.{}", t.name);
             stored.optional(&name, &t.shape)?.ok_or_else(|| {
                 stored.bad(format!(
-                    "tensor {name} is missing: the run averages its weights (--ema) and its checkpoint has no average"
+                    "tensor {name} is missing: the run keeps a moving average of its weights and its checkpoint has none"
                 ))
             })
         })
