@@ -39,7 +39,7 @@ use grifdata_train::policy::Policy;
 
 mod twin;
 
-use twin::{median, print_ratio, twin_round};
+use twin::{median, print_ratio, twin_command, twin_round};
 
 /// `mi_option_purge_delay` in mimalloc v3's `mi_option_t`.
 const MI_OPTION_PURGE_DELAY: libmimalloc_sys::mi_option_t = 15;
@@ -159,15 +159,8 @@ fn main() {
         if !python.exists() {
             continue;
         }
-        let mut cmd = std::process::Command::new(&python);
-        cmd.arg(root.join("bench/policy_torch.py")).args([
-            "--threads",
-            &threads.to_string(),
-            "--batch",
-            &batch.to_string(),
-            "--vocab",
-            &vocab.to_string(),
-        ]);
+        let mut cmd = twin_command(&python, &root.join("bench/policy_torch.py"), threads, batch);
+        cmd.args(["--vocab", &vocab.to_string()]);
         if std::env::var_os("GRIFDATA_BENCH_PROFILE").is_some() && round == 1 {
             cmd.arg("--profile");
         }

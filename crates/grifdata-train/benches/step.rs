@@ -27,7 +27,7 @@ use grifdata_train::step::{StepBatch, train_step};
 
 mod twin;
 
-use twin::{median, print_ratio, twin_round};
+use twin::{median, print_ratio, twin_command, twin_round};
 
 /// `mi_option_purge_delay` in mimalloc v3's `mi_option_t`.
 const MI_OPTION_PURGE_DELAY: libmimalloc_sys::mi_option_t = 15;
@@ -144,13 +144,12 @@ fn main() {
         if !python.exists() {
             continue;
         }
-        let mut cmd = std::process::Command::new(&python);
-        cmd.arg(root.join("bench/grif_small_torch.py")).args([
-            "--threads",
-            &threads.to_string(),
-            "--batch",
-            &batch.to_string(),
-        ]);
+        let mut cmd = twin_command(
+            &python,
+            &root.join("bench/grif_small_torch.py"),
+            threads,
+            batch,
+        );
         ratios.extend(twin_round(&mut cmd, round, ours));
     }
     print_ratio("step", &ratios);

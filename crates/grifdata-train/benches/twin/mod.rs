@@ -1,12 +1,26 @@
 //! What the step benchmarks share: the median, one round of a PyTorch twin (its lines
 //! echoed under the round, its `STEP_MS` read back as the round's ratio), and the summary.
 
+use std::path::Path;
 use std::process::Command;
 
 /// The median of `v` (the upper one of an even count).
 pub fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     v[v.len() / 2]
+}
+
+/// The twin `script` run by `python` with `--threads` and `--batch` (a benchmark adds its
+/// own arguments after them).
+pub fn twin_command(python: &Path, script: &Path, threads: usize, batch: usize) -> Command {
+    let mut cmd = Command::new(python);
+    cmd.arg(script).args([
+        "--threads",
+        &threads.to_string(),
+        "--batch",
+        &batch.to_string(),
+    ]);
+    cmd
 }
 
 /// Runs the twin `cmd` once: echoes what it prints under `round`, and returns grifdata's

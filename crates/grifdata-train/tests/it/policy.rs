@@ -130,17 +130,7 @@ fn a_policy_run_repeats_and_resumes_to_the_same_weights() {
         "{err}"
     );
     // Killed after step 45 (last checkpoint 40): resuming ends on the same weights and log.
-    let crashed = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-        train_policy(
-            &root,
-            &dir.path().join("c"),
-            &o,
-            false,
-            &CrashAfter::new(45),
-        )
-    }));
-    assert!(crashed.is_err(), "the simulated crash did not happen");
-    train_policy(&root, &dir.path().join("c"), &o, true, &()).unwrap();
+    crash_then_resume(&root, &dir.path().join("c"), &o, 45);
     assert_eq!(
         weights(&dir.path().join("c")),
         weights(&dir.path().join("a"))
@@ -171,6 +161,15 @@ fn out_of_range_policy_options_are_refused_before_anything_is_written() {
         assert!(err.to_string().contains(field), "{field}: {err}");
         assert!(!run.exists(), "{field}: the run directory was made");
     }
+}
+
+/// Runs `o` into `run` until a simulated crash after step `after`, then resumes it to the end.
+fn crash_then_resume(root: &Path, run: &Path, o: &PolicyOptions, after: u64) {
+    let crashed = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        train_policy(root, run, o, false, &CrashAfter::new(after))
+    }));
+    assert!(crashed.is_err(), "the simulated crash did not happen");
+    train_policy(root, run, o, true, &()).unwrap();
 }
 
 /// The last step's weights of a finished run (its checkpoint), loaded as a policy.
@@ -221,17 +220,7 @@ fn an_averaging_run_keeps_the_average_repeats_and_resumes() {
     // It repeats bit for bit, and a killed run resumes to the same average.
     train_policy(&root, &dir.path().join("b"), &o, false, &()).unwrap();
     assert_eq!(weights(&dir.path().join("b")), kept);
-    let crashed = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-        train_policy(
-            &root,
-            &dir.path().join("c"),
-            &o,
-            false,
-            &CrashAfter::new(45),
-        )
-    }));
-    assert!(crashed.is_err(), "the simulated crash did not happen");
-    train_policy(&root, &dir.path().join("c"), &o, true, &()).unwrap();
+    crash_then_resume(&root, &dir.path().join("c"), &o, 45);
     assert_eq!(weights(&dir.path().join("c")), kept);
 }
 
@@ -265,17 +254,7 @@ fn frozen_towers_need_an_alignment_run_keep_its_towers_and_resume() {
             t.name
         );
     }
-    let crashed = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-        train_policy(
-            &root,
-            &dir.path().join("g"),
-            &o,
-            false,
-            &CrashAfter::new(45),
-        )
-    }));
-    assert!(crashed.is_err(), "the simulated crash did not happen");
-    train_policy(&root, &dir.path().join("g"), &o, true, &()).unwrap();
+    crash_then_resume(&root, &dir.path().join("g"), &o, 45);
     assert_eq!(
         weights(&dir.path().join("g")),
         weights(&dir.path().join("f"))
@@ -330,17 +309,7 @@ fn a_frozen_policy_run_teaches_the_text_tower_alone_what_the_goal_policy_follows
         "mean x error by words {before:.3} before, {after:.3} after"
     );
     // A killed run resumes to the same weights (the optimizer covers the text tower only).
-    let crashed = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-        train_policy(
-            &root,
-            &dir.path().join("r"),
-            &o,
-            false,
-            &CrashAfter::new(100),
-        )
-    }));
-    assert!(crashed.is_err(), "the simulated crash did not happen");
-    train_policy(&root, &dir.path().join("r"), &o, true, &()).unwrap();
+    crash_then_resume(&root, &dir.path().join("r"), &o, 100);
     assert_eq!(weights(&dir.path().join("r")), now);
 }
 
