@@ -337,15 +337,19 @@ pub struct DemoArgs {
     #[arg(long)]
     pub quick: bool,
     /// Policies instead of retrieval: a mostly unlabeled dataset (1,500 episodes of one
-    /// skill, pushing a named object to a named side, 13% labeled as BridgeData), GRIF and
-    /// LCBC policies at budgets 150/50/15, each rolled out 200 times in closed loop, beside
-    /// GCBC (told the goal by image), the scripted expert and random actions; the table,
-    /// DIR/policy-sweep/policy_report.md and policy.png. About 20 minutes on 2 cores alone.
+    /// skill, pushing a named object to a named side, 13% labeled as BridgeData). GCBC is
+    /// trained once on every episode (it reads no label); per budget (150/50/15, 3 seeds at
+    /// 15) GRIF starts from it and adds the language part and the alignment, and LCBC
+    /// learns from the labeled episodes alone. Each policy is rolled out 200 times in
+    /// closed loop beside GRIF told by goal image, the scripted expert and random actions;
+    /// the table with failure classes, DIR/policy-sweep/policy_report.md, policy.png, and
+    /// GIFs of each cell's first success and failure in its videos/ folder. Under an hour on
+    /// 2 cores alone.
     #[arg(long)]
     pub policy: bool,
-    /// With --policy: the world (`grifdata synth --suite`): `full`, or `blocks`
-    /// (Language-Table's scale: 8 objects, 16 push tasks).
-    #[arg(long, value_enum, default_value = "full")]
+    /// With --policy: the world (`grifdata synth --suite`): `blocks` (Language-Table's
+    /// scale: 8 objects, 16 push tasks), or `full` (24 scenes, 61 object kinds).
+    #[arg(long, value_enum, default_value = "blocks")]
     pub suite: SuiteArg,
 }
 
@@ -857,6 +861,11 @@ pub struct RolloutArgs {
     /// Episodes written by --video.
     #[arg(long, default_value_t = 4)]
     pub videos: usize,
+    /// With --video: also write the first success and the first failure, wherever they
+    /// fall (`AGENT-success-episode-N.gif`, `AGENT-failure-episode-N.gif`); keeps every
+    /// episode's frames until the end, about 150 MB for 200 episodes at 64x64.
+    #[arg(long, requires = "video")]
+    pub examples: bool,
     /// Diagnostic: drive the world with the scripted expert and report the policy's
     /// action error against it per component (normalized units; 1 = predicting the mean),
     /// to set beside its training loss.
@@ -1018,6 +1027,37 @@ pub struct SweepArgs {
     /// Leave out the GCBC reference cell.
     #[arg(long)]
     pub no_gcbc: bool,
+    /// With --policy: seeds at the smallest budget, where the intervals matter most
+    /// [default: --seeds].
+    #[arg(long, value_name = "N")]
+    pub smallest_seeds: Option<u64>,
+    /// With --policy: optimizer steps of the GCBC reference, trained once on every frame
+    /// [default: --policy-steps].
+    #[arg(long, value_name = "N")]
+    pub reference_steps: Option<u64>,
+    /// With --policy: GRIF cells start from the GCBC reference (seed 0), as the paper's
+    /// recipe: the goal policy once on every episode, then per budget the language part and
+    /// the alignment for --policy-steps.
+    #[arg(long, requires = "policy", conflicts_with = "no_gcbc")]
+    pub grif_from_gcbc: bool,
+    /// With --policy: the paper's Frozen variant. Each budget and seed first trains the
+    /// task towers by the alignment alone (a `grifdata train` run of --align-steps on the
+    /// budget's labeled pairs), and its GRIF and LCBC cells start from them and keep them
+    /// fixed. Without it the towers are trained with the policy (Joint).
+    #[arg(long, requires = "policy", conflicts_with = "grif_from_gcbc")]
+    pub frozen: bool,
+    /// With --frozen: optimizer steps of each alignment run.
+    #[arg(long, value_name = "N", default_value_t = 1000, requires = "frozen")]
+    pub align_steps: u64,
+    /// With --policy: the policy encoder's conv channels per block (`train-policy
+    /// --channels`; 3 blocks give an 8x8 last map at 64x64).
+    #[arg(long, value_delimiter = ',', default_value = "16,32,64,128")]
+    pub policy_channels: Vec<usize>,
+    /// With --policy: write each cell's first success and first failure as GIFs into its
+    /// `videos/` folder (keeps every rollout's frames in memory until the end: about 150
+    /// MB for 200 rollouts).
+    #[arg(long)]
+    pub examples: bool,
     /// With --policy: roll out only tasks of these skills (a dataset made with `grifdata
     /// synth --skills` is judged on those) [default: every skill].
     #[arg(long, value_delimiter = ',')]

@@ -322,52 +322,97 @@ const POLICY_LR: f32 = 3e-3;
 
 const POLICY_SKILLS: &[&str] = &["push_to_side"];
 
-/// `grifdata demo --policy`: the paper's regime (13% labeled, as BridgeData), GRIF and
-/// LCBC policies at three budgets, each rolled out in closed loop, beside the GCBC, expert
-/// and random references.
+/// Episodes of the full policy demo, 13% of them labeled. GCBC on 6,000 episodes of the
+/// blocks suite reached 62.5% where 1,500 gave 57.0%
+/// (`bench/results/2026-12-25-policy-text-collapse.md`).
+const POLICY_EPISODES: usize = 6000;
+
+/// Optimizer steps of a full demo's GRIF or LCBC cell (on aligned, fixed towers).
+const POLICY_STEPS: u64 = 1000;
+
+/// Optimizer steps of a full demo's alignment run per budget and seed.
+const ALIGN_STEPS: u64 = 500;
+
+/// Optimizer steps of the full demo's GCBC reference: the blocks suite's best goal policy
+/// (57.0%, `bench/results/2026-12-25-policy-language-ceiling.md`) trained 3,000.
+const POLICY_REFERENCE_STEPS: u64 = 3000;
+
+/// The policy demo's sizes: the data, and what each cell trains and rolls out.
+struct PolicyPlan {
+    recipe: Recipe,
+    /// Optimizer steps of a GRIF or LCBC cell.
+    steps: u64,
+    /// Optimizer steps of the GCBC reference, trained once on every frame.
+    reference_steps: u64,
+    batch: usize,
+    rollouts: u64,
+    /// Seeds at the smallest budget (1 at the others).
+    smallest_seeds: u64,
+    /// The policy encoder's channels (3 blocks: an 8x8 last map at 64x64).
+    channels: Vec<usize>,
+    /// Optimizer steps of each alignment run (the Frozen variant's first stage).
+    align_steps: u64,
+}
+
+/// The policy encoder of every measured run on the blocks suite
+/// (`bench/results/2026-12-24-policy-suite-variants.md`): 3 blocks, an 8x8 last map.
+const POLICY_CHANNELS: [usize; 3] = [32, 64, 128];
+
+impl PolicyPlan {
+    /// Sized for the 2-core reference machine: the full run under an hour, `quick` under
+    /// two minutes (CI runs it).
+    fn new(quick: bool, suite: grifdata_sim::Suite) -> Self {
+        let recipe = |episodes, size, labeled_fraction, holdout, budgets| Recipe {
+            episodes,
+            size,
+            labeled_fraction,
+            holdout,
+            budgets,
+            suite,
+            skills: POLICY_SKILLS,
+            // The build's fastest codecs, as the README's policy table was made (its
+            // rollouts preprocess observations through the same path).
+            jpeg: grifdata_ingest::JpegPath::Fastest,
+        };
+        if quick {
+            PolicyPlan {
+                recipe: recipe(240, (96, 72), 0.25, 8, vec![30, 15]),
+                steps: 30,
+                reference_steps: 40,
+                batch: 32,
+                rollouts: 20,
+                smallest_seeds: 2,
+                channels: POLICY_CHANNELS.to_vec(),
+                align_steps: 20,
+            }
+        } else {
+            PolicyPlan {
+                recipe: recipe(POLICY_EPISODES, (160, 120), 0.13, 32, vec![150, 50, 15]),
+                steps: POLICY_STEPS,
+                reference_steps: POLICY_REFERENCE_STEPS,
+                batch: 128,
+                rollouts: 200,
+                smallest_seeds: 3,
+                channels: POLICY_CHANNELS.to_vec(),
+                align_steps: ALIGN_STEPS,
+            }
+        }
+    }
+}
+
+/// `grifdata demo --policy`: the paper's regime (13% labeled, as BridgeData). GCBC is
+/// trained once on every episode (it reads no label) and is the goal-image reference. Per
+/// budget and seed, the paper's Frozen variant: the task towers are aligned on the labeled
+/// pairs first and kept fixed; GRIF's policy learns from every episode's goal rows
+/// (z = h(s0, g)) and the labeled ones' language rows, LCBC's from the language rows alone. Each is rolled out in closed loop beside the
+/// oracle goal (GRIF told by image), the scripted expert and random actions.
 fn policy(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
     let started = Instant::now();
-    // Sized for the 2-core reference machine (the full run under an hour, --quick under two
-    // minutes; CI runs it).
     let suite = args.suite.suite();
-    let (recipe, steps, batch, rollouts) = if args.quick {
-        (
-            Recipe {
-                episodes: 240,
-                size: (96, 72),
-                labeled_fraction: 0.25,
-                holdout: 8,
-                budgets: vec![30, 15],
-                suite,
-                skills: POLICY_SKILLS,
-                // The build's fastest codecs, as the README's policy table was made (its
-                // rollouts preprocess observations through the same path).
-                jpeg: grifdata_ingest::JpegPath::Fastest,
-            },
-            30,
-            32,
-            20,
-        )
-    } else {
-        (
-            Recipe {
-                episodes: 1500,
-                size: (160, 120),
-                labeled_fraction: 0.13,
-                holdout: 32,
-                budgets: vec![150, 50, 15],
-                suite,
-                skills: POLICY_SKILLS,
-                // The build's fastest codecs, as the README's policy table was made (its
-                // rollouts preprocess observations through the same path).
-                jpeg: grifdata_ingest::JpegPath::Fastest,
-            },
-            1000,
-            128,
-            200,
-        )
-    };
-    let Some((dataset_path, skipped)) = prepare(args, &recipe, started, quiet)? else {
+    let plan = PolicyPlan::new(args.quick, suite);
+    let recipe = &plan.recipe;
+    let (steps, rollouts) = (plan.steps, plan.rollouts);
+    let Some((dataset_path, skipped)) = prepare(args, recipe, started, quiet)? else {
         return Ok(Outcome::Failed);
     };
     let prepared = started.elapsed().as_secs_f64();
@@ -375,24 +420,31 @@ fn policy(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
     let mut train =
         grifdata_train::bc::PolicyOptions::new(grifdata_train::bc::PolicyMethod::Grif, 0);
     train.steps = steps;
-    train.batch_size = batch;
+    train.batch_size = plan.batch;
     train.lr = POLICY_LR;
+    train.channels.clone_from(&plan.channels);
     let skills = recipe.skill_names();
     let rollout = grifdata_rollout::RolloutOptions {
         episodes: rollouts,
         camera: (recipe.size.0, recipe.size.1, 90),
         suite,
         skills: skills.clone(),
+        examples: true,
         ..grifdata_rollout::RolloutOptions::default()
     };
     let budgets: Vec<String> = recipe.budgets.iter().map(u64::to_string).collect();
+    let channels: Vec<String> = plan.channels.iter().map(usize::to_string).collect();
     let command = format!(
-        "grifdata demo --policy --suite {}{} --out {}\n# the policy sweep alone, on the dataset the demo wrote:\ngrifdata sweep {} --policy --budgets {} --seeds 1 --policy-steps {steps} --policy-lr {POLICY_LR} --rollouts {rollouts} --suite {} --skills {} --camera-size {}x{} --out {}",
+        "grifdata demo --policy --suite {}{} --out {}\n# the policy sweep alone, on the dataset the demo wrote:\ngrifdata sweep {} --policy --budgets {} --seeds 1 --smallest-seeds {} --frozen --align-steps {} --reference-steps {} --policy-steps {steps} --policy-lr {POLICY_LR} --policy-channels {} --rollouts {rollouts} --examples --suite {} --skills {} --camera-size {}x{} --out {}",
         suite.name(),
         if args.quick { " --quick" } else { "" },
         args.out.display(),
         dataset_path.display(),
         budgets.join(","),
+        plan.smallest_seeds,
+        plan.align_steps,
+        plan.reference_steps,
+        channels.join(","),
         suite.name(),
         skills.join(","),
         recipe.size.0,
@@ -402,11 +454,18 @@ fn policy(args: &DemoArgs, quiet: bool) -> anyhow::Result<Outcome> {
     let options = grifdata_sweep::policy::PolicySweepOptions {
         budgets: recipe.budgets.clone(),
         seeds: 1,
+        smallest_seeds: plan.smallest_seeds,
         methods: vec![
             grifdata_train::bc::PolicyMethod::Grif,
             grifdata_train::bc::PolicyMethod::Lcbc,
         ],
         gcbc_reference: true,
+        reference_steps: Some(plan.reference_steps),
+        grif_from_reference: false,
+        align: Some(super::sweep::align_options(
+            plan.align_steps,
+            if args.quick { 32 } else { 256 },
+        )),
         train,
         rollout,
         out: out.clone(),

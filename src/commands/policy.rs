@@ -98,6 +98,24 @@ pub fn train(args: &TrainPolicyArgs, quiet: bool) -> anyhow::Result<Outcome> {
             parts.join(" ")
         ));
     }
+    if let Some(t) = &m.task_separation {
+        output::note(&format!(
+            "text tower: f(l) of the {} labeled instructions, mean cosine {:.3} between two; {} of {} pairs alike (cosine >= {}); closest: \"{}\" and \"{}\" at {:.3}",
+            t.instructions,
+            t.mean_cosine,
+            t.alike_pairs,
+            t.pairs,
+            grifdata_train::bc::ALIKE,
+            t.closest.0,
+            t.closest.1,
+            t.closest.2
+        ));
+        if t.alike_pairs > 0 {
+            output::note(
+                "  the policy is told those tasks alike and cannot follow them apart; a text tower trained by behaviour cloning alone keeps only what the policy already uses: start it from an alignment run (--align-run RUN --freeze-towers, RUN from `grifdata train`)",
+            );
+        }
+    }
     output::note(&format!(
         "evaluate it in closed loop: grifdata rollout {}",
         out.display()
@@ -120,6 +138,7 @@ pub fn rollout_options(args: &RolloutArgs) -> anyhow::Result<RolloutOptions> {
         stored: (sw, sh, 90),
         videos: if args.video.is_some() { args.videos } else { 0 },
         video_dir: args.video.clone(),
+        examples: args.examples,
         open_loop: args.open_loop,
         execute: (args.execute > 0).then_some(args.execute),
     })

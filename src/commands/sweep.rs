@@ -79,6 +79,7 @@ fn policy(args: &SweepArgs, out: PathBuf, command: String, quiet: bool) -> anyho
     let mut train = PolicyOptions::new(PolicyMethod::Grif, 0);
     train.steps = args.policy_steps;
     train.lr = args.policy_lr;
+    train.channels.clone_from(&args.policy_channels);
     let (cw, ch) = super::policy::parse_wxh("--camera-size", &args.camera_size)?;
     let rollout = grifdata_rollout::RolloutOptions {
         episodes: args.rollouts,
@@ -86,13 +87,20 @@ fn policy(args: &SweepArgs, out: PathBuf, command: String, quiet: bool) -> anyho
         suite: args.suite.suite(),
         skills: args.skills.clone(),
         scenes: args.scenes.clone(),
+        examples: args.examples,
         ..grifdata_rollout::RolloutOptions::default()
     };
     let options = grifdata_sweep::policy::PolicySweepOptions {
         budgets,
         seeds: args.seeds,
+        smallest_seeds: args.smallest_seeds.unwrap_or(args.seeds),
         methods,
         gcbc_reference: !args.no_gcbc,
+        reference_steps: args.reference_steps,
+        grif_from_reference: args.grif_from_gcbc,
+        align: args
+            .frozen
+            .then(|| align_options(args.align_steps, TrainOptions::new(0).batch_size)),
         train,
         rollout,
         out,
@@ -100,6 +108,15 @@ fn policy(args: &SweepArgs, out: PathBuf, command: String, quiet: bool) -> anyho
     };
     run_policy_sweep(&args.dataset, &options, quiet)?;
     Ok(Outcome::Clean)
+}
+
+/// The Frozen variant's alignment runs: `grifdata train`'s defaults for `steps` steps of
+/// `batch` pairs.
+pub fn align_options(steps: u64, batch: usize) -> TrainOptions {
+    let mut t = TrainOptions::new(0);
+    t.steps = steps;
+    t.batch_size = batch;
+    t
 }
 
 /// The options of every cell before its budget and seed: the sweep's own defaults (50 epochs

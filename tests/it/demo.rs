@@ -112,10 +112,77 @@ fn the_quick_policy_demo_trains_and_rolls_out_every_method() {
     let results: serde_json::Value =
         serde_json::from_slice(&std::fs::read(sweep.join("policy_results.json")).unwrap()).unwrap();
     let cells = results["cells"].as_array().unwrap();
-    assert_eq!(cells.len(), 5, "2 budgets x (GRIF, LCBC) + GCBC");
+    assert_eq!(
+        cells.len(),
+        7,
+        "GCBC + (GRIF, LCBC) at 30 + (GRIF, LCBC) x 2 seeds at the smallest budget, 15"
+    );
     for cell in cells {
         assert_eq!(cell["success"]["episodes"], 20, "{cell}");
     }
+    // GCBC is trained once, first, for longer; every GRIF and LCBC cell starts from its
+    // budget and seed's alignment run and keeps those towers fixed (the Frozen variant).
+    assert_eq!(cells[0]["method"], "gcbc");
+    let gcbc = sweep.join("policy/gcbc/budget-30-seed-0");
+    let options = |cell: &std::path::Path| -> serde_json::Value {
+        serde_json::from_slice::<serde_json::Value>(
+            &std::fs::read(cell.join("policy.json")).unwrap(),
+        )
+        .unwrap()["options"]
+            .clone()
+    };
+    assert_eq!(options(&gcbc)["steps"], 40);
+    assert!(options(&gcbc)["align_run"].is_null());
+    for (b, s) in [(30, 0), (15, 0), (15, 1)] {
+        let aligned = sweep.join(format!("policy/align/budget-{b}-seed-{s}"));
+        let metrics: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(aligned.join("metrics.json")).unwrap()).unwrap();
+        assert_eq!(metrics["budget"], b, "{metrics}");
+        assert_eq!(metrics["seed"], s, "{metrics}");
+        for m in ["grif", "lcbc"] {
+            let o = options(&sweep.join(format!("policy/{m}/budget-{b}-seed-{s}")));
+            assert_eq!(o["steps"], 30);
+            assert_eq!(
+                (o["budget"].as_u64(), o["seed"].as_u64()),
+                (Some(b), Some(s))
+            );
+            assert_eq!(
+                std::path::Path::new(o["align_run"].as_str().unwrap()),
+                aligned.as_path()
+            );
+            assert_eq!(o["freeze_towers"], true);
+            assert!(o["init_run"].is_null(), "{o}");
+            assert_eq!(o["channels"], serde_json::json!([32, 64, 128]));
+        }
+    }
+    // Each cell films its first failure (20 rollouts of a 30-step policy all fail); the
+    // expert's reference films a success.
+    for cell in [
+        "gcbc/budget-30-seed-0",
+        "grif/budget-15-seed-1",
+        "lcbc/budget-30-seed-0",
+    ] {
+        let videos: Vec<String> = std::fs::read_dir(sweep.join("policy").join(cell).join("videos"))
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        assert!(
+            videos
+                .iter()
+                .any(|v| v.contains("-failure-episode-") && v.ends_with(".gif")),
+            "{cell}: {videos:?}"
+        );
+    }
+    let expert: Vec<String> = std::fs::read_dir(sweep.join("policy/reference/expert/videos"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert!(
+        expert
+            .iter()
+            .any(|v| v.starts_with("expert-success-episode-")),
+        "{expert:?}"
+    );
     // The expert goes through the same harness and succeeds almost always.
     assert!(
         results["expert"]["rate"].as_f64().unwrap() >= 0.9,

@@ -109,6 +109,12 @@ pub struct RolloutOptions {
     pub videos: usize,
     /// Where the GIFs go.
     pub video_dir: Option<PathBuf>,
+    /// Also write the first success and the first failure as GIFs into `video_dir`
+    /// (`{agent}-success-episode-N.gif`, `{agent}-failure-episode-N.gif`), whichever
+    /// episodes they are. Every episode's frames are kept until the end: about 12 kB a
+    /// tick an episode at 64x64 (150 MB for 200 episodes of 60 ticks).
+    #[serde(default)]
+    pub examples: bool,
     /// Drive the world with the scripted expert's actions and measure the policy's
     /// predictions against them (a diagnostic: the policy's error on the evaluation
     /// worlds, seen through the harness, to set beside its training loss).
@@ -135,6 +141,7 @@ impl Default for RolloutOptions {
             stored: (64, 64, 90),
             videos: 0,
             video_dir: None,
+            examples: false,
             open_loop: false,
             execute: Some(1),
         }
@@ -393,6 +400,59 @@ struct Episode {
     start: Vec<u8>,
 }
 
+/// Writes the filmed episodes' GIFs: the first `o.videos` episodes as
+/// `{agent}-episode-N.gif`, and with `o.examples` the first success and the first failure
+/// as `{agent}-success-episode-N.gif` and `{agent}-failure-episode-N.gif`.
+fn write_videos(
+    agent: &Agent,
+    o: &RolloutOptions,
+    episodes: &mut [Episode],
+    dir: &Path,
+    observe: impl Fn(u64, &[u8]) -> Result<Vec<u8>>,
+) -> Result<()> {
+    let (sw, sh) = (o.stored.0 as usize, o.stored.1 as usize);
+    let outcome = |e: &Episode| e.done.is_some_and(|(success, _)| success);
+    let mut names: Vec<(usize, String)> = Vec::new();
+    for (i, e) in episodes.iter().enumerate() {
+        if (e.number as usize) < o.videos {
+            names.push((i, format!("{}-episode-{:03}.gif", agent.name(), e.number)));
+        }
+    }
+    if o.examples {
+        for wanted in [true, false] {
+            if let Some((i, e)) = episodes
+                .iter()
+                .enumerate()
+                .find(|(_, e)| outcome(e) == wanted)
+            {
+                let kind = if wanted { "success" } else { "failure" };
+                names.push((
+                    i,
+                    format!("{}-{kind}-episode-{:03}.gif", agent.name(), e.number),
+                ));
+            }
+        }
+    }
+    let mut ended: Vec<usize> = names.iter().map(|(i, _)| *i).collect();
+    ended.sort_unstable();
+    ended.dedup();
+    for i in ended {
+        // The last observation, after the final step.
+        let last = observe(episodes[i].number, &episodes[i].env.observe())?;
+        episodes[i].frames.push(last);
+    }
+    for (i, name) in names {
+        let e = &episodes[i];
+        let caption = format!(
+            "{}: {}",
+            agent.name(),
+            e.env.instruction().unwrap_or("(no instruction)")
+        );
+        video::write_gif(&dir.join(name), &e.frames, sw, sh, outcome(e), &caption)?;
+    }
+    Ok(())
+}
+
 /// The random policy's action: translations and rotations uniform in the expert's range,
 /// the gripper toggled now and then.
 fn random_action(rng: &mut Rng, gripper: &mut f64) -> [f64; 7] {
@@ -498,7 +558,8 @@ pub fn rollout(
             }
         }
     }
-    let keep_frames = o.video_dir.is_some() && o.videos > 0;
+    let keep_frames = o.video_dir.is_some() && (o.videos > 0 || o.examples);
+    let filmed = |number: u64| keep_frames && (o.examples || (number as usize) < o.videos);
     let hold = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0];
     let mut open_loop: Vec<(f64, u64)> = Vec::new();
     let counter = Counter::start(progress, "rollout ticks", o.horizon);
@@ -534,7 +595,6 @@ pub fn rollout(
                 };
                 // Episodes whose last chunk is carried out look again; the filmed ones are
                 // observed every tick.
-                let filmed = |number: u64| keep_frames && (number as usize) < o.videos;
                 let watch: Vec<usize> = active
                     .iter()
                     .copied()
@@ -609,7 +669,7 @@ pub fn rollout(
         };
         if keep_frames && agent.model().is_none() {
             for &i in &active {
-                if (episodes[i].number as usize) < o.videos {
+                if filmed(episodes[i].number) {
                     let f = observe(episodes[i].number, &episodes[i].env.observe())?;
                     episodes[i].frames.push(f);
                 }
@@ -629,22 +689,7 @@ pub fn rollout(
         counter.add(1);
     }
     if keep_frames && let Some(dir) = &o.video_dir {
-        for e in episodes
-            .iter_mut()
-            .filter(|e| (e.number as usize) < o.videos)
-        {
-            // The last observation, after the final step.
-            let last = observe(e.number, &e.env.observe())?;
-            e.frames.push(last);
-            let (success, _) = e.done.unwrap_or((false, o.horizon));
-            let path = dir.join(format!("{}-episode-{:03}.gif", agent.name(), e.number));
-            let caption = format!(
-                "{}: {}",
-                agent.name(),
-                e.env.instruction().unwrap_or("(no instruction)")
-            );
-            video::write_gif(&path, &e.frames, sw, sh, success, &caption)?;
-        }
+        write_videos(agent, o, &mut episodes, dir, observe)?;
     }
     let outcomes: Vec<EpisodeOutcome> = episodes
         .iter()

@@ -14,6 +14,7 @@ use std::time::Instant;
 
 use grifdata_format::Progress;
 use grifdata_rollout::{Agent, Failure, Rate, RolloutOptions, RolloutReport, diagnose};
+use grifdata_train::TrainOptions;
 use grifdata_train::bc::{PolicyMethod, PolicyModel, PolicyOptions};
 use serde::{Deserialize, Serialize};
 
@@ -24,14 +25,32 @@ use crate::{CellProgress, Result, SweepError, io};
 pub struct PolicySweepOptions {
     /// Budgets (largest first is the usual order).
     pub budgets: Vec<u64>,
-    /// Seeds 0..seeds.
+    /// Seeds 0..seeds at every budget.
     pub seeds: u64,
+    /// Seeds at the smallest budget, where the intervals matter most (at least `seeds`).
+    pub smallest_seeds: u64,
     /// Instruction-following methods (GRIF, LCBC); GCBC is added once as the reference.
     pub methods: Vec<PolicyMethod>,
     /// Also train and roll out GCBC at the largest budget.
     pub gcbc_reference: bool,
+    /// Optimizer steps of the GCBC reference (`None`: `train.steps`). GCBC reads every
+    /// frame and no label, so it is trained once and may train longer than a cell.
+    pub reference_steps: Option<u64>,
+    /// GRIF cells start from the GCBC reference of seed 0 (`PolicyOptions::init_run`): the
+    /// paper's recipe, the goal policy trained once on every episode, then per budget the
+    /// language part and the alignment. Needs `gcbc_reference`.
+    pub grif_from_reference: bool,
     /// Policy training template (method, budget and seed are set per cell).
     pub train: PolicyOptions,
+    /// The paper's Frozen variant: each budget and seed first trains the task towers by
+    /// the alignment alone (a `grifdata train` run of this template on the budget's
+    /// labeled pairs, in `policy/align/budget-B-seed-S`), and its GRIF and LCBC cells
+    /// start from those towers and keep them fixed (`PolicyOptions::align_run`,
+    /// `freeze_towers`). A text tower trained by behaviour cloning alone keeps only what
+    /// the policy already uses (on the blocks suite, the direction: its f(l) of two
+    /// objects' instructions agree to a cosine of 0.996-1.000), so LCBC gets the same
+    /// start. `None`: the towers are trained with the policy (Joint).
+    pub align: Option<TrainOptions>,
     /// Rollout options (episodes, horizon, camera).
     pub rollout: RolloutOptions,
     /// Output folder.
@@ -92,16 +111,44 @@ fn cell_dir(out: &Path, method: PolicyMethod, budget: u64, seed: u64) -> PathBuf
 fn reference(out: &Path, agent: &Agent, o: &RolloutOptions) -> Result<Rate> {
     let dir = out.join("policy").join("reference").join(agent.name());
     let path = dir.join("rollouts.json");
+    let mut o = o.clone();
+    if o.examples {
+        o.video_dir = Some(dir.join("videos"));
+    }
     if let Ok(text) = std::fs::read_to_string(&path)
         && let Ok(r) = serde_json::from_str::<RolloutReport>(&text)
-        && r.options == *o
+        && r.options == o
     {
         return Ok(r.overall);
     }
-    std::fs::create_dir_all(&dir).map_err(io("create", &dir))?;
-    let r = grifdata_rollout::rollout(agent, o, &())?;
+    std::fs::create_dir_all(o.video_dir.as_ref().unwrap_or(&dir)).map_err(io("create", &dir))?;
+    let r = grifdata_rollout::rollout(agent, &o, &())?;
     grifdata_rollout::write_report(&path, &r)?;
     Ok(r.overall)
+}
+
+/// The cells in the order they run: the GCBC reference first (GRIF may start from it),
+/// then per budget, largest first as given, its seeds and methods.
+fn cell_list(o: &PolicySweepOptions) -> Vec<(PolicyMethod, u64, u64)> {
+    let top = o.budgets.iter().copied().max().unwrap_or(0);
+    let smallest = o.budgets.iter().copied().min().unwrap_or(0);
+    let mut list: Vec<(PolicyMethod, u64, u64)> = Vec::new();
+    if o.gcbc_reference {
+        list.extend((0..o.seeds).map(|s| (PolicyMethod::Gcbc, top, s)));
+    }
+    for &b in &o.budgets {
+        let seeds = if b == smallest {
+            o.seeds.max(o.smallest_seeds)
+        } else {
+            o.seeds
+        };
+        for s in 0..seeds {
+            for &m in &o.methods {
+                list.push((m, b, s));
+            }
+        }
+    }
+    list
 }
 
 /// Runs (or resumes) the policy sweep's cells on the dataset at `root` and writes
@@ -116,19 +163,19 @@ pub(crate) fn run_cells(
             "a policy sweep needs at least one budget, one seed and one method".into(),
         ));
     }
+    if o.grif_from_reference && !o.gcbc_reference {
+        return Err(SweepError::Options(
+            "GRIF cells that start from the GCBC reference need the GCBC reference".into(),
+        ));
+    }
+    if o.grif_from_reference && o.align.is_some() {
+        return Err(SweepError::Options(
+            "GRIF cells start either from the GCBC reference or from aligned, fixed towers, not both"
+                .into(),
+        ));
+    }
     std::fs::create_dir_all(&o.out).map_err(io("create", &o.out))?;
-    let top = o.budgets.iter().copied().max().unwrap_or(0);
-    let mut list: Vec<(PolicyMethod, u64, u64)> = Vec::new();
-    for &b in &o.budgets {
-        for s in 0..o.seeds {
-            for &m in &o.methods {
-                list.push((m, b, s));
-            }
-        }
-    }
-    if o.gcbc_reference {
-        list.extend((0..o.seeds).map(|s| (PolicyMethod::Gcbc, top, s)));
-    }
+    let list = cell_list(o);
     progress.stage("policy cells", list.len() as u64 + 2);
     progress.status("expert and random references");
     let expert = reference(&o.out, &Agent::Expert, &o.rollout)?;
@@ -200,6 +247,34 @@ pub(crate) fn run_cells(
     Ok(sweep)
 }
 
+/// The aligned towers of `budget` and `seed` (the Frozen variant's first stage), trained
+/// unless a finished run is there (its `metrics.json`); an interrupted one is cleared and
+/// run again.
+fn ensure_aligned(
+    root: &Path,
+    out: &Path,
+    template: &TrainOptions,
+    budget: u64,
+    seed: u64,
+    progress: &dyn Progress,
+) -> Result<PathBuf> {
+    let dir = out
+        .join("policy")
+        .join("align")
+        .join(format!("budget-{budget}-seed-{seed}"));
+    if dir.join("metrics.json").exists() {
+        return Ok(dir);
+    }
+    if dir.exists() {
+        std::fs::remove_dir_all(&dir).map_err(io("clear the interrupted alignment run", &dir))?;
+    }
+    let mut t = template.clone();
+    t.budget = budget;
+    t.seed = seed;
+    grifdata_train::train(root, &dir, &t, false, progress)?;
+    Ok(dir)
+}
+
 /// Trains one cell's policy in `dir` and rolls it out (GRIF also with the oracle goal).
 fn run_cell(
     root: &Path,
@@ -213,12 +288,30 @@ fn run_cell(
     t.method = method;
     t.budget = budget;
     t.seed = seed;
+    if method == PolicyMethod::Gcbc {
+        t.steps = o.reference_steps.unwrap_or(t.steps);
+    } else if method == PolicyMethod::Grif && o.grif_from_reference {
+        let top = o.budgets.iter().copied().max().unwrap_or(0);
+        t.init_run = Some(cell_dir(&o.out, PolicyMethod::Gcbc, top, 0));
+    }
+    if method.follows_language()
+        && let Some(align) = &o.align
+    {
+        t.align_run = Some(ensure_aligned(root, &o.out, align, budget, seed, progress)?);
+        t.freeze_towers = true;
+    }
     let m = grifdata_train::bc::train_policy(root, dir, &t, false, progress)?;
     let model = PolicyModel::load(dir)?;
-    let r = grifdata_rollout::rollout(&Agent::Policy(&model), &o.rollout, progress)?;
+    let mut rollout = o.rollout.clone();
+    if rollout.examples {
+        let videos = dir.join("videos");
+        std::fs::create_dir_all(&videos).map_err(io("create", &videos))?;
+        rollout.video_dir = Some(videos);
+    }
+    let r = grifdata_rollout::rollout(&Agent::Policy(&model), &rollout, progress)?;
     grifdata_rollout::write_report(&dir.join("rollouts.json"), &r)?;
     let oracle = if method == PolicyMethod::Grif {
-        let r = grifdata_rollout::rollout(&Agent::OracleGoal(&model), &o.rollout, progress)?;
+        let r = grifdata_rollout::rollout(&Agent::OracleGoal(&model), &rollout, progress)?;
         grifdata_rollout::write_report(&dir.join("rollouts-oracle-goal.json"), &r)?;
         Some(r)
     } else {
@@ -402,11 +495,33 @@ fn policy_report(s: &PolicySweep, o: &PolicySweepOptions) -> String {
     let mut md = String::from("# Closed-loop success against the number of annotations\n\n");
     let _ = writeln!(
         md,
-        "Each cell trains a policy for {} steps (batch {} per part, lr {}) and rolls it out \
-         {} times in the synthetic world (horizon {} ticks, tasks from the world's own \
-         sampler on a seed stream no training episode uses).\n",
-        o.train.steps, o.train.batch_size, o.train.lr, o.rollout.episodes, o.rollout.horizon
+        "Each cell trains a policy for {} steps (batch {} per part, lr {}, encoder channels \
+         {:?}) and rolls it out {} times in the synthetic world (horizon {} ticks, tasks \
+         from the world's own sampler on a seed stream no training episode uses).{}{}\n",
+        o.train.steps,
+        o.train.batch_size,
+        o.train.lr,
+        o.train.channels,
+        o.rollout.episodes,
+        o.rollout.horizon,
+        o.reference_steps
+            .filter(|_| o.gcbc_reference)
+            .map_or_else(String::new, |n| format!(
+                " The GCBC reference trains {n} steps on every frame."
+            )),
+        if o.grif_from_reference {
+            " GRIF cells start from it (its policy and goal tower) and add the language \
+             part and the alignment."
+        } else {
+            ""
+        }
     );
+    if o.rollout.examples {
+        md.push_str(
+            "Each cell's `videos/` folder holds its first success and first failure as \
+             GIFs (green frame: success, red: failure).\n\n",
+        );
+    }
     md.push_str("```\n");
     for l in policy_table(s) {
         md.push_str(&l);

@@ -129,6 +129,51 @@ fn videos_show_the_rollouts() {
     assert!(!dir.path().join("expert-episode-002.gif").exists());
 }
 
+/// Frames of a GIF.
+fn gif_frames(path: &std::path::Path) -> usize {
+    let file = std::fs::File::open(path).unwrap();
+    let decoder = image::codecs::gif::GifDecoder::new(std::io::BufReader::new(file)).unwrap();
+    image::AnimationDecoder::into_frames(decoder)
+        .collect_frames()
+        .unwrap()
+        .len()
+}
+
+#[test]
+fn examples_film_the_first_success_and_the_first_failure_wherever_they_fall() {
+    let dir = tempfile::tempdir().unwrap();
+    // The expert fails now and then on the full world (99.0% in 200), random almost always:
+    // a horizon too short for most tasks gives the expert both outcomes early.
+    let o = RolloutOptions {
+        horizon: 14,
+        examples: true,
+        video_dir: Some(dir.path().to_path_buf()),
+        ..options(24)
+    };
+    let r = rollout(&Agent::Expert, &o, &()).unwrap();
+    let first = |wanted: bool| r.episodes.iter().find(|e| e.success == wanted);
+    let (success, failure) = (first(true).unwrap(), first(false).unwrap());
+    let mut names: Vec<String> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    names.sort();
+    let mut expected = vec![
+        format!("expert-failure-episode-{:03}.gif", failure.episode),
+        format!("expert-success-episode-{:03}.gif", success.episode),
+    ];
+    expected.sort();
+    assert_eq!(names, expected);
+    for e in [success, failure] {
+        let kind = if e.success { "success" } else { "failure" };
+        let path = dir
+            .path()
+            .join(format!("expert-{kind}-episode-{:03}.gif", e.episode));
+        // The whole episode: one frame per tick taken, plus the last observation.
+        assert_eq!(gif_frames(&path) as u64, e.ticks + 1, "{}", path.display());
+    }
+}
+
 /// A fresh (untrained) policy for 7-D actions and states.
 fn untrained(method: grifdata_train::bc::PolicyMethod) -> grifdata_train::bc::PolicyModel {
     untrained_chunk(method, 1)

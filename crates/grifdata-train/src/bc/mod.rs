@@ -18,18 +18,21 @@
 //!
 //! Its modules: the options (`options`), the state's coding (`state`), the trained model and
 //! its checkpoint (`model`), a step's batch (`batch`), the step (`step`), the held-out action
-//! error (`heldout`) and the run in its phases (`train`).
+//! error (`heldout`), how well f(l) tells the tasks apart (`separation`) and the run in its
+//! phases (`train`).
 
 mod batch;
 mod heldout;
 mod model;
 mod options;
+mod separation;
 mod state;
 mod step;
 mod train;
 
 pub use model::{PolicyModel, optimized_sizes};
 pub use options::{PolicyMethod, PolicyOptions};
+pub use separation::{ALIKE, TaskSeparation};
 pub use state::StateCoding;
 pub use step::{GoalRows, goal_step};
 pub use train::{PolicyMetrics, train_policy};

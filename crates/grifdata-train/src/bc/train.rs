@@ -18,6 +18,7 @@ use super::model::{
     save_policy,
 };
 use super::options::{PolicyMethod, PolicyOptions};
+use super::separation::TaskSeparation;
 use super::state::StateCoding;
 use super::step::{StepLosses, policy_step};
 use crate::data::{FrameCache, feature_norm, first_camera, load_frames, load_vectors};
@@ -57,6 +58,10 @@ pub struct PolicyMetrics {
     /// Beside the training losses it separates fitting from generalizing.
     #[serde(default)]
     pub heldout_action_error: Vec<f64>,
+    /// How well the text tower tells the labeled instructions apart (language-following
+    /// methods; `None` for GCBC or with fewer than two instructions).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub task_separation: Option<TaskSeparation>,
     /// Parameters of the policy network (towers not counted).
     pub policy_parameters: usize,
     /// Seconds in the step loop (not deterministic).
@@ -135,7 +140,17 @@ pub fn train_policy(
     progress.stage("held-out action error", 0);
     let heldout_action_error =
         action_error(model, &data.frames, &data.actions, &data.states, &heldout)?;
-    let metrics = report(
+    let task_separation = if o.method.follows_language() {
+        let texts: Vec<&str> = data
+            .pairs
+            .iter()
+            .filter_map(|&(_, _, task)| data.tasks.get(task as usize).map(String::as_str))
+            .collect();
+        TaskSeparation::measure(model, &texts)?
+    } else {
+        None
+    };
+    let mut metrics = report(
         o,
         &plan,
         &data,
@@ -144,6 +159,7 @@ pub fn train_policy(
         heldout_action_error,
         started,
     );
+    metrics.task_separation = task_separation;
     write_json(&run.file("policy.json"), &metrics)?;
     Ok(metrics)
 }
@@ -621,6 +637,7 @@ fn report(
         final_language_loss: mean(|l| l.language),
         final_align_loss: mean(|l| l.align),
         heldout_action_error,
+        task_separation: None,
         policy_parameters: model.policy.parameter_count(),
         train_s: started.elapsed().as_secs_f64(),
     }

@@ -101,6 +101,19 @@ fn language_conditioned_policies_follow_the_instruction() {
             "{}: predicted {x:?} (mean error {err:.3})",
             method.name()
         );
+        // The text tower tells the eight colours' instructions apart, and the closest pair's
+        // cosine is the one the loaded model gives.
+        let t = m.task_separation.as_ref().unwrap();
+        assert_eq!((t.instructions, t.pairs), (8, 28), "{t:?}");
+        assert_eq!(t.alike_pairs, 0, "{t:?}");
+        let model = PolicyModel::load(&run).unwrap();
+        let z = model
+            .instruction_embeddings(&[t.closest.0.as_str(), t.closest.1.as_str()])
+            .unwrap();
+        let d = z.len() / 2;
+        let cos: f64 = (0..d).map(|k| f64::from(z[k]) * f64::from(z[d + k])).sum();
+        assert!((cos - t.closest.2).abs() < 1e-5, "{cos} against {t:?}");
+        assert!(t.mean_cosine <= t.closest.2 && t.closest.2 < grifdata_train::bc::ALIKE);
     }
 }
 
@@ -275,7 +288,9 @@ fn a_frozen_policy_run_teaches_the_text_tower_alone_what_the_goal_policy_follows
     let base = dir.path().join("base");
     let mut g = options(PolicyMethod::Gcbc);
     g.steps = 150;
-    train_policy(&root, &base, &g, false, &()).unwrap();
+    let gm = train_policy(&root, &base, &g, false, &()).unwrap();
+    // A goal policy is told no words: there is no text tower's separation to report.
+    assert!(gm.task_separation.is_none());
     let error = |x: &[f64]| -> f64 {
         x.iter()
             .enumerate()
