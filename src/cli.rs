@@ -827,6 +827,10 @@ pub enum PolicyMethodArg {
 }
 
 /// `grifdata rollout`.
+#[allow(
+    clippy::struct_excessive_bools,
+    reason = "independent command-line switches"
+)]
 #[derive(Debug, Args)]
 pub struct RolloutArgs {
     /// A `grifdata train-policy` run directory, or `expert`, or `random`.
@@ -976,6 +980,10 @@ impl TrainingFlags {
 }
 
 /// `grifdata sweep`.
+#[allow(
+    clippy::struct_excessive_bools,
+    reason = "independent command-line switches"
+)]
 #[derive(Debug, Args)]
 pub struct SweepArgs {
     /// Dataset root (split already).

@@ -120,6 +120,55 @@ fn the_quick_policy_demo_trains_and_rolls_out_every_method() {
     for cell in cells {
         assert_eq!(cell["success"]["episodes"], 20, "{cell}");
     }
+    frozen_cells_and_videos(&sweep, cells);
+    // The expert goes through the same harness and succeeds almost always.
+    assert!(
+        results["expert"]["rate"].as_f64().unwrap() >= 0.9,
+        "{results}"
+    );
+    // Every cell is a finished policy run with its rollouts.
+    for m in ["grif", "lcbc"] {
+        for b in [30, 15] {
+            let cell = sweep.join(format!("policy/{m}/budget-{b}-seed-0"));
+            assert!(
+                cell.join("policy.safetensors").exists(),
+                "{}",
+                cell.display()
+            );
+            let r: serde_json::Value =
+                serde_json::from_slice(&std::fs::read(cell.join("rollouts.json")).unwrap())
+                    .unwrap();
+            assert_eq!(r["agent"], m);
+            assert_eq!(r["episodes"].as_array().unwrap().len(), 20);
+            // The demo's world is one skill, and its policies are judged on that skill only.
+            for e in r["episodes"].as_array().unwrap() {
+                assert_eq!(e["skill"], "push_to_side", "{e}");
+            }
+        }
+    }
+    // Its training episodes are that skill's, or play (no skill, no instruction).
+    let manifest: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("sources/synth_manifest.json")).unwrap())
+            .unwrap();
+    for e in manifest["episodes"].as_array().unwrap() {
+        assert!(
+            e["skill"] == "push_to_side" || (e["skill"].is_null() && e["policy"] == "play"),
+            "{e}"
+        );
+    }
+    let png = std::fs::read(sweep.join("policy.png")).unwrap();
+    assert_eq!(&png[1..4], b"PNG");
+    let report = std::fs::read_to_string(sweep.join("policy_report.md")).unwrap();
+    assert!(
+        report.contains("grifdata sweep") && report.contains("--policy"),
+        "{report}"
+    );
+}
+
+/// The quick policy demo's sweep layout: GCBC first and longer; every GRIF and LCBC cell on
+/// its budget and seed's alignment run, towers fixed; the GIFs of first failures and of the
+/// expert's first success.
+fn frozen_cells_and_videos(sweep: &std::path::Path, cells: &[serde_json::Value]) {
     // GCBC is trained once, first, for longer; every GRIF and LCBC cell starts from its
     // budget and seed's alignment run and keeps those towers fixed (the Frozen variant).
     assert_eq!(cells[0]["method"], "gcbc");
@@ -167,9 +216,10 @@ fn the_quick_policy_demo_trains_and_rolls_out_every_method() {
             .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
             .collect();
         assert!(
-            videos
-                .iter()
-                .any(|v| v.contains("-failure-episode-") && v.ends_with(".gif")),
+            videos.iter().any(|v| v.contains("-failure-episode-")
+                && std::path::Path::new(v)
+                    .extension()
+                    .is_some_and(|e| e == "gif")),
             "{cell}: {videos:?}"
         );
     }
@@ -182,47 +232,5 @@ fn the_quick_policy_demo_trains_and_rolls_out_every_method() {
             .iter()
             .any(|v| v.starts_with("expert-success-episode-")),
         "{expert:?}"
-    );
-    // The expert goes through the same harness and succeeds almost always.
-    assert!(
-        results["expert"]["rate"].as_f64().unwrap() >= 0.9,
-        "{results}"
-    );
-    // Every cell is a finished policy run with its rollouts.
-    for m in ["grif", "lcbc"] {
-        for b in [30, 15] {
-            let cell = sweep.join(format!("policy/{m}/budget-{b}-seed-0"));
-            assert!(
-                cell.join("policy.safetensors").exists(),
-                "{}",
-                cell.display()
-            );
-            let r: serde_json::Value =
-                serde_json::from_slice(&std::fs::read(cell.join("rollouts.json")).unwrap())
-                    .unwrap();
-            assert_eq!(r["agent"], m);
-            assert_eq!(r["episodes"].as_array().unwrap().len(), 20);
-            // The demo's world is one skill, and its policies are judged on that skill only.
-            for e in r["episodes"].as_array().unwrap() {
-                assert_eq!(e["skill"], "push_to_side", "{e}");
-            }
-        }
-    }
-    // Its training episodes are that skill's, or play (no skill, no instruction).
-    let manifest: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(out.join("sources/synth_manifest.json")).unwrap())
-            .unwrap();
-    for e in manifest["episodes"].as_array().unwrap() {
-        assert!(
-            e["skill"] == "push_to_side" || (e["skill"].is_null() && e["policy"] == "play"),
-            "{e}"
-        );
-    }
-    let png = std::fs::read(sweep.join("policy.png")).unwrap();
-    assert_eq!(&png[1..4], b"PNG");
-    let report = std::fs::read_to_string(sweep.join("policy_report.md")).unwrap();
-    assert!(
-        report.contains("grifdata sweep") && report.contains("--policy"),
-        "{report}"
     );
 }

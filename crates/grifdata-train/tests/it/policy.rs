@@ -103,17 +103,24 @@ fn language_conditioned_policies_follow_the_instruction() {
         );
         // The text tower tells the eight colours' instructions apart, and the closest pair's
         // cosine is the one the loaded model gives.
-        let t = m.task_separation.as_ref().unwrap();
-        assert_eq!((t.instructions, t.pairs), (8, 28), "{t:?}");
-        assert_eq!(t.alike_pairs, 0, "{t:?}");
+        let apart = m.task_separation.as_ref().unwrap();
+        assert_eq!((apart.instructions, apart.pairs), (8, 28), "{apart:?}");
+        assert_eq!(apart.alike_pairs, 0, "{apart:?}");
         let model = PolicyModel::load(&run).unwrap();
-        let z = model
-            .instruction_embeddings(&[t.closest.0.as_str(), t.closest.1.as_str()])
+        let embedded = model
+            .instruction_embeddings(&[apart.closest.0.as_str(), apart.closest.1.as_str()])
             .unwrap();
-        let d = z.len() / 2;
-        let cos: f64 = (0..d).map(|k| f64::from(z[k]) * f64::from(z[d + k])).sum();
-        assert!((cos - t.closest.2).abs() < 1e-5, "{cos} against {t:?}");
-        assert!(t.mean_cosine <= t.closest.2 && t.closest.2 < grifdata_train::bc::ALIKE);
+        let d = embedded.len() / 2;
+        let cos: f64 = (0..d)
+            .map(|k| f64::from(embedded[k]) * f64::from(embedded[d + k]))
+            .sum();
+        assert!(
+            (cos - apart.closest.2).abs() < 1e-5,
+            "{cos} against {apart:?}"
+        );
+        assert!(
+            apart.mean_cosine <= apart.closest.2 && apart.closest.2 < grifdata_train::bc::ALIKE
+        );
     }
 }
 
