@@ -108,6 +108,12 @@ fn the_quick_policy_demo_trains_and_rolls_out_every_method() {
         "{stdout}"
     );
     assert!(stdout.contains("scripted expert:"), "{stdout}");
+    // The smallest budget's two seeds: pooled in its row, each seed's rate below.
+    assert!(
+        stdout.contains("15  pooled over seeds; per seed: grif ")
+            && stdout.contains(", lcbc "),
+        "{stdout}"
+    );
     let sweep = out.join("policy-sweep");
     let results: serde_json::Value =
         serde_json::from_slice(&std::fs::read(sweep.join("policy_results.json")).unwrap()).unwrap();

@@ -442,6 +442,28 @@ pub fn policy_table(s: &PolicySweep) -> Vec<String> {
         }
         lines.push(line);
     }
+    // Where a budget has several seeds, the row above pools them; each seed's own rate
+    // shows the spread.
+    for &b in &budgets {
+        let mut parts = Vec::new();
+        for m in &methods {
+            let seeds: Vec<String> = s
+                .cells
+                .iter()
+                .filter(|c| c.method == *m && c.budget == b)
+                .map(|c| format!("{:.1}", 100.0 * c.success.rate))
+                .collect();
+            if seeds.len() > 1 {
+                parts.push(format!("{} {}%", m.name(), seeds.join(" / ")));
+            }
+        }
+        if !parts.is_empty() {
+            lines.push(format!(
+                "{b:>8}  pooled over seeds; per seed: {}",
+                parts.join(", ")
+            ));
+        }
+    }
     let gcbc: Vec<&PolicyCell> = s
         .cells
         .iter()
