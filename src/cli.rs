@@ -336,15 +336,16 @@ pub struct DemoArgs {
     /// A smaller run (seconds), as CI runs it.
     #[arg(long)]
     pub quick: bool,
-    /// Policies instead of retrieval: a mostly unlabeled dataset (1,500 episodes of one
+    /// Policies instead of retrieval: a mostly unlabeled dataset (6,000 episodes of one
     /// skill, pushing a named object to a named side, 13% labeled as BridgeData). GCBC is
-    /// trained once on every episode (it reads no label); per budget (150/50/15, 3 seeds at
-    /// 15) GRIF starts from it and adds the language part and the alignment, and LCBC
-    /// learns from the labeled episodes alone. Each policy is rolled out 200 times in
-    /// closed loop beside GRIF told by goal image, the scripted expert and random actions;
-    /// the table with failure classes, DIR/policy-sweep/policy_report.md, policy.png, and
-    /// GIFs of each cell's first success and failure in its videos/ folder. Under an hour on
-    /// 2 cores alone.
+    /// trained once on every episode (it reads no label). Per budget (150/50/15, 3 seeds at
+    /// 15), the paper's Frozen variant: an alignment run on the labeled pairs, then GRIF
+    /// (every episode by h(s0, g), the labeled ones by f(l)) and LCBC (the labeled ones
+    /// alone) on those fixed towers. Each policy is rolled out 200 times in closed loop
+    /// beside GRIF told by goal image, the scripted expert and random actions; the table
+    /// with failure classes, DIR/policy-sweep/policy_report.md, policy.png, and GIFs of each
+    /// cell's first success and failure in its videos/ folder. About 45 minutes on 2 cores
+    /// alone.
     #[arg(long)]
     pub policy: bool,
     /// With --policy: the world (`grifdata synth --suite`): `blocks` (Language-Table's

@@ -110,8 +110,7 @@ fn the_quick_policy_demo_trains_and_rolls_out_every_method() {
     assert!(stdout.contains("scripted expert:"), "{stdout}");
     // The smallest budget's two seeds: pooled in its row, each seed's rate below.
     assert!(
-        stdout.contains("15  pooled over seeds; per seed: grif ")
-            && stdout.contains(", lcbc "),
+        stdout.contains("15  pooled over seeds; per seed: grif ") && stdout.contains(", lcbc "),
         "{stdout}"
     );
     let sweep = out.join("policy-sweep");
