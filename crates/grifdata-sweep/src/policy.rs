@@ -403,6 +403,33 @@ impl PolicySweep {
     }
 }
 
+/// Where a budget has several seeds, the table's row pools them; these lines give each
+/// seed's own rate, the spread.
+fn seed_lines(s: &PolicySweep, budgets: &[u64], methods: &[PolicyMethod]) -> Vec<String> {
+    let mut lines = Vec::new();
+    for &b in budgets {
+        let mut parts = Vec::new();
+        for m in methods {
+            let seeds: Vec<String> = s
+                .cells
+                .iter()
+                .filter(|c| c.method == *m && c.budget == b)
+                .map(|c| format!("{:.1}", 100.0 * c.success.rate))
+                .collect();
+            if seeds.len() > 1 {
+                parts.push(format!("{} {}%", m.name(), seeds.join(" / ")));
+            }
+        }
+        if !parts.is_empty() {
+            lines.push(format!(
+                "{b:>8}  pooled over seeds; per seed: {}",
+                parts.join(", ")
+            ));
+        }
+    }
+    lines
+}
+
 /// The table: one row per budget, a column per method; the references below.
 #[must_use]
 pub fn policy_table(s: &PolicySweep) -> Vec<String> {
@@ -442,28 +469,7 @@ pub fn policy_table(s: &PolicySweep) -> Vec<String> {
         }
         lines.push(line);
     }
-    // Where a budget has several seeds, the row above pools them; each seed's own rate
-    // shows the spread.
-    for &b in &budgets {
-        let mut parts = Vec::new();
-        for m in &methods {
-            let seeds: Vec<String> = s
-                .cells
-                .iter()
-                .filter(|c| c.method == *m && c.budget == b)
-                .map(|c| format!("{:.1}", 100.0 * c.success.rate))
-                .collect();
-            if seeds.len() > 1 {
-                parts.push(format!("{} {}%", m.name(), seeds.join(" / ")));
-            }
-        }
-        if !parts.is_empty() {
-            lines.push(format!(
-                "{b:>8}  pooled over seeds; per seed: {}",
-                parts.join(", ")
-            ));
-        }
-    }
+    lines.extend(seed_lines(s, &budgets, &methods));
     let gcbc: Vec<&PolicyCell> = s
         .cells
         .iter()
