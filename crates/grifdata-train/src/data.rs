@@ -291,6 +291,24 @@ impl Augment {
     }
 }
 
+/// Refuses an augmentation scale outside (0, 4] (at 4 the crop already takes a quarter of
+/// the area); `train` and `train-policy` share the rule.
+///
+/// # Errors
+/// [`grifdata_format::BadOption`] naming `augment_strength`.
+pub fn check_augment_strength(
+    strength: f32,
+) -> std::result::Result<(), grifdata_format::BadOption> {
+    if strength > 0.0 && strength <= 4.0 {
+        return Ok(());
+    }
+    Err(grifdata_format::BadOption::new(
+        "augment_strength",
+        strength,
+        "use a scale in (0, 4]: 1 is the default ranges (a crop of 0.8-1 of the area, jitter by up to 20%), 4 already crops to a quarter of the area",
+    ))
+}
+
 /// The augmentation's ranges at `strength`: the crop's smallest share of the area and the
 /// largest relative change of brightness, contrast and saturation (1: 0.8 and 0.2).
 #[must_use]

@@ -135,14 +135,7 @@ impl TrainOptions {
             )
             .into());
         }
-        if !(self.augment_strength > 0.0 && self.augment_strength <= 4.0) {
-            return Err(BadOption::new(
-                "augment_strength",
-                self.augment_strength,
-                "use a scale in (0, 4]: 1 is the default ranges, 4 already crops to a quarter of the area",
-            )
-            .into());
-        }
+        crate::data::check_augment_strength(self.augment_strength)?;
         if !(0.0..0.9).contains(&self.text_dropout) {
             return Err(BadOption::new(
                 "text_dropout",

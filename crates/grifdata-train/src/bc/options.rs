@@ -230,14 +230,7 @@ impl PolicyOptions {
                 BadOption::new("align_weight", self.align_weight, "must be 0 or more").into(),
             );
         }
-        if !(self.augment_strength > 0.0 && self.augment_strength <= 4.0) {
-            return Err(BadOption::new(
-                "augment_strength",
-                self.augment_strength,
-                "must be in (0, 4]: 1 is a crop of 0.8-1 of the area and jitter by up to 20%",
-            )
-            .into());
-        }
+        crate::data::check_augment_strength(self.augment_strength)?;
         if !(0.0..1.0).contains(&self.ema) {
             return Err(BadOption::new(
                 "ema",
